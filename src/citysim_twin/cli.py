@@ -1,0 +1,73 @@
+"""Command-line interface: thin. Parse options, call the pipeline, print a summary, exit codes.
+
+Exit codes: 0 success, 1 a check failed (a target was missed), 2 bad user input (message, no
+traceback), 3 an external tool (SUMO) failed, 130 interrupted.
+Each subcommand lives in ``citysim_twin.commands.<name>`` and provides ``register(subparsers)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from citysim_twin import __version__
+from citysim_twin.console import setup_logging, stderr
+from citysim_twin.errors import CitySimTwinError
+
+log = logging.getLogger("citysim_twin")
+
+COMMANDS = (
+    "sites",
+    "info",
+    "build",
+    "synthesize",
+    "replay",
+    "conflicts",
+    "calibrate",
+    "export",
+    "cosim",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="citysim-twin",
+        description="SUMO digital twins from the CitySim drone trajectory dataset.",
+    )
+    parser.add_argument("--version", action="version", version=f"citysim-twin {__version__}")
+    verbosity = parser.add_mutually_exclusive_group()
+    verbosity.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
+    verbosity.add_argument("-q", "--quiet", action="store_true", help="warnings only, no progress")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"citysim_twin.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"citysim_twin.commands.{name}":
+                continue  # command not part of this build
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(-1 if args.quiet else args.verbose)
+    try:
+        result = args.func(args)
+        return int(result or 0)
+    except CitySimTwinError as exc:
+        code = getattr(exc, "exit_code", 2)
+        stderr.print(f"[bold red]error:[/] {exc}", markup=True, highlight=False)
+        return code
+    except KeyboardInterrupt:
+        stderr.print("interrupted; no partial outputs were kept", highlight=False)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

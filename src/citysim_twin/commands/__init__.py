@@ -1,0 +1,1 @@
+"""CLI subcommands: one module each, providing ``register(subparsers)``; imports stay light."""
