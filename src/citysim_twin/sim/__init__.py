@@ -1,0 +1,1 @@
+"""Everything that runs SUMO in-process through libsumo (the only package that imports it)."""
