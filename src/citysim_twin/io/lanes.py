@@ -1,0 +1,221 @@
+"""CitySim lane polygons (``<Site>Lanes.npy``): safe loading and the official laneId rule.
+
+A CitySim lane file is a 1-D numpy *object* array whose element ``i`` is an OpenCV contour
+(int32, shape (N, 1, 2), pixel x, y) for ``laneId = i``. Object arrays are stored with pickle, and
+unpickling an untrusted file can run arbitrary code, so :func:`load_lane_polygons` parses the .npy
+header itself and unpickles the payload with :class:`NumpyOnlyUnpickler`, which may build numpy
+arrays and dtypes and nothing else. Plain numeric .npy arrays need no pickle and are accepted too.
+
+:func:`lane_id_at` is the official labelling rule: the integer (truncated) centre pixel is tested
+*strictly* inside each polygon in index order and the **last** match wins; −1 when in none.
+Boundary pixels (on an edge or a vertex) are not inside, as with ``cv2.pointPolygonTest(...) > 0``.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import pickle
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from numpy.lib import format as npy_format
+
+from citysim_twin.errors import UserInputError, display_path
+
+log = logging.getLogger(__name__)
+
+
+def _allowed_globals() -> dict[tuple[str, str], object]:
+    """The only globals a lane file may reference: what rebuilds an ndarray and its dtype."""
+    try:  # numpy >= 2
+        from numpy._core.multiarray import _reconstruct
+    except ImportError:  # pragma: no cover - numpy 1.x
+        from numpy.core.multiarray import _reconstruct  # type: ignore[no-redef]
+    allowed = {
+        ("numpy", "ndarray"): np.ndarray,
+        ("numpy", "dtype"): np.dtype,
+    }
+    for module in ("numpy.core.multiarray", "numpy._core.multiarray"):
+        allowed[(module, "_reconstruct")] = _reconstruct
+    return allowed
+
+
+class NumpyOnlyUnpickler(pickle.Unpickler):
+    """An unpickler that can rebuild numpy arrays and nothing else.
+
+    Any other global (``os.system``, ``builtins.eval``, ...) is refused with a
+    :class:`UserInputError` naming the file and the refused global; nothing is called.
+    """
+
+    def __init__(self, file, source: str):
+        super().__init__(file)
+        self._source = source
+        self._allowed = _allowed_globals()
+
+    def find_class(self, module: str, name: str):  # noqa: D102 - pickle hook
+        obj = self._allowed.get((module, name))
+        if obj is None:
+            raise UserInputError(
+                f"{self._source}: refusing to unpickle global '{module}.{name}': a lane polygon "
+                "file may only contain numpy arrays (is this file from an untrusted source?)"
+            )
+        return obj
+
+    def persistent_load(self, pid):  # noqa: D102 - pickle hook
+        raise UserInputError(f"{self._source}: refusing persistent pickle id {pid!r}")
+
+
+def safe_load_npy(path: str | Path) -> np.ndarray:
+    """Load a .npy file; object arrays are unpickled with :class:`NumpyOnlyUnpickler`."""
+    path = Path(path)
+    source = display_path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise UserInputError(f"{source}: cannot read lane file: {exc.strerror or exc}") from None
+    fh = io.BytesIO(data)
+    try:
+        version = npy_format.read_magic(fh)
+        if version == (1, 0):
+            shape, fortran, dtype = npy_format.read_array_header_1_0(fh)
+        else:
+            shape, fortran, dtype = npy_format.read_array_header_2_0(fh)
+    except (ValueError, OSError) as exc:
+        raise UserInputError(f"{source}: not a numpy .npy file ({exc})") from None
+    if not dtype.hasobject:
+        fh.seek(0)
+        try:
+            return npy_format.read_array(fh, allow_pickle=False)
+        except ValueError as exc:
+            raise UserInputError(f"{source}: damaged .npy array ({exc})") from None
+    try:
+        arr = NumpyOnlyUnpickler(fh, source).load()
+    except UserInputError:
+        raise
+    except Exception as exc:  # any malformed pickle stream
+        raise UserInputError(f"{source}: damaged pickled lane array ({exc})") from None
+    if not isinstance(arr, np.ndarray):
+        raise UserInputError(f"{source}: pickle payload is {type(arr).__name__}, not an array")
+    if arr.shape != tuple(shape):
+        raise UserInputError(f"{source}: payload shape {arr.shape} differs from header {shape}")
+    return arr
+
+
+def _as_polygon(element, source: str, index: int) -> np.ndarray:
+    """One contour → (N, 2) float64 pixel x, y."""
+    if not isinstance(element, np.ndarray) or element.dtype.kind not in "iuf":
+        raise UserInputError(
+            f"{source}: lane {index} is {type(element).__name__}"
+            f"{'/' + str(element.dtype) if isinstance(element, np.ndarray) else ''}, "
+            "expected a numeric array of pixel points"
+        )
+    if element.size % 2 or element.shape[-1] != 2:
+        raise UserInputError(f"{source}: lane {index} has shape {element.shape}, expected (N, 1, 2)")
+    poly = np.asarray(element, dtype=np.float64).reshape(-1, 2)
+    if len(poly) < 3:
+        raise UserInputError(f"{source}: lane {index} has {len(poly)} point(s); a polygon needs 3")
+    if not np.isfinite(poly).all():
+        raise UserInputError(f"{source}: lane {index} has non-finite coordinates")
+    return poly
+
+
+def load_lane_polygons(path: str | Path) -> list[np.ndarray]:
+    """Lane polygons of a CitySim ``…Lanes.npy`` file: list index = laneId.
+
+    Each polygon is an (N, 2) float64 array of pixel (x, y), not closed. Accepts the official
+    object array of contours, or a plain numeric array shaped (K, N, 2) / (K, N, 1, 2) (K lanes)
+    or (N, 2) (one lane). Raises :class:`UserInputError` on anything else.
+    """
+    source = display_path(path)
+    arr = safe_load_npy(path)
+    if arr.dtype.hasobject:
+        if arr.ndim != 1:
+            raise UserInputError(f"{source}: object lane array has shape {arr.shape}, expected 1-D")
+        elements = list(arr)
+    elif arr.ndim == 2:
+        elements = [arr]
+    elif arr.ndim in (3, 4):
+        elements = list(arr)
+    else:
+        raise UserInputError(f"{source}: lane array has shape {arr.shape}; expected contours")
+    polygons = [_as_polygon(e, source, i) for i, e in enumerate(elements)]
+    log.debug("%s: %d lane polygons", source, len(polygons))
+    return polygons
+
+
+@lru_cache(maxsize=16)
+def _cached_lane_polygons(path: str, mtime_ns: int, size: int) -> tuple[np.ndarray, ...]:
+    return tuple(load_lane_polygons(path))
+
+
+def lane_polygons_cached(path: str | Path) -> list[np.ndarray]:
+    """:func:`load_lane_polygons` memoised per (path, mtime, size) within the process."""
+    st = Path(path).stat()
+    return list(_cached_lane_polygons(str(path), st.st_mtime_ns, st.st_size))
+
+
+def points_strictly_inside(polygon: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Boolean mask: integer points (X, Y) strictly inside ``polygon`` (boundary excluded).
+
+    Even-odd crossing test in exact integer arithmetic when the vertices are integral (CitySim
+    contours are); points on an edge or a vertex are outside, like ``cv2.pointPolygonTest > 0``.
+    """
+    poly = np.asarray(polygon, np.float64)
+    integral = bool(np.all(poly == np.round(poly)))
+    px = np.asarray(X)
+    py = np.asarray(Y)
+    inside = np.zeros(px.shape, dtype=bool)
+    # points on or outside the bounding box cannot be strictly inside
+    cand = (px > poly[:, 0].min()) & (px < poly[:, 0].max())
+    cand &= (py > poly[:, 1].min()) & (py < poly[:, 1].max())
+    idx = np.flatnonzero(cand)
+    if idx.size == 0:
+        return inside
+    dtype = np.int64 if integral else np.float64
+    qx = px[idx].astype(dtype)
+    qy = py[idx].astype(dtype)
+    verts = poly.astype(dtype)
+    odd = np.zeros(idx.size, dtype=bool)
+    on_edge = np.zeros(idx.size, dtype=bool)
+    n = len(verts)
+    for i in range(n):
+        x1, y1 = verts[i]
+        x2, y2 = verts[(i + 1) % n]
+        dx, dy = x2 - x1, y2 - y1
+        rx, ry = qx - x1, qy - y1
+        cross = dx * ry - dy * rx  # 0 ⇔ collinear with the edge
+        on_edge |= (
+            (cross == 0)
+            & (qx >= min(x1, x2)) & (qx <= max(x1, x2))
+            & (qy >= min(y1, y2)) & (qy <= max(y1, y2))
+        )
+        if dy == 0:
+            continue
+        straddles = (y1 > qy) != (y2 > qy)
+        # point left of the edge's crossing with the horizontal line through it
+        left = cross > 0 if dy > 0 else cross < 0
+        odd ^= straddles & left
+    inside[idx] = odd & ~on_edge
+    return inside
+
+
+def lane_id_at(polygons: list[np.ndarray], X_px, Y_px) -> np.ndarray:
+    """Official CitySim laneId of centre pixels (X_px, Y_px): int32 array, −1 outside all lanes.
+
+    The centre is truncated to integers (``int()``), tested strictly inside each polygon in order;
+    the last match wins. Non-finite positions get −1.
+    """
+    X = np.asarray(X_px, np.float64)
+    Y = np.asarray(Y_px, np.float64)
+    ok = np.isfinite(X) & np.isfinite(Y)
+    Xi = np.zeros(X.shape, np.int64)
+    Yi = np.zeros(Y.shape, np.int64)
+    Xi[ok] = np.trunc(X[ok]).astype(np.int64)
+    Yi[ok] = np.trunc(Y[ok]).astype(np.int64)
+    out = np.full(X.shape, -1, dtype=np.int32)
+    for lane, poly in enumerate(polygons):
+        hit = points_strictly_inside(poly, Xi, Yi) & ok
+        out[hit] = lane
+    return out
