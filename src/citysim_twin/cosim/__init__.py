@@ -1,0 +1,12 @@
+"""Lockstep co-simulation of SUMO with an external driving simulator (CARLA, Unity, …).
+
+``protocol`` (wire format, versioned), ``frame`` (export-frame conversions), ``server`` (socket
+and state machine), ``recorder`` (outputs), ``client`` (:class:`Client`, for users). This package
+never imports libsumo: the SUMO side is :mod:`citysim_twin.sim.cosim_engine`. Spec:
+``docs/cosim_protocol.md``.
+"""
+
+from citysim_twin.cosim.client import Client, ServerError, vehicles_by_id
+from citysim_twin.cosim.protocol import PROTOCOL_VERSION, ProtocolError
+
+__all__ = ["Client", "ServerError", "vehicles_by_id", "PROTOCOL_VERSION", "ProtocolError"]

@@ -1,0 +1,109 @@
+"""Client library for the co-simulation server (pure Python + msgpack; no SUMO needed).
+
+    from citysim_twin.cosim import Client
+    with Client(port=8813) as sim:                      # hello / welcome
+        state = sim.step([{"id": "ego", "x": 0.0, "y": -20.0, "yaw": 1.57}])
+        for v in state["vehicles"]: ...                 # every SUMO vehicle, export frame
+    # leaving the block sends bye: the server writes its outputs and ends the run
+
+Poses are box centres in the frame chosen at connect time (``"local"``: the USD/OpenDRIVE
+export's local metres, or ``"wgs84"``: lon/lat degrees), yaw [rad] counter-clockwise from east.
+"""
+
+from __future__ import annotations
+
+import socket
+from typing import Any
+
+from citysim_twin.cosim import protocol as P
+
+
+class ServerError(Exception):
+    """The server answered with an ``error`` message (``code`` as in the protocol)."""
+
+    def __init__(self, code: str, message: str, seq: int | None = None):
+        super().__init__(f"{code}: {message}")
+        self.code = code
+        self.message = message
+        self.seq = seq
+
+
+class Client:
+    """One lockstep connection. ``timeout`` [s] bounds each reply."""
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8813,
+        *,
+        frame: str = "local",
+        name: str = "citysim-twin client",
+        timeout: float = 30.0,
+        max_message_bytes: int = 64 * P.DEFAULT_MAX_MESSAGE_BYTES,
+    ):
+        self.timeout = timeout
+        self.max_message_bytes = max_message_bytes
+        self.sock = socket.create_connection((host, port), timeout=timeout)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.seq = 0
+        self.closed = False
+        self.welcome = self.request(
+            {"type": "hello", "protocol": P.PROTOCOL_VERSION, "client": name, "frame": frame}
+        )
+
+    # ---- raw messaging -------------------------------------------------------------------
+    def send(self, message: dict[str, Any]) -> None:
+        P.send_message(self.sock, message)
+
+    def receive(self) -> dict[str, Any]:
+        reply = P.recv_message(self.sock, max_bytes=self.max_message_bytes, timeout=self.timeout)
+        if reply["type"] == "error":
+            raise ServerError(reply.get("code", "?"), reply.get("message", ""), reply.get("seq"))
+        return reply
+
+    def request(self, message: dict[str, Any]) -> dict[str, Any]:
+        """Send one message and return the reply (raises :class:`ServerError` on ``error``)."""
+        self.send(message)
+        return self.receive()
+
+    # ---- the loop ------------------------------------------------------------------------
+    @property
+    def step_length(self) -> float:
+        """The agreed simulation step [s]."""
+        return float(self.welcome["step_length"])
+
+    def step(self, egos: list[dict[str, Any]] | dict[str, Any] = ()) -> dict[str, Any]:
+        """Send the egos' poses for the next step; returns the ``state`` after SUMO advanced.
+
+        Each ego: ``id``, ``x``, ``y``, ``yaw`` (required), optional ``z``, ``speed``,
+        ``signals`` (SUMO bits, see ``welcome["signal_bits"]``), ``length``, ``width``,
+        ``vclass``. An ego left out of a step is removed from SUMO.
+        """
+        if isinstance(egos, dict):
+            egos = [egos]
+        reply = self.request({"type": "step", "seq": self.seq + 1, "egos": list(egos)})
+        self.seq += 1
+        return reply
+
+    def close(self) -> dict[str, Any] | None:
+        """Say bye (the server writes its outputs) and close; returns the server's summary."""
+        if self.closed:
+            return None
+        self.closed = True
+        try:
+            return self.request({"type": "bye"})
+        except (OSError, P.ConnectionClosed, P.MessageTimeout, ServerError):
+            return None
+        finally:
+            self.sock.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def vehicles_by_id(state: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """``state["vehicles"]`` keyed by vehicle id."""
+    return {v["id"]: v for v in state["vehicles"]}

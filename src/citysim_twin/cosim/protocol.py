@@ -1,0 +1,258 @@
+"""Co-simulation wire protocol (version 1): framing, encoding, message validation. No SUMO here.
+
+Every message is a 4-byte unsigned big-endian payload length followed by that many bytes of one
+MessagePack map (``msgpack``, UTF-8 strings, no extension types). Each map has a ``"type"`` key.
+Payloads larger than the negotiated ``max_message_bytes`` are rejected (and skipped, so the
+stream stays in sync). The full specification is ``docs/cosim_protocol.md``; this module is its
+executable form, shared by the server and :class:`citysim_twin.cosim.Client`.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+
+PROTOCOL_NAME = "citysim-twin-cosim"
+PROTOCOL_VERSION = 1
+HEADER = struct.Struct("!I")
+DEFAULT_MAX_MESSAGE_BYTES = 1 << 20
+"""Default bound on one payload [bytes] (1 MiB: ~5,000 vehicles of state)."""
+HARD_MAX_DISCARD_BYTES = 1 << 28
+"""A declared length above this is treated as garbage: the connection is closed."""
+FRAMES = ("local", "wgs84")
+
+# error codes (the ``code`` of an ``error`` message)
+E_MALFORMED = "malformed"  # payload is not a MessagePack map with a string "type"
+E_TOO_LARGE = "too_large"  # payload longer than max_message_bytes (skipped)
+E_INVALID = "invalid"  # a field is missing, of the wrong type or out of range
+E_UNKNOWN_TYPE = "unknown_type"
+E_NOT_READY = "not_ready"  # step before hello, or a second hello
+E_VERSION = "version"  # the client speaks another protocol version
+E_OUT_OF_ORDER = "out_of_order"  # step seq is not the expected one
+E_SIMULATION = "simulation"  # SUMO refused the command; nothing was advanced
+
+# SUMO's vehicle signal bits (TraCI VAR_SIGNALS), named for clients
+SIGNAL_BITS = {
+    "blinker_right": 1 << 0,
+    "blinker_left": 1 << 1,
+    "blinker_emergency": 1 << 2,
+    "brakelight": 1 << 3,
+    "frontlight": 1 << 4,
+    "foglight": 1 << 5,
+    "highbeam": 1 << 6,
+    "backdrive": 1 << 7,
+    "wiper": 1 << 8,
+}
+
+
+class ProtocolError(Exception):
+    """A message that breaks the protocol; ``code`` is one of the ``E_*`` codes."""
+
+    def __init__(self, code: str, message: str, *, fatal: bool = False):
+        super().__init__(message)
+        self.code = code
+        self.message = message
+        self.fatal = fatal  # the byte stream cannot be trusted any more: close the connection
+
+
+class ConnectionClosed(Exception):
+    """The peer closed the connection (cleanly, between messages, or mid-message)."""
+
+
+class MessageTimeout(Exception):
+    """No complete message arrived within the allowed time."""
+
+
+# ---- framing ----------------------------------------------------------------------------------
+def encode(message: dict[str, Any]) -> bytes:
+    """One framed message: length header + MessagePack payload."""
+    payload = msgpack.packb(message, use_bin_type=True)
+    return HEADER.pack(len(payload)) + payload
+
+
+def decode(payload: bytes) -> dict[str, Any]:
+    """Payload bytes → message map; raises :class:`ProtocolError` (``malformed``)."""
+    try:
+        message = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated exception types
+        raise ProtocolError(E_MALFORMED, f"payload is not valid MessagePack ({exc})") from None
+    if not isinstance(message, dict) or not isinstance(message.get("type"), str):
+        raise ProtocolError(E_MALFORMED, "payload must be a map with a string 'type'")
+    return message
+
+
+def send_message(sock: socket.socket, message: dict[str, Any]) -> int:
+    """Send one message; returns the bytes written."""
+    data = encode(message)
+    sock.sendall(data)
+    return len(data)
+
+
+def _recv_exact(sock: socket.socket, n: int, deadline: float | None, started: bool) -> bytes:
+    buf = bytearray(n)
+    view = memoryview(buf)
+    got = 0
+    while got < n:
+        if deadline is not None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise MessageTimeout(f"no complete message within the timeout ({got}/{n} bytes)")
+            sock.settimeout(left)
+        try:
+            k = sock.recv_into(view[got:], n - got)
+        except socket.timeout:
+            raise MessageTimeout("no complete message within the timeout") from None
+        except (ConnectionResetError, BrokenPipeError) as exc:
+            raise ConnectionClosed(f"connection reset ({exc})") from None
+        if k == 0:
+            where = "mid-message" if (started or got) else "between messages"
+            raise ConnectionClosed(f"peer closed the connection {where}")
+        got += k
+    return bytes(buf)
+
+
+def recv_message(
+    sock: socket.socket,
+    *,
+    max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
+    timeout: float | None = None,
+) -> dict[str, Any]:
+    """Receive and decode one message.
+
+    Raises :class:`ConnectionClosed`, :class:`MessageTimeout` (``timeout`` [s] for the whole
+    message), or :class:`ProtocolError`: ``too_large`` after skipping the payload (stream still in
+    sync; fatal when the declared length is absurd) or ``malformed``.
+    """
+    deadline = None if timeout is None else time.monotonic() + timeout
+    (length,) = HEADER.unpack(_recv_exact(sock, HEADER.size, deadline, False))
+    if length > max_bytes:
+        if length > HARD_MAX_DISCARD_BYTES:
+            raise ProtocolError(
+                E_TOO_LARGE, f"declared length {length} B is not plausible", fatal=True
+            )
+        left = length
+        while left:  # skip the payload in bounded chunks so the next header is found
+            left -= len(_recv_exact(sock, min(left, 1 << 16), deadline, True))
+        raise ProtocolError(E_TOO_LARGE, f"message of {length} B exceeds the {max_bytes} B limit")
+    return decode(_recv_exact(sock, length, deadline, True))
+
+
+def error_message(code: str, message: str, seq: int | None = None) -> dict[str, Any]:
+    """The ``error`` reply."""
+    out: dict[str, Any] = {"type": "error", "code": code, "message": message}
+    if seq is not None:
+        out["seq"] = seq
+    return out
+
+
+# ---- message validation -----------------------------------------------------------------------
+@dataclass(frozen=True)
+class EgoPose:
+    """One externally driven vehicle's pose in the client's frame.
+
+    ``x, y`` box centre [m] in the local frame (or lon, lat [deg] in ``wgs84``); ``yaw`` [rad]
+    counter-clockwise from east (+x); ``z`` [m]; ``speed`` [m/s] or None (derived by SUMO from the
+    displacement); ``signals`` SUMO signal bits or None; ``length``/``width`` [m] used when the
+    ego first appears.
+    """
+
+    id: str
+    x: float
+    y: float
+    yaw: float
+    z: float = 0.0
+    speed: float | None = None
+    signals: int | None = None
+    length: float = 4.6
+    width: float = 1.9
+    vclass: str = "passenger"
+
+
+_COORD_LIMIT = {"local": 1.0e7, "wgs84": 360.0}
+_VCLASSES = ("passenger", "truck", "bus", "motorcycle", "bicycle", "pedestrian", "delivery")
+
+
+def _number(obj: dict, key: str, where: str, *, default: Any = ..., lo=None, hi=None) -> Any:
+    if key not in obj or obj[key] is None:
+        if default is ...:
+            raise ProtocolError(E_INVALID, f"{where}: '{key}' is required")
+        return default
+    value = obj[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProtocolError(E_INVALID, f"{where}: '{key}' must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ProtocolError(E_INVALID, f"{where}: '{key}' must be finite")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ProtocolError(E_INVALID, f"{where}: '{key}' = {value} outside [{lo}, {hi}]")
+    return value
+
+
+def parse_hello(message: dict[str, Any]) -> dict[str, Any]:
+    """Validate a ``hello``; returns ``{"client", "frame", "protocol"}``."""
+    version = message.get("protocol")
+    if version != PROTOCOL_VERSION:
+        raise ProtocolError(
+            E_VERSION, f"server speaks protocol {PROTOCOL_VERSION}, client sent {version!r}"
+        )
+    frame = message.get("frame", "local")
+    if frame not in FRAMES:
+        raise ProtocolError(E_INVALID, f"hello: 'frame' must be one of {FRAMES}, got {frame!r}")
+    client = message.get("client", "")
+    if not isinstance(client, str) or len(client) > 200:
+        raise ProtocolError(E_INVALID, "hello: 'client' must be a string of at most 200 characters")
+    return {"client": client, "frame": frame, "protocol": version}
+
+
+def parse_step(message: dict[str, Any], expected_seq: int, frame: str) -> list[EgoPose]:
+    """Validate a ``step`` message against the expected sequence number; returns its ego poses."""
+    seq = message.get("seq")
+    if isinstance(seq, bool) or not isinstance(seq, int):
+        raise ProtocolError(E_INVALID, f"step: 'seq' must be an integer, got {seq!r}")
+    if seq != expected_seq:
+        raise ProtocolError(E_OUT_OF_ORDER, f"step seq {seq} received, expected {expected_seq}")
+    egos = message.get("egos", [])
+    if not isinstance(egos, list):
+        raise ProtocolError(E_INVALID, "step: 'egos' must be a list")
+    lim = _COORD_LIMIT[frame]
+    out: list[EgoPose] = []
+    seen: set[str] = set()
+    for i, ego in enumerate(egos):
+        where = f"step {seq} egos[{i}]"
+        if not isinstance(ego, dict):
+            raise ProtocolError(E_INVALID, f"{where}: must be a map")
+        vid = ego.get("id")
+        if not isinstance(vid, str) or not vid or len(vid) > 100 or not vid.isprintable():
+            raise ProtocolError(E_INVALID, f"{where}: 'id' must be a non-empty printable string")
+        if vid in seen:
+            raise ProtocolError(E_INVALID, f"{where}: ego id {vid!r} given twice")
+        seen.add(vid)
+        signals = ego.get("signals")
+        if signals is not None and (
+            isinstance(signals, bool) or not isinstance(signals, int) or not 0 <= signals < 1 << 16
+        ):
+            raise ProtocolError(E_INVALID, f"{where}: 'signals' must be an integer bit set")
+        vclass = ego.get("vclass", "passenger")
+        if vclass not in _VCLASSES:
+            raise ProtocolError(E_INVALID, f"{where}: 'vclass' must be one of {_VCLASSES}")
+        out.append(
+            EgoPose(
+                id=vid,
+                x=_number(ego, "x", where, lo=-lim, hi=lim),
+                y=_number(ego, "y", where, lo=-lim, hi=lim),
+                yaw=_number(ego, "yaw", where, lo=-100.0, hi=100.0),
+                z=_number(ego, "z", where, default=0.0, lo=-1e4, hi=1e4),
+                speed=_number(ego, "speed", where, default=None, lo=0.0, hi=150.0),
+                signals=signals,
+                length=_number(ego, "length", where, default=4.6, lo=0.5, hi=30.0),
+                width=_number(ego, "width", where, default=1.9, lo=0.3, hi=5.0),
+                vclass=vclass,
+            )
+        )
+    return out

@@ -1,0 +1,242 @@
+"""The co-simulation server: one client, lockstep, over a loopback TCP socket.
+
+:class:`CosimServer` owns the socket and the protocol state machine (hello → step* → bye). It
+drives an *engine* (duck-typed; :class:`citysim_twin.sim.cosim_engine.CosimEngine` in practice)
+that speaks SUMO net coordinates, and converts poses to and from the client's frame with
+:class:`~citysim_twin.cosim.frame.CosimFrame`. A bad message gets an ``error`` reply and changes
+nothing (the step counter only advances on a successful step), so the client can retry. The run
+ends when the client says ``bye``, disconnects, stays silent longer than the step timeout, or
+breaks the framing beyond repair; in every case the recorder writes the outputs.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from citysim_twin import __version__
+from citysim_twin.cosim import protocol as P
+from citysim_twin.cosim.frame import CosimFrame
+from citysim_twin.cosim.recorder import CosimRecorder
+
+log = logging.getLogger(__name__)
+
+END_BYE = "client_bye"
+END_DISCONNECT = "client_disconnected"
+END_TIMEOUT = "step_timeout"
+END_PROTOCOL = "protocol_error"
+END_NO_CLIENT = "no_client"
+END_SIMULATION = "simulation_ended"
+END_INTERRUPTED = "interrupted"
+
+
+@dataclass(frozen=True)
+class ServerOptions:
+    """Socket and reliability settings. ``host`` defaults to loopback; times in seconds."""
+
+    host: str = "127.0.0.1"
+    port: int = 0
+    max_message_bytes: int = P.DEFAULT_MAX_MESSAGE_BYTES
+    step_timeout_s: float = 30.0
+    accept_timeout_s: float | None = 3600.0
+    max_steps: int | None = None
+
+
+class CosimServer:
+    """Serve one client in lockstep with ``engine`` (already started)."""
+
+    def __init__(
+        self,
+        engine,
+        frame: CosimFrame,
+        recorder: CosimRecorder,
+        options: ServerOptions = ServerOptions(),
+        *,
+        info: dict | None = None,
+    ):
+        self.engine = engine
+        self.frame = frame
+        self.recorder = recorder
+        self.options = options
+        self.info = dict(info or {})
+        self._listener: socket.socket | None = None
+        self._ego_sizes: dict[str, tuple[float, float]] = {}
+
+    # ---- socket ----------------------------------------------------------------------------
+    def bind(self) -> tuple[str, int]:
+        """Bind and listen; returns the (host, port) actually bound (port 0 → ephemeral)."""
+        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind((self.options.host, self.options.port))
+        listener.listen(1)
+        self._listener = listener
+        host, port = listener.getsockname()[:2]
+        return host, port
+
+    def serve(self) -> str:
+        """Accept one client and run until the end; returns the end reason (outputs written)."""
+        if self._listener is None:
+            self.bind()
+        listener = self._listener
+        listener.settimeout(self.options.accept_timeout_s)
+        reason = END_NO_CLIENT
+        try:
+            try:
+                conn, peer = listener.accept()
+            except socket.timeout:
+                log.warning("no client connected within %s s", self.options.accept_timeout_s)
+                return reason
+            finally:
+                listener.close()  # one client per run: refuse everybody else
+                self._listener = None
+            log.info("client connected from %s:%s", *peer[:2])
+            with conn:
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                reason = self._session(conn)
+        except KeyboardInterrupt:
+            reason = END_INTERRUPTED
+            raise
+        finally:
+            self.recorder.finish(reason)
+        return reason
+
+    # ---- protocol state machine ------------------------------------------------------------
+    def _reply_error(self, conn, code: str, message: str, seq=None) -> None:
+        self.recorder.error(code)
+        log.warning("protocol error %s: %s", code, message)
+        try:
+            P.send_message(conn, P.error_message(code, message, seq))
+        except OSError:
+            pass
+
+    def _session(self, conn: socket.socket) -> str:
+        opts = self.options
+        hello = None
+        expected = 1
+        while True:
+            try:
+                msg = P.recv_message(conn, max_bytes=opts.max_message_bytes, timeout=opts.step_timeout_s)
+            except P.ConnectionClosed as exc:
+                log.info("client gone: %s", exc)
+                return END_DISCONNECT
+            except P.MessageTimeout as exc:
+                self._reply_error(conn, "timeout", f"{exc} ({opts.step_timeout_s} s); run ended")
+                return END_TIMEOUT
+            except P.ProtocolError as exc:
+                self._reply_error(conn, exc.code, exc.message)
+                if exc.fatal:
+                    return END_PROTOCOL
+                continue
+            kind = msg["type"]
+            try:
+                if kind == "hello":
+                    if hello is not None:
+                        raise P.ProtocolError(P.E_NOT_READY, "hello was already received")
+                    hello = P.parse_hello(msg)
+                    self.recorder.client = hello["client"]
+                    self.recorder.client_frame = hello["frame"]
+                    P.send_message(conn, self._welcome(hello))
+                elif kind == "step":
+                    if hello is None:
+                        raise P.ProtocolError(P.E_NOT_READY, "send hello before the first step")
+                    poses = P.parse_step(msg, expected, hello["frame"])
+                    reply = self._step(expected, poses, hello["frame"])
+                    expected += 1
+                    P.send_message(conn, reply)
+                    if opts.max_steps is not None and expected > opts.max_steps:
+                        return END_SIMULATION
+                elif kind == "bye":
+                    summary = self.recorder.finish(END_BYE)
+                    P.send_message(conn, {"type": "bye", "steps": expected - 1, **summary})
+                    return END_BYE
+                else:
+                    raise P.ProtocolError(P.E_UNKNOWN_TYPE, f"unknown message type {kind!r}")
+            except P.ProtocolError as exc:
+                self._reply_error(conn, exc.code, exc.message, msg.get("seq"))
+            except OSError as exc:
+                log.info("client gone while replying: %s", exc)
+                return END_DISCONNECT
+
+    def _welcome(self, hello: dict) -> dict:
+        frame = self.frame
+        lights = []
+        for tls in self.engine.traffic_lights():
+            links = []
+            for link in tls["links"]:
+                link = dict(link)
+                if "stop_line_xy" in link:
+                    x, y = frame.sumo_to_frame(*link["stop_line_xy"], hello["frame"])
+                    link["stop_line_xy"] = [float(x), float(y)]
+                links.append(link)
+            lights.append({"id": tls["id"], "links": links})
+        return {
+            "type": "welcome",
+            "protocol": P.PROTOCOL_VERSION,
+            "protocol_name": P.PROTOCOL_NAME,
+            "server": f"citysim-twin {__version__}",
+            "step_length": float(self.engine.config.step_length),
+            "time": self.engine.time,
+            "next_seq": 1,
+            "frame": frame.describe() | {"client_frame": hello["frame"]},
+            "max_message_bytes": self.options.max_message_bytes,
+            "step_timeout_s": self.options.step_timeout_s,
+            "signal_bits": P.SIGNAL_BITS,
+            "traffic_lights": lights,
+            **self.info,
+        }
+
+    def _step(self, seq: int, poses: list[P.EgoPose], frame_name: str) -> dict:
+        from citysim_twin.sim.cosim_engine import EgoCommand, EngineError
+
+        frame = self.frame
+        commands = []
+        for pose in poses:
+            length, width = self._ego_sizes.get(pose.id, (pose.length, pose.width))
+            sx, sy = frame.frame_to_sumo(pose.x, pose.y, frame_name)
+            fx, fy = frame.centre_to_front(float(sx), float(sy), pose.yaw, length)
+            commands.append(
+                EgoCommand(
+                    id=pose.id,
+                    x=float(fx),
+                    y=float(fy),
+                    angle=frame.yaw_to_angle(pose.yaw),
+                    length=length,
+                    width=width,
+                    vclass=pose.vclass,
+                    signals=pose.signals,
+                )
+            )
+        t0 = time.perf_counter()
+        try:
+            state = self.engine.step(commands)
+        except EngineError as exc:
+            raise P.ProtocolError(P.E_SIMULATION, str(exc)) from None
+        for pose in poses:
+            self._ego_sizes.setdefault(pose.id, (pose.length, pose.width))
+        reply = self._state_message(seq, state, frame_name)
+        self.recorder.step(seq, state.time, poses, reply, time.perf_counter() - t0)
+        return reply
+
+    def _state_message(self, seq: int, st, frame_name: str) -> dict:
+        frame = self.frame
+        yaw = frame.angle_to_yaw(st.angles)
+        cx, cy = frame.front_to_centre(np.asarray(st.x), np.asarray(st.y), yaw, st.lengths)
+        fx, fy = frame.sumo_to_frame(cx, cy, frame_name)
+        fx, fy, yaw = np.asarray(fx).tolist(), np.asarray(fy).tolist(), yaw.tolist()
+        keys = ("id", "type", "vclass", "length", "width", "height", "x", "y", "z", "yaw",
+                "speed", "signals", "ego")  # fmt: skip
+        columns = zip(st.ids, st.types, st.vclasses, st.lengths, st.widths, st.heights, fx, fy,
+                      st.z, yaw, st.speeds, st.signals, st.is_ego)  # fmt: skip
+        vehicles = [dict(zip(keys, row)) for row in columns]
+        return {
+            "type": "state",
+            "seq": seq,
+            "time": st.time,
+            "vehicles": vehicles,
+            "traffic_lights": [{"id": tls, "state": s} for tls, s in st.tls_states],
+        }
+

@@ -1,0 +1,273 @@
+"""libsumo side of the co-simulation bridge: one SUMO run stepped in lockstep with a client.
+
+:class:`CosimEngine` starts SUMO (through :mod:`citysim_twin.sim.session`), lets a background
+traffic source (flows, or the replay engine's exact / model / hybrid traffic) act before each
+step, inserts and moves the external egos with ``moveToXY`` (keepRoute 2: exact position, mapped
+onto the nearest lane, so they are real SUMO vehicles that others react to), advances one step and
+reads every vehicle's and traffic light's state through libsumo subscriptions.
+
+Everything here is in **SUMO net coordinates** with SUMO's conventions (front-bumper centre, angle
+= compass bearing); frames, protocol and sockets live in :mod:`citysim_twin.cosim`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from citysim_twin.errors import CitySimTwinError
+from citysim_twin.sim import session
+
+log = logging.getLogger(__name__)
+
+EGO_TYPE = "cosim_ego"
+EGO_KEEP_ROUTE = 2  # moveToXY: exact x/y, free lane choice (see docs/sumo_notes.md)
+
+
+class EngineError(CitySimTwinError):
+    """SUMO refused a co-simulation command; the simulation was not advanced."""
+
+
+@dataclass(frozen=True)
+class EgoCommand:
+    """One ego for one step, in SUMO terms: front-bumper centre [m, net], angle [deg, bearing]."""
+
+    id: str
+    x: float
+    y: float
+    angle: float
+    length: float = 4.6
+    width: float = 1.9
+    vclass: str = "passenger"
+    signals: int | None = None
+
+
+class Background(Protocol):
+    """A source of background traffic driven alongside the egos."""
+
+    name: str
+
+    def sumo_options(self) -> list[str]:
+        """Extra SUMO options (route files, …) for the start command line."""
+
+    def after_start(self, sumo) -> None:
+        """Called once SUMO runs (add vehicles, subscribe, …)."""
+
+    def before_step(self, sumo, time_s: float) -> None:
+        """Called before every ``simulationStep`` (replayed vehicles move here)."""
+
+
+@dataclass
+class RouteFileBackground:
+    """Background traffic from SUMO route/flow files (SUMO drives it entirely)."""
+
+    route_files: Sequence[Path]
+    name: str = "flows"
+
+    def sumo_options(self) -> list[str]:
+        return ["-r", ",".join(str(p) for p in self.route_files)] if self.route_files else []
+
+    def after_start(self, sumo) -> None:
+        return None
+
+    def before_step(self, sumo, time_s: float) -> None:
+        return None
+
+
+@dataclass
+class EngineConfig:
+    """What to run: network, signal programs, background traffic, clock [s] and seed."""
+
+    net_file: Path
+    additional: Sequence[Path] = ()
+    background: Background | None = None
+    step_length: float = 1.0 / 30.0
+    begin: float = 0.0
+    seed: int = 42
+    fcd_file: Path | None = None
+    extra_options: Sequence[str] = ()
+
+
+@dataclass
+class StepState:
+    """Every vehicle (front bumper, SUMO net coords) and traffic light after one step."""
+
+    time: float
+    ids: list[str]
+    types: list[str]
+    vclasses: list[str]
+    lengths: list[float]
+    widths: list[float]
+    heights: list[float]
+    x: list[float]
+    y: list[float]
+    z: list[float]
+    angles: list[float]
+    speeds: list[float]
+    signals: list[int]
+    is_ego: list[bool]
+    tls_states: list[tuple[str, str]] = field(default_factory=list)
+
+
+class CosimEngine:
+    """A SUMO simulation stepped by an external client. One per process (libsumo)."""
+
+    def __init__(self, config: EngineConfig):
+        self.config = config
+        self.sumo = None
+        self.egos: dict[str, EgoCommand] = {}
+        self._static: dict[str, tuple[str, str, float, float, float]] = {}
+        self._tls_ids: list[str] = []
+        self.steps = 0
+
+    # ---- lifecycle -----------------------------------------------------------------------
+    def start(self) -> None:
+        cfg = self.config
+        extra = list(cfg.extra_options)
+        if cfg.background is not None:
+            extra += cfg.background.sumo_options()
+        if cfg.fcd_file is not None:
+            extra += ["--fcd-output", str(cfg.fcd_file), "--fcd-output.signals", "true"]
+        args = session.sumo_args(
+            cfg.net_file,
+            additional=cfg.additional,
+            step_length=cfg.step_length,
+            begin=cfg.begin,
+            seed=cfg.seed,
+            extra=extra,
+        )
+        self.sumo = session.start(args)
+        sumo = self.sumo
+        sumo.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE)
+        sumo.vehicletype.setColor(EGO_TYPE, (255, 40, 40, 255))
+        self._tls_ids = sorted(sumo.trafficlight.getIDList())
+        if cfg.background is not None:
+            cfg.background.after_start(sumo)
+        self._subscribe_new(list(sumo.vehicle.getIDList()))
+        log.info("co-simulation SUMO started (%d traffic lights)", len(self._tls_ids))
+
+    def close(self) -> None:
+        if self.sumo is not None:
+            session.close(self.sumo)
+            self.sumo = None
+
+    @property
+    def time(self) -> float:
+        return float(self.sumo.simulation.getTime())
+
+    def traffic_lights(self) -> list[dict[str, Any]]:
+        """Static description of each traffic light: its links by index, with stop-line points."""
+        sumo = self.sumo
+        out = []
+        for tls in self._tls_ids:
+            links = []
+            for index, group in enumerate(sumo.trafficlight.getControlledLinks(tls)):
+                if not group:
+                    links.append({"index": index, "from_lane": "", "to_lane": "", "via_lane": ""})
+                    continue
+                from_lane, to_lane, via = group[0]
+                shape = sumo.lane.getShape(from_lane)
+                links.append(
+                    {
+                        "index": index,
+                        "from_lane": from_lane,
+                        "to_lane": to_lane,
+                        "via_lane": via,
+                        "stop_line_xy": [float(shape[-1][0]), float(shape[-1][1])],
+                    }
+                )
+            out.append({"id": tls, "links": links})
+        return out
+
+    # ---- stepping ------------------------------------------------------------------------
+    def step(self, egos: Sequence[EgoCommand]) -> StepState:
+        """Apply the egos, advance one step, return the state. On :class:`EngineError` SUMO has
+        not advanced."""
+        sumo = self.sumo
+        wanted = {e.id: e for e in egos}
+        try:
+            for vid in [v for v in self.egos if v not in wanted]:
+                if vid in self._static:
+                    sumo.vehicle.remove(vid)
+                del self.egos[vid]
+            for ego in egos:
+                if ego.id not in self.egos:
+                    self._add_ego(ego)
+                sumo.vehicle.moveToXY(ego.id, "", -1, ego.x, ego.y, ego.angle, EGO_KEEP_ROUTE)
+                if ego.signals is not None:
+                    sumo.vehicle.setSignals(ego.id, int(ego.signals))
+                self.egos[ego.id] = ego
+        except Exception as exc:  # libsumo.TraCIException and friends
+            raise EngineError(f"SUMO refused the ego command: {exc}") from None
+        if self.config.background is not None:
+            self.config.background.before_step(sumo, self.time)
+        sumo.simulationStep()
+        self.steps += 1
+        self._subscribe_new(sumo.simulation.getDepartedIDList())
+        for vid in sumo.simulation.getArrivedIDList():
+            self._static.pop(vid, None)
+        return self._read_state()
+
+    def _add_ego(self, ego: EgoCommand) -> None:
+        sumo = self.sumo
+        if sumo.vehicle.getIDCount() and ego.id in sumo.vehicle.getIDList():
+            raise EngineError(f"ego id {ego.id!r} is already a SUMO vehicle")
+        edge, _pos, _lane = sumo.simulation.convertRoad(ego.x, ego.y, False, ego.vclass)
+        route = f"{EGO_TYPE}_route_{ego.id}"
+        if route not in sumo.route.getIDList():
+            sumo.route.add(route, [edge])
+        sumo.vehicle.add(ego.id, route, typeID=EGO_TYPE, depart="now", departLane="best")
+        sumo.vehicle.setVehicleClass(ego.id, ego.vclass)
+        sumo.vehicle.setLength(ego.id, ego.length)
+        sumo.vehicle.setWidth(ego.id, ego.width)
+        sumo.vehicle.setSpeedMode(ego.id, 0)
+        sumo.vehicle.setLaneChangeMode(ego.id, 0)
+        log.info("ego %s added on edge %s", ego.id, edge)
+
+    def _subscribe_new(self, ids: Sequence[str]) -> None:
+        sumo = self.sumo
+        tc = sumo.constants
+        variables = [tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS]
+        for vid in ids:
+            sumo.vehicle.subscribe(vid, variables)
+            self._static[vid] = (
+                sumo.vehicle.getTypeID(vid),
+                sumo.vehicle.getVehicleClass(vid),
+                float(sumo.vehicle.getLength(vid)),
+                float(sumo.vehicle.getWidth(vid)),
+                float(sumo.vehicle.getHeight(vid)),
+            )
+
+    def _read_state(self) -> StepState:
+        sumo = self.sumo
+        tc = sumo.constants
+        pos3d, ang, spd, sig = tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS
+        results = sumo.vehicle.getAllSubscriptionResults()
+        st = StepState(self.time, *([] for _ in range(13)))
+        static = self._static
+        egos = self.egos
+        for vid in sorted(results):
+            r = results[vid]
+            vtype, vclass, length, width, height = static[vid]
+            if vid in egos:  # setLength made a private type copy: report the ego's own type/size
+                vtype, length, width = EGO_TYPE, egos[vid].length, egos[vid].width
+            p = r[pos3d]
+            st.ids.append(vid)
+            st.types.append(vtype)
+            st.vclasses.append(vclass)
+            st.lengths.append(length)
+            st.widths.append(width)
+            st.heights.append(height)
+            st.x.append(p[0])
+            st.y.append(p[1])
+            st.z.append(p[2])
+            st.angles.append(r[ang])
+            st.speeds.append(r[spd])
+            st.signals.append(r[sig])
+            st.is_ego.append(vid in egos)
+        get_state = sumo.trafficlight.getRedYellowGreenState
+        st.tls_states = [(tls, get_state(tls)) for tls in self._tls_ids]
+        return st

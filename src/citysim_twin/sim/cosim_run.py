@@ -1,0 +1,142 @@
+"""One co-simulation run: network + background traffic + engine + server, outputs on exit.
+
+:func:`run_cosim` is what ``citysim-twin cosim`` calls: it resolves the site's network
+(:func:`citysim_twin.network.ensure_network`, or a given ``.net.xml``), the background traffic
+(``exact`` / ``model`` / ``hybrid`` from the replay engine, or synthetic ``flows``), starts SUMO,
+binds the server (loopback by default) and serves one client until it leaves.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from citysim_twin.cosim.frame import CosimFrame
+from citysim_twin.cosim.recorder import CosimRecorder
+from citysim_twin.cosim.server import CosimServer, ServerOptions
+from citysim_twin.errors import UserInputError
+from citysim_twin.scenario import Scenario
+from citysim_twin.sim.cosim_demand import fringe_flows, net_offset, read_location
+from citysim_twin.sim.cosim_engine import CosimEngine, EngineConfig, RouteFileBackground
+
+log = logging.getLogger(__name__)
+
+REPLAY_MODES = ("exact", "model", "hybrid")
+MODES = REPLAY_MODES + ("flows",)
+FLOWS_FILE = "background_flows.rou.xml"
+
+
+@dataclass(frozen=True)
+class CosimSettings:
+    """Run settings: background ``mode``, clock ``step_length`` [s] (None = data clock), ``seed``,
+    ``flow_veh_per_hour`` for ``flows``, optional ``net_file`` override, ``fcd`` output."""
+
+    mode: str = "exact"
+    step_length: float | None = None
+    begin: float = 0.0
+    seed: int = 42
+    flow_veh_per_hour: float = 2400.0
+    net_file: Path | None = None
+    data_dir: Path | None = None
+    fcd: bool = False
+
+
+@dataclass(frozen=True)
+class SiteNetwork:
+    """The network SUMO runs on, and its georeference (net_offset set)."""
+
+    net_file: Path
+    additional: tuple[Path, ...]
+    georef: object
+
+
+def resolve_network(scenario: Scenario, net_file: Path | None = None) -> SiteNetwork:
+    """The site's built network (cached build), or ``net_file`` with the scenario georeference."""
+    if net_file is not None:
+        net_file = Path(net_file)
+        if not net_file.is_file():
+            raise UserInputError(f"{net_file}: network file not found")
+        try:
+            location = read_location(net_file)
+            offset = net_offset(net_file)
+        except (ValueError, KeyError) as exc:
+            raise UserInputError(f"{net_file}: cannot read the network's <location>: {exc}") from None
+        proj = location.get("projParameter", "!")
+        if proj not in ("!", scenario.georef.proj4):
+            log.warning("%s: projection %r differs from the site's %r; the frame follows the site",
+                        net_file, proj, scenario.georef.proj4)  # fmt: skip
+        return SiteNetwork(net_file, (), scenario.georef.with_net_offset(offset))
+    try:
+        from citysim_twin.network import ensure_network
+    except ImportError:
+        raise UserInputError(
+            "the network builder is not available in this installation; pass --net FILE"
+        ) from None
+    built = ensure_network(scenario)
+    additional = (Path(built.tls_file),) if built.tls_file else ()
+    return SiteNetwork(Path(built.net_file), additional, built.georef)
+
+
+def make_background(scenario: Scenario, network: SiteNetwork, settings: CosimSettings, out_dir: Path):
+    """The background traffic source for ``settings.mode``."""
+    if settings.mode == "flows":
+        flows = fringe_flows(
+            network.net_file, out_dir / FLOWS_FILE, veh_per_hour=settings.flow_veh_per_hour
+        )
+        return RouteFileBackground([flows])
+    if settings.mode in REPLAY_MODES:
+        from citysim_twin.sim.cosim_replay import ReplayBackground
+
+        return ReplayBackground.for_site(scenario, network, settings)
+    raise UserInputError(f"unknown co-simulation mode {settings.mode!r}; choose from {MODES}")
+
+
+def run_cosim(
+    scenario: Scenario,
+    out_dir: Path,
+    settings: CosimSettings = CosimSettings(),
+    options: ServerOptions = ServerOptions(),
+    *,
+    on_listening: Callable[[str, int], None] | None = None,
+) -> str:
+    """Serve one co-simulation client; returns the end reason. Outputs go to ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    network = resolve_network(scenario, settings.net_file)
+    background = make_background(scenario, network, settings, out_dir)
+    step_length = settings.step_length or getattr(background, "step_length", None)
+    step_length = float(step_length or 1.0 / scenario.fps)
+    config = EngineConfig(
+        net_file=network.net_file,
+        additional=network.additional,
+        background=background,
+        step_length=step_length,
+        begin=settings.begin,
+        seed=settings.seed,
+        fcd_file=(out_dir / "fcd.xml") if settings.fcd else None,
+    )
+    frame = CosimFrame(network.georef)
+    info = {
+        "site": scenario.name,
+        "mode": settings.mode,
+        "background": background.name,
+        "step_length": step_length,
+        "seed": settings.seed,
+        "net_file": network.net_file.name,
+    }
+    engine = CosimEngine(config)
+    engine.start()
+    try:
+        recorder = CosimRecorder(out_dir, frame, info | {"protocol": "citysim-twin-cosim/1"})
+        server = CosimServer(engine, frame, recorder, options, info=info)
+        try:
+            host, port = server.bind()
+        except OSError as exc:
+            raise UserInputError(f"cannot serve on {options.host}:{options.port}: {exc}") from None
+        if on_listening is not None:
+            on_listening(host, port)
+        return server.serve()
+    finally:
+        engine.close()
