@@ -1,0 +1,90 @@
+"""Which recording a command works on: the user's CitySim folder, else the synthetic sample.
+
+:func:`resolve_recording` is the single answer to "which data?" for ``info``, ``replay``,
+``conflicts`` and ``calibrate``: ``--data DIR`` when given; otherwise the site's **10-minute
+synthetic sample** in the per-user cache (``<cache>/samples/<site>/``), generated on first need
+(one notice, a progress bar, about a minute); if it cannot be generated, the bundled short
+sample ``scenarios/samples/<site>/``. Both samples are SUMO output, labelled synthetic.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+from citysim_twin.errors import CitySimTwinError, UserInputError, display_path
+from citysim_twin.paths import cache_dir
+from citysim_twin.scenario import Scenario
+
+log = logging.getLogger(__name__)
+
+
+def standard_sample_dir(scenario: Scenario) -> Path:
+    """Where the standard (10-minute) synthetic sample of a site lives: ``<cache>/samples/<site>``."""
+    return cache_dir() / "samples" / scenario.name
+
+
+def standard_options(scenario: Scenario) -> dict:
+    """What makes a sample the standard one: site config minutes/seed/noise, demand scale 1."""
+    from citysim_twin.sim.synth_config import load_synth_config
+    from citysim_twin.sim.synthesize import FORMAT_VERSION
+
+    cfg = load_synth_config(scenario)
+    return {"format_version": FORMAT_VERSION, "minutes": cfg.minutes, "seed": cfg.seed,
+            "noise": cfg.noise.describe(), "demand_scale": 1.0}
+
+
+def is_standard_sample(folder: Path, scenario: Scenario) -> bool:
+    """True when ``folder`` holds a complete standard synthetic sample of ``scenario``."""
+    meta_path = folder / "metadata.json"
+    if not meta_path.is_file():
+        return False
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    want = standard_options(scenario)
+    have = {"format_version": meta.get("format_version"), "minutes": meta.get("minutes"),
+            "seed": meta.get("seed"), "noise": meta.get("noise"),
+            "demand_scale": meta.get("config", {}).get("demand_scale")}
+    if meta.get("synthetic") is not True or meta.get("site") != scenario.name or have != want:
+        return False
+    return all((folder / rel).is_file() for rel in meta.get("files_sha256", {}))
+
+
+def resolve_recording(scenario: Scenario, data_dir: str | Path | None = None) -> Path:
+    """The recording folder (or file) a command should read.
+
+    ``data_dir`` (a real CitySim folder or file) wins. Otherwise the standard synthetic sample,
+    generated into the cache on first need; if generation fails, the bundled short sample.
+    """
+    if data_dir is not None:
+        p = Path(data_dir)
+        if not p.exists():
+            raise UserInputError(f"{display_path(p)}: recording folder or file not found (--data)")
+        return p
+    cached = standard_sample_dir(scenario)
+    if is_standard_sample(cached, scenario):
+        return cached
+    bundled = scenario.sample_dir
+    has_config = bool(scenario.section("synthesize"))
+    if has_config:
+        from citysim_twin.sim.synthesize import synthesize
+
+        log.info("No recording given (--data): generating the 10-minute SYNTHETIC sample of %s "
+                 "into %s (first use only).", scenario.name, cached)
+        try:
+            synthesize(scenario, cached)
+            return cached
+        except CitySimTwinError as exc:
+            if not (bundled and bundled.is_dir()):
+                raise
+            log.warning("could not generate the synthetic sample (%s); using the bundled short "
+                        "sample %s", exc, bundled)
+    if bundled and bundled.is_dir():
+        log.info("Using the bundled short SYNTHETIC sample %s.", bundled)
+        return bundled
+    raise UserInputError(
+        f"site '{scenario.name}' has no synthetic sample; give a CitySim recording with --data DIR"
+    )
