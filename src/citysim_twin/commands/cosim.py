@@ -27,7 +27,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default ./out)")
     p.add_argument("--data", type=Path, default=None, help="CitySim recording folder")
     p.add_argument("--net", type=Path, default=None, help="use this SUMO .net.xml instead")
-    p.add_argument("--step-length", type=float, default=None, help="step [s] (default data clock)")
+    p.add_argument("--step-length", type=float, default=None, help="step [s] (default: the replay clock, 0.1 s)")
     p.add_argument("--begin", type=float, default=0.0, help="simulation start time [s]")
     p.add_argument("--seed", type=int, default=42, help="SUMO random seed")
     p.add_argument("--flow-rate", type=float, default=2400.0, help="--mode flows demand [veh/h]")

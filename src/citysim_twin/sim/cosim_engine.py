@@ -84,7 +84,7 @@ class EngineConfig:
     net_file: Path
     additional: Sequence[Path] = ()
     background: Background | None = None
-    step_length: float = 1.0 / 30.0
+    step_length: float = 0.1
     begin: float = 0.0
     seed: int = 42
     fcd_file: Path | None = None

@@ -26,6 +26,8 @@ log = logging.getLogger(__name__)
 REPLAY_MODES = ("exact", "model", "hybrid")
 MODES = REPLAY_MODES + ("flows",)
 FLOWS_FILE = "background_flows.rou.xml"
+DEFAULT_STEP_S = 0.1
+"""SUMO keeps time in whole ms, so the 30 fps data clock is resampled to 3 frames = 0.1 s."""
 
 
 @dataclass(frozen=True)
@@ -107,7 +109,7 @@ def run_cosim(
     network = resolve_network(scenario, settings.net_file)
     background = make_background(scenario, network, settings, out_dir)
     step_length = settings.step_length or getattr(background, "step_length", None)
-    step_length = float(step_length or 1.0 / scenario.fps)
+    step_length = float(step_length or DEFAULT_STEP_S)
     config = EngineConfig(
         net_file=network.net_file,
         additional=network.additional,

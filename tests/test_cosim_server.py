@@ -1,0 +1,239 @@
+"""Co-simulation end to end over loopback: a real `citysim-twin cosim` process, a real client.
+
+The network is a small georeferenced signalised cross built by netconvert (tests/cosim_testnet.py);
+background traffic is the synthetic ``flows`` mode, so no recording or site build is needed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import socket
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pandas as pd
+import pytest
+import sumolib
+from pyproj import Transformer
+
+sys.path.insert(0, str(Path(__file__).parent))
+from cosim_testnet import build_cross_net  # noqa: E402
+
+from citysim_twin.cosim import Client, ServerError, vehicles_by_id  # noqa: E402
+from citysim_twin.cosim import protocol as P  # noqa: E402
+from citysim_twin.scenario import load_scenario  # noqa: E402
+
+SITE = "intersection_a"
+
+
+@pytest.fixture(scope="module")
+def net(tmp_path_factory) -> Path:
+    return build_cross_net(tmp_path_factory.mktemp("cosim_net"), load_scenario(SITE).georef)
+
+
+class Server:
+    """A `citysim-twin cosim` subprocess on an ephemeral loopback port."""
+
+    def __init__(self, net: Path, out: Path, *extra: str):
+        cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, "--mode", "flows",
+               "--net", str(net), "--port", "0", "--out", str(out), "--flow-rate", "3000",
+               "--accept-timeout", "60", *extra]  # fmt: skip
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env=env)  # fmt: skip
+        line = self.proc.stdout.readline()
+        match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
+        if not match:
+            self.proc.kill()
+            raise AssertionError(f"server did not start: {line!r} {self.proc.stderr.read()}")
+        self.port = int(match.group(1))
+        self.out = out / SITE / "cosim"
+
+    def wait(self, timeout: float = 30) -> int:
+        try:
+            return self.proc.wait(timeout)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+
+    def report(self) -> dict:
+        return json.loads((self.out / "cosim_report.json").read_text())
+
+
+def drive(client: Client, steps: int, *, turn: bool = True):
+    """A fixed ego path: eastbound on W_in, then a left turn through the junction."""
+    states = []
+    x, y, yaw = -150.0, -4.8, 0.0
+    for k in range(steps):
+        if turn and x > -10 and yaw < math.pi / 2:
+            yaw = min(math.pi / 2, yaw + 0.05)
+        x += 1.2 * math.cos(yaw)
+        y += 1.2 * math.sin(yaw)
+        ego = {"id": "ego", "x": x, "y": y, "yaw": yaw, "signals": 2 if turn and x > -40 else 0}
+        states.append((ego, client.step(ego)))
+    return states
+
+
+def test_lockstep_determinism_and_outputs(net, tmp_path):
+    runs = []
+    for i in range(2):
+        server = Server(net, tmp_path / f"run{i}")
+        with Client(port=server.port, name="determinism") as client:
+            assert client.welcome["protocol"] == P.PROTOCOL_VERSION
+            assert client.step_length == pytest.approx(0.1)
+            states = [msgpack.packb(s) for _, s in drive(client, 200)]
+        assert server.wait() == 0
+        runs.append((states, server))
+    (a, sa), (b, sb) = runs
+    assert a == b, "same inputs must give byte-identical states"
+    last = msgpack.unpackb(a[-1])
+    assert last["seq"] == 200 and last["time"] == pytest.approx(20.0)
+    assert len(last["vehicles"]) > 5, "background traffic is running"
+    for name in ("cosim_report.json", "ego_tracks.parquet"):
+        assert (sa.out / name).read_bytes() == (sb.out / name).read_bytes(), name
+    report = sa.report()
+    assert report["end_reason"] == "client_bye" and report["steps"] == 200
+    tracks = pd.read_parquet(sa.out / "ego_tracks.parquet")
+    assert len(tracks) == 200 and (tracks["vehicle_id"] == "ego").all()
+
+
+def test_ego_pose_in_sumo_and_in_states_within_1cm(net, tmp_path):
+    server = Server(net, tmp_path, "--fcd")
+    with Client(port=server.port) as client:
+        offset = client.welcome["frame"]["net_offset"]
+        sent = drive(client, 150)
+    assert server.wait() == 0
+    for ego, state in sent:
+        v = vehicles_by_id(state)["ego"]
+        assert v["ego"] and v["type"] == "cosim_ego"
+        assert math.hypot(v["x"] - ego["x"], v["y"] - ego["y"]) < 0.01
+        assert math.cos(v["yaw"] - ego["yaw"]) > math.cos(0.001)
+        assert v["signals"] & 2 == ego["signals"] & 2
+    # SUMO's own record (fcd: front bumper, net coordinates) of the same ego
+    fcd = {}
+    for step in ET.parse(server.out / "fcd.xml").getroot().iter("timestep"):
+        for veh in step.iter("vehicle"):
+            if veh.get("id") == "ego":
+                fcd[round(float(step.get("time")), 3)] = (float(veh.get("x")), float(veh.get("y")))
+    assert len(fcd) >= 149
+    step = client.step_length
+    for ego, state in sent:
+        t = round(state["time"] - step, 3)  # SUMO labels outputs with the step's start time
+        if t not in fcd:
+            continue
+        fx = ego["x"] + offset[0] + 2.3 * math.cos(ego["yaw"])  # length 4.6 m default
+        fy = ego["y"] + offset[1] + 2.3 * math.sin(ego["yaw"])
+        assert math.hypot(fcd[t][0] - fx, fcd[t][1] - fy) < 0.01, t
+    assert server.report()["ego_pose_error_max_m"] < 0.01
+
+
+def test_frame_matches_usd_georeference_and_sumo_projection(net, tmp_path):
+    server = Server(net, tmp_path, "--max-steps", "50")
+    with Client(port=server.port, frame="local") as client:
+        frame = client.welcome["frame"]
+        for _ in range(50):
+            state = client.step([])
+    assert server.wait() == 0
+    assert server.report()["end_reason"] == "simulation_ended"
+    to_wgs = Transformer.from_crs(frame["proj4"], "EPSG:4326", always_xy=True)
+    sumo_net = sumolib.net.readNet(str(net))
+    try:
+        from citysim_twin.export.frame import georeference_for_net
+
+        usd_georef = georeference_for_net(frame["proj4"], tuple(frame["net_offset"]), None)
+    except ImportError:  # export part not installed: compare with the scenario georeference
+        usd_georef = load_scenario(SITE).georef.with_net_offset(tuple(frame["net_offset"]))
+    points = [(v["x"], v["y"]) for v in state["vehicles"]] + [(0.0, 0.0), (120.0, -80.0)]
+    assert len(points) > 5
+    for x, y in points:
+        lon, lat = to_wgs.transform(x, y)
+        slon, slat = sumo_net.convertXY2LonLat(x + frame["net_offset"][0], y + frame["net_offset"][1])
+        ulon, ulat = usd_georef.local_to_wgs84(x, y)
+        for olon, olat in ((slon, slat), (float(ulon), float(ulat))):
+            d = math.hypot((olon - lon) * 111320 * math.cos(math.radians(lat)), (olat - lat) * 110540)
+            assert d < 0.1
+    assert (frame["origin_lat"], frame["origin_lon"]) == (usd_georef.origin_lat, usd_georef.origin_lon)
+
+
+def test_wgs84_frame_round_trip(net, tmp_path):
+    server = Server(net, tmp_path)
+    georef = load_scenario(SITE).georef
+    with Client(port=server.port, frame="wgs84") as client:
+        lon, lat = georef.local_to_wgs84(-120.0, -4.8)
+        state = client.step({"id": "ego", "x": float(lon), "y": float(lat), "yaw": 0.0})
+        v = vehicles_by_id(state)["ego"]
+    e, n = georef.wgs84_to_local(v["x"], v["y"])
+    assert math.hypot(float(e) + 120.0, float(n) + 4.8) < 0.01
+    assert server.wait() == 0
+
+
+def raw_connect(port: int) -> socket.socket:
+    sock = socket.create_connection(("127.0.0.1", port), timeout=10)
+    return sock
+
+
+def expect_error(sock, code):
+    reply = P.recv_message(sock, timeout=10)
+    assert reply["type"] == "error" and reply["code"] == code, reply
+    return reply
+
+
+def test_malformed_and_out_of_order_input_never_desynchronise(net, tmp_path):
+    server = Server(net, tmp_path, "--max-message-bytes", "4096")
+    sock = raw_connect(server.port)
+    ego = {"id": "ego", "x": -100.0, "y": -4.8, "yaw": 0.0}
+    P.send_message(sock, {"type": "step", "seq": 1, "egos": [ego]})
+    expect_error(sock, P.E_NOT_READY)
+    P.send_message(sock, {"type": "hello", "protocol": 7})
+    expect_error(sock, P.E_VERSION)
+    P.send_message(sock, {"type": "hello", "protocol": 1, "client": "raw"})
+    assert P.recv_message(sock, timeout=10)["type"] == "welcome"
+    sock.sendall(b"\x00\x00\x00\x03\xc1\xc1\xc1")  # not MessagePack
+    expect_error(sock, P.E_MALFORMED)
+    sock.sendall(P.encode({"type": "step", "pad": "x" * 10000}))  # over the bound
+    expect_error(sock, P.E_TOO_LARGE)
+    P.send_message(sock, {"type": "step", "seq": 2, "egos": [ego]})
+    assert expect_error(sock, P.E_OUT_OF_ORDER)["seq"] == 2
+    P.send_message(sock, {"type": "step", "seq": 1, "egos": [ego | {"x": float("nan")}]})
+    expect_error(sock, P.E_INVALID)
+    P.send_message(sock, {"type": "teleport"})
+    expect_error(sock, P.E_UNKNOWN_TYPE)
+    P.send_message(sock, {"type": "hello", "protocol": 1})
+    expect_error(sock, P.E_NOT_READY)
+    # after all that the server is still at step 1, time 0
+    P.send_message(sock, {"type": "step", "seq": 1, "egos": [ego]})
+    state = P.recv_message(sock, timeout=10)
+    assert state["type"] == "state" and state["seq"] == 1 and state["time"] == pytest.approx(0.1)
+    P.send_message(sock, {"type": "step", "seq": 2, "egos": [ego | {"x": -99.0}]})
+    assert P.recv_message(sock, timeout=10)["seq"] == 2
+    sock.close()  # abrupt disconnect: the run still ends cleanly with outputs
+    assert server.wait() == 0
+    report = server.report()
+    assert report["end_reason"] == "client_disconnected" and report["steps"] == 2
+    assert sum(report["errors"].values()) == 8
+    assert len(pd.read_parquet(server.out / "ego_tracks.parquet")) == 2
+
+
+def test_step_timeout_and_fatal_framing(net, tmp_path):
+    server = Server(net, tmp_path / "timeout", "--step-timeout", "1")
+    with pytest.raises(ServerError) as err:
+        with Client(port=server.port, timeout=10) as client:
+            client.step([])
+            client.receive()  # silence: the server gives up after 1 s and says so
+    assert err.value.code == "timeout"
+    assert server.wait() == 0 and server.report()["end_reason"] == "step_timeout"
+
+    server = Server(net, tmp_path / "fatal")
+    sock = raw_connect(server.port)
+    sock.sendall((2**31).to_bytes(4, "big"))
+    expect_error(sock, P.E_TOO_LARGE)
+    assert server.wait() == 0 and server.report()["end_reason"] == "protocol_error"
+    with pytest.raises(OSError):  # one client per run: the port is closed
+        raw_connect(server.port).recv(1)
