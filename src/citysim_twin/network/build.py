@@ -1,0 +1,347 @@
+"""The network build, as a recipe: import → refine lanes → signals → check → report.
+
+:func:`ensure_network` is what other parts call: it builds a site's network into the per-user
+cache (or ``out_dir``) and reuses an up-to-date cached build (keyed on the input hashes).
+:func:`build_site` always builds; :func:`build_osm_extract` builds a plain network for any OSM
+extract. Outputs are written into a temporary folder that replaces the target only when the
+whole build succeeded (nothing half-written).
+"""
+
+from __future__ import annotations
+
+import bz2
+import gzip
+import json
+import logging
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from citysim_twin import __version__
+from citysim_twin.errors import UserInputError, display_path
+from citysim_twin.fileio import atomic_dir, sha256_bytes, sha256_file, write_json
+from citysim_twin.geo import Georeference, tmerc_proj4
+from citysim_twin.network import netconvert as nc
+from citysim_twin.network.netxml import read_net
+from citysim_twin.paths import cache_dir
+from citysim_twin.scenario import Scenario
+
+log = logging.getLogger(__name__)
+
+BUILD_FORMAT = 1
+"""Bumped when the build's outputs change meaning (invalidates cached builds)."""
+
+
+@dataclass(frozen=True)
+class BuiltNetwork:
+    """A built network: files, report (``build_report.json`` content) and georeference."""
+
+    net_file: Path
+    tls_file: Path | None
+    sumocfg: Path
+    report: dict
+    georef: Georeference
+    fixed_time_file: Path | None = None
+
+    @property
+    def folder(self) -> Path:
+        return self.net_file.parent
+
+
+# ---- inputs --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BuildInputs:
+    """Resolved inputs of a site build."""
+
+    site: str
+    osm: Path | None
+    signal_log: Path | None
+    lanes: Path | None
+    settings: dict
+
+    def files(self, scenario_path: Path | None) -> dict[str, Path]:
+        """The input files by role (roles without a file left out)."""
+        files = {"osm": self.osm, "signal_log": self.signal_log, "lanes": self.lanes,
+                 "scenario": scenario_path}
+        return {k: p for k, p in sorted(files.items()) if p is not None}
+
+    def hashes(self, scenario_path: Path | None) -> dict[str, str]:
+        return {k: sha256_file(p) for k, p in self.files(scenario_path).items()}
+
+
+def site_inputs(scenario: Scenario, osm: str | Path | None = None,
+                signal_log: str | Path | None = None) -> BuildInputs:
+    """Inputs of a site from its scenario ``[build]`` section, overridable by the caller."""
+    settings = scenario.section("build")
+    osm_path = Path(osm) if osm else (scenario.resolve(settings["osm"]) if "osm" in settings
+                                      else None)
+    if osm_path is not None:
+        check_osm_path(osm_path)
+    log_path = Path(signal_log) if signal_log else (
+        scenario.resolve(settings["signal_log"]) if "signal_log" in settings else None)
+    if log_path is not None and not log_path.is_file():
+        raise UserInputError(f"{display_path(log_path)}: signal log not found")
+    return BuildInputs(scenario.name, osm_path, log_path, scenario.lanes_path, settings)
+
+
+def check_osm_path(path: Path) -> None:
+    """Refuse what netconvert cannot read, with a clear message."""
+    name = path.name.lower()
+    if name.endswith(".pbf"):
+        raise UserInputError(
+            f"{display_path(path)}: .osm.pbf is not supported (netconvert reads XML only); "
+            "convert it first, e.g. `osmium cat FILE.osm.pbf -o FILE.osm`")
+    if not name.endswith((".osm", ".osm.gz", ".osm.bz2", ".xml")):
+        raise UserInputError(f"{display_path(path)}: expected an .osm, .osm.gz or .osm.bz2 file")
+    if not path.is_file():
+        raise UserInputError(f"{display_path(path)}: OSM file not found")
+
+
+def plain_osm_copy(path: Path, work: Path) -> Path:
+    """The extract as plain .osm XML in ``work`` (decompressing .gz/.bz2)."""
+    name = path.name.lower()
+    target = work / "input.osm"
+    opener = gzip.open if name.endswith(".gz") else bz2.open if name.endswith(".bz2") else open
+    try:
+        with opener(path, "rb") as src, open(target, "wb") as dst:
+            shutil.copyfileobj(src, dst)
+    except (OSError, EOFError) as exc:
+        raise UserInputError(f"{display_path(path)}: cannot read ({exc})") from None
+    return target
+
+
+def osm_extent(path: Path) -> tuple[float, float, float, float]:
+    """(min lon, min lat, max lon, max lat) of the nodes of a plain .osm file [deg]."""
+    from lxml import etree
+
+    lons, lats = [], []
+    try:
+        for _, el in etree.iterparse(str(path), tag="node"):
+            lons.append(float(el.get("lon")))
+            lats.append(float(el.get("lat")))
+            el.clear()
+    except (etree.XMLSyntaxError, TypeError, ValueError) as exc:
+        raise UserInputError(f"{display_path(path)}: not a readable OSM XML file ({exc})") from None
+    if not lons:
+        raise UserInputError(f"{display_path(path)}: the OSM file has no nodes")
+    return min(lons), min(lats), max(lons), max(lats)
+
+
+def check_covers_site(extent, scenario: Scenario, source: str) -> None:
+    """Raise unless the extract's extent contains the whole drone frame of the site."""
+    w, h = scenario.frame_size_px
+    import numpy as np
+
+    X = np.array([0, w, w, 0], float)
+    Y = np.array([0, 0, h, h], float)
+    lon, lat = scenario.georef.site_to_wgs84(*scenario.georef.px_to_site(X, Y))
+    inside = (lon >= extent[0]) & (lon <= extent[2]) & (lat >= extent[1]) & (lat <= extent[3])
+    if not inside.all():
+        raise UserInputError(
+            f"{source}: the OSM extract (lon {extent[0]:.5f}..{extent[2]:.5f}, lat "
+            f"{extent[1]:.5f}..{extent[3]:.5f}) does not cover the drone frame of "
+            f"{scenario.name} (lon {lon.min():.5f}..{lon.max():.5f}, lat "
+            f"{lat.min():.5f}..{lat.max():.5f})")
+
+
+# ---- steps ---------------------------------------------------------------------------------
+def import_osm(osm_plain: Path, proj4: str, out_net: Path, extra: list[str]) -> list[str]:
+    """netconvert OSM import with the project's options; returns the full option list."""
+    options = ["--osm-files", osm_plain.name, "--proj", proj4, *nc.OSM_IMPORT_OPTIONS, *extra,
+               "--output-file", out_net.name]
+    nc.run_netconvert(options, cwd=out_net.parent, what=display_path(osm_plain))
+    nc.make_deterministic(out_net)
+    return options
+
+
+def write_sumocfg(path: Path, net: Path, additional: list[Path]) -> None:
+    lines = ["<configuration>", "    <input>",
+             f'        <net-file value="{net.name}"/>']
+    if additional:
+        lines.append(f'        <additional-files value="{",".join(a.name for a in additional)}"/>')
+    lines += ["    </input>", "</configuration>", ""]
+    path.write_text("\n".join(lines), encoding="utf-8")
+
+
+def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: BuildInputs,
+             report: dict) -> tuple[Path | None, Path | None]:
+    """tlLogic from the signal log, fixed-time plan, replay check. Returns (tls, fixed) files."""
+    from citysim_twin.io.signals import read_signal_log
+    from citysim_twin.network.signal_plan import representative_plan
+    from citysim_twin.network.tls import (
+        fixed_time_additional_xml,
+        log_phases,
+        map_links,
+        tls_additional_xml,
+    )
+    from citysim_twin.sim.tls_check import check_in_subprocess
+
+    if inputs.signal_log is None:
+        return None, None
+    slog = read_signal_log(inputs.signal_log, scenario.signal_format, fps=scenario.fps)
+    net = read_net(net_path)
+    mapping = map_links(net, slog.movements, inputs.settings)
+    step_s = 1.0 / scenario.fps
+    text, facts = tls_additional_xml(slog, mapping, step_s, f"{site} signal log "
+                                     f"{inputs.signal_log.name}")
+    tls_file = work / f"{site}.tls.add.xml"
+    tls_file.write_text(text, encoding="utf-8")
+    plan = representative_plan(slog)
+    fixed_file = work / f"{site}.fixed_time.add.xml"
+    fixed_file.write_text(fixed_time_additional_xml(plan, mapping, site), encoding="utf-8")
+    phases = log_phases(slog, mapping, step_s)
+    step_ms = facts["step_ms"]
+    check = check_in_subprocess(net_path, tls_file, [s for s, _ in phases],
+                                [ms // step_ms for _, ms in phases], mapping.tls_id, step_s,
+                                start_step=int(facts["start_s"] * 1000) // step_ms)
+    report["signal_mismatch_steps"] = check["mismatch_steps"]
+    report["signal_check"] = check
+    report["signal_mapping"] = mapping.describe()
+    report["signal_program"] = facts | {"log": slog.describe()}
+    report["fixed_time_plan"] = plan.describe()
+    return tls_file, fixed_file
+
+
+def _refine(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: BuildInputs,
+            georef: Georeference, report: dict) -> Path:
+    """Lane refinement (match polygons, patch, re-run netconvert); returns the final net."""
+    from citysim_twin.network.refine import refine_network
+
+    return refine_network(net_path, work, site, scenario, inputs.settings, georef, report)
+
+
+def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | None = None,
+               signal_log: str | Path | None = None) -> BuiltNetwork:
+    """Build ``scenario``'s network into ``out_dir`` (the folder that receives the files)."""
+    t0 = time.perf_counter()
+    inputs = site_inputs(scenario, osm, signal_log)
+    out_dir = Path(out_dir)
+    site = scenario.name
+    report: dict = {"site": site, "reconstruction": bool(inputs.settings.get("reconstruction"))
+                    and osm is None}
+    with atomic_dir(out_dir) as work:
+        stage = work / "build"
+        stage.mkdir()
+        georef = scenario.georef
+        options: list[str] = []
+        extra = [str(o) for o in inputs.settings.get("netconvert_options", [])]
+        if inputs.osm is not None:
+            plain = plain_osm_copy(inputs.osm, stage)
+            check_covers_site(osm_extent(plain), scenario, display_path(inputs.osm))
+            imported = stage / f"{site}.imported.net.xml"
+            options = import_osm(plain, georef.proj4, imported, extra)
+            plain.unlink()
+        else:
+            from citysim_twin.network.polygon_net import plain_from_polygons
+
+            imported, options = plain_from_polygons(scenario, stage, extra)
+        georef = georef.with_net_offset(read_net(imported).net_offset)
+        net_path = work / f"{site}.net.xml"
+        final = _refine(imported, stage, site, scenario, inputs, georef, report)
+        shutil.copyfile(final, net_path)
+        net = read_net(net_path)
+        georef = georef.with_net_offset(net.net_offset)
+        tls_file, fixed_file = _signals(net_path, work, site, scenario, inputs, report)
+        sumocfg = work / f"{site}.sumocfg"
+        write_sumocfg(sumocfg, net_path, [tls_file] if tls_file else [])
+        report.update(edges=net.edges, junctions=net.junctions, tls=len(net.tls_ids))
+        report.setdefault("signal_mismatch_steps", None)
+        report["georeference"] = georef.describe()
+        report["seconds"] = round(time.perf_counter() - t0, 3)
+        write_json(work / "build_report.json", report)
+        write_json(work / "provenance.json", _provenance(scenario, inputs, options))
+    final_dir = out_dir
+    return BuiltNetwork(
+        net_file=final_dir / net_path.name,
+        tls_file=final_dir / tls_file.name if tls_file else None,
+        sumocfg=final_dir / sumocfg.name,
+        report=report,
+        georef=georef,
+        fixed_time_file=final_dir / fixed_file.name if fixed_file else None,
+    )
+
+
+def _provenance(scenario: Scenario, inputs: BuildInputs, options: list[str]) -> dict:
+    return {
+        "site": scenario.name,
+        "build_key": build_key(scenario, inputs),
+        "inputs": {k: {"path": str(p), "sha256": sha256_file(p)}
+                   for k, p in inputs.files(scenario.path).items()},
+        "versions": {"citysim_twin": __version__, "netconvert": nc.sumo_version(),
+                     "build_format": BUILD_FORMAT},
+        "netconvert_options": options,
+        "settings": inputs.settings,
+        "georeference": scenario.georef.describe() | {"note": scenario.georef_note},
+    }
+
+
+def build_key(scenario: Scenario, inputs: BuildInputs) -> str:
+    """Hash of everything a build depends on (input bytes, versions, settings)."""
+    blob = json.dumps({"hashes": inputs.hashes(scenario.path), "version": __version__,
+                       "format": BUILD_FORMAT, "sumo": nc.sumo_version(),
+                       "settings": inputs.settings}, sort_keys=True, default=str)
+    return sha256_bytes(blob.encode())
+
+
+def load_built(folder: Path, scenario: Scenario) -> BuiltNetwork:
+    """A previously built folder as a :class:`BuiltNetwork`."""
+    report = json.loads((folder / "build_report.json").read_text(encoding="utf-8"))
+    net = folder / f"{scenario.name}.net.xml"
+    tls = folder / f"{scenario.name}.tls.add.xml"
+    fixed = folder / f"{scenario.name}.fixed_time.add.xml"
+    georef = scenario.georef.with_net_offset(read_net(net).net_offset)
+    return BuiltNetwork(net, tls if tls.is_file() else None, folder / f"{scenario.name}.sumocfg",
+                        report, georef, fixed if fixed.is_file() else None)
+
+
+def ensure_network(scenario: Scenario | str, out_dir: str | Path | None = None) -> BuiltNetwork:
+    """The site's built network: reuse an up-to-date build in the cache, else build it.
+
+    ``out_dir`` None → ``<cache>/networks/<site>/``; otherwise that folder (rebuilt unless its
+    provenance shows the same inputs).
+    """
+    if isinstance(scenario, str):
+        from citysim_twin.scenario import load_scenario
+
+        scenario = load_scenario(scenario)
+    folder = Path(out_dir) if out_dir is not None else cache_dir() / "networks" / scenario.name
+    key = build_key(scenario, site_inputs(scenario))
+    prov = folder / "provenance.json"
+    if prov.is_file():
+        try:
+            if json.loads(prov.read_text(encoding="utf-8")).get("build_key") == key:
+                log.debug("reusing the network build in %s", folder)
+                return load_built(folder, scenario)
+        except (OSError, ValueError):
+            pass
+    log.info("building the %s network into %s", scenario.name, folder)
+    return build_site(scenario, folder)
+
+
+def build_osm_extract(osm: str | Path, name: str, out_dir: str | Path) -> dict:
+    """Plain network (no CitySim data) for any OSM extract; local tmerc at the extract centre.
+
+    Returns the report (also written as ``build_report.json``)."""
+    t0 = time.perf_counter()
+    osm = Path(osm)
+    check_osm_path(osm)
+    with atomic_dir(out_dir) as work:
+        plain = plain_osm_copy(osm, work)
+        lon0, lat0, lon1, lat1 = osm_extent(plain)
+        proj4 = tmerc_proj4(0.5 * (lat0 + lat1), 0.5 * (lon0 + lon1))
+        net_path = work / f"{name}.net.xml"
+        options = import_osm(plain, proj4, net_path, [])
+        plain.unlink()
+        net = read_net(net_path)
+        write_sumocfg(work / f"{name}.sumocfg", net_path, [])
+        report = {"name": name, "edges": net.edges, "junctions": net.junctions,
+                  "tls": len(net.tls_ids), "proj4": proj4, "net_offset": list(net.net_offset),
+                  "seconds": round(time.perf_counter() - t0, 3)}
+        write_json(work / "build_report.json", report)
+        write_json(work / "provenance.json", {
+            "inputs": {"osm": {"path": str(osm), "sha256": sha256_file(osm)}},
+            "versions": {"citysim_twin": __version__, "netconvert": nc.sumo_version()},
+            "netconvert_options": options})
+    return report
+

@@ -1,0 +1,95 @@
+"""Running SUMO's ``netconvert``: binary lookup, the option sets this project uses, errors.
+
+The network layer only runs SUMO binaries (no libsumo). Options are chosen for signalised
+arterials and freeways (see docs: osmBuild defaults plus turn lanes, junction joining, signal
+guessing, ramp guessing, original names) with a local transverse Mercator projection centred on
+the site. Outputs are made byte-deterministic by dropping the header comment netconvert writes
+(it holds the date and the absolute paths of the run).
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import subprocess
+from collections.abc import Sequence
+from functools import lru_cache
+from pathlib import Path
+
+import sumolib
+
+from citysim_twin.errors import ExternalToolError
+
+log = logging.getLogger(__name__)
+
+OSM_IMPORT_OPTIONS: tuple[str, ...] = (
+    "--geometry.remove", "true",
+    "--ramps.guess", "true",
+    "--junctions.join", "true",
+    "--roundabouts.guess", "true",
+    "--tls.guess-signals", "true",
+    "--tls.discard-simple", "true",
+    "--tls.join", "true",
+    "--tls.default-type", "static",
+    "--osm.turn-lanes", "true",
+    "--keep-edges.by-vclass", "passenger",
+    "--remove-edges.by-type", "highway.track,highway.services,highway.unsurfaced,highway.path",
+    "--remove-edges.isolated", "true",
+    "--no-turnarounds.tls", "true",
+    "--junctions.corner-detail", "5",
+    "--output.street-names", "true",
+    "--output.original-names", "true",
+)
+"""netconvert options for an OSM import (projection and files are added per call)."""
+
+COMMON_OPTIONS: tuple[str, ...] = (
+    "--no-warnings", "false",
+    "--xml-validation", "never",
+)
+
+_HEADER = re.compile(rb"<!-- generated on .*?-->\s*", re.S)
+
+
+@lru_cache(maxsize=1)
+def netconvert_binary() -> str:
+    """Path of the ``netconvert`` binary from the eclipse-sumo wheel."""
+    return sumolib.checkBinary("netconvert")
+
+
+@lru_cache(maxsize=1)
+def sumo_version() -> str:
+    """``Eclipse SUMO netconvert Version x.y.z`` as reported by the binary."""
+    out = subprocess.run([netconvert_binary(), "--version"], capture_output=True, text=True)
+    return out.stdout.splitlines()[0].strip() if out.stdout else "unknown"
+
+
+def run_netconvert(args: Sequence[str], *, cwd: str | Path, what: str) -> str:
+    """Run netconvert with ``args`` in ``cwd``; return its log (stderr+stdout).
+
+    Raises :class:`ExternalToolError` naming ``what`` and quoting netconvert's error lines.
+    """
+    cmd = [netconvert_binary(), *COMMON_OPTIONS, *args]
+    log.debug("netconvert %s", " ".join(args))
+    proc = subprocess.run(cmd, cwd=str(cwd), capture_output=True, text=True)
+    text = (proc.stderr or "") + (proc.stdout or "")
+    if proc.returncode != 0:
+        errors = [ln for ln in text.splitlines() if ln.startswith("Error")] or text.splitlines()[-5:]
+        raise ExternalToolError(f"netconvert failed on {what}:\n  " + "\n  ".join(errors))
+    warnings = [ln for ln in text.splitlines() if ln.startswith("Warning")]
+    if warnings:
+        log.debug("netconvert %s: %d warnings, first: %s", what, len(warnings), warnings[0])
+    return text
+
+
+def make_deterministic(path: str | Path) -> None:
+    """Drop the 'generated on <date>' header comment (date, absolute paths) from a SUMO file."""
+    path = Path(path)
+    data = path.read_bytes()
+    cleaned = _HEADER.sub(b"", data, count=1)
+    if cleaned != data:
+        path.write_bytes(cleaned)
+
+
+def warnings_of(log_text: str) -> list[str]:
+    """Warning lines of a netconvert log."""
+    return [ln for ln in log_text.splitlines() if ln.startswith("Warning")]

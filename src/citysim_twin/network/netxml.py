@@ -1,0 +1,96 @@
+"""Reading a SUMO ``.net.xml`` (lxml, read only): location, lanes, connections, traffic lights.
+
+Only what the build needs: net offset, non-internal lanes with their shapes and widths,
+``<connection>`` elements that a traffic light controls (with link index and turn direction),
+and counts for the report.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from lxml import etree
+
+
+@dataclass(frozen=True)
+class NetLane:
+    """A non-internal lane: id, edge id, index (0 = rightmost), shape (N,2) [net m], width [m]."""
+
+    id: str
+    edge: str
+    index: int
+    shape: np.ndarray
+    width: float
+    speed: float
+
+
+@dataclass(frozen=True)
+class TlsLink:
+    """A signal-controlled connection: tls id, link index, from/to edge and lane, SUMO ``dir``."""
+
+    tls: str
+    link_index: int
+    from_edge: str
+    to_edge: str
+    from_lane: int
+    to_lane: int
+    direction: str
+
+
+def parse_shape(text: str) -> np.ndarray:
+    """SUMO shape attribute ``"x,y x,y ..."`` → (N,2) float array."""
+    return np.array([[float(v) for v in p.split(",")[:2]] for p in text.split()], float)
+
+
+@dataclass
+class NetSummary:
+    """The parts of a net the build uses."""
+
+    net_offset: tuple[float, float]
+    lanes: list[NetLane]
+    links: list[TlsLink]
+    edges: int
+    junctions: int
+    tls_ids: list[str]
+    edge_nodes: dict[str, tuple[str, str]]
+
+    def lane(self, lane_id: str) -> NetLane:
+        return self._by_id[lane_id]
+
+    def __post_init__(self):
+        self._by_id = {lane.id: lane for lane in self.lanes}
+
+    def edge_lanes(self, edge: str) -> list[NetLane]:
+        return sorted((ln for ln in self.lanes if ln.edge == edge), key=lambda ln: ln.index)
+
+
+def read_net(path: str | Path) -> NetSummary:
+    """Parse a .net.xml into a :class:`NetSummary`."""
+    tree = etree.parse(str(path))
+    root = tree.getroot()
+    loc = root.find("location")
+    off = tuple(float(v) for v in loc.get("netOffset", "0,0").split(",")) if loc is not None \
+        else (0.0, 0.0)
+    lanes, edge_nodes = [], {}
+    n_edges = 0
+    for edge in root.iter("edge"):
+        if edge.get("function") == "internal":
+            continue
+        n_edges += 1
+        edge_nodes[edge.get("id")] = (edge.get("from"), edge.get("to"))
+        for lane in edge.iter("lane"):
+            lanes.append(NetLane(
+                id=lane.get("id"), edge=edge.get("id"), index=int(lane.get("index")),
+                shape=parse_shape(lane.get("shape")), width=float(lane.get("width", 3.2)),
+                speed=float(lane.get("speed", 13.89)),
+            ))
+    junctions = sum(1 for j in root.iter("junction") if j.get("type") != "internal")
+    links = [
+        TlsLink(c.get("tl"), int(c.get("linkIndex")), c.get("from"), c.get("to"),
+                int(c.get("fromLane")), int(c.get("toLane")), c.get("dir"))
+        for c in root.iter("connection") if c.get("tl") is not None
+    ]
+    tls_ids = sorted({tl.get("id") for tl in root.iter("tlLogic")})
+    return NetSummary((off[0], off[1]), lanes, links, n_edges, junctions, tls_ids, edge_nodes)

@@ -1,0 +1,189 @@
+"""Signal logs → SUMO traffic lights: movement ↔ link-index mapping and static ``<tlLogic>``.
+
+Each signal-controlled connection of the junction is labelled with a movement from geometry:
+the approach is the compass direction of travel at the end of the incoming edge (NB, EB, SB,
+WB), the turn is SUMO's ``dir`` (``s`` through, ``l``/``L``/``t`` left, ``r``/``R`` right). Lefts
+and throughs take the state of the log column of the same name (``NBL``, ``NBT`` ...); rights are
+permissive ``g`` unless the scenario says ``rights = "with_through"``. ``[build.signal_links]``
+in the scenario overrides the computed links of any movement (``NBL = [0, 1]``).
+
+The static program has one phase per logged event (durations in whole simulation steps of the
+data clock, so that stepping SUMO once per frame reproduces every interval exactly).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from citysim_twin.errors import UserInputError
+from citysim_twin.io.signals import SignalLog
+from citysim_twin.network.netxml import NetSummary
+from citysim_twin.network.reconstruction import compass
+from citysim_twin.network.signal_plan import FixedTimePlan
+
+LOG_PROGRAM_ID = "citysim_log"
+FIXED_PROGRAM_ID = "fixed_time"
+TURN_OF_DIR = {"s": "T", "l": "L", "L": "L", "t": "L", "r": "R", "R": "R"}
+GREEN_OF = {"g": "G", "y": "y", "r": "r"}
+
+
+def sumo_step_ms(step_s: float) -> int:
+    """SUMO's integer step length [ms] for a requested step [s] (SUMO truncates to ms)."""
+    return max(1, int(step_s * 1000.0 + 1e-9))
+
+
+def lane_bearing(shape: np.ndarray, at_end: bool = True) -> float:
+    """Compass bearing [deg] of a lane's last (or first) segment, in net coordinates."""
+    a, b = (shape[-2], shape[-1]) if at_end else (shape[0], shape[1])
+    return math.degrees(math.atan2(b[0] - a[0], b[1] - a[1])) % 360.0
+
+
+@dataclass
+class LinkMapping:
+    """Link index → movement name (``NBL``, ``NBT``, ``NBR``...) and each link's source."""
+
+    tls_id: str
+    n_links: int
+    movement_of_link: dict[int, str]
+    how: dict[int, str]  # "geometry" | "scenario"
+    rights: str
+
+    def describe(self) -> dict:
+        by_movement: dict[str, list[int]] = {}
+        for i, m in sorted(self.movement_of_link.items()):
+            by_movement.setdefault(m, []).append(i)
+        return {"tls": self.tls_id, "links": self.n_links, "rights": self.rights,
+                "movements": by_movement,
+                "overridden_links": sorted(i for i, h in self.how.items() if h == "scenario")}
+
+
+def map_links(net: NetSummary, movements: tuple[str, ...], settings: dict | None = None
+              ) -> LinkMapping:
+    """Movement of every link of the net's (single) signal from geometry plus overrides.
+
+    ``settings`` is the scenario's ``[build]`` section: ``rights`` ("permissive" default or
+    "with_through"), ``signal_links`` {movement: [link indices]}, ``tls_id``.
+    """
+    settings = settings or {}
+    tls_ids = sorted({ln.tls for ln in net.links})
+    want = settings.get("tls_id")
+    if want is not None and want not in tls_ids:
+        raise UserInputError(f"[build] tls_id = {want!r} is not in the net (has {tls_ids})")
+    if not tls_ids:
+        raise UserInputError("the network has no traffic light to drive from the signal log")
+    if want is None and len(tls_ids) > 1:
+        raise UserInputError(f"the network has {len(tls_ids)} traffic lights ({tls_ids}); "
+                             "name the one the signal log drives with [build] tls_id")
+    tls_id = want or tls_ids[0]
+    links = [ln for ln in net.links if ln.tls == tls_id]
+    n_links = max(ln.link_index for ln in links) + 1
+    rights = settings.get("rights", "permissive")
+    if rights not in ("permissive", "with_through"):
+        raise UserInputError(f"[build] rights = {rights!r} must be 'permissive' or 'with_through'")
+    lanes_by_edge = {ln.edge: ln for ln in net.lanes if ln.index == 0}
+    mapping, how = {}, {}
+    for link in links:
+        shape = lanes_by_edge[link.from_edge].shape
+        approach = compass(lane_bearing(shape))
+        turn = TURN_OF_DIR.get(link.direction)
+        if turn is None:
+            raise UserInputError(f"link {link.link_index} ({link.from_edge} -> {link.to_edge}) "
+                                 f"has turn '{link.direction}' that no movement covers")
+        mapping[link.link_index] = approach + turn
+        how[link.link_index] = "geometry"
+    overrides = settings.get("signal_links", {}) or {}
+    for movement, indices in sorted(overrides.items()):
+        for i in indices:
+            if not 0 <= int(i) < n_links:
+                raise UserInputError(f"[build.signal_links] {movement}: link {i} does not exist "
+                                     f"(tls {tls_id} has links 0..{n_links - 1})")
+            mapping[int(i)] = movement
+            how[int(i)] = "scenario"
+    missing = [i for i in range(n_links) if i not in mapping]
+    if missing:
+        raise UserInputError(f"tls {tls_id}: links {missing} have no connection in the net")
+    known = set(movements)
+    for i, m in mapping.items():
+        if m.endswith("R") and m not in known:
+            continue
+        if m not in known:
+            raise UserInputError(
+                f"tls {tls_id}: link {i} is movement {m}, which the signal log does not have "
+                f"(columns {', '.join(movements)}); map it in [build.signal_links]")
+    return LinkMapping(tls_id, n_links, mapping, how, rights)
+
+
+def link_states(mapping: LinkMapping, movements: tuple[str, ...], row: np.ndarray) -> str:
+    """SUMO state string (one char per link) for one logged row of movement states."""
+    col = {m: i for i, m in enumerate(movements)}
+    out = []
+    for i in range(mapping.n_links):
+        m = mapping.movement_of_link[i]
+        if m in col:
+            out.append(GREEN_OF[row[col[m]]])
+        elif mapping.rights == "with_through":
+            out.append(GREEN_OF[row[col[m[:-1] + "T"]]].lower() if row[col[m[:-1] + "T"]] == "g"
+                       else GREEN_OF[row[col[m[:-1] + "T"]]])
+        else:
+            out.append("g")
+    return "".join(out)
+
+
+def log_phases(log: SignalLog, mapping: LinkMapping, step_s: float) -> list[tuple[str, int]]:
+    """(state, duration [ms]) per logged event, durations in whole steps of ``step_s``: event
+    boundaries fall on frames, and one frame = one step of SUMO's (integer-ms) clock."""
+    step_ms = sumo_step_ms(step_s)
+    frames_per_step = log.fps * step_s
+    end = log.end_frame
+    out = []
+    for i in range(len(log)):
+        steps = round((end[i] - log.start_frame[i]) / frames_per_step)
+        if steps < 1:
+            raise UserInputError(f"{log.source}: row {i + 1} lasts {log.duration_s[i]} s, less "
+                                 f"than one simulation step of {step_s:g} s")
+        out.append((link_states(mapping, log.movements, log.states[i]), steps * step_ms))
+    return out
+
+
+def _phases_xml(phases, program_id: str, tls_id: str, offset_ms: int, comment: str) -> list[str]:
+    lines = [f"    <!-- {comment} -->",
+             f"    <tlLogic id={quoteattr(tls_id)} type=\"static\" programID="
+             f"{quoteattr(program_id)} offset=\"{offset_ms / 1000:.3f}\">"]
+    lines += [f'        <phase duration="{ms / 1000:.3f}" state="{state}"/>' for state, ms in phases]
+    lines.append("    </tlLogic>")
+    return lines
+
+
+def tls_additional_xml(log: SignalLog, mapping: LinkMapping, step_s: float,
+                       label: str) -> tuple[str, dict]:
+    """``<additional>`` with the static program that replays ``log``; plus facts for the report.
+
+    The program starts with the first logged event at simulation time
+    ``start_frame[0]`` steps (frame k = step k)."""
+    phases = log_phases(log, mapping, step_s)
+    step_ms = sumo_step_ms(step_s)
+    start_ms = int(log.start_frame[0] / (log.fps * step_s)) * step_ms
+    cycle_ms = sum(ms for _, ms in phases)
+    # SUMO: phase position at time t is (t + offset) mod cycle from phase 0; begin at start_ms
+    offset_ms = (-start_ms) % cycle_ms
+    body = _phases_xml(phases, LOG_PROGRAM_ID, mapping.tls_id, offset_ms,
+                       f"{label}: one phase per logged signal event ({len(phases)} events); "
+                       f"durations in steps of {step_ms} ms (one data frame per step)")
+    text = "<additional>\n" + "\n".join(body) + "\n</additional>\n"
+    return text, {"program_id": LOG_PROGRAM_ID, "phases": len(phases), "step_ms": step_ms,
+                  "program_length_s": cycle_ms / 1000.0, "start_s": start_ms / 1000.0,
+                  "offset_s": offset_ms / 1000.0}
+
+
+def fixed_time_additional_xml(plan: FixedTimePlan, mapping: LinkMapping, label: str) -> str:
+    """``<additional>`` with the representative fixed-time program (for model runs)."""
+    phases = [(link_states(mapping, plan.movements, np.array(list(s))), round(d * 1000))
+              for s, d in plan.intervals]
+    body = _phases_xml(phases, FIXED_PROGRAM_ID, mapping.tls_id, 0,
+                       f"{label}: representative fixed-time plan, cycle {plan.cycle_s:g} s "
+                       f"(median of {plan.cycles_used} logged cycles)")
+    return "<additional>\n" + "\n".join(body) + "\n</additional>\n"
