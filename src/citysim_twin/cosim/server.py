@@ -168,9 +168,12 @@ class CosimServer:
             links = []
             for link in tls["links"]:
                 link = dict(link)
-                if "stop_line_xy" in link:
-                    x, y = frame.sumo_to_frame(*link["stop_line_xy"], hello["frame"])
-                    link["stop_line_xy"] = [float(x), float(y)]
+                for key in ("stop_line_xy", "from_shape", "to_shape"):
+                    if key in link:
+                        pts = np.asarray(link[key], float).reshape(-1, 2)
+                        x, y = frame.sumo_to_frame(pts[:, 0], pts[:, 1], hello["frame"])
+                        xy = np.c_[np.asarray(x), np.asarray(y)].tolist()
+                        link[key] = xy[0] if key == "stop_line_xy" else xy
                 links.append(link)
             lights.append({"id": tls["id"], "links": links})
         return {

@@ -57,7 +57,9 @@ class Background(Protocol):
         """Called once SUMO runs (add vehicles, subscribe, …)."""
 
     def before_step(self, sumo, time_s: float) -> None:
-        """Called before every ``simulationStep`` (replayed vehicles move here)."""
+        """Called before every step (replayed vehicles move here)."""
+
+    # optional: ``advance(sumo)`` performs the step itself (the replay engine's step does)
 
 
 @dataclass
@@ -169,14 +171,16 @@ class CosimEngine:
                     links.append({"index": index, "from_lane": "", "to_lane": "", "via_lane": ""})
                     continue
                 from_lane, to_lane, via = group[0]
-                shape = sumo.lane.getShape(from_lane)
+                shape = [list(map(float, p)) for p in sumo.lane.getShape(from_lane)]
                 links.append(
                     {
                         "index": index,
                         "from_lane": from_lane,
                         "to_lane": to_lane,
                         "via_lane": via,
-                        "stop_line_xy": [float(shape[-1][0]), float(shape[-1][1])],
+                        "stop_line_xy": shape[-1],
+                        "from_shape": shape,
+                        "to_shape": [list(map(float, p)) for p in sumo.lane.getShape(to_lane)],
                     }
                 )
             out.append({"id": tls, "links": links})
@@ -202,9 +206,13 @@ class CosimEngine:
                 self.egos[ego.id] = ego
         except Exception as exc:  # libsumo.TraCIException and friends
             raise EngineError(f"SUMO refused the ego command: {exc}") from None
-        if self.config.background is not None:
-            self.config.background.before_step(sumo, self.time)
-        sumo.simulationStep()
+        background = self.config.background
+        if background is not None:
+            background.before_step(sumo, self.time)
+        if hasattr(background, "advance"):
+            background.advance(sumo)
+        else:
+            sumo.simulationStep()
         self.steps += 1
         self._subscribe_new(sumo.simulation.getDepartedIDList())
         for vid in sumo.simulation.getArrivedIDList():
@@ -230,7 +238,9 @@ class CosimEngine:
     def _subscribe_new(self, ids: Sequence[str]) -> None:
         sumo = self.sumo
         tc = sumo.constants
-        variables = [tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS]
+        # a superset of what the replay engine subscribes, so re-subscribing never removes theirs
+        variables = [tc.VAR_POSITION, tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_LANE_ID,
+                     tc.VAR_SPEED, tc.VAR_SIGNALS]  # fmt: skip
         for vid in ids:
             sumo.vehicle.subscribe(vid, variables)
             self._static[vid] = (

@@ -115,7 +115,7 @@ def run_cosim(
         additional=network.additional,
         background=background,
         step_length=step_length,
-        begin=settings.begin,
+        begin=getattr(background, "begin", settings.begin),
         seed=settings.seed,
         fcd_file=(out_dir / "fcd.xml") if settings.fcd else None,
     )
