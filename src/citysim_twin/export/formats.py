@@ -1,0 +1,79 @@
+"""The non-USD outputs: OpenDRIVE via ``netconvert --opendrive-output`` of the same net (for
+CARLA), and binary glTF (``.glb``, Y up as glTF requires) of the same scene via trimesh."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from citysim_twin.errors import ExternalToolError
+from citysim_twin.export.scene import MATERIALS, Scene
+
+log = logging.getLogger(__name__)
+
+Z_UP_TO_Y_UP = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]], float)
+"""(x, y, z) → (x, z, −y): local east stays +X, up becomes +Y, north becomes −Z."""
+
+
+def netconvert_binary() -> str:
+    """Path of SUMO's netconvert (the eclipse-sumo wheel puts it on PATH)."""
+    try:
+        import sumolib
+
+        exe = sumolib.checkBinary("netconvert")
+        if shutil.which(exe) or Path(exe).is_file():
+            return exe
+    except Exception:  # sumolib falls back to SUMO_HOME; only PATH matters here
+        pass
+    exe = shutil.which("netconvert")
+    if not exe:
+        raise ExternalToolError("netconvert not found on PATH (install the eclipse-sumo package)")
+    return exe
+
+
+def write_opendrive(net_file: Path, out: Path) -> Path:
+    """OpenDRIVE of ``net_file`` at ``out`` (the caller renames it into place)."""
+    cmd = [netconvert_binary(), "--sumo-net-file", str(net_file), "--opendrive-output", str(out),
+           "--no-warnings", "--output.original-names"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0 or not out.is_file():
+        raise ExternalToolError(
+            f"netconvert --opendrive-output failed for {net_file} (exit {proc.returncode}): "
+            f"{proc.stderr.strip()[-2000:]}"
+        )
+    return out
+
+
+def write_gltf(scene: Scene, out: Path) -> Path:
+    """Binary glTF of the scene: one mesh per material (Y up)."""
+    import trimesh
+    from trimesh.visual.material import PBRMaterial
+
+    by_mat: dict[str, list] = {}
+    for part in scene.parts:
+        if part.mesh.n_faces:
+            by_mat.setdefault(part.material, []).append(part.mesh)
+    tscene = trimesh.Scene()
+    for name in sorted(by_mat):
+        meshes = by_mat[name]
+        base = np.cumsum([0] + [len(m.points) for m in meshes[:-1]])
+        verts = np.concatenate([m.points for m in meshes])
+        faces = np.concatenate([m.tris + b for m, b in zip(meshes, base)])
+        rgb, rough = MATERIALS[name]
+        material = PBRMaterial(
+            name=name, baseColorFactor=[*rgb, 1.0], roughnessFactor=rough, metallicFactor=0.0,
+            doubleSided=False,
+        )
+        mesh = trimesh.Trimesh(
+            vertices=verts, faces=faces, process=False,
+            visual=trimesh.visual.TextureVisuals(material=material),
+        )
+        mesh.apply_transform(Z_UP_TO_Y_UP)
+        tscene.add_geometry(mesh, node_name=name, geom_name=name)
+    data = tscene.export(file_type="glb")
+    out.write_bytes(data)
+    return out

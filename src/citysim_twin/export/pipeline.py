@@ -1,0 +1,189 @@
+"""Export a SUMO network (plus OSM buildings, plus optional traffic) as a 3D base map.
+
+:func:`export_network` is the recipe: read the net → build the scene → write USD (tiled into
+payloads above a triangle threshold) → optional OpenDRIVE / glTF / animated traffic → validate →
+``export_report.json``. Everything is written into a temporary folder first and then moved into
+``out_dir``, so an interrupted export never leaves half-written files.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from citysim_twin.errors import UserInputError
+from citysim_twin.export.frame import FRAME_DESCRIPTION, georeference_for_net
+from citysim_twin.geo import Georeference
+
+log = logging.getLogger(__name__)
+
+FORMATS = ("usd", "xodr", "gltf")
+DEFAULT_TILE_SIZE_M = 500.0
+DEFAULT_TILE_THRESHOLD = 50_000
+"""triangles above which the map is split into square tiles written as payloads"""
+REPORT_NAME = "export_report.json"
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """Files written (by kind: usd, tiles, xodr, gltf, traffic, report) and the report dict."""
+
+    files: dict[str, list[Path]]
+    report: dict
+
+
+def georef_info(georef: Georeference) -> dict:
+    """What goes into the stage's custom layer data (plain JSON-able types)."""
+    return {
+        "proj4": georef.proj4,
+        "origin_lat": float(georef.origin_lat),
+        "origin_lon": float(georef.origin_lon),
+        "net_offset": [float(v) for v in georef.net_offset],
+        "frame": FRAME_DESCRIPTION,
+        "approximate": bool(georef.approximate),
+    }
+
+
+def buildings_in_local(osm_file: Path, georef: Georeference) -> list:
+    """OSM footprints projected to local metres: [(osm_id, outer, holes, height, base, kind)]."""
+    from citysim_twin.export.osm_buildings import read_buildings
+
+    def to_local(ring):
+        lon, lat = np.asarray(ring, float).T
+        e, n = georef.wgs84_to_local(lon, lat)
+        return np.column_stack([e, n])
+
+    return [
+        (b.osm_id, to_local(b.outer), [to_local(h) for h in b.holes], b.height_m, b.base_m, b.kind)
+        for b in read_buildings(osm_file)
+    ]
+
+
+def export_network(
+    net_file: str | Path,
+    out_dir: str | Path,
+    name: str,
+    *,
+    georef: Georeference | None = None,
+    osm_file: str | Path | None = None,
+    formats: tuple[str, ...] = FORMATS,
+    usda: bool = False,
+    tracks=None,
+    tile_size: float = DEFAULT_TILE_SIZE_M,
+    tile_threshold: int = DEFAULT_TILE_THRESHOLD,
+    validate: bool = True,
+) -> ExportResult:
+    """Export ``net_file`` into ``out_dir`` as ``<name>.usdc`` (``.usda`` with ``usda``) plus the
+    other ``formats`` (``xodr`` → ``<name>.xodr``, ``gltf`` → ``<name>.glb``) and, with ``tracks``
+    (canonical track table, site frame), ``<name>_traffic.usdc``.
+
+    ``georef``: the site's georeference (its net offset is replaced by the net's); without it the
+    net's own tmerc projection is used. Report: prims, meshes, triangles (of the base map with
+    payloads loaded), bytes (USD base map incl. tiles), seconds (wall time), validation_errors
+    (count; each is logged).
+    """
+    from citysim_twin.console import progress_task
+    from citysim_twin.export import formats as fmt
+    from citysim_twin.export.netgeom import read_net_geometry
+    from citysim_twin.export.scene import build_scene
+    from citysim_twin.export.usd_stage import write_stage
+    from citysim_twin.export.validate import validate_stage
+    from citysim_twin.fileio import write_json
+
+    t0 = time.perf_counter()
+    unknown = set(formats) - set(FORMATS)
+    if unknown:
+        raise UserInputError(f"unknown export format(s) {sorted(unknown)}; choose from {FORMATS}")
+    net_file = Path(net_file)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    steps = 3 + len(formats) + (tracks is not None)
+    with progress_task(f"export {name}", steps) as advance:
+        geom = read_net_geometry(net_file)
+        georef = georeference_for_net(geom.proj, geom.net_offset, georef)
+        info = georef_info(georef)
+        buildings = buildings_in_local(Path(osm_file), georef) if osm_file else None
+        advance()
+        scene = build_scene(geom, buildings, tile_size=tile_size)
+        tiled = scene.triangles > tile_threshold
+        if not tiled:
+            scene = scene.untiled()
+        log.info("%s: %d parts, %d triangles%s", name, len(scene.parts), scene.triangles,
+                 f", tiled at {tile_size:g} m" if tiled else "")
+        advance()
+        tmp = Path(tempfile.mkdtemp(prefix=f".{name}.export.", dir=out_dir))
+        try:
+            files: dict[str, list[Path]] = {}
+            usd_name = f"{name}.usda" if usda else f"{name}.usdc"
+            written = write_stage(scene, tmp / usd_name, info, tiled=tiled)
+            files["usd"] = [written[0]]
+            files["tiles"] = written[1:]
+            advance()
+            if "xodr" in formats:
+                files["xodr"] = [fmt.write_opendrive(net_file, tmp / f"{name}.xodr")]
+                advance()
+            if "gltf" in formats:
+                files["gltf"] = [fmt.write_gltf(scene, tmp / f"{name}.glb")]
+                advance()
+            if tracks is not None:
+                from citysim_twin.export.traffic import write_traffic_stage
+
+                tpath = tmp / f"{name}_traffic.usdc"
+                counts = write_traffic_stage(tracks, georef, tpath, f"./{usd_name}", info)
+                log.info("%s: %d vehicles, %d samples at %g Hz", tpath.name, counts["vehicles"],
+                         counts["samples"], counts["fps"])
+                files["traffic"] = [tpath]
+                advance()
+            errors: list[str] = []
+            check = None
+            if validate:
+                check = validate_stage(tmp / usd_name)
+                errors = check.errors
+                if "traffic" in files:
+                    errors += [f"traffic: {e}" for e in validate_stage(files["traffic"][0]).errors]
+            for e in errors:
+                log.warning("validation: %s", e)
+            usd_bytes = sum(p.stat().st_size for p in files["usd"] + files["tiles"])
+            report = {
+                "prims": check.prims if check else None,
+                "meshes": check.meshes if check else len(scene.parts),
+                "triangles": check.triangles if check else scene.triangles,
+                "bytes": usd_bytes,
+                "seconds": round(time.perf_counter() - t0, 3),
+                "validation_errors": len(errors) if validate else None,
+            }
+            write_json(tmp / REPORT_NAME, report)
+            files["report"] = [tmp / REPORT_NAME]
+            final = _move_into_place(tmp, out_dir, files)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return ExportResult(final, report)
+
+
+def _move_into_place(tmp: Path, out_dir: Path, files: dict[str, list[Path]]) -> dict[str, list[Path]]:
+    """Rename the finished outputs from the temporary folder into ``out_dir``."""
+    final: dict[str, list[Path]] = {}
+    tile_dirs = {p.parent for p in files.get("tiles", [])}
+    for d in sorted(tile_dirs):
+        target = out_dir / d.name
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(d, target)
+    for kind, paths in files.items():
+        moved = []
+        for p in paths:
+            if kind == "tiles":
+                moved.append(out_dir / p.parent.name / p.name)
+                continue
+            target = out_dir / p.name
+            os.replace(p, target)
+            moved.append(target)
+        final[kind] = moved
+    return final

@@ -1,0 +1,276 @@
+"""Write a :class:`~citysim_twin.export.scene.Scene` as a USD stage (usd-core, Sdf-level API).
+
+Layout::
+
+    /World                      Xform, kind=assembly, defaultPrim
+      /CesiumGeoreference       cesium:georeferenceOrigin:{latitude,longitude,height}, proj string
+      /Looks/<material>         UsdPreviewSurface materials
+      /Ground                   Mesh
+      /Map                      Xform, kind=group
+        /<Group>/<escaped id>   Mesh per lane / junction / building; merged markings per tile
+      /Map/Tile_x<i>_y<j>       (tiled maps) Xform, kind=component, payload of tiles/<tile>.usdc
+      /Signals                  PointInstancer (Pole, MastArm, SignalHead prototypes)
+
+Stage metadata: upAxis Z, metersPerUnit 1, kilogramsPerUnit 1; custom layer data
+``citysimTwin:georeference`` (proj string, origin lat/lon, netOffset, frame description).
+Every mesh has ``subdivisionScheme = none``, uniform normals, vertex ``primvars:st`` [m], extent,
+a bound material and a ``SemanticsLabelsAPI:class`` label; SUMO/OSM ids are kept as
+``sumo:id``/``osm:id`` attributes behind reversibly escaped prim names
+(:mod:`citysim_twin.export.names`). Authoring goes through ``Sdf`` inside one change block,
+which is several times faster than the ``Usd`` API for thousands of prims.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from citysim_twin.export.names import escape_prim_name
+from citysim_twin.export.scene import MATERIALS, Part, Props, Scene
+
+log = logging.getLogger(__name__)
+
+GEOREF_KEY = "citysimTwin:georeference"
+
+
+def _tile_name(tile: tuple[int, int]) -> str:
+    return escape_prim_name(f"Tile_x{tile[0]}_y{tile[1]}")
+
+
+class _Writer:
+    """Thin helpers over Sdf specs."""
+
+    def __init__(self, layer):
+        from pxr import Sdf
+
+        self.Sdf = Sdf
+        self.layer = layer
+
+    def prim(self, path: str, type_name: str = "", kind: str | None = None, api: list[str] | None = None):
+        Sdf = self.Sdf
+        spec = Sdf.CreatePrimInLayer(self.layer, path)
+        spec.specifier = Sdf.SpecifierDef
+        spec.typeName = type_name
+        if kind:
+            spec.SetInfo("kind", kind)
+        if api:
+            spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=api))
+        return spec
+
+    def attr(self, spec, name, type_name, value, *, uniform=False, custom=False, interpolation=None):
+        Sdf = self.Sdf
+        var = Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying
+        a = Sdf.AttributeSpec(spec, name, getattr(Sdf.ValueTypeNames, type_name), var, custom)
+        if value is not None:
+            a.default = value
+        if interpolation:
+            a.SetInfo("interpolation", interpolation)
+        return a
+
+    def rel(self, spec, name, target: str):
+        r = self.Sdf.RelationshipSpec(spec, name, False)
+        r.targetPathList.explicitItems = [self.Sdf.Path(target)]
+        return r
+
+
+def _set_stage_metadata(layer, georef_info: dict | None) -> None:
+    layer.defaultPrim = "World"
+    layer.pseudoRoot.SetInfo("upAxis", "Z")
+    layer.pseudoRoot.SetInfo("metersPerUnit", 1.0)
+    layer.pseudoRoot.SetInfo("kilogramsPerUnit", 1.0)
+    if georef_info is not None:
+        from pxr import Vt
+
+        data = {k: Vt.DoubleArray(v) if isinstance(v, list) else v for k, v in georef_info.items()}
+        layer.customLayerData = {GEOREF_KEY: data}
+
+
+def _write_materials(w: _Writer, root: str) -> None:
+    from pxr import Gf
+
+    w.prim(f"{root}/Looks", "Scope")
+    for name, (rgb, rough) in MATERIALS.items():
+        mpath = f"{root}/Looks/{name}"
+        m = w.prim(mpath, "Material")
+        s = w.prim(f"{mpath}/PreviewSurface", "Shader")
+        w.attr(s, "info:id", "Token", "UsdPreviewSurface", uniform=True)
+        w.attr(s, "inputs:diffuseColor", "Color3f", Gf.Vec3f(*rgb))
+        w.attr(s, "inputs:roughness", "Float", float(rough))
+        w.attr(s, "inputs:metallic", "Float", 0.0)
+        w.attr(s, "outputs:surface", "Token", None)
+        out = w.attr(m, "outputs:surface", "Token", None)
+        out.connectionPathList.explicitItems = [w.Sdf.Path(f"{mpath}/PreviewSurface.outputs:surface")]
+
+
+def _write_mesh(w: _Writer, path: str, part: Part, looks: str) -> None:
+    from pxr import Gf, Vt
+
+    mesh = part.mesh
+    spec = w.prim(path, "Mesh", api=["MaterialBindingAPI", "SemanticsLabelsAPI:class"])
+    pts = mesh.points.astype(np.float32)
+    w.attr(spec, "points", "Point3fArray", Vt.Vec3fArray.FromNumpy(pts))
+    w.attr(spec, "faceVertexCounts", "IntArray", Vt.IntArray.FromNumpy(np.full(mesh.n_faces, 3, np.int32)))
+    w.attr(spec, "faceVertexIndices", "IntArray", Vt.IntArray.FromNumpy(mesh.tris.astype(np.int32).ravel()))
+    w.attr(spec, "normals", "Normal3fArray", Vt.Vec3fArray.FromNumpy(mesh.face_normals().astype(np.float32)),
+           interpolation="uniform")
+    w.attr(spec, "primvars:st", "TexCoord2fArray", Vt.Vec2fArray.FromNumpy(mesh.st.astype(np.float32)),
+           interpolation="vertex")
+    w.attr(spec, "subdivisionScheme", "Token", "none", uniform=True)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    w.attr(spec, "extent", "Float3Array", Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    w.rel(spec, "material:binding", f"{looks}/{part.material}")
+    w.attr(spec, "semantics:labels:class", "TokenArray", Vt.TokenArray([part.semantic]))
+    _custom_attrs(w, spec, part.attrs)
+
+
+def _custom_attrs(w: _Writer, spec, attrs: dict) -> None:
+    from pxr import Vt
+
+    for key, value in attrs.items():
+        if isinstance(value, bool):
+            w.attr(spec, key, "Bool", value, custom=True)
+        elif isinstance(value, int):
+            w.attr(spec, key, "Int", value, custom=True)
+        elif isinstance(value, float):
+            w.attr(spec, key, "Double", value, custom=True)
+        elif isinstance(value, (list, tuple)):
+            w.attr(spec, key, "StringArray", Vt.StringArray([str(v) for v in value]), custom=True)
+        else:
+            w.attr(spec, key, "String", str(value), custom=True)
+
+
+def _write_parts(w: _Writer, parent: str, parts: list[Part], looks: str) -> None:
+    groups: dict[str, set[str]] = {}
+    for part in parts:
+        names = groups.setdefault(part.group, set())
+        if not names:
+            w.prim(f"{parent}/{part.group}", "Xform")
+        name = escape_prim_name(part.sid)
+        base, k = name, 1
+        while name in names:  # merged parts may repeat a name within a group (one per tile)
+            name = f"{base}_{k}"
+            k += 1
+        names.add(name)
+        _write_mesh(w, f"{parent}/{part.group}/{name}", part, looks)
+
+
+def _write_props(w: _Writer, path: str, props: Props, looks: str) -> None:
+    from pxr import Gf, Vt
+
+    spec = w.prim(path, "PointInstancer", api=["SemanticsLabelsAPI:class"])
+    w.attr(spec, "semantics:labels:class", "TokenArray", Vt.TokenArray(["traffic_light"]))
+    w.prim(f"{path}/Prototypes", "Scope")
+    geo = {
+        "Pole": ("Cylinder", "signal_metal", "pole", (0.0, 0.0, 3.0), (1.0, 1.0, 1.0)),
+        "MastArm": ("Cube", "signal_metal", "pole", (0.5, 0.0, 0.0), (1.0, 0.15, 0.15)),
+        "SignalHead": ("Cube", "signal_head", "traffic_light", (0.0, 0.0, 0.0), (0.35, 0.35, 1.0)),
+    }
+    paths = []
+    for name in props.prototypes:
+        typ, mat, label, tr, sc = geo[name]
+        ppath = f"{path}/Prototypes/{name}"
+        p = w.prim(ppath, typ, api=["MaterialBindingAPI", "SemanticsLabelsAPI:class"])
+        if typ == "Cylinder":
+            w.attr(p, "radius", "Double", 0.12)
+            w.attr(p, "height", "Double", 6.0)
+            w.attr(p, "axis", "Token", "Z", uniform=True)
+            w.attr(p, "extent", "Float3Array", Vt.Vec3fArray([Gf.Vec3f(-0.12, -0.12, -3), Gf.Vec3f(0.12, 0.12, 3)]))
+        else:
+            w.attr(p, "size", "Double", 1.0)
+            w.attr(p, "extent", "Float3Array", Vt.Vec3fArray([Gf.Vec3f(-0.5, -0.5, -0.5), Gf.Vec3f(0.5, 0.5, 0.5)]))
+        w.attr(p, "xformOp:translate", "Double3", Gf.Vec3d(*tr))
+        w.attr(p, "xformOp:scale", "Float3", Gf.Vec3f(*sc))
+        w.attr(p, "xformOpOrder", "TokenArray", Vt.TokenArray(["xformOp:translate", "xformOp:scale"]), uniform=True)
+        w.rel(p, "material:binding", f"{looks}/{mat}")
+        w.attr(p, "semantics:labels:class", "TokenArray", Vt.TokenArray([label]))
+        paths.append(w.Sdf.Path(ppath))
+    r = w.Sdf.RelationshipSpec(spec, "prototypes", False)
+    r.targetPathList.explicitItems = paths
+    w.attr(spec, "protoIndices", "IntArray", Vt.IntArray.FromNumpy(props.proto_index.astype(np.int32)))
+    w.attr(spec, "positions", "Point3fArray", Vt.Vec3fArray.FromNumpy(props.position.astype(np.float32)))
+    half = props.yaw / 2.0
+    quats = np.zeros((props.count, 4), np.float32)  # (i, j, k, real) for Vt.QuathArray.FromNumpy
+    quats[:, 2], quats[:, 3] = np.sin(half), np.cos(half)
+    w.attr(spec, "orientations", "QuathArray", Vt.QuathArray.FromNumpy(quats.astype(np.float16)))
+    w.attr(spec, "scales", "Float3Array", Vt.Vec3fArray.FromNumpy(props.scale.astype(np.float32)))
+    w.attr(spec, "sumo:junctions", "StringArray", Vt.StringArray(props.junction), custom=True)
+    if props.count:
+        lo = props.position.min(axis=0) - 20.0
+        hi = props.position.max(axis=0) + 20.0
+        w.attr(spec, "extent", "Float3Array", Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+
+
+def write_stage(
+    scene: Scene,
+    path: Path,
+    georef_info: dict,
+    *,
+    tiled: bool,
+) -> list[Path]:
+    """Write ``scene`` to ``path`` (.usdc or .usda); tiles (when ``tiled``) go to
+    ``<stem>_tiles/<tile>.usdc`` next to it as payloads. Returns every file written.
+
+    Files are written in place (the caller writes into a temporary folder and renames it).
+    """
+    from pxr import Gf, Sdf, Vt
+
+    path = Path(path)
+    layer = Sdf.Layer.CreateNew(str(path))
+    written = [path]
+    with Sdf.ChangeBlock():
+        w = _Writer(layer)
+        _set_stage_metadata(layer, georef_info)
+        w.prim("/World", "Xform", kind="assembly")
+        g = w.prim("/World/CesiumGeoreference", "CesiumGeoreferencePrim")
+        w.attr(g, "cesium:georeferenceOrigin:latitude", "Double", float(georef_info["origin_lat"]), custom=True)
+        w.attr(g, "cesium:georeferenceOrigin:longitude", "Double", float(georef_info["origin_lon"]), custom=True)
+        w.attr(g, "cesium:georeferenceOrigin:height", "Double", 0.0, custom=True)
+        w.attr(g, "citysim:proj4", "String", georef_info["proj4"], custom=True)
+        w.attr(g, "citysim:netOffset", "Double2", Gf.Vec2d(*georef_info["net_offset"]), custom=True)
+        _write_materials(w, "/World")
+        looks = "/World/Looks"
+        ground = [p for p in scene.parts if p.group == "Ground"]
+        rest = [p for p in scene.parts if p.group != "Ground"]
+        for p in ground:
+            _write_mesh(w, "/World/Ground", p, looks)
+        w.prim("/World/Map", "Xform", kind="group")
+        if not tiled:
+            _write_parts(w, "/World/Map", rest, looks)
+        else:
+            tiles = sorted({p.tile for p in rest})
+            tile_dir = path.parent / f"{path.stem}_tiles"
+            tile_dir.mkdir(exist_ok=True)
+            for t in tiles:
+                name = _tile_name(t)
+                tparts = [p for p in rest if p.tile == t]
+                tpath = tile_dir / f"{name}.usdc"
+                _write_tile(tpath, tparts, georef_info)
+                written.append(tpath)
+                spec = w.prim(f"/World/Map/{name}", "Xform", kind="component")
+                rel = f"./{tile_dir.name}/{tpath.name}"
+                spec.payloadList.explicitItems = [Sdf.Payload(rel, Sdf.Path("/Tile"))]
+                pts = np.concatenate([p.mesh.points for p in tparts]).astype(np.float32)
+                lo, hi = pts.min(axis=0), pts.max(axis=0)
+                w.attr(spec, "extentsHint", "Float3Array",
+                       Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+        if scene.props.count:
+            _write_props(w, "/World/Signals", scene.props, looks)
+    layer.Save()
+    return written
+
+
+def _write_tile(path: Path, parts: list[Part], georef_info: dict) -> None:
+    """One payload layer: /Tile with its own copy of the materials (self-contained)."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.CreateNew(str(path))
+    with Sdf.ChangeBlock():
+        w = _Writer(layer)
+        _set_stage_metadata(layer, georef_info)
+        layer.defaultPrim = "Tile"
+        w.prim("/Tile", "Xform", kind="component")
+        _write_materials(w, "/Tile")
+        _write_parts(w, "/Tile", parts, "/Tile/Looks")
+    layer.Save()
