@@ -267,6 +267,18 @@ def wrap_angle(a: ArrayLike) -> np.ndarray:
     return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
 
 
+def course_to_heading(course_deg: ArrayLike) -> np.ndarray:
+    """CitySim ``course`` [deg, from image +X towards image +Y, clockwise on screen] → site
+    heading [rad, 0 = +x, counter-clockwise] in (−π, π]. The y flip turns clockwise into −."""
+    return wrap_angle(-np.radians(np.asarray(course_deg, float)))
+
+
+def heading_to_course(heading_rad: ArrayLike) -> np.ndarray:
+    """Site heading [rad] → CitySim ``course`` [deg] in [0, 360)."""
+    course = np.mod(-np.degrees(np.asarray(heading_rad, float)), 360.0)
+    return np.where(course >= 360.0, 0.0, course)  # mod of a tiny negative rounds to 360
+
+
 def fit_similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, float, tuple[float, float]]:
     """Least-squares 2D similarity dst ≈ s·R(θ)·src + t (Umeyama). Returns (s, θ [rad], t)."""
     src = np.asarray(src, float)

@@ -65,7 +65,7 @@ def conform(df: pd.DataFrame, *, sort: bool = True) -> pd.DataFrame:
     Missing ``segment``/``car_id``/``track_id`` are derived; other missing base columns raise
     ``ValueError`` naming them.
     """
-    df = df.copy()
+    df = df.copy(deep=False)  # columns are replaced, never written in place
     if "segment" not in df:
         df["segment"] = 0
     if "car_id" not in df and "track_id" in df:
@@ -78,7 +78,8 @@ def conform(df: pd.DataFrame, *, sort: bool = True) -> pd.DataFrame:
     if missing:
         raise ValueError(f"canonical track table lacks column(s): {', '.join(missing)}")
     for col, dtype in BASE_COLUMNS.items():
-        df[col] = df[col].astype(dtype, copy=False)
+        if df[col].dtype != dtype:
+            df[col] = df[col].astype(dtype)
     order = list(BASE_COLUMNS)
     order += [c for c in CORNER_COLUMNS if c in df.columns]
     order += [c for c in df.columns if c not in order]

@@ -13,9 +13,11 @@ Boundary pixels (on an edge or a vertex) are not inside, as with ``cv2.pointPoly
 
 from __future__ import annotations
 
+import hashlib
 import io
 import logging
 import pickle
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -201,19 +203,108 @@ def points_strictly_inside(polygon: np.ndarray, X: np.ndarray, Y: np.ndarray) ->
     return inside
 
 
+def _scanline_mask(poly: np.ndarray) -> tuple[int, int, np.ndarray]:
+    """Strict-interior pixels of an integer polygon: (x0, y0, mask[rows, cols]) over its bbox.
+
+    Exact integer scanline: on row y, pixel x is inside when an odd number of edge crossings
+    (half-open rule, as in :func:`points_strictly_inside`) lie strictly to its right; pixels on a
+    crossing, on a horizontal edge or at a vertex are boundary and excluded.
+    """
+    v = poly.astype(np.int64)
+    x0, y0 = int(v[:, 0].min()), int(v[:, 1].min())
+    w, h = int(v[:, 0].max()) - x0 + 1, int(v[:, 1].max()) - y0 + 1
+    diff = np.zeros((h, w + 1), np.int32)
+    x1, y1 = v[:, 0], v[:, 1]
+    x2, y2 = np.roll(x1, -1), np.roll(y1, -1)
+    rows = np.arange(y0, y0 + h)[:, None]
+    dy = y2 - y1
+    straddles = ((y1 > rows) != (y2 > rows)) & (dy != 0)  # (h, edges)
+    r, e = np.nonzero(straddles)
+    # crossing x = num / den exactly, den > 0
+    sign = np.sign(dy[e])
+    num = (x1[e] * dy[e] + (rows[r, 0] - y1[e]) * (x2[e] - x1[e])) * sign
+    den = dy[e] * sign
+    order = np.lexsort((num / den, r))
+    r, num, den = r[order], num[order], den[order]
+    # crossings pair up per row (even count on a closed polygon): spans (c0, c1), (c2, c3), ...
+    lo_num, lo_den, hi_num, hi_den, rr = num[0::2], den[0::2], num[1::2], den[1::2], r[0::2]
+    lo = lo_num // lo_den + 1 - x0  # smallest integer > lo
+    hi = -((-hi_num) // hi_den) - 1 - x0  # largest integer < hi
+    ok = hi >= lo
+    np.add.at(diff, (rr[ok], lo[ok]), 1)
+    np.add.at(diff, (rr[ok], hi[ok] + 1), -1)
+    mask = np.cumsum(diff, axis=1)[:, :w] > 0
+    mask[v[:, 1] - y0, v[:, 0] - x0] = False  # vertices
+    for a, b, yy in zip(x1[dy == 0], x2[dy == 0], y1[dy == 0], strict=True):  # horizontal edges
+        mask[yy - y0, min(a, b) - x0 : max(a, b) - x0 + 1] = False
+    return x0, y0, mask
+
+
+@dataclass(frozen=True, eq=False)
+class LaneRaster:
+    """laneId of every integer pixel of the polygons' union bbox (the official rule, precomputed)."""
+
+    x0: int
+    y0: int
+    labels: np.ndarray  # int16 (rows, cols), −1 outside every polygon
+
+    @classmethod
+    def build(cls, polygons: list[np.ndarray]) -> "LaneRaster":
+        allv = np.concatenate(polygons).astype(np.int64)
+        x0, y0 = int(allv[:, 0].min()), int(allv[:, 1].min())
+        shape = (int(allv[:, 1].max()) - y0 + 1, int(allv[:, 0].max()) - x0 + 1)
+        labels = np.full(shape, -1, np.int16)
+        for lane, poly in enumerate(polygons):  # later lanes overwrite: last match wins
+            px, py, mask = _scanline_mask(poly)
+            view = labels[py - y0 : py - y0 + mask.shape[0], px - x0 : px - x0 + mask.shape[1]]
+            view[mask] = lane
+        return cls(x0, y0, labels)
+
+    def lookup(self, Xi: np.ndarray, Yi: np.ndarray) -> np.ndarray:
+        """laneId (int32) of integer pixels; −1 outside the raster."""
+        c, r = Xi - self.x0, Yi - self.y0
+        h, w = self.labels.shape
+        ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+        out = np.full(Xi.shape, -1, np.int32)
+        out[ok] = self.labels[r[ok], c[ok]]
+        return out
+
+
+_RASTERS: dict[str, LaneRaster] = {}
+
+
+def lane_raster(polygons: list[np.ndarray]) -> LaneRaster | None:
+    """The memoised :class:`LaneRaster` of integer polygons (None when a vertex is fractional)."""
+    if not all(np.all(p == np.round(p)) for p in polygons) or len(polygons) > 32767:
+        return None
+    h = hashlib.sha256()
+    for p in polygons:
+        h.update(np.ascontiguousarray(p, np.float64).tobytes() + b"|")
+    key = h.hexdigest()
+    if key not in _RASTERS:
+        _RASTERS[key] = LaneRaster.build(polygons)
+    return _RASTERS[key]
+
+
 def lane_id_at(polygons: list[np.ndarray], X_px, Y_px) -> np.ndarray:
     """Official CitySim laneId of centre pixels (X_px, Y_px): int32 array, −1 outside all lanes.
 
     The centre is truncated to integers (``int()``), tested strictly inside each polygon in order;
-    the last match wins. Non-finite positions get −1.
+    the last match wins. Non-finite positions get −1. Integer polygons (CitySim's) are looked up
+    in a precomputed :class:`LaneRaster` (same rule, exact); others are tested point by point.
     """
     X = np.asarray(X_px, np.float64)
     Y = np.asarray(Y_px, np.float64)
-    ok = np.isfinite(X) & np.isfinite(Y)
-    Xi = np.zeros(X.shape, np.int64)
-    Yi = np.zeros(Y.shape, np.int64)
-    Xi[ok] = np.trunc(X[ok]).astype(np.int64)
-    Yi[ok] = np.trunc(Y[ok]).astype(np.int64)
+    ok = np.isfinite(X) & np.isfinite(Y) & (np.abs(X) < 2**31) & (np.abs(Y) < 2**31)
+    Xi = np.where(ok, np.trunc(np.where(ok, X, 0.0)), 0).astype(np.int64)
+    Yi = np.where(ok, np.trunc(np.where(ok, Y, 0.0)), 0).astype(np.int64)
+    if not polygons:
+        return np.full(X.shape, -1, dtype=np.int32)
+    raster = lane_raster(polygons)
+    if raster is not None:
+        out = raster.lookup(Xi, Yi)
+        out[~ok] = -1
+        return out
     out = np.full(X.shape, -1, dtype=np.int32)
     for lane, poly in enumerate(polygons):
         hit = points_strictly_inside(poly, Xi, Yi) & ok

@@ -1,0 +1,713 @@
+"""CitySim trajectory files → canonical tracks (and back), with validation and a cache.
+
+Reads one ``.csv`` / ``.csv.gz`` / ``.parquet`` file or a CitySim folder
+(``Trajectories/<Name>-NN.csv`` …, see :func:`find_recording`). Columns are selected by name
+(aliases ``carID``, ``frameNUM``, ``laneNumber`` accepted); Lat/Lon columns are optional.
+All unit and frame conversions go through :mod:`citysim_twin.units` and :mod:`citysim_twin.geo`:
+feet → site metres with y flipped, ``course`` → heading, mph → m/s; length and width are per-track
+medians of the box corners. The pixel scale (ft/px) is fitted per file and, when Lat/Lon are
+present, the WGS84 similarity transform too; both residuals go into the :class:`ReadReport`.
+
+Default policy for bad input (every problem is collected per file with file, row, column):
+
+* **error** (raises :class:`~citysim_twin.errors.DataValidationError`): missing required columns,
+  duplicate column names, non-numeric or non-integral values, rows with the wrong number of
+  fields, duplicate (carId, frameNum) rows, no usable row at all;
+* **warning** (rows kept or dropped as said, listed in ``report.problems``): rows with missing
+  values (dropped), unknown or unused-but-missing columns (ignored), frames going backwards
+  within a vehicle in file order (sorted), gaps in a vehicle's frames, laneId disagreeing with the
+  official polygon test, unusable Lat/Lon;
+* ``strict=True`` turns every warning into an error.
+
+Rows are data rows counted from 1 after the header (blank lines are not counted).
+Only the columns the conversion uses are parsed and type-checked (see :data:`USED_COLUMNS`).
+Reading is column-typed and multi-threaded (pyarrow.csv); a second read of an unchanged file
+comes from the Parquet cache (:mod:`citysim_twin.io.cache`).
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import gzip
+import logging
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.csv as pacsv
+import pyarrow.parquet as pq
+
+from citysim_twin import tracks as tr
+from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
+from citysim_twin.geo import GeorefFit, Georeference, course_to_heading, fit_ft_per_px
+from citysim_twin.geo import heading_to_course
+from citysim_twin.io import cache
+from citysim_twin.io.lanes import lane_id_at, lane_polygons_cached
+from citysim_twin.io.schema import ALIASES, CITYSIM_COLUMNS, LATLON_COLUMNS, POINTS
+from citysim_twin.units import FT_TO_M, MPH_TO_MS
+
+log = logging.getLogger(__name__)
+
+CORNER_FT_COLUMNS: tuple[str, ...] = tuple(f"boundingBox{i}{a}ft" for i in range(1, 5) for a in "XY")
+INTEGER_COLUMNS: tuple[str, ...] = ("frameNum", "carId", "laneId")
+USED_COLUMNS: tuple[str, ...] = (
+    "frameNum", "carId", "carCenterX", "carCenterY", "carCenterXft", "carCenterYft",
+    *CORNER_FT_COLUMNS, "speed", "course", "laneId",
+)
+"""Required columns: parsed, type-checked and converted."""
+FIT_LATLON_COLUMNS: tuple[str, ...] = ("carCenterLat", "carCenterLon")
+SKIP_NAMES: tuple[str, ...] = ("._*", "*_located.csv", "metadata.csv")
+"""Files in a trajectory folder that are never trajectories."""
+MAX_LISTED = 20
+"""Problems of one kind listed per file before a summary line."""
+FIT_SAMPLE = 20_000
+"""Points (evenly strided) used for the WGS84 fit of one file."""
+SCALE_SAMPLE = 100_000
+"""Rows (evenly strided) used for the pixel-scale fit of one file."""
+_NUMERIC_TYPES = "iuf"
+
+
+# ---------------------------------------------------------------------------------------------
+# reports
+@dataclass
+class FileReport:
+    """What was read from one trajectory file."""
+
+    path: str
+    segment: int
+    rows: int = 0
+    rows_kept: int = 0
+    vehicles: int = 0
+    first_frame: int | None = None
+    last_frame: int | None = None
+    ft_per_px: float | None = None
+    scale_fit: GeorefFit | None = None
+    wgs84_fit: GeorefFit | None = None
+    lane_agreement: float | None = None  # fraction of rows whose laneId = polygon test
+    lanes_seen: list[int] = field(default_factory=list)
+    gaps: int = 0
+    warnings: list[Problem] = field(default_factory=list)
+    cached: bool = False
+    fit_sample: np.ndarray | None = field(default=None, repr=False)  # (n, 4) x, y, lon, lat
+
+    def describe(self) -> dict:
+        out = {
+            k: v for k, v in asdict(self).items()
+            if k not in ("fit_sample", "warnings", "scale_fit", "wgs84_fit")
+        }
+        out["warnings"] = [str(p) for p in self.warnings]
+        for name in ("scale_fit", "wgs84_fit"):
+            fit = getattr(self, name)
+            out[name] = None if fit is None else asdict(fit)
+        return out
+
+    def to_meta(self) -> dict:
+        out = self.describe()
+        out["warnings"] = [asdict(p) for p in self.warnings]
+        out["fit_sample"] = None if self.fit_sample is None else self.fit_sample.tolist()
+        return out
+
+    @classmethod
+    def from_meta(cls, meta: dict, path: str, segment: int) -> "FileReport":
+        meta = dict(meta)
+        meta["warnings"] = [Problem(**p) for p in meta.get("warnings", [])]
+        for name in ("scale_fit", "wgs84_fit"):
+            if meta.get(name) is not None:
+                meta[name] = GeorefFit(**meta[name])
+        if meta.get("fit_sample") is not None:
+            meta["fit_sample"] = np.asarray(meta["fit_sample"], float).reshape(-1, 4)
+        meta.update(path=path, segment=segment, cached=True)
+        return cls(**{k: v for k, v in meta.items() if k in cls.__dataclass_fields__})
+
+
+@dataclass
+class ReadReport:
+    """Summary of a read: files, warnings (``problems``), fitted scale and georeference."""
+
+    source: str
+    site: str
+    files: list[FileReport]
+    georef: Georeference
+    ft_per_px: float | None
+    synthetic: bool = False
+
+    @property
+    def problems(self) -> list[Problem]:
+        """All warnings of all files (errors are raised, never reported here)."""
+        return [p for f in self.files for p in f.warnings]
+
+    def describe(self) -> dict:
+        """JSON-friendly summary."""
+        return {
+            "source": self.source,
+            "site": self.site,
+            "synthetic": self.synthetic,
+            "ft_per_px": self.ft_per_px,
+            "px_per_m": None if not self.ft_per_px else 1.0 / (self.ft_per_px * FT_TO_M),
+            "georeference": self.georef.describe(),
+            "files": [f.describe() for f in self.files],
+            "problems": [str(p) for p in self.problems],
+        }
+
+
+# ---------------------------------------------------------------------------------------------
+# finding files
+@dataclass(frozen=True)
+class Recording:
+    """Files of one CitySim recording folder."""
+
+    root: Path
+    trajectory_files: tuple[Path, ...]
+    signal_files: tuple[Path, ...]
+    synthetic: bool
+
+    def signal_for(self, trajectory_file: str | Path) -> Path | None:
+        """The signal file of a trajectory segment (``<Name>-NN`` prefix), or the only one."""
+        stem = _stem(Path(trajectory_file))
+        matches = [s for s in self.signal_files if s.name.startswith(stem)]
+        if len(matches) == 1:
+            return matches[0]
+        return self.signal_files[0] if len(self.signal_files) == 1 else None
+
+
+def _stem(path: Path) -> str:
+    name = path.name
+    for suffix in (".csv.gz", ".csv", ".parquet"):
+        if name.endswith(suffix):
+            return name[: -len(suffix)]
+    return path.stem
+
+
+def _skipped(name: str) -> bool:
+    return any(fnmatch.fnmatch(name, pat) for pat in SKIP_NAMES)
+
+
+def _matching(folder: Path, patterns, *, recursive: bool = False) -> list[Path]:
+    if not folder.is_dir():
+        return []
+    files = folder.rglob("*") if recursive else folder.iterdir()
+    return sorted(
+        p for p in files
+        if p.is_file() and not _skipped(p.name) and any(fnmatch.fnmatch(p.name, pat) for pat in patterns)
+    )
+
+
+def find_recording(root: str | Path, scenario) -> Recording:
+    """Trajectory and signal files of a CitySim folder (``root``, ``root/<folder name>`` or the
+    folder of trajectories itself), matched by the scenario's file patterns.
+
+    Raises :class:`UserInputError` when no trajectory file is found.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise UserInputError(f"{display_path(root)}: not a folder")
+    candidates = [root] + [root / name for name in scenario.folder_names]
+    for site_dir in candidates:
+        for traj_dir in (site_dir / "Trajectories", site_dir):
+            files = _matching(traj_dir, scenario.trajectory_patterns)
+            files = [f for f in files if not _is_signal(f, scenario)]
+            if files:
+                signals = [
+                    s for s in _matching(site_dir, scenario.signal_patterns, recursive=True)
+                    if s not in files
+                ] if scenario.signal_patterns else []
+                synthetic = any((d / "SYNTHETIC.md").is_file() for d in (site_dir, traj_dir))
+                return Recording(site_dir, tuple(_dedupe_segments(files)), tuple(signals), synthetic)
+    patterns = ", ".join(scenario.trajectory_patterns)
+    raise UserInputError(
+        f"{display_path(root)}: no trajectory files ({patterns}) in it, in its Trajectories/ "
+        f"folder or in a site folder named {', '.join(scenario.folder_names)}"
+    )
+
+
+def _is_signal(path: Path, scenario) -> bool:
+    return any(fnmatch.fnmatch(path.name, pat) for pat in scenario.signal_patterns)
+
+
+def _dedupe_segments(files: list[Path]) -> list[Path]:
+    """One file per segment: prefer .parquet, then .csv, then .csv.gz of the same stem."""
+    rank = {".parquet": 0, ".csv": 1, ".gz": 2}
+    best: dict[str, Path] = {}
+    for f in files:
+        stem = _stem(f)
+        if stem not in best or rank.get(f.suffix, 3) < rank.get(best[stem].suffix, 3):
+            best[stem] = f
+    return sorted(best.values())
+
+
+# ---------------------------------------------------------------------------------------------
+# raw columns
+def _row_problems(source, rows, column, message, limit=MAX_LISTED) -> list[Problem]:
+    """One problem per row (1-based) up to ``limit``, then one summary."""
+    rows = np.asarray(rows)
+    out = [Problem(source, message, int(r), column) for r in rows[:limit]]
+    if len(rows) > limit:
+        out.append(Problem(source, f"{message}: {len(rows) - limit} more row(s) like this",
+                           None, column))
+    return out
+
+
+def _header_columns(path: Path) -> list[str]:
+    opener = gzip.open if path.name.endswith(".gz") else open
+    try:
+        with opener(path, "rt", encoding="utf-8-sig", newline="") as fh:
+            line = fh.readline()
+    except (OSError, UnicodeDecodeError, EOFError) as exc:
+        raise UserInputError(f"{display_path(path)}: cannot read: {exc}") from None
+    import csv
+
+    return [c.strip() for c in next(csv.reader([line]), [])]
+
+
+def _map_columns(source: str, names: list[str]) -> tuple[dict[str, str], list[Problem], list[Problem]]:
+    """Official name → file name, plus (errors, warnings) about the header."""
+    errors: list[Problem] = []
+    warnings: list[Problem] = []
+    mapping: dict[str, str] = {}
+    known = set(CITYSIM_COLUMNS)
+    for name in names:
+        official = ALIASES.get(name, name)
+        if official in mapping:
+            errors.append(Problem(source, f"duplicate column (also given as '{mapping[official]}')",
+                                  column=name))
+        elif official in known:
+            mapping[official] = name
+        elif name:
+            warnings.append(Problem(source, "unknown column, ignored", column=name))
+    for col in USED_COLUMNS:
+        if col not in mapping:
+            errors.append(Problem(source, "missing required column", column=col))
+    unused_missing = [c for c in CITYSIM_COLUMNS
+                      if c not in mapping and c not in USED_COLUMNS and c not in LATLON_COLUMNS]
+    if unused_missing and not errors:
+        warnings.append(Problem(source, "column(s) of the CitySim schema missing (not used): "
+                                + ", ".join(unused_missing)))
+    return mapping, errors, warnings
+
+
+def _columns_from_table(table: pa.Table, mapping: dict[str, str], source: str, offset: int = 0):
+    """Official name → float64 numpy array; errors for non-numeric columns."""
+    arrays: dict[str, np.ndarray] = {}
+    errors: list[Problem] = []
+    for official, name in mapping.items():
+        col = table.column(name)
+        if pa.types.is_integer(col.type) or pa.types.is_floating(col.type) or pa.types.is_null(col.type):
+            arrays[official] = col.to_numpy().astype(np.float64, copy=False) if len(col) else np.zeros(0)
+        elif pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
+            values = pd.to_numeric(pd.Series(col.to_numpy(zero_copy_only=False)), errors="coerce")
+            raw = pd.Series(col.to_numpy(zero_copy_only=False)).astype("string").str.strip()
+            blank = raw.isna() | raw.eq("") | raw.str.lower().isin(["nan", "null", "na"])
+            bad = np.flatnonzero((values.isna() & ~blank).to_numpy())
+            if len(bad):
+                shown = raw.iloc[bad[0]]
+                errors += _row_problems(source, bad + 1 + offset, name,
+                                        f"not a number (e.g. {shown!r})")
+            arrays[official] = values.to_numpy(np.float64)
+        else:
+            errors.append(Problem(source, f"column has type {col.type}, expected numbers", column=name))
+    return arrays, errors
+
+
+def _read_csv_columns(path: Path, mapping: dict[str, str], source: str):
+    """Parse the used columns of a CitySim CSV as float64 (fast path, multi-threaded)."""
+    wanted = {name: pa.float64() for name in mapping.values()}
+    read_opts = pacsv.ReadOptions(use_threads=True, block_size=8 << 20)
+    conv = pacsv.ConvertOptions(column_types=wanted, include_columns=list(wanted),
+                                strings_can_be_null=True)
+    try:
+        table = pacsv.read_csv(path, read_options=read_opts, convert_options=conv)
+        return _columns_from_table(table, mapping, source)
+    except pa.ArrowInvalid:
+        pass  # locate every bad cell / row in the slow path below
+    errors: list[Problem] = []
+
+    def bad_row(row) -> str:
+        where = f"row {row.number - 1}" if row.number is not None else "a row"
+        errors.append(Problem(source, f"{where} has {row.actual_columns} field(s), expected "
+                              f"{row.expected_columns}: {row.text[:60]!r}",
+                              None if row.number is None else row.number - 1))
+        return "skip"
+
+    conv = pacsv.ConvertOptions(column_types={n: pa.string() for n in wanted},
+                                include_columns=list(wanted), strings_can_be_null=True)
+    try:
+        table = pacsv.read_csv(
+            path, read_options=pacsv.ReadOptions(use_threads=False),
+            parse_options=pacsv.ParseOptions(invalid_row_handler=bad_row), convert_options=conv,
+        )
+    except pa.ArrowInvalid as exc:
+        raise DataValidationError(errors + [Problem(source, f"not a readable CSV: {exc}")]) from None
+    if errors:
+        raise DataValidationError(errors)
+    arrays, type_errors = _columns_from_table(table, mapping, source)
+    return arrays, type_errors
+
+
+def _read_raw(path: Path, source: str):
+    """Official name → float64 arrays of one file, and header warnings. Raises on errors."""
+    if path.suffix == ".parquet":
+        try:
+            table = pq.read_table(path)
+        except (OSError, pa.ArrowException) as exc:
+            raise UserInputError(f"{source}: cannot read Parquet: {exc}") from None
+        names = table.column_names
+    else:
+        table = None
+        names = _header_columns(path)
+    mapping, errors, warnings = _map_columns(source, names)
+    if errors:
+        raise DataValidationError(errors)
+    mapping = {k: v for k, v in mapping.items() if k in USED_COLUMNS or k in FIT_LATLON_COLUMNS}
+    if table is not None:
+        arrays, errors = _columns_from_table(table.select(list(mapping.values())), mapping, source)
+    else:
+        arrays, errors = _read_csv_columns(path, mapping, source)
+    if errors:
+        raise DataValidationError(errors)
+    return arrays, warnings
+
+
+# ---------------------------------------------------------------------------------------------
+# conversion
+def _is_canonical_parquet(path: Path) -> bool:
+    if path.suffix != ".parquet":
+        return False
+    try:
+        names = set(pq.read_schema(path).names)
+    except (OSError, pa.ArrowException):
+        return False
+    return {"x", "y", "heading", "frame"} <= names
+
+
+def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit_georef: bool):
+    """Validated float columns of one file → (canonical table for segment 0, FileReport)."""
+    n = len(arrays["frameNum"])
+    report = FileReport(path=source, segment=0, rows=n)
+    errors: list[Problem] = []
+    warnings = report.warnings
+
+    # integral ids
+    for col in INTEGER_COLUMNS:
+        a = arrays[col]
+        bad = np.flatnonzero(np.isfinite(a) & (a != np.round(a)))
+        if len(bad):
+            errors += _row_problems(source, bad + 1, col, f"not an integer (e.g. {a[bad[0]]!r})")
+    # rows with missing values are dropped
+    keep = np.ones(n, dtype=bool)
+    for col in USED_COLUMNS:
+        nan = ~np.isfinite(arrays[col])
+        if nan.any():
+            warnings.extend(_row_problems(source, np.flatnonzero(nan) + 1, col,
+                                          "missing value; row dropped"))
+            keep &= ~nan
+    if errors:
+        raise DataValidationError(errors)
+    rows = np.flatnonzero(keep)  # 0-based file rows of kept data
+    if len(rows) == 0:
+        raise DataValidationError([Problem(source, "no usable trajectory row")])
+    frame = arrays["frameNum"][rows].astype(np.int64)
+    car = arrays["carId"][rows].astype(np.int64)
+
+    # order: stable by car keeps file order within a vehicle
+    by_car = np.argsort(car, kind="stable")
+    c_sorted, f_sorted = car[by_car], frame[by_car]
+    same_car = c_sorted[1:] == c_sorted[:-1]
+    step = np.diff(f_sorted)
+    if np.any(same_car & (step <= 0)):
+        order = np.lexsort((frame, car))
+        c_o, f_o = car[order], frame[order]
+        dup = np.flatnonzero((c_o[1:] == c_o[:-1]) & (f_o[1:] == f_o[:-1])) + 1
+        if len(dup):
+            raise DataValidationError(_row_problems(
+                source, np.sort(rows[order[dup]]) + 1, "frameNum",
+                "duplicate (carId, frameNum): this vehicle already has a row at this frame"))
+        back = np.flatnonzero(same_car & (step < 0)) + 1
+        warnings.extend(_row_problems(
+            source, np.sort(rows[by_car[back]]) + 1, "frameNum",
+            "frame goes backwards for this vehicle (file order); rows sorted"))
+    else:
+        order = by_car
+    rows, frame, car = rows[order], frame[order], car[order]
+    take = {col: arrays[col][rows] for col in arrays}
+
+    # gaps
+    same = car[1:] == car[:-1]
+    gap_at = np.flatnonzero(same & (np.diff(frame) > 1)) + 1
+    report.gaps = int(len(gap_at))
+    if len(gap_at):
+        gap_rows = rows[gap_at] + 1
+        warnings.extend(_row_problems(
+            source, gap_rows, "frameNum", "gap in this vehicle's frames (missing frames before it)",
+            limit=5))
+
+    # positions and box in the site frame
+    x, y = Georeference.ft_to_site(take["carCenterXft"], take["carCenterYft"])
+    corners = {}
+    for i in range(1, 5):
+        cx, cy = Georeference.ft_to_site(take[f"boundingBox{i}Xft"], take[f"boundingBox{i}Yft"])
+        corners[f"c{i}x"], corners[f"c{i}y"] = cx, cy
+    seg_len = np.hypot(corners["c1x"] - corners["c2x"], corners["c1y"] - corners["c2y"])
+    seg_wid = np.hypot(corners["c1x"] - corners["c4x"], corners["c1y"] - corners["c4y"])
+    starts = np.r_[0, np.flatnonzero(~same) + 1]
+    length = _per_track_median(seg_len, starts)
+    width = _per_track_median(seg_wid, starts)
+
+    lane_file = take["laneId"].astype(np.int32)
+    fps = float(scenario.fps)
+    df = pd.DataFrame({
+        "t": frame / fps,
+        "frame": frame.astype(np.int32),
+        "segment": np.zeros(len(frame), np.int16),
+        "track_id": car,
+        "car_id": car,
+        "x": x,
+        "y": y,
+        "heading": course_to_heading(take["course"]),
+        "speed": take["speed"] * MPH_TO_MS,
+        "length": length.astype(np.float32),
+        "width": width.astype(np.float32),
+        "lane_id": lane_file,
+        **corners,
+    }, copy=False)
+
+    # scale fit (pixels vs feet of the centre)
+    try:
+        every = slice(None, None, max(1, len(frame) // SCALE_SAMPLE))
+        k, kfit = fit_ft_per_px(np.r_[take["carCenterX"][every], take["carCenterY"][every]],
+                                np.r_[take["carCenterXft"][every], take["carCenterYft"][every]])
+        report.ft_per_px, report.scale_fit = k, kfit
+    except ValueError as exc:
+        warnings.append(Problem(source, f"pixel scale not fitted: {exc}", column="carCenterX"))
+
+    # laneId against the official polygon test
+    if polygons is not None:
+        expected = lane_id_at(polygons, take["carCenterX"], take["carCenterY"])
+        agree = expected == lane_file
+        report.lane_agreement = float(agree.mean())
+        if not agree.all():
+            bad = np.flatnonzero(~agree)
+            warnings.extend(_row_problems(
+                source, rows[bad] + 1, "laneId",
+                f"laneId differs from the polygon test of {len(polygons)} lane polygons "
+                f"({(~agree).sum()} of {len(agree)} rows; e.g. file {lane_file[bad[0]]}, "
+                f"polygon test {expected[bad[0]]})", limit=5))
+    report.lanes_seen = sorted(int(v) for v in np.unique(lane_file) if v >= 0)
+
+    # WGS84 fit when the centre Lat/Lon are present and usable
+    if fit_georef and all(c in take for c in FIT_LATLON_COLUMNS):
+        lat, lon = take["carCenterLat"], take["carCenterLon"]
+        ok = np.flatnonzero(np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90)
+                            & (np.abs(lon) <= 180) & ((lat != 0) | (lon != 0)))
+        if len(ok) >= 2:
+            pick = ok[:: max(1, len(ok) // FIT_SAMPLE)]
+            report.fit_sample = np.c_[x[pick], y[pick], lon[pick], lat[pick]]
+            try:
+                report.wgs84_fit = scenario.georef.fitted_to_wgs84(
+                    x[pick], y[pick], lon[pick], lat[pick]).fit
+            except ValueError as exc:
+                warnings.append(Problem(source, f"georeference not fitted: {exc}",
+                                        column="carCenterLat"))
+        else:
+            warnings.append(Problem(source, "Lat/Lon present but unusable; approximate "
+                                    "georeference kept", column="carCenterLat"))
+
+    report.rows_kept = len(df)
+    report.vehicles = int(len(starts))
+    report.first_frame, report.last_frame = int(frame.min()), int(frame.max())
+    return df, report
+
+
+def _per_track_median(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Median of ``values`` over each run [starts[i], starts[i+1]), broadcast back per row."""
+    groups = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(values)]))
+    med = pd.Series(values).groupby(groups, sort=False).median().to_numpy()
+    return med[groups]
+
+
+def _read_canonical_parquet(path: Path, source: str) -> tuple[pd.DataFrame, FileReport]:
+    try:
+        df = tr.conform(pd.read_parquet(path))
+    except (ValueError, OSError, pa.ArrowException) as exc:
+        raise UserInputError(f"{source}: not a canonical track table: {exc}") from None
+    df["segment"] = np.int16(0)
+    df["track_id"] = df["car_id"]
+    rep = FileReport(path=source, segment=0, rows=len(df), rows_kept=len(df),
+                     vehicles=int(df["car_id"].nunique()),
+                     first_frame=int(df["frame"].min()) if len(df) else None,
+                     last_frame=int(df["frame"].max()) if len(df) else None,
+                     lanes_seen=sorted(int(v) for v in df["lane_id"].unique() if v >= 0))
+    return df, rep
+
+
+# ---------------------------------------------------------------------------------------------
+# public entry points
+def _lane_polygons(scenario):
+    if scenario.lanes_path is None:
+        return None, None
+    return lane_polygons_cached(scenario.lanes_path), cache.file_fingerprint(scenario.lanes_path)
+
+
+def read_file(path: str | Path, scenario, *, segment: int = 0, use_cache: bool = True):
+    """One trajectory file → (canonical table, FileReport). Raises on errors, never on warnings."""
+    path = Path(path)
+    source = display_path(path)
+    if not path.is_file():
+        raise UserInputError(f"{source}: trajectory file not found")
+    polygons, lanes_fp = _lane_polygons(scenario)
+    key = None
+    if use_cache:
+        key = cache.cache_key(
+            kind="citysim-file", file=cache.file_fingerprint(path), fps=scenario.fps,
+            lanes=lanes_fp, georef=scenario.georef.describe(),
+        )
+        hit = cache.load(key)
+        if hit is not None:
+            df, meta = hit
+            return _with_segment(df, segment), FileReport.from_meta(meta["report"], source, segment)
+    if _is_canonical_parquet(path):
+        df, rep = _read_canonical_parquet(path, source)
+    else:
+        arrays, header_warnings = _read_raw(path, source)
+        df, rep = _convert(arrays, source, scenario, polygons, fit_georef=True)
+        rep.warnings[:0] = header_warnings
+    df = tr.conform(df, sort=False)
+    df.attrs.update(site=scenario.name, source=source, fps=float(scenario.fps), frame="site")
+    if key is not None:
+        cache.store(key, df, {"report": rep.to_meta()})
+    rep.segment = segment
+    return _with_segment(df, segment), rep
+
+
+def _with_segment(df: pd.DataFrame, segment: int) -> pd.DataFrame:
+    if segment:
+        df["segment"] = np.int16(segment)
+        df["track_id"] = tr.make_track_id(segment, df["car_id"].to_numpy())
+    return df
+
+
+def read_tracks(source: str | Path, scenario, *, strict: bool = False, use_cache: bool = True):
+    """Canonical tracks of a CitySim file or folder → ``(tracks, ReadReport)``.
+
+    ``source``: a ``.csv``/``.csv.gz``/``.parquet`` trajectory file or a CitySim folder (see
+    :func:`find_recording`); segments are numbered in file-name order. ``strict`` turns warnings
+    into errors. Raises :class:`~citysim_twin.errors.DataValidationError` listing every problem of
+    every file.
+    """
+    source = Path(source)
+    if source.is_dir():
+        recording = find_recording(source, scenario)
+        files, synthetic = list(recording.trajectory_files), recording.synthetic
+    elif source.is_file():
+        files = [source]
+        synthetic = any((d / "SYNTHETIC.md").is_file() for d in (source.parent, source.parent.parent))
+    else:
+        raise UserInputError(f"{display_path(source)}: no such file or folder")
+    tables, reports, errors = [], [], []
+    for segment, path in enumerate(files):
+        try:
+            df, rep = read_file(path, scenario, segment=segment, use_cache=use_cache)
+        except DataValidationError as exc:
+            errors.extend(exc.problems)
+            continue
+        tables.append(df)
+        reports.append(rep)
+    if strict:
+        errors.extend(p for r in reports for p in r.warnings)
+    if errors:
+        raise DataValidationError(errors)
+    df = tables[0] if len(tables) == 1 else pd.concat(tables, ignore_index=True)
+    georef, ft_per_px = _combined_georef(scenario, reports)
+    df.attrs.update(site=scenario.name, source=display_path(source), synthetic=bool(synthetic),
+                    fps=float(scenario.fps), frame="site")
+    report = ReadReport(display_path(source), scenario.name, reports, georef, ft_per_px, synthetic)
+    for p in report.problems:
+        log.warning("%s", p)
+    return df, report
+
+
+def _combined_georef(scenario, reports: list[FileReport]) -> tuple[Georeference, float | None]:
+    """Scenario georeference with the pooled pixel scale and (when Lat/Lon) WGS84 fit."""
+    georef = scenario.georef
+    samples = [r.fit_sample for r in reports if r.fit_sample is not None]
+    if samples:  # fit on the scenario's georef first: it holds the cached pyproj transformer
+        s = np.concatenate(samples)
+        georef = georef.fitted_to_wgs84(s[:, 0], s[:, 1], s[:, 2], s[:, 3])
+    scales = [(r.ft_per_px, r.scale_fit) for r in reports if r.ft_per_px]
+    ft_per_px = None
+    if scales:
+        ft_per_px = float(np.median([k for k, _ in scales]))
+        worst = max((f for _, f in scales), key=lambda f: f.max_m)
+        georef = georef.with_ft_per_px(ft_per_px, worst)
+    return georef, ft_per_px
+
+
+# ---------------------------------------------------------------------------------------------
+# writing CitySim frames (synthetic data, tests, benchmarks)
+def tracks_to_citysim(
+    tracks: pd.DataFrame,
+    georef: Georeference,
+    *,
+    polygons: list[np.ndarray] | None = None,
+    latlon: bool = True,
+    decimals: int | None = 4,
+) -> pd.DataFrame:
+    """Canonical tracks (one segment) → a CitySim frame with the official 48 columns in order.
+
+    The inverse of the reader's conversion: feet = site metres / 0.3048 with y flipped, pixels =
+    feet / ``georef.ft_per_px``, course from heading, mph from m/s, compass ``heading`` from the
+    georeference, Lat/Lon via the georeference (omitted with ``latlon=False``), ``laneId`` by the
+    official polygon rule when ``polygons`` are given (else the table's ``lane_id``). Head/tail
+    are the box's front/rear centres. Coordinates are rounded to ``decimals`` (Lat/Lon to 9).
+    """
+    x = tracks["x"].to_numpy(np.float64)
+    y = tracks["y"].to_numpy(np.float64)
+    heading = tracks["heading"].to_numpy(np.float64)
+    box = tr.box_corners(tracks)  # (n, 4, 2) FR, RR, RL, FL
+    points = {
+        "carCenter": (x, y),
+        "head": ((box[:, 0, 0] + box[:, 3, 0]) / 2, (box[:, 0, 1] + box[:, 3, 1]) / 2),
+        "tail": ((box[:, 1, 0] + box[:, 2, 0]) / 2, (box[:, 1, 1] + box[:, 2, 1]) / 2),
+        **{f"boundingBox{i + 1}": (box[:, i, 0], box[:, i, 1]) for i in range(4)},
+    }
+
+    def rnd(a, d=decimals):
+        return a if d is None else np.round(a, d)
+
+    cols: dict[str, np.ndarray] = {
+        "frameNum": tracks["frame"].to_numpy(np.int64),
+        "carId": tracks["car_id"].to_numpy(np.int64),
+    }
+    ft = {p: Georeference.site_to_ft(*points[p]) for p in POINTS}
+    px = {p: georef.ft_to_px(*ft[p]) for p in POINTS}
+    for p in POINTS:
+        cols[f"{p}X"], cols[f"{p}Y"] = rnd(px[p][0]), rnd(px[p][1])
+    for p in POINTS:
+        cols[f"{p}Xft"], cols[f"{p}Yft"] = rnd(ft[p][0]), rnd(ft[p][1])
+    if latlon:
+        for p in POINTS:
+            lon, lat = georef.site_to_wgs84(*points[p])
+            cols[f"{p}Lat"], cols[f"{p}Lon"] = np.round(lat, 9), np.round(lon, 9)
+    cols["speed"] = rnd(tracks["speed"].to_numpy(np.float64) / MPH_TO_MS)
+    cols["heading"] = rnd(georef.site_heading_to_bearing(heading))
+    cols["course"] = rnd(heading_to_course(heading))
+    if polygons is not None:
+        cols["laneId"] = lane_id_at(polygons, px["carCenter"][0], px["carCenter"][1]).astype(np.int64)
+    else:
+        cols["laneId"] = tracks["lane_id"].to_numpy(np.int64)
+    order = [c for c in CITYSIM_COLUMNS if c in cols]
+    return pd.DataFrame({c: cols[c] for c in order})
+
+
+def write_citysim_csv(path: str | Path, frame: pd.DataFrame) -> Path:
+    """Write a CitySim frame as CSV (header + rows, ``\\n``), atomically, deterministically."""
+    import io
+
+    from citysim_twin.fileio import atomic_write_bytes
+
+    buf = io.BytesIO()
+    buf.write((",".join(frame.columns) + "\n").encode())  # unquoted header, as CitySim's
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    pacsv.write_csv(table, buf, pacsv.WriteOptions(include_header=False, quoting_style="none"))
+    return atomic_write_bytes(path, buf.getvalue())
