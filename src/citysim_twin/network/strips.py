@@ -51,6 +51,20 @@ class LaneStrip:
     def midpoint(self) -> np.ndarray:
         return self.centre[len(self.centre) // 2]
 
+    def smooth_centre(self, spacing: float = 4.0) -> np.ndarray:
+        """Centre-line as a least-squares polynomial of lateral offset over station along the
+        long axis (degree 2, 3 for strips longer than 100 m), resampled every ``spacing`` [m];
+        removes the jitter of hand-drawn outlines. Ordered like :attr:`centre`."""
+        base = self.centre[0]
+        normal = np.array([-self.axis[1], self.axis[0]])
+        st = (self.centre - base) @ self.axis
+        lat = (self.centre - base) @ normal
+        deg = min(3 if self.length > 100.0 else 2, len(st) - 1)
+        coef = np.polyfit(st, lat, deg)
+        n = max(2, int(math.ceil((st[-1] - st[0]) / spacing)) + 1)
+        ss = np.linspace(st[0], st[-1], n)
+        return base + ss[:, None] * self.axis + np.polyval(coef, ss)[:, None] * normal
+
     def oriented(self, direction: np.ndarray) -> "LaneStrip":
         """The strip with ``axis`` and ``centre`` ordered along ``direction`` (travel)."""
         if float(np.dot(self.axis, direction)) >= 0:
