@@ -4,6 +4,7 @@ CARLA), and binary glTF (``.glb``, Y up as glTF requires) of the same scene via 
 from __future__ import annotations
 
 import logging
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -35,16 +36,33 @@ def netconvert_binary() -> str:
     return exe
 
 
-def write_opendrive(net_file: Path, out: Path) -> Path:
-    """OpenDRIVE of ``net_file`` at ``out`` (the caller renames it into place)."""
-    cmd = [netconvert_binary(), "--sumo-net-file", str(net_file), "--opendrive-output", str(out),
+def write_opendrive(net_file: Path, out: Path, net_offset: tuple[float, float]) -> Path:
+    """OpenDRIVE of ``net_file`` at ``out``, in the export's local frame.
+
+    netconvert writes road geometry in net coordinates but the ``<geoReference>`` as the bare
+    proj string, so the net is shifted by −netOffset on the way (then both agree, and agree with
+    the USD). The generated-on comment and header date are replaced by a fixed provenance line,
+    so the same net gives the same bytes.
+    """
+    from citysim_twin.fileio import sha256_file
+
+    raw = out.with_name(out.name + ".raw")
+    cmd = [netconvert_binary(), "--sumo-net-file", str(net_file), "--opendrive-output", str(raw),
+           "--offset.x", repr(-float(net_offset[0])), "--offset.y", repr(-float(net_offset[1])),
            "--no-warnings", "--output.original-names"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0 or not out.is_file():
+    if proc.returncode != 0 or not raw.is_file():
         raise ExternalToolError(
             f"netconvert --opendrive-output failed for {net_file} (exit {proc.returncode}): "
             f"{proc.stderr.strip()[-2000:]}"
         )
+    text = raw.read_text(encoding="utf-8")
+    raw.unlink()
+    note = (f"<!-- OpenDRIVE of {Path(net_file).name} (sha256 {sha256_file(net_file)[:16]}) by "
+            "netconvert; coordinates: local tmerc metres = SUMO net - netOffset -->")
+    text = re.sub(r"<!-- generated on .*?-->", note, text, count=1, flags=re.S)
+    text = re.sub(r'(<header\b[^>]*?\sdate=")[^"]*(")', r"\g<1>\g<2>", text, count=1)
+    out.write_text(text, encoding="utf-8")
     return out
 
 

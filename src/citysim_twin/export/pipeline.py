@@ -127,7 +127,7 @@ def export_network(
             files["tiles"] = written[1:]
             advance()
             if "xodr" in formats:
-                files["xodr"] = [fmt.write_opendrive(net_file, tmp / f"{name}.xodr")]
+                files["xodr"] = [fmt.write_opendrive(net_file, tmp / f"{name}.xodr", geom.net_offset)]
                 advance()
             if "gltf" in formats:
                 files["gltf"] = [fmt.write_gltf(scene, tmp / f"{name}.glb")]

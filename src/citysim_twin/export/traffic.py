@@ -48,7 +48,8 @@ def data_rate(tracks: pd.DataFrame, default: float = 30.0) -> float:
 def write_traffic_stage(
     tracks: pd.DataFrame, georef: Georeference, path: Path, base_map: str, georef_info: dict,
 ) -> dict:
-    """Write the animated traffic layer to ``path``; returns counts for the report/log."""
+    """Write the animated traffic layer to ``path`` (sublayering ``base_map`` unless empty);
+    returns counts (vehicles, samples, fps)."""
     from pxr import Gf, Sdf, Vt
 
     for col in ("frame", "segment", "track_id", "x", "y", "heading", "length", "width"):
@@ -72,12 +73,13 @@ def write_traffic_stage(
     with Sdf.ChangeBlock():
         w = _Writer(layer)
         _set_stage_metadata(layer, georef_info)
-        layer.subLayerPaths.append(base_map)
+        if base_map:
+            layer.subLayerPaths.append(base_map)
         layer.framesPerSecond = fps
         layer.timeCodesPerSecond = fps
         layer.startTimeCode = float(code.min())
         layer.endTimeCode = float(code.max())
-        w.prim("/World", "Xform", kind="assembly").specifier = Sdf.SpecifierOver
+        w.prim("/World", "Xform", kind="assembly")
         t = w.prim("/World/Traffic", "Xform")
         w.attr(t, "citysim:synthetic", "Bool", bool(tracks.attrs.get("synthetic", False)), custom=True)
         w.attr(t, "citysim:source", "String", str(tracks.attrs.get("source", "")), custom=True)

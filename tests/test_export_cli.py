@@ -1,0 +1,66 @@
+"""``citysim-twin export`` from the command line: outputs, formats, and bad input (exit 2)."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from citysim_twin.cli import main
+from citysim_twin.errors import UserInputError
+from citysim_twin.export.pipeline import export_network
+from citysim_twin.scenario import load_scenario
+from export_helpers import PASADENA_CENTRE, PASADENA_OSM, netconvert_osm, netgenerate_grid
+
+
+@pytest.fixture(scope="module")
+def small_osm_net(tmp_path_factory):
+    from export_helpers import DATA
+
+    out = tmp_path_factory.mktemp("tempe") / "tempe.net.xml"
+    return netconvert_osm(DATA / "osm2streets_tempe_split.osm", out, 33.4255, -111.94)
+
+
+def test_cli_writes_the_requested_formats(small_osm_net, tmp_path, capsys):
+    code = main(["-q", "export", "tempe", "--net", str(small_osm_net), "--out", str(tmp_path),
+                 "--format", "usd", "--format", "gltf", "--json"])
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["validation_errors"] == 0
+    names = sorted(p.name for p in (tmp_path / "tempe").iterdir())
+    assert names == ["export_report.json", "tempe.glb", "tempe.usdc"]
+
+
+def test_cli_usda_and_buildings(tmp_path, capsys):
+    net = netconvert_osm(PASADENA_OSM, tmp_path / "p.net.xml", *PASADENA_CENTRE)
+    code = main(["-q", "export", "pasadena", "--net", str(net), "--osm", str(PASADENA_OSM),
+                 "--out", str(tmp_path / "o"), "--format", "usda"])
+    assert code == 0
+    text = (tmp_path / "o" / "pasadena" / "pasadena.usda").read_text()
+    assert 'string osm:id = "way/' in text and "CesiumGeoreferencePrim" in text
+
+
+def test_cli_bad_inputs_exit_2_without_outputs(tmp_path, capsys):
+    missing = tmp_path / "nope.net.xml"
+    assert main(["export", "x", "--net", str(missing), "--out", str(tmp_path / "o")]) == 2
+    assert "nope.net.xml" in capsys.readouterr().err
+    grid = netgenerate_grid(tmp_path / "g.net.xml", 2)
+    assert main(["export", "mygrid", "--net", str(grid), "--out", str(tmp_path / "o")]) == 2
+    assert "no local tmerc projection" in capsys.readouterr().err.replace("\n", " ")
+    assert main(["export", "no_such_site", "--out", str(tmp_path / "o")]) == 2
+    assert not any((tmp_path / "o").rglob("*.usd*"))
+
+
+def test_failed_export_leaves_nothing_behind(small_osm_net, tmp_path):
+    bad = pd.DataFrame({"frame": [1], "x": [0.0]})
+    with pytest.raises(UserInputError, match="lack column"):
+        export_network(small_osm_net, tmp_path, "t", formats=("usd",), tracks=bad)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_grid_without_projection_exports_in_the_site_frame(tmp_path):
+    grid = netgenerate_grid(tmp_path / "g.net.xml", 3)
+    georef = load_scenario("intersection_a").georef
+    r = export_network(grid, tmp_path / "o", "g", georef=georef, formats=("usd",))
+    assert r.report["validation_errors"] == 0

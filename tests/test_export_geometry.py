@@ -1,0 +1,88 @@
+"""Meshing primitives against closed-form areas: strips, dashes, constrained triangulation,
+prisms, reversible prim names."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pxr import Tf
+
+from citysim_twin.export import polygons, strips
+from citysim_twin.export.names import escape_prim_name, unescape_prim_name
+from citysim_twin.export.strips import Polylines
+
+
+def test_straight_strip_area_and_uvs():
+    lines = Polylines.from_list([[(0, 0), (10, 0), (25, 0)], [(0, 5), (0, 25)]])
+    m = strips.strip_mesh(lines, np.array([1.6, 1.75]))
+    areas = {k: v.face_areas().sum() for k, v in strips.split_by_owner(m).items()}
+    assert areas[0] == pytest.approx(25 * 3.2)
+    assert areas[1] == pytest.approx(20 * 3.5)
+    assert (m.face_normals()[:, 2] > 0.999).all()
+    assert m.st[:, 1].max() == pytest.approx(25.0)  # t = arc length [m]
+
+
+def test_mitred_bend_matches_buffer():
+    pts = [(0, 0), (20, 0), (35, 12), (40, 30)]
+    m = strips.strip_mesh(Polylines.from_list([pts]), np.array([1.5]))
+    ref = shapely.buffer(shapely.LineString(pts), 1.5, cap_style="flat", join_style="mitre")
+    mesh_poly = shapely.union_all([shapely.Polygon(t) for t in m.points[m.tris][:, :, :2]])
+    assert shapely.area(shapely.symmetric_difference(mesh_poly, ref)) < 1e-6 * ref.area + 1e-6
+
+
+def test_duplicate_points_give_no_degenerate_faces():
+    lines, kept = Polylines.from_list([[(0, 0), (0, 0), (5, 0), (5, 0), (9, 0)], [(3, 3)]]).cleaned()
+    assert list(kept) == [0]
+    m = strips.strip_mesh(lines, np.array([1.0]))
+    assert m.face_areas().min() > 1e-3
+
+
+def test_dashes_cover_the_dash_fraction():
+    length = 120.0
+    m = strips.dashed_strip_mesh(Polylines.from_list([[(0, 0), (length, 0)]]), 0.075, dash=3.0, gap=9.0)
+    assert m.face_areas().sum() == pytest.approx(10 * 3.0 * 0.15)  # 10 full periods of 12 m
+    starts = np.unique(np.round(m.points[:, 0], 6))
+    assert 12.0 in starts and 15.0 in starts and 13.0 not in starts
+
+
+def test_constrained_triangulation_keeps_holes_and_concavity():
+    outer = [(0, 0), (40, 0), (40, 40), (20, 10), (0, 40)]  # concave
+    hole = [(5, 2), (10, 2), (10, 6), (5, 6)]
+    poly = shapely.Polygon(outer, [hole])
+    tri = polygons.triangulate(np.array([poly]), np.array([0]))
+    tri_polys = [shapely.Polygon(t) for t in tri.points[tri.tris][:, :, :2]]
+    assert tri.face_areas().sum() == pytest.approx(poly.area)  # no overlaps, nothing missing
+    assert shapely.union_all(tri_polys).symmetric_difference(poly).area < 1e-6
+    assert (tri.face_normals()[:, 2] > 0).all()
+
+
+def test_self_intersecting_ring_is_repaired():
+    parts, owner = polygons.valid_polygons([[(0, 0), (2, 2), (2, 0), (0, 2)]])
+    assert len(parts) == 2 and (owner == 0).all()
+    assert shapely.area(parts).sum() == pytest.approx(2.0)
+
+
+def test_prism_walls_face_outwards_and_close_the_volume():
+    sq = shapely.Polygon([(0, 0), (0, 4), (3, 4), (3, 0)])  # clockwise on purpose
+    roofs, walls = polygons.prisms(np.array([sq]), np.array([0]), np.array([0.0]), np.array([10.0]))
+    assert roofs.points[:, 2].min() == pytest.approx(10.0)
+    assert walls.face_areas().sum() == pytest.approx(2 * (3 + 4) * 10)
+    centre = walls.points[walls.tris].mean(axis=1)[:, :2] - (1.5, 2.0)
+    assert (np.sum(centre * walls.face_normals()[:, :2], axis=1) > 0).all()
+
+
+@given(st.text(max_size=30))
+@settings(max_examples=300, deadline=None)
+def test_prim_name_escape_is_valid_and_reversible(text):
+    name = escape_prim_name(text)
+    assert Tf.IsValidIdentifier(name)
+    assert unescape_prim_name(name) == text
+
+
+def test_prim_names_do_not_collide_where_tf_does():
+    ids = ["-12#0", "-12_0", "_12#0", "12#0", ":J3_0_0", "a-b", "a#b"]
+    assert len({escape_prim_name(i) for i in ids}) == len(ids)
+    assert Tf.MakeValidIdentifier("a-b") == Tf.MakeValidIdentifier("a#b")
