@@ -13,7 +13,8 @@ centre is front − length/2 along the heading, converted SUMO net → site fram
 ``BuiltNetwork.georef``. Only boxes whose centre pixel is inside the drone frame are written.
 
 Output folder (CitySim layout, see the team brief): ``Trajectories/<Name>-NN.csv[.gz]``,
-``Signals/<Name>-NN-signal.csv`` (signalised sites), ``SYNTHETIC.md``, ``metadata.json``,
+``Signals/<Name>-NN-signal.csv`` (signalised sites: the junction's SUMO signal states of the
+same run, per frame, in the official format), ``SYNTHETIC.md``, ``metadata.json``,
 ``ground_truth.json`` and ``ground_truth/<Name>-NN.parquet`` (noise-free canonical tracks).
 """
 
@@ -213,14 +214,16 @@ def synthesize(
     noise: NoiseModel | None = None,
     demand_scale: float | None = None,
     compress: bool = True,
+    compresslevel: int = 1,
     network=None,
     config: SynthConfig | None = None,
 ) -> dict[str, Any]:
     """Generate a synthetic CitySim recording of ``scenario`` into ``out_dir`` (atomically).
 
     ``minutes`` [min] of video after the warm-up; ``noise`` None = the scenario's model;
-    ``network`` a BuiltNetwork (default: ``network.ensure_network(scenario)``). Returns the
-    metadata written to ``metadata.json``.
+    ``network`` a BuiltNetwork (default: ``network.ensure_network(scenario)``); ``compress``
+    writes ``.csv.gz`` at gzip ``compresslevel`` (1 is ~8× faster than 6 for ~12 % more bytes).
+    Returns the metadata written to ``metadata.json``.
     """
     cfg = (config or load_synth_config(scenario)).with_options(
         minutes=minutes, seed=seed, noise=noise, demand_scale=demand_scale
@@ -254,14 +257,16 @@ def synthesize(
             built.net_file, additional=additional, route_files=[route_file], seed=cfg.seed,
             extra=["--default.speeddev", "0", "--route-steps", "0"],
         )
-        segments, departs, sumo_version = _run(
-            scenario, cfg, args, georef, polygons, lengths, widths, n_frames, seg_frames,
-            rng_noise, tmp, name, compress,
+        writer = _SegmentWriter(
+            scenario=scenario, georef=georef, polygons=polygons, lengths=lengths, widths=widths,
+            noise=cfg.noise, rng=rng_noise, folder=tmp, compress=compress,
+            compresslevel=compresslevel,
+            signals=signal_links(built, scenario),
         )
-        signal_files = _write_signals(scenario, built, cfg, tmp, name, n_frames, seg_frames)
+        segments, departs, sumo_version = _run(writer, args, cfg, n_frames, seg_frames)
         truth = _ground_truth(vehicles, departs, segments, cfg, routes)
         write_json(tmp / "ground_truth.json", truth)
-        meta = _metadata(scenario, cfg, built, segments, signal_files, sumo_version, tmp)
+        meta = _metadata(scenario, cfg, built, segments, sumo_version, tmp)
         write_json(tmp / "metadata.json", meta)
         atomic_write_text(tmp / "SYNTHETIC.md", synthetic_readme(scenario, meta))
     log.info("synthetic %s recording: %d segment(s), %d rows → %s", scenario.name,
@@ -269,146 +274,160 @@ def synthesize(
     return meta
 
 
-def _run(scenario, cfg, args, georef, polygons, lengths, widths, n_frames, seg_frames,
-         rng_noise, tmp: Path, name: str, compress: bool) -> tuple[list[dict], dict, str]:
-    """Run SUMO, write each segment as soon as its frames are complete."""
-    from citysim_twin.io.citysim_writer import citysim_table, write_citysim_csv
-
+def _run(writer: "_SegmentWriter", args, cfg: SynthConfig, n_frames: int, seg_frames: int
+         ) -> tuple[list[dict], dict, str]:
+    """Run SUMO; each segment is written as soon as its last frame is bracketed by steps."""
     sim = session.start(args)
     try:
-        import libsumo
-
-        step_ms = int(round(sim.simulation.getDeltaT() * 1000))
-        sumo_version = str(sim.getVersion()[1])
-        start_ms = int(round(cfg.warmup_s * 1000))
+        writer.step_ms = int(round(sim.simulation.getDeltaT() * 1000))
+        writer.start_ms = int(round(cfg.warmup_s * 1000))
+        step_ms, start_ms = writer.step_ms, writer.start_ms
+        sumo_version = str(sim.getVersion()[1]).replace("SUMO", "").strip()
         end_ms = start_ms + int(math.ceil(n_frames * 1000 / CITYSIM_FPS))
         n_steps = end_ms // step_ms + 2
-        first_rec_step = max(start_ms // step_ms - 1, 0)
-        vars_ = [libsumo.constants.VAR_POSITION, libsumo.constants.VAR_ANGLE,
-                 libsumo.constants.VAR_SPEED]
-        buf = StepBuffer()
+        writer.first_step = max(start_ms // step_ms - 1, 0)
+        c = sim.constants
+        vars_ = [c.VAR_POSITION, c.VAR_ANGLE, c.VAR_SPEED]
+        tls_id = writer.signals[0] if writer.signals else None
         departs: dict[int, float] = {}
         segments: list[dict] = []
-        seg = 0
         n_seg = max(1, math.ceil(n_frames / seg_frames))
-        with progress_task(f"synthesize {scenario.name}", n_steps) as advance:
+        with progress_task(f"synthesize {writer.scenario.name}", n_steps) as advance:
             for k in range(1, n_steps + 1):
                 sim.simulationStep()
                 for v in sim.simulation.getDepartedIDList():
                     sim.vehicle.subscribe(v, vars_)
                     departs[int(v)] = k * step_ms / 1000.0
-                if k >= first_rec_step:
-                    buf.add(k, sim.vehicle.getAllSubscriptionResults())
-                # a segment is complete when its last frame time is bracketed
-                seg_end_frame = min((seg + 1) * seg_frames, n_frames)
-                seg_end_ms3 = 3 * start_ms + 100 * (seg_end_frame - 1)
-                if seg < n_seg and 3 * step_ms * k > seg_end_ms3:
-                    segments.append(_write_segment(
-                        scenario, seg, seg * seg_frames, seg_end_frame, buf, step_ms, start_ms,
-                        georef, polygons, lengths, widths, cfg.noise, rng_noise, tmp, name,
-                        compress, citysim_table, write_citysim_csv,
-                    ))
-                    seg += 1
+                if k >= writer.first_step:
+                    writer.buffer.add(k, sim.vehicle.getAllSubscriptionResults())
+                    if tls_id is not None:
+                        writer.tls_states.append(sim.trafficlight.getRedYellowGreenState(tls_id))
+                seg = len(segments)
+                seg_end = min((seg + 1) * seg_frames, n_frames)
+                if 3 * step_ms * k > 3 * start_ms + 100 * (seg_end - 1):
+                    segments.append(writer.write(seg, seg * seg_frames, seg_end))
                 advance()
-                if seg >= n_seg:
+                if len(segments) >= n_seg:
                     break
     finally:
         session.close()
     return segments, departs, sumo_version
 
 
-def _write_segment(scenario, seg, f_lo, f_hi, buf, step_ms, start_ms, georef, polygons,
-                   lengths, widths, noise, rng, tmp, name, compress, citysim_table,
-                   write_citysim_csv) -> dict:
-    keep_from = (3 * start_ms + 100 * f_hi) // (3 * step_ms) - 1
-    step, vid, val = buf.take(keep_from)
-    frame, vid, vals = resample_to_frames(
-        step, vid, val, step_ms=step_ms, start_ms=start_ms, frame_lo=f_lo, frame_hi=f_hi
-    )
-    truth = truth_tracks(frame - f_lo, vid, vals, lengths, widths, georef, scenario)
-    table = citysim_table(truth, georef, polygons)
-    truth["lane_id"] = table["laneId"].to_numpy()  # both sorted by (frame, car_id)
-    obs = observe(truth, noise, rng, georef, scenario.frame_size_px)
-    file_name = trajectory_file_name(scenario, seg, gz=compress)
-    obs_table = citysim_table(obs, georef, polygons)
-    write_citysim_csv(tmp / "Trajectories" / file_name, obs_table)
-    gt = conform(truth.assign(segment=0))
-    gt.attrs = {"site": scenario.name, "source": file_name, "synthetic": True,
-                "fps": CITYSIM_FPS, "frame": "site", "noise": "none (ground truth)"}
-    gt_path = tmp / "ground_truth" / f"{name}-{seg + 1:02d}.parquet"
-    gt_path.parent.mkdir(parents=True, exist_ok=True)
-    gt.to_parquet(gt_path, index=False)
-    car_map = (truth.drop_duplicates("car_id")[["car_id", "sumo_id"]]
-               .sort_values("car_id").to_numpy().tolist())
-    return {
-        "file": f"Trajectories/{file_name}",
-        "ground_truth": f"ground_truth/{gt_path.name}",
-        "segment": seg + 1,
-        "frames": int(f_hi - f_lo),
-        "duration_s": (f_hi - f_lo) / CITYSIM_FPS,
-        "rows": int(len(obs_table)),
-        "truth_rows": int(len(truth)),
-        "vehicles": int(truth["car_id"].nunique()),
-        "car_ids": car_map,
-    }
+@dataclass
+class _SegmentWriter:
+    """Turns buffered SUMO steps into one segment's files (trajectories, signals, truth)."""
 
+    scenario: Scenario
+    georef: Georeference
+    polygons: list | None
+    lengths: np.ndarray
+    widths: np.ndarray
+    noise: NoiseModel
+    rng: np.random.Generator
+    folder: Path
+    compress: bool
+    compresslevel: int
+    signals: tuple[str, list[int]] | None
+    step_ms: int = 33
+    start_ms: int = 0
+    first_step: int = 0
+    buffer: StepBuffer = field(default_factory=StepBuffer)
+    tls_states: list[str] = field(default_factory=list)
 
-def _write_signals(scenario, built, cfg, tmp, name, n_frames, seg_frames) -> list[str]:
-    """Signal CSV of each segment: the network's signal log cut and shifted to its frames."""
-    if not scenario.signalized:
-        return []
-    log_path = _signal_log_path(built)
-    if log_path is None:
-        log.warning("%s: the built network names no signal log; no Signals/ written", scenario.name)
-        return []
-    from citysim_twin.io.signals import read_signal_log, write_signal_log
+    def write(self, seg: int, f_lo: int, f_hi: int) -> dict:
+        from citysim_twin.io.citysim_writer import citysim_table, write_citysim_csv
 
-    full = read_signal_log(log_path, scenario.signal_format)
-    files = []
-    warm_frames = int(round(cfg.warmup_s * full.fps))
-    for seg in range(max(1, math.ceil(n_frames / seg_frames))):
-        lo = warm_frames + seg * seg_frames
-        hi = warm_frames + min((seg + 1) * seg_frames, n_frames)
-        cut = cut_signal_log(full, lo, hi)
-        rel = f"Signals/{name}-{seg + 1:02d}-signal.csv"
-        (tmp / "Signals").mkdir(exist_ok=True)
-        write_signal_log(tmp / rel, cut)
-        files.append(rel)
-    return files
-
-
-def _signal_log_path(built) -> Path | None:
-    report = getattr(built, "report", None) or {}
-    for key in ("signal_log", "signal_log_file", "signals"):
-        value = report.get(key) if isinstance(report, dict) else None
-        if isinstance(value, dict):
-            value = value.get("log") or value.get("file") or value.get("path")
-        if isinstance(value, (str, Path)) and Path(value).is_file():
-            return Path(value)
-    return None
-
-
-def cut_signal_log(full, lo: int, hi: int):
-    """The part of a signal log covering frames [lo, hi), re-based so frame ``lo`` becomes 0.
-
-    The interval in force at ``lo`` starts the cut log at frame 0; durations are clipped to the
-    window [s].
-    """
-    from dataclasses import replace
-
-    start = np.asarray(full.start_frame, np.int64)
-    dur_f = np.asarray(full.duration_s, float) * full.fps
-    end = start + np.round(dur_f).astype(np.int64)
-    keep = (end > lo) & (start < hi)
-    if not keep.any():
-        raise UserInputError(
-            f"the signal log covers frames {start.min()}–{end.max()}, not the recording's "
-            f"frames {lo}–{hi}: make the network's signal log longer"
+        sc, georef = self.scenario, self.georef
+        name = recording_name(sc)
+        keep_from = (3 * self.start_ms + 100 * f_hi) // (3 * self.step_ms) - 1
+        frame, vid, vals = resample_to_frames(
+            *self.buffer.take(keep_from), step_ms=self.step_ms, start_ms=self.start_ms,
+            frame_lo=f_lo, frame_hi=f_hi,
         )
-    s = np.clip(start[keep], lo, hi) - lo
-    e = np.clip(end[keep], lo, hi) - lo
-    return replace(full, start_frame=s.astype(np.int64), duration_s=(e - s) / full.fps,
-                   states=np.asarray(full.states)[keep])
+        truth = truth_tracks(frame - f_lo, vid, vals, self.lengths, self.widths, georef, sc)
+        table = citysim_table(truth, georef, self.polygons)
+        truth["lane_id"] = table["laneId"].to_numpy()  # both sorted by (frame, car_id)
+        obs = observe(truth, self.noise, self.rng, georef, sc.frame_size_px)
+        file_name = trajectory_file_name(sc, seg, gz=self.compress)
+        obs_table = citysim_table(obs, georef, self.polygons)
+        write_citysim_csv(self.folder / "Trajectories" / file_name, obs_table,
+                          compresslevel=self.compresslevel)
+        # corners are exactly corners_from_pose of the true pose: not stored (smaller files)
+        gt = conform(truth.drop(columns=CORNER_COLUMNS).assign(segment=0))
+        gt.attrs = {"site": sc.name, "source": file_name, "synthetic": True,
+                    "fps": CITYSIM_FPS, "frame": "site", "noise": "none (ground truth)"}
+        gt_path = self.folder / "ground_truth" / f"{name}-{seg + 1:02d}.parquet"
+        gt_path.parent.mkdir(parents=True, exist_ok=True)
+        gt.to_parquet(gt_path, index=False, compression="zstd")
+        car_map = (truth.drop_duplicates("car_id")[["car_id", "sumo_id"]]
+                   .sort_values("car_id").to_numpy().tolist())
+        out = {
+            "file": f"Trajectories/{file_name}",
+            "ground_truth": f"ground_truth/{gt_path.name}",
+            "segment": seg + 1,
+            "frames": int(f_hi - f_lo),
+            "duration_s": (f_hi - f_lo) / CITYSIM_FPS,
+            "rows": int(len(obs_table)),
+            "truth_rows": int(len(truth)),
+            "vehicles": int(truth["car_id"].nunique()),
+            "car_ids": car_map,
+            "signal_file": None,
+        }
+        if self.signals is not None:
+            from citysim_twin.io.signals import write_signal_log
+
+            slog = signal_log_from_states(
+                self.tls_states, self.first_step, self.signals[1], sc.signal_format.movements,
+                step_ms=self.step_ms, start_ms=self.start_ms, frame_lo=f_lo, frame_hi=f_hi,
+            )
+            rel = f"Signals/{name}-{seg + 1:02d}-signal.csv"
+            write_signal_log(self.folder / rel, slog)
+            out["signal_file"] = rel
+            out["signal_events"] = len(slog)
+        return out
+
+
+SUMO_TO_CITYSIM_STATE = str.maketrans({"G": "g", "Y": "y", "R": "r", "s": "r", "u": "r",
+                                         "o": "g", "O": "g"})
+"""SUMO signal characters → CitySim r/y/g (red-yellow 'u' and stop 's' count as red)."""
+
+
+def signal_links(built, scenario: Scenario) -> tuple[str, list[int]] | None:
+    """(tls id, link index per CitySim movement column) from the build report, or None."""
+    if not scenario.signalized or scenario.signal_format is None:
+        return None
+    mapping = (getattr(built, "report", None) or {}).get("signal_mapping") or {}
+    by_movement = mapping.get("movements") or {}
+    tls = mapping.get("tls")
+    links = [by_movement.get(m) for m in scenario.signal_format.movements]
+    if not tls or not all(links):
+        log.warning("%s: the build report maps no signal links to the %s movements; no "
+                    "Signals/ written", scenario.name, "/".join(scenario.signal_format.movements))
+        return None
+    return str(tls), [int(ls[0]) for ls in links]
+
+
+def signal_log_from_states(
+    step_states: list[str], first_step: int, links: list[int], movements: tuple[str, ...], *,
+    step_ms: int, start_ms: int, frame_lo: int, frame_hi: int, fps: float = CITYSIM_FPS,
+):
+    """The CitySim signal log of frames [frame_lo, frame_hi) from SUMO's per-step states.
+
+    ``step_states[i]`` is the junction's state string after step ``first_step + i`` (valid from
+    that step's time on). Frames are re-based to 0; one event per change of any movement.
+    """
+    from citysim_twin.io.signals import SignalLog
+
+    frames = np.arange(frame_lo, frame_hi)
+    k = (3 * start_ms + round(3000 / fps) * frames) // (3 * step_ms)
+    codes = np.array([list(st.translate(SUMO_TO_CITYSIM_STATE)) for st in step_states])
+    per_frame = codes[k - first_step][:, links]
+    change = np.r_[True, np.any(per_frame[1:] != per_frame[:-1], axis=1)]
+    starts = np.flatnonzero(change)
+    ends = np.r_[starts[1:], len(frames)]
+    return SignalLog(start_frame=starts, duration_s=(ends - starts) / fps, movements=movements,
+                     states=per_frame[starts], fps=fps, source="SUMO run (synthetic)")
 
 
 def _ground_truth(vehicles, departs, segments, cfg: SynthConfig, routes) -> dict:
@@ -435,7 +454,7 @@ def _ground_truth(vehicles, departs, segments, cfg: SynthConfig, routes) -> dict
     }
 
 
-def _metadata(scenario, cfg, built, segments, signal_files, sumo_version, tmp: Path) -> dict:
+def _metadata(scenario, cfg, built, segments, sumo_version, tmp: Path) -> dict:
     files = {}
     for p in sorted(tmp.rglob("*")):
         if p.is_file():
@@ -460,7 +479,9 @@ def _metadata(scenario, cfg, built, segments, signal_files, sumo_version, tmp: P
                     "tls_file": str(built.tls_file) if getattr(built, "tls_file", None) else None},
         "georeference": built.georef.describe(),
         "segments": [{k: v for k, v in s.items() if k != "car_ids"} for s in segments],
-        "signals": signal_files,
+        "signals": [s["signal_file"] for s in segments if s["signal_file"]],
+        "signal_source": "the junction's SUMO signal states of this run, per frame (the "
+                         "network's tlLogic; for intersection_a a SYNTHETIC plan)",
         "files_sha256": files,
     }
 
