@@ -437,10 +437,16 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     gap_at = np.flatnonzero(same & (np.diff(frame) > 1)) + 1
     report.gaps = int(len(gap_at))
     if len(gap_at):
-        gap_rows = rows[gap_at] + 1
-        warnings.extend(_row_problems(
-            source, gap_rows, "frameNum", "gap in this vehicle's frames (missing frames before it)",
-            limit=5))
+        missing = int((np.diff(frame)[gap_at - 1] - 1).sum())
+        warnings.append(Problem(
+            source, f"{len(gap_at)} gap(s) in vehicles' frames ({missing} missing frames in "
+            f"{len(np.unique(car[gap_at]))} vehicles); rows kept", None, "frameNum"))
+        first = gap_at[np.argsort(rows[gap_at], kind="stable")[:5]]
+        warnings.extend(
+            Problem(source, f"carId {car[i]} jumps from frame {frame[i - 1]} to {frame[i]}",
+                    int(rows[i]) + 1, "frameNum")
+            for i in first
+        )
 
     # positions and box in the site frame
     x, y = Georeference.ft_to_site(take["carCenterXft"], take["carCenterYft"])
@@ -488,11 +494,15 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
         report.lane_agreement = float(agree.mean())
         if not agree.all():
             bad = np.flatnonzero(~agree)
-            warnings.extend(_row_problems(
-                source, rows[bad] + 1, "laneId",
-                f"laneId differs from the polygon test of {len(polygons)} lane polygons "
-                f"({(~agree).sum()} of {len(agree)} rows; e.g. file {lane_file[bad[0]]}, "
-                f"polygon test {expected[bad[0]]})", limit=5))
+            warnings.append(Problem(
+                source, f"laneId differs from the official polygon test ({len(polygons)} "
+                f"polygons of {scenario.lanes_path.name}) in {len(bad)} of {len(agree)} rows "
+                f"({report.lane_agreement:.1%} agree)", None, "laneId"))
+            warnings.extend(
+                Problem(source, f"laneId {lane_file[i]} but the polygon test gives {expected[i]}",
+                        int(rows[i]) + 1, "laneId")
+                for i in bad[:5]
+            )
     report.lanes_seen = sorted(int(v) for v in np.unique(lane_file) if v >= 0)
 
     # WGS84 fit when the centre Lat/Lon are present and usable
@@ -622,8 +632,11 @@ def read_tracks(source: str | Path, scenario, *, strict: bool = False, use_cache
     df.attrs.update(site=scenario.name, source=display_path(source), synthetic=bool(synthetic),
                     fps=float(scenario.fps), frame="site")
     report = ReadReport(display_path(source), scenario.name, reports, georef, ft_per_px, synthetic)
+    if report.problems:
+        log.warning("%s: %d data warning(s), first: %s", display_path(source),
+                    len(report.problems), report.problems[0])
     for p in report.problems:
-        log.warning("%s", p)
+        log.debug("%s", p)
     return df, report
 
 
