@@ -7,7 +7,7 @@ and counts for the report.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +16,8 @@ from lxml import etree
 
 @dataclass(frozen=True)
 class NetLane:
-    """A non-internal lane: id, edge id, index (0 = rightmost), shape (N,2) [net m], width [m]."""
+    """A lane: id, edge id (``:…`` for internal lanes inside junctions), index (0 = rightmost),
+    shape (N,2) [net m], width [m], speed [m/s]."""
 
     id: str
     edge: str
@@ -46,7 +47,8 @@ def parse_shape(text: str) -> np.ndarray:
 
 @dataclass
 class NetSummary:
-    """The parts of a net the build uses."""
+    """The parts of a net the build uses. ``lanes`` are the normal lanes, ``internal_lanes``
+    those inside junctions."""
 
     net_offset: tuple[float, float]
     lanes: list[NetLane]
@@ -55,6 +57,7 @@ class NetSummary:
     junctions: int
     tls_ids: list[str]
     edge_nodes: dict[str, tuple[str, str]]
+    internal_lanes: list[NetLane] = field(default_factory=list)
 
     def lane(self, lane_id: str) -> NetLane:
         return self._by_id[lane_id]
@@ -73,15 +76,15 @@ def read_net(path: str | Path) -> NetSummary:
     loc = root.find("location")
     off = tuple(float(v) for v in loc.get("netOffset", "0,0").split(",")) if loc is not None \
         else (0.0, 0.0)
-    lanes, edge_nodes = [], {}
+    lanes, internal, edge_nodes = [], [], {}
     n_edges = 0
     for edge in root.iter("edge"):
-        if edge.get("function") == "internal":
-            continue
-        n_edges += 1
-        edge_nodes[edge.get("id")] = (edge.get("from"), edge.get("to"))
+        is_internal = edge.get("function") == "internal"
+        if not is_internal:
+            n_edges += 1
+            edge_nodes[edge.get("id")] = (edge.get("from"), edge.get("to"))
         for lane in edge.iter("lane"):
-            lanes.append(NetLane(
+            (internal if is_internal else lanes).append(NetLane(
                 id=lane.get("id"), edge=edge.get("id"), index=int(lane.get("index")),
                 shape=parse_shape(lane.get("shape")), width=float(lane.get("width", 3.2)),
                 speed=float(lane.get("speed", 13.89)),
@@ -93,4 +96,5 @@ def read_net(path: str | Path) -> NetSummary:
         for c in root.iter("connection") if c.get("tl") is not None
     ]
     tls_ids = sorted({tl.get("id") for tl in root.iter("tlLogic")})
-    return NetSummary((off[0], off[1]), lanes, links, n_edges, junctions, tls_ids, edge_nodes)
+    return NetSummary((off[0], off[1]), lanes, links, n_edges, junctions, tls_ids, edge_nodes,
+                      internal)

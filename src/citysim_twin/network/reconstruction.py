@@ -300,3 +300,102 @@ def write_reconstruction(site: str) -> "Path":
 
     text, path = reconstruction_xml(site)
     return atomic_write_text(path, text)
+
+
+def weaving_osm(polygons_px, georef: Georeference, frame_size_px, spec: dict) -> str:
+    """OSM XML of a reconstructed freeway weaving section (two directions, each with an
+    on-ramp feeding an auxiliary lane that ends in an off-ramp).
+
+    ``spec`` keys: ``title``, ``extend_beyond_frame_m``, ``ramp_extend_m``, ``mainline`` and
+    ``ramp`` tag tables (name, highway, maxspeed), ``mainline_lanes`` [ids], ``auxiliary`` [ids],
+    ``ramps`` [ids].
+    """
+    from citysim_twin.network.refine import strip_directions
+
+    main_ids = [int(i) for i in spec["mainline_lanes"]]
+    aux_ids = [int(i) for i in spec["auxiliary"]]
+    ramp_ids = [int(i) for i in spec["ramps"]]
+    strips = {s.index: s for s in strips_from_pixels(polygons_px, georef,
+                                                       main_ids + aux_ids + ramp_ids)}
+    directions = strip_directions([strips[i] for i in main_ids + aux_ids])
+    frame = frame_rectangle_m(frame_size_px, georef)
+    extend = float(spec.get("extend_beyond_frame_m", 350.0))
+    ramp_extend = float(spec.get("ramp_extend_m", 300.0))
+    doc = OsmDocument(georef)
+    main_tags = {"oneway": "yes", "note": "RECONSTRUCTION (citysim-twin), not surveyed"} | {
+        k: str(v) for k, v in spec["mainline"].items()}
+    ramp_tags = {"oneway": "yes", "lanes": "1",
+                 "note": "RECONSTRUCTION (citysim-twin), not surveyed"} | {
+        k: str(v) for k, v in spec["ramp"].items()}
+
+    # carriageways: main lanes grouped by direction; the auxiliary lane joins its neighbours
+    by_dir: dict[str, list[LaneStrip]] = {}
+    for i in main_ids + aux_ids:
+        if i not in directions:
+            raise UserInputError(f"lane {i}: no opposite carriageway to infer its direction")
+        by_dir.setdefault(compass(bearing_of(directions[i], georef)), []).append(
+            strips[i].oriented(directions[i]))
+    for label, lanes in sorted(by_dir.items()):
+        u = directions[lanes[0].index]
+        through = [s for s in lanes if s.index in main_ids]
+        aux = [s for s in lanes if s.index in aux_ids]
+        centre = np.mean([s.midpoint for s in through], axis=0)
+        left = np.array([-u[1], u[0]])
+        # mainline way along the centre of the through lanes
+        stations = np.concatenate([(s.outline - centre) @ u for s in through])
+        start, end = centre + stations.min() * u, centre + stations.max() * u
+        far_start = start - (_frame_exit_distance(start, -u, frame) + extend) * u
+        far_end = end + (_frame_exit_distance(end, u, frame) + extend) * u
+        ramps = _ramps_of(aux, [strips[i] for i in ramp_ids], centre, u, left)
+        cut = []  # (station along the mainline, kind, ramp strip)
+        for a in aux:
+            st = (a.outline - centre) @ u
+            cut += [(float(st.min()), "merge"), (float(st.max()), "diverge")]
+        cut.sort()
+        node_ids = [doc.node(far_start)] + [doc.node(centre + s * u) for s, _ in cut] + \
+            [doc.node(far_end)]
+        n_main = len(through)
+        for k in range(len(node_ids) - 1):
+            inside_aux = k % 2 == 1  # between a merge and the following diverge
+            tags = main_tags | {"lanes": str(n_main + (1 if inside_aux else 0))}
+            doc.way([node_ids[k], node_ids[k + 1]], tags)
+        for (station, kind), nid in zip(cut, node_ids[1:-1], strict=True):
+            ramp = ramps.get(kind)
+            if ramp is None:
+                continue
+            pts = ramp.patch_centre()[::2]
+            # order the ramp's points from the mainline outwards
+            if np.linalg.norm(pts[0] - (centre + station * u)) > \
+                    np.linalg.norm(pts[-1] - (centre + station * u)):
+                pts = pts[::-1]
+            tangent = pts[-1] - pts[-2]
+            tangent /= np.linalg.norm(tangent)
+            far = pts[-1] + ramp_extend * tangent
+            inner = [doc.node(p) for p in pts[1:]]
+            ids = [nid] + inner + [doc.node(far)]
+            if kind == "merge":  # on-ramp: travels towards the mainline
+                ids = ids[::-1]
+            doc.way(ids, ramp_tags)
+    return doc.to_xml(spec.get("title", "reconstruction"))
+
+
+def _ramps_of(aux: list[LaneStrip], ramps: list[LaneStrip], centre, u, left) -> dict:
+    """The on-ramp ("merge") and off-ramp ("diverge") of a carriageway: ramps on its right side
+    (right-hand traffic) whose mainline end is nearest the upstream / downstream end of the
+    auxiliary lane."""
+    out = {}
+    for a in aux:
+        st = (a.outline - centre) @ u
+        ends = {"merge": centre + st.min() * u, "diverge": centre + st.max() * u}
+        lat_aux = float((a.midpoint - centre) @ left)
+        for kind, point in ends.items():
+            best, best_d = None, math.inf
+            for r in ramps:
+                if float((r.midpoint - centre) @ left) > lat_aux:  # left of the aux lane
+                    continue
+                d = min(np.linalg.norm(r.centre[0] - point), np.linalg.norm(r.centre[-1] - point))
+                if d < best_d:
+                    best, best_d = r, d
+            if best is not None and best_d < 40.0:
+                out[kind] = best
+    return out

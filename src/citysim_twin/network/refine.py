@@ -42,6 +42,10 @@ MATCH_RADIUS_M = 2.5
 MATCH_FRACTION = 0.6
 """A polygon is matched when at least this fraction of its samples match a lane [-]."""
 DIRECTION_TOL_DEG = 30.0
+TAPER_SPREAD_M = 0.6
+"""A one-lane edge is split into pieces when its polygon's width varies more than this [m]."""
+TAPER_PIECE_M = 6.0
+"""Length of the pieces a tapering one-lane edge is split into [m] (each gets its own width)."""
 
 
 @dataclass
@@ -135,8 +139,8 @@ def _r(v):
 def _strip_in_net(strip: LaneStrip, georef: Georeference, smooth: bool = False
                   ) -> tuple[np.ndarray, np.ndarray]:
     """(centre points (M,2), axis direction) of a strip in net coordinates: the measured
-    cross-section midpoints, or (``smooth``) the fitted centre-line used for patching."""
-    pts = strip.smooth_centre() if smooth else strip.centre
+    cross-section midpoints, or (``smooth``) the thinned centre-line used for patching."""
+    pts = strip.patch_centre() if smooth else strip.centre
     x, y = georef.site_to_sumo(pts[:, 0], pts[:, 1])
     c = np.c_[x, y]
     d = c[-1] - c[0]
@@ -145,7 +149,9 @@ def _strip_in_net(strip: LaneStrip, georef: Georeference, smooth: bool = False
 
 def match_strip(strip: LaneStrip, direction: np.ndarray | None, net: NetSummary,
                 georef: Georeference) -> tuple[LaneMatch, list[tuple[NetLane, np.ndarray]]]:
-    """Match one strip; returns the match and, per matched lane, the mask of its samples."""
+    """Match one strip to normal and internal lanes; returns the match and, per matched lane,
+    the mask of its samples. Reported lanes are the normal ones (internal lanes in junctions
+    between them count for the offsets)."""
     centre, axis_dir = _strip_in_net(strip, georef)
     if direction is not None:
         tip = np.array(georef.site_to_sumo(*(strip.midpoint + direction)))
@@ -156,7 +162,8 @@ def match_strip(strip: LaneStrip, direction: np.ndarray | None, net: NetSummary,
     cos_tol = math.cos(math.radians(DIRECTION_TOL_DEG))
     best_d = np.full(len(centre), np.inf)
     best_lane = np.full(len(centre), -1)
-    for li, lane in enumerate(net.lanes):
+    candidates = net.lanes + net.internal_lanes
+    for li, lane in enumerate(candidates):
         lo, hi = lane.shape.min(axis=0) - MATCH_RADIUS_M, lane.shape.max(axis=0) + MATCH_RADIUS_M
         near = np.all((centre >= lo) & (centre <= hi), axis=1)
         if not near.any():
@@ -171,15 +178,15 @@ def match_strip(strip: LaneStrip, direction: np.ndarray | None, net: NetSummary,
     matched = best_lane >= 0
     lanes_used: list[tuple[NetLane, np.ndarray]] = []
     for li in dict.fromkeys(best_lane[matched].tolist()):
-        lanes_used.append((net.lanes[li], best_lane == li))
-    ok = matched.mean() >= MATCH_FRACTION
+        lanes_used.append((candidates[li], best_lane == li))
+    names = [ln.id for ln, _ in lanes_used if not ln.edge.startswith(":")]
+    ok = matched.mean() >= MATCH_FRACTION and bool(names)
     if not ok:
-        return LaneMatch(strip.index, strip.role, [ln.id for ln, _ in lanes_used], False,
-                         None, None, None), lanes_used
+        return LaneMatch(strip.index, strip.role, names, False, None, None, None), lanes_used
     d = best_d[matched]
-    widths = np.array([net.lanes[li].width for li in best_lane[matched]])
+    widths = np.array([candidates[li].width for li in best_lane[matched]])
     werr = float(np.mean(np.abs(strip.widths[matched] - widths)))
-    return LaneMatch(strip.index, strip.role, [ln.id for ln, _ in lanes_used], True,
+    return LaneMatch(strip.index, strip.role, names, True,
                      float(d.mean()), float(np.percentile(d, 95)), werr, d), lanes_used
 
 
@@ -211,6 +218,8 @@ def lane_patch_shape(lane: NetLane, centre: np.ndarray) -> np.ndarray:
     shape shifted by the measured offset elsewhere (so the lane keeps its full length)."""
     hit = nearest_on_polyline(centre, lane.shape)
     keep = hit.interior
+    if keep.sum() == 1:  # a short piece with one sample: shift the lane onto it
+        return lane.shape + (centre[keep][0] - hit.foot[keep][0])
     if keep.sum() < 2:
         return lane.shape
     c, st = centre[keep], hit.station[keep]
@@ -226,8 +235,11 @@ def lane_patch_shape(lane: NetLane, centre: np.ndarray) -> np.ndarray:
 
 
 def build_patch(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
-                georef: Georeference) -> tuple[str, dict]:
-    """Plain-XML edge patch (lane shapes and widths) from the matched strips."""
+                georef: Georeference, piece_widths: dict[str, float] | None = None
+                ) -> tuple[str, dict]:
+    """Plain-XML edge patch (lane shapes and widths) from the matched strips; ``piece_widths``
+    gives the width of the one-lane pieces of split tapering edges."""
+    piece_widths = piece_widths or {}
     by_strip = {s.index: s for s in strips}
     per_lane: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for idx, lanes in evaluation["_used"].items():
@@ -235,13 +247,15 @@ def build_patch(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
         centre, _ = _strip_in_net(s, georef)
         smooth, _ = _strip_in_net(s, georef, smooth=True)
         for lane, mask in lanes:
-            if mask.sum() < 2:
-                continue
+            if not mask.any() or lane.edge.startswith(":"):
+                continue  # internal lanes follow from the patched normal lanes
             # the smooth centre-line over the stretch where this lane was the match
             seg = centre[mask]
-            hit = nearest_on_polyline(smooth, seg)
-            part = smooth[(hit.distance < MATCH_RADIUS_M) & hit.interior]
-            part = part if len(part) >= 2 else seg
+            part = seg
+            if len(seg) >= 2:
+                hit = nearest_on_polyline(smooth, seg)
+                thin = smooth[(hit.distance < MATCH_RADIUS_M) & hit.interior]
+                part = thin if len(thin) >= 2 else seg
             per_lane.setdefault(lane.id, []).append((part, s.widths[mask]))
     edges: dict[str, list[str]] = {}
     for lane_id in sorted(per_lane):
@@ -252,9 +266,13 @@ def build_patch(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
         centre = np.vstack([p[0] for p in pieces])
         widths = np.concatenate([p[1] for p in pieces])
         shape = lane_patch_shape(lane, centre)
+        width = piece_widths.get(lane.edge, float(np.median(widths)))
         edges.setdefault(lane.edge, []).append(
-            f'        <lane index="{lane.index}" width="{float(np.median(widths)):.2f}" '
+            f'        <lane index="{lane.index}" width="{width:.2f}" '
             f'shape="{_fmt_shape(shape)}"/>')
+    for edge, width in sorted(piece_widths.items()):
+        if edge not in edges and edge in net.edge_nodes:
+            edges[edge] = [f'        <lane index="0" width="{width:.2f}"/>']
     lines = ["<edges>"]
     for edge in sorted(edges):
         lines.append(f'    <edge id="{edge}">')
@@ -262,6 +280,59 @@ def build_patch(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
         lines.append("    </edge>")
     lines.append("</edges>")
     return "\n".join(lines) + "\n", {"edges_patched": len(edges), "lanes_patched": len(per_lane)}
+
+
+def taper_splits(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
+                 georef: Georeference) -> tuple[str | None, dict[str, float]]:
+    """Plain-XML patch splitting one-lane edges whose polygon tapers (a ramp fanning out
+    towards its gore) into pieces of :data:`TAPER_PIECE_M`, and the measured width of each
+    piece (median of the polygon's cross-sections over the piece, interpolated where none
+    falls inside); (None, {}) when no edge needs it. Piece ``k`` of edge ``E`` is ``E.tK``."""
+    by_strip = {s.index: s for s in strips}
+    splits: dict[str, list[float]] = {}
+    widths: dict[str, float] = {}
+    for idx, lanes in evaluation["_used"].items():
+        s = by_strip[idx]
+        centre, _ = _strip_in_net(s, georef)
+        for lane, mask in lanes:
+            if lane.edge.startswith(":") or len(net.edge_lanes(lane.edge)) != 1 or mask.sum() < 4:
+                continue
+            w = s.widths[mask]
+            if float(w.max() - w.min()) <= TAPER_SPREAD_M or lane.edge in splits:
+                continue
+            st = nearest_on_polyline(centre[mask], lane.shape).station
+            order = np.argsort(st)
+            st, w = st[order], w[order]
+            length = float(np.sum(np.linalg.norm(np.diff(lane.shape, axis=0), axis=1)))
+            cuts = [float(c) for c in np.arange(st.min() + TAPER_PIECE_M, st.max(), TAPER_PIECE_M)
+                    if 1.0 < c < length - 1.0]
+            if not cuts:
+                continue
+            splits[lane.edge] = cuts
+            bounds = [0.0, *cuts, length]
+            for k, (a, b) in enumerate(zip(bounds, bounds[1:])):
+                inside = (st >= a) & (st < b)
+                piece = lane.edge if k == 0 else f"{lane.edge}.t{k}"
+                widths[piece] = float(np.median(w[inside]) if inside.any()
+                                      else np.interp(0.5 * (a + b), st, w))
+    if not splits:
+        return None, {}
+    lines = ["<edges>"]
+    for edge in sorted(splits):
+        lines.append(f'    <edge id="{edge}">')
+        lines += [f'        <split pos="{p:.2f}" idBefore="{edge if k == 1 else f"{edge}.t{k - 1}"}" '
+                  f'idAfter="{edge}.t{k}"/>' for k, p in enumerate(splits[edge], start=1)]
+        lines.append("    </edge>")
+    lines.append("</edges>")
+    return "\n".join(lines) + "\n", widths
+
+
+def _apply_patch(net_path: Path, patch_text: str, patch: Path, out: Path) -> Path:
+    patch.write_text(patch_text, encoding="utf-8")
+    nc.run_netconvert(["--sumo-net-file", net_path.name, "--edge-files", patch.name,
+                       "--output-file", out.name], cwd=out.parent, what=f"lane patch {patch.name}")
+    nc.make_deterministic(out)
+    return out
 
 
 # ---- the step ------------------------------------------------------------------------------
@@ -295,13 +366,17 @@ def refine_network(net_path: Path, work: Path, site, scenario, settings, georef:
     directions = strip_directions(strips, gap_m=float(settings.get("carriageway_gap_m", 1.5)))
     net = read_net(net_path)
     before, agg_before = evaluate(strips, directions, net, georef)
-    patch_text, patch_facts = build_patch(strips, agg_before, net, georef)
-    patch = work / f"{site}.lanes.edg.xml"
-    patch.write_text(patch_text, encoding="utf-8")
-    refined = work / f"{site}.refined.net.xml"
-    nc.run_netconvert(["--sumo-net-file", net_path.name, "--edge-files", patch.name,
-                       "--output-file", refined.name], cwd=work, what=f"lane patch {patch.name}")
-    nc.make_deterministic(refined)
+    current, evaluation = net_path, agg_before
+    split_text, piece_widths = taper_splits(strips, agg_before, net, georef)
+    if split_text is not None:
+        current = _apply_patch(net_path, split_text, work / f"{site}.split.edg.xml",
+                               work / f"{site}.split.net.xml")
+        net = read_net(current)
+        _, evaluation = evaluate(strips, directions, net, georef)
+    patch_text, patch_facts = build_patch(strips, evaluation, net, georef, piece_widths)
+    patch_facts["tapering_edges_split"] = 0 if split_text is None else split_text.count("<edge ")
+    refined = _apply_patch(current, patch_text, work / f"{site}.lanes.edg.xml",
+                           work / f"{site}.refined.net.xml")
     after, agg_after = evaluate(strips, directions, read_net(refined), georef)
     report.update(
         lanes_matched_fraction=agg_after["matched_fraction"],

@@ -23,6 +23,30 @@ CUT_SPACING_M = 2.0
 """Spacing of the cross-sections that sample a strip's centre-line and width [m]."""
 END_TRIM_FRACTION = 0.04
 """Fraction of a strip's length ignored at each end (ragged polygon ends) [-]."""
+CUT_ITERATIONS = 3
+"""Re-cuts perpendicular to the smoothed centre-line (curved strips converge in 2-3) [-]."""
+
+
+def _fit_degree(length_m: float, n: int) -> int:
+    return min(3 if length_m > 100.0 else 2, n - 1)
+
+
+def _smooth_fit(points: np.ndarray, axis: np.ndarray, length_m: float, stations=None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Polynomial fit of lateral offset over station along ``axis`` (see
+    :meth:`LaneStrip.smooth_centre`); points and unit tangents at ``stations`` = positions
+    along ``axis`` from the coordinate origin (default: those of ``points``), clipped to the
+    points' range."""
+    normal = np.array([-axis[1], axis[0]])
+    st = points @ axis
+    lat = points @ normal
+    coef = np.polyfit(st, lat, _fit_degree(length_m, len(st)))
+    ss = st if stations is None else np.asarray(stations, float)
+    ss = np.unique(np.clip(ss, st.min(), st.max()))
+    d = np.polyval(np.polyder(coef), ss)
+    tangents = axis[None, :] + d[:, None] * normal[None, :]
+    tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
+    return ss[:, None] * axis + np.polyval(coef, ss)[:, None] * normal, tangents
 
 
 @dataclass
@@ -51,19 +75,13 @@ class LaneStrip:
     def midpoint(self) -> np.ndarray:
         return self.centre[len(self.centre) // 2]
 
-    def smooth_centre(self, spacing: float = 4.0) -> np.ndarray:
-        """Centre-line as a least-squares polynomial of lateral offset over station along the
-        long axis (degree 2, 3 for strips longer than 100 m), resampled every ``spacing`` [m];
-        removes the jitter of hand-drawn outlines. Ordered like :attr:`centre`."""
-        base = self.centre[0]
-        normal = np.array([-self.axis[1], self.axis[0]])
-        st = (self.centre - base) @ self.axis
-        lat = (self.centre - base) @ normal
-        deg = min(3 if self.length > 100.0 else 2, len(st) - 1)
-        coef = np.polyfit(st, lat, deg)
-        n = max(2, int(math.ceil((st[-1] - st[0]) / spacing)) + 1)
-        ss = np.linspace(st[0], st[-1], n)
-        return base + ss[:, None] * self.axis + np.polyval(coef, ss)[:, None] * normal
+    def patch_centre(self) -> np.ndarray:
+        """Centre-line points for a lane shape: every other measured cross-section midpoint
+        (~4 m apart) plus both ends, so that the samples in between test the fit."""
+        keep = list(range(0, len(self.centre), 2))
+        if keep[-1] != len(self.centre) - 1:
+            keep.append(len(self.centre) - 1)
+        return self.centre[keep]
 
     def oriented(self, direction: np.ndarray) -> "LaneStrip":
         """The strip with ``axis`` and ``centre`` ordered along ``direction`` (travel)."""
@@ -80,6 +98,24 @@ def _valid_polygon(outline: np.ndarray) -> Polygon:
         if poly.geom_type == "MultiPolygon":
             poly = max(poly.geoms, key=lambda g: g.area)
     return poly
+
+
+def _cross_sections(poly: Polygon, bases: np.ndarray, normals: np.ndarray, reach: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoints (M,2) and lengths (M,) of the polygon's cuts through ``bases`` along
+    ``normals`` (the longest piece of each cut); cuts that miss the polygon are dropped."""
+    centres, widths = [], []
+    for base, normal in zip(bases, normals, strict=True):
+        cut = LineString([base - reach * normal, base + reach * normal]).intersection(poly)
+        if cut.is_empty:
+            continue
+        segs = list(cut.geoms) if hasattr(cut, "geoms") else [cut]
+        seg = max(segs, key=lambda g: g.length)
+        if seg.length <= 0:
+            continue
+        centres.append(np.asarray(seg.coords).mean(axis=0))
+        widths.append(seg.length)
+    return np.asarray(centres).reshape(-1, 2), np.asarray(widths)
 
 
 def lane_strip(index: int, outline_site: np.ndarray, *, spacing: float = CUT_SPACING_M,
@@ -100,17 +136,16 @@ def lane_strip(index: int, outline_site: np.ndarray, *, spacing: float = CUT_SPA
     n_cuts = max(3, int(math.floor((length - 2 * trim) / spacing)) + 1)
     stations = np.linspace(lo + trim, hi - trim, n_cuts)
     reach = float(np.abs((pts - mean) @ normal).max()) + 10.0
-    centres, widths = [], []
-    for s in stations:
-        base = mean + s * axis
-        cut = LineString([base - reach * normal, base + reach * normal]).intersection(poly)
-        if cut.is_empty:
-            continue
-        segs = list(cut.geoms) if hasattr(cut, "geoms") else [cut]
-        seg = max(segs, key=lambda g: g.length)
-        coords = np.asarray(seg.coords)
-        centres.append(coords.mean(axis=0))
-        widths.append(seg.length)
+    bases = mean + stations[:, None] * axis
+    centres, widths = _cross_sections(poly, bases, np.tile(normal, (len(bases), 1)), reach)
+    for _ in range(CUT_ITERATIONS):
+        if len(centres) < 4:
+            break
+        # cut again perpendicular to the local direction of a smooth fit of the last centre-line
+        # (a curved ramp cut across a straight axis would look too wide and off-centre)
+        smooth, tangents = _smooth_fit(centres, axis, length, stations + float(mean @ axis))
+        normals = np.c_[-tangents[:, 1], tangents[:, 0]]
+        centres, widths = _cross_sections(poly, smooth, normals, reach)
     if len(centres) < 2:
         raise UserInputError(f"lane polygon {index}: too small or degenerate to measure")
     return LaneStrip(index, pts, axis, np.asarray(centres), np.asarray(widths), length, role)
