@@ -376,33 +376,30 @@ def match_vehicle(
     first_s = run_of_edge[0][0] if route else n
     last_s = run_of_edge[-1][1] if route else -1
     if not route:
-        inner = np.flatnonzero(matched)
-        conn = _best_connection(index, xy[inner], None, None)
+        conn = _best_connection(index, xy[matched], None, None)
         if conn is None:
             return fail("samples lie only inside a junction and fit no connection")
-        fe, te, _ = conn
-        route = [fe, te]
+        route = [conn[0], conn[1]]
         run_of_edge = [(-1, -1), (-1, -1)]
-        _assign_chain(index, xy, np.arange(n), conn[2], out_lane, out_off, out_dist)
     else:
-        if first_s > 0:
-            head = np.arange(0, first_s)
+        head = np.arange(0, first_s)
+        if len(head) and _enters_junction(index, lane, off, head, options.min_run):
             conn = _best_connection(index, xy[head], None, route[0])
-            if conn is not None and _junction_worthy(index, dist, lane, head):
+            if conn is not None:
                 route.insert(0, conn[0])
                 run_of_edge.insert(0, (-1, -1))
-                _assign_chain(index, xy, head, conn[2], out_lane, out_off, out_dist)
-        if last_s < n - 1:
-            tail = np.arange(last_s + 1, n)
+        tail = np.arange(last_s + 1, n)
+        if len(tail) and _enters_junction(index, lane, off, tail, options.min_run):
             conn = _best_connection(index, xy[tail], route[-1], None)
-            if conn is not None and _junction_worthy(index, dist, lane, tail):
+            if conn is not None:
                 route.append(conn[1])
                 run_of_edge.append((-1, -1))
-                _assign_chain(index, xy, tail, conn[2], out_lane, out_off, out_dist)
-    # 3) lanes on normal edges and through junctions ----------------------------------------
+    # 3) lanes on normal edges: nearest lane of the edge, lane-change flicker removed ---------
     spans = [(i, s) for i, s in enumerate(run_of_edge) if s[0] >= 0]
+    covered = np.zeros(n, bool)
     for (i, (s0, s1)) in spans:
         sl = np.arange(s0, s1 + 1)
+        covered[sl] = True
         lanes = index.lanes_of_edge[route[i]]
         dd_all, oo_all = index.distances_to_lanes(xy[sl], lanes)
         rows = np.arange(len(sl))
@@ -411,37 +408,47 @@ def match_vehicle(
         # the geometric lane wins where the point lies outside the smoothed lane
         inside = dd_all[rows, smooth] <= index.width[np.asarray(lanes)[smooth]] / 2.0
         pick = np.where(inside, smooth, geo)
-        ln = np.asarray(lanes)[pick]
-        dd, oo = dd_all[rows, pick], oo_all[rows, pick]
-        out_lane[sl], out_dist[sl], out_off[sl] = ln, dd, oo
-    # gaps between consecutive spans (junction, dropped blips)
-    for (i, (s0, s1)), (j, (t0, t1)) in zip(spans[:-1], spans[1:]):
-        gap = np.arange(s1 + 1, t0)
-        if len(gap) == 0:
-            continue
-        if j == i + 1 and route[i] == route[j]:
-            continue  # cannot happen after merging, kept for safety
-        chain: list[int] = []
-        for a, b in zip(route[i:j], route[i + 1 : j + 1]):
-            conn = _best_connection(index, xy[gap], a, b)
-            if conn is not None:
-                chain += list(conn[2])
-            chain += index.lanes_of_edge[b] if b != route[j] else []
-        if not chain:
-            chain = index.lanes_of_edge[route[i]] + index.lanes_of_edge[route[j]]
-        _assign_chain(index, xy, gap, tuple(chain), out_lane, out_off, out_dist, monotone=True)
-    # samples still without a lane: hold the previous (or next) lane
-    missing = out_lane < 0
-    if missing.any():
-        filled = _hold(out_lane)
-        out_lane = filled
+        out_lane[sl] = np.asarray(lanes)[pick]
+        out_dist[sl], out_off[sl] = dd_all[rows, pick], oo_all[rows, pick]
+    # 4) everything else (junctions, blips): the nearest lane along the route, SUMO's own rule
+    span_at = np.full(n, -1)
+    for (i, (s0, s1)) in spans:
+        span_at[s0 : s1 + 1] = i
+    for g0, g1 in _blocks(~covered):
+        before = span_at[g0 - 1] if g0 > 0 else 0
+        after = span_at[g1] if g1 < n else len(route) - 1
+        lanes = _route_lanes(index, route[before : after + 1])
+        d, o = index.distances_to_lanes(xy[g0:g1], lanes)
+        pick = d.argmin(axis=1)
+        rows = np.arange(g1 - g0)
+        out_lane[g0:g1] = np.asarray(lanes)[pick]
+        out_dist[g0:g1], out_off[g0:g1] = d[rows, pick], o[rows, pick]
     return VehicleMatch(True, route, out_lane, out_off, out_dist, matched, "")
 
 
-def _junction_worthy(index: LaneIndex, dist, lane, samples) -> bool:
-    """True when some of ``samples`` lie on an internal lane (the track really enters a junction)."""
-    lanes = lane[samples]
-    return bool(((lanes >= 0) & index.internal[np.where(lanes >= 0, lanes, 0)]).any())
+def _blocks(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open index ranges of the True runs of ``mask``."""
+    m = np.r_[False, mask, False].astype(np.int8)
+    edges = np.flatnonzero(np.diff(m))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
+def _route_lanes(index: LaneIndex, edges: list[str]) -> list[int]:
+    """All lanes of ``edges`` and of the junction-internal lanes between consecutive ones."""
+    lanes: list[int] = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        lanes += index.lanes_of_edge.get(a, [])
+        for _f, _t, chain in index.connections.get((a, b), []):
+            lanes += [k for k in chain if k not in lanes]
+    lanes += index.lanes_of_edge.get(edges[-1], [])
+    return lanes
+
+
+def _enters_junction(index: LaneIndex, lane, off, samples, min_run: int) -> bool:
+    """True when at least ``min_run`` of ``samples`` lie clearly (> 0.5 m) inside a junction lane."""
+    ln = lane[samples]
+    inside = (ln >= 0) & index.internal[np.where(ln >= 0, ln, 0)] & (off[samples] > 0.5)
+    return int(inside.sum()) >= min_run
 
 
 def _best_connection(index: LaneIndex, pts: np.ndarray, from_edge, to_edge):
@@ -462,20 +469,6 @@ def _best_connection(index: LaneIndex, pts: np.ndarray, from_edge, to_edge):
             if cost < best_cost:
                 best_cost, best = cost, (fe, te, tuple(chain))
     return best
-
-
-def _assign_chain(index, xy, samples, chain, out_lane, out_off, out_dist, monotone=True):
-    """Give ``samples`` the nearest lane of ``chain`` (in driving order when ``monotone``)."""
-    if len(samples) == 0 or not chain:
-        return
-    d, o = index.distances_to_lanes(xy[samples], list(chain))
-    pick = d.argmin(axis=1)
-    if monotone:
-        pick = np.maximum.accumulate(pick)
-    rows = np.arange(len(samples))
-    out_lane[samples] = np.asarray(chain)[pick]
-    out_off[samples] = o[rows, pick]
-    out_dist[samples] = d[rows, pick]
 
 
 def _runs(values: list, positions: np.ndarray) -> list[tuple]:
@@ -509,17 +502,6 @@ def _drop_short_runs(values: np.ndarray, min_run: int) -> np.ndarray:
         else:
             out[s:e] = last if last is not None else first_kept
     return out
-
-
-def _hold(lanes: np.ndarray) -> np.ndarray:
-    """Fill −1 entries with the previous valid entry (leading ones with the first valid)."""
-    lanes = lanes.copy()
-    valid = np.flatnonzero(lanes >= 0)
-    if len(valid) == 0:
-        return lanes
-    idx = np.maximum.accumulate(np.where(lanes >= 0, np.arange(len(lanes)), -1))
-    idx[idx < 0] = valid[0]
-    return lanes[idx]
 
 
 # ---------------------------------------------------------------------------------------------

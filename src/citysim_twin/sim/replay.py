@@ -51,6 +51,8 @@ KEEP_ROUTE = 3
 """moveToXY keepRoute bits: 1 = map onto the route, 2 = exact x/y (see docs/sumo_notes)."""
 MODEL_EXTRA_S = 300.0
 """How long [s] model-driven vehicles may keep driving after the last observed step."""
+DISTANCE_TOLERANCE_M = 0.5
+"""A model-driven vehicle has covered its observed path when within this distance [m] of it."""
 
 
 @dataclass(frozen=True)
@@ -77,12 +79,14 @@ class ReplayResult:
     exact_lane: list  # SUMO lane id per row ('' when absent)
     model_rows: pd.DataFrame  # step, vehicle, x, y, angle, speed, lane, lane_pos, distance
     inserted_step: dict[int, int]  # vehicle index → data step it first appeared
+    arrived_step: dict[int, int]  # model vehicle index → first data step it was gone again
     lost: set[int]  # vehicle indices missing before their last sample
     teleports: int
     steps_run: int
     wall_seconds: float
     time_shift: float
     signal_states: dict[str, list[str]] = field(default_factory=dict)
+    refused: dict[str, str] = field(default_factory=dict)  # vehicle id → SUMO's reason
 
 
 class ReplayEngine:
@@ -128,6 +132,8 @@ class ReplayEngine:
         self._active_exact: dict[int, str] = {}
         self._active_model: dict[int, str] = {}
         self._model_reached: set[int] = set()
+        self._arrived: dict[int, int] = {}
+        self.failed: dict[str, str] = {}  # vehicle id → why SUMO refused it
         self._teleports = 0
         self._wall = 0.0
         self._signals: dict[str, list[str]] = {}
@@ -234,12 +240,18 @@ class ReplayEngine:
             xs, ys, ang = self._row_x, self._row_y, self._row_angle
             keep = self.keep_route
             move = veh.moveToXY
-            for r in range(a, b):
-                move(vid[r], edge[r], lane[r], xs[r], ys[r], ang[r], keep)
+            if self.failed:  # rows of vehicles SUMO refused carry no id
+                for r in range(a, b):
+                    if vid[r] is not None:
+                        move(vid[r], edge[r], lane[r], xs[r], ys[r], ang[r], keep)
+            else:
+                for r in range(a, b):
+                    move(vid[r], edge[r], lane[r], xs[r], ys[r], ang[r], keep)
             if self.hybrid:
                 sp = self._row_speed
                 for r in range(a, b):
-                    veh.setPreviousSpeed(vid[r], sp[r])
+                    if vid[r] is not None:
+                        veh.setPreviousSpeed(vid[r], sp[r])
         else:
             a = b = 0
         sumo.simulationStep()
@@ -264,21 +276,30 @@ class ReplayEngine:
         veh = self.sumo.vehicle
         c = self.sumo.constants
         vtype = self._vtype_for(v.vclass)
-        if v.mode == EXACT:
-            veh.add(v.vid, f"route_{v.vid}", typeID=vtype, depart="now")
-            self._active_exact[i] = v.vid
-            veh.subscribe(v.vid, [c.VAR_POSITION, c.VAR_ANGLE, c.VAR_LANE_ID, c.VAR_SPEED])
-        else:
-            veh.add(
-                v.vid, f"route_{v.vid}", typeID=vtype, depart="now",
-                departLane=str(v.depart_lane), departPos=f"{v.depart_pos:.3f}",
-                departSpeed=f"{v.depart_speed:.3f}",
-            )
-            self._active_model[i] = v.vid
-            veh.subscribe(v.vid, [c.VAR_POSITION, c.VAR_ANGLE, c.VAR_LANE_ID, c.VAR_SPEED,
-                                  c.VAR_LANEPOSITION, c.VAR_DISTANCE])
-        veh.setLength(v.vid, v.length * self.georef.scale)
-        veh.setWidth(v.vid, v.width * self.georef.scale)
+        try:
+            if v.mode == EXACT:
+                veh.add(v.vid, f"route_{v.vid}", typeID=vtype, depart="now")
+                variables = [c.VAR_POSITION, c.VAR_ANGLE, c.VAR_LANE_ID, c.VAR_SPEED]
+            else:
+                speed = min(v.depart_speed, self.sumo.vehicletype.getMaxSpeed(vtype))
+                veh.add(
+                    v.vid, f"route_{v.vid}", typeID=vtype, depart="now",
+                    departLane=str(v.depart_lane), departPos=f"{v.depart_pos:.3f}",
+                    departSpeed=f"{speed:.3f}",
+                )
+                variables = [c.VAR_POSITION, c.VAR_ANGLE, c.VAR_LANE_ID, c.VAR_SPEED,
+                             c.VAR_LANEPOSITION, c.VAR_DISTANCE]
+            veh.setLength(v.vid, v.length * self.georef.scale)
+            veh.setWidth(v.vid, v.width * self.georef.scale)
+            veh.subscribe(v.vid, variables)
+        except self.sumo.TraCIException as exc:
+            log.warning("vehicle %s could not be added to SUMO: %s", v.vid, exc)
+            self.failed[v.vid] = str(exc)
+            self._lost.add(i)
+            for r in np.flatnonzero(self.plan.row_vehicle == i).tolist():
+                self._row_vid[r] = None
+            return
+        (self._active_exact if v.mode == EXACT else self._active_model)[i] = v.vid
 
     def _record_exact(self, res: dict, a: int, b: int, step: int) -> None:
         c = self.sumo.constants
@@ -287,7 +308,7 @@ class ReplayEngine:
         vehicle = self.plan.row_vehicle
         for r in range(a, b):
             d = res.get(vid[r])
-            if d is None:
+            if d is None or not d[L]:  # unknown, or still waiting for insertion
                 self._lost.add(int(vehicle[r]))
                 continue
             self._present[r] = True
@@ -305,7 +326,10 @@ class ReplayEngine:
         c = self.sumo.constants
         for i, vid in self._active_model.items():
             d = res.get(vid)
-            if d is None:
+            if d is None or not d[c.VAR_LANE_ID]:  # arrived, or still waiting for insertion
+                if i in self._inserted and i not in self._arrived:
+                    self._arrived[i] = step
+                    self._model_reached.add(i)
                 continue
             if i not in self._inserted:
                 self._inserted[i] = step
@@ -313,7 +337,7 @@ class ReplayEngine:
             dist = d[c.VAR_DISTANCE]
             self._model.append((step, i, x, y, d[c.VAR_ANGLE], d[c.VAR_SPEED], d[c.VAR_LANE_ID],
                                 d[c.VAR_LANEPOSITION], dist))
-            if dist >= self.plan.vehicles[i].observed_distance_m:
+            if dist >= self.plan.vehicles[i].observed_distance_m - DISTANCE_TOLERANCE_M:
                 self._model_reached.add(i)
 
     def run(self, advance: Callable[[int], None] | None = None) -> "ReplayResult":
@@ -342,12 +366,14 @@ class ReplayEngine:
             exact_lane=self._lane,
             model_rows=model,
             inserted_step=dict(self._inserted),
+            arrived_step=dict(self._arrived),
             lost=set(self._lost),
             teleports=int(self._teleports),
             steps_run=self._k,
             wall_seconds=self._wall,
             time_shift=self.time_shift,
             signal_states=self._signals,
+            refused=dict(self.failed),
         )
 
     def close(self) -> None:

@@ -1,0 +1,70 @@
+"""Map matching against SYNTHETIC ground truth (SUMO-driven vehicles with known routes/lanes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from replay_fixtures import GEOREF, grid_network
+
+from citysim_twin.errors import UserInputError
+from citysim_twin.mapmatch import LaneIndex, _drop_short_runs, match_tracks
+from citysim_twin.sim.replay_groundtruth import record_free_run
+from citysim_twin.sim.replay_plan import step_length_s
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("mapmatch")
+    net = grid_network(folder)
+    truth = record_free_run(net, GEOREF, vehicles=40, seed=3, jitter_m=0.15)
+    return net, truth, LaneIndex.from_net(net)
+
+
+def _is_sub_route(found, true):
+    n = len(found)
+    return any(true[i : i + n] == found for i in range(len(true) - n + 1))
+
+
+def test_routes_and_lanes_match_the_truth_despite_jitter(world):
+    net, truth, index = world
+    matches, report = match_tracks(truth.tracks, GEOREF, index)
+    assert report.matched_vehicles == report.vehicles == 40
+    good_routes = sum(_is_sub_route(m.route, truth.routes[v]) for v, m in matches.items())
+    assert good_routes == 40
+    lanes = np.concatenate([[index.lane_ids[k] for k in matches[v].lane]
+                            for v in truth.tracks["track_id"].unique()])
+    accuracy = np.mean(lanes == truth.tracks["true_lane"].to_numpy())
+    assert accuracy >= 0.99, accuracy
+
+
+def test_routes_are_connected_edge_sequences(world):
+    _, truth, index = world
+    matches, _ = match_tracks(truth.tracks, GEOREF, index)
+    for m in matches.values():
+        for a, b in zip(m.route[:-1], m.route[1:]):
+            assert b in index.edge_successors[a]
+
+
+def test_a_vehicle_off_the_network_is_reported_not_fatal(world):
+    _, truth, index = world
+    df = truth.tracks.copy()
+    off = df["track_id"] == df["track_id"].iloc[0]
+    df.loc[off, "x"] += 500.0  # far outside the network
+    matches, report = match_tracks(df, GEOREF, index)
+    vid = int(df["track_id"].iloc[0])
+    assert not matches[vid].ok and vid in report.unmatched
+    assert "within" in report.unmatched[vid]
+    assert report.unmatched_samples >= off.sum()
+    assert report.matched_vehicles == 39
+
+
+def test_lane_flicker_is_removed_but_real_changes_kept():
+    lanes = np.array([0] * 20 + [1, 0, 1, 0] + [0] * 10 + [1] * 30)
+    smooth = _drop_short_runs(lanes, 10)
+    assert (smooth[:34] == 0).all() and (smooth[34:] == 1).all()
+
+
+def test_step_must_be_whole_milliseconds():
+    assert step_length_s(3, 30.0) == 0.1
+    with pytest.raises(UserInputError, match="whole milliseconds"):
+        step_length_s(1, 30.0)
