@@ -95,4 +95,4 @@ def run(args) -> int:
 
     reason = run_cosim(scenario, out_dir, settings, options, on_listening=listening)
     echo(f"cosim: run ended ({reason}); outputs in {out_dir}")
-    return 0
+    return 1 if reason == "server_error" else 0

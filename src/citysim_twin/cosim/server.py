@@ -32,6 +32,8 @@ END_PROTOCOL = "protocol_error"
 END_NO_CLIENT = "no_client"
 END_SIMULATION = "simulation_ended"
 END_INTERRUPTED = "interrupted"
+END_ERROR = "server_error"
+E_INTERNAL = "internal"
 
 
 @dataclass(frozen=True)
@@ -160,6 +162,10 @@ class CosimServer:
             except OSError as exc:
                 log.info("client gone while replying: %s", exc)
                 return END_DISCONNECT
+            except Exception as exc:  # a bug or a SUMO failure: end cleanly, keep the outputs
+                log.exception("co-simulation step failed")
+                self._reply_error(conn, E_INTERNAL, f"server error, run ended: {exc}")
+                return END_ERROR
 
     def _welcome(self, hello: dict) -> dict:
         frame = self.frame
@@ -193,26 +199,9 @@ class CosimServer:
         }
 
     def _step(self, seq: int, poses: list[P.EgoPose], frame_name: str) -> dict:
-        from citysim_twin.sim.cosim_engine import EgoCommand, EngineError
+        from citysim_twin.sim.cosim_engine import EngineError
 
-        frame = self.frame
-        commands = []
-        for pose in poses:
-            length, width = self._ego_sizes.get(pose.id, (pose.length, pose.width))
-            sx, sy = frame.frame_to_sumo(pose.x, pose.y, frame_name)
-            fx, fy = frame.centre_to_front(float(sx), float(sy), pose.yaw, length)
-            commands.append(
-                EgoCommand(
-                    id=pose.id,
-                    x=float(fx),
-                    y=float(fy),
-                    angle=frame.yaw_to_angle(pose.yaw),
-                    length=length,
-                    width=width,
-                    vclass=pose.vclass,
-                    signals=pose.signals,
-                )
-            )
+        commands = ego_commands(self.frame, poses, frame_name, self._ego_sizes)
         t0 = time.perf_counter()
         try:
             state = self.engine.step(commands)
@@ -243,3 +232,24 @@ class CosimServer:
             "traffic_lights": [{"id": tls, "state": s} for tls, s in st.tls_states],
         }
 
+
+
+def ego_commands(frame: CosimFrame, poses: list[P.EgoPose], frame_name: str, sizes: dict) -> list:
+    """Client poses (box centre, frame) → engine commands (front bumper, SUMO net, bearing).
+
+    ``sizes`` maps ego id → (length, width) fixed at first appearance [m].
+    """
+    from citysim_twin.sim.cosim_engine import EgoCommand
+
+    commands = []
+    for pose in poses:
+        length, width = sizes.get(pose.id, (pose.length, pose.width))
+        sx, sy = frame.frame_to_sumo(pose.x, pose.y, frame_name)
+        fx, fy = frame.centre_to_front(float(sx), float(sy), pose.yaw, length)
+        commands.append(
+            EgoCommand(
+                id=pose.id, x=float(fx), y=float(fy), angle=frame.yaw_to_angle(pose.yaw),
+                length=length, width=width, vclass=pose.vclass, signals=pose.signals,
+            )
+        )  # fmt: skip
+    return commands

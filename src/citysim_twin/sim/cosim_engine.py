@@ -261,6 +261,11 @@ class CosimEngine:
         egos = self.egos
         for vid in sorted(results):
             r = results[vid]
+            if vid not in static:  # subscribed by someone else (the replay engine) before departing
+                self._subscribe_new([vid])
+                r = sumo.vehicle.getSubscriptionResults(vid) or r
+            if pos3d not in r or sig not in r:
+                continue  # a vehicle only the replay engine subscribed, this very step
             vtype, vclass, length, width, height = static[vid]
             if vid in egos:  # setLength made a private type copy: report the ego's own type/size
                 vtype, length, width = EGO_TYPE, egos[vid].length, egos[vid].width

@@ -1,0 +1,201 @@
+"""Co-simulation bridge: round-trip step latency with ~150 background vehicles, and throughput.
+
+Runs on the intersection_a network (``ensure_network``; falls back to the synthetic test cross)
+with SYNTHETIC fringe-to-fringe flows, an ego driven along a through movement:
+
+* **bridged**: a real ``citysim-twin cosim`` server process, this process as the TCP client;
+  per-step round trip (send poses → state of every vehicle and light received and decoded);
+* **baseline** (same run without the bridge): the same engine, network, flows, seed, ego path and
+  warm-up stepped in-process (spawned process; libsumo allows one simulation per process);
+* **bare SUMO**: moveToXY + simulationStep only, no state read (the floor).
+
+Target: median round trip ≤ 2 ms with 150 background vehicles. Prints a JSON summary.
+Usage: ``python benchmarks/bench_cosim.py [--steps 1500] [--vehicles 150]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SITE = "intersection_a"
+TARGET_MEDIAN_MS = 2.0
+
+
+def site_network(work: Path):
+    """(net_file, additional, georef): the built site, or the synthetic cross as a fallback."""
+    from citysim_twin.scenario import load_scenario
+
+    scenario = load_scenario(SITE)
+    try:
+        from citysim_twin.sim.cosim_run import resolve_network
+
+        net = resolve_network(scenario)
+        return net.net_file, list(net.additional), net.georef, "intersection_a (built)"
+    except Exception as exc:  # build part missing or failing: say so and use the test cross
+        sys.path.insert(0, str(ROOT / "tests"))
+        from cosim_testnet import build_cross_net
+        from citysim_twin.sim.cosim_demand import net_offset
+
+        net_file = build_cross_net(work, scenario.georef, lanes=3)
+        print(f"note: site network unavailable ({exc}); using the synthetic cross", file=sys.stderr)
+        return net_file, [], scenario.georef.with_net_offset(net_offset(net_file)), "synthetic cross"
+
+
+def ego_path(welcome: dict) -> np.ndarray:
+    """A through movement's lanes (approach + exit) in the local frame, from the handshake."""
+    def heading(a, b):
+        return math.atan2(b[1] - a[1], b[0] - a[0])
+
+    links = [l for t in welcome["traffic_lights"] for l in t["links"] if l["from_lane"]]
+    link = min(links, key=lambda l: abs(math.remainder(
+        heading(*l["to_shape"][:2]) - heading(*l["from_shape"][-2:]), math.tau)))  # fmt: skip
+    return np.array(link["from_shape"] + link["to_shape"])
+
+
+def ego_poses(path: np.ndarray, n: int, speed: float, dt: float) -> list[dict]:
+    """``n`` poses going back and forth along ``path`` at ``speed`` [m/s]."""
+    seg = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
+    out = []
+    for k in range(n):
+        s = (k * speed * dt) % (seg[-1] - 2.0) + 1.0
+        x, y = np.interp(s, seg, path[:, 0]), np.interp(s, seg, path[:, 1])
+        x2, y2 = np.interp(s + 1, seg, path[:, 0]), np.interp(s + 1, seg, path[:, 1])
+        out.append({"id": "ego", "x": float(x), "y": float(y), "yaw": math.atan2(y2 - y, x2 - x)})
+    return out
+
+
+def bridged(net_file: Path, out: Path, rate: float, steps: int, vehicles: int, max_warm: int):
+    from citysim_twin.cosim import Client
+
+    cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, "--mode", "flows",
+           "--net", str(net_file), "--port", "0", "--out", str(out), "--flow-rate", str(rate)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+    try:
+        port = int(re.search(r":(\d+) ", proc.stdout.readline()).group(1))
+        with Client(port=port, name="bench") as client:
+            poses = ego_poses(ego_path(client.welcome), max_warm + steps, 10.0, client.step_length)
+            warm = 0
+            while warm < max_warm:  # until the background reaches the target
+                state = client.step(poses[warm])
+                warm += 1
+                if len(state["vehicles"]) - 1 >= vehicles:
+                    break
+            rtt, counts = [], []
+            for k in range(warm, warm + steps):
+                t0 = time.perf_counter()
+                state = client.step(poses[k])
+                rtt.append(time.perf_counter() - t0)
+                counts.append(len(state["vehicles"]) - 1)
+            welcome = client.welcome
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return welcome, poses, warm, rtt, counts
+
+
+def in_process(net_file, additional, georef, flows, poses, warm, steps, bare, queue):
+    """The same run without the bridge (runs in a spawned process)."""
+    from citysim_twin.cosim.frame import CosimFrame
+    from citysim_twin.cosim.protocol import parse_step
+    from citysim_twin.cosim.server import ego_commands
+    from citysim_twin.sim.cosim_engine import CosimEngine, EngineConfig, RouteFileBackground
+
+    frame = CosimFrame(georef)
+    engine = CosimEngine(EngineConfig(Path(net_file), additional,
+                                      RouteFileBackground([Path(flows)]), seed=42))  # fmt: skip
+    engine.start()
+    sizes = {}
+    commands = [ego_commands(frame, parse_step({"seq": 1, "egos": [p]}, 1, "local"), "local", sizes)
+                for p in poses[: warm + steps]]  # fmt: skip
+    sumo = engine.sumo
+    times = []
+    for k in range(warm + steps):
+        t0 = time.perf_counter()
+        if bare and k >= warm:
+            c = commands[k][0]
+            sumo.vehicle.moveToXY(c.id, "", -1, c.x, c.y, c.angle, 2)
+            sumo.simulationStep()
+        else:
+            engine.step(commands[k])
+        if k >= warm:
+            times.append(time.perf_counter() - t0)
+    engine.close()
+    queue.put(times)
+
+
+def spawn_run(*args):
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=in_process, args=(*args, queue))
+    proc.start()
+    times = queue.get(timeout=600)
+    proc.join(60)
+    return times
+
+
+def dist(seconds):
+    from citysim_twin.cosim.recorder import distribution_ms
+
+    return {k: round(v, 4) if isinstance(v, float) else v for k, v in distribution_ms(seconds).items()}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=1500, help="measured steps")
+    ap.add_argument("--vehicles", type=int, default=150, help="background vehicles to reach")
+    ap.add_argument("--flow-rate", type=float, default=9000.0, help="synthetic demand [veh/h]")
+    ap.add_argument("--max-warmup", type=int, default=4000, help="warm-up steps at most")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench_cosim_") as tmp:
+        tmp = Path(tmp)
+        net_file, additional, georef, net_name = site_network(tmp)
+        welcome, poses, warm, rtt, counts = bridged(
+            net_file, tmp / "out", args.flow_rate, args.steps, args.vehicles, args.max_warmup
+        )
+        flows = tmp / "out" / SITE / "cosim" / "background_flows.rou.xml"
+        engine_t = spawn_run(str(net_file), additional, georef, str(flows), poses, warm, args.steps, False)
+        bare_t = spawn_run(str(net_file), additional, georef, str(flows), poses, warm, args.steps, True)
+    med = float(np.median(rtt) * 1e3)
+    summary = {
+        "benchmark": "cosim",
+        "network": net_name,
+        "background": "SYNTHETIC fringe-to-fringe flows",
+        "step_length_s": welcome["step_length"],
+        "warmup_steps": warm,
+        "measured_steps": args.steps,
+        "background_vehicles": {"min": int(min(counts)), "median": float(np.median(counts)),
+                                "max": int(max(counts))},  # fmt: skip
+        "round_trip": dist(rtt),
+        "baseline_in_process_step": dist(engine_t),
+        "bare_sumo_step": dist(bare_t),
+        "throughput_steps_per_s": {"bridged": len(rtt) / sum(rtt),
+                                   "in_process": len(engine_t) / sum(engine_t),
+                                   "bare_sumo": len(bare_t) / sum(bare_t)},  # fmt: skip
+        "target_median_ms": TARGET_MEDIAN_MS,
+        "median_ms": med,
+        "passed": bool(med <= TARGET_MEDIAN_MS and np.median(counts) >= 0.95 * args.vehicles),
+    }
+    tp = summary["throughput_steps_per_s"]
+    summary["throughput_ratio_bridged_vs_in_process"] = tp["bridged"] / tp["in_process"]
+    summary["throughput_ratio_bridged_vs_bare_sumo"] = tp["bridged"] / tp["bare_sumo"]
+    print(json.dumps(summary, indent=2, sort_keys=True))
+    return 0 if summary["passed"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
