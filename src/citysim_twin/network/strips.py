@@ -280,8 +280,11 @@ def _overlap_fraction(a: LaneStrip, b: LaneStrip, axis: np.ndarray) -> float:
 
 def orient_right_hand(group: list[LaneStrip], road_centre: np.ndarray) -> Carriageway:
     """Carriageway from a lateral group: travel direction such that the group lies to the
-    right of ``road_centre`` (right-hand traffic); lanes ordered right (index 0) to left."""
-    axis = group[0].axis
+    right of ``road_centre`` (right-hand traffic); lanes ordered right (index 0) to left.
+    The carriageway axis is the length-weighted mean of its strips' axes."""
+    ref = max(group, key=lambda s: s.length).axis
+    axis = sum(s.length * (s.axis if float(s.axis @ ref) >= 0 else -s.axis) for s in group)
+    axis = axis / np.linalg.norm(axis)
     mid = np.mean([s.midpoint for s in group], axis=0)
     offset = mid - road_centre
     # right of direction d means cross(d, offset) < 0
