@@ -1,0 +1,296 @@
+"""CitySim trajectory reader: conversions, layouts, cache, and every kind of bad input."""
+
+from __future__ import annotations
+
+import gzip
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+from citysim_factory import citysim_frame, make_tracks, write_csv, write_recording
+
+from citysim_twin import tracks as tr
+from citysim_twin.errors import DataValidationError, UserInputError
+from citysim_twin.io.citysim import find_recording, read_tracks
+from citysim_twin.io.schema import CITYSIM_COLUMNS, LATLON_COLUMNS
+from citysim_twin.scenario import load_scenario
+from citysim_twin.units import FT_TO_M, MPH_TO_MS
+
+SITE = "intersection_a"
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(SITE)
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return make_tracks(SITE, n_vehicles=5, n_frames=40, seed=11)
+
+
+@pytest.fixture
+def frame(truth):
+    return citysim_frame(truth, SITE)
+
+
+def _read(path, scenario, **kw):
+    return read_tracks(path, scenario, use_cache=False, **kw)
+
+
+def _problem_at(problems, row, column):
+    return [p for p in problems if p.row == row and p.column == column]
+
+
+def test_factory_writes_the_exact_48_column_schema(tmp_path, frame):
+    path = write_csv(tmp_path / "IntersectionA-01.csv", frame)
+    header = path.read_text().splitlines()[0].split(",")
+    assert header == list(CITYSIM_COLUMNS)
+
+
+def test_round_trip_to_canonical_tracks(tmp_path, scenario, truth, frame):
+    path = write_csv(tmp_path / "IntersectionA-01.csv", frame)
+    df, report = _read(path, scenario)
+    assert list(df.columns[: len(tr.BASE_COLUMNS)]) == list(tr.BASE_COLUMNS)
+    assert tr.has_corners(df)
+    for col, dtype in tr.BASE_COLUMNS.items():
+        assert str(df[col].dtype) == dtype
+    # sorted by (segment, track_id, frame)
+    assert df.equals(df.sort_values(["segment", "track_id", "frame"]).reset_index(drop=True))
+    m = truth.merge(df, on=["car_id", "frame"], suffixes=("", "_r"))
+    assert len(m) == len(truth) == len(df)
+    for col, tol in [("x", 1e-3), ("y", 1e-3), ("speed", 1e-3), ("length", 1e-3),
+                     ("width", 1e-3), ("t", 1e-12)]:
+        np.testing.assert_allclose(m[col + "_r"], m[col], atol=tol, err_msg=col)
+    dh = np.angle(np.exp(1j * (m["heading_r"] - m["heading"])))
+    assert np.abs(dh).max() < 1e-5
+    f = report.files[0]
+    assert f.rows == f.rows_kept == len(truth)
+    assert f.vehicles == 5 and f.lane_agreement == 1.0 and not report.problems
+    assert report.ft_per_px == pytest.approx(scenario.georef.ft_per_px, rel=1e-6)
+    assert report.georef.fit is not None and report.georef.fit.max_m < 0.01
+    assert not report.georef.approximate
+    assert df.attrs["site"] == SITE and df.attrs["frame"] == "site"
+
+
+def test_unit_conversions_on_one_row(tmp_path, scenario, frame):
+    """x = Xft·0.3048, y = −Yft·0.3048, heading = −course, speed = mph·0.44704."""
+    frame = frame.copy()
+    frame.loc[0, ["carCenterXft", "carCenterYft", "course", "speed"]] = [100.0, 50.0, 90.0, 10.0]
+    path = write_csv(tmp_path / "IntersectionA-01.csv", frame)
+    df, _ = _read(path, scenario)
+    row = df[(df.car_id == frame.carId[0]) & (df.frame == frame.frameNum[0])].iloc[0]
+    assert row.x == pytest.approx(100.0 * FT_TO_M)
+    assert row.y == pytest.approx(-50.0 * FT_TO_M)
+    assert row.heading == pytest.approx(-np.pi / 2)  # course 90 = image down = −y
+    assert row.speed == pytest.approx(10.0 * MPH_TO_MS)
+
+
+def test_aliases_gzip_latlon_optional_and_column_order(tmp_path, scenario, frame):
+    frame = frame.drop(columns=list(LATLON_COLUMNS)).rename(
+        columns={"carId": "carID", "frameNum": "frameNUM", "laneId": "laneNumber"})
+    frame = frame[frame.columns[::-1]]  # by name, never by position
+    plain = write_csv(tmp_path / "IntersectionA-02.csv", frame)
+    gz = tmp_path / "IntersectionA-02.csv.gz"
+    with open(plain, "rb") as src, gzip.open(gz, "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    a, rep_a = _read(plain, scenario)
+    b, _ = _read(gz, scenario)
+    pd.testing.assert_frame_equal(a, b)
+    assert rep_a.georef.approximate and rep_a.georef.fit is None  # no Lat/Lon: scenario's estimate
+    assert not rep_a.problems
+
+
+def test_parquet_in_citysim_schema_and_canonical(tmp_path, scenario, frame):
+    csv = write_csv(tmp_path / "IntersectionA-01.csv", frame)
+    raw = tmp_path / "IntersectionA-03.parquet"
+    frame.to_parquet(raw)
+    a, _ = _read(csv, scenario)
+    b, _ = _read(raw, scenario)
+    pd.testing.assert_frame_equal(a, b)
+    canon = tmp_path / "canonical.parquet"
+    a.to_parquet(canon)
+    c, rep = _read(canon, scenario)
+    pd.testing.assert_frame_equal(a, c, check_like=False)
+    assert rep.files[0].vehicles == a.car_id.nunique()
+
+
+def test_folder_layout_skips_and_signals(tmp_path, scenario):
+    root = write_recording(tmp_path / "University@Alafaya", SITE, segments=2, n_frames=20)
+    traj = root / "Trajectories"
+    (traj / "._IntersectionA-01.csv").write_bytes(b"\x00\x05junk")
+    (traj / "IntersectionA-01_located.csv").write_text("junk\n")
+    (traj / "metadata.csv").write_text("junk\n")
+    (root / "Signals").mkdir()
+    sig = root / "Signals" / "IntersectionA-01-signal.csv"
+    sig.write_text("startFrame,eventDuration,SBL,SBT,WBL,WBT,NBL,NBT,EBL,EBT\n0,5,r,g,r,r,r,g,r,r\n")
+    rec = find_recording(tmp_path, scenario)  # parent folder: found through folder_names
+    assert [p.name for p in rec.trajectory_files] == ["IntersectionA-01.csv", "IntersectionA-02.csv"]
+    assert rec.signal_files == (sig,)
+    assert rec.signal_for(rec.trajectory_files[0]) == sig
+    df, report = read_tracks(tmp_path, scenario, use_cache=False)
+    assert sorted(df.segment.unique()) == [0, 1]
+    assert not df.duplicated(["track_id", "frame"]).any()
+    assert (df.track_id // tr.TRACK_ID_STRIDE == df.segment).all()
+    assert len(report.files) == 2
+    with pytest.raises(UserInputError, match="no trajectory files"):
+        find_recording(tmp_path / "University@Alafaya" / "Signals", scenario)
+
+
+def test_cache_hit_and_invalidation(tmp_path, scenario, frame):
+    path = write_csv(tmp_path / "IntersectionA-01.csv", frame)
+    first, rep1 = read_tracks(path, scenario)
+    second, rep2 = read_tracks(path, scenario)
+    assert not rep1.files[0].cached and rep2.files[0].cached
+    pd.testing.assert_frame_equal(first, second)
+    assert rep2.describe()["georeference"] == rep1.describe()["georeference"]
+    changed = frame.copy()
+    changed["speed"] = changed["speed"] + 1.0
+    write_csv(path, changed)
+    third, rep3 = read_tracks(path, scenario)
+    assert not rep3.files[0].cached
+    assert (third.speed - first.speed).abs().min() == pytest.approx(MPH_TO_MS, rel=1e-6)
+
+
+# ---- bad input ------------------------------------------------------------------------------
+def test_missing_required_column_is_named(tmp_path, scenario, frame):
+    path = write_csv(tmp_path / "IntersectionA-01.csv", frame.drop(columns=["carCenterXft", "speed"]))
+    with pytest.raises(DataValidationError) as err:
+        _read(path, scenario)
+    assert {(p.column, p.row) for p in err.value.problems} == {("carCenterXft", None), ("speed", None)}
+    assert f"{path}, column 'carCenterXft': missing required column" in str(err.value)
+
+
+def test_duplicate_header_and_unknown_column(tmp_path, scenario, frame):
+    dup = frame.copy()
+    dup["carID"] = dup["carId"]  # alias of an existing column
+    path = write_csv(tmp_path / "dup.csv", dup)
+    with pytest.raises(DataValidationError, match="column 'carID': duplicate column"):
+        _read(path, scenario)
+    extra = frame.copy()
+    extra["myNotes"] = 1.0
+    path = write_csv(tmp_path / "extra.csv", extra)
+    df, report = _read(path, scenario)
+    assert [(p.column, p.message) for p in report.problems] == [("myNotes", "unknown column, ignored")]
+    with pytest.raises(DataValidationError, match="myNotes"):
+        _read(path, scenario, strict=True)
+
+
+def test_wrong_types_name_every_row_and_column(tmp_path, scenario, frame):
+    text = write_csv(tmp_path / "x.csv", frame).read_text().splitlines()
+    header = text[0].split(",")
+    cells = [line.split(",") for line in text[1:]]
+    cells[2][header.index("carCenterXft")] = "abc"        # data row 3
+    cells[6][header.index("speed")] = "fast"              # data row 7
+    cells[9][header.index("carId")] = "3.5"               # data row 10: not an integer
+    path = tmp_path / "bad_types.csv"
+    path.write_text("\n".join([text[0]] + [",".join(c) for c in cells]) + "\n")
+    with pytest.raises(DataValidationError) as err:
+        _read(path, scenario)
+    got = {(p.row, p.column) for p in err.value.problems}
+    assert {(3, "carCenterXft"), (7, "speed")} <= got
+    assert "not a number (e.g. 'abc')" in str(err.value)
+    # after fixing the text cells, the non-integer id is reported
+    cells[2][header.index("carCenterXft")] = "1.0"
+    cells[6][header.index("speed")] = "1.0"
+    path.write_text("\n".join([text[0]] + [",".join(c) for c in cells]) + "\n")
+    with pytest.raises(DataValidationError) as err:
+        _read(path, scenario)
+    assert [(p.row, p.column) for p in err.value.problems] == [(10, "carId")]
+    assert "not an integer" in str(err.value)
+
+
+def test_ragged_row_is_reported(tmp_path, scenario, frame):
+    lines = write_csv(tmp_path / "x.csv", frame).read_text().splitlines()
+    lines[5] = ",".join(lines[5].split(",")[:-3])  # data row 5 lacks 3 fields
+    path = tmp_path / "ragged.csv"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataValidationError) as err:
+        _read(path, scenario)
+    assert [p.row for p in err.value.problems] == [5]
+    assert "45 field(s), expected 48" in str(err.value)
+
+
+def test_nan_rows_are_dropped_with_a_warning(tmp_path, scenario, frame):
+    frame = frame.copy()
+    frame.loc[3, "carCenterYft"] = np.nan   # data row 4
+    frame.loc[8, "course"] = np.nan         # data row 9
+    path = write_csv(tmp_path / "nan.csv", frame)
+    df, report = _read(path, scenario)
+    assert len(df) == len(frame) - 2
+    assert _problem_at(report.problems, 4, "carCenterYft")
+    assert _problem_at(report.problems, 9, "course")
+    assert "row dropped" in str(report.problems[0])
+    with pytest.raises(DataValidationError, match="row 4, column 'carCenterYft'"):
+        _read(path, scenario, strict=True)
+
+
+def test_duplicate_car_frame_is_an_error(tmp_path, scenario, frame):
+    dup = pd.concat([frame, frame.iloc[[4]]], ignore_index=True)  # data row len+1
+    path = write_csv(tmp_path / "dup_rows.csv", dup)
+    with pytest.raises(DataValidationError) as err:
+        _read(path, scenario)
+    assert [(p.row, p.column) for p in err.value.problems] == [(len(dup), "frameNum")]
+    assert "duplicate (carId, frameNum)" in str(err.value)
+
+
+def test_frames_going_backwards_warn_and_are_sorted(tmp_path, scenario, frame):
+    swapped = frame.copy()
+    car = swapped.carId[0]
+    rows = swapped.index[swapped.carId == car][:2]
+    swapped.loc[rows[::-1]] = swapped.loc[rows].to_numpy()  # first two frames of `car` swapped
+    path = write_csv(tmp_path / "backwards.csv", swapped)
+    df, report = _read(path, scenario)
+    back = [p for p in report.problems if "backwards" in p.message]
+    assert [(p.row, p.column) for p in back] == [(int(rows[1]) + 1, "frameNum")]
+    ok, _ = _read(write_csv(tmp_path / "IntersectionA-01.csv", frame), scenario)
+    pd.testing.assert_frame_equal(df.drop(columns="lane_id"), ok.drop(columns="lane_id"))
+
+
+def test_gaps_warn_with_row(tmp_path, scenario, frame):
+    car = frame.carId[0]
+    idx = frame.index[frame.carId == car]
+    gapped = frame.drop(index=idx[10:13]).reset_index(drop=True)
+    path = write_csv(tmp_path / "gaps.csv", gapped)
+    df, report = _read(path, scenario)
+    assert report.files[0].gaps == 1
+    row = int(gapped.index[(gapped.carId == car)][10]) + 1
+    hit = _problem_at(report.problems, row, "frameNum")
+    assert hit and "jumps from frame" in hit[0].message
+    with pytest.raises(DataValidationError, match="gap"):
+        _read(path, scenario, strict=True)
+
+
+def test_lane_id_disagreement_warns(tmp_path, scenario, frame):
+    frame = frame.copy()
+    wrong = 3 if frame.loc[6, "laneId"] != 3 else 4
+    frame.loc[6, "laneId"] = wrong  # data row 7
+    path = write_csv(tmp_path / "lanes.csv", frame)
+    df, report = _read(path, scenario)
+    assert report.files[0].lane_agreement == pytest.approx(1 - 1 / len(frame))
+    hit = _problem_at(report.problems, 7, "laneId")
+    assert hit and f"laneId {wrong} but the polygon test gives" in hit[0].message
+    kept = df[(df.car_id == frame.carId[6]) & (df.frame == frame.frameNum[6])]
+    assert kept.lane_id.tolist() == [wrong]  # the file's laneId is kept, only reported
+
+
+def test_every_problem_of_every_file_is_collected(tmp_path, scenario, frame):
+    root = tmp_path / "rec"
+    a = frame.drop(columns=["carCenterXft"])
+    b = pd.concat([frame, frame.iloc[[0]]], ignore_index=True)
+    write_csv(root / "Trajectories" / "IntersectionA-01.csv", a)
+    write_csv(root / "Trajectories" / "IntersectionA-02.csv", b)
+    with pytest.raises(DataValidationError) as err:
+        _read(root, scenario)
+    files = {p.file.rsplit("/", 1)[-1] for p in err.value.problems}
+    assert files == {"IntersectionA-01.csv", "IntersectionA-02.csv"}
+
+
+def test_missing_source_and_empty_file(tmp_path, scenario):
+    with pytest.raises(UserInputError, match="no such file or folder"):
+        _read(tmp_path / "nope.csv", scenario)
+    empty = tmp_path / "empty.csv"
+    empty.write_text(",".join(CITYSIM_COLUMNS) + "\n")
+    with pytest.raises(DataValidationError, match="no usable trajectory row"):
+        _read(empty, scenario)
