@@ -26,7 +26,8 @@ LANE_KINDS = ("road", "sidewalk", "bike", "rail")
 class NetGeometry:
     """Lanes, junctions, crossings and signal approaches of one net, in local metres.
 
-    Lanes (arrays of length ``n_lanes``): ``lane_ids``, ``lane_edge`` (edge id), ``lane_index``
+    Lanes (arrays of length ``n_lanes``): ``lane_ids``, ``lane_edge`` (edge id), ``lane_edge_to`` (its
+    to-junction id), ``lane_index``
     (0 = rightmost), ``lane_width`` [m], ``lane_kind`` (one of :data:`LANE_KINDS`),
     ``lane_perm`` (sorted permission string), ``lane_tls`` (lane ends at a traffic light),
     ``lanes`` (centre-lines, z kept). Junctions: ``junction_ids``, ``junction_type``,
@@ -42,6 +43,7 @@ class NetGeometry:
     bounds: tuple[float, float, float, float]
     lane_ids: list[str]
     lane_edge: list[str]
+    lane_edge_to: list[str]
     lane_index: np.ndarray
     lane_width: np.ndarray
     lane_kind: np.ndarray
@@ -92,7 +94,7 @@ def read_net_geometry(net_file: str | Path) -> NetGeometry:
     ox, oy = (float(v) for v in net.getLocationOffset())
     proj, _ = read_location(net_file)
 
-    lane_ids, lane_edge, lane_perm, shapes = [], [], [], []
+    lane_ids, lane_edge, lane_to, lane_perm, shapes = [], [], [], [], []
     index, width, kind, tls = [], [], [], []
     opposite: dict[str, bool] = {}
     for edge in net.getEdges(withInternal=False):
@@ -104,6 +106,7 @@ def read_net_geometry(net_file: str | Path) -> NetGeometry:
             perms = set(lane.getPermissions())
             lane_ids.append(lane.getID())
             lane_edge.append(eid)
+            lane_to.append(to.getID())
             lane_perm.append(" ".join(sorted(perms)))
             index.append(lane.getIndex())
             width.append(lane.getWidth())
@@ -138,6 +141,7 @@ def read_net_geometry(net_file: str | Path) -> NetGeometry:
         bounds=(xmin - ox, ymin - oy, xmax - ox, ymax - oy),
         lane_ids=lane_ids,
         lane_edge=lane_edge,
+        lane_edge_to=lane_to,
         lane_index=np.asarray(index, np.int32),
         lane_width=np.asarray(width, float),
         lane_kind=np.asarray(kind, dtype=object),

@@ -10,7 +10,6 @@ plane :data:`GROUND_Z`.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -198,11 +197,9 @@ def build_scene(
             cw, geom.crossing_width[c_kept] / 2, dash=ZEBRA_BAR_M, gap=ZEBRA_GAP_M, z_offset=MARKING_Z
         )
         c_tile = tile_of(cw.points[cw.starts[:-1]])
-        for t in sorted({tuple(x) for x in c_tile}):
-            sel = np.all(c_tile[m.face_owner] == t, axis=1)
-            if sel.any():
-                parts.append(Part("Crosswalks", "crosswalks", m.select_faces(sel), "paint_white",
-                                  "crosswalk", {"sumo:ids": [geom.crossing_ids[c] for c in c_kept]}, t))
+        ids = {"sumo:ids": [geom.crossing_ids[c] for c in c_kept]}
+        parts += _split_by_tile(m, c_tile[m.face_owner], "Crosswalks", "crosswalks", "paint_white",
+                                "crosswalk", ids)
 
     # ---- buildings -----------------------------------------------------------------------
     if buildings_local:
@@ -227,13 +224,19 @@ def _merged_by_tile(mesh, kept, lane_tile, group, name, material, semantic) -> l
     """One merged part per tile from faces owned by (cleaned) lane indices."""
     if mesh.n_faces == 0:
         return []
-    tiles = np.array([lane_tile[int(kept[i])] for i in range(len(kept))]).reshape(-1, 2)
-    face_tile = tiles[mesh.face_owner]
-    out = []
-    for t in sorted({tuple(x) for x in np.unique(face_tile, axis=0)}):
-        sel = np.all(face_tile == t, axis=1)
-        out.append(Part(group, name, mesh.select_faces(sel), material, semantic, {}, t))
-    return out
+    tiles = np.array([lane_tile[int(k)] for k in kept], np.int64).reshape(-1, 2)
+    return _split_by_tile(mesh, tiles[mesh.face_owner], group, name, material, semantic, {})
+
+
+def _split_by_tile(mesh, face_tile, group, name, material, semantic, attrs) -> list[Part]:
+    keys, key_of_face = np.unique(face_tile, axis=0, return_inverse=True)
+    pieces = strips.split_by_owner(
+        TriMesh(mesh.points, mesh.tris, mesh.st, key_of_face.ravel().astype(np.int64))
+    ) if len(keys) > 1 else {0: mesh}
+    return [
+        Part(group, name, piece, material, semantic, attrs, (int(keys[k][0]), int(keys[k][1])))
+        for k, piece in pieces.items()
+    ]
 
 
 def _marking_specs(geom: NetGeometry, kept: np.ndarray, kinds: np.ndarray):
@@ -263,36 +266,33 @@ def _marking_specs(geom: NetGeometry, kept: np.ndarray, kinds: np.ndarray):
 
 
 def _signal_props(geom, lanes, kept, at_tls, width) -> Props:
-    """A pole at the right curb of every signalised approach, a mast arm over its lanes and a
-    signal head above each lane end facing the approaching traffic."""
-    tl = strips.take(lanes, at_tls)
-    end, d = strips.end_frames(tl)
-    by_edge: dict[str, list[int]] = {}
-    for j, i in enumerate(at_tls):
-        by_edge.setdefault(geom.lane_edge[kept[i]], []).append(j)
-    proto, pos, yaw, scale, junction = [], [], [], [], []
-    for edge_id in sorted(by_edge):
-        js = sorted(by_edge[edge_id], key=lambda j: geom.lane_index[kept[at_tls[j]]])
-        right = js[0]
-        dx, dy = d[right]
-        rx, ry = dy, -dx  # right-hand normal
-        off = width[at_tls[right]] / 2 + POLE_OFFSET_M
-        base = end[right] + np.array([rx * off, ry * off, 0.0])
-        span = float(sum(width[at_tls[j]] for j in js)) + POLE_OFFSET_M
-        jid = geom.lane_edge[kept[at_tls[right]]]
-        proto.append(0); pos.append(base); yaw.append(math.atan2(dy, dx)); scale.append((1, 1, 1))
-        proto.append(1); pos.append(base + (0, 0, ARM_HEIGHT_M)); yaw.append(math.atan2(-ry, -rx))
-        scale.append((span, 1, 1))
-        for j in js:
-            proto.append(2)
-            pos.append(end[j] + (0, 0, HEAD_HEIGHT_M))
-            yaw.append(math.atan2(-d[j][1], -d[j][0]))
-            scale.append((1, 1, 1))
-        junction += [jid] * (2 + len(js))
-    return Props(
-        proto_index=np.asarray(proto, np.int32), position=np.asarray(pos, float),
-        yaw=np.asarray(yaw, float), scale=np.asarray(scale, float), junction=junction,
-    )
+    """A pole at the right curb of every signalised approach (edge), a mast arm over its lanes
+    and a signal head above each lane end facing the approaching traffic."""
+    edge_of = np.array([geom.lane_edge[kept[i]] for i in at_tls], dtype=object)
+    order = np.lexsort((geom.lane_index[kept[at_tls]], edge_of))
+    lane_sel = at_tls[order]
+    end, d = strips.end_frames(strips.take(lanes, lane_sel))
+    edges = edge_of[order]
+    first = np.flatnonzero(np.r_[True, edges[1:] != edges[:-1]])
+    w = width[lane_sel]
+    span = np.add.reduceat(w, first) + POLE_OFFSET_M
+    dr = d[first]
+    right = np.column_stack([dr[:, 1], -dr[:, 0]])  # right-hand normal of each approach
+    off = (w[first] / 2 + POLE_OFFSET_M)[:, None]
+    base = end[first].copy()
+    base[:, :2] += right * off
+    n_app, n_heads = len(first), len(lane_sel)
+    proto = np.concatenate([np.zeros(n_app), np.ones(n_app), np.full(n_heads, 2)]).astype(np.int32)
+    pos = np.concatenate([base, base + (0, 0, ARM_HEIGHT_M), end + (0, 0, HEAD_HEIGHT_M)])
+    yaw = np.concatenate([
+        np.arctan2(dr[:, 1], dr[:, 0]), np.arctan2(-right[:, 1], -right[:, 0]),
+        np.arctan2(-d[:, 1], -d[:, 0]),
+    ])
+    scale = np.ones((len(proto), 3))
+    scale[n_app:2 * n_app, 0] = span
+    to_node = [geom.lane_edge_to[kept[i]] for i in lane_sel]
+    junction = [to_node[i] for i in first] * 2 + to_node
+    return Props(proto_index=proto, position=pos, yaw=yaw, scale=scale, junction=junction)
 
 
 def _building_parts(buildings_local, tile_of) -> list[Part]:

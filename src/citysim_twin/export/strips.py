@@ -329,9 +329,41 @@ def take(lines: Polylines, idx: np.ndarray) -> Polylines:
 
 
 def split_by_owner(mesh: TriMesh) -> dict[int, TriMesh]:
-    """Self-contained meshes per ``face_owner`` value, in owner order (O(n log n) overall)."""
+    """Self-contained meshes per ``face_owner`` value, in owner order.
+
+    Vectorised when no vertex is shared between owners (true for every mesh built here): one
+    stable sort of faces and vertices by owner, then each owner's piece is a slice.
+    """
     if mesh.n_faces == 0:
         return {}
+    n = len(mesh.points)
+    face_order = np.argsort(mesh.face_owner, kind="stable")
+    owners = mesh.face_owner[face_order]
+    tris = mesh.tris[face_order]
+    vertex_owner = np.full(n, -1, np.int64)
+    vertex_owner[tris.ravel()] = np.repeat(owners, 3)
+    if not np.array_equal(vertex_owner[tris], np.repeat(owners, 3).reshape(-1, 3)):
+        return _split_shared(mesh)
+    used = vertex_owner >= 0
+    v_idx = np.flatnonzero(used)
+    v_order = v_idx[np.argsort(vertex_owner[v_idx], kind="stable")]
+    v_owner = vertex_owner[v_order]
+    f_cuts = np.flatnonzero(np.diff(owners)) + 1
+    f_bounds = np.concatenate([[0], f_cuts, [len(owners)]])
+    group_ids = owners[f_bounds[:-1]]
+    v_bounds = np.searchsorted(v_owner, np.concatenate([group_ids, [group_ids[-1] + 1]]))
+    local = np.empty(n, np.int64)
+    local[v_order] = np.arange(len(v_order)) - np.repeat(v_bounds[:-1], np.diff(v_bounds))
+    tris_local = local[tris]
+    pts, st = mesh.points[v_order], mesh.st[v_order]
+    out: dict[int, TriMesh] = {}
+    for g, (fa, fb, va, vb) in enumerate(zip(f_bounds[:-1], f_bounds[1:], v_bounds[:-1], v_bounds[1:])):
+        out[int(group_ids[g])] = TriMesh(pts[va:vb], tris_local[fa:fb], st[va:vb], owners[fa:fb])
+    return out
+
+
+def _split_shared(mesh: TriMesh) -> dict[int, TriMesh]:
+    """:func:`split_by_owner` for meshes whose owners share vertices (copies them per owner)."""
     order = np.argsort(mesh.face_owner, kind="stable")
     owners = mesh.face_owner[order]
     tris = mesh.tris[order]
@@ -339,11 +371,8 @@ def split_by_owner(mesh: TriMesh) -> dict[int, TriMesh]:
     bounds = np.concatenate([[0], cuts, [len(owners)]])
     out: dict[int, TriMesh] = {}
     for a, b in zip(bounds[:-1], bounds[1:]):
-        t = tris[a:b]
-        used, inverse = np.unique(t.ravel(), return_inverse=True)
-        out[int(owners[a])] = TriMesh(
-            mesh.points[used], inverse.reshape(-1, 3), mesh.st[used], owners[a:b]
-        )
+        used, inverse = np.unique(tris[a:b].ravel(), return_inverse=True)
+        out[int(owners[a])] = TriMesh(mesh.points[used], inverse.reshape(-1, 3), mesh.st[used], owners[a:b])
     return out
 
 
