@@ -1,0 +1,199 @@
+"""End-to-end network builds with the real netconvert/sumo: targets, determinism, signals,
+coverage of real OSM extracts, bad input (clear errors, nothing half-written)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from citysim_twin.cli import main
+from citysim_twin.errors import DataValidationError, UserInputError
+from citysim_twin.network import build_osm_extract, build_site, ensure_network
+from citysim_twin.scenario import load_scenario
+from citysim_twin.sim.tls_check import check_in_subprocess
+
+OSM_DIR = Path(__file__).parent / "data" / "osm"
+REPORT_KEYS = {"edges", "junctions", "tls", "lanes_matched_fraction", "lane_offset_mean_m",
+               "lane_offset_p95_m", "lane_offset_mean_m_before", "width_error_mean_m",
+               "signal_mismatch_steps", "seconds"}
+
+
+@pytest.fixture(scope="module")
+def built_a(tmp_path_factory):
+    return build_site(load_scenario("intersection_a"), tmp_path_factory.mktemp("a") / "ia")
+
+
+@pytest.mark.slow
+def test_intersection_a_meets_the_targets_and_replays_the_log(built_a):
+    r = built_a.report
+    assert REPORT_KEYS <= set(r)
+    assert r["tls"] == 1 and r["edges"] > 8
+    assert r["lanes_matched_fraction"] >= 0.95
+    assert r["lane_offset_mean_m"] <= 0.3 and r["lane_offset_p95_m"] <= 0.75
+    assert r["width_error_mean_m"] <= 0.3
+    assert r["lane_offset_mean_m_before"] > r["lane_offset_mean_m"]
+    assert r["signal_mismatch_steps"] == 0
+    assert r["signal_check"]["steps"] >= 60 * 60 * 30
+    # every movement column drives at least one link; rights are permissive
+    moves = r["signal_mapping"]["movements"]
+    for m in ("SBL", "SBT", "WBL", "WBT", "NBL", "NBT", "EBL", "EBT"):
+        assert moves.get(m), m
+    assert r["fixed_time_plan"]["cycle_s"] == pytest.approx(160.0)
+    folder = built_a.folder
+    for name in ("intersection_a.net.xml", "intersection_a.tls.add.xml", "intersection_a.sumocfg",
+                 "build_report.json", "provenance.json"):
+        assert (folder / name).is_file(), name
+    prov = json.loads((folder / "provenance.json").read_text())
+    assert set(prov["inputs"]) == {"osm", "signal_log", "lanes", "scenario"}
+    assert "--proj" in prov["netconvert_options"]
+    assert built_a.georef.net_offset != (0.0, 0.0)
+
+
+@pytest.mark.slow
+def test_sumocfg_loads_and_runs_in_sumo(built_a):
+    proc = subprocess.run([shutil.which("sumo"), "-c", str(built_a.sumocfg), "--end", "30",
+                           "--no-step-log"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.slow
+def test_the_replay_check_detects_a_wrong_program(built_a, tmp_path):
+    text = built_a.tls_file.read_text()
+    # lengthen the first phase by one step: every later boundary moves
+    first = text.index('duration="') + len('duration="')
+    end = text.index('"', first)
+    broken = text[:first] + f"{float(text[first:end]) + 0.033:.3f}" + text[end:]
+    bad = tmp_path / "bad.tls.add.xml"
+    bad.write_text(broken)
+    from lxml import etree
+    phases = [(p.get("state"), round(float(p.get("duration")) * 1000))
+              for p in etree.parse(str(built_a.tls_file)).iter("phase")]
+    tls_id = built_a.report["signal_mapping"]["tls"]
+    args = (built_a.net_file, bad, [s for s, _ in phases[:20]], [ms // 33 for _, ms in phases[:20]],
+            tls_id, 1 / 30)
+    assert check_in_subprocess(*args)["mismatch_steps"] > 0
+
+
+@pytest.mark.slow
+def test_builds_are_deterministic(built_a, tmp_path):
+    again = build_site(load_scenario("intersection_a"), tmp_path / "again")
+    for name in ("intersection_a.net.xml", "intersection_a.tls.add.xml",
+                 "intersection_a.fixed_time.add.xml", "intersection_a.sumocfg"):
+        assert (again.folder / name).read_bytes() == (built_a.folder / name).read_bytes(), name
+
+
+@pytest.mark.slow
+def test_expressway_a_meets_the_targets(tmp_path):
+    r = build_site(load_scenario("expressway_a"), tmp_path / "ea").report
+    assert r["lanes_matched_fraction"] >= 0.95
+    assert r["lane_offset_mean_m"] <= 0.3 and r["lane_offset_p95_m"] <= 0.75
+    assert r["width_error_mean_m"] <= 0.3
+    assert r["tls"] == 0 and r["signal_mismatch_steps"] is None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("site", ["freeway_b", "freeway_c"])
+def test_freeways_build_from_polygons_alone(site, tmp_path):
+    built = build_site(load_scenario(site), tmp_path / site)
+    assert built.report["lanes_matched_fraction"] >= 0.9
+    assert built.report["edges"] >= 2
+    assert (built.folder / "build" / f"{site}.edg.xml").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("osm", sorted(p.name for p in OSM_DIR.glob("*.osm*")))
+def test_real_osm_extracts_build_with_signals(osm, tmp_path):
+    report = build_osm_extract(OSM_DIR / osm, "x", tmp_path / "x")
+    assert report["tls"] > 0 and report["edges"] > 0
+
+
+@pytest.mark.slow
+def test_ensure_network_reuses_an_up_to_date_cached_build():
+    first = ensure_network("intersection_a")
+    stamp = first.net_file.stat().st_mtime_ns
+    second = ensure_network("intersection_a")
+    assert second.net_file == first.net_file
+    assert second.net_file.stat().st_mtime_ns == stamp
+    assert second.georef.net_offset == first.georef.net_offset
+
+
+# ---- bad input: clear errors, nothing half-written -------------------------------------------
+def _untouched(out: Path) -> bool:
+    return not out.exists() or not any(p.name.endswith(".net.xml") for p in out.rglob("*"))
+
+
+def test_osm_not_covering_the_site_is_refused(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(UserInputError, match="does not cover"):
+        build_site(load_scenario("intersection_a"), out / "ia",
+                   osm=OSM_DIR / "osm2streets_tempe_split.osm")
+    assert _untouched(out)
+    assert not list(out.glob(".*tmp")) if out.exists() else True
+
+
+def test_pbf_is_refused_with_a_clear_message(tmp_path, capsys):
+    pbf = tmp_path / "x.osm.pbf"
+    pbf.write_bytes(b"\x00")
+    code = main(["build", "--osm", str(pbf), "--name", "x", "--out", str(tmp_path / "out")])
+    assert code == 2
+    assert ".osm.pbf is not supported" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def _signal_csv(tmp_path, header, rows):
+    path = tmp_path / "signal.csv"
+    path.write_text(header + "\n" + "\n".join(rows) + "\n")
+    return path
+
+
+def test_signal_log_with_unknown_column_or_gap_is_refused(tmp_path):
+    scenario = load_scenario("intersection_a")
+    bad_col = _signal_csv(tmp_path, "startFrame,eventDuration,SBL,SBT,WBL,WBT,NBL,NBT,EBL,EBT,XBL",
+                          ["0,10.0,g,r,r,r,g,r,r,r,r"])
+    out = tmp_path / "out" / "ia"
+    with pytest.raises(DataValidationError, match="XBL"):
+        build_site(scenario, out, signal_log=bad_col)
+    assert _untouched(out)
+    gap = _signal_csv(tmp_path, "startFrame,eventDuration,SBL,SBT,WBL,WBT,NBL,NBT,EBL,EBT",
+                      ["0,10.0,g,r,r,r,g,r,r,r", "600,10.0,r,g,r,r,r,g,r,r"])
+    with pytest.raises(DataValidationError, match="row 2"):
+        build_site(scenario, out, signal_log=gap)
+    assert _untouched(out)
+
+
+def test_polygons_outside_the_frame_are_refused(tmp_path):
+    scenario = load_scenario("intersection_a")
+    from citysim_twin.io.lanes import load_lane_polygons
+
+    polys = load_lane_polygons(scenario.lanes_path)
+    moved = np.empty(len(polys), dtype=object)
+    for i, p in enumerate(polys):
+        moved[i] = (p + (5000.0 if i == 7 else 0.0)).astype(np.int32).reshape(-1, 1, 2)
+    lanes = tmp_path / "lanes.npy"
+    np.save(lanes, moved, allow_pickle=True)
+    text = scenario.path.read_text()
+    text = text.replace('file = "../networks/citysim_lanes/University@AlafayaLanes.npy"',
+                        f'file = "{lanes}"')
+    root = scenario.path.parent
+    text = text.replace('"../networks/', f'"{root.parent}/networks/')
+    toml = tmp_path / "intersection_a.toml"
+    toml.write_text(text)
+    out = tmp_path / "out" / "ia"
+    with pytest.raises(UserInputError, match="lane 7"):
+        build_site(load_scenario(toml), out)
+    assert _untouched(out)
+
+
+@pytest.mark.slow
+def test_cli_build_writes_the_contract_files(tmp_path, capsys):
+    code = main(["build", "expressway_a", "--out", str(tmp_path)])
+    assert code == 0
+    folder = tmp_path / "expressway_a"
+    report = json.loads((folder / "build_report.json").read_text())
+    assert REPORT_KEYS <= set(report)
+    assert "lanes_matched_fraction" in capsys.readouterr().out
