@@ -129,6 +129,7 @@ def test_folder_layout_skips_and_signals(tmp_path, scenario):
     assert [p.name for p in rec.trajectory_files] == ["IntersectionA-01.csv", "IntersectionA-02.csv"]
     assert rec.signal_files == (sig,)
     assert rec.signal_for(rec.trajectory_files[0]) == sig
+    assert find_recording(traj, scenario) == find_recording(root, scenario)
     df, report = read_tracks(tmp_path, scenario, use_cache=False)
     assert sorted(df.segment.unique()) == [0, 1]
     assert not df.duplicated(["track_id", "frame"]).any()
@@ -199,6 +200,17 @@ def test_wrong_types_name_every_row_and_column(tmp_path, scenario, frame):
         _read(path, scenario)
     assert [(p.row, p.column) for p in err.value.problems] == [(10, "carId")]
     assert "not an integer" in str(err.value)
+
+
+def test_ids_out_of_range(tmp_path, scenario, frame):
+    frame = frame.copy()
+    frame.loc[1, "carId"] = -4          # data row 2
+    frame.loc[2, "frameNum"] = -1       # data row 3
+    path = write_csv(tmp_path / "ids.csv", frame)
+    with pytest.raises(DataValidationError) as err:
+        _read(path, scenario)
+    assert {(p.row, p.column) for p in err.value.problems} == {(2, "carId"), (3, "frameNum")}
+    assert "outside the valid range" in str(err.value)
 
 
 def test_ragged_row_is_reported(tmp_path, scenario, frame):

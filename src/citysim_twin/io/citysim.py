@@ -203,6 +203,8 @@ def find_recording(root: str | Path, scenario) -> Recording:
     root = Path(root)
     if not root.is_dir():
         raise UserInputError(f"{display_path(root)}: not a folder")
+    if root.name == "Trajectories":  # given the trajectory folder itself: the site is its parent
+        root = root.parent
     candidates = [root] + [root / name for name in scenario.folder_names]
     for site_dir in candidates:
         for traj_dir in (site_dir / "Trajectories", site_dir):
@@ -394,6 +396,12 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
         bad = np.flatnonzero(np.isfinite(a) & (a != np.round(a)))
         if len(bad):
             errors += _row_problems(source, bad + 1, col, f"not an integer (e.g. {a[bad[0]]!r})")
+    for col, high in (("frameNum", 2**31 - 1), ("carId", tr.TRACK_ID_STRIDE - 1)):
+        a = arrays[col]
+        bad = np.flatnonzero(np.isfinite(a) & ((a < 0) | (a > high)))
+        if len(bad):
+            errors += _row_problems(source, bad + 1, col,
+                                    f"{a[bad[0]]:g} is outside the valid range 0..{high}")
     # rows with missing values are dropped
     keep = np.ones(n, dtype=bool)
     for col in USED_COLUMNS:
@@ -569,7 +577,8 @@ def read_file(path: str | Path, scenario, *, segment: int = 0, use_cache: bool =
     key = None
     if use_cache:
         key = cache.cache_key(
-            kind="citysim-file", file=cache.file_fingerprint(path), fps=scenario.fps,
+            kind="citysim-file", file=cache.file_fingerprint(path), site=scenario.name,
+            fps=scenario.fps,
             lanes=lanes_fp, georef=scenario.georef.describe(),
         )
         hit = cache.load(key)
