@@ -40,7 +40,7 @@ def generate(path: Path, rows: int, seed: int = 7) -> None:
     import pandas as pd
 
     from citysim_twin import tracks as tr
-    from citysim_twin.io.citysim import tracks_to_citysim, write_citysim_csv
+    from citysim_twin.io.citysim_writer import citysim_table, write_citysim_csv
     from citysim_twin.io.lanes import load_lane_polygons
     from citysim_twin.scenario import load_scenario
 
@@ -70,9 +70,7 @@ def generate(path: Path, rows: int, seed: int = 7) -> None:
     })
     df = tr.conform(df)
     polygons = load_lane_polygons(scenario.lanes_path)
-    frame = tracks_to_citysim(df, scenario.georef, polygons=polygons)
-    frame = frame.sort_values(["frameNum", "carId"], kind="stable").reset_index(drop=True)
-    write_citysim_csv(path, frame)
+    write_citysim_csv(path, citysim_table(df, scenario.georef, polygons))
 
 
 def baseline_convert(path: str):

@@ -2,7 +2,7 @@
 
 ``make_tracks`` gives canonical tracks (site metres) of vehicles driving straight at constant
 speed; ``citysim_frame`` turns them into the exact 48-column CitySim schema through the package's
-own inverse conversion (:func:`citysim_twin.io.citysim.tracks_to_citysim`); ``write_recording``
+CitySim writer (:func:`citysim_twin.io.citysim_writer.citysim_table`); ``write_recording``
 lays files out like a real CitySim folder (``Trajectories/<Name>-NN.csv``). Synthetic test data.
 """
 
@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from citysim_twin import tracks as tr
-from citysim_twin.io.citysim import tracks_to_citysim, write_citysim_csv
+from citysim_twin.io.citysim_writer import citysim_table, write_citysim_csv
 from citysim_twin.io.lanes import load_lane_polygons
 from citysim_twin.scenario import load_scenario
 
@@ -49,15 +49,13 @@ def make_tracks(
     return tr.conform(pd.concat(rows, ignore_index=True))
 
 
-def citysim_frame(tracks: pd.DataFrame, site: str = "intersection_a", *, latlon: bool = True,
-                  sort_by_frame: bool = True) -> pd.DataFrame:
-    """The 48-column CitySim frame of ``tracks`` (laneId by the site's real polygons)."""
+def citysim_frame(tracks: pd.DataFrame, site: str = "intersection_a", *,
+                  latlon: bool = True) -> pd.DataFrame:
+    """The 48-column CitySim frame of ``tracks``, frame-major (laneId by the real polygons)."""
     scenario = load_scenario(site)
     polygons = load_lane_polygons(scenario.lanes_path) if scenario.lanes_path else None
-    frame = tracks_to_citysim(tracks, scenario.georef, polygons=polygons, latlon=latlon)
-    if sort_by_frame:  # CitySim files are frame-major
-        frame = frame.sort_values(["frameNum", "carId"], kind="stable").reset_index(drop=True)
-    return frame
+    return citysim_table(tracks, scenario.georef, polygons, with_latlon=latlon).reset_index(
+        drop=True)
 
 
 def write_csv(path: str | Path, frame: pd.DataFrame) -> Path:

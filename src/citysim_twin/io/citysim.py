@@ -22,7 +22,8 @@ Default policy for bad input (every problem is collected per file with file, row
 Rows are data rows counted from 1 after the header (blank lines are not counted).
 Only the columns the conversion uses are parsed and type-checked (see :data:`USED_COLUMNS`).
 Reading is column-typed and multi-threaded (pyarrow.csv); a second read of an unchanged file
-comes from the Parquet cache (:mod:`citysim_twin.io.cache`).
+comes from the Parquet cache (:mod:`citysim_twin.io.cache`). The inverse (canonical tracks →
+CitySim CSV) is :mod:`citysim_twin.io.citysim_writer`.
 """
 
 from __future__ import annotations
@@ -42,10 +43,9 @@ import pyarrow.parquet as pq
 from citysim_twin import tracks as tr
 from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
 from citysim_twin.geo import GeorefFit, Georeference, course_to_heading, fit_ft_per_px
-from citysim_twin.geo import heading_to_course
 from citysim_twin.io import cache
 from citysim_twin.io.lanes import lane_id_at, lane_polygons_cached
-from citysim_twin.io.schema import ALIASES, CITYSIM_COLUMNS, LATLON_COLUMNS, POINTS
+from citysim_twin.io.schema import ALIASES, CITYSIM_COLUMNS, LATLON_COLUMNS
 from citysim_twin.units import FT_TO_M, MPH_TO_MS
 
 log = logging.getLogger(__name__)
@@ -663,73 +663,3 @@ def _combined_georef(scenario, reports: list[FileReport]) -> tuple[Georeference,
         worst = max((f for _, f in scales), key=lambda f: f.max_m)
         georef = georef.with_ft_per_px(ft_per_px, worst)
     return georef, ft_per_px
-
-
-# ---------------------------------------------------------------------------------------------
-# writing CitySim frames (synthetic data, tests, benchmarks)
-def tracks_to_citysim(
-    tracks: pd.DataFrame,
-    georef: Georeference,
-    *,
-    polygons: list[np.ndarray] | None = None,
-    latlon: bool = True,
-    decimals: int | None = 4,
-) -> pd.DataFrame:
-    """Canonical tracks (one segment) → a CitySim frame with the official 48 columns in order.
-
-    The inverse of the reader's conversion: feet = site metres / 0.3048 with y flipped, pixels =
-    feet / ``georef.ft_per_px``, course from heading, mph from m/s, compass ``heading`` from the
-    georeference, Lat/Lon via the georeference (omitted with ``latlon=False``), ``laneId`` by the
-    official polygon rule when ``polygons`` are given (else the table's ``lane_id``). Head/tail
-    are the box's front/rear centres. Coordinates are rounded to ``decimals`` (Lat/Lon to 9).
-    """
-    x = tracks["x"].to_numpy(np.float64)
-    y = tracks["y"].to_numpy(np.float64)
-    heading = tracks["heading"].to_numpy(np.float64)
-    box = tr.box_corners(tracks)  # (n, 4, 2) FR, RR, RL, FL
-    points = {
-        "carCenter": (x, y),
-        "head": ((box[:, 0, 0] + box[:, 3, 0]) / 2, (box[:, 0, 1] + box[:, 3, 1]) / 2),
-        "tail": ((box[:, 1, 0] + box[:, 2, 0]) / 2, (box[:, 1, 1] + box[:, 2, 1]) / 2),
-        **{f"boundingBox{i + 1}": (box[:, i, 0], box[:, i, 1]) for i in range(4)},
-    }
-
-    def rnd(a, d=decimals):
-        return a if d is None else np.round(a, d)
-
-    cols: dict[str, np.ndarray] = {
-        "frameNum": tracks["frame"].to_numpy(np.int64),
-        "carId": tracks["car_id"].to_numpy(np.int64),
-    }
-    ft = {p: Georeference.site_to_ft(*points[p]) for p in POINTS}
-    px = {p: georef.ft_to_px(*ft[p]) for p in POINTS}
-    for p in POINTS:
-        cols[f"{p}X"], cols[f"{p}Y"] = rnd(px[p][0]), rnd(px[p][1])
-    for p in POINTS:
-        cols[f"{p}Xft"], cols[f"{p}Yft"] = rnd(ft[p][0]), rnd(ft[p][1])
-    if latlon:
-        for p in POINTS:
-            lon, lat = georef.site_to_wgs84(*points[p])
-            cols[f"{p}Lat"], cols[f"{p}Lon"] = np.round(lat, 9), np.round(lon, 9)
-    cols["speed"] = rnd(tracks["speed"].to_numpy(np.float64) / MPH_TO_MS)
-    cols["heading"] = rnd(georef.site_heading_to_bearing(heading))
-    cols["course"] = rnd(heading_to_course(heading))
-    if polygons is not None:
-        cols["laneId"] = lane_id_at(polygons, px["carCenter"][0], px["carCenter"][1]).astype(np.int64)
-    else:
-        cols["laneId"] = tracks["lane_id"].to_numpy(np.int64)
-    order = [c for c in CITYSIM_COLUMNS if c in cols]
-    return pd.DataFrame({c: cols[c] for c in order})
-
-
-def write_citysim_csv(path: str | Path, frame: pd.DataFrame) -> Path:
-    """Write a CitySim frame as CSV (header + rows, ``\\n``), atomically, deterministically."""
-    import io
-
-    from citysim_twin.fileio import atomic_write_bytes
-
-    buf = io.BytesIO()
-    buf.write((",".join(frame.columns) + "\n").encode())  # unquoted header, as CitySim's
-    table = pa.Table.from_pandas(frame, preserve_index=False)
-    pacsv.write_csv(table, buf, pacsv.WriteOptions(include_header=False, quoting_style="none"))
-    return atomic_write_bytes(path, buf.getvalue())
