@@ -17,7 +17,7 @@ from citysim_twin.sim.synth_config import load_synth_config
 from citysim_twin.sim.synthesize import synthesize
 
 SITES = ("intersection_a", "expressway_a")
-BUDGET_BYTES = 15 * 1024 * 1024
+BUDGET_BYTES = 15_000_000
 
 
 def folder_bytes(folder: Path) -> int:

@@ -295,9 +295,14 @@ def _run(writer: "_SegmentWriter", args, cfg: SynthConfig, n_frames: int, seg_fr
         with progress_task(f"synthesize {writer.scenario.name}", n_steps) as advance:
             for k in range(1, n_steps + 1):
                 sim.simulationStep()
-                for v in sim.simulation.getDepartedIDList():
-                    sim.vehicle.subscribe(v, vars_)
+                departed = sim.simulation.getDepartedIDList()
+                for v in departed:
                     departs[int(v)] = k * step_ms / 1000.0
+                # subscriptions cost SUMO time: start them when recording starts
+                if k == writer.first_step:
+                    departed = sim.vehicle.getIDList()
+                for v in departed if k >= writer.first_step else ():
+                    sim.vehicle.subscribe(v, vars_)
                 if k >= writer.first_step:
                     writer.buffer.add(k, sim.vehicle.getAllSubscriptionResults())
                     if tls_id is not None:
