@@ -9,6 +9,8 @@ with SYNTHETIC fringe-to-fringe flows, an ego driven along a through movement:
   warm-up stepped in-process (spawned process; libsumo allows one simulation per process);
 * **bare SUMO**: moveToXY + simulationStep only, no state read (the floor).
 
+The round trip is measured with the default ``records`` layout and again with ``columns``.
+
 Target: median round trip ≤ 2 ms with 150 background vehicles. Prints a JSON summary.
 Usage: ``python benchmarks/bench_cosim.py [--steps 1500] [--vehicles 150]``.
 """
@@ -77,8 +79,10 @@ def ego_poses(path: np.ndarray, n: int, speed: float, dt: float) -> list[dict]:
     return out
 
 
-def bridged(net_file: Path, out: Path, rate: float, steps: int, vehicles: int, max_warm: int):
+def bridged(net_file: Path, out: Path, rate: float, steps: int, vehicles: int, max_warm: int,
+            layout: str = "records"):
     from citysim_twin.cosim import Client
+    from citysim_twin.cosim.protocol import vehicle_count
 
     cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, "--mode", "flows",
            "--net", str(net_file), "--port", "0", "--out", str(out), "--flow-rate", str(rate)]  # fmt: skip
@@ -86,20 +90,20 @@ def bridged(net_file: Path, out: Path, rate: float, steps: int, vehicles: int, m
                             env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
     try:
         port = int(re.search(r":(\d+) ", proc.stdout.readline()).group(1))
-        with Client(port=port, name="bench") as client:
+        with Client(port=port, name="bench", layout=layout) as client:
             poses = ego_poses(ego_path(client.welcome), max_warm + steps, 10.0, client.step_length)
             warm = 0
             while warm < max_warm:  # until the background reaches the target
                 state = client.step(poses[warm])
                 warm += 1
-                if len(state["vehicles"]) - 1 >= vehicles:
+                if vehicle_count(state["vehicles"]) - 1 >= vehicles:
                     break
             rtt, counts = [], []
             for k in range(warm, warm + steps):
                 t0 = time.perf_counter()
                 state = client.step(poses[k])
                 rtt.append(time.perf_counter() - t0)
-                counts.append(len(state["vehicles"]) - 1)
+                counts.append(vehicle_count(state["vehicles"]) - 1)
             welcome = client.welcome
         proc.wait(30)
     finally:
@@ -158,7 +162,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1500, help="measured steps")
     ap.add_argument("--vehicles", type=int, default=150, help="background vehicles to reach")
-    ap.add_argument("--flow-rate", type=float, default=9000.0, help="synthetic demand [veh/h]")
+    ap.add_argument("--flow-rate", type=float, default=6500.0, help="synthetic demand [veh/h]")
     ap.add_argument("--max-warmup", type=int, default=4000, help="warm-up steps at most")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench_cosim_") as tmp:
@@ -166,6 +170,9 @@ def main() -> int:
         net_file, additional, georef, net_name = site_network(tmp)
         welcome, poses, warm, rtt, counts = bridged(
             net_file, tmp / "out", args.flow_rate, args.steps, args.vehicles, args.max_warmup
+        )
+        _, _, _, rtt_columns, _ = bridged(
+            net_file, tmp / "out_columns", args.flow_rate, args.steps, args.vehicles, warm, "columns"
         )
         flows = tmp / "out" / SITE / "cosim" / "background_flows.rou.xml"
         engine_t = spawn_run(str(net_file), additional, georef, str(flows), poses, warm, args.steps, False)
@@ -181,12 +188,14 @@ def main() -> int:
         "background_vehicles": {"min": int(min(counts)), "median": float(np.median(counts)),
                                 "max": int(max(counts))},  # fmt: skip
         "round_trip": dist(rtt),
+        "round_trip_columns_layout": dist(rtt_columns),
         "baseline_in_process_step": dist(engine_t),
         "bare_sumo_step": dist(bare_t),
         "throughput_steps_per_s": {"bridged": len(rtt) / sum(rtt),
                                    "in_process": len(engine_t) / sum(engine_t),
                                    "bare_sumo": len(bare_t) / sum(bare_t)},  # fmt: skip
         "target_median_ms": TARGET_MEDIAN_MS,
+        "machine": {"cpus": os.cpu_count(), "load_average_1_5_15": list(os.getloadavg())},
         "median_ms": med,
         "passed": bool(med <= TARGET_MEDIAN_MS and np.median(counts) >= 0.95 * args.vehicles),
     }

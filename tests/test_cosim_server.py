@@ -25,6 +25,7 @@ from pyproj import Transformer
 
 sys.path.insert(0, str(Path(__file__).parent))
 from cosim_testnet import build_cross_net  # noqa: E402
+from test_cosim_carla import carla_bridge_pose  # noqa: E402
 
 from citysim_twin.cosim import Client, ServerError, vehicles_by_id  # noqa: E402
 from citysim_twin.cosim import protocol as P  # noqa: E402
@@ -121,7 +122,9 @@ def test_ego_pose_in_sumo_and_in_states_within_1cm(net, tmp_path):
     for step in ET.parse(server.out / "fcd.xml").getroot().iter("timestep"):
         for veh in step.iter("vehicle"):
             if veh.get("id") == "ego":
-                fcd[round(float(step.get("time")), 3)] = (float(veh.get("x")), float(veh.get("y")))
+                fcd[round(float(step.get("time")), 3)] = tuple(
+                    float(veh.get(k)) for k in ("x", "y", "angle")
+                )
     assert len(fcd) >= 149
     step = client.step_length
     for ego, state in sent:
@@ -131,6 +134,11 @@ def test_ego_pose_in_sumo_and_in_states_within_1cm(net, tmp_path):
         fx = ego["x"] + offset[0] + 2.3 * math.cos(ego["yaw"])  # length 4.6 m default
         fy = ego["y"] + offset[1] + 2.3 * math.sin(ego["yaw"])
         assert math.hypot(fcd[t][0] - fx, fcd[t][1] - fy) < 0.01, t
+        # ... and CARLA's SUMO bridge would place it where our frame does (y, yaw mirrored)
+        v = vehicles_by_id(state)["ego"]
+        cx, cy, cyaw = carla_bridge_pose(*fcd[t], v["length"], offset)
+        assert math.hypot(cx - v["x"], -cy - v["y"]) < 0.01
+        assert math.cos(math.radians(cyaw + math.degrees(v["yaw"]))) > math.cos(0.001)
     assert server.report()["ego_pose_error_max_m"] < 0.01
 
 
@@ -165,9 +173,12 @@ def test_frame_matches_usd_georeference_and_sumo_projection(net, tmp_path):
 def test_wgs84_frame_round_trip(net, tmp_path):
     server = Server(net, tmp_path)
     georef = load_scenario(SITE).georef
-    with Client(port=server.port, frame="wgs84") as client:
+    with Client(port=server.port, frame="wgs84", layout="columns") as client:
         lon, lat = georef.local_to_wgs84(-120.0, -4.8)
-        state = client.step({"id": "ego", "x": float(lon), "y": float(lat), "yaw": 0.0})
+        for _ in range(30):
+            state = client.step({"id": "ego", "x": float(lon), "y": float(lat), "yaw": 0.0})
+        columns = state["vehicles"]
+        assert isinstance(columns, dict) and len(columns["id"]) == len(columns["yaw"]) > 1
         v = vehicles_by_id(state)["ego"]
     e, n = georef.wgs84_to_local(v["x"], v["y"])
     assert math.hypot(float(e) + 120.0, float(n) + 4.8) < 0.01

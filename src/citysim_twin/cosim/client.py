@@ -29,7 +29,8 @@ class ServerError(Exception):
 
 
 class Client:
-    """One lockstep connection. ``timeout`` [s] bounds each reply."""
+    """One lockstep connection. ``frame``: "local" or "wgs84"; ``layout``: "records" (a map per
+    vehicle) or "columns" (a map of arrays, faster for many vehicles); ``timeout`` [s] per reply."""
 
     def __init__(
         self,
@@ -37,6 +38,7 @@ class Client:
         port: int = 8813,
         *,
         frame: str = "local",
+        layout: str = "records",
         name: str = "citysim-twin client",
         timeout: float = 30.0,
         max_message_bytes: int = 64 * P.DEFAULT_MAX_MESSAGE_BYTES,
@@ -48,7 +50,8 @@ class Client:
         self.seq = 0
         self.closed = False
         self.welcome = self.request(
-            {"type": "hello", "protocol": P.PROTOCOL_VERSION, "client": name, "frame": frame}
+            {"type": "hello", "protocol": P.PROTOCOL_VERSION, "client": name, "frame": frame,
+             "layout": layout}  # fmt: skip
         )
 
     # ---- raw messaging -------------------------------------------------------------------
@@ -105,5 +108,5 @@ class Client:
 
 
 def vehicles_by_id(state: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """``state["vehicles"]`` keyed by vehicle id."""
-    return {v["id"]: v for v in state["vehicles"]}
+    """``state["vehicles"]`` (either layout) keyed by vehicle id."""
+    return {v["id"]: v for v in P.vehicle_records(state["vehicles"])}

@@ -26,6 +26,8 @@ DEFAULT_MAX_MESSAGE_BYTES = 1 << 20
 HARD_MAX_DISCARD_BYTES = 1 << 28
 """A declared length above this is treated as garbage: the connection is closed."""
 FRAMES = ("local", "wgs84")
+LAYOUTS = ("records", "columns")
+"""``state.vehicles`` as a list of maps (default) or as one map of equal-length arrays."""
 
 # error codes (the ``code`` of an ``error`` message)
 E_MALFORMED = "malformed"  # payload is not a MessagePack map with a string "type"
@@ -151,6 +153,23 @@ def error_message(code: str, message: str, seq: int | None = None) -> dict[str, 
     return out
 
 
+# ---- state helpers (both layouts) --------------------------------------------------------------
+def vehicle_count(vehicles) -> int:
+    """Number of vehicles in ``state["vehicles"]`` (records or columns layout)."""
+    return len(vehicles["id"]) if isinstance(vehicles, dict) else len(vehicles)
+
+
+def vehicle_records(vehicles, *, egos_only: bool = False) -> list[dict[str, Any]]:
+    """``state["vehicles"]`` as a list of maps whatever the layout (optionally egos only)."""
+    if isinstance(vehicles, dict):
+        keys = list(vehicles)
+        rows = zip(*(vehicles[k] for k in keys))
+        records = (dict(zip(keys, row)) for row in rows)
+    else:
+        records = iter(vehicles)
+    return [v for v in records if v["ego"]] if egos_only else list(records)
+
+
 # ---- message validation -----------------------------------------------------------------------
 @dataclass(frozen=True)
 class EgoPose:
@@ -195,7 +214,7 @@ def _number(obj: dict, key: str, where: str, *, default: Any = ..., lo=None, hi=
 
 
 def parse_hello(message: dict[str, Any]) -> dict[str, Any]:
-    """Validate a ``hello``; returns ``{"client", "frame", "protocol"}``."""
+    """Validate a ``hello``; returns ``{"client", "frame", "protocol", "layout"}``."""
     version = message.get("protocol")
     if version != PROTOCOL_VERSION:
         raise ProtocolError(
@@ -207,7 +226,10 @@ def parse_hello(message: dict[str, Any]) -> dict[str, Any]:
     client = message.get("client", "")
     if not isinstance(client, str) or len(client) > 200:
         raise ProtocolError(E_INVALID, "hello: 'client' must be a string of at most 200 characters")
-    return {"client": client, "frame": frame, "protocol": version}
+    layout = message.get("layout", "records")
+    if layout not in LAYOUTS:
+        raise ProtocolError(E_INVALID, f"hello: 'layout' must be one of {LAYOUTS}, got {layout!r}")
+    return {"client": client, "frame": frame, "protocol": version, "layout": layout}
 
 
 def parse_step(message: dict[str, Any], expected_seq: int, frame: str) -> list[EgoPose]:

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from citysim_twin.cosim.frame import CosimFrame
+from citysim_twin.cosim.protocol import vehicle_count, vehicle_records
 from citysim_twin.fileio import atomic_write_bytes, write_json
 
 log = logging.getLogger(__name__)
@@ -77,10 +78,10 @@ class CosimRecorder:
         self.steps = seq
         self.end_time = time_s
         self.step_seconds.append(seconds)
-        self.vehicle_counts.append(len(reply["vehicles"]))
+        self.vehicle_counts.append(vehicle_count(reply["vehicles"]))
         if not poses:
             return
-        returned = {v["id"]: v for v in reply["vehicles"] if v["ego"]}
+        returned = {v["id"]: v for v in vehicle_records(reply["vehicles"], egos_only=True)}
         for pose in poses:
             v = returned.get(pose.id)
             if v is None:

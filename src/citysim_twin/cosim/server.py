@@ -33,6 +33,9 @@ END_NO_CLIENT = "no_client"
 END_SIMULATION = "simulation_ended"
 END_INTERRUPTED = "interrupted"
 END_ERROR = "server_error"
+STATE_FIELDS = ("id", "type", "vclass", "length", "width", "height", "x", "y", "z", "yaw",
+                "speed", "signals", "ego")  # fmt: skip
+"""Keys of one vehicle in a ``state`` message (box centre, client frame; see the spec)."""
 E_INTERNAL = "internal"
 
 
@@ -146,7 +149,7 @@ class CosimServer:
                     if hello is None:
                         raise P.ProtocolError(P.E_NOT_READY, "send hello before the first step")
                     poses = P.parse_step(msg, expected, hello["frame"])
-                    reply = self._step(expected, poses, hello["frame"])
+                    reply = self._step(expected, poses, hello)
                     expected += 1
                     P.send_message(conn, reply)
                     if opts.max_steps is not None and expected > opts.max_steps:
@@ -198,9 +201,10 @@ class CosimServer:
             **self.info,
         }
 
-    def _step(self, seq: int, poses: list[P.EgoPose], frame_name: str) -> dict:
+    def _step(self, seq: int, poses: list[P.EgoPose], hello: dict) -> dict:
         from citysim_twin.sim.cosim_engine import EngineError
 
+        frame_name = hello["frame"]
         commands = ego_commands(self.frame, poses, frame_name, self._ego_sizes)
         t0 = time.perf_counter()
         try:
@@ -209,21 +213,27 @@ class CosimServer:
             raise P.ProtocolError(P.E_SIMULATION, str(exc)) from None
         for pose in poses:
             self._ego_sizes.setdefault(pose.id, (pose.length, pose.width))
-        reply = self._state_message(seq, state, frame_name)
+        reply = self._state_message(seq, state, frame_name, hello["layout"])
         self.recorder.step(seq, state.time, poses, reply, time.perf_counter() - t0)
         return reply
 
-    def _state_message(self, seq: int, st, frame_name: str) -> dict:
+    def _state_message(self, seq: int, st, frame_name: str, layout: str = "records") -> dict:
         frame = self.frame
-        yaw = frame.angle_to_yaw(st.angles)
-        cx, cy = frame.front_to_centre(np.asarray(st.x), np.asarray(st.y), yaw, st.lengths)
-        fx, fy = frame.sumo_to_frame(cx, cy, frame_name)
-        fx, fy, yaw = np.asarray(fx).tolist(), np.asarray(fy).tolist(), yaw.tolist()
-        keys = ("id", "type", "vclass", "length", "width", "height", "x", "y", "z", "yaw",
-                "speed", "signals", "ego")  # fmt: skip
-        columns = zip(st.ids, st.types, st.vclasses, st.lengths, st.widths, st.heights, fx, fy,
-                      st.z, yaw, st.speeds, st.signals, st.is_ego)  # fmt: skip
-        vehicles = [dict(zip(keys, row)) for row in columns]
+        if st.vehicles:
+            ids, types, vcls, lengths, widths, heights, x, y, z, angle, speed, signals, ego = zip(
+                *st.vehicles
+            )
+            yaw = frame.angle_to_yaw(angle)
+            cx, cy = frame.front_to_centre(np.asarray(x), np.asarray(y), yaw, lengths)
+            fx, fy = frame.sumo_to_frame(cx, cy, frame_name)
+            columns = zip(ids, types, vcls, lengths, widths, heights, np.asarray(fx).tolist(),
+                          np.asarray(fy).tolist(), z, yaw.tolist(), speed, signals, ego)  # fmt: skip
+            if layout == "columns":
+                vehicles = dict(zip(STATE_FIELDS, map(list, zip(*columns))))
+            else:
+                vehicles = [dict(zip(STATE_FIELDS, row)) for row in columns]
+        else:
+            vehicles = {k: [] for k in STATE_FIELDS} if layout == "columns" else []
         return {
             "type": "state",
             "seq": seq,
@@ -231,7 +241,6 @@ class CosimServer:
             "vehicles": vehicles,
             "traffic_lights": [{"id": tls, "state": s} for tls, s in st.tls_states],
         }
-
 
 
 def ego_commands(frame: CosimFrame, poses: list[P.EgoPose], frame_name: str, sizes: dict) -> list:

@@ -93,24 +93,22 @@ class EngineConfig:
     extra_options: Sequence[str] = ()
 
 
+VEHICLE_FIELDS = ("id", "type", "vclass", "length", "width", "height", "x", "y", "z", "angle",
+                  "speed", "signals", "ego")  # fmt: skip
+"""Order of the values in :attr:`StepState.vehicles` rows (SUMO conventions, see module doc)."""
+
+
 @dataclass
 class StepState:
-    """Every vehicle (front bumper, SUMO net coords) and traffic light after one step."""
+    """Every vehicle and traffic light after one step.
+
+    ``vehicles``: one tuple per vehicle in :data:`VEHICLE_FIELDS` order, sorted by id — front
+    bumper ``x, y, z`` [m, net], ``angle`` [deg, bearing], ``speed`` [m/s], ``signals`` (bits),
+    ``length/width/height`` [m], ``ego`` (driven by the client). ``tls_states``: (id, state).
+    """
 
     time: float
-    ids: list[str]
-    types: list[str]
-    vclasses: list[str]
-    lengths: list[float]
-    widths: list[float]
-    heights: list[float]
-    x: list[float]
-    y: list[float]
-    z: list[float]
-    angles: list[float]
-    speeds: list[float]
-    signals: list[int]
-    is_ego: list[bool]
+    vehicles: list[tuple]
     tls_states: list[tuple[str, str]] = field(default_factory=list)
 
 
@@ -238,9 +236,10 @@ class CosimEngine:
     def _subscribe_new(self, ids: Sequence[str]) -> None:
         sumo = self.sumo
         tc = sumo.constants
-        # a superset of what the replay engine subscribes, so re-subscribing never removes theirs
-        variables = [tc.VAR_POSITION, tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_LANE_ID,
-                     tc.VAR_SPEED, tc.VAR_SIGNALS]  # fmt: skip
+        variables = [tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS]
+        if hasattr(self.config.background, "advance"):
+            # a superset of what the replay engine subscribes: re-subscribing never drops theirs
+            variables += [tc.VAR_POSITION, tc.VAR_LANE_ID]
         for vid in ids:
             sumo.vehicle.subscribe(vid, variables)
             self._static[vid] = (
@@ -256,9 +255,9 @@ class CosimEngine:
         tc = sumo.constants
         pos3d, ang, spd, sig = tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS
         results = sumo.vehicle.getAllSubscriptionResults()
-        st = StepState(self.time, *([] for _ in range(13)))
         static = self._static
         egos = self.egos
+        rows = []
         for vid in sorted(results):
             r = results[vid]
             if vid not in static:  # subscribed by someone else (the replay engine) before departing
@@ -266,23 +265,12 @@ class CosimEngine:
                 r = sumo.vehicle.getSubscriptionResults(vid) or r
             if pos3d not in r or sig not in r:
                 continue  # a vehicle only the replay engine subscribed, this very step
-            vtype, vclass, length, width, height = static[vid]
-            if vid in egos:  # setLength made a private type copy: report the ego's own type/size
-                vtype, length, width = EGO_TYPE, egos[vid].length, egos[vid].width
             p = r[pos3d]
-            st.ids.append(vid)
-            st.types.append(vtype)
-            st.vclasses.append(vclass)
-            st.lengths.append(length)
-            st.widths.append(width)
-            st.heights.append(height)
-            st.x.append(p[0])
-            st.y.append(p[1])
-            st.z.append(p[2])
-            st.angles.append(r[ang])
-            st.speeds.append(r[spd])
-            st.signals.append(r[sig])
-            st.is_ego.append(vid in egos)
+            if vid in egos:  # setLength made a private type copy: report the ego's own type/size
+                e = egos[vid]
+                head = (vid, EGO_TYPE, static[vid][1], e.length, e.width, static[vid][4])
+                rows.append((*head, p[0], p[1], p[2], r[ang], r[spd], r[sig], True))
+            else:
+                rows.append((vid, *static[vid], p[0], p[1], p[2], r[ang], r[spd], r[sig], False))
         get_state = sumo.trafficlight.getRedYellowGreenState
-        st.tls_states = [(tls, get_state(tls)) for tls in self._tls_ids]
-        return st
+        return StepState(self.time, rows, [(tls, get_state(tls)) for tls in self._tls_ids])
