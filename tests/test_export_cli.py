@@ -64,3 +64,16 @@ def test_grid_without_projection_exports_in_the_site_frame(tmp_path):
     georef = load_scenario("intersection_a").georef
     r = export_network(grid, tmp_path / "o", "g", georef=georef, formats=("usd",))
     assert r.report["validation_errors"] == 0
+
+
+def test_buildings_follow_the_osm_the_net_was_built_from(tmp_path, capsys):
+    from citysim_twin.network import build_osm_extract
+
+    build_osm_extract(PASADENA_OSM, "pasadena", tmp_path / "net")
+    net = tmp_path / "net" / "pasadena.net.xml"
+    assert main(["-q", "export", "pasadena", "--net", str(net), "--out", str(tmp_path / "o"),
+                 "--format", "usd", "--json"]) == 0
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(tmp_path / "o" / "pasadena" / "pasadena.usdc"))
+    assert len(stage.GetPrimAtPath("/World/Map/Buildings").GetChildren()) >= 100

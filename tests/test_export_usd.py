@@ -172,10 +172,10 @@ def test_buildings_are_extruded_from_osm(pasadena_export):
 
 
 def test_deterministic_usda_and_tiles(pasadena_net, tmp_path):
-    a = export_network(pasadena_net, tmp_path / "a", "p", formats=("usd", "xodr"), validate=False)
-    b = export_network(pasadena_net, tmp_path / "b", "p", formats=("usd", "xodr"), validate=False)
-    assert a.files["usd"][0].read_bytes() == b.files["usd"][0].read_bytes()
-    assert a.files["xodr"][0].read_bytes() == b.files["xodr"][0].read_bytes()
+    a = export_network(pasadena_net, tmp_path / "a", "p", validate=False)
+    b = export_network(pasadena_net, tmp_path / "b", "p", validate=False)
+    for kind in ("usd", "xodr", "gltf"):
+        assert a.files[kind][0].read_bytes() == b.files[kind][0].read_bytes(), kind
     text = export_network(pasadena_net, tmp_path / "t", "p", formats=("usd",), usda=True)
     assert text.files["usd"][0].suffix == ".usda"
     assert text.files["usd"][0].read_text().startswith("#usda")

@@ -59,7 +59,7 @@ def run(args) -> int:
             scenario = None
         name = scenario.name if scenario else Path(args.site).stem
         georef = scenario.georef if scenario else None
-        osm = args.osm
+        osm = args.osm or _osm_of_build(net_file)
     else:
         from citysim_twin.network import ensure_network
 

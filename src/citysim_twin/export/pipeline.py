@@ -171,6 +171,9 @@ def _move_into_place(tmp: Path, out_dir: Path, files: dict[str, list[Path]]) -> 
     """Rename the finished outputs from the temporary folder into ``out_dir``."""
     final: dict[str, list[Path]] = {}
     tile_dirs = {p.parent for p in files.get("tiles", [])}
+    stale = out_dir / f"{files['usd'][0].stem}_tiles"
+    if not tile_dirs and stale.is_dir():  # an earlier tiled export of the same map
+        shutil.rmtree(stale)
     for d in sorted(tile_dirs):
         target = out_dir / d.name
         if target.exists():

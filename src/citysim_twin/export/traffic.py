@@ -18,7 +18,7 @@ import pandas as pd
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.export.names import escape_prim_name
-from citysim_twin.export.usd_stage import _set_stage_metadata, _Writer
+from citysim_twin.export.usd_stage import set_stage_metadata, StageWriter
 from citysim_twin.geo import Georeference
 
 log = logging.getLogger(__name__)
@@ -58,7 +58,12 @@ def write_traffic_stage(
     if tracks.empty:
         raise UserInputError("the track table is empty: nothing to animate")
     fps = data_rate(tracks)
-    df = tracks.sort_values(["segment", "track_id", "frame"], kind="stable")
+    finite = np.isfinite(tracks[["x", "y", "heading"]].to_numpy(float)).all(axis=1)
+    if not finite.any():
+        raise UserInputError("no track row has a finite position and heading: nothing to animate")
+    if not finite.all():
+        log.warning("%d track row(s) without a finite position/heading skipped", int((~finite).sum()))
+    df = tracks[finite].sort_values(["segment", "track_id", "frame"], kind="stable")
     # segments one after the other on one clock [frames]
     seg_span = df.groupby("segment")["frame"].agg(["min", "max"])
     seg_start = (seg_span["max"] - seg_span["min"] + 1).cumsum().shift(fill_value=0) - seg_span["min"]
@@ -71,8 +76,8 @@ def write_traffic_stage(
 
     layer = Sdf.Layer.CreateNew(str(path))
     with Sdf.ChangeBlock():
-        w = _Writer(layer)
-        _set_stage_metadata(layer, georef_info)
+        w = StageWriter(layer)
+        set_stage_metadata(layer, georef_info)
         if base_map:
             layer.subLayerPaths.append(base_map)
         layer.framesPerSecond = fps

@@ -39,8 +39,8 @@ def _tile_name(tile: tuple[int, int]) -> str:
     return escape_prim_name(f"Tile_x{tile[0]}_y{tile[1]}")
 
 
-class _Writer:
-    """Thin helpers over Sdf specs."""
+class StageWriter:
+    """Thin helpers over Sdf specs of one layer (prims, attributes, relationships)."""
 
     def __init__(self, layer):
         from pxr import Sdf
@@ -75,7 +75,8 @@ class _Writer:
         return r
 
 
-def _set_stage_metadata(layer, georef_info: dict | None) -> None:
+def set_stage_metadata(layer, georef_info: dict | None) -> None:
+    """Z up, metres, kilograms, ``/World`` default prim and the georeference layer data."""
     layer.defaultPrim = "World"
     layer.pseudoRoot.SetInfo("upAxis", "Z")
     layer.pseudoRoot.SetInfo("metersPerUnit", 1.0)
@@ -87,7 +88,7 @@ def _set_stage_metadata(layer, georef_info: dict | None) -> None:
         layer.customLayerData = {GEOREF_KEY: data}
 
 
-def _write_materials(w: _Writer, root: str) -> None:
+def _write_materials(w: StageWriter, root: str) -> None:
     from pxr import Gf
 
     w.prim(f"{root}/Looks", "Scope")
@@ -104,7 +105,7 @@ def _write_materials(w: _Writer, root: str) -> None:
         out.connectionPathList.explicitItems = [w.Sdf.Path(f"{mpath}/PreviewSurface.outputs:surface")]
 
 
-def _write_mesh(w: _Writer, path: str, part: Part, looks: str) -> None:
+def _write_mesh(w: StageWriter, path: str, part: Part, looks: str) -> None:
     from pxr import Gf, Vt
 
     mesh = part.mesh
@@ -125,7 +126,7 @@ def _write_mesh(w: _Writer, path: str, part: Part, looks: str) -> None:
     _custom_attrs(w, spec, part.attrs)
 
 
-def _custom_attrs(w: _Writer, spec, attrs: dict) -> None:
+def _custom_attrs(w: StageWriter, spec, attrs: dict) -> None:
     from pxr import Vt
 
     for key, value in attrs.items():
@@ -141,7 +142,7 @@ def _custom_attrs(w: _Writer, spec, attrs: dict) -> None:
             w.attr(spec, key, "String", str(value), custom=True)
 
 
-def _write_parts(w: _Writer, parent: str, parts: list[Part], looks: str) -> None:
+def _write_parts(w: StageWriter, parent: str, parts: list[Part], looks: str) -> None:
     groups: dict[str, set[str]] = {}
     for part in parts:
         names = groups.setdefault(part.group, set())
@@ -156,7 +157,7 @@ def _write_parts(w: _Writer, parent: str, parts: list[Part], looks: str) -> None
         _write_mesh(w, f"{parent}/{part.group}/{name}", part, looks)
 
 
-def _write_props(w: _Writer, path: str, props: Props, looks: str) -> None:
+def _write_props(w: StageWriter, path: str, props: Props, looks: str) -> None:
     from pxr import Gf, Vt
 
     spec = w.prim(path, "PointInstancer", api=["SemanticsLabelsAPI:class"])
@@ -220,8 +221,8 @@ def write_stage(
     layer = Sdf.Layer.CreateNew(str(path))
     written = [path]
     with Sdf.ChangeBlock():
-        w = _Writer(layer)
-        _set_stage_metadata(layer, georef_info)
+        w = StageWriter(layer)
+        set_stage_metadata(layer, georef_info)
         w.prim("/World", "Xform", kind="assembly")
         g = w.prim("/World/CesiumGeoreference", "CesiumGeoreferencePrim")
         w.attr(g, "cesium:georeferenceOrigin:latitude", "Double", float(georef_info["origin_lat"]), custom=True)
@@ -267,8 +268,8 @@ def _write_tile(path: Path, parts: list[Part], georef_info: dict) -> None:
 
     layer = Sdf.Layer.CreateNew(str(path))
     with Sdf.ChangeBlock():
-        w = _Writer(layer)
-        _set_stage_metadata(layer, georef_info)
+        w = StageWriter(layer)
+        set_stage_metadata(layer, georef_info)
         layer.defaultPrim = "Tile"
         w.prim("/Tile", "Xform", kind="component")
         _write_materials(w, "/Tile")
