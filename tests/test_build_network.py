@@ -197,3 +197,23 @@ def test_cli_build_writes_the_contract_files(tmp_path, capsys):
     report = json.loads((folder / "build_report.json").read_text())
     assert REPORT_KEYS <= set(report)
     assert "lanes_matched_fraction" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_wrong_lane_count_in_the_extract_is_patched_with_a_pocket(tmp_path):
+    import re
+
+    src = Path(load_scenario("intersection_a").section("build")["osm"])
+    text = (load_scenario("intersection_a").path.parent / src).read_text()
+    i = text.index('<tag k="lanes" v="6"/>')
+    j, k = text.rindex("<way ", 0, i), text.index("</way>", i)
+    way = re.sub(r'\s*<tag k="turn:lanes" v="[^"]*"/>', "",
+                 text[j:k].replace('<tag k="lanes" v="6"/>', '<tag k="lanes" v="4"/>'))
+    wrong = tmp_path / "wrong.osm"
+    wrong.write_text(text[:j] + way + text[k:])
+    r = build_site(load_scenario("intersection_a"), tmp_path / "ia", osm=wrong).report
+    changes = r["lane_patch"]["lane_count_changes"]
+    assert changes and changes[0]["mapped_lanes"] == 4 and changes[-1]["measured_lanes"] == 6
+    assert any(len(c["pocket_splits"]) > 1 for c in changes)  # 4 lanes upstream, 6 in the frame
+    assert r["lanes_matched_fraction"] >= 0.95 and r["lane_offset_mean_m"] <= 0.3
+    assert r["signal_mismatch_steps"] == 0

@@ -8,9 +8,10 @@
    30°); a polygon is matched when most of its samples find a lane within
    :data:`MATCH_RADIUS_M`. Metrics per polygon: matched lanes, centre-line offset mean/p95 [m],
    width error [m].
-3. **Patch**: each matched lane gets the polygon centre-line as its shape (outside the polygon,
-   its old shape shifted by the offset at the polygon's end) and the polygon's width; an edge
-   whose lane count differs from the polygons beside it gets the polygon count. netconvert
+3. **Patch**: an edge whose lane count differs from the polygons along it gets the polygon
+   count, with pockets (:mod:`~citysim_twin.network.lane_counts`); tapering one-lane edges are
+   split into pieces; each matched lane gets the polygon centre-line as its shape (outside the
+   polygon, its old shape shifted by the offset at the polygon's end) and width. netconvert
    applies the plain-XML patch to the net (``-s net -e patch.edg.xml``) and recomputes junctions
    and internal lanes; the metrics are measured again on the result.
 """
@@ -26,6 +27,7 @@ import numpy as np
 
 from citysim_twin.geo import Georeference
 from citysim_twin.network import netconvert as nc
+from citysim_twin.network.lane_counts import apply_lane_counts, lane_count_changes
 from citysim_twin.network.netxml import NetLane, NetSummary, read_net
 from citysim_twin.network.strips import (
     LaneStrip,
@@ -42,6 +44,8 @@ MATCH_RADIUS_M = 2.5
 MATCH_FRACTION = 0.6
 """A polygon is matched when at least this fraction of its samples match a lane [-]."""
 DIRECTION_TOL_DEG = 30.0
+LANE_COUNT_ROUNDS = 3
+"""Lane-count patch rounds at most (each may bring more polygons within reach) [-]."""
 TAPER_SPREAD_M = 0.6
 """A one-lane edge is split into pieces when its polygon's width varies more than this [m]."""
 TAPER_PIECE_M = 6.0
@@ -367,14 +371,25 @@ def refine_network(net_path: Path, work: Path, site, scenario, settings, georef:
     net = read_net(net_path)
     before, agg_before = evaluate(strips, directions, net, georef)
     current, evaluation = net_path, agg_before
-    split_text, piece_widths = taper_splits(strips, agg_before, net, georef)
+    counts = []
+    for rnd in range(LANE_COUNT_ROUNDS):  # a widened edge brings outer polygons into reach
+        changes = lane_count_changes(strips, directions, net, georef)
+        if not changes:
+            break
+        current = apply_lane_counts(current, changes, work, f"{site}.r{rnd}")
+        net = read_net(current)
+        counts += changes
+    if counts:
+        _, evaluation = evaluate(strips, directions, net, georef)
+    split_text, piece_widths = taper_splits(strips, evaluation, net, georef)
     if split_text is not None:
-        current = _apply_patch(net_path, split_text, work / f"{site}.split.edg.xml",
+        current = _apply_patch(current, split_text, work / f"{site}.split.edg.xml",
                                work / f"{site}.split.net.xml")
         net = read_net(current)
         _, evaluation = evaluate(strips, directions, net, georef)
     patch_text, patch_facts = build_patch(strips, evaluation, net, georef, piece_widths)
     patch_facts["tapering_edges_split"] = 0 if split_text is None else split_text.count("<edge ")
+    patch_facts["lane_count_changes"] = [c.describe() for c in counts]
     refined = _apply_patch(current, patch_text, work / f"{site}.lanes.edg.xml",
                            work / f"{site}.refined.net.xml")
     after, agg_after = evaluate(strips, directions, read_net(refined), georef)
