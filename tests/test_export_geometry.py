@@ -86,3 +86,30 @@ def test_prim_names_do_not_collide_where_tf_does():
     ids = ["-12#0", "-12_0", "_12#0", "12#0", ":J3_0_0", "a-b", "a#b"]
     assert len({escape_prim_name(i) for i in ids}) == len(ids)
     assert Tf.MakeValidIdentifier("a-b") == Tf.MakeValidIdentifier("a#b")
+
+
+def test_lane_change_restrictions_make_solid_lines(tmp_path):
+    """SUMO changeLeft/changeRight (lane relations) decide dashed vs solid lane lines."""
+    import shutil
+    import subprocess
+
+    from citysim_twin.export.netgeom import read_net_geometry
+    from citysim_twin.export.scene import build_scene
+
+    (tmp_path / "n.nod.xml").write_text(
+        '<nodes><node id="a" x="0" y="0"/><node id="b" x="200" y="0"/><node id="c" x="400" y="0"/></nodes>')
+    (tmp_path / "n.edg.xml").write_text(
+        '<edges><edge id="free" from="a" to="b" numLanes="2"/>'
+        '<edge id="nochange" from="b" to="c" numLanes="2"><lane index="0" changeLeft="emergency"/>'
+        "</edge></edges>")
+    net = tmp_path / "n.net.xml"
+    subprocess.run([shutil.which("netconvert"), "-n", str(tmp_path / "n.nod.xml"), "-e",
+                    str(tmp_path / "n.edg.xml"), "--no-warnings", "-o", str(net)], check=True)
+    geom = read_net_geometry(net)
+    assert geom.lane_change[geom.lane_ids.index("nochange_0")].tolist() == [False, True]
+    parts = {p.sid: p.mesh for p in build_scene(geom).parts if p.group == "Markings"}
+    dashed, solid = parts["dashed_white"].points, parts["solid_white"].points
+    border_y = 0.5 * (geom.lanes.points[0, 1] + geom.lanes.points[2, 1])  # between the two lanes
+    assert dashed[:, 0].max() <= 200.0 + 1e-6  # dashes only where changing is allowed
+    middle = solid[np.abs(solid[:, 1] - border_y) < 0.2]
+    assert middle[:, 0].min() >= 200.0 - 1e-6 and middle[:, 0].max() == pytest.approx(400.0, abs=0.5)

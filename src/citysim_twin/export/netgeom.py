@@ -7,6 +7,7 @@ mesh is built in the frame the USD stage is georeferenced in.
 
 from __future__ import annotations
 
+import io
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,8 @@ class NetGeometry:
     to-junction id), ``lane_index``
     (0 = rightmost), ``lane_width`` [m], ``lane_kind`` (one of :data:`LANE_KINDS`),
     ``lane_perm`` (sorted permission string), ``lane_tls`` (lane ends at a traffic light),
+    ``lane_change`` (n, 2) bool: passenger cars may change to the left / right lane (SUMO
+    ``changeLeft``/``changeRight``; True when unrestricted),
     ``lanes`` (centre-lines, z kept). Junctions: ``junction_ids``, ``junction_type``,
     ``junction_rings`` (outlines), ``junction_z`` [m]. Crossings: ``crossing_ids``,
     ``crossing_width`` [m], ``crossings`` (centre-lines). ``edge_has_opposite`` maps edge id →
@@ -49,6 +52,7 @@ class NetGeometry:
     lane_kind: np.ndarray
     lane_perm: list[str]
     lane_tls: np.ndarray
+    lane_change: np.ndarray
     lanes: Polylines
     edge_has_opposite: dict[str, bool]
     junction_ids: list[str]
@@ -127,6 +131,9 @@ def read_net_geometry(net_file: str | Path) -> NetGeometry:
         rings.append(np.asarray(shape, float)[:, :2] - (ox, oy))
         jz.append(node.getCoord3D()[2] if len(node.getCoord3D()) > 2 else 0.0)
 
+    restrictions = _read_change_restrictions(net_file)
+    change = np.array([restrictions.get(lid, (True, True)) for lid in lane_ids], bool).reshape(-1, 2)
+
     c_ids, c_width, c_shapes = _read_crossings(net_file, net)
     crossings = Polylines.from_list(c_shapes)
     crossings.points[:, 0] -= ox
@@ -147,6 +154,7 @@ def read_net_geometry(net_file: str | Path) -> NetGeometry:
         lane_kind=np.asarray(kind, dtype=object),
         lane_perm=lane_perm,
         lane_tls=np.asarray(tls, bool),
+        lane_change=change,
         lanes=lanes,
         edge_has_opposite=opposite,
         junction_ids=j_ids,
@@ -157,6 +165,36 @@ def read_net_geometry(net_file: str | Path) -> NetGeometry:
         crossing_width=np.asarray(c_width, float),
         crossings=crossings,
     )
+
+
+def _read_change_restrictions(net_file: Path) -> dict[str, tuple[bool, bool]]:
+    """Lane-change permissions for passenger cars per lane id, from ``changeLeft``/``changeRight``
+    lane attributes (sumolib does not keep them). Only lanes that have either are returned; the
+    file is only parsed when it mentions them at all."""
+    import gzip
+
+    opener = gzip.open if net_file.suffix == ".gz" else open
+    with opener(net_file, "rb") as fh:
+        data = fh.read()
+    if b"changeLeft" not in data and b"changeRight" not in data:
+        return {}
+    from lxml import etree
+
+    out = {}
+    for _, el in etree.iterparse(io.BytesIO(data), tag="lane"):
+        left, right = el.get("changeLeft"), el.get("changeRight")
+        if left is not None or right is not None:
+            out[el.get("id")] = (_allows_passenger(left), _allows_passenger(right))
+        el.clear()
+    return out
+
+
+def _allows_passenger(classes: str | None) -> bool:
+    """Whether a SUMO vClass list (None = unrestricted, "all", or names) includes passenger."""
+    if classes is None:
+        return True
+    names = set(classes.split())
+    return "all" in names or "passenger" in names
 
 
 def _read_crossings(net_file: Path, net) -> tuple[list[str], list[float], list]:

@@ -243,7 +243,8 @@ def _marking_specs(geom: NetGeometry, kept: np.ndarray, kinds: np.ndarray):
     """(solid white, solid yellow, dashed white) line specs as (cleaned lane index, lateral [m]).
 
     Per edge over its vehicle lanes (right to left): right edge line solid white; between two
-    lanes dashed when their permissions match, solid otherwise; left edge line solid yellow
+    lanes dashed when their permissions match and cars may change lanes both ways (SUMO
+    ``changeLeft``/``changeRight``), solid otherwise; left edge line solid yellow
     (two opposite edges side by side give a double yellow centre line).
     """
     by_edge: dict[str, list[int]] = {}
@@ -260,7 +261,8 @@ def _marking_specs(geom: NetGeometry, kept: np.ndarray, kinds: np.ndarray):
         sy[0].append(lanes[-1]); sy[1].append(w[-1] - MARKING_INSET)
         for a, b, wa in zip(lanes[:-1], lanes[1:], w[:-1]):
             same = geom.lane_perm[kept[a]] == geom.lane_perm[kept[b]]
-            target = da if same else sw
+            may_change = geom.lane_change[kept[a], 0] and geom.lane_change[kept[b], 1]
+            target = da if same and may_change else sw
             target[0].append(a); target[1].append(wa)
     return tuple((np.asarray(i, np.int64), np.asarray(lat, float)) for i, lat in (sw, sy, da))
 

@@ -72,11 +72,16 @@ def check_meshes(stage) -> StageCheck:
         res.meshes += 1
         mesh = UsdGeom.Mesh(prim)
         path = prim.GetPath()
-        pts, counts, idx = mesh_arrays(mesh)
-        ok, why = UsdGeom.Mesh.ValidateTopology(idx.tolist(), counts.tolist(), len(pts))
+        vt_idx = mesh.GetFaceVertexIndicesAttr().Get()
+        vt_counts = mesh.GetFaceVertexCountsAttr().Get()
+        vt_pts = mesh.GetPointsAttr().Get()
+        ok, why = UsdGeom.Mesh.ValidateTopology(vt_idx, vt_counts, len(vt_pts or []))
         if not ok:
             res.errors.append(f"{path}: invalid topology: {why}")
             continue
+        pts = np.asarray(vt_pts, np.float64).reshape(-1, 3)
+        counts = np.asarray(vt_counts, np.int64)
+        idx = np.asarray(vt_idx, np.int64)
         if len(counts) and (counts != 3).any():
             res.errors.append(f"{path}: non-triangle faces")
             continue
