@@ -60,17 +60,17 @@ class Boxes:
 def _axis_intervals(s, w, radius, t_lo, t_hi):
     """Narrow [t_lo, t_hi] to the times when |s + w·t| ≤ radius on one axis (in place).
 
-    A zero relative speed is replaced by a tiny positive one: the divisions then give ±inf with
-    the right signs (always / never overlapping on this axis).
+    A zero relative speed gives 1/w = ±inf, so the bounds become ±inf with the right signs
+    (always / never overlapping on this axis); exactly touching (|s| = radius) gives NaN, which
+    reads as "no contact".
     """
-    inv = 1.0 / np.where(w == 0.0, _TINY, w)
+    inv = 1.0 / w
     a = (-radius - s) * inv
     b = (radius - s) * inv
     np.maximum(t_lo, np.minimum(a, b), out=t_lo)
     np.minimum(t_hi, np.maximum(a, b), out=t_hi)
 
 
-_TINY = 1e-300
 _CHUNK = 1 << 15  # pairs per block: keeps the temporaries in cache
 
 

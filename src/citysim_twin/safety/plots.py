@@ -30,7 +30,7 @@ def _pyplot():
 def figure_png(fig) -> bytes:
     """PNG bytes of a figure (no timestamps or version metadata, so bytes are reproducible)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
+    fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
     _pyplot().close(fig)
     return buf.getvalue()
 
@@ -60,6 +60,7 @@ def heatmap_panels(panels: list[tuple[str, np.ndarray, np.ndarray]], density, ex
         ax.set_ylabel("y [m]")
         fig.colorbar(im, ax=ax, shrink=0.8, label=f"conflicts per {cell_m:g} m cell")
     fig.suptitle(title)
+    fig.tight_layout()
     return fig
 
 
