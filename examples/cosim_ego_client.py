@@ -21,7 +21,7 @@ with Client(port=int(sys.argv[1]) if len(sys.argv) > 1 else 8813, name="example 
     seg = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
     stop_s = seg[len(link["from_shape"]) - 1] - 3.0  # stop 3 m before the line (box centre)
     s, v, dt = 5.0, 8.0, sim.step_length
-    while s < seg[-1] - 5.0:
+    while s < seg[-1] - 5.0 and not sim.ended:
         x, y = np.interp(s, seg, path[:, 0]), np.interp(s, seg, path[:, 1])
         yaw = math.atan2(np.interp(s + 1, seg, path[:, 1]) - y, np.interp(s + 1, seg, path[:, 0]) - x)
         state = sim.step({"id": "ego", "x": x, "y": y, "yaw": yaw, "signals": 8 if v < 1 else 0})

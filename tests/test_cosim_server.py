@@ -40,12 +40,13 @@ def net(tmp_path_factory) -> Path:
 
 
 class Server:
-    """A `citysim-twin cosim` subprocess on an ephemeral loopback port."""
+    """A `citysim-twin cosim` subprocess on an ephemeral loopback port (flows on ``net``, or
+    ``net=None`` and ``--mode ...`` in ``extra`` for the site's own network)."""
 
-    def __init__(self, net: Path, out: Path, *extra: str):
-        cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, "--mode", "flows",
-               "--net", str(net), "--port", "0", "--out", str(out), "--flow-rate", "3000",
-               "--accept-timeout", "60", *extra]  # fmt: skip
+    def __init__(self, net: Path | None, out: Path, *extra: str):
+        where = ["--mode", "flows", "--net", str(net), "--flow-rate", "3000"] if net else []
+        cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, *where, "--port", "0",
+               "--out", str(out), "--accept-timeout", "60", *extra]  # fmt: skip
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, env=env)  # fmt: skip
@@ -148,6 +149,9 @@ def test_frame_matches_usd_georeference_and_sumo_projection(net, tmp_path):
         frame = client.welcome["frame"]
         for _ in range(50):
             state = client.step([])
+        assert state["final"] and client.ended
+        with pytest.raises(ServerError):
+            client.step([])
     assert server.wait() == 0
     assert server.report()["end_reason"] == "simulation_ended"
     to_wgs = Transformer.from_crs(frame["proj4"], "EPSG:4326", always_xy=True)

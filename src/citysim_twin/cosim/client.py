@@ -49,6 +49,7 @@ class Client:
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.seq = 0
         self.closed = False
+        self.ended = False  # the server sent its final state (--max-steps reached)
         self.welcome = self.request(
             {"type": "hello", "protocol": P.PROTOCOL_VERSION, "client": name, "frame": frame,
              "layout": layout}  # fmt: skip
@@ -80,12 +81,16 @@ class Client:
 
         Each ego: ``id``, ``x``, ``y``, ``yaw`` (required), optional ``z``, ``speed``,
         ``signals`` (SUMO bits, see ``welcome["signal_bits"]``), ``length``, ``width``,
-        ``vclass``. An ego left out of a step is removed from SUMO.
+        ``vclass``. An ego left out of a step is removed from SUMO. ``state["final"]`` is true
+        on the last step the server accepts (``--max-steps``); then :attr:`ended` is set.
         """
+        if self.ended:
+            raise ServerError("ended", "the server ended the run after the previous (final) step")
         if isinstance(egos, dict):
             egos = [egos]
         reply = self.request({"type": "step", "seq": self.seq + 1, "egos": list(egos)})
         self.seq += 1
+        self.ended = bool(reply.get("final", False))
         return reply
 
     def close(self) -> dict[str, Any] | None:
@@ -93,6 +98,9 @@ class Client:
         if self.closed:
             return None
         self.closed = True
+        if self.ended:
+            self.sock.close()
+            return None
         try:
             return self.request({"type": "bye"})
         except (OSError, P.ConnectionClosed, P.MessageTimeout, ServerError):

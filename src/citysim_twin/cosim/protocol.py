@@ -38,6 +38,7 @@ E_NOT_READY = "not_ready"  # step before hello, or a second hello
 E_VERSION = "version"  # the client speaks another protocol version
 E_OUT_OF_ORDER = "out_of_order"  # step seq is not the expected one
 E_SIMULATION = "simulation"  # SUMO refused the command; nothing was advanced
+E_TIMEOUT = "timeout"  # the client was silent longer than the step timeout; the run ended
 
 # SUMO's vehicle signal bits (TraCI VAR_SIGNALS), named for clients
 SIGNAL_BITS = {

@@ -129,7 +129,7 @@ class CosimServer:
                 log.info("client gone: %s", exc)
                 return END_DISCONNECT
             except P.MessageTimeout as exc:
-                self._reply_error(conn, "timeout", f"{exc} ({opts.step_timeout_s} s); run ended")
+                self._reply_error(conn, P.E_TIMEOUT, f"{exc} ({opts.step_timeout_s} s); run ended")
                 return END_TIMEOUT
             except P.ProtocolError as exc:
                 self._reply_error(conn, exc.code, exc.message)
@@ -150,9 +150,11 @@ class CosimServer:
                         raise P.ProtocolError(P.E_NOT_READY, "send hello before the first step")
                     poses = P.parse_step(msg, expected, hello["frame"])
                     reply = self._step(expected, poses, hello)
+                    final = opts.max_steps is not None and expected >= opts.max_steps
+                    reply["final"] = final
                     expected += 1
                     P.send_message(conn, reply)
-                    if opts.max_steps is not None and expected > opts.max_steps:
+                    if final:  # the client was told; no more steps are accepted
                         return END_SIMULATION
                 elif kind == "bye":
                     summary = self.recorder.finish(END_BYE)

@@ -233,22 +233,26 @@ class CosimEngine:
         sumo.vehicle.setLaneChangeMode(ego.id, 0)
         log.info("ego %s added on edge %s", ego.id, edge)
 
-    def _subscribe_new(self, ids: Sequence[str]) -> None:
+    def _subscribe_new(self, ids: Sequence[str]) -> int:
+        """Subscribe vehicles and cache their static properties; returns how many exist."""
         sumo = self.sumo
         tc = sumo.constants
         variables = [tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS]
         if hasattr(self.config.background, "advance"):
             # a superset of what the replay engine subscribes: re-subscribing never drops theirs
             variables += [tc.VAR_POSITION, tc.VAR_LANE_ID]
+        veh = sumo.vehicle
+        known = 0
         for vid in ids:
-            sumo.vehicle.subscribe(vid, variables)
-            self._static[vid] = (
-                sumo.vehicle.getTypeID(vid),
-                sumo.vehicle.getVehicleClass(vid),
-                float(sumo.vehicle.getLength(vid)),
-                float(sumo.vehicle.getWidth(vid)),
-                float(sumo.vehicle.getHeight(vid)),
-            )
+            try:
+                veh.subscribe(vid, variables)
+                self._static[vid] = (veh.getTypeID(vid), veh.getVehicleClass(vid),
+                                     float(veh.getLength(vid)), float(veh.getWidth(vid)),
+                                     float(veh.getHeight(vid)))  # fmt: skip
+                known += 1
+            except sumo.TraCIException:  # removed by the background in the same step
+                log.debug("vehicle %s vanished before it could be subscribed", vid)
+        return known
 
     def _read_state(self) -> StepState:
         sumo = self.sumo
@@ -260,12 +264,15 @@ class CosimEngine:
         rows = []
         for vid in sorted(results):
             r = results[vid]
-            if vid not in static:  # subscribed by someone else (the replay engine) before departing
-                self._subscribe_new([vid])
+            if vid not in static:  # subscribed by the replay engine: adopt it (or skip it when
+                if not self._subscribe_new([vid]):  # the replay already removed it)
+                    continue
                 r = sumo.vehicle.getSubscriptionResults(vid) or r
             if pos3d not in r or sig not in r:
-                continue  # a vehicle only the replay engine subscribed, this very step
+                continue  # subscribed by the replay engine only, this very step
             p = r[pos3d]
+            if len(p) < 3:  # hybrid replay re-subscribes some vehicles with 2D positions only
+                p = (p[0], p[1], 0.0)
             if vid in egos:  # setLength made a private type copy: report the ego's own type/size
                 e = egos[vid]
                 head = (vid, EGO_TYPE, static[vid][1], e.length, e.width, static[vid][4])

@@ -78,7 +78,13 @@ def resolve_network(scenario: Scenario, net_file: Path | None = None) -> SiteNet
         ) from None
     built = ensure_network(scenario)
     additional = (Path(built.tls_file),) if built.tls_file else ()
-    return SiteNetwork(Path(built.net_file), additional, built.georef)
+    try:  # exactly the frame of the USD/OpenDRIVE export of this network
+        from citysim_twin.export.frame import usd_frame
+
+        georef, _description = usd_frame(built)
+    except ImportError:
+        georef = built.georef
+    return SiteNetwork(Path(built.net_file), additional, georef)
 
 
 def make_background(scenario: Scenario, network: SiteNetwork, settings: CosimSettings, out_dir: Path):
