@@ -112,7 +112,7 @@ def _simulate_surrogate_batch(items, model: ModelSpec):
     col_pair = np.repeat(np.arange(len(items)), counts)
     X = np.concatenate([X for _, X in items])
     x0 = np.concatenate([np.full(c, p.follower_front[0]) for (p, _), c in zip(items, counts)])
-    v0 = np.concatenate([np.full(c, p.follower_speed[0]) for (p, _), c in zip(items, counts)])
+    v0 = np.concatenate([np.full(c, p.initial_speed) for (p, _), c in zip(items, counts)])
     params = {name: X[:, j] for j, name in enumerate(model.names)} | dict(model.fixed)
     x, v = simulate_idm(rear[:, col_pair], speed[:, col_pair], x0, v0, params, items[0][0].dt)
     out, c0 = [], 0

@@ -13,8 +13,10 @@ heading: ``(p_leader − p_follower)·u_follower − (L_leader + L_follower)/2``
 Smoothing (documented in the README): measured box centres jitter (synthetic default σ = 0.1 m
 per axis), and differencing them for speeds amplifies that tenfold at 30 fps. Before fitting,
 positions and headings are smoothed with a Savitzky–Golay filter (window ``smooth_s``, quadratic),
-the follower's path is reduced to a monotone arc length ``s`` (sum of forward projected steps),
-the leader is placed at ``s + L_f/2 + gap + L_l`` (front bumper) and everything is resampled to
+the follower's path is reduced to an arc length ``s`` (sum of the steps projected on its heading;
+not clipped at zero, which would turn standstill jitter into creep), the leader is placed at
+``s + L_f/2 + gap + L_l`` (front bumper) and made monotone by isotonic regression (a replayed
+vehicle cannot reverse), and everything is resampled to
 the simulation step (every ``step_frames``-th frame; 0.1 s = 3 frames: SUMO time is in whole
 milliseconds, so 1/30 s is not a valid SUMO step).
 """
@@ -27,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
+from scipy.optimize import isotonic_regression
 from scipy.signal import savgol_filter
 
 from citysim_twin.errors import UserInputError
@@ -95,6 +98,11 @@ class Pair:
     @property
     def duration_s(self) -> float:
         return (self.n_steps - 1) * self.dt
+
+    @property
+    def initial_speed(self) -> float:
+        """The follower's speed at step 0 [m/s] (observed; a measured −0.0x is 0)."""
+        return max(0.0, float(self.follower_speed[0]))
 
     @property
     def leader_rear(self) -> np.ndarray:
@@ -168,25 +176,42 @@ def find_links(seg: pd.DataFrame) -> pd.DataFrame:
     )
 
 
-def _runs(links: pd.DataFrame, max_frame_gap: int) -> list[tuple[int, int, int, int, int]]:
-    """Contiguous (follower, leader, lane) runs: (follower, leader, lane, first, last frame)."""
-    links = links.sort_values(["follower", "frame"], kind="stable")
-    fol = links["follower"].to_numpy()
-    lead = links["leader"].to_numpy()
-    lane = links["lane_id"].to_numpy()
-    frame = links["frame"].to_numpy()
-    if len(fol) == 0:
-        return []
+def _run_bounds(links: pd.DataFrame, max_frame_gap: int) -> tuple[np.ndarray, np.ndarray]:
+    """Start/end row indices of contiguous (follower, leader, lane) runs of sorted ``links``."""
+    fol, lead = links["follower"].to_numpy(), links["leader"].to_numpy()
+    lane, frame = links["lane_id"].to_numpy(), links["frame"].to_numpy()
     brk = np.ones(len(fol), bool)
     brk[1:] = (
         (fol[1:] != fol[:-1]) | (lead[1:] != lead[:-1]) | (lane[1:] != lane[:-1])
         | (frame[1:] - frame[:-1] > max_frame_gap)
     )
     starts = np.flatnonzero(brk)
-    ends = np.r_[starts[1:] - 1, len(fol) - 1]
+    return starts, np.r_[starts[1:] - 1, len(fol) - 1]
+
+
+def _runs(links: pd.DataFrame, max_frame_gap: int) -> list[tuple[int, int, int, int, int]]:
+    """Contiguous (follower, leader, lane) runs: (follower, leader, lane, first, last frame).
+
+    Flickers shorter than ``max_frame_gap`` frames (a leader missed in one frame, a box centre
+    jittering over a lane border) are removed first, so the run around them stays one run.
+    """
+    links = links.sort_values(["follower", "frame"], kind="stable").reset_index(drop=True)
+    if links.empty:
+        return []
+    starts, ends = _run_bounds(links, max_frame_gap)
+    short = (links["frame"].to_numpy()[ends] - links["frame"].to_numpy()[starts]) < max_frame_gap
+    keep = np.ones(len(links), bool)
+    for a, b in zip(starts[short], ends[short]):
+        keep[a : b + 1] = False
+    links = links[keep].reset_index(drop=True)
+    if links.empty:
+        return []
+    starts, ends = _run_bounds(links, max_frame_gap)
+    fol, lead = links["follower"].to_numpy(), links["leader"].to_numpy()
+    lane, frame = links["lane_id"].to_numpy(), links["frame"].to_numpy()
     return [
-        (int(fol[s]), int(lead[s]), int(lane[s]), int(frame[s]), int(frame[e]))
-        for s, e in zip(starts, ends)
+        (int(fol[a]), int(lead[a]), int(lane[a]), int(frame[a]), int(frame[b]))
+        for a, b in zip(starts, ends)
     ]
 
 
@@ -300,15 +325,17 @@ def _episodes(fol_track, lead_track, frames, options, window, min_frames, fps):
     if not stretches:
         failing = [(int((~c).sum()), name) for name, c in checks.items() if (~c).any()]
         return [], (max(failing)[1] if failing else "shorter_than_min_duration")
+    # arc length: forward-projected steps, not clipped (clipping would turn jitter into creep)
     step_ds = np.diff(fo["x"]) * ux[1:] + np.diff(fo["y"]) * uy[1:]
-    s = np.r_[0.0, np.cumsum(np.maximum(step_ds, 0.0))]
+    s = np.r_[0.0, np.cumsum(step_ds)]
     made = []
     reason = "follower_stationary"
     dt_frame = 1.0 / fps
     for a, b in stretches:
         idx = np.arange(a, b, options.step_frames)
         s_f = s[a:b] - s[a] + 0.5 * Lf  # follower front at full rate
-        lead_front = np.maximum.accumulate(s_f + gap[a:b] + Ll)
+        # the replayed leader cannot reverse: least-squares monotone fit of its positions
+        lead_front = isotonic_regression(s_f + gap[a:b] + Ll).x
         v_f = np.gradient(s_f, dt_frame)
         v_l = np.gradient(lead_front, dt_frame)
         sel = idx - a
@@ -316,6 +343,6 @@ def _episodes(fol_track, lead_track, frames, options, window, min_frames, fps):
             continue
         made.append(((a, b), {
             "leader_front": lead_front[sel], "leader_speed": np.maximum(v_l[sel], 0.0),
-            "follower_front": s_f[sel], "follower_speed": np.maximum(v_f[sel], 0.0),
+            "follower_front": s_f[sel], "follower_speed": v_f[sel],
         }))
     return made, reason

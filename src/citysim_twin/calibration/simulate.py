@@ -48,7 +48,7 @@ def simulate_pair(
         params = {name: X[:, j] for j, name in enumerate(model.names)} | dict(model.fixed)
         return simulate_idm(
             pair.leader_rear[:, None], replay_speeds(pair)[:, None],
-            np.full(len(X), pair.follower_front[0]), np.full(len(X), pair.follower_speed[0]),
+            np.full(len(X), pair.follower_front[0]), np.full(len(X), pair.initial_speed),
             params, pair.dt,
         )
     from citysim_twin.sim.pair_sim import PairRun, get_pair_simulator
@@ -58,7 +58,7 @@ def simulate_pair(
         PairRun(
             leader_front=pair.leader_front, leader_speed0=float(pair.leader_speed[0]),
             leader_length=pair.leader_length, follower_front0=float(pair.follower_front[0]),
-            follower_speed0=float(pair.follower_speed[0]), follower_length=pair.follower_length,
+            follower_speed0=pair.initial_speed, follower_length=pair.follower_length,
             base_type=f"cal_{model.name}",
             attrs={name: float(x[j]) for j, name in enumerate(model.names)},
         )

@@ -1,0 +1,92 @@
+"""From per-pair fits to per-class and global parameters, with uncertainty and validation.
+
+* Split: pairs are assigned to train/validation by follower vehicle (all pairs of one vehicle on
+  the same side), from a hash of (seed, follower id) — deterministic, independent of order.
+* Class and global estimates: the median of the per-pair fitted parameters over the training
+  pairs of the class (all training pairs for ``global``), which is robust to the few pairs whose
+  weakly identified parameters (decel, desired speed) wander to the bounds.
+* Uncertainty: a seeded bootstrap over the training pairs (``n_boot`` resamples): standard error
+  and 2.5/97.5 % percentiles of the median; also the interquartile range of the per-pair values
+  (the between-driver spread, not an error).
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from citysim_twin.calibration.fit import PairFit
+
+GLOBAL = "global"
+
+
+def is_validation(seed: int, follower_id: int, fraction: float) -> bool:
+    """Deterministic train/validation assignment of one follower vehicle."""
+    h = zlib.crc32(f"{int(seed)}:{int(follower_id)}".encode()) / 2**32
+    return h < fraction
+
+
+@dataclass(frozen=True)
+class ParamEstimate:
+    """Median of per-pair values with bootstrap uncertainty [unit of the parameter]."""
+
+    value: float
+    std_error: float
+    ci95: tuple[float, float]
+    iqr: tuple[float, float]
+    n_pairs: int
+
+    def describe(self) -> dict:
+        return {
+            "value": self.value, "std_error": self.std_error, "ci95": list(self.ci95),
+            "pair_iqr": list(self.iqr), "n_pairs": self.n_pairs,
+        }
+
+
+def estimate(values: np.ndarray, *, n_boot: int = 200, seed: int = 0) -> ParamEstimate:
+    """Median of ``values`` with a seeded bootstrap of its uncertainty."""
+    values = np.asarray(values, float)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(values), size=(n_boot, len(values)))
+    boots = np.median(values[idx], axis=1)
+    return ParamEstimate(
+        value=float(np.median(values)),
+        std_error=float(np.std(boots, ddof=1)) if n_boot > 1 else 0.0,
+        ci95=(float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))),
+        iqr=(float(np.percentile(values, 25)), float(np.percentile(values, 75))),
+        n_pairs=int(len(values)),
+    )
+
+
+def usable(fit: PairFit, max_cost: float) -> bool:
+    """A per-pair fit that may enter class estimates (converged, no collision)."""
+    return (not fit.collision) and np.isfinite(fit.cost) and fit.cost <= max_cost
+
+
+def class_estimates(
+    fits: list[PairFit], names: tuple[str, ...], *, n_boot: int = 200, seed: int = 0,
+    max_cost: float = 1.0, min_pairs: int = 3,
+) -> dict[str, dict[str, ParamEstimate]]:
+    """``{class: {param: estimate}}`` plus ``global``; classes with < ``min_pairs`` are left out
+    (they fall back to ``global`` when parameters are looked up)."""
+    good = [f for f in fits if usable(f, max_cost)]
+    groups: dict[str, list[PairFit]] = {GLOBAL: good}
+    for f in good:
+        groups.setdefault(f.follower_class, []).append(f)
+    out: dict[str, dict[str, ParamEstimate]] = {}
+    for k, (cls, group) in enumerate(sorted(groups.items())):
+        if len(group) < min_pairs:
+            continue
+        out[cls] = {
+            n: estimate([f.params[n] for f in group], n_boot=n_boot, seed=seed + 7919 * k + j)
+            for j, n in enumerate(names)
+        }
+    return out
+
+
+def params_for(estimates: dict[str, dict[str, ParamEstimate]], cls: str) -> dict[str, float]:
+    """Point parameters of ``cls`` (or of ``global`` when the class had too few pairs)."""
+    group = estimates.get(cls) or estimates[GLOBAL]
+    return {n: e.value for n, e in group.items()}
