@@ -63,20 +63,43 @@ def test_sumocfg_loads_and_runs_in_sumo(built_a):
 
 @pytest.mark.slow
 def test_the_replay_check_detects_a_wrong_program(built_a, tmp_path):
+    from citysim_twin.io.signals import read_signal_log
+    from citysim_twin.network.netxml import read_net
+    from citysim_twin.network.tls import event_bounds_ms, log_phases, map_links
+
+    scenario = load_scenario("intersection_a")
+    log = read_signal_log(scenario.resolve(scenario.section("build")["signal_log"]),
+                          scenario.signal_format)
+    mapping = map_links(read_net(built_a.net_file), log.movements, scenario.section("build"))
+    states = [s for s, _ in log_phases(log, mapping)]
+    bounds = event_bounds_ms(log)[:21]
+    good = check_in_subprocess(built_a.net_file, built_a.tls_file, states[:20], bounds,
+                               mapping.tls_id, 1 / 30)
+    assert good["mismatch_steps"] == 0 and good["steps"] > 1000
+    # lengthen the first phase by 0.1 s: every later boundary moves
     text = built_a.tls_file.read_text()
-    # lengthen the first phase by one step: every later boundary moves
     first = text.index('duration="') + len('duration="')
     end = text.index('"', first)
-    broken = text[:first] + f"{float(text[first:end]) + 0.033:.3f}" + text[end:]
     bad = tmp_path / "bad.tls.add.xml"
-    bad.write_text(broken)
-    from lxml import etree
-    phases = [(p.get("state"), round(float(p.get("duration")) * 1000))
-              for p in etree.parse(str(built_a.tls_file)).iter("phase")]
-    tls_id = built_a.report["signal_mapping"]["tls"]
-    args = (built_a.net_file, bad, [s for s, _ in phases[:20]], [ms // 33 for _, ms in phases[:20]],
-            tls_id, 1 / 30)
-    assert check_in_subprocess(*args)["mismatch_steps"] > 0
+    bad.write_text(text[:first] + f"{float(text[first:end]) + 0.1:.3f}" + text[end:])
+    broken = check_in_subprocess(built_a.net_file, bad, states[:20], bounds, mapping.tls_id,
+                                 1 / 30)
+    assert broken["mismatch_steps"] >= 3 * 19  # 3 steps at each of 19 moved boundaries
+
+
+@pytest.mark.slow
+def test_a_log_starting_late_is_replayed_from_its_first_frame(built_a, tmp_path):
+    scenario = load_scenario("intersection_a")
+    src = scenario.resolve(scenario.section("build")["signal_log"])
+    lines = src.read_text().splitlines()
+    shifted = [lines[0]] + [f"{int(ln.split(',', 1)[0]) + 907},{ln.split(',', 1)[1]}"
+                            for ln in lines[1:40]]
+    log = tmp_path / "late-signal.csv"
+    log.write_text("\n".join(shifted) + "\n")
+    r = build_site(scenario, tmp_path / "late", signal_log=log).report
+    assert r["signal_program"]["start_s"] == pytest.approx(907 / 30, abs=1e-3)
+    assert r["signal_mismatch_steps"] == 0
+    assert r["signal_check_model_step"]["mismatch_steps"] <= 2 * 39  # 0.1 s steps: frame rounding
 
 
 @pytest.mark.slow
@@ -217,3 +240,47 @@ def test_wrong_lane_count_in_the_extract_is_patched_with_a_pocket(tmp_path):
     assert any(len(c["pocket_splits"]) > 1 for c in changes)  # 4 lanes upstream, 6 in the frame
     assert r["lanes_matched_fraction"] >= 0.95 and r["lane_offset_mean_m"] <= 0.3
     assert r["signal_mismatch_steps"] == 0
+
+
+@pytest.mark.slow
+def test_movement_mapping_overrides_and_right_turn_policy(built_a):
+    from citysim_twin.network.netxml import read_net
+    from citysim_twin.network.tls import link_states, map_links
+
+    net = read_net(built_a.net_file)
+    movements = ("SBL", "SBT", "WBL", "WBT", "NBL", "NBT", "EBL", "EBT")
+    base = map_links(net, movements, {})
+    nbr = [i for i, m in base.movement_of_link.items() if m == "NBR"]
+    assert nbr, "the NB approach has a right turn"
+    # geometry: NB lefts come from the same edge as NB throughs
+    assert built_a.report["signal_mapping"]["movements"]["NBL"] == sorted(
+        i for i, m in base.movement_of_link.items() if m == "NBL")
+    over = map_links(net, movements, {"signal_links": {"NBT": nbr}})
+    assert all(over.movement_of_link[i] == "NBT" for i in nbr)
+    assert over.describe()["overridden_links"] == nbr
+    row_green = np.array(["r", "r", "r", "r", "r", "g", "r", "r"])  # only NBT green
+    row_red = np.array(["r", "g", "r", "r", "r", "r", "r", "r"])    # NBT red
+    permissive = link_states(base, movements, row_red)
+    assert all(permissive[i] == "g" for i in nbr)
+    follow = map_links(net, movements, {"rights": "with_through"})
+    assert all(link_states(follow, movements, row_red)[i] == "r" for i in nbr)
+    assert all(link_states(follow, movements, row_green)[i] == "g" for i in nbr)
+    with pytest.raises(UserInputError, match="does not exist"):
+        map_links(net, movements, {"signal_links": {"NBL": [999]}})
+    with pytest.raises(UserInputError, match="rights"):
+        map_links(net, movements, {"rights": "always"})
+
+
+def test_the_committed_reconstructions_are_what_the_tool_writes():
+    from citysim_twin.network.reconstruction import reconstruction_xml
+
+    for site in ("intersection_a", "expressway_a"):
+        text, path = reconstruction_xml(site)
+        assert path.read_text(encoding="utf-8") == text, site
+        assert "RECONSTRUCTION" in text
+
+
+def test_intersection_without_a_map_asks_for_an_extract(tmp_path):
+    with pytest.raises(UserInputError, match="--osm"):
+        build_site(load_scenario("intersection_b"), tmp_path / "ib")
+    assert not (tmp_path / "ib").exists()

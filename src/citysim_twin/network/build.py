@@ -29,8 +29,10 @@ from citysim_twin.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
-BUILD_FORMAT = 1
+BUILD_FORMAT = 2
 """Bumped when the build's outputs change meaning (invalidates cached builds)."""
+MODEL_STEP_S = 0.1
+"""Step of the second signal check (model runs, replay every 3 frames) [s]."""
 
 
 @dataclass(frozen=True)
@@ -170,6 +172,7 @@ def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: 
     from citysim_twin.io.signals import read_signal_log
     from citysim_twin.network.signal_plan import representative_plan
     from citysim_twin.network.tls import (
+        event_bounds_ms,
         fixed_time_additional_xml,
         log_phases,
         map_links,
@@ -182,19 +185,19 @@ def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: 
     slog = read_signal_log(inputs.signal_log, scenario.signal_format, fps=scenario.fps)
     net = read_net(net_path)
     mapping = map_links(net, slog.movements, inputs.settings)
-    step_s = 1.0 / scenario.fps
-    text, facts = tls_additional_xml(slog, mapping, step_s, f"{site} signal log "
-                                     f"{inputs.signal_log.name}")
+    text, facts = tls_additional_xml(slog, mapping, f"{site} signal log {inputs.signal_log.name}")
     tls_file = work / f"{site}.tls.add.xml"
     tls_file.write_text(text, encoding="utf-8")
     plan = representative_plan(slog)
     fixed_file = work / f"{site}.fixed_time.add.xml"
     fixed_file.write_text(fixed_time_additional_xml(plan, mapping, site), encoding="utf-8")
-    phases = log_phases(slog, mapping, step_s)
-    step_ms = facts["step_ms"]
-    check = check_in_subprocess(net_path, tls_file, [s for s, _ in phases],
-                                [ms // step_ms for _, ms in phases], mapping.tls_id, step_s,
-                                start_step=int(facts["start_s"] * 1000) // step_ms)
+    states = [s for s, _ in log_phases(slog, mapping)]
+    bounds = event_bounds_ms(slog)
+    check = check_in_subprocess(net_path, tls_file, states, bounds, mapping.tls_id,
+                                1.0 / scenario.fps)
+    check_model = check_in_subprocess(net_path, tls_file, states, bounds, mapping.tls_id,
+                                      MODEL_STEP_S)
+    report["signal_check_model_step"] = check_model
     report["signal_mismatch_steps"] = check["mismatch_steps"]
     report["signal_check"] = check
     report["signal_mapping"] = mapping.describe()
@@ -232,6 +235,11 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
             imported = stage / f"{site}.imported.net.xml"
             options = import_osm(plain, georef.proj4, imported, extra)
             plain.unlink()
+        elif scenario.kind != "freeway":
+            raise UserInputError(
+                f"{site} has no OSM extract or reconstruction ([build] osm in {scenario.path}); "
+                "build it from a real extract covering the site: citysim-twin build "
+                f"{site} --osm FILE.osm")
         else:
             from citysim_twin.network.polygon_net import plain_from_polygons
 

@@ -153,10 +153,11 @@ def apply_lane_counts(net_path: Path, changes: list[LaneCountChange], work: Path
     con.write(str(prefix) + ".lc.con.xml", encoding="UTF-8", xml_declaration=True)
     nod_text = Path(str(prefix) + ".nod.xml").read_text(encoding="utf-8")
     out = work / f"{site}.lanecount.net.xml"
+    types = ["--type-files", f"{prefix.name}.typ.xml"] if Path(str(prefix) + ".typ.xml").is_file() \
+        else []
     nc.run_netconvert(["--node-files", f"{prefix.name}.nod.xml",
                        "--edge-files", f"{prefix.name}.lc.edg.xml",
-                       "--connection-files", f"{prefix.name}.lc.con.xml",
-                       "--type-files", f"{prefix.name}.typ.xml",
+                       "--connection-files", f"{prefix.name}.lc.con.xml", *types,
                        "--output-file", out.name], cwd=work, what="lane-count patch")
     nc.make_deterministic(out)
     if not re.search(r"<location ", nod_text):  # pragma: no cover - netconvert always writes it

@@ -7,8 +7,8 @@ and throughs take the state of the log column of the same name (``NBL``, ``NBT``
 permissive ``g`` unless the scenario says ``rights = "with_through"``. ``[build.signal_links]``
 in the scenario overrides the computed links of any movement (``NBL = [0, 1]``).
 
-The static program has one phase per logged event (durations in whole simulation steps of the
-data clock, so that stepping SUMO once per frame reproduces every interval exactly).
+The static program has one phase per logged event, its durations the logged intervals on SUMO's
+millisecond clock, so it is the log at any step length (see :mod:`citysim_twin.sim.tls_check`).
 """
 
 from __future__ import annotations
@@ -133,19 +133,24 @@ def link_states(mapping: LinkMapping, movements: tuple[str, ...], row: np.ndarra
     return "".join(out)
 
 
-def log_phases(log: SignalLog, mapping: LinkMapping, step_s: float) -> list[tuple[str, int]]:
-    """(state, duration [ms]) per logged event, durations in whole steps of ``step_s``: event
-    boundaries fall on frames, and one frame = one step of SUMO's (integer-ms) clock."""
-    step_ms = sumo_step_ms(step_s)
-    frames_per_step = log.fps * step_s
-    end = log.end_frame
+def event_bounds_ms(log: SignalLog) -> np.ndarray:
+    """Start of every logged event and the end of the last [ms], on SUMO's millisecond clock
+    (t = frame / fps, rounded to the nearest ms)."""
+    frames = np.r_[log.start_frame.astype(float), log.end_frame[-1:]]
+    return np.round(frames * 1000.0 / log.fps).astype(np.int64)
+
+
+def log_phases(log: SignalLog, mapping: LinkMapping) -> list[tuple[str, int]]:
+    """(state, duration [ms]) per logged event: one phase per interval, in true time (the
+    boundaries are the logged frames to the millisecond), so the program is the log at any
+    simulation step length."""
+    bounds = event_bounds_ms(log)
     out = []
-    for i in range(len(log)):
-        steps = round((end[i] - log.start_frame[i]) / frames_per_step)
-        if steps < 1:
+    for i, ms in enumerate(np.diff(bounds)):
+        if ms < 1:
             raise UserInputError(f"{log.source}: row {i + 1} lasts {log.duration_s[i]} s, less "
-                                 f"than one simulation step of {step_s:g} s")
-        out.append((link_states(mapping, log.movements, log.states[i]), steps * step_ms))
+                                 "than SUMO's 1 ms clock")
+        out.append((link_states(mapping, log.movements, log.states[i]), int(ms)))
     return out
 
 
@@ -158,23 +163,21 @@ def _phases_xml(phases, program_id: str, tls_id: str, offset_ms: int, comment: s
     return lines
 
 
-def tls_additional_xml(log: SignalLog, mapping: LinkMapping, step_s: float,
-                       label: str) -> tuple[str, dict]:
+def tls_additional_xml(log: SignalLog, mapping: LinkMapping, label: str) -> tuple[str, dict]:
     """``<additional>`` with the static program that replays ``log``; plus facts for the report.
 
-    The program starts with the first logged event at simulation time
-    ``start_frame[0]`` steps (frame k = step k)."""
-    phases = log_phases(log, mapping, step_s)
-    step_ms = sumo_step_ms(step_s)
-    start_ms = int(log.start_frame[0] / (log.fps * step_s)) * step_ms
+    Phase 0 (the first logged event) begins at simulation time ``start_frame[0] / fps``."""
+    phases = log_phases(log, mapping)
+    start_ms = int(event_bounds_ms(log)[0])
     cycle_ms = sum(ms for _, ms in phases)
-    # SUMO: phase position at time t is (t + offset) mod cycle from phase 0; begin at start_ms
-    offset_ms = (-start_ms) % cycle_ms
+    # SUMO: program position at time t is (t - offset) mod length; phase 0 at t = start
+    offset_ms = start_ms % cycle_ms
     body = _phases_xml(phases, LOG_PROGRAM_ID, mapping.tls_id, offset_ms,
-                       f"{label}: one phase per logged signal event ({len(phases)} events); "
-                       f"durations in steps of {step_ms} ms (one data frame per step)")
+                       f"{label}: one phase per logged signal event ({len(phases)} events), "
+                       "durations in true seconds from the logged frames; the program repeats "
+                       "after the log ends")
     text = "<additional>\n" + "\n".join(body) + "\n</additional>\n"
-    return text, {"program_id": LOG_PROGRAM_ID, "phases": len(phases), "step_ms": step_ms,
+    return text, {"program_id": LOG_PROGRAM_ID, "phases": len(phases),
                   "program_length_s": cycle_ms / 1000.0, "start_s": start_ms / 1000.0,
                   "offset_s": offset_ms / 1000.0}
 

@@ -1,6 +1,11 @@
-"""Signal replay check: step SUMO (libsumo) once per data frame and compare every link's state
-with the signal log. Run in its own process (``python -m citysim_twin.sim.tls_check``), because
-libsumo holds one simulation per process; :func:`check_in_subprocess` does that for the build.
+"""Signal replay check: step SUMO (libsumo) at the data rate and compare every link's state
+with the signal log at every step. Run in its own process (``python -m citysim_twin.sim.tls_check``),
+because libsumo holds one simulation per process; :func:`check_in_subprocess` does that for the
+build.
+
+Clock: SUMO counts whole milliseconds, so the data rate 1/30 s runs as 33 ms steps; SUMO time is
+true time (frame k at k/30 s falls inside a step). A switch inside a step takes effect at the
+step's start (SUMO runs the events of ``[t, t + dt)`` at ``t``), which the expected state follows.
 """
 
 from __future__ import annotations
@@ -16,42 +21,52 @@ import numpy as np
 from citysim_twin.errors import ExternalToolError
 
 
-def run_check(net_file: str, tls_file: str, log_states: list[str], log_steps: list[int],
-              tls_id: str, step_s: float, start_step: int = 0) -> dict:
-    """Step SUMO for the whole log; count steps where the tls state differs from the expected
-    link states. ``log_states`` one SUMO state string per logged event, ``log_steps`` its length
-    in steps; the log starts at step ``start_step``.
+def expected_event(bounds_ms: np.ndarray, step_start_ms: np.ndarray, step_ms: int) -> np.ndarray:
+    """Index of the logged event SUMO should show during each step.
 
-    The state compared for frame k is the one SUMO applies during the step from k to k+1 (SUMO
-    runs signal switches at the start of a step; after the step it reports that state)."""
+    SUMO executes a phase switch that falls inside a step ``[t, t + dt)`` at the step's start, so
+    the state shown during the step is the one in force at its last millisecond; −1 outside
+    the log."""
+    t = step_start_ms + step_ms - 1
+    idx = np.searchsorted(bounds_ms, t, side="right") - 1
+    return np.where((idx >= 0) & (t < bounds_ms[-1]), idx, -1)
+
+
+def run_check(net_file: str, tls_file: str, log_states: list[str], bounds_ms: list[int],
+              tls_id: str, step_s: float) -> dict:
+    """Step SUMO over the whole log and count the steps where the signal's state differs from
+    the logged state (one SUMO state string per event, ``bounds_ms`` the event boundaries)."""
     from citysim_twin.sim import session
 
+    bounds = np.asarray(bounds_ms, np.int64)
     args = session.sumo_args(net_file, additional=[tls_file], step_length=step_s,
-                             extra=["--no-internal-links", "false"])
-    expected = np.repeat(np.arange(len(log_states)), log_steps)
-    mismatches, first = 0, None
+                             begin=0.0, extra=["--no-internal-links", "false"])
+    mismatches, steps, first = 0, 0, None
     with session.simulation(args) as sumo:
-        for _ in range(start_step):
+        step_ms = round(sumo.simulation.getDeltaT() * 1000)
+        n_steps = int((bounds[-1] - step_ms) // step_ms) + 1
+        events = expected_event(bounds, np.arange(n_steps, dtype=np.int64) * step_ms, step_ms)
+        for k, event in enumerate(events.tolist()):
             sumo.simulationStep()
-        for k, event in enumerate(expected):
-            sumo.simulationStep()
+            if event < 0:
+                continue
+            steps += 1
             got = sumo.trafficlight.getRedYellowGreenState(tls_id)
             if got != log_states[event]:
                 mismatches += 1
                 if first is None:
-                    first = {"step": k, "time_s": sumo.simulation.getTime(), "event": int(event),
+                    first = {"time_s": k * step_ms / 1000, "event": event,
                              "expected": log_states[event], "got": got}
-        delta_t = sumo.simulation.getDeltaT()
-    return {"steps": int(len(expected)), "mismatch_steps": mismatches, "first_mismatch": first,
-            "step_s": delta_t}
+    return {"steps": steps, "mismatch_steps": mismatches, "first_mismatch": first,
+            "step_s": step_ms / 1000}
 
 
-def check_in_subprocess(net_file, tls_file, log_states, log_steps, tls_id, step_s,
-                        start_step=0, timeout_s: float = 600) -> dict:
+def check_in_subprocess(net_file, tls_file, log_states, bounds_ms, tls_id, step_s,
+                        timeout_s: float = 600) -> dict:
     """:func:`run_check` in a fresh Python process (keeps libsumo out of the caller)."""
     payload = json.dumps({"net_file": str(net_file), "tls_file": str(tls_file),
-                          "log_states": list(log_states), "log_steps": [int(s) for s in log_steps],
-                          "tls_id": tls_id, "step_s": step_s, "start_step": int(start_step)})
+                          "log_states": list(log_states), "bounds_ms": [int(b) for b in bounds_ms],
+                          "tls_id": tls_id, "step_s": step_s})
     proc = subprocess.run([sys.executable, "-m", "citysim_twin.sim.tls_check", "--stdin"],
                           input=payload, capture_output=True, text=True, timeout=timeout_s)
     if proc.returncode != 0:
