@@ -102,7 +102,7 @@ def test_config_of_both_sites_and_clear_errors(tmp_path):
     cfg = load_synth_config(load_scenario("intersection_a"))
     assert cfg.volumes["N"]["through"] > 0 and cfg.noise.position_sigma_m == 0.1
     assert load_synth_config(load_scenario("expressway_a")).flows["NB"]["main_off"] > 0
-    with pytest.raises(ScenarioError, match="no \\[synthesize\\] section"):
+    with pytest.raises(ScenarioError, match="has no synthesize section"):
         load_synth_config(load_scenario("freeway_b"))
     src = load_scenario("intersection_a").path.read_text()
     bad = src.replace('N = { left = 180', 'Q = { left = 180').replace("car = 0.68", "car = 0.9")
@@ -142,3 +142,17 @@ def test_writer_conventions_and_deterministic_bytes(tmp_path):
     assert a == b
     text = gzip.decompress(a).decode()
     assert text.splitlines()[0] == ",".join(CITYSIM_COLUMNS) and '"' not in text
+
+
+def test_cli_rejects_bad_input_with_exit_code_2(capsys):
+    from citysim_twin.cli import main
+
+    def err() -> str:
+        return " ".join(capsys.readouterr().err.split())  # the console wraps long lines
+
+    assert main(["synthesize", "freeway_b"]) == 2
+    assert "has no synthesize section" in err()
+    assert main(["synthesize", "intersection_a", "--noise", "loud"]) == 2
+    assert "--noise" in err()
+    assert main(["synthesize", "intersection_a", "--minutes", "-1"]) == 2
+    assert "--minutes must be positive" in err()

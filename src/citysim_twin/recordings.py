@@ -3,7 +3,7 @@
 :func:`resolve_recording` is the single answer to "which data?" for ``info``, ``replay``,
 ``conflicts`` and ``calibrate``: ``--data DIR`` when given; otherwise the site's **10-minute
 synthetic sample** in the per-user cache (``<cache>/samples/<site>/``), generated on first need
-(one notice, a progress bar, about a minute); if it cannot be generated, the bundled short
+(one notice, a progress bar, one to two minutes); if it cannot be generated, the bundled short
 sample ``scenarios/samples/<site>/``. Both samples are SUMO output, labelled synthetic.
 """
 

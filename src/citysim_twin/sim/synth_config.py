@@ -147,10 +147,10 @@ def parse_noise(text: str, base: NoiseModel | None = None) -> NoiseModel:
 def load_synth_config(scenario: Scenario) -> SynthConfig:
     """The scenario's ``[synthesize]`` section, validated (all problems reported at once)."""
     sec = scenario.section("synthesize")
-    where = f"{scenario.path} [synthesize]"
+    where = f"{scenario.path}, section synthesize"
     if not sec:
         raise ScenarioError(
-            f"{scenario.path}: site '{scenario.name}' has no [synthesize] section, so no synthetic "
+            f"{scenario.path}: site '{scenario.name}' has no synthesize section, so no synthetic "
             "recording can be generated for it"
         )
     problems: list[str] = []

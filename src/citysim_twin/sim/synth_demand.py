@@ -41,6 +41,7 @@ class RouteSpec:
     edges: tuple[str, ...]
     flow_vph: float
     label: str  # e.g. "N-left" or "NB-on_off"
+    speed_limits_mps: tuple[float, ...] = ()  # per edge; desired speed = speedFactor × limit
 
 
 @dataclass(frozen=True)
@@ -133,6 +134,7 @@ def intersection_routes(net, georef: Georeference, cfg: SynthConfig) -> list[Rou
             routes.append(RouteSpec(
                 route_id=f"{a_name}_{mov}", edges=tuple(e.getID() for e in path),
                 flow_vph=q * cfg.demand_scale, label=f"{a_name}-{mov}",
+                speed_limits_mps=tuple(round(e.getSpeed(), 3) for e in path),
             ))
     return routes
 
@@ -179,7 +181,7 @@ def freeway_routes(net, georef: Georeference, cfg: SynthConfig) -> list[RouteSpe
         g = groups.get(direction)
         if not g or not g["src"] or not g["snk"]:
             raise UserInputError(
-                f"network has no {direction} carriageway entry/exit for the [synthesize] flows"
+                f"network has no {direction} carriageway entry/exit for the synthesize flows"
             )
         src = sorted(g["src"], key=_rank, reverse=True)
         snk = sorted(g["snk"], key=_rank, reverse=True)
@@ -194,16 +196,17 @@ def freeway_routes(net, georef: Georeference, cfg: SynthConfig) -> list[RouteSpe
                 for d in exits[d_kind]:
                     path, _ = net.getShortestPath(o, d)
                     if path:
-                        pairs.append(tuple(e.getID() for e in path))
+                        pairs.append(path)
             if not pairs:
                 raise UserInputError(
                     f"no {direction} route for flow '{key}' ({q:g} veh/h): the network has no "
                     f"connected {o_kind} entry → {d_kind} exit; set it to 0 or fix the network"
                 )
-            for i, edges in enumerate(pairs):
+            for i, path in enumerate(pairs):
                 routes.append(RouteSpec(
-                    route_id=f"{direction}_{key}_{i}", edges=edges,
+                    route_id=f"{direction}_{key}_{i}", edges=tuple(e.getID() for e in path),
                     flow_vph=q * cfg.demand_scale / len(pairs), label=f"{direction}-{key}",
+                    speed_limits_mps=tuple(round(e.getSpeed(), 3) for e in path),
                 ))
     return routes
 

@@ -242,7 +242,7 @@ def synthesize(
     routes = find_routes(built.net_file, georef, cfg)
     vehicles = draw_vehicles(routes, cfg, cfg.warmup_s + duration_s)
     if not vehicles:
-        raise UserInputError(f"{scenario.path} [synthesize]: the demand produces no vehicles")
+        raise UserInputError(f"{scenario.path}, section synthesize: the demand produces no vehicles")
     lengths = np.array([v.length for v in vehicles])
     widths = np.array([v.width for v in vehicles])
     rng_noise = np.random.default_rng([cfg.seed, 1])
@@ -453,8 +453,10 @@ def _ground_truth(vehicles, departs, segments, cfg: SynthConfig, routes) -> dict
                 f"frame 0 of segment 1 is t = {cfg.warmup_s:g} s.",
         "car_following_model": "IDM (SUMO)",
         "distributions": {"dimensions": cfg.dimensions, "idm": cfg.idm, "mix": cfg.mix},
-        "routes": {r.route_id: {"label": r.label, "edges": list(r.edges), "flow_vph": r.flow_vph}
-                   for r in routes},
+        "routes": {r.route_id: {"label": r.label, "edges": list(r.edges), "flow_vph": r.flow_vph,
+                                "speed_limits_mps": list(r.speed_limits_mps)} for r in routes},
+        "desired_speed": "speedFactor × the edge's speed limit (maxSpeed 40 m/s); other IDM and "
+                         "LC2013 attributes are SUMO's defaults",
         "vehicles": out,
     }
 
