@@ -98,18 +98,21 @@ def bridged(net_file: Path, out: Path, rate: float, steps: int, vehicles: int, m
                 warm += 1
                 if vehicle_count(state["vehicles"]) - 1 >= vehicles:
                     break
-            rtt, counts = [], []
+            rtt, cpu, counts = [], [], []
             for k in range(warm, warm + steps):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 state = client.step(poses[k])
                 rtt.append(time.perf_counter() - t0)
+                cpu.append(time.thread_time() - c0)
                 counts.append(vehicle_count(state["vehicles"]) - 1)
             welcome = client.welcome
         proc.wait(30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    return welcome, poses, warm, rtt, counts
+    timing = json.loads((out / SITE / "cosim" / "cosim_timing.json").read_text())
+    server_cpu = timing["server_step_cpu_time"]["median_ms"]
+    return welcome, poses, warm, rtt, counts, {"client_cpu": dist(cpu), "server_cpu_median_ms": server_cpu}
 
 
 def in_process(net_file, additional, georef, flows, poses, warm, steps, bare, queue):
@@ -168,10 +171,10 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench_cosim_") as tmp:
         tmp = Path(tmp)
         net_file, additional, georef, net_name = site_network(tmp)
-        welcome, poses, warm, rtt, counts = bridged(
+        welcome, poses, warm, rtt, counts, cpu = bridged(
             net_file, tmp / "out", args.flow_rate, args.steps, args.vehicles, args.max_warmup
         )
-        _, _, _, rtt_columns, _ = bridged(
+        _, _, _, rtt_columns, _, cpu_columns = bridged(
             net_file, tmp / "out_columns", args.flow_rate, args.steps, args.vehicles, warm, "columns"
         )
         flows = tmp / "out" / SITE / "cosim" / "background_flows.rou.xml"
@@ -189,6 +192,15 @@ def main() -> int:
                                 "max": int(max(counts))},  # fmt: skip
         "round_trip": dist(rtt),
         "round_trip_columns_layout": dist(rtt_columns),
+        "cpu_per_step": {
+            "records": {"client_median_ms": cpu["client_cpu"]["median_ms"],
+                        "server_median_ms": cpu["server_cpu_median_ms"]},
+            "columns": {"client_median_ms": cpu_columns["client_cpu"]["median_ms"],
+                        "server_median_ms": cpu_columns["server_cpu_median_ms"]},
+            "note": "CPU time spent in the client and in the server per step: the round trip on an "
+                    "idle machine is about their sum plus the loopback hop",
+        },
+        "round_trip_share_within_target": float(np.mean(np.asarray(rtt) * 1e3 <= TARGET_MEDIAN_MS)),
         "baseline_in_process_step": dist(engine_t),
         "bare_sumo_step": dist(bare_t),
         "throughput_steps_per_s": {"bridged": len(rtt) / sum(rtt),

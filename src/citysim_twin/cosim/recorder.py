@@ -7,8 +7,8 @@ Files under the run folder (``<out>/<site>/cosim/``):
   [m]) and ``pose_error_m`` (distance between the pose sent and the pose SUMO returned).
 * ``cosim_report.json`` — deterministic summary: site, mode, clock, steps, end reason, client,
   errors by code, egos, maximum ego pose error, vehicles per step.
-* ``cosim_timing.json`` — wall-clock figures (server step time distribution); not deterministic,
-  hence kept out of the report.
+* ``cosim_timing.json`` — server time per step (message in → reply out), wall clock and CPU;
+  not deterministic, hence kept out of the report.
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ class CosimRecorder:
         self.errors: Counter[str] = Counter()
         self.rows: list[tuple] = []
         self.step_seconds: list[float] = []
+        self.step_cpu_seconds: list[float] = []
         self.vehicle_counts: list[int] = []
         self.steps = 0
         self.end_time = None
@@ -73,11 +74,15 @@ class CosimRecorder:
     def error(self, code: str) -> None:
         self.errors[code] += 1
 
-    def step(self, seq: int, time_s: float, poses, reply: dict, seconds: float) -> None:
+    def timing(self, wall_s: float, cpu_s: float) -> None:
+        """Server time for one step, message received → reply sent: wall and CPU [s]."""
+        self.step_seconds.append(wall_s)
+        self.step_cpu_seconds.append(cpu_s)
+
+    def step(self, seq: int, time_s: float, poses, reply: dict) -> None:
         """Record one successful step: the poses sent and what the server returned for them."""
         self.steps = seq
         self.end_time = time_s
-        self.step_seconds.append(seconds)
         self.vehicle_counts.append(vehicle_count(reply["vehicles"]))
         if not poses:
             return
@@ -143,7 +148,9 @@ class CosimRecorder:
         write_json(self.out_dir / REPORT_FILE, report)
         write_json(
             self.out_dir / TIMING_FILE,
-            {"server_step_time": distribution_ms(self.step_seconds), "steps": self.steps},
+            {"server_step_time": distribution_ms(self.step_seconds),
+             "server_step_cpu_time": distribution_ms(self.step_cpu_seconds),
+             "steps": self.steps},  # fmt: skip
         )
         log.info("co-simulation ended (%s) after %d steps; outputs in %s", reason, self.steps,
                  self.out_dir)  # fmt: skip

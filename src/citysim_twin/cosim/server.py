@@ -146,6 +146,7 @@ class CosimServer:
                     self.recorder.client_frame = hello["frame"]
                     P.send_message(conn, self._welcome(hello))
                 elif kind == "step":
+                    wall0, cpu0 = time.perf_counter(), time.thread_time()
                     if hello is None:
                         raise P.ProtocolError(P.E_NOT_READY, "send hello before the first step")
                     poses = P.parse_step(msg, expected, hello["frame"])
@@ -154,6 +155,7 @@ class CosimServer:
                     reply["final"] = final
                     expected += 1
                     P.send_message(conn, reply)
+                    self.recorder.timing(time.perf_counter() - wall0, time.thread_time() - cpu0)
                     if final:  # the client was told; no more steps are accepted
                         return END_SIMULATION
                 elif kind == "bye":
@@ -208,7 +210,6 @@ class CosimServer:
 
         frame_name = hello["frame"]
         commands = ego_commands(self.frame, poses, frame_name, self._ego_sizes)
-        t0 = time.perf_counter()
         try:
             state = self.engine.step(commands)
         except EngineError as exc:
@@ -216,7 +217,7 @@ class CosimServer:
         for pose in poses:
             self._ego_sizes.setdefault(pose.id, (pose.length, pose.width))
         reply = self._state_message(seq, state, frame_name, hello["layout"])
-        self.recorder.step(seq, state.time, poses, reply, time.perf_counter() - t0)
+        self.recorder.step(seq, state.time, poses, reply)
         return reply
 
     def _state_message(self, seq: int, st, frame_name: str, layout: str = "records") -> dict:
