@@ -110,6 +110,9 @@ def test_stage_conventions(pasadena_export):
             "building", "ground"} <= labels
     signals = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/Signals"))
     assert len(signals.GetPositionsAttr().Get()) == len(signals.GetProtoIndicesAttr().Get()) > 10
+    # authored instancer extent == USD's own computation over every instance
+    computed = signals.ComputeExtentAtTime(Usd.TimeCode.Default(), Usd.TimeCode.Default())
+    np.testing.assert_allclose(np.asarray(signals.GetExtentAttr().Get()), np.asarray(computed), atol=1e-4)
 
 
 def test_sumo_ids_behind_valid_reversible_prim_names(pasadena_export, pasadena_net):
@@ -201,3 +204,30 @@ def test_gltf_is_y_up_and_matches(pasadena_export):
     lo, hi = scene.bounds
     assert hi[1] - lo[1] < 50  # heights (buildings) on +Y, the map spread over X/Z
     assert hi[2] - lo[2] > 1000
+
+
+def test_signal_heads_sit_over_stop_lines_facing_traffic(pasadena_export, pasadena_net):
+    _, stage = pasadena_export
+    pi = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/Signals"))
+    names = [p.name for p in pi.GetPrototypesRel().GetTargets()]
+    head = names.index("SignalHead")
+    xforms = pi.ComputeInstanceTransformsAtTime(Usd.TimeCode.Default(), Usd.TimeCode.Default())
+    proto = np.asarray(pi.GetProtoIndicesAttr().Get())
+    net = sumolib.net.readNet(str(pasadena_net))
+    ox, oy = net.getLocationOffset()
+    ends = []
+    for e in net.getEdges():
+        if e.getToNode().getType().startswith("traffic_light"):
+            for lane in e.getLanes():
+                if lane.allows("passenger"):
+                    (x0, y0), (x1, y1) = lane.getShape()[-2:]
+                    d = np.array([x1 - x0, y1 - y0]) / np.hypot(x1 - x0, y1 - y0)
+                    ends.append((x1 - ox, y1 - oy, *d))
+    ends = np.asarray(ends)
+    heads = [np.asarray(xforms[int(i)]) for i in np.flatnonzero(proto == head)]
+    assert len(heads) == len(ends)
+    for m in heads:
+        pos, facing = m[3, :2], m[0, :2] / np.hypot(*m[0, :2])  # rows: 3 = translation, 0 = +x
+        k = np.argmin(np.hypot(*(ends[:, :2] - pos).T))
+        assert np.hypot(*(ends[k, :2] - pos)) < 0.01
+        assert facing @ ends[k, 2:] == pytest.approx(-1.0, abs=1e-4)

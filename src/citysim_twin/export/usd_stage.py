@@ -157,20 +157,53 @@ def _write_parts(w: StageWriter, parent: str, parts: list[Part], looks: str) -> 
         _write_mesh(w, f"{parent}/{part.group}/{name}", part, looks)
 
 
+PROTOTYPES = {
+    # name: (gprim type, material, semantic class, translate, scale, half size of the gprim)
+    "Pole": ("Cylinder", "signal_metal", "pole", (0.0, 0.0, 3.0), (1.0, 1.0, 1.0), (0.12, 0.12, 3.0)),
+    "MastArm": ("Cube", "signal_metal", "pole", (0.5, 0.0, 0.0), (1.0, 0.15, 0.15), (0.5, 0.5, 0.5)),
+    "SignalHead": ("Cube", "signal_head", "traffic_light", (0.0, 0.0, 0.0), (0.35, 0.35, 1.0),
+                   (0.5, 0.5, 0.5)),
+}
+"""Signal hardware prototypes [m]: a 6 m pole standing on the origin, a unit-length mast arm
+along +x (scaled per instance to the approach width), a 0.35 × 0.35 × 1 m head."""
+
+
+def _quaternions(yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(k, real) parts of the rotations about +z by ``yaw`` [rad] in float precision, as stored
+    in ``orientationsf`` (the half-precision ``orientations`` would tilt a 15 m arm by ~3 mm)."""
+    return np.sin(yaw / 2.0).astype(np.float32), np.cos(yaw / 2.0).astype(np.float32)
+
+
+def props_extent(props: Props) -> tuple[np.ndarray, np.ndarray]:
+    """Exact bounds (lo, hi) [m] of all instances: each prototype box, scaled, turned by its yaw
+    and moved to its position (the PointInstancer transform order)."""
+    boxes = []
+    for name in props.prototypes:
+        _, _, _, tr, sc, half = PROTOTYPES[name]
+        h = np.asarray(half) * sc
+        lo, hi = np.asarray(tr) - h, np.asarray(tr) + h
+        boxes.append(np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                               for z in (lo[2], hi[2])]))
+    corners = np.stack(boxes)[props.proto_index] * props.scale[:, None, :]  # (n, 8, 3)
+    # the stored quaternion, turned into a matrix as Gf does (1 - 2z², 2zw)
+    qz, qw = (q.astype(np.float64) for q in _quaternions(props.yaw))
+    c, s = (1.0 - 2.0 * qz**2)[:, None], (2.0 * qw * qz)[:, None]
+    x = c * corners[..., 0] - s * corners[..., 1] + props.position[:, None, 0]
+    y = s * corners[..., 0] + c * corners[..., 1] + props.position[:, None, 1]
+    z = corners[..., 2] + props.position[:, None, 2]
+    pts = np.stack([x, y, z], axis=-1).reshape(-1, 3)
+    return pts.min(axis=0), pts.max(axis=0)
+
+
 def _write_props(w: StageWriter, path: str, props: Props, looks: str) -> None:
     from pxr import Gf, Vt
 
     spec = w.prim(path, "PointInstancer", api=["SemanticsLabelsAPI:class"])
     w.attr(spec, "semantics:labels:class", "TokenArray", Vt.TokenArray(["traffic_light"]))
     w.prim(f"{path}/Prototypes", "Scope")
-    geo = {
-        "Pole": ("Cylinder", "signal_metal", "pole", (0.0, 0.0, 3.0), (1.0, 1.0, 1.0)),
-        "MastArm": ("Cube", "signal_metal", "pole", (0.5, 0.0, 0.0), (1.0, 0.15, 0.15)),
-        "SignalHead": ("Cube", "signal_head", "traffic_light", (0.0, 0.0, 0.0), (0.35, 0.35, 1.0)),
-    }
     paths = []
     for name in props.prototypes:
-        typ, mat, label, tr, sc = geo[name]
+        typ, mat, label, tr, sc, _half = PROTOTYPES[name]
         ppath = f"{path}/Prototypes/{name}"
         p = w.prim(ppath, typ, api=["MaterialBindingAPI", "SemanticsLabelsAPI:class"])
         if typ == "Cylinder":
@@ -191,15 +224,13 @@ def _write_props(w: StageWriter, path: str, props: Props, looks: str) -> None:
     r.targetPathList.explicitItems = paths
     w.attr(spec, "protoIndices", "IntArray", Vt.IntArray.FromNumpy(props.proto_index.astype(np.int32)))
     w.attr(spec, "positions", "Point3fArray", Vt.Vec3fArray.FromNumpy(props.position.astype(np.float32)))
-    half = props.yaw / 2.0
-    quats = np.zeros((props.count, 4), np.float32)  # (i, j, k, real) for Vt.QuathArray.FromNumpy
-    quats[:, 2], quats[:, 3] = np.sin(half), np.cos(half)
-    w.attr(spec, "orientations", "QuathArray", Vt.QuathArray.FromNumpy(quats.astype(np.float16)))
+    quats = np.zeros((props.count, 4), np.float32)  # (i, j, k, real) for Vt.QuatfArray.FromNumpy
+    quats[:, 2], quats[:, 3] = _quaternions(props.yaw)
+    w.attr(spec, "orientationsf", "QuatfArray", Vt.QuatfArray.FromNumpy(quats))
     w.attr(spec, "scales", "Float3Array", Vt.Vec3fArray.FromNumpy(props.scale.astype(np.float32)))
     w.attr(spec, "sumo:junctions", "StringArray", Vt.StringArray(props.junction), custom=True)
     if props.count:
-        lo = props.position.min(axis=0) - 20.0
-        hi = props.position.max(axis=0) + 20.0
+        lo, hi = props_extent(props)
         w.attr(spec, "extent", "Float3Array", Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
 
 
