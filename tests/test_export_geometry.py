@@ -113,3 +113,13 @@ def test_lane_change_restrictions_make_solid_lines(tmp_path):
     assert dashed[:, 0].max() <= 200.0 + 1e-6  # dashes only where changing is allowed
     middle = solid[np.abs(solid[:, 1] - border_y) < 0.2]
     assert middle[:, 0].min() >= 200.0 - 1e-6 and middle[:, 0].max() == pytest.approx(400.0, abs=0.5)
+
+
+def test_triangulation_heights_per_owner_with_dropped_polygons():
+    """Owner indices may skip dropped (degenerate) outlines; heights stay with their owner."""
+    parts, owner = polygons.valid_polygons([[(0, 0), (4, 0), (4, 4)], [(0, 0), (1, 0), (2, 0)],
+                                            [(10, 0), (14, 0), (14, 4), (10, 4)], [(5, 5), (5, 5), (5, 5)]])
+    assert list(owner) == [0, 2]
+    tri = polygons.triangulate(parts, owner, np.array([1.0, 2.0, 3.0, 4.0]))
+    z_by_owner = {o: set(tri.points[tri.tris[tri.face_owner == o]].reshape(-1, 3)[:, 2]) for o in (0, 2)}
+    assert z_by_owner == {0: {1.0}, 2: {3.0}}

@@ -34,7 +34,7 @@ def valid_polygons(rings: list, min_area: float = 0.05) -> tuple[np.ndarray, np.
 def triangulate(polygons: np.ndarray, owner: np.ndarray, z: np.ndarray | float = 0.0) -> TriMesh:
     """Upward-facing triangles covering each polygon exactly (no holes filled, no overlaps).
 
-    ``z`` [m] is the height of each polygon (per owner). Vertices are shared within a polygon;
+    ``z`` [m]: one height, or an array indexed by owner. Vertices are shared within a polygon;
     UVs are planar (x, y) in metres.
     """
     if len(polygons) == 0:
@@ -53,8 +53,7 @@ def triangulate(polygons: np.ndarray, owner: np.ndarray, z: np.ndarray | float =
     tris = inverse.reshape(-1, 3).astype(np.int64)
     pts = np.zeros((len(uniq), 3))
     pts[:, :2] = uniq[:, 1:]
-    zz = np.broadcast_to(np.asarray(z, float), (int(np.max(owner)) + 1,)) if np.ndim(z) else None
-    pts[:, 2] = zz[uniq[:, 0].astype(np.int64)] if zz is not None else float(z)
+    pts[:, 2] = np.asarray(z, float)[uniq[:, 0].astype(np.int64)] if np.ndim(z) else float(z)
     mesh = TriMesh(pts, tris, pts[:, :2].copy(), tri_owner.astype(np.int64))
     # counter-clockwise seen from above (+z normal)
     flip = mesh.face_normals()[:, 2] < 0
