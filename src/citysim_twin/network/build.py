@@ -258,7 +258,8 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         report["georeference"] = georef.describe()
         report["seconds"] = round(time.perf_counter() - t0, 3)
         write_json(work / "build_report.json", report)
-        write_json(work / "provenance.json", _provenance(scenario, inputs, options))
+        write_json(work / "provenance.json", _provenance(scenario, inputs, options) | {
+            "intermediate_files": {p.name: sha256_file(p) for p in sorted(stage.iterdir())}})
     final_dir = out_dir
     return BuiltNetwork(
         net_file=final_dir / net_path.name,

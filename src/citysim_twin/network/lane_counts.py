@@ -128,7 +128,8 @@ def apply_lane_counts(net_path: Path, changes: list[LaneCountChange], work: Path
     nc.run_netconvert(["--sumo-net-file", net_path.name, "--plain-output-prefix", prefix.name],
                       cwd=work, what=f"plain export of {net_path.name}")
     by_edge = {c.edge: c for c in changes}
-    edg = etree.parse(str(prefix) + ".edg.xml")
+    parser = etree.XMLParser(remove_comments=True)  # the export's header holds date and paths
+    edg = etree.parse(str(prefix) + ".edg.xml", parser)
     for el in edg.getroot().iter("edge"):
         change = by_edge.get(el.get("id"))
         if change is None:
@@ -145,7 +146,7 @@ def apply_lane_counts(net_path: Path, changes: list[LaneCountChange], work: Path
                 split.set("idBefore", change.edge if k <= 1 else f"{change.edge}.p{k - 1}")
                 split.set("idAfter", f"{change.edge}.p{k}")
     edg.write(str(prefix) + ".lc.edg.xml", encoding="UTF-8", xml_declaration=True)
-    con = etree.parse(str(prefix) + ".con.xml")
+    con = etree.parse(str(prefix) + ".con.xml", parser)
     root = con.getroot()
     for el in list(root):
         if el.get("from") in by_edge or el.get("to") in by_edge:

@@ -11,7 +11,9 @@
 3. **Patch**: an edge whose lane count differs from the polygons along it gets the polygon
    count, with pockets (:mod:`~citysim_twin.network.lane_counts`); tapering one-lane edges are
    split into pieces; each matched lane gets the polygon centre-line as its shape (outside the
-   polygon, its old shape shifted by the offset at the polygon's end) and width. netconvert
+   polygon, its old shape shifted by the offset at the polygon's end) and width; at
+   intersections the junction takes the shape the polygons' inner ends outline (stop lines where
+   the polygons end). netconvert
    applies the plain-XML patch to the net (``-s net -e patch.edg.xml``) and recomputes junctions
    and internal lanes; the metrics are measured again on the result.
 """
@@ -331,9 +333,57 @@ def taper_splits(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
     return "\n".join(lines) + "\n", widths
 
 
-def _apply_patch(net_path: Path, patch_text: str, patch: Path, out: Path) -> Path:
+def junction_shapes(strips: list[LaneStrip], directions: dict, evaluation: dict,
+                    net: NetSummary, georef: Georeference) -> tuple[str | None, dict]:
+    """Plain-XML node patch: each junction that at least three matched edges enter gets the
+    convex hull of its polygons' inner ends (stop lines of the approaches, starts of the
+    departures) as its shape, so SUMO's stop lines sit where the polygons end."""
+    from shapely.geometry import MultiPoint
+
+    ends: dict[str, list[np.ndarray]] = {}
+    entering: dict[str, set[str]] = {}
+    by_strip = {s.index: s for s in strips}
+    for idx, lanes in evaluation["_used"].items():
+        d = directions.get(idx)
+        if d is None:
+            continue
+        s = by_strip[idx].oriented(d)
+        normal = np.array([-d[1], d[0]])
+        for lane, _ in lanes:
+            if lane.edge.startswith(":"):
+                continue
+            frm, to = net.edge_nodes[lane.edge]
+            for node, k in ((to, -1), (frm, 0)):
+                half = 0.5 * s.widths[k] * normal
+                pts = np.array([s.centre[k] + half, s.centre[k] - half])
+                ends.setdefault(node, []).append(np.c_[georef.site_to_sumo(pts[:, 0], pts[:, 1])])
+            entering.setdefault(to, set()).add(lane.edge)
+    lines, facts = [], {}
+    for node in sorted(n for n, edges in entering.items() if len(edges) >= 3):
+        pts = np.unique(np.round(np.vstack(ends[node]), 3), axis=0)
+        if len(pts) < 3:
+            continue
+        poly = MultiPoint([tuple(p) for p in pts]).convex_hull
+        if poly.geom_type != "Polygon":
+            continue
+        hull = np.asarray(poly.exterior.coords)[:-1]
+        shape = " ".join(f"{x:.2f},{y:.2f}" for x, y in hull)
+        lines.append(f'    <node id="{node}" shape="{shape}"/>')
+        facts[node] = len(hull)
+    if not lines:
+        return None, {}
+    return "<nodes>\n" + "\n".join(lines) + "\n</nodes>\n", facts
+
+
+def _apply_patch(net_path: Path, patch_text: str, patch: Path, out: Path,
+                 node_text: str | None = None) -> Path:
     patch.write_text(patch_text, encoding="utf-8")
-    nc.run_netconvert(["--sumo-net-file", net_path.name, "--edge-files", patch.name,
+    nodes = []
+    if node_text is not None:
+        node_file = patch.with_name(patch.name.replace(".edg.xml", ".nod.xml"))
+        node_file.write_text(node_text, encoding="utf-8")
+        nodes = ["--node-files", node_file.name]
+    nc.run_netconvert(["--sumo-net-file", net_path.name, "--edge-files", patch.name, *nodes,
                        "--output-file", out.name], cwd=out.parent, what=f"lane patch {patch.name}")
     nc.make_deterministic(out)
     return out
@@ -390,8 +440,12 @@ def refine_network(net_path: Path, work: Path, site, scenario, settings, georef:
     patch_text, patch_facts = build_patch(strips, evaluation, net, georef, piece_widths)
     patch_facts["tapering_edges_split"] = 0 if split_text is None else split_text.count("<edge ")
     patch_facts["lane_count_changes"] = [c.describe() for c in counts]
+    node_text = None
+    if scenario.kind == "intersection" and settings.get("stop_lines_from_polygons", True):
+        node_text, patch_facts["junction_shapes"] = junction_shapes(
+            strips, directions, evaluation, net, georef)
     refined = _apply_patch(current, patch_text, work / f"{site}.lanes.edg.xml",
-                           work / f"{site}.refined.net.xml")
+                           work / f"{site}.refined.net.xml", node_text)
     after, agg_after = evaluate(strips, directions, read_net(refined), georef)
     report.update(
         lanes_matched_fraction=agg_after["matched_fraction"],
