@@ -15,6 +15,8 @@ Measures, each export in a fresh subprocess (imports included, as a user runs it
   (on the 2-point lanes of a grid a plain loop is already cheap; measured ratios ~1.5-2).
   Meshing times are the minimum of 3 runs.
 
+Each export reports ``wall_s`` (checked against the targets) and ``cpu_s`` (CPU time of the
+export, which a machine shared with other jobs inflates less), and the 1-minute load average.
 Prints one JSON object and a markdown table; exit code 1 when a target is missed. Usage:
 ``python benchmarks/bench_export.py [--grid N] [--keep DIR]``.
 """
@@ -47,8 +49,10 @@ if name == "intersection_a":
     built = ensure_network(site)
     net, georef = built.net_file, built.georef
     t0 = time.perf_counter()  # the build is not part of the export
+c0 = time.process_time()
 r = export_network(net, out, name, georef=georef, formats=tuple(formats.split(",")))
 r.report["wall_s"] = time.perf_counter() - t0
+r.report["cpu_s"] = time.process_time() - c0  # export only; a loaded machine inflates wall_s
 print(json.dumps(r.report))
 """
 
@@ -260,6 +264,7 @@ def main() -> int:
         for k, v in checks.items()
     )
     results["checks"] = checks
+    results["load_average_1min"] = round(__import__("os").getloadavg()[0], 2)
     results["ok"] = ok
     print(json.dumps(results, indent=2, sort_keys=True))
     print("\n| measure | value | target |\n|---|---|---|")
