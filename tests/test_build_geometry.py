@@ -7,7 +7,11 @@ import pytest
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.network.refine import nearest_on_polyline, strip_directions
-from citysim_twin.network.strips import check_inside_frame, group_carriageways, lane_strip
+from citysim_twin.network.strips import (
+    check_inside_frame,
+    group_carriageways,
+    lane_strip,
+)
 
 
 def rect(x0, x1, y0, y1):

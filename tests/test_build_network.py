@@ -57,7 +57,7 @@ def test_intersection_a_meets_the_targets_and_replays_the_log(built_a):
 @pytest.mark.slow
 def test_sumocfg_loads_and_runs_in_sumo(built_a):
     proc = subprocess.run([shutil.which("sumo"), "-c", str(built_a.sumocfg), "--end", "30",
-                           "--no-step-log"], capture_output=True, text=True)
+                           "--no-step-log"], check=False, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
 
 

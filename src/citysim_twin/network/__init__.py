@@ -4,6 +4,11 @@ Only SUMO *binaries* are run here (netconvert; the signal replay check runs in i
 sumolib/lxml read nets. Entry point for other parts: :func:`ensure_network`.
 """
 
-from citysim_twin.network.build import BuiltNetwork, build_osm_extract, build_site, ensure_network
+from citysim_twin.network.build import (
+    BuiltNetwork,
+    build_osm_extract,
+    build_site,
+    ensure_network,
+)
 
 __all__ = ["BuiltNetwork", "build_osm_extract", "build_site", "ensure_network"]

@@ -63,7 +63,11 @@ def _keep_nearest(candidates: np.ndarray, targets: np.ndarray) -> list[int]:
 def lane_count_changes(strips, directions, net: NetSummary, georef: Georeference
                        ) -> list[LaneCountChange]:
     """Edges whose lane count differs from the number of polygons running along them."""
-    from citysim_twin.network.refine import DIRECTION_TOL_DEG, _strip_in_net, nearest_on_polyline
+    from citysim_twin.network.refine import (
+        DIRECTION_TOL_DEG,
+        _strip_in_net,
+        nearest_on_polyline,
+    )
 
     cos_tol = math.cos(math.radians(DIRECTION_TOL_DEG))
     per_edge: dict[str, dict[int, np.ndarray]] = {}

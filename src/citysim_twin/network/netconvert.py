@@ -47,7 +47,7 @@ COMMON_OPTIONS: tuple[str, ...] = (
     "--xml-validation", "never",
 )
 
-_HEADER = re.compile(rb"<!-- generated on .*?-->\s*", re.S)
+_HEADER = re.compile(rb"<!-- generated on .*?-->\s*", re.DOTALL)
 
 
 @lru_cache(maxsize=1)
@@ -59,7 +59,7 @@ def netconvert_binary() -> str:
 @lru_cache(maxsize=1)
 def sumo_version() -> str:
     """``Eclipse SUMO netconvert Version x.y.z`` as reported by the binary."""
-    out = subprocess.run([netconvert_binary(), "--version"], capture_output=True, text=True)
+    out = subprocess.run([netconvert_binary(), "--version"], check=False, capture_output=True, text=True)
     return out.stdout.splitlines()[0].strip() if out.stdout else "unknown"
 
 
@@ -70,7 +70,7 @@ def run_netconvert(args: Sequence[str], *, cwd: str | Path, what: str) -> str:
     """
     cmd = [netconvert_binary(), *COMMON_OPTIONS, *args]
     log.debug("netconvert %s", " ".join(args))
-    proc = subprocess.run(cmd, cwd=str(cwd), capture_output=True, text=True)
+    proc = subprocess.run(cmd, cwd=str(cwd), check=False, capture_output=True, text=True)
     text = (proc.stderr or "") + (proc.stdout or "")
     if proc.returncode != 0:
         errors = [ln for ln in text.splitlines() if ln.startswith("Error")] or text.splitlines()[-5:]

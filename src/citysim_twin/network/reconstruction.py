@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
@@ -73,8 +74,8 @@ class OsmDocument:
             "<?xml version='1.0' encoding='UTF-8'?>",
             '<osm version="0.6" generator="citysim-twin make_reconstruction_osm (RECONSTRUCTION)">',
             f"  <!-- {title}: {RECONSTRUCTION_NOTE}. -->",
-            f'  <bounds minlat="{min(lats):.8f}" minlon="{min(lons):.8f}" '
-            f'maxlat="{max(lats):.8f}" maxlon="{max(lons):.8f}"/>',
+            (f'  <bounds minlat="{min(lats):.8f}" minlon="{min(lons):.8f}" '
+             f'maxlat="{max(lats):.8f}" maxlon="{max(lons):.8f}"/>'),
         ]
         for nid, lat, lon, tags in self.nodes:
             head = f'  <node id="{nid}" version="1" lat="{lat:.8f}" lon="{lon:.8f}"'
@@ -260,7 +261,7 @@ def _node_xy(doc: OsmDocument, nid: int) -> np.ndarray:
     return np.array([float(x), float(y)])
 
 
-def load_spec(site: str) -> tuple[dict, "Path"]:
+def load_spec(site: str) -> tuple[dict, Path]:
     """The reconstruction spec of a bundled site and its folder."""
     import tomllib
 
@@ -273,7 +274,7 @@ def load_spec(site: str) -> tuple[dict, "Path"]:
     return tomllib.loads(path.read_text(encoding="utf-8")), folder
 
 
-def reconstruction_xml(site: str) -> tuple[str, "Path"]:
+def reconstruction_xml(site: str) -> tuple[str, Path]:
     """(OSM XML text, output path) of a site's reconstruction."""
     from citysim_twin.io.lanes import load_lane_polygons
     from citysim_twin.scenario import load_scenario
@@ -294,7 +295,7 @@ def reconstruction_xml(site: str) -> tuple[str, "Path"]:
     return text, folder / spec["output"]
 
 
-def write_reconstruction(site: str) -> "Path":
+def write_reconstruction(site: str) -> Path:
     """Write a site's reconstruction .osm (atomically) and return its path."""
     from citysim_twin.fileio import atomic_write_text
 

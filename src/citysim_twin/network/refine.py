@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -316,7 +317,7 @@ def taper_splits(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
                 continue
             splits[lane.edge] = cuts
             bounds = [0.0, *cuts, length]
-            for k, (a, b) in enumerate(zip(bounds, bounds[1:])):
+            for k, (a, b) in enumerate(pairwise(bounds)):
                 inside = (st >= a) & (st < b)
                 piece = lane.edge if k == 0 else f"{lane.edge}.t{k}"
                 widths[piece] = float(np.median(w[inside]) if inside.any()

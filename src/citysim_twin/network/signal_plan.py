@@ -9,6 +9,7 @@ protected dual lefts), not a recording.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -135,7 +136,7 @@ def representative_plan(log: SignalLog) -> FixedTimePlan:
     if not strings:
         raise ValueError("empty signal log")
     starts = [i for i, s in enumerate(strings) if s == strings[0]]
-    cycles = [tuple(range(a, b)) for a, b in zip(starts, starts[1:])]
+    cycles = [tuple(range(a, b)) for a, b in pairwise(starts)]
     if not cycles:  # shorter than one cycle: the whole log is the plan
         cycles = [tuple(range(len(strings)))]
     patterns: dict[tuple[str, ...], list[tuple[int, ...]]] = {}

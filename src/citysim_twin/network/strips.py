@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import numpy as np
 from shapely.geometry import LineString, Polygon
@@ -83,7 +84,7 @@ class LaneStrip:
             keep.append(len(self.centre) - 1)
         return self.centre[keep]
 
-    def oriented(self, direction: np.ndarray) -> "LaneStrip":
+    def oriented(self, direction: np.ndarray) -> LaneStrip:
         """The strip with ``axis`` and ``centre`` ordered along ``direction`` (travel)."""
         if float(np.dot(self.axis, direction)) >= 0:
             return self
@@ -133,7 +134,7 @@ def lane_strip(index: int, outline_site: np.ndarray, *, spacing: float = CUT_SPA
     length = hi - lo
     poly = _valid_polygon(pts)
     trim = END_TRIM_FRACTION * length
-    n_cuts = max(3, int(math.floor((length - 2 * trim) / spacing)) + 1)
+    n_cuts = max(3, math.floor((length - 2 * trim) / spacing) + 1)
     stations = np.linspace(lo + trim, hi - trim, n_cuts)
     reach = float(np.abs((pts - mean) @ normal).max()) + 10.0
     bases = mean + stations[:, None] * axis
@@ -251,7 +252,7 @@ def group_carriageways(strips: list[LaneStrip], *, angle_tol_deg: float = 12.0,
         # split the family where the lateral gap is large or the strips do not overlap along the axis
         current = [family[0]]
         members = [current]
-        for prev, s in zip(family, family[1:]):
+        for prev, s in pairwise(family):
             lat_gap = (float(np.dot(s.midpoint - prev.midpoint, normal))
                        - 0.5 * (s.width + prev.width))
             if lat_gap > gap_m or _overlap_fraction(prev, s, seed.axis) < 0.3:

@@ -156,8 +156,8 @@ def log_phases(log: SignalLog, mapping: LinkMapping) -> list[tuple[str, int]]:
 
 def _phases_xml(phases, program_id: str, tls_id: str, offset_ms: int, comment: str) -> list[str]:
     lines = [f"    <!-- {comment} -->",
-             f"    <tlLogic id={quoteattr(tls_id)} type=\"static\" programID="
-             f"{quoteattr(program_id)} offset=\"{offset_ms / 1000:.3f}\">"]
+             (f"    <tlLogic id={quoteattr(tls_id)} type=\"static\" programID="
+              f"{quoteattr(program_id)} offset=\"{offset_ms / 1000:.3f}\">")]
     lines += [f'        <phase duration="{ms / 1000:.3f}" state="{state}"/>' for state, ms in phases]
     lines.append("    </tlLogic>")
     return lines

@@ -14,7 +14,6 @@ import argparse
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -68,7 +67,7 @@ def check_in_subprocess(net_file, tls_file, log_states, bounds_ms, tls_id, step_
                           "log_states": list(log_states), "bounds_ms": [int(b) for b in bounds_ms],
                           "tls_id": tls_id, "step_s": step_s})
     proc = subprocess.run([sys.executable, "-m", "citysim_twin.sim.tls_check", "--stdin"],
-                          input=payload, capture_output=True, text=True, timeout=timeout_s)
+                          input=payload, check=False, capture_output=True, text=True, timeout=timeout_s)
     if proc.returncode != 0:
         raise ExternalToolError(f"signal replay check failed:\n{proc.stderr[-2000:]}")
     return json.loads(proc.stdout)
