@@ -253,7 +253,11 @@ def strip_mesh(
     tris[0::2] = np.stack([r0, r1, l1], axis=1)
     tris[1::2] = np.stack([r0, l1, l0], axis=1)
     face_owner = np.repeat(own[k], 2)
-    return TriMesh(pts, tris, st, face_owner).compacted().without_degenerate()
+    mesh = TriMesh(pts, tris, st, face_owner)
+    # at a bend tighter than the half-width the inner edge folds back: those faces turn over;
+    # they lie inside the neighbouring quads' area, so dropping them leaves no gap
+    up = mesh.face_normals()[:, 2] > 0
+    return mesh.select_faces(up).without_degenerate() if not up.all() else mesh.compacted().without_degenerate()
 
 
 def dashed_strip_mesh(

@@ -2,8 +2,8 @@
 degenerate faces, extents, and the georeference round trip.
 
 ``UsdValidation`` does not look at mesh topology, so :func:`check_meshes` adds
-``UsdGeom.Mesh.ValidateTopology``, zero-area/repeated-vertex faces, downward faces on flat
-surfaces and authored extents against the points.
+``UsdGeom.Mesh.ValidateTopology``, zero-area/repeated-vertex faces, downward faces on ground
+surfaces (roads, junctions, markings, ...) and authored extents against the points.
 """
 
 from __future__ import annotations
@@ -19,6 +19,9 @@ from citysim_twin.export.strips import TriMesh
 log = logging.getLogger(__name__)
 
 MIN_FACE_AREA_M2 = 1e-6
+SURFACE_CLASSES = ("road", "junction", "bike_lane", "rail_track", "sidewalk", "lane_marking",
+                   "stop_line", "crosswalk", "ground")
+"""semantic classes of surfaces seen from above: every face must point up (+z)"""
 EXTENT_TOL_M = 1e-3
 
 
@@ -62,7 +65,7 @@ def mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def check_meshes(stage) -> StageCheck:
     """Topology, degenerate faces and extents of every Mesh (in world space: no transforms on
     the base map's meshes)."""
-    from pxr import UsdGeom
+    from pxr import UsdGeom, UsdSemantics
 
     res = StageCheck()
     for prim in stage.Traverse():
@@ -92,6 +95,11 @@ def check_meshes(stage) -> StageCheck:
         bad = rep | (area < MIN_FACE_AREA_M2)
         if bad.any():
             res.errors.append(f"{path}: {int(bad.sum())} degenerate face(s)")
+        labels = set(UsdSemantics.LabelsAPI(prim, "class").GetLabelsAttr().Get() or [])
+        if labels & set(SURFACE_CLASSES):
+            down = int(np.count_nonzero(cross_z(pts, tris) <= 0))
+            if down:
+                res.errors.append(f"{path}: {down} face(s) of a ground surface point down")
         extent = mesh.GetExtentAttr().Get()
         if extent is None:
             res.errors.append(f"{path}: no extent")
@@ -102,6 +110,13 @@ def check_meshes(stage) -> StageCheck:
         if mesh.GetSubdivisionSchemeAttr().Get() != "none":
             res.errors.append(f"{path}: subdivisionScheme is not 'none'")
     return res
+
+
+def cross_z(pts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """z of the (unnormalised) face normals: > 0 for faces counter-clockwise seen from above."""
+    a = pts[tris[:, 1]] - pts[tris[:, 0]]
+    b = pts[tris[:, 2]] - pts[tris[:, 0]]
+    return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
 
 
 def validate_stage(path: str | Path) -> StageCheck:
