@@ -68,3 +68,21 @@ def test_step_must_be_whole_milliseconds():
     assert step_length_s(3, 30.0) == 0.1
     with pytest.raises(UserInputError, match="whole milliseconds"):
         step_length_s(1, 30.0)
+
+
+def test_resampling_fills_gaps_on_the_grid_only(world):
+    from citysim_twin.sim.replay_plan import resample_tracks
+
+    _, truth, _ = world
+    one = truth.tracks[truth.tracks["track_id"] == truth.tracks["track_id"].iloc[0]].copy()
+    # make it a 30 fps track: frames 3k → k, then drop six frames (two of them on the grid)
+    full = one.assign(frame=one["frame"] // 3)
+    holes = full.drop(index=full.index[9:15])
+    res = resample_tracks(holes, 3)
+    grid = full[full["frame"] % 3 == 0]
+    assert list(res["frame"]) == list(grid["frame"])
+    filled = res[res["interpolated"]]
+    assert len(filled) == 2 == grid["frame"].isin(full["frame"].iloc[9:15]).sum()
+    # linear motion between neighbours: interpolated positions are close to the truth
+    truth_rows = grid.set_index("frame").loc[filled["frame"]]
+    assert np.abs(filled["x"].to_numpy() - truth_rows["x"].to_numpy()).max() < 0.5

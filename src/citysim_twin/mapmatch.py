@@ -66,6 +66,8 @@ class LaneIndex:
     lane_pos: dict[str, int] = field(default_factory=dict)
     _seg_start: np.ndarray | None = field(default=None, repr=False)
     _seg_end: np.ndarray | None = field(default=None, repr=False)
+    _lane_trees: dict = field(default_factory=dict, repr=False)
+    _seg_bearing: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
     def from_net(cls, net_file: str | Path, vclass: str = "passenger") -> "LaneIndex":
@@ -160,10 +162,10 @@ class LaneIndex:
         d = self.seg_d[segs]
         ln = np.maximum(self.seg_len[segs], 1e-9)
         rel = xy[:, None, :] - a
-        u = np.clip((rel * d).sum(-1) / ln**2, 0.0, 1.0)
-        foot = a + u[..., None] * d
-        dist = np.hypot(*(xy[:, None, :] - foot).transpose(2, 0, 1))
-        return dist, self.seg_off[segs] + u * ln
+        u = np.clip((rel[..., 0] * d[..., 0] + rel[..., 1] * d[..., 1]) / (ln * ln), 0.0, 1.0)
+        ex = rel[..., 0] - u * d[..., 0]
+        ey = rel[..., 1] - u * d[..., 1]
+        return np.sqrt(ex * ex + ey * ey), self.seg_off[segs] + u * ln
 
     def segments_of(self, lanes) -> np.ndarray:
         """Indices of the segments of ``lanes`` (segments of a lane are contiguous)."""
@@ -175,35 +177,44 @@ class LaneIndex:
             [np.arange(self._seg_start[k], self._seg_end[k]) for k in np.atleast_1d(lanes)]
         )
 
+    def lane_tree(self, k: int) -> tuple[cKDTree, np.ndarray]:
+        """KD-tree over the segment midpoints of lane ``k`` and those segments' indices."""
+        cached = self._lane_trees.get(k)
+        if cached is None:
+            segs = self.segments_of([k])
+            cached = (cKDTree(self.seg_a[segs] + self.seg_d[segs] / 2.0), segs)
+            self._lane_trees[k] = cached
+        return cached
+
+    def distance_to_lane(self, xy: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Distance [m] and lane offset [m] of each point to lane ``k`` (nearest segment)."""
+        tree, segs = self.lane_tree(k)
+        kk = min(3, len(segs))
+        _, near = tree.query(xy, k=kk)
+        near = segs[np.asarray(near).reshape(len(xy), kk)]
+        dist, off = self.project(xy, near)
+        j = dist.argmin(axis=1)
+        rows = np.arange(len(xy))
+        return dist[rows, j], off[rows, j]
+
     def nearest_on_lanes(
         self, xy: np.ndarray, lanes: list[int] | np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For each point, the nearest of ``lanes``: (lane idx, distance [m], lane offset [m])."""
-        segs = self.segments_of(lanes)
-        n = len(xy)
-        if n == 0:
+        lanes = [int(k) for k in np.atleast_1d(lanes)]
+        if len(xy) == 0:
             return np.zeros(0, int), np.zeros(0), np.zeros(0)
-        best = np.full(n, np.inf)
-        best_lane = np.full(n, -1, int)
-        best_off = np.zeros(n)
-        rows = np.arange(n)
-        step = max(1, 20000 // max(n, 1))
-        for c0 in range(0, len(segs), step):
-            chunk = segs[c0 : c0 + step]
-            dist, off = self.project(xy, np.broadcast_to(chunk, (n, len(chunk))))
-            j = dist.argmin(axis=1)
-            better = dist[rows, j] < best
-            best[better] = dist[rows, j][better]
-            best_lane[better] = self.seg_lane[chunk[j[better]]]
-            best_off[better] = off[rows, j][better]
-        return best_lane, best, best_off
+        d, o = self.distances_to_lanes(xy, lanes)
+        j = d.argmin(axis=1)
+        rows = np.arange(len(xy))
+        return np.asarray(lanes)[j], d[rows, j], o[rows, j]
 
     def distances_to_lanes(self, xy: np.ndarray, lanes) -> tuple[np.ndarray, np.ndarray]:
         """Distance [m] and lane offset [m] of each point to each of ``lanes``: two (n, L) arrays."""
         d = np.empty((len(xy), len(lanes)))
         o = np.empty((len(xy), len(lanes)))
         for j, k in enumerate(lanes):
-            _, d[:, j], o[:, j] = self.nearest_on_lanes(xy, [k])
+            d[:, j], o[:, j] = self.distance_to_lane(xy, int(k))
         return d, o
 
     def candidates(
@@ -213,22 +224,44 @@ class LaneIndex:
         *,
         max_distance_m: float,
         max_angle_deg: float,
-        k: int = 24,
+        k: int = 8,
+        chunk: int = 100_000,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest heading-compatible lane per point: (lane idx or −1, distance [m], offset [m])."""
+        """Nearest heading-compatible lane per point: (lane idx or −1, distance [m], offset [m]).
+
+        The ``k`` nearest segments are tried first; points without a compatible one among them
+        are retried with ``6·k`` segments.
+        """
+        n = len(xy)
+        lane = np.full(n, -1, np.int64)
+        dist = np.full(n, np.inf)
+        off = np.zeros(n)
+        for c0 in range(0, n, chunk):
+            sl = slice(c0, min(c0 + chunk, n))
+            lane[sl], dist[sl], off[sl] = self._candidates(
+                xy[sl], bearing_deg[sl], max_distance_m, max_angle_deg, k
+            )
+        retry = np.flatnonzero(lane < 0)
+        if len(retry) and k < len(self.seg_a):
+            lane[retry], dist[retry], off[retry] = self._candidates(
+                xy[retry], bearing_deg[retry], max_distance_m, max_angle_deg, 6 * k
+            )
+        return lane, dist, off
+
+    def _candidates(self, xy, bearing_deg, max_distance_m, max_angle_deg, k):
         n = len(xy)
         if n == 0:
-            return np.zeros(0, int), np.zeros(0), np.zeros(0)
+            return np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+        if self._seg_bearing is None:
+            self._seg_bearing = np.degrees(np.arctan2(self.seg_d[:, 0], self.seg_d[:, 1]))
         k = min(k, len(self.seg_a))
         _, segs = self.tree.query(xy, k=k, distance_upper_bound=max_distance_m + self.seg_reach)
-        segs = np.atleast_2d(segs)
+        segs = np.asarray(segs).reshape(n, k)
         valid = segs < len(self.seg_a)
         segs = np.where(valid, segs, 0)
         dist, off = self.project(xy, segs)
-        seg_bearing = np.degrees(np.arctan2(self.seg_d[segs, 0], self.seg_d[segs, 1]))
-        dang = np.abs((seg_bearing - bearing_deg[:, None] + 180.0) % 360.0 - 180.0)
-        ok = valid & (dang <= max_angle_deg) & (dist <= max_distance_m)
-        score = np.where(ok, dist, np.inf)
+        dang = np.abs((self._seg_bearing[segs] - bearing_deg[:, None] + 180.0) % 360.0 - 180.0)
+        score = np.where(valid & (dang <= max_angle_deg) & (dist <= max_distance_m), dist, np.inf)
         j = score.argmin(axis=1)
         rows = np.arange(n)
         found = np.isfinite(score[rows, j])
@@ -325,13 +358,23 @@ class VehicleMatch:
 
 
 def match_vehicle(
-    index: LaneIndex, xy: np.ndarray, bearing_deg: np.ndarray, options: MatchOptions = MatchOptions()
+    index: LaneIndex,
+    xy: np.ndarray,
+    bearing_deg: np.ndarray,
+    options: MatchOptions = MatchOptions(),
+    candidates: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> VehicleMatch:
-    """Match one vehicle's samples (front bumper [m, SUMO], bearing [deg]) in time order."""
+    """Match one vehicle's samples (front bumper [m, SUMO], bearing [deg]) in time order.
+
+    ``candidates`` = :meth:`LaneIndex.candidates` of these samples when already computed.
+    """
     n = len(xy)
-    lane, dist, off = index.candidates(
-        xy, bearing_deg, max_distance_m=options.max_distance_m, max_angle_deg=options.max_angle_deg
-    )
+    if candidates is None:
+        candidates = index.candidates(
+            xy, bearing_deg, max_distance_m=options.max_distance_m,
+            max_angle_deg=options.max_angle_deg,
+        )
+    lane, dist, off = candidates
     matched = lane >= 0
 
     def fail(reason: str) -> VehicleMatch:
@@ -398,18 +441,27 @@ def match_vehicle(
     spans = [(i, s) for i, s in enumerate(run_of_edge) if s[0] >= 0]
     covered = np.zeros(n, bool)
     for (i, (s0, s1)) in spans:
-        sl = np.arange(s0, s1 + 1)
+        sl = slice(s0, s1 + 1)
         covered[sl] = True
         lanes = index.lanes_of_edge[route[i]]
-        dd_all, oo_all = index.distances_to_lanes(xy[sl], lanes)
-        rows = np.arange(len(sl))
-        geo = dd_all.argmin(axis=1)
+        geo, gd, go = lane[sl].copy(), dist[sl].copy(), off[sl].copy()
+        foreign = ~np.isin(geo, lanes)  # blips onto other edges, unmatched samples
+        if foreign.any():
+            geo[foreign], gd[foreign], go[foreign] = index.nearest_on_lanes(xy[sl][foreign], lanes)
         smooth = _drop_short_runs(geo, options.min_lane_run)
-        # the geometric lane wins where the point lies outside the smoothed lane
-        inside = dd_all[rows, smooth] <= index.width[np.asarray(lanes)[smooth]] / 2.0
-        pick = np.where(inside, smooth, geo)
-        out_lane[sl] = np.asarray(lanes)[pick]
-        out_dist[sl], out_off[sl] = dd_all[rows, pick], oo_all[rows, pick]
+        differs = np.flatnonzero(smooth != geo)
+        pick, pd_, po = geo, gd, go
+        if len(differs):
+            sd, so = np.empty(len(differs)), np.empty(len(differs))
+            for k in np.unique(smooth[differs]):
+                sel = smooth[differs] == k
+                sd[sel], so[sel] = index.distance_to_lane(xy[sl][differs[sel]], int(k))
+            # the smoothed lane wins unless the point lies outside it
+            inside = sd <= index.width[smooth[differs]] / 2.0
+            take = differs[inside]
+            pick[take] = smooth[take]
+            pd_[take], po[take] = sd[inside], so[inside]
+        out_lane[sl], out_dist[sl], out_off[sl] = pick, pd_, po
     # 4) everything else (junctions, blips): the nearest lane along the route, SUMO's own rule
     span_at = np.full(n, -1)
     for (i, (s0, s1)) in spans:
@@ -418,11 +470,12 @@ def match_vehicle(
         before = span_at[g0 - 1] if g0 > 0 else 0
         after = span_at[g1] if g1 < n else len(route) - 1
         lanes = _route_lanes(index, route[before : after + 1])
-        d, o = index.distances_to_lanes(xy[g0:g1], lanes)
-        pick = d.argmin(axis=1)
-        rows = np.arange(g1 - g0)
-        out_lane[g0:g1] = np.asarray(lanes)[pick]
-        out_dist[g0:g1], out_off[g0:g1] = d[rows, pick], o[rows, pick]
+        gl, gd, go = lane[g0:g1].copy(), dist[g0:g1].copy(), off[g0:g1].copy()
+        # the nearest lane overall is the nearest route lane whenever it is on the route
+        other = ~np.isin(gl, lanes)
+        if other.any():
+            gl[other], gd[other], go[other] = index.nearest_on_lanes(xy[g0:g1][other], lanes)
+        out_lane[g0:g1], out_dist[g0:g1], out_off[g0:g1] = gl, gd, go
     return VehicleMatch(True, route, out_lane, out_off, out_dist, matched, "")
 
 
@@ -555,9 +608,13 @@ def match_tracks(tracks, georef, index: LaneIndex, options: MatchOptions = Match
     sx, sy = georef.site_to_sumo(fx, fy)
     bearing = georef.site_heading_to_bearing(tracks["heading"].to_numpy())
     xy = np.c_[sx, sy]
+    lane, dist, off = index.candidates(
+        xy, bearing, max_distance_m=options.max_distance_m, max_angle_deg=options.max_angle_deg
+    )
     for s, e in zip(starts, ends):
         vid = int(tid[s])
-        m = match_vehicle(index, xy[s:e], bearing[s:e], options)
+        m = match_vehicle(index, xy[s:e], bearing[s:e], options,
+                          candidates=(lane[s:e], dist[s:e], off[s:e]))
         report.vehicles += 1
         report.samples += e - s
         report.unmatched_samples += m.unmatched_samples

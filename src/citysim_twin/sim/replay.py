@@ -51,6 +51,8 @@ KEEP_ROUTE = 3
 """moveToXY keepRoute bits: 1 = map onto the route, 2 = exact x/y (see docs/sumo_notes)."""
 MODEL_EXTRA_S = 300.0
 """How long [s] model-driven vehicles may keep driving after the last observed step."""
+INVALID_BELOW = -1e9
+"""Subscription values below this are SUMO's INVALID_DOUBLE (vehicle not in the network yet)."""
 DISTANCE_TOLERANCE_M = 0.5
 """A model-driven vehicle has covered its observed path when within this distance [m] of it."""
 
@@ -308,7 +310,7 @@ class ReplayEngine:
         vehicle = self.plan.row_vehicle
         for r in range(a, b):
             d = res.get(vid[r])
-            if d is None or not d[L]:  # unknown, or still waiting for insertion
+            if d is None or d[P][0] < INVALID_BELOW:  # unknown, or still waiting for insertion
                 self._lost.add(int(vehicle[r]))
                 continue
             self._present[r] = True
@@ -326,7 +328,7 @@ class ReplayEngine:
         c = self.sumo.constants
         for i, vid in self._active_model.items():
             d = res.get(vid)
-            if d is None or not d[c.VAR_LANE_ID]:  # arrived, or still waiting for insertion
+            if d is None or d[c.VAR_POSITION][0] < INVALID_BELOW:  # arrived, or not inserted yet
                 if i in self._inserted and i not in self._arrived:
                     self._arrived[i] = step
                     self._model_reached.add(i)

@@ -36,12 +36,12 @@ def simulated_tracks(res: ReplayResult) -> pd.DataFrame:
     Extra columns: ``sumo_lane`` (SUMO lane id) and ``mode`` (exact/model).
     """
     plan = res.plan
-    veh = plan.vehicles
+    attr = _vehicle_attrs(plan)
     parts = []
     ok = res.exact_present
     if ok.any():
         vi = plan.row_vehicle[ok]
-        length = np.array([veh[i].length for i in vi])
+        length = attr["length"][vi]
         x, y, h = _centre_site(res, res.exact_x[ok], res.exact_y[ok], res.exact_angle[ok], length)
         parts.append(pd.DataFrame({
             "step": plan.row_step[ok], "vehicle": vi, "x": x, "y": y, "heading": h,
@@ -51,7 +51,7 @@ def simulated_tracks(res: ReplayResult) -> pd.DataFrame:
     m = res.model_rows
     if len(m):
         vi = m["vehicle"].to_numpy()
-        length = np.array([veh[i].length for i in vi])
+        length = attr["length"][vi]
         x, y, h = _centre_site(res, m["x"].to_numpy(), m["y"].to_numpy(), m["angle"].to_numpy(), length)
         parts.append(pd.DataFrame({
             "step": m["step"].to_numpy(), "vehicle": vi, "x": x, "y": y, "heading": h,
@@ -65,17 +65,26 @@ def simulated_tracks(res: ReplayResult) -> pd.DataFrame:
     vi = df["vehicle"].to_numpy(int)
     df["frame"] = (df["step"].to_numpy(np.int64) * plan.step_frames).astype(np.int32)
     df["t"] = df["frame"] / plan.fps
-    df["track_id"] = np.array([veh[i].track_id for i in vi], np.int64)
-    df["car_id"] = np.array([veh[i].car_id for i in vi], np.int64)
-    df["segment"] = np.array([veh[i].segment for i in vi], np.int16)
-    df["length"] = np.array([veh[i].length for i in vi], np.float32)
-    df["width"] = np.array([veh[i].width for i in vi], np.float32)
+    for col in ("track_id", "car_id", "segment", "length", "width"):
+        df[col] = attr[col][vi]
     df["lane_id"] = -1
     df["sumo_lane"] = df["sumo_lane"].astype(str)
     df["mode"] = df["mode"].astype(str)
     out = conform(df.drop(columns=["step", "vehicle"]))
     out.attrs.update(source="citysim-twin replay (SUMO)", frame="site", fps=plan.fps)
     return out
+
+
+def _vehicle_attrs(plan) -> dict[str, np.ndarray]:
+    """Per planned vehicle arrays (index = plan vehicle index) of ids and box size."""
+    v = plan.vehicles
+    return {
+        "track_id": np.array([x.track_id for x in v], np.int64),
+        "car_id": np.array([x.car_id for x in v], np.int64),
+        "segment": np.array([x.segment for x in v], np.int16),
+        "length": np.array([x.length for x in v], np.float64),
+        "width": np.array([x.width for x in v], np.float64),
+    }
 
 
 def exact_fidelity(res: ReplayResult) -> dict:
@@ -86,7 +95,7 @@ def exact_fidelity(res: ReplayResult) -> dict:
     out = {"exact_rows": int(len(ok)), "exact_rows_missing": int((~ok).sum())}
     if ok.any():
         vi = plan.row_vehicle[ok]
-        length = np.array([plan.vehicles[i].length for i in vi])
+        length = _vehicle_attrs(plan)["length"][vi]
         x, y, _ = _centre_site(res, res.exact_x[ok], res.exact_y[ok], res.exact_angle[ok], length)
         err = np.hypot(x - obs["x"].to_numpy()[ok], y - obs["y"].to_numpy()[ok])
         hint = np.asarray(plan.lane_ids, dtype=object)[plan.row_lane[ok]]
@@ -98,6 +107,7 @@ def exact_fidelity(res: ReplayResult) -> dict:
             position_error_mean_m=float(err.mean()),
             position_error_max_m=float(err.max()),
             lane_agreement=float(agree.mean()),
+            off_lane_rows=int((sim_lane == "").sum()),
             lane_agreement_normal_edges=float(agree[~internal].mean()) if (~internal).any() else None,
             lane_agreement_junctions=float(agree[internal].mean()) if internal.any() else None,
         )
@@ -189,7 +199,7 @@ def model_metrics(res: ReplayResult) -> tuple[dict, pd.DataFrame]:
     }))
     sim_hw = time_headways(pd.DataFrame({
         "step": rows["step"], "lane": rows["lane"], "lane_pos": rows["lane_pos"],
-        "speed": rows["speed"], "length": [plan.vehicles[i].length for i in rows["vehicle"]],
+        "speed": rows["speed"], "length": _vehicle_attrs(plan)["length"][rows["vehicle"].to_numpy()],
     })) if len(rows) else np.zeros(0)
     delays = tab["insertion_delay_s"].dropna().to_numpy() if "insertion_delay_s" in tab else np.zeros(0)
     summary = {

@@ -15,7 +15,6 @@ filled by linear interpolation (reported); samples are never extrapolated.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -100,27 +99,67 @@ class ReplayPlan:
         return self.begin_step * self.step_length
 
 
-def resample_vehicle(sub: pd.DataFrame, step_frames: int) -> tuple[pd.DataFrame, int]:
-    """Rows of one vehicle on the grid ``frame % step_frames == 0``; (rows, interpolated count)."""
-    frames = sub["frame"].to_numpy()
-    f0 = int(math.ceil(frames[0] / step_frames) * step_frames)
-    grid = np.arange(f0, frames[-1] + 1, step_frames)
-    if len(grid) == 0:
-        return sub.iloc[:0], 0
-    pos = np.searchsorted(frames, grid)
-    exact = (pos < len(frames)) & (frames[np.minimum(pos, len(frames) - 1)] == grid)
-    if exact.all():
-        return sub.iloc[pos].reset_index(drop=True), 0
-    out = {"frame": grid}
-    heading = np.unwrap(sub["heading"].to_numpy())
-    for col in ("x", "y", "speed", "lane_pos", "front_x", "front_y"):
-        out[col] = np.interp(grid, frames, sub[col].to_numpy())
-    out["heading"] = wrap_angle(np.interp(grid, frames, heading))
-    near = np.clip(np.searchsorted(frames, grid, side="right") - 1, 0, len(frames) - 1)
-    res = sub.iloc[near].reset_index(drop=True).copy()
-    for col, val in out.items():
-        res[col] = val
-    return res, int((~exact).sum())
+def _vehicle_bounds(tid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start/end (exclusive) row of each vehicle in a table sorted by vehicle."""
+    cut = np.flatnonzero(tid[1:] != tid[:-1]) + 1
+    return np.r_[0, cut], np.r_[cut, len(tid)]
+
+
+def resample_tracks(tracks: pd.DataFrame, step_frames: int) -> pd.DataFrame:
+    """A canonical table on the step grid ``frame % step_frames == 0``, gaps interpolated.
+
+    Vectorised over all vehicles: float columns are interpolated linearly between the samples
+    around each grid frame (``heading`` along the shorter arc), other columns take the previous
+    sample's value; no grid frame outside a vehicle's observed span is made up. Column
+    ``interpolated`` marks the filled rows; ``t`` is recomputed from ``frame`` when the table's
+    ``attrs["fps"]`` is known. The table must be sorted by (segment, track_id, frame).
+    """
+    tid = tracks["track_id"].to_numpy()
+    frame = tracks["frame"].to_numpy(np.int64)
+    if len(tid) == 0:
+        return tracks.assign(interpolated=np.zeros(0, bool))
+    start, end = _vehicle_bounds(tid)
+    f0 = -(-frame[start] // step_frames) * step_frames  # ceil to the grid
+    n = np.maximum((frame[end - 1] - f0) // step_frames + 1, 0)
+    veh = np.repeat(np.arange(len(start)), n)
+    offset = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+    grid = f0[veh] + offset * step_frames
+    # global key: vehicle rank and frame, increasing through the sorted table
+    rank = np.repeat(np.arange(len(start)), end - start)
+    span = int(frame.max() - frame.min() + 1)
+    key = rank * span + (frame - frame.min())
+    gkey = veh * span + (grid - frame.min())
+    prev = np.searchsorted(key, gkey, side="right") - 1
+    exact = frame[prev] == grid
+    nxt = np.minimum(prev + 1, end[veh] - 1)
+    gap = np.maximum(frame[nxt] - frame[prev], 1)
+    w = np.where(exact, 0.0, (grid - frame[prev]) / gap)
+    out = tracks.iloc[prev].reset_index(drop=True)
+    if not exact.all():
+        for col in tracks.columns:
+            if col == "frame" or tracks[col].dtype.kind != "f":
+                continue
+            a = tracks[col].to_numpy()
+            delta = a[nxt] - a[prev]
+            if col == "heading":
+                delta = wrap_angle(delta)
+            vals = a[prev] + w * delta
+            out[col] = (wrap_angle(vals) if col == "heading" else vals).astype(a.dtype)
+        out["frame"] = grid.astype(tracks["frame"].dtype)
+    out["interpolated"] = ~exact
+    fps = tracks.attrs.get("fps")
+    if fps:
+        out["t"] = out["frame"].to_numpy() / float(fps)
+    out.attrs = dict(tracks.attrs)
+    return out
+
+
+def _on_grid(tracks: pd.DataFrame, step_frames: int) -> bool:
+    frame = tracks["frame"].to_numpy(np.int64)
+    if (frame % step_frames).any():
+        return False
+    start, end = _vehicle_bounds(tracks["track_id"].to_numpy())
+    return bool(((frame[end - 1] - frame[start]) // step_frames + 1 == end - start).all())
 
 
 def build_plan(
@@ -134,95 +173,95 @@ def build_plan(
     model_ids: set[int] | None = None,
     all_model: bool = False,
 ) -> ReplayPlan:
-    """Plan the replay of one segment's ``tracks`` (canonical, sorted) with their ``matches``.
+    """Plan the replay of one segment's ``tracks`` with their ``matches``.
 
-    ``model_ids`` (track ids) or ``all_model`` select vehicles driven by SUMO's models; all other
-    matched vehicles are replayed exactly. Unmatched vehicles are left out (the matcher reports
-    them).
+    ``tracks`` must already be on the step grid (:func:`resample_tracks`; matching runs on the
+    same rows). ``model_ids`` (track ids) or ``all_model`` select vehicles driven by SUMO's
+    models; all other matched vehicles are replayed exactly. Unmatched vehicles are left out
+    (the matcher reports them).
     """
     dt = step_length_s(step_frames, fps)
+    if not _on_grid(tracks, step_frames):
+        raise ValueError(f"tracks are not on the {step_frames}-frame grid: resample_tracks first")
     model_ids = model_ids or set()
-    fx, fy = front_bumper(
-        tracks["x"].to_numpy(), tracks["y"].to_numpy(), tracks["heading"].to_numpy(),
-        tracks["length"].to_numpy(np.float64),
-    )
+    tid = tracks["track_id"].to_numpy()
+    start, end = _vehicle_bounds(tid)
+    heading = tracks["heading"].to_numpy()
+    length = tracks["length"].to_numpy(np.float64)
+    fx, fy = front_bumper(tracks["x"].to_numpy(), tracks["y"].to_numpy(), heading, length)
     sx, sy = georef.site_to_sumo(fx, fy)
-    work = tracks.assign(front_x=sx, front_y=sy)
-    lane_col = np.full(len(work), -1, np.int64)
-    lpos = np.zeros(len(work))
-    tid = work["track_id"].to_numpy()
-    bounds = np.r_[0, np.flatnonzero(np.diff(tid)) + 1, len(tid)]
-    for s, e in zip(bounds[:-1], bounds[1:]):
-        m = matches.get(int(tid[s]))
-        if m is not None and m.ok:
-            lane_col[s:e] = m.lane
-            lpos[s:e] = m.lane_pos
-    work["match_lane"] = lane_col
-    work["lane_pos"] = lpos
-
+    lane = np.full(len(tid), -1, np.int64)
+    lpos = np.zeros(len(tid))
+    keep = np.zeros(len(tid), bool)
+    vehicle = np.full(len(tid), -1, np.int64)
+    steps = tracks["frame"].to_numpy(np.int64) // step_frames
+    speed = tracks["speed"].to_numpy(np.float64)
+    car = tracks["car_id"].to_numpy()
+    seg = tracks["segment"].to_numpy()
+    width = tracks["width"].to_numpy(np.float64)
+    vclass = tracks["vclass"].to_numpy() if "vclass" in tracks else None
+    interp = tracks["interpolated"].to_numpy() if "interpolated" in tracks else np.zeros(len(tid), bool)
     vehicles: list[PlannedVehicle] = []
-    pieces = []
-    for s, e in zip(bounds[:-1], bounds[1:]):
+    for s, e in zip(start.tolist(), end.tolist()):
         track_id = int(tid[s])
         m = matches.get(track_id)
         if m is None or not m.ok:
             continue
-        rows, n_interp = resample_vehicle(work.iloc[s:e], step_frames)
-        if len(rows) == 0:
-            log.info("vehicle %s has no sample on the %d-frame grid; skipped", track_id, step_frames)
-            continue
-        steps = (rows["frame"].to_numpy() // step_frames).astype(np.int64)
+        lane[s:e], lpos[s:e], keep[s:e], vehicle[s:e] = m.lane, m.lane_pos, True, len(vehicles)
         mode = MODEL if (all_model or track_id in model_ids) else EXACT
         pv = PlannedVehicle(
-            vid=str(track_id),
-            track_id=track_id,
-            car_id=int(rows["car_id"].iloc[0]),
-            segment=int(rows["segment"].iloc[0]),
-            route=list(m.route),
-            length=float(np.median(rows["length"])),
-            width=float(np.median(rows["width"])),
-            mode=mode,
-            first_step=int(steps[0]),
-            last_step=int(steps[-1]),
-            vclass=str(rows["vclass"].iloc[0]) if "vclass" in rows else "passenger",
-            interpolated_samples=n_interp,
+            vid=str(track_id), track_id=track_id, car_id=int(car[s]), segment=int(seg[s]),
+            route=list(m.route), length=float(np.median(length[s:e])),
+            width=float(np.median(width[s:e])), mode=mode,
+            first_step=int(steps[s]), last_step=int(steps[e - 1]),
+            vclass=str(vclass[s]) if vclass is not None else "passenger",
+            interpolated_samples=int(interp[s:e].sum()),
         )
-        fxy = rows[["front_x", "front_y"]].to_numpy()
-        pv.observed_distance_m = float(np.hypot(*np.diff(fxy, axis=0).T).sum()) if len(fxy) > 1 else 0.0
+        pv.observed_distance_m = _path_length(sx[s:e], sy[s:e])
         if mode == MODEL:
-            _set_entry(pv, rows, index, steps, dt)
-        rows = rows.assign(step=steps, vehicle=len(vehicles), mode=mode)
-        pieces.append(rows)
+            _set_entry(pv, index, lane[s:e], lpos[s:e], speed[s:e], steps[s:e], sx[s:e], sy[s:e], dt)
         vehicles.append(pv)
-    if not pieces:
+    if not vehicles:
         raise UserInputError("no observed vehicle could be matched to the network; nothing to replay")
-    obs = pd.concat(pieces, ignore_index=True)
-    obs = obs.sort_values(["step", "vehicle"], kind="stable").reset_index(drop=True)
-    begin = int(obs["step"].min())
-    end = int(obs["step"].max())
+    is_model = np.array([v.mode == MODEL for v in vehicles])
+    mode_col = np.where(is_model[vehicle[keep]], MODEL, EXACT)
+    obs = pd.DataFrame({
+        "step": steps[keep], "vehicle": vehicle[keep], "track_id": tid[keep],
+        "x": tracks["x"].to_numpy()[keep], "y": tracks["y"].to_numpy()[keep],
+        "heading": heading[keep], "speed": speed[keep], "length": length[keep],
+        "front_x": sx[keep], "front_y": sy[keep], "match_lane": lane[keep],
+        "lane_pos": lpos[keep], "mode": mode_col,
+    })
+    order = np.lexsort((obs["vehicle"].to_numpy(), obs["step"].to_numpy()))
+    obs = obs.iloc[order].reset_index(drop=True)
+    begin, last = int(obs["step"].iloc[0]), int(obs["step"].iloc[-1])
     ex = obs[obs["mode"] == EXACT]
-    bearing = georef.site_heading_to_bearing(ex["heading"].to_numpy())
     return ReplayPlan(
         step_length=dt,
         step_frames=step_frames,
         fps=fps,
         begin_step=begin,
-        n_steps=end - begin + 1,
+        n_steps=last - begin + 1,
         vehicles=vehicles,
         row_step=ex["step"].to_numpy(np.int64),
         row_vehicle=ex["vehicle"].to_numpy(np.int64),
         row_x=ex["front_x"].to_numpy(),
         row_y=ex["front_y"].to_numpy(),
-        row_angle=bearing,
+        row_angle=georef.site_heading_to_bearing(ex["heading"].to_numpy()),
         row_lane=ex["match_lane"].to_numpy(np.int64),
         obs=obs,
         lane_ids=index.lane_ids,
     )
 
 
-def _set_entry(pv: PlannedVehicle, rows: pd.DataFrame, index: LaneIndex, steps, dt: float) -> None:
+def _path_length(x: np.ndarray, y: np.ndarray) -> float:
+    """Length [m] of the polyline through the points."""
+    return float(np.hypot(np.diff(x), np.diff(y)).sum()) if len(x) > 1 else 0.0
+
+
+def _set_entry(pv: PlannedVehicle, index: LaneIndex, lanes, lane_pos, speed, steps, sx, sy,
+               dt: float) -> None:
     """Entry state of a model-driven vehicle: first sample on a normal edge of its route."""
-    lanes = rows["match_lane"].to_numpy()
     normal = np.flatnonzero(~index.internal[lanes])
     j = int(normal[0]) if len(normal) else 0
     k = int(lanes[j])
@@ -231,10 +270,9 @@ def _set_entry(pv: PlannedVehicle, rows: pd.DataFrame, index: LaneIndex, steps, 
         pv.route = pv.route[pv.route.index(edge):]
     pv.depart_lane = int(index.lane_number[k])
     # SUMO places the front bumper at departPos; keep it on the lane
-    pv.depart_pos = float(np.clip(rows["lane_pos"].iloc[j], 0.0, max(index.length[k] - 0.1, 0.0)))
-    pv.depart_speed = float(max(rows["speed"].iloc[j], 0.0))
+    pv.depart_pos = float(np.clip(lane_pos[j], 0.0, max(index.length[k] - 0.1, 0.0)))
+    pv.depart_speed = float(max(speed[j], 0.0))
     pv.depart_time = float(steps[j] * dt)
     pv.first_step = int(steps[j])
-    fxy = rows[["front_x", "front_y"]].to_numpy()[j:]
-    pv.observed_distance_m = float(np.hypot(*np.diff(fxy, axis=0).T).sum()) if len(fxy) > 1 else 0.0
+    pv.observed_distance_m = _path_length(sx[j:], sy[j:])
     pv.observed_duration_s = float((steps[-1] - steps[j]) * dt)

@@ -28,7 +28,7 @@ from citysim_twin.geo import Georeference
 from citysim_twin.mapmatch import LaneIndex, MatchOptions, MatchReport, match_tracks
 from citysim_twin.sim import replay_metrics
 from citysim_twin.sim.replay import ReplayEngine
-from citysim_twin.sim.replay_plan import build_plan, step_length_s
+from citysim_twin.sim.replay_plan import build_plan, resample_tracks, step_length_s
 
 log = logging.getLogger(__name__)
 
@@ -82,9 +82,14 @@ def replay_tracks(
     dt = step_length_s(options.step_frames, fps)
     if tracks.empty:
         raise UserInputError("the recording holds no track rows; nothing to replay")
+    observed = int(tracks["track_id"].nunique())
+    synthetic = bool(tracks.attrs.get("synthetic", False))
+    t_res = time.perf_counter()
+    tracks = resample_tracks(tracks, options.step_frames)
+    timings = {"resample_s": time.perf_counter() - t_res}
     t_index = time.perf_counter()
     index = LaneIndex.from_net(net_file)
-    timings = {"index_s": time.perf_counter() - t_index}
+    timings["index_s"] = time.perf_counter() - t_index
     t_match = time.perf_counter()
     matches, mreport = match_tracks(tracks, georef, index, options.match)
     timings["match_s"] = time.perf_counter() - t_match
@@ -123,7 +128,7 @@ def replay_tracks(
     if not results:
         raise UserInputError("no observed vehicle could be matched to the network; nothing to replay")
     sim = pd.concat(sims, ignore_index=True) if len(sims) > 1 else sims[0]
-    report, vehicles = _report(results, mreport, options, tracks)
+    report, vehicles = _report(results, mreport, options, observed, synthetic)
     wall = time.perf_counter() - wall0
     sim_seconds = float(sum(r.steps_run for r in results) * dt)
     report.update(
@@ -141,7 +146,8 @@ def replay_tracks(
     return ReplayOutcome(report=report, tracks=sim, vehicles=vehicles, fcd_files=fcds)
 
 
-def _report(results, mreport: MatchReport, options: ReplayOptions, tracks) -> tuple[dict, pd.DataFrame]:
+def _report(results, mreport: MatchReport, options: ReplayOptions, observed: int,
+            synthetic: bool) -> tuple[dict, pd.DataFrame]:
     """Pool per-segment metrics into the replay report (contract keys first)."""
     mode = options.mode
     if mode == "exact" and options.simulate_ids:
@@ -156,7 +162,7 @@ def _report(results, mreport: MatchReport, options: ReplayOptions, tracks) -> tu
     n_exact = sum(sum(1 for v in r.plan.vehicles if v.mode == "exact") for r in results)
     report: dict = {
         "mode": mode,
-        "vehicles_observed": int(tracks["track_id"].nunique()),
+        "vehicles_observed": observed,
         "vehicles_replayed": int(n_exact - lost + inserted_model),
         "vehicles_lost": int(lost),
         "teleports": int(sum(r.teleports for r in results)),
@@ -164,7 +170,7 @@ def _report(results, mreport: MatchReport, options: ReplayOptions, tracks) -> tu
         "vehicles_planned": planned,
         "vehicles_refused_by_sumo": {k: v for r in results for k, v in r.refused.items()},
         "matching": mreport.describe(),
-        "synthetic_input": bool(tracks.attrs.get("synthetic", False)),
+        "synthetic_input": synthetic,
     }
     rows = [e for e in exact if e.get("position_error_p99_m") is not None]
     if rows:
