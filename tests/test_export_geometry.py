@@ -123,3 +123,24 @@ def test_triangulation_heights_per_owner_with_dropped_polygons():
     tri = polygons.triangulate(parts, owner, np.array([1.0, 2.0, 3.0, 4.0]))
     z_by_owner = {o: set(tri.points[tri.tris[tri.face_owner == o]].reshape(-1, 3)[:, 2]) for o in (0, 2)}
     assert z_by_owner == {0: {1.0}, 2: {3.0}}
+
+
+@given(
+    st.lists(st.floats(-1.2, 1.2), min_size=1, max_size=8),
+    st.lists(st.floats(0.3, 30.0), min_size=8, max_size=8),
+    st.floats(1.0, 2.5),
+)
+@settings(max_examples=60, deadline=None)
+def test_random_polyline_strips_match_buffers_and_face_up(turns, steps, half):
+    heading, pts = 0.0, [(0.0, 0.0)]
+    for turn, step in zip(turns, steps):
+        heading += turn
+        pts.append((pts[-1][0] + step * np.cos(heading), pts[-1][1] + step * np.sin(heading)))
+    m = strips.strip_mesh(Polylines.from_list([pts]), np.array([half]))
+    assert m.n_faces > 0
+    assert (m.face_normals()[:, 2] > 0).all()
+    covered = shapely.union_all([shapely.Polygon(t) for t in m.points[m.tris][:, :, :2]])
+    ref = shapely.buffer(shapely.LineString(pts), half, cap_style="flat", join_style="mitre",
+                         mitre_limit=strips.MITER_LIMIT)
+    iou = shapely.intersection(covered, ref).area / shapely.union(covered, ref).area
+    assert iou > 0.9
