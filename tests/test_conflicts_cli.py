@@ -47,7 +47,8 @@ def test_cli_writes_events_report_and_plots_deterministically(track_file, tmp_pa
 def test_cli_bad_input_exits_2_with_a_message(tmp_path, capsys):
     assert main(["conflicts", "intersection_a", "--tracks", str(tmp_path / "nope.parquet"),
                  "--out", str(tmp_path)]) == 2
-    assert "nope.parquet" in capsys.readouterr().err
+    err = capsys.readouterr().err.replace("\n", "")  # rich wraps long lines
+    assert "nope.parquet: track file not found" in err
     assert main(["conflicts", "intersection_a", "--tracks", str(tmp_path / "x.csv"),
                  "--ttc", "-1", "--out", str(tmp_path)]) == 2
     assert main(["conflicts", "intersection_a", "--compare", str(tmp_path / "a"),

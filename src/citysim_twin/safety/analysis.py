@@ -155,6 +155,8 @@ def analyse_conflicts(tracks: pd.DataFrame, scenario, params: ConflictParams = C
         "tracks": tr.summary(tracks),
         "params": params.describe(),
         "sampling": {"fps": fps, "step_s": step},
+        "extent_m": [float(tracks["x"].min()), float(tracks["x"].max()),
+                     float(tracks["y"].min()), float(tracks["y"].max())],
         "work": work,
     })
     log.info("conflicts: %d events (%s); scan %.1f s, PET %.1f s", len(events), label or

@@ -5,8 +5,8 @@ and one or more simulated track tables; :func:`compare_sources` (``conflicts --c
 also accepts folders written by ``citysim-twin conflicts``. Both produce:
 
 * counts and rates [events/h] per event type, measure (TTC, PET), variant (box, centre) and
-  threshold, with block-bootstrap 95 % confidence intervals (time blocks of ``block_s`` resampled
-  with replacement) and a CI for the difference of rates (simulated − observed);
+  threshold, with block-bootstrap 95 % confidence intervals (time blocks resampled with
+  replacement, 1/20 of the shorter side, 5–60 s) and a CI for the difference of rates;
 * two-sample Kolmogorov–Smirnov statistic/p-value and Wasserstein-1 distance [s] between the
   minTTC / minPET distributions, per type;
 * heatmaps of both sides and their difference (rates per cell), distribution plots;
@@ -46,6 +46,7 @@ class Side:
     synthetic: bool
     runs: int = 1
     run_durations_s: list[float] = field(default_factory=list)
+    extent: tuple | None = None  # observed tracks' bounds (xmin, xmax, ymin, ymax) [m]
 
     @classmethod
     def from_analyses(cls, label: str, analyses: list[ConflictAnalysis]) -> "Side":
@@ -61,8 +62,9 @@ class Side:
     def from_outputs(cls, label: str, folder: Path) -> "Side":
         events, report = load_conflict_outputs(folder)
         dur = float(report.get("tracks", {}).get("duration_s", 0.0))
+        extent = report.get("extent_m")
         return cls(label, events.assign(run=0), dur, str(folder),
-                   bool(report.get("synthetic")), 1, [dur])
+                   bool(report.get("synthetic")), 1, [dur], tuple(extent) if extent else None)
 
 
 @dataclass
@@ -154,9 +156,15 @@ def _distance_stats(a: np.ndarray, b: np.ndarray, cap: float) -> dict:
 
 def compare_events(observed: Side, simulated: Side, *, site: str, kind: str,
                    params: ConflictParams = ConflictParams(), n_boot: int = 1000, seed: int = 0,
-                   block_s: float = 60.0) -> dict:
-    """The comparison report (a JSON-ready dict) of two sides' events."""
+                   block_s: float | None = None) -> dict:
+    """The comparison report (a JSON-ready dict) of two sides' events.
+
+    ``block_s``: bootstrap block length [s]; default: 1/20 of the shorter side, within 5–60 s.
+    """
     types = FREEWAY_TYPES if kind == "freeway" else INTERSECTION_TYPES
+    if block_s is None:
+        shorter = min(observed.duration_s, simulated.duration_s)
+        block_s = float(np.clip(shorter / 20.0, 5.0, 60.0))
     rng = np.random.default_rng(seed)
     keys, m_obs = _indicator_matrix(observed.events, types, params)
     _, m_sim = _indicator_matrix(simulated.events, types, params)
@@ -207,6 +215,8 @@ def compare_events(observed: Side, simulated: Side, *, site: str, kind: str,
         "distances": distances,
         "type_mix": mix,
         "bootstrap": {"resamples": n_boot, "seed": seed, "block_s": block_s,
+                      "blocks": {"observed": int(b_obs.shape[0]),
+                                 "simulated": int(b_sim.shape[0])},
                       "method": "time blocks resampled with replacement, per side"},
         "note": "numbers, not a verdict: published SSAM-vs-crash validation is weak "
                 "(rank correlation 0.46 at 83 intersections)",
@@ -270,9 +280,10 @@ def _distribution_png(observed: Side, simulated: Side, col: str, types, cap: flo
 
 
 def _write_plots(folder: Path, observed: Side, simulated: Side, site: str, kind: str,
-                 params: ConflictParams) -> dict[str, str]:
+                 params: ConflictParams, report_extent=None) -> dict[str, str]:
     types = FREEWAY_TYPES if kind == "freeway" else INTERSECTION_TYPES
-    extent = _extent(observed.events, simulated.events)
+    extent = tuple(report_extent) if report_extent else _extent(observed.events,
+                                                                   simulated.events)
     cell = params.heat_cell_m * 2
     files = {}
     mid_ttc = params.ttc_thresholds_s[len(params.ttc_thresholds_s) // 2]
@@ -337,7 +348,11 @@ def _header_lines(report: dict) -> list[str]:
         f"Simulated: {s['label']} ({s['source']}){syn(s)}: {s['events']} events in "
         f"{s['duration_s']:.0f} s ({s['runs']} run(s)).",
         f"Bootstrap: {report['bootstrap']['resamples']} resamples of "
-        f"{report['bootstrap']['block_s']:g} s blocks, seed {report['bootstrap']['seed']}.",
+        f"{report['bootstrap']['block_s']:g} s blocks ({report['bootstrap']['blocks']['observed']}"
+        f" observed, {report['bootstrap']['blocks']['simulated']} simulated), seed "
+        f"{report['bootstrap']['seed']}"
+        + ("; fewer than 10 blocks on a side: the CIs are rough." if min(
+            report["bootstrap"]["blocks"].values()) < 10 else "."),
         f"Note: {report['note']}.",
     ]
 
@@ -379,7 +394,8 @@ def write_comparison(folder: str | Path, report: dict, observed: Side, simulated
     """comparison.json/.md/.html and the plots, built in a temp folder then moved into place."""
     folder = Path(folder)
     with atomic_dir(folder) as tmp:
-        images = _write_plots(tmp, observed, simulated, report["site"], report["kind"], params)
+        images = _write_plots(tmp, observed, simulated, report["site"], report["kind"], params,
+                              report.get("common_extent_m"))
         report = report | {"files": images}
         write_json(tmp / "comparison.json", report)
         atomic_write_text(tmp / "comparison.md", render_markdown(report, images))
@@ -390,6 +406,34 @@ def write_comparison(folder: str | Path, report: dict, observed: Side, simulated
 
 # ---- entry points ---------------------------------------------------------------------------
 
+def crop_tracks(tracks: pd.DataFrame, extent) -> pd.DataFrame:
+    """Rows inside ``extent`` (xmin, xmax, ymin, ymax) [m]: the observed camera's field of view."""
+    xmin, xmax, ymin, ymax = extent
+    x, y = tracks["x"].to_numpy(), tracks["y"].to_numpy()
+    out = tracks[(x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)]
+    out.attrs.update(tracks.attrs)
+    return out
+
+
+def crop_events(events: pd.DataFrame, extent) -> pd.DataFrame:
+    """Events whose location lies inside ``extent`` [m]."""
+    xmin, xmax, ymin, ymax = extent
+    x = events["x"].fillna(events.get("x_pet")).to_numpy(np.float64)
+    y = events["y"].fillna(events.get("y_pet")).to_numpy(np.float64)
+    return events[(x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)]
+
+
+def _analysed_side(label: str, tables: list[pd.DataFrame], scenario, params,
+                   extent=None) -> tuple[Side, tuple]:
+    analyses = []
+    for i, t in enumerate(tables):
+        if extent is not None:
+            t = crop_tracks(t, extent)
+        analyses.append(analyse_conflicts(t, scenario, params,
+                                          label=label if len(tables) == 1 else f"{label} {i}"))
+    return Side.from_analyses(label, analyses), tuple(analyses[0].report["extent_m"])
+
+
 def compare_conflicts(observed_tracks: pd.DataFrame, simulated_tracks, scenario,
                       params: ConflictParams = ConflictParams(), *, out_dir=None,
                       n_boot: int = 1000, seed: int = 0,
@@ -397,31 +441,36 @@ def compare_conflicts(observed_tracks: pd.DataFrame, simulated_tracks, scenario,
     """Analyse observed and simulated tracks with the same code and compare the conflicts.
 
     ``simulated_tracks``: one canonical table or a list of them (several seeds; their blocks
-    are pooled for the CIs). Writes the report files into ``out_dir`` when given.
+    are pooled for the CIs). Simulated tracks are cropped to the observed tracks' extent (the
+    camera's field of view) first. Writes the report files into ``out_dir`` when given.
     """
     sims = simulated_tracks if isinstance(simulated_tracks, (list, tuple)) else [simulated_tracks]
-    obs = Side.from_analyses(labels[0], [analyse_conflicts(observed_tracks, scenario, params,
-                                                           label=labels[0])])
-    sim = Side.from_analyses(labels[1], [analyse_conflicts(s, scenario, params,
-                                                           label=f"{labels[1]} {i}")
-                                         for i, s in enumerate(sims)])
-    return _finish(obs, sim, scenario, params, out_dir, n_boot, seed)
+    obs, extent = _analysed_side(labels[0], [observed_tracks], scenario, params)
+    sim, _ = _analysed_side(labels[1], list(sims), scenario, params, extent)
+    return _finish(obs, sim, scenario, params, out_dir, n_boot, seed, extent)
 
 
-def _finish(obs: Side, sim: Side, scenario, params, out_dir, n_boot, seed) -> ComparisonResult:
+def _finish(obs: Side, sim: Side, scenario, params, out_dir, n_boot, seed,
+            extent) -> ComparisonResult:
     report = compare_events(obs, sim, site=scenario.name, kind=scenario.kind, params=params,
                             n_boot=n_boot, seed=seed)
+    report["common_extent_m"] = list(extent) if extent is not None else None
     paths = write_comparison(out_dir, report, obs, sim, params) if out_dir is not None else {}
     return ComparisonResult(report, paths)
 
 
-def _side(source: str | Path, label: str, scenario, params: ConflictParams) -> Side:
+def _side(source: str | Path, label: str, scenario, params: ConflictParams,
+          extent=None) -> tuple[Side, tuple | None]:
+    """A comparison side from a conflicts output folder or from tracks (cropped to ``extent``)."""
     from citysim_twin.errors import UserInputError
     from citysim_twin.safety.sources import load_tracks
 
     path = Path(source)
     if path.is_dir() and (path / EVENTS_PARQUET).is_file():
-        return Side.from_outputs(label, path)
+        side = Side.from_outputs(label, path)
+        if extent is not None:
+            side.events = crop_events(side.events, extent)
+        return side, side.extent
     if not path.exists():
         raise UserInputError(f"{path}: not found (--compare expects track files, recording "
                              "folders or conflicts output folders)")
@@ -429,12 +478,15 @@ def _side(source: str | Path, label: str, scenario, params: ConflictParams) -> S
         tracks, where = load_tracks(scenario, data=path)
     else:
         tracks, where = load_tracks(scenario, tracks=path)
-    return Side.from_analyses(label, [analyse_conflicts(tracks, scenario, params, label=where)])
+    return _analysed_side(label, [tracks], scenario, params, extent)
 
 
 def compare_sources(a: str | Path, b: str | Path, scenario, params: ConflictParams,
                     out_dir: str | Path, *, n_boot: int = 1000, seed: int = 0) -> ComparisonResult:
-    """``conflicts --compare A B``: A observed, B simulated (files or folders, see module doc)."""
-    obs = _side(a, f"A: {Path(a).name}", scenario, params)
-    sim = _side(b, f"B: {Path(b).name}", scenario, params)
-    return _finish(obs, sim, scenario, params, out_dir, n_boot, seed)
+    """``conflicts --compare A B``: A observed, B simulated (files or folders, see module doc).
+
+    B is restricted to A's extent (its tracks, or for an output folder its events' locations).
+    """
+    obs, extent = _side(a, f"A: {Path(a).name}", scenario, params)
+    sim, _ = _side(b, f"B: {Path(b).name}", scenario, params, extent)
+    return _finish(obs, sim, scenario, params, out_dir, n_boot, seed, extent)
