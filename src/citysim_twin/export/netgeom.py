@@ -35,8 +35,7 @@ class NetGeometry:
     ``changeLeft``/``changeRight``; True when unrestricted),
     ``lanes`` (centre-lines, z kept). Junctions: ``junction_ids``, ``junction_type``,
     ``junction_rings`` (outlines), ``junction_z`` [m]. Crossings: ``crossing_ids``,
-    ``crossing_width`` [m], ``crossings`` (centre-lines). ``edge_has_opposite`` maps edge id →
-    bool (a reverse edge between the same junctions exists). ``net_offset`` and ``proj`` come from
+    ``crossing_width`` [m], ``crossings`` (centre-lines). ``net_offset`` and ``proj`` come from
     the net's ``<location>``; ``bounds`` = (xmin, ymin, xmax, ymax) local [m].
     """
 
@@ -54,7 +53,6 @@ class NetGeometry:
     lane_tls: np.ndarray
     lane_change: np.ndarray
     lanes: Polylines
-    edge_has_opposite: dict[str, bool]
     junction_ids: list[str]
     junction_type: list[str]
     junction_rings: list[np.ndarray]
@@ -100,11 +98,9 @@ def read_net_geometry(net_file: str | Path) -> NetGeometry:
 
     lane_ids, lane_edge, lane_to, lane_perm, shapes = [], [], [], [], []
     index, width, kind, tls = [], [], [], []
-    opposite: dict[str, bool] = {}
     for edge in net.getEdges(withInternal=False):
         eid = edge.getID()
-        frm, to = edge.getFromNode(), edge.getToNode()
-        opposite[eid] = any(o.getToNode() is frm for o in to.getOutgoing())
+        to = edge.getToNode()
         at_tls = to.getType().startswith("traffic_light")
         for lane in edge.getLanes():
             perms = set(lane.getPermissions())
@@ -156,7 +152,6 @@ def read_net_geometry(net_file: str | Path) -> NetGeometry:
         lane_tls=np.asarray(tls, bool),
         lane_change=change,
         lanes=lanes,
-        edge_has_opposite=opposite,
         junction_ids=j_ids,
         junction_type=j_type,
         junction_rings=rings,
