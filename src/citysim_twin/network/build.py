@@ -18,6 +18,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from citysim_twin import __version__
 from citysim_twin.errors import UserInputError, display_path
 from citysim_twin.fileio import atomic_dir, sha256_bytes, sha256_file, write_json
@@ -133,8 +135,6 @@ def osm_extent(path: Path) -> tuple[float, float, float, float]:
 def check_covers_site(extent, scenario: Scenario, source: str) -> None:
     """Raise unless the extract's extent contains the whole drone frame of the site."""
     w, h = scenario.frame_size_px
-    import numpy as np
-
     X = np.array([0, w, w, 0], float)
     Y = np.array([0, 0, h, h], float)
     lon, lat = scenario.georef.site_to_wgs84(*scenario.georef.px_to_site(X, Y))
@@ -167,7 +167,7 @@ def write_sumocfg(path: Path, net: Path, additional: list[Path]) -> None:
 
 
 def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: BuildInputs,
-             report: dict) -> tuple[Path | None, Path | None]:
+             georef: Georeference, report: dict) -> tuple[Path | None, Path | None]:
     """tlLogic from the signal log, fixed-time plan, replay check. Returns (tls, fixed) files."""
     from citysim_twin.io.signals import read_signal_log
     from citysim_twin.network.signal_plan import representative_plan
@@ -184,7 +184,9 @@ def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: 
         return None, None
     slog = read_signal_log(inputs.signal_log, scenario.signal_format, fps=scenario.fps)
     net = read_net(net_path)
-    mapping = map_links(net, slog.movements, inputs.settings)
+    w, h = scenario.frame_size_px
+    centre = np.array(georef.site_to_sumo(*georef.px_to_site(w / 2, h / 2)), float)
+    mapping = map_links(net, slog.movements, inputs.settings, centre)
     text, facts = tls_additional_xml(slog, mapping, f"{site} signal log {inputs.signal_log.name}")
     tls_file = work / f"{site}.tls.add.xml"
     tls_file.write_text(text, encoding="utf-8")
@@ -250,7 +252,7 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         shutil.copyfile(final, net_path)
         net = read_net(net_path)
         georef = georef.with_net_offset(net.net_offset)
-        tls_file, fixed_file = _signals(net_path, work, site, scenario, inputs, report)
+        tls_file, fixed_file = _signals(net_path, work, site, scenario, inputs, georef, report)
         sumocfg = work / f"{site}.sumocfg"
         write_sumocfg(sumocfg, net_path, [tls_file] if tls_file else [])
         report.update(edges=net.edges, junctions=net.junctions, tls=len(net.tls_ids))

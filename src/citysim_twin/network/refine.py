@@ -409,6 +409,37 @@ def refine_strips(scenario, settings) -> list[LaneStrip]:
     return strips_from_pixels(polygons, scenario.georef, indices, roles)
 
 
+def _by_role(matches: list[LaneMatch]) -> dict:
+    """Matched count, mean offset and width error per lane role (after refinement)."""
+    out = {}
+    for role in sorted({m.role for m in matches}):
+        ms = [m for m in matches if m.role == role]
+        ok = [m for m in ms if m.matched]
+        out[role] = {"polygons": len(ms), "matched": len(ok),
+                     "offset_mean_m": _r(np.mean([m.offset_mean_m for m in ok])) if ok else None,
+                     "width_error_mean_m": _r(np.mean([m.width_error_m for m in ok])) if ok
+                     else None}
+    return out
+
+
+def assign_roles(strips: list[LaneStrip], directions: dict, scenario) -> None:
+    """Label strips for the report: at intersections ``approach``/``departure`` (travel towards
+    or away from the frame centre); elsewhere the scenario's ``[lanes]`` lists (``mainline``,
+    ``auxiliary``, ``ramps``), else ``lane``."""
+    lanes = scenario.section("lanes")
+    named = {int(i): role for key, role in (("mainline", "mainline"), ("auxiliary", "auxiliary"),
+                                            ("ramps", "ramp"))
+             for i in lanes.get(key, [])}
+    w, h = scenario.frame_size_px
+    centre = np.array(scenario.georef.px_to_site(w / 2, h / 2), float)
+    for s in strips:
+        d = directions.get(s.index)
+        if scenario.kind == "intersection" and d is not None:
+            s.role = "approach" if float(np.dot(d, centre - s.midpoint)) > 0 else "departure"
+        else:
+            s.role = named.get(s.index, "lane")
+
+
 def refine_network(net_path: Path, work: Path, site, scenario, settings, georef: Georeference,
                    report: dict) -> Path:
     """Refine ``net_path``; returns the refined net (in ``work``) and fills ``report``."""
@@ -419,6 +450,7 @@ def refine_network(net_path: Path, work: Path, site, scenario, settings, georef:
         return net_path
     strips = refine_strips(scenario, settings)
     directions = strip_directions(strips, gap_m=float(settings.get("carriageway_gap_m", 1.5)))
+    assign_roles(strips, directions, scenario)
     net = read_net(net_path)
     before, agg_before = evaluate(strips, directions, net, georef)
     current, evaluation = net_path, agg_before
@@ -460,6 +492,7 @@ def refine_network(net_path: Path, work: Path, site, scenario, settings, georef:
         lane_patch=patch_facts,
         lanes=[{"before": b.describe(), "after": a.describe()}
                for b, a in zip(before, after, strict=True)],
+        lanes_by_role=_by_role(after),
     )
     log.info("%s: lanes matched %.0f%%, offset %.2f m -> %.2f m", site,
              100 * agg_after["matched_fraction"], agg_before["offset_mean_m"] or math.nan,

@@ -61,24 +61,39 @@ class LinkMapping:
                 "overridden_links": sorted(i for i, h in self.how.items() if h == "scenario")}
 
 
-def map_links(net: NetSummary, movements: tuple[str, ...], settings: dict | None = None
-              ) -> LinkMapping:
-    """Movement of every link of the net's (single) signal from geometry plus overrides.
+def site_tls(net: NetSummary, want: str | None, centre: np.ndarray | None) -> str:
+    """The traffic light the signal log drives: ``[build] tls_id``, the only one, or the one
+    whose incoming lanes end nearest ``centre`` (net coordinates of the site centre)."""
+    tls_ids = sorted({ln.tls for ln in net.links})
+    if want is not None and want not in tls_ids:
+        raise UserInputError(f"[build] tls_id = {want!r} is not in the net (has {tls_ids})")
+    if not tls_ids:
+        raise UserInputError("the network has no traffic light to drive from the signal log")
+    if want is not None or len(tls_ids) == 1:
+        return want or tls_ids[0]
+    if centre is None:
+        raise UserInputError(f"the network has {len(tls_ids)} traffic lights ({tls_ids}); "
+                             "name the one the signal log drives with [build] tls_id")
+    lanes = {ln.id: ln for ln in net.lanes}
+
+    def distance(tls: str) -> float:
+        ends = [lanes[f"{ln.from_edge}_{ln.from_lane}"].shape[-1] for ln in net.links
+                if ln.tls == tls and f"{ln.from_edge}_{ln.from_lane}" in lanes]
+        return float(np.linalg.norm(np.mean(ends, axis=0) - centre)) if ends else math.inf
+
+    return min(tls_ids, key=distance)
+
+
+def map_links(net: NetSummary, movements: tuple[str, ...], settings: dict | None = None,
+              centre: np.ndarray | None = None) -> LinkMapping:
+    """Movement of every link of the site's signal (:func:`site_tls`) from geometry plus
+    overrides.
 
     ``settings`` is the scenario's ``[build]`` section: ``rights`` ("permissive" default or
     "with_through"), ``signal_links`` {movement: [link indices]}, ``tls_id``.
     """
     settings = settings or {}
-    tls_ids = sorted({ln.tls for ln in net.links})
-    want = settings.get("tls_id")
-    if want is not None and want not in tls_ids:
-        raise UserInputError(f"[build] tls_id = {want!r} is not in the net (has {tls_ids})")
-    if not tls_ids:
-        raise UserInputError("the network has no traffic light to drive from the signal log")
-    if want is None and len(tls_ids) > 1:
-        raise UserInputError(f"the network has {len(tls_ids)} traffic lights ({tls_ids}); "
-                             "name the one the signal log drives with [build] tls_id")
-    tls_id = want or tls_ids[0]
+    tls_id = site_tls(net, settings.get("tls_id"), centre)
     links = [ln for ln in net.links if ln.tls == tls_id]
     n_links = max(ln.link_index for ln in links) + 1
     rights = settings.get("rights", "permissive")
