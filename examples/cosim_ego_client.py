@@ -1,6 +1,6 @@
 """Headless co-simulation client: drive one ego straight through the junction, stopping for red.
 
-Start the server first (`citysim-twin cosim intersection_a --port 8813`), then run
+Start the server first (`citysim-twin cosim intersection_a --port 8815`), then run
 `python examples/cosim_ego_client.py [PORT]`. Controller: follow a through movement's lanes at
 12 m/s, brake for a red/yellow light at the stop line and keep a 2 s gap to the vehicle ahead.
 """
@@ -12,7 +12,7 @@ import numpy as np
 
 from citysim_twin.cosim import Client
 
-with Client(port=int(sys.argv[1]) if len(sys.argv) > 1 else 8813, name="example ego") as sim:
+with Client(port=int(sys.argv[1]) if len(sys.argv) > 1 else 8815, name="example ego") as sim:
     tls = sim.welcome["traffic_lights"][0]
     heading = lambda a, b: math.atan2(b[1] - a[1], b[0] - a[0])  # noqa: E731
     turn = lambda l: abs(math.remainder(heading(*l["to_shape"][:2]) - heading(*l["from_shape"][-2:]), math.tau))  # noqa: E731

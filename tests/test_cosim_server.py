@@ -184,6 +184,12 @@ def test_wgs84_frame_round_trip(net, tmp_path):
         columns = state["vehicles"]
         assert isinstance(columns, dict) and len(columns["id"]) == len(columns["yaw"]) > 1
         v = vehicles_by_id(state)["ego"]
+        other = next(i for i, ego in zip(columns["id"], columns["ego"]) if not ego)
+        with pytest.raises(ServerError) as err:  # SUMO refuses: nothing advances
+            client.step([{"id": other, "x": float(lon), "y": float(lat), "yaw": 0.0}])
+        assert err.value.code == P.E_SIMULATION
+        again = client.step({"id": "ego", "x": float(lon), "y": float(lat), "yaw": 0.0})
+        assert again["seq"] == 31 and again["time"] == pytest.approx(state["time"] + 0.1)
     e, n = georef.wgs84_to_local(v["x"], v["y"])
     assert math.hypot(float(e) + 120.0, float(n) + 4.8) < 0.01
     assert server.wait() == 0

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import ipaddress
+import socket
 from pathlib import Path
+
+DEFAULT_PORT = 8815
+"""Not SUMO's TraCI default (8813), so CARLA's own bridge can run next to it."""
 
 
 def register(sub) -> None:
@@ -22,7 +26,8 @@ def register(sub) -> None:
         help="background traffic: exact replay of the recording, model-driven (calibrated "
         "vTypes), hybrid, or synthetic fringe-to-fringe flows (default: exact)",
     )
-    p.add_argument("--port", type=int, default=8813, help="TCP port (0 = any free port)")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT,
+                   help=f"TCP port (default {DEFAULT_PORT}; 0 = any free port)")  # fmt: skip
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default ./out)")
     p.add_argument("--data", type=Path, default=None, help="CitySim recording folder")
@@ -37,6 +42,11 @@ def register(sub) -> None:
                    help="give up when no client connects within this time [s]")  # fmt: skip
     p.add_argument("--max-message-bytes", type=int, default=1 << 20, help="bound on one message")
     p.add_argument("--max-steps", type=int, default=None, help="end after this many steps")
+    p.add_argument("--simulate-ids", metavar="IDS", default=None,
+                   help="hybrid: model-driven vehicles, as in `replay --simulate-ids` "
+                   "(default every second vehicle)")  # fmt: skip
+    p.add_argument("--vtypes", type=Path, default=None,
+                   help="calibrated vType additional file for model/hybrid traffic")  # fmt: skip
     p.add_argument("--fcd", action="store_true", help="also write SUMO's fcd.xml of every vehicle")
     p.set_defaults(func=run)
 
@@ -52,9 +62,9 @@ def run(args) -> int:
 
     log = logging.getLogger("citysim_twin.cosim")
     try:
-        address = ipaddress.ip_address(args.host)
-    except ValueError:
-        raise UserInputError(f"--host {args.host!r} is not an IP address") from None
+        address = ipaddress.ip_address(socket.gethostbyname(args.host))
+    except (OSError, ValueError):
+        raise UserInputError(f"--host {args.host!r} is not an IP address or known host") from None
     if not address.is_loopback:
         log.warning("binding %s: the co-simulation port is reachable from other hosts", args.host)
     if not 0 <= args.port <= 65535:
@@ -66,6 +76,8 @@ def run(args) -> int:
         raise UserInputError("--step-length must be in [0.001, 10] s")
     if not 1024 <= args.max_message_bytes <= 1 << 26:
         raise UserInputError("--max-message-bytes must be in [1024, 64 MiB]")
+    if args.vtypes is not None and not args.vtypes.is_file():
+        raise UserInputError(f"{args.vtypes}: vType file not found (--vtypes)")
     scenario = load_scenario(args.site)
     out_dir = args.out / scenario.name / "cosim"
     settings = CosimSettings(
@@ -77,6 +89,8 @@ def run(args) -> int:
         net_file=args.net,
         data_dir=args.data,
         fcd=args.fcd,
+        simulate_ids=args.simulate_ids,
+        vtypes_file=args.vtypes,
     )
     options = ServerOptions(
         host=args.host,

@@ -1,7 +1,7 @@
 """Client library for the co-simulation server (pure Python + msgpack; no SUMO needed).
 
     from citysim_twin.cosim import Client
-    with Client(port=8813) as sim:                      # hello / welcome
+    with Client(port=8815) as sim:                      # hello / welcome
         state = sim.step([{"id": "ego", "x": 0.0, "y": -20.0, "yaw": 1.57}])
         for v in state["vehicles"]: ...                 # every SUMO vehicle, export frame
     # leaving the block sends bye: the server writes its outputs and ends the run
@@ -35,7 +35,7 @@ class Client:
     def __init__(
         self,
         host: str = "127.0.0.1",
-        port: int = 8813,
+        port: int = 8815,
         *,
         frame: str = "local",
         layout: str = "records",

@@ -3,7 +3,8 @@
 ``exact``: every matched vehicle replayed with moveToXY on its full route; ``model``: every vehicle
 inserted at its observed entry and driven by SUMO's car-following model (calibrated vTypes when the
 network carries them); ``hybrid``: exact vehicles with their observed speed so model-driven ones
-react. The replay engine (:class:`citysim_twin.sim.replay.ReplayEngine`) is *attached* to the
+react (``--simulate-ids`` picks the model-driven ones; ``--vtypes`` loads calibrated vTypes).
+The replay engine (:class:`citysim_twin.sim.replay.ReplayEngine`) is *attached* to the
 co-simulation's SUMO and does one data step per simulation step (its step includes
 ``simulationStep``), so egos and replayed vehicles share one clock. When the recording ends,
 SUMO keeps running (model-driven vehicles finish their trips; no new replayed vehicles).
@@ -13,10 +14,14 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from pathlib import Path
 
 from citysim_twin.errors import UserInputError
 
 log = logging.getLogger(__name__)
+
+STEP_FRAMES = 3
+"""Data frames per SUMO step: 3 at 30 fps = 0.1 s (SUMO keeps whole milliseconds)."""
 
 
 @dataclass
@@ -25,6 +30,7 @@ class ReplayBackground:
 
     replay: object  # citysim_twin.sim.replay.ReplayEngine
     name: str = "exact"
+    additional: tuple = ()  # extra SUMO additional files (calibrated vTypes)
 
     @property
     def step_length(self) -> float:
@@ -67,18 +73,36 @@ class ReplayBackground:
         tracks, _report = read_tracks(source, scenario)
         first = tracks["segment"].min()
         tracks = tracks[tracks["segment"] == first].reset_index(drop=True)
+        try:  # newer replay plans want the tracks on the step grid first
+            from citysim_twin.sim.replay_plan import resample_tracks
+
+            tracks = resample_tracks(tracks, STEP_FRAMES)
+        except ImportError:
+            pass
         index = LaneIndex.from_net(network.net_file)
         matches, _match_report = match_tracks(tracks, network.georef, index)
         mode = settings.mode
-        all_tids = set(int(t) for t in tracks["track_id"].unique())
-        model_ids = all_tids if mode == "model" else set()
-        if mode == "hybrid":  # every second vehicle model-driven, deterministic
-            model_ids = set(sorted(all_tids)[1::2])
+        model_ids: set[int] = set()
+        if mode == "hybrid":
+            model_ids = hybrid_selection(tracks, settings.simulate_ids)
         plan = build_plan(
-            tracks, matches, index, network.georef, fps=scenario.fps,
+            tracks, matches, index, network.georef, fps=scenario.fps, step_frames=STEP_FRAMES,
             model_ids=model_ids, all_model=(mode == "model"),
         )  # fmt: skip
+        vtypes = (Path(settings.vtypes_file),) if settings.vtypes_file else ()
         replay = ReplayEngine(plan, network.net_file, network.georef,
-                              additional=network.additional, seed=settings.seed)  # fmt: skip
-        log.info("replay background: %d vehicles (%s) from %s", len(plan.vehicles), mode, source)
-        return cls(replay, name=mode)
+                              additional=network.additional + vtypes, seed=settings.seed)  # fmt: skip
+        log.info("replay background: %d vehicles (%s, %d model-driven) from %s",
+                 len(plan.vehicles), mode, len(model_ids) if mode == "hybrid" else
+                 (len(plan.vehicles) if mode == "model" else 0), source)  # fmt: skip
+        return cls(replay, name=mode, additional=vtypes)
+
+
+def hybrid_selection(tracks, spec: str | None) -> set[int]:
+    """Model-driven track ids of a hybrid run: ``spec`` as ``citysim-twin replay --simulate-ids``
+    (e.g. ``first:20``, ``random:50:1``), default every second vehicle by track id."""
+    if spec:
+        from citysim_twin.sim.replay_select import select_vehicles
+
+        return select_vehicles(tracks, spec)
+    return set(sorted(int(t) for t in tracks["track_id"].unique())[1::2])

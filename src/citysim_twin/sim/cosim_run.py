@@ -33,7 +33,8 @@ DEFAULT_STEP_S = 0.1
 @dataclass(frozen=True)
 class CosimSettings:
     """Run settings: background ``mode``, clock ``step_length`` [s] (None = data clock), ``seed``,
-    ``flow_veh_per_hour`` for ``flows``, optional ``net_file`` override, ``fcd`` output."""
+    ``flow_veh_per_hour`` for ``flows``, optional ``net_file`` override, ``fcd`` output,
+    ``simulate_ids`` (hybrid selection) and ``vtypes_file`` (calibrated vTypes) for replay."""
 
     mode: str = "exact"
     step_length: float | None = None
@@ -43,6 +44,8 @@ class CosimSettings:
     net_file: Path | None = None
     data_dir: Path | None = None
     fcd: bool = False
+    simulate_ids: str | None = None
+    vtypes_file: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -114,11 +117,17 @@ def run_cosim(
     out_dir.mkdir(parents=True, exist_ok=True)
     network = resolve_network(scenario, settings.net_file)
     background = make_background(scenario, network, settings, out_dir)
-    step_length = settings.step_length or getattr(background, "step_length", None)
+    data_step = getattr(background, "step_length", None)
+    if data_step and settings.step_length and abs(settings.step_length - data_step) > 1e-9:
+        raise UserInputError(
+            f"--step-length {settings.step_length} s: replayed traffic runs on the data clock "
+            f"({data_step} s); leave --step-length out or use --mode flows"
+        )
+    step_length = settings.step_length or data_step
     step_length = float(step_length or DEFAULT_STEP_S)
     config = EngineConfig(
         net_file=network.net_file,
-        additional=network.additional,
+        additional=network.additional + tuple(getattr(background, "additional", ())),
         background=background,
         step_length=step_length,
         begin=getattr(background, "begin", settings.begin),
