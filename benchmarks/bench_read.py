@@ -15,8 +15,10 @@ temporary folder, then times, each in a fresh subprocess (clean peak RSS):
 * ``reload`` — the same call again: served from the Parquet cache.
 
 Targets: reader ≤ 3 s, baseline / reader ≥ 3, reload ≤ 0.3 s, peak RSS ≤ 1.5 GB.
-Prints one JSON object; exit code 1 when a target is missed. Usage:
-``python benchmarks/bench_read.py [--rows N] [--keep DIR]``.
+Each mode runs ``--repeat`` times (default 3), interleaved so that all modes share the machine's
+load; the fastest run of each counts. CPU seconds and the load average are printed too (the
+machine is shared). Prints one JSON object; exit code 1 when a target is missed. Usage:
+``python benchmarks/bench_read.py [--rows N] [--keep DIR] [--repeat N]``.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -179,6 +182,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rows", type=int, default=1_000_000)
     parser.add_argument("--keep", type=Path, help="generate into (or reuse) this folder")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per mode; the fastest counts")
     parser.add_argument("--child", nargs=2, metavar=("MODE", "PATH"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -196,7 +200,13 @@ def main() -> int:
         env = dict(os.environ, CITYSIM_TWIN_CACHE=str(Path(tmp) / "cache"))
         _run_child("reader", csv, env)  # warm the OS page cache and imports once
         modes = ("baseline", "baseline_minimal", "reader", "reader_first", "reload")
-        results = {m: _run_child(m, csv, env) for m in modes}
+        runs: dict[str, list[dict]] = {m: [] for m in modes}
+        for _ in range(args.repeat):  # interleaved, so every mode sees the same machine load
+            for m in modes:
+                if m == "reader_first":
+                    shutil.rmtree(Path(env["CITYSIM_TWIN_CACHE"]) / "tracks", ignore_errors=True)
+                runs[m].append(_run_child(m, csv, env))
+        results = {m: min(r, key=lambda x: x["seconds"]) for m, r in runs.items()}
 
     summary = {
         "rows": args.rows,

@@ -28,6 +28,7 @@ CitySim CSV) is :mod:`citysim_twin.io.citysim_writer`.
 
 from __future__ import annotations
 
+import csv
 import fnmatch
 import gzip
 import logging
@@ -258,9 +259,7 @@ def _header_columns(path: Path) -> list[str]:
             line = fh.readline()
     except (OSError, UnicodeDecodeError, EOFError) as exc:
         raise UserInputError(f"{display_path(path)}: cannot read: {exc}") from None
-    import csv
-
-    return [c.strip() for c in next(csv.reader([line]), [])]
+    return next(csv.reader([line.rstrip("\r\n")]), [])
 
 
 def _map_columns(source: str, names: list[str]) -> tuple[dict[str, str], list[Problem], list[Problem]]:
@@ -269,14 +268,14 @@ def _map_columns(source: str, names: list[str]) -> tuple[dict[str, str], list[Pr
     warnings: list[Problem] = []
     mapping: dict[str, str] = {}
     known = set(CITYSIM_COLUMNS)
-    for name in names:
-        official = ALIASES.get(name, name)
+    for name in names:  # file spelling kept: it is what pyarrow selects by
+        official = ALIASES.get(name.strip(), name.strip())
         if official in mapping:
             errors.append(Problem(source, f"duplicate column (also given as '{mapping[official]}')",
                                   column=name))
         elif official in known:
             mapping[official] = name
-        elif name:
+        elif name.strip():
             warnings.append(Problem(source, "unknown column, ignored", column=name))
     for col in USED_COLUMNS:
         if col not in mapping:
@@ -289,7 +288,7 @@ def _map_columns(source: str, names: list[str]) -> tuple[dict[str, str], list[Pr
     return mapping, errors, warnings
 
 
-def _columns_from_table(table: pa.Table, mapping: dict[str, str], source: str, offset: int = 0):
+def _columns_from_table(table: pa.Table, mapping: dict[str, str], source: str):
     """Official name → float64 numpy array; errors for non-numeric columns."""
     arrays: dict[str, np.ndarray] = {}
     errors: list[Problem] = []
@@ -304,7 +303,7 @@ def _columns_from_table(table: pa.Table, mapping: dict[str, str], source: str, o
             bad = np.flatnonzero((values.isna() & ~blank).to_numpy())
             if len(bad):
                 shown = raw.iloc[bad[0]]
-                errors += _row_problems(source, bad + 1 + offset, name,
+                errors += _row_problems(source, bad + 1, name,
                                         f"not a number (e.g. {shown!r})")
             arrays[official] = values.to_numpy(np.float64)
         else:
@@ -315,7 +314,7 @@ def _columns_from_table(table: pa.Table, mapping: dict[str, str], source: str, o
 def _read_csv_columns(path: Path, mapping: dict[str, str], source: str):
     """Parse the used columns of a CitySim CSV as float64 (fast path, multi-threaded)."""
     wanted = {name: pa.float64() for name in mapping.values()}
-    read_opts = pacsv.ReadOptions(use_threads=True, block_size=8 << 20)
+    read_opts = pacsv.ReadOptions(use_threads=True)  # 1 MiB blocks: least CPU (measured)
     conv = pacsv.ConvertOptions(column_types=wanted, include_columns=list(wanted),
                                 strings_can_be_null=True)
     try:
@@ -438,7 +437,7 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     else:
         order = by_car
     rows, frame, car = rows[order], frame[order], car[order]
-    take = {col: arrays[col][rows] for col in arrays}
+    take = {col: arrays[col][rows] for col in USED_COLUMNS}  # Lat/Lon: sampled below
 
     # gaps
     same = car[1:] == car[:-1]
@@ -514,16 +513,17 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     report.lanes_seen = sorted(int(v) for v in np.unique(lane_file) if v >= 0)
 
     # WGS84 fit when the centre Lat/Lon are present and usable
-    if fit_georef and all(c in take for c in FIT_LATLON_COLUMNS):
-        lat, lon = take["carCenterLat"], take["carCenterLon"]
-        ok = np.flatnonzero(np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90)
-                            & (np.abs(lon) <= 180) & ((lat != 0) | (lon != 0)))
-        if len(ok) >= 2:
-            pick = ok[:: max(1, len(ok) // FIT_SAMPLE)]
-            report.fit_sample = np.c_[x[pick], y[pick], lon[pick], lat[pick]]
+    if fit_georef and all(c in arrays for c in FIT_LATLON_COLUMNS):
+        sample = np.arange(0, len(rows), max(1, len(rows) // FIT_SAMPLE))
+        lat = arrays["carCenterLat"][rows[sample]]
+        lon = arrays["carCenterLon"][rows[sample]]
+        ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180)
+        ok &= (lat != 0) | (lon != 0)
+        if ok.sum() >= 2:
+            lat, lon, pick = lat[ok], lon[ok], sample[ok]
+            report.fit_sample = np.c_[x[pick], y[pick], lon, lat]
             try:
-                report.wgs84_fit = scenario.georef.fitted_to_wgs84(
-                    x[pick], y[pick], lon[pick], lat[pick]).fit
+                report.wgs84_fit = scenario.georef.fitted_to_wgs84(x[pick], y[pick], lon, lat).fit
             except ValueError as exc:
                 warnings.append(Problem(source, f"georeference not fitted: {exc}",
                                         column="carCenterLat"))
