@@ -252,7 +252,8 @@ class PetParams:
     cell_m: float = 4.0
     refine_slack_s: float = 0.5
     refine_cells: int = 6
-    chunk_pairs: int = 1 << 15
+    chunk_pairs: int = 1 << 15  # piece pairs per exact-interval block
+    chunk_jobs: int = 1 << 22  # piece pairs expanded at once (bounds memory)
 
 
 def _cell_occupancy(p: Pieces, cell: float):
@@ -325,78 +326,91 @@ def pair_pet(tracks: pd.DataFrame, params: PetParams = PetParams()) -> pd.DataFr
     pair_min = gap[new_pair][pair_id]
     sel = (rank < params.refine_cells) & (gap <= pair_min + params.refine_slack_s)
     e, f, pair_id = e[sel], f[sel], pair_id[sel]
-    # every piece of A in the cell × every piece of B in the cell
-    na, nb = occ["count"][e], occ["count"][f]
-    job, k = expand_ranges(np.zeros(len(e), np.int64), na * nb)
-    ia = occ_piece[occ["first"][e][job] + k // nb[job]]
-    ib = occ_piece[occ["first"][f][job] + k % nb[job]]
-    pid = pair_id[job]
-    best = _refine(p, ia, ib, pid, int(pair_id.max()) + 1, params)
-    return best
+    # every piece of A in the cell × every piece of B in the cell, in chunks of piece pairs
+    sizes = occ["count"][e] * occ["count"][f]
+    state = _Best(int(pair_id.max()) + 1, params.horizon_s)
+    bounds = p.bounds()
+    chunk_of = np.cumsum(sizes) // params.chunk_jobs
+    for c in np.unique(chunk_of):
+        sel = np.flatnonzero(chunk_of == c)
+        ce, cf = e[sel], f[sel]
+        na, nb = occ["count"][ce], occ["count"][cf]
+        job, k = expand_ranges(np.zeros(len(sel), np.int64), na * nb)
+        ia = occ_piece[occ["first"][ce][job] + k // nb[job]]
+        ib = occ_piece[occ["first"][cf][job] + k % nb[job]]
+        _refine_chunk(p, bounds, ia, ib, pair_id[sel][job], state, params)
+    return state.table(p)
 
 
-def _refine(p: Pieces, ia, ib, pid, n_pairs: int, params: PetParams) -> pd.DataFrame:
+class _Best:
+    """Running per-pair minima over chunks: box PET (+ its piece pair and offset), centre PET
+    (+ its piece pair), and the upper bound from overlapping sampled footprints."""
+
+    def __init__(self, n_pairs: int, horizon: float):
+        self.horizon = horizon
+        self.pet = np.full(n_pairs, np.inf)
+        self.tau = np.full(n_pairs, np.nan)
+        self.ia = np.full(n_pairs, -1, np.int64)
+        self.ib = np.full(n_pairs, -1, np.int64)
+        self.cpet = np.full(n_pairs, np.inf)
+        self.cia = np.full(n_pairs, -1, np.int64)
+        self.cib = np.full(n_pairs, -1, np.int64)
+        self.ub = np.full(n_pairs, horizon)
+
+    def table(self, p: Pieces) -> pd.DataFrame:
+        has = np.isfinite(self.pet) & (self.pet <= self.horizon)
+        ra, rb, best_tau = self.ia[has], self.ib[has], self.tau[has]
+        _, _, coef = _sigma_bounds(p, ra, rb)
+        alpha = _alpha_at(coef, np.arange(len(ra)), best_tau - (p.t0[rb] - p.t0[ra]))
+        alpha = np.clip(np.nan_to_num(alpha, nan=0.0), 0.0, p.duration[ra])
+        t_a = p.t0[ra] + alpha
+        t_b = t_a + best_tau
+        xa, ya = p.position(ra, t_a)
+        xb, yb = p.position(rb, t_b)
+        out = pd.DataFrame({
+            "track_a": p.track[ra], "track_b": p.track[rb], "pet_box": self.pet[has],
+            "pet_overlap": self.pet[has] == 0.0, "t_pet_a": t_a, "t_pet_b": t_b,
+            "x_pet": 0.5 * (xa + xb), "y_pet": 0.5 * (ya + yb),
+            "heading_pet_a": p.heading[ra], "heading_pet_b": p.heading[rb],
+        })
+        # centre-point crossing of the same pair (NaN when the centre paths never cross)
+        cok = (self.cia[has] >= 0) & (self.cpet[has] <= self.horizon)
+        found, cta, ctb, cx, cy = centre_crossings(p, self.cia[has][cok], self.cib[has][cok])
+        for name, values in (("pet_centre", np.abs(ctb - cta)), ("t_pet_centre_a", cta),
+                             ("t_pet_centre_b", ctb), ("x_pet_centre", cx),
+                             ("y_pet_centre", cy)):
+            col = np.full(len(out), np.nan)
+            col[cok] = values
+            out[name] = col
+        return out[list(PET_COLUMNS)].sort_values(["track_a", "track_b"]).reset_index(drop=True)
+
+
+def _refine_chunk(p: Pieces, bounds, ia, ib, pid, best: _Best, params: PetParams) -> None:
     horizon = params.horizon_s
     # cheap filters: swept bounds overlap, and the time offsets can be within the horizon
-    xmin, xmax, ymin, ymax = p.bounds()
+    xmin, xmax, ymin, ymax = bounds
     ok = ((xmin[ia] <= xmax[ib]) & (xmin[ib] <= xmax[ia])
           & (ymin[ia] <= ymax[ib]) & (ymin[ib] <= ymax[ia]))
     ok &= (p.t0[ib] - p.t1[ia] <= horizon) & (p.t0[ia] - p.t1[ib] <= horizon)
     ia, ib, pid = ia[ok], ib[ok], pid[ok]
     # centre-point PET: crossings of the centre paths (cheap, on every remaining piece pair)
-    cpet = np.full(n_pairs, np.inf)
-    carg = np.full(n_pairs, -1, np.int64)
     found, cta, ctb, _, _ = centre_crossings(p, ia, ib)
-    _keep_min(cpet, carg, pid, np.where(found, np.abs(ctb - cta), np.inf), 0)
-    c_ia, c_ib = ia, ib
+    rows = _keep_min(best.cpet, pid, np.where(found, np.abs(ctb - cta), np.inf))
+    best.cia[pid[rows]], best.cib[pid[rows]] = ia[rows], ib[rows]
     # an upper bound per pair: sampled footprints (piece starts) that overlap; piece pairs that
-    # are further apart in time than the bound cannot hold the minimum
-    ub = np.full(n_pairs, horizon)
+    # are further apart in time than any such bound cannot hold the minimum
     static = boxes_overlap(_start_boxes(p, ia), _start_boxes(p, ib))
-    np.minimum.at(ub, pid[static], np.abs(p.t0[ib] - p.t0[ia])[static])
+    np.minimum.at(best.ub, pid[static], np.abs(p.t0[ib] - p.t0[ia])[static])
     time_gap = np.maximum(np.maximum(p.t0[ib] - p.t1[ia], p.t0[ia] - p.t1[ib]), 0.0)
-    ok = time_gap <= ub[pid] + 1e-9
+    ok = time_gap <= best.ub[pid] + 1e-9
     ia, ib, pid = ia[ok], ib[ok], pid[ok]
-    pet = np.full(n_pairs, np.inf)
-    arg = np.full(n_pairs, -1, np.int64)
-    tau_all = np.empty(len(ia))
     for s in range(0, len(ia), params.chunk_pairs):
         sl = slice(s, s + params.chunk_pairs)
         lo, hi = offset_interval(p, ia[sl], ib[sl])
         tau = np.where(lo > 0, lo, np.where(hi < 0, hi, 0.0))
-        tau_all[sl] = tau
-        _keep_min(pet, arg, pid[sl], np.where(lo <= hi, np.abs(tau), np.inf), s)
-    has = np.isfinite(pet) & (pet <= horizon)
-    rows = arg[has]
-    ra, rb = ia[rows], ib[rows]
-    best_tau = tau_all[rows]
-    coef_sigma = best_tau - (p.t0[rb] - p.t0[ra])
-    _, _, coef = _sigma_bounds(p, ra, rb)
-    alpha = _alpha_at(coef, np.arange(len(rows)), coef_sigma)
-    alpha = np.clip(np.nan_to_num(alpha, nan=0.0), 0.0, p.duration[ra])
-    t_a = p.t0[ra] + alpha
-    t_b = t_a + best_tau
-    xa, ya = p.position(ra, t_a)
-    xb, yb = p.position(rb, t_b)
-    out = pd.DataFrame({
-        "track_a": p.track[ra], "track_b": p.track[rb], "pet_box": pet[has],
-        "pet_overlap": pet[has] == 0.0, "t_pet_a": t_a, "t_pet_b": t_b,
-        "x_pet": 0.5 * (xa + xb), "y_pet": 0.5 * (ya + yb),
-        "heading_pet_a": p.heading[ra], "heading_pet_b": p.heading[rb],
-    })
-    # centre-point crossing of the same pair (NaN when the centre paths never cross)
-    crow = carg[has]
-    cok = crow >= 0
-    cr_a, cr_b = c_ia[crow[cok]], c_ib[crow[cok]]
-    found, cta, ctb, cx, cy = centre_crossings(p, cr_a, cr_b)
-    for name, values in (("pet_centre", np.abs(ctb - cta)), ("t_pet_centre_a", cta),
-                         ("t_pet_centre_b", ctb), ("x_pet_centre", cx), ("y_pet_centre", cy)):
-        col = np.full(len(out), np.nan)
-        col[cok] = values
-        out[name] = col
-    out.loc[out["pet_centre"] > horizon, ["pet_centre", "t_pet_centre_a", "t_pet_centre_b",
-                                          "x_pet_centre", "y_pet_centre"]] = np.nan
-    return out[list(PET_COLUMNS)].sort_values(["track_a", "track_b"]).reset_index(drop=True)
+        rows = _keep_min(best.pet, pid[sl], np.where(lo <= hi, np.abs(tau), np.inf))
+        g = pid[sl][rows]
+        best.ia[g], best.ib[g], best.tau[g] = ia[sl][rows], ib[sl][rows], tau[rows]
 
 
 def _start_boxes(p: Pieces, idx: np.ndarray) -> Boxes:
@@ -405,14 +419,15 @@ def _start_boxes(p: Pieces, idx: np.ndarray) -> Boxes:
                            2.0 * p.half_length[idx], 2.0 * p.half_width[idx])
 
 
-def _keep_min(best: np.ndarray, arg: np.ndarray, pid: np.ndarray, val: np.ndarray, offset: int):
-    """Per group ``pid``: keep the smallest ``val`` and its global row (ties: first row)."""
+def _keep_min(best: np.ndarray, pid: np.ndarray, val: np.ndarray) -> np.ndarray:
+    """Per group ``pid``: lower ``best`` to the smallest ``val`` (ties: first row); returns the
+    rows that improved a group's best."""
     if len(val) == 0:
-        return
+        return np.zeros(0, np.int64)
     order = np.lexsort((np.arange(len(val)), val, pid))
     first = np.r_[True, pid[order][1:] != pid[order][:-1]]
     rows = order[first]
-    g = pid[rows]
-    better = val[rows] < best[g]
-    best[g[better]] = val[rows][better]
-    arg[g[better]] = rows[better] + offset
+    better = val[rows] < best[pid[rows]]
+    rows = rows[better]
+    best[pid[rows]] = val[rows]
+    return rows
