@@ -139,7 +139,9 @@ def format_info(info: dict) -> list[str]:
         f"site        {s['name']} ({s['paper_name']}, CitySim folder {s['repo_name']}), {s['kind']}"
         f"{', signalised' if s['signalized'] else ''}",
         f"frame       {s['frame_size_px'][0]}x{s['frame_size_px'][1]} px at {s['fps']:g} fps; "
-        f"scale {s['px_per_m']} px/m{' (known)' if s['px_per_m_known'] else ''}",
+        + (f"scale {s['px_per_m']:g} px/m{' (published)' if s['px_per_m_known'] else ''}"
+           if isinstance(s["px_per_m"], (int, float))
+           else f"scale fitted from data (estimate {g['px_per_m']:.4g} px/m)"),
         f"lanes       {s['lane_polygons']} polygons ({s['lanes_file']})",
         f"georef      {'APPROXIMATE ' if g['approximate'] else ''}origin {g['origin_lat']:.6f}, "
         f"{g['origin_lon']:.6f}; image +X bearing {g['image_x_bearing_deg']:.1f} deg",
