@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -147,9 +148,11 @@ def main() -> int:
     ap.add_argument("--skip-full", action="store_true")
     args = ap.parse_args()
     rng = np.random.default_rng(2024)
-    numpy_res = bench_numpy(args.pairs, 3, rng)
+    numpy_res = bench_numpy(args.pairs, 5, rng)
     shapely_res, agreement = bench_shapely(args.shapely_pairs, rng)
     summary = {
+        "machine_load_1min": os.getloadavg()[0],
+        "cpus": os.cpu_count(),
         "ttc_numpy": numpy_res,
         "ttc_shapely_per_pair_baseline": shapely_res,
         "ttc_agreement": agreement,

@@ -21,7 +21,7 @@ FILES = ("conflict_events.parquet", "conflict_events.csv", "conflicts_report.jso
 @pytest.fixture(scope="module")
 def track_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("tracks") / "scene.parquet"
-    crossing_traffic(1.0, seed=3).to_parquet(path, index=False)
+    crossing_traffic(0.5, seed=3).to_parquet(path, index=False)
     return path
 
 
@@ -60,7 +60,7 @@ def test_compare_outputs_and_library_function(track_file, tmp_path):
     assert main(["-q", "conflicts", "intersection_a", "--tracks", str(track_file),
                  "--out", str(tmp_path / "obs")]) == 0
     other = tmp_path / "sim.parquet"
-    crossing_traffic(1.0, seed=4, vehicles_per_min=90).to_parquet(other, index=False)
+    crossing_traffic(0.5, seed=4, vehicles_per_min=90).to_parquet(other, index=False)
     assert main(["-q", "conflicts", "intersection_a", "--compare",
                  str(tmp_path / "obs" / "intersection_a"), str(other), "--bootstrap", "200",
                  "--out", str(tmp_path / "cmp")]) == 0
@@ -76,7 +76,7 @@ def test_compare_outputs_and_library_function(track_file, tmp_path):
     assert "<table>" in (folder / "comparison.html").read_text()
     # the library entry point: identical inputs give identical counts and zero distances
     scenario = load_scenario("intersection_a")
-    tracks = crossing_traffic(1.0, seed=3)
+    tracks = crossing_traffic(0.5, seed=3)
     res = compare_conflicts(tracks, [tracks, tracks], scenario, n_boot=100)
     for r in res.report["counts"]:
         assert r["simulated"]["rate_per_h"] == pytest.approx(r["observed"]["rate_per_h"])
