@@ -258,3 +258,79 @@ def test_step_timeout_and_fatal_framing(net, tmp_path):
     assert server.wait() == 0 and server.report()["end_reason"] == "protocol_error"
     with pytest.raises(OSError):  # one client per run: the port is closed
         raw_connect(server.port).recv(1)
+
+
+def test_background_traffic_reacts_to_the_ego(tmp_path):
+    """A stopped ego on a one-lane approach: SUMO's vehicles queue behind it, none drive through."""
+    net = build_cross_net(tmp_path / "net1", load_scenario(SITE).georef, lanes=1)
+    server = Server(net, tmp_path / "out")
+    ego = {"id": "ego", "x": -60.0, "y": -1.6, "yaw": 0.0}
+    with Client(port=server.port) as client:
+        for _ in range(600):
+            state = client.step(ego)
+    assert server.wait() == 0
+    same_lane = [v for v in state["vehicles"] if not v["ego"] and abs(v["y"] + 1.6) < 0.5
+                 and abs(math.remainder(v["yaw"], math.tau)) < 0.1]  # fmt: skip
+    queued = [v for v in same_lane if -60.0 - 30.0 < v["x"] < -60.0 and v["speed"] < 0.2]
+    assert queued, "a vehicle waits behind the ego"
+    leader = max(queued, key=lambda v: v["x"])
+    gap = (-60.0 - 4.6 / 2) - (leader["x"] + leader["length"] / 2)
+    assert 0.5 < gap < 5.0, gap  # stopped at about minGap (2.5 m) behind the ego's rear
+    assert not [v for v in same_lane if -55.0 < v["x"] < -12.0], "nobody passed through the ego"
+
+
+def _random_value(rng, depth=0):
+    kinds = ["int", "float", "str", "bytes", "none", "bool"] + (["list", "map"] if depth < 2 else [])
+    kind = rng.choice(kinds)
+    if kind == "int":
+        return rng.choice([0, 1, -1, 2**40, -(2**63), rng.randint(-1000, 1000)])
+    if kind == "float":
+        return rng.choice([0.0, -1e308, 1e308, float("nan"), float("inf"), rng.uniform(-1e3, 1e3)])
+    if kind == "str":
+        return "".join(rng.choice("ab\x00é☃ ") for _ in range(rng.randint(0, 8)))
+    if kind == "bytes":
+        return rng.randbytes(rng.randint(0, 8))
+    if kind in ("none", "bool"):
+        return None if kind == "none" else rng.random() < 0.5
+    if kind == "list":
+        return [_random_value(rng, depth + 1) for _ in range(rng.randint(0, 4))]
+    return {rng.choice(["x", "y", "yaw", "id", "seq", "egos", "type"]): _random_value(rng, depth + 1)
+            for _ in range(rng.randint(0, 4))}  # fmt: skip
+
+
+def test_fuzzed_messages_never_crash_or_desynchronise(net, tmp_path):
+    import random
+
+    rng = random.Random(1234)
+    server = Server(net, tmp_path, "--max-message-bytes", "2048")
+    with Client(port=server.port, name="fuzz") as client:
+        sock = client.sock
+        good = {"id": "ego", "x": -100.0, "y": -4.8, "yaw": 0.0}
+        advanced = 0
+        for i in range(300):
+            pick = rng.random()
+            if pick < 0.3:
+                payload = rng.randbytes(rng.randint(0, 40))
+            elif pick < 0.6:
+                payload = msgpack.packb(_random_value(rng), use_bin_type=True)
+            else:  # a step with one field replaced by garbage
+                ego = dict(good)
+                ego[rng.choice(list(ego))] = _random_value(rng)
+                msg = {"type": "step", "seq": client.seq + 1 + rng.choice([0, 0, 1, -1]),
+                       "egos": rng.choice([[ego], ego, [ego, ego], None])}  # fmt: skip
+                payload = msgpack.packb(msg, use_bin_type=True)
+            sock.sendall(len(payload).to_bytes(4, "big") + payload)
+            reply = P.recv_message(sock, timeout=10)
+            if reply["type"] == "state":  # the garbage happened to be a valid step
+                client.seq += 1
+                advanced += 1
+            else:
+                codes = {P.E_MALFORMED, P.E_TOO_LARGE, P.E_INVALID, P.E_UNKNOWN_TYPE,
+                         P.E_NOT_READY, P.E_OUT_OF_ORDER}  # fmt: skip
+                assert reply["type"] == "error" and reply["code"] in codes, reply
+        state = client.step(good)  # still in lockstep
+        assert state["seq"] == client.seq
+    assert server.wait() == 0
+    report = server.report()
+    assert report["end_reason"] == "client_bye" and report["steps"] == advanced + 1
+    assert sum(report["errors"].values()) == 300 - advanced

@@ -39,6 +39,7 @@ E_VERSION = "version"  # the client speaks another protocol version
 E_OUT_OF_ORDER = "out_of_order"  # step seq is not the expected one
 E_SIMULATION = "simulation"  # SUMO refused the command; nothing was advanced
 E_TIMEOUT = "timeout"  # the client was silent longer than the step timeout; the run ended
+E_INTERNAL = "internal"  # a server-side failure; the run ended with its outputs written
 
 # SUMO's vehicle signal bits (TraCI VAR_SIGNALS), named for clients
 SIGNAL_BITS = {

@@ -171,7 +171,7 @@ class CosimServer:
                 return END_DISCONNECT
             except Exception as exc:  # a bug or a SUMO failure: end cleanly, keep the outputs
                 log.exception("co-simulation step failed")
-                self._reply_error(conn, E_INTERNAL, f"server error, run ended: {exc}")
+                self._reply_error(conn, P.E_INTERNAL, f"server error, run ended: {exc}")
                 return END_ERROR
 
     def _welcome(self, hello: dict) -> dict:
