@@ -143,4 +143,4 @@ def test_random_polyline_strips_match_buffers_and_face_up(turns, steps, half):
     ref = shapely.buffer(shapely.LineString(pts), half, cap_style="flat", join_style="mitre",
                          mitre_limit=strips.MITER_LIMIT)
     iou = shapely.intersection(covered, ref).area / shapely.union(covered, ref).area
-    assert iou > 0.9
+    assert iou > 0.99

@@ -254,10 +254,52 @@ def strip_mesh(
     tris[1::2] = np.stack([r0, l1, l0], axis=1)
     face_owner = np.repeat(own[k], 2)
     mesh = TriMesh(pts, tris, st, face_owner)
-    # at a bend tighter than the half-width the inner edge folds back: those faces turn over;
-    # they lie inside the neighbouring quads' area, so dropping them leaves no gap
     up = mesh.face_normals()[:, 2] > 0
-    return mesh.select_faces(up).without_degenerate() if not up.all() else mesh.compacted().without_degenerate()
+    if up.all():
+        return mesh.compacted().without_degenerate()
+    # A bend tighter than the half-width folds the inner edge back and turns faces over. Dashes
+    # just lose those faces; whole strips of the (few) polylines concerned are re-meshed exactly
+    # from their buffer polygon instead.
+    if keep_segment is not None:
+        return mesh.select_faces(up).without_degenerate()
+    folded = np.unique(face_owner[~up])
+    rest = mesh.select_faces(~np.isin(face_owner, folded)).without_degenerate()
+    exact = _buffer_strips(lines, folded, hw[lines.starts[folded]], lat[lines.starts[folded]], z_offset)
+    return concat([rest, exact])
+
+
+def _buffer_strips(lines: Polylines, idx, half_width, lateral, z_offset: float) -> TriMesh:
+    """Strips of polylines ``idx`` as constrained triangulations of their shapely buffers
+    (flat caps, mitred like :func:`vertex_normals_2d`); UVs as in :func:`strip_mesh`."""
+    import shapely
+
+    from citysim_twin.export.polygons import triangulate
+
+    meshes = []
+    for i, hw, lat in zip(idx, half_width, lateral):
+        p = lines.points[lines.starts[i] : lines.starts[i + 1]]
+        centre = shapely.LineString(p[:, :2])
+        axis = centre if lat == 0 else shapely.offset_curve(
+            centre, lat, join_style="mitre", mitre_limit=MITER_LIMIT)
+        area = shapely.make_valid(shapely.buffer(
+            axis, hw, cap_style="flat", join_style="mitre", mitre_limit=MITER_LIMIT))
+        parts = [g for g in shapely.get_parts(area) if g.geom_type == "Polygon" and g.area > 1e-6]
+        if not parts:
+            continue
+        m = triangulate(np.array(parts, dtype=object), np.zeros(len(parts), np.int64))
+        xy = m.points[:, :2]
+        s_along = shapely.line_locate_point(centre, shapely.points(xy))
+        ahead = shapely.get_coordinates(shapely.line_interpolate_point(centre, s_along + 0.01))
+        back = shapely.get_coordinates(shapely.line_interpolate_point(centre, s_along - 0.01))
+        foot = shapely.get_coordinates(shapely.line_interpolate_point(centre, s_along))
+        d = ahead - back
+        side = np.sign(d[:, 0] * (xy[:, 1] - foot[:, 1]) - d[:, 1] * (xy[:, 0] - foot[:, 0]))
+        offset = side * np.hypot(*(xy - foot).T) - lat  # signed metres left of the strip axis
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p[:, :2], axis=0).T))])
+        pts = np.column_stack([xy, np.interp(s_along, arc, p[:, 2]) + z_offset])
+        st = np.column_stack([np.clip(offset + hw, 0.0, 2 * hw), s_along])
+        meshes.append(TriMesh(pts, m.tris, st, np.full(m.n_faces, i, np.int64)))
+    return concat(meshes).without_degenerate() if meshes else TriMesh.empty()
 
 
 def dashed_strip_mesh(
