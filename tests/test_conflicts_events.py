@@ -71,6 +71,8 @@ def test_freeway_cut_in_before_and_after_ttc_closed_form():
     # after: window [5.03, 8.03] s → smallest at t = 8.0 → (44 − 32)/4
     assert e["min_ttc_after_box"] == pytest.approx((44.0 - 4 * 8.0) / 4.0, abs=1e-6)
     assert e["min_ttc_box"] == pytest.approx(3.0, abs=1e-6)
+    assert e["t_min_ttc_box"] == pytest.approx(8.0, abs=1e-9)
+    assert e["t_lane_change"] == pytest.approx(151 / 30.0, abs=1e-9)
     # centre-point variant: centre distance / closing speed = |d|² / (d · Δv)
     dx, dy = 44.5 - 5 * 4.9, 3.6 * 0.45
     assert e["min_ttc_before_centre"] == pytest.approx((dx**2 + dy**2) / (dx * 5.0), abs=1e-6)

@@ -37,7 +37,7 @@ EVENT_COLUMNS = (
     "t_start", "t_end", "lane_a", "lane_b", "speed_a", "speed_b",
 )
 FREEWAY_COLUMNS = (
-    "lane_from", "lane_to", "follower_before", "follower_after",
+    "t_lane_change", "lane_from", "lane_to", "follower_before", "follower_after",
     "min_ttc_before_box", "min_ttc_before_centre", "min_ttc_after_box", "min_ttc_after_centre",
 )
 
@@ -192,20 +192,25 @@ def _follower(rows: pd.DataFrame, ego: int, lane: int) -> int | None:
 
 
 def _window_min(pf_index: dict, pf: pd.DataFrame, a: int, b: int | None, t0: float, t1: float):
-    """(min box TTC, min centre TTC) of pair {a, b} for t in [t0, t1]; inf when never close."""
+    """Minimum box TTC, its time, minimum centre TTC, its time — of pair {a, b} for t in
+    [t0, t1] [s]; (inf, NaN, inf, NaN) when the pair never comes close."""
+    none = (np.inf, np.nan, np.inf, np.nan)
     if b is None:
-        return np.inf, np.inf
+        return none
     rows = pf_index.get((min(a, b), max(a, b)))
     if rows is None:
-        return np.inf, np.inf
+        return none
     sub = pf.iloc[rows]
     sub = sub[(sub["t"] >= t0) & (sub["t"] <= t1)]
     if sub.empty:
-        return np.inf, np.inf
-    box = sub["ttc_box"].to_numpy(np.float64)
-    box = box[np.isfinite(box)]
-    cen = sub["ttc_centre"].to_numpy(np.float64)
-    return (float(box.min()) if len(box) else np.inf), float(cen.min())
+        return none
+    out = []
+    for col in ("ttc_box", "ttc_centre"):
+        v = sub[col].to_numpy(np.float64)
+        v = np.where(np.isfinite(v), v, np.inf)
+        k = int(np.argmin(v))
+        out += [float(v[k]), float(sub["t"].to_numpy()[k]) if np.isfinite(v[k]) else np.nan]
+    return tuple(out)
 
 
 def freeway_events(tracks: pd.DataFrame, pf: pd.DataFrame, pet: pd.DataFrame, roles: LaneRoles,
@@ -224,8 +229,10 @@ def freeway_events(tracks: pd.DataFrame, pf: pd.DataFrame, pet: pd.DataFrame, ro
         ego = int(lc.track_id)
         fb = _follower(_rows_at(by_frame, frames, lc.t_leave, fps), ego, int(lc.lane_from))
         fa = _follower(_rows_at(by_frame, frames, lc.t_enter, fps), ego, int(lc.lane_to))
-        bb, bc = _window_min(pf_index, pf, ego, fb, lc.t_leave - params.window_s, lc.t_leave)
-        ab, ac = _window_min(pf_index, pf, ego, fa, lc.t_enter, lc.t_enter + params.window_s)
+        bb, tbb, bc, tbc = _window_min(pf_index, pf, ego, fb, lc.t_leave - params.window_s,
+                                       lc.t_leave)
+        ab, tab, ac, tac = _window_min(pf_index, pf, ego, fa, lc.t_enter,
+                                       lc.t_enter + params.window_s)
         other = fa if fa is not None else fb
         records.append({
             "event_type": kind, "track_a": ego, "track_b": -1 if other is None else other,
@@ -235,7 +242,8 @@ def freeway_events(tracks: pd.DataFrame, pf: pd.DataFrame, pet: pd.DataFrame, ro
             "min_ttc_after_box": ab, "min_ttc_after_centre": ac,
             "min_ttc_box": min(bb, ab), "min_ttc_centre": min(bc, ac),
             "t_start": lc.t_leave - params.window_s, "t_end": lc.t_enter + params.window_s,
-            "t_min_ttc_box": lc.t_enter, "x": lc.x, "y": lc.y, "lane_a": int(lc.lane_to),
+            "t_min_ttc_box": tbb if bb <= ab else tab, "t_min_ttc_centre": tbc if bc <= ac else tac,
+            "t_lane_change": lc.t_enter, "x": lc.x, "y": lc.y, "lane_a": int(lc.lane_to),
         })
     lc_events = pd.DataFrame(records)
     if not lc_events.empty:
