@@ -90,3 +90,11 @@ def test_traffic_layer_over_the_base_map(tmp_path, georef):
     assert stage.GetPrimAtPath("/World/Map/Lanes").IsValid()  # base map sublayered
     assert stage.GetPrimAtPath("/World/Traffic").GetAttribute("citysim:synthetic").Get() is True
     assert len(stage.GetPrimAtPath("/World/Traffic").GetChildren()) == 3
+
+
+def test_data_rate_without_metadata_comes_from_the_clock(tmp_path, georef):
+    tracks = synthetic_tracks(n_vehicles=1, n_frames=20)
+    tracks["t"] = (tracks["frame"] - 5) / 10.0  # a 10 Hz simulation output, attrs cleared
+    tracks.attrs = {}
+    write_traffic_stage(tracks, georef, tmp_path / "t.usdc", "", {"proj4": georef.proj4})
+    assert Usd.Stage.Open(str(tmp_path / "t.usdc")).GetTimeCodesPerSecond() == 10.0
