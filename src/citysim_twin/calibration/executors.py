@@ -47,16 +47,23 @@ def run_chunk(task: ChunkTask) -> list[dict]:
     return [f.to_json() for f in fits]
 
 
+def check_executor_options(scheduler: str | None, workers: int) -> None:
+    """Validate ``--scheduler`` / ``--workers`` before any work starts (``UserInputError``)."""
+    if scheduler and not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
+        raise UserInputError(f"--scheduler must look like tcp://HOST:PORT, got {scheduler!r}")
+    if not scheduler and workers < 1:
+        raise UserInputError(f"--workers must be >= 1, got {workers}")
+
+
 @contextmanager
 def open_executor(
     scheduler: str | None = None, workers: int = 2, *, needs_sumo: bool = False
 ) -> Iterator[tuple[Executor, str]]:
     """Yield ``(executor, description)``: local spawn pool, or Dask when ``scheduler`` is set."""
+    check_executor_options(scheduler, workers)
     if scheduler:
         yield from _dask(scheduler, needs_sumo)
         return
-    if workers < 1:
-        raise UserInputError(f"--workers must be >= 1, got {workers}")
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
         yield pool, f"local process pool (spawn, {workers} workers)"
@@ -67,8 +74,6 @@ def _dask(address: str, needs_sumo: bool):
         from distributed import Client
     except ImportError as exc:  # pragma: no cover - dask[distributed] is a dependency
         raise UserInputError(f"--scheduler needs dask[distributed]: {exc}") from None
-    if not address.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
-        raise UserInputError(f"--scheduler must look like tcp://HOST:PORT, got {address!r}")
     try:
         client = Client(address, timeout="10s")
     except (OSError, TimeoutError) as exc:

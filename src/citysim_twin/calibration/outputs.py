@@ -2,7 +2,8 @@
 
 * ``<site>.vtypes.add.xml`` — one ``<vType>`` per vehicle class, ``id`` = the class name used by
   the synthesizer and replay (``car``, ``suv``, ``truck``, ``bus``; SUMO ``vClass`` set so replay
-  can also find them by SUMO class), ``carFollowModel`` and the fitted + fixed attributes.
+  can also find them by SUMO class; ``passenger`` repeats ``car`` under the SUMO class name),
+  ``carFollowModel`` and the fitted + fixed attributes.
   Classes without enough pairs get the global fit (said in a comment).
 * ``calibration_plots/`` — observed vs simulated gap of sample validation pairs (matplotlib Agg).
 * ``.checkpoint/calibration-<key>.jsonl`` — one JSON line per finished pair, appended as chunks
@@ -53,6 +54,11 @@ def vtypes_xml(
             lines.append(f"    <!-- {cls}: too few pairs, global fit -->")
         body = " ".join(f"{k}={quoteattr(str(v))}" for k, v in attrs.items())
         lines.append(f"    <vType {body}/>")
+    if "car" in params and "passenger" not in params:
+        # replay looks vTypes up by class name, then by SUMO vClass name: 'passenger' = car
+        lines.append("    <!-- passenger: the car parameters under the SUMO vClass name -->")
+        body = lines[[i for i, ln in enumerate(lines) if 'id="car"' in ln][0]]
+        lines.append(body.replace('id="car"', 'id="passenger"'))
     lines.append("</additional>\n")
     return "\n".join(lines)
 

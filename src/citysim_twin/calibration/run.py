@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from citysim_twin.calibration import aggregate
-from citysim_twin.calibration.executors import ChunkTask, open_executor, run_chunk
+from citysim_twin.calibration.executors import (
+    ChunkTask, check_executor_options, open_executor, run_chunk,
+)
 from citysim_twin.calibration.fit import DESettings, PairFit, evaluate_batch
 from citysim_twin.calibration.models import ModelSpec, get_model
 from citysim_twin.calibration.objective import Objective
@@ -186,6 +188,8 @@ def calibrate(
     t0 = time.perf_counter()
     model = get_model(config.model)
     backend = resolve_backend(model, config.backend)
+    check_executor_options(scheduler, workers)
+    config.pairs.validate()
     if not 0.0 <= config.val_fraction < 1.0:
         raise UserInputError(f"validation fraction must be in [0, 1), got {config.val_fraction}")
     recording = None

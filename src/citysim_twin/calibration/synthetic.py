@@ -122,3 +122,13 @@ def _to_tracks(fronts, speeds, lengths, ids, dt, fps, noise_m, rng) -> pd.DataFr
     df.attrs.update({"site": "synthetic-platoons", "source": "synthetic (SUMO IDM platoons)",
                      "synthetic": True, "fps": fps, "frame": "site"})
     return df
+
+
+def as_truth(truth: dict[int, dict]):
+    """The platoons' ground truth as a :class:`citysim_twin.calibration.truth.Truth`."""
+    from citysim_twin.calibration.truth import Truth
+
+    classes = {tid: t["class"] for tid, t in truth.items()}
+    idm = {tid: t["params"] for tid, t in truth.items() if "params" in t}
+    means = {c: {k: v for k, v in p.items() if k != "length"} for c, p in CLASS_PARAMS.items()}
+    return Truth(classes, idm, means)

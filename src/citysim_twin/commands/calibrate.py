@@ -1,0 +1,86 @@
+"""``citysim-twin calibrate SITE``: car-following parameters from observed leader–follower pairs."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="fit IDM/EIDM/Krauss car-following parameters to leader-follower pairs",
+        description="Extract same-lane leader-follower pairs, fit the model to each pair by "
+        "differential evolution (local spawn pool or Dask), aggregate per vehicle class with "
+        "bootstrap uncertainty, validate on held-out pairs and write <site>.vtypes.add.xml.",
+    )
+    p.add_argument("site", help="site name (see `citysim-twin sites`) or a scenario .toml")
+    p.add_argument("--data", metavar="DIR", help="CitySim recording folder or file "
+                   "(default: the site's synthetic sample)")
+    p.add_argument("--model", default="idm", choices=("idm", "eidm", "krauss"),
+                   help="car-following model (default idm; eidm/krauss run SUMO-in-the-loop)")
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="Dask scheduler address tcp://HOST:PORT (workers: --nthreads 1); "
+                   "default: a local process pool")
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="local pool processes (default 2; ignored with --scheduler)")
+    p.add_argument("--min-duration", type=float, default=15.0, metavar="S",
+                   help="shortest leader-follower episode [s] (default 15)")
+    p.add_argument("--out", default="out", help="output folder (files go to <out>/<site>/)")
+    p.add_argument("--max-pairs", type=int, metavar="N",
+                   help="calibrate a seeded random subset of N pairs")
+    p.add_argument("--seed", type=int, default=0, help="optimiser/split/bootstrap seed (default 0)")
+    p.add_argument("--backend", default="auto", choices=("auto", "surrogate", "sumo"),
+                   help="auto: exact numpy surrogate for IDM, SUMO-in-the-loop otherwise")
+    p.add_argument("--speed-weight", type=float, default=1.0, metavar="W",
+                   help="objective = NRMSE(spacing) + W * NRMSE(speed) (default 1; 0 = spacing)")
+    p.add_argument("--val-fraction", type=float, default=0.3, metavar="F",
+                   help="share of follower vehicles held out for validation (default 0.3)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from dataclasses import replace
+
+    from citysim_twin.calibration.objective import Objective
+    from citysim_twin.calibration.pairs import PairOptions
+    from citysim_twin.calibration.run import CalibrationConfig, calibrate
+    from citysim_twin.console import echo
+    from citysim_twin.errors import UserInputError
+    from citysim_twin.scenario import load_scenario
+
+    if args.speed_weight < 0:
+        raise UserInputError(f"--speed-weight must be >= 0, got {args.speed_weight}")
+    scenario = load_scenario(args.site)
+    config = CalibrationConfig(
+        model=args.model,
+        pairs=replace(PairOptions(), min_duration_s=args.min_duration).validate(),
+        objective=Objective(speed_weight=args.speed_weight),
+        backend=args.backend,
+        seed=args.seed,
+        max_pairs=args.max_pairs,
+        val_fraction=args.val_fraction,
+    )
+    report = calibrate(scenario, config, data_dir=args.data, out_dir=args.out,
+                       scheduler=args.scheduler, workers=args.workers)
+    site_dir = f"{args.out}/{scenario.name}"
+    label = "SYNTHETIC recording" if report.get("synthetic") else "recording"
+    echo(f"calibrated {report['model']} on {label} {report['recording']}")
+    ext = report["pair_extraction"]
+    echo(f"pairs: {ext['pairs']} of {ext['candidates']} candidate episodes "
+         f"(dropped: {ext['dropped']}); train {report['pairs_used']}, "
+         f"validation {report['pairs_validation']}")
+    for cls, est in sorted(report["params"].items()):
+        vals = ", ".join(f"{k}={v['value']:.3g}±{v['std_error']:.2g}" for k, v in sorted(est.items()))
+        echo(f"  {cls:<7} ({est[next(iter(est))]['n_pairs']} pairs): {vals}")
+    val = report["nrmse_val"]
+    echo(f"NRMSE (spacing+speed) train {report['nrmse_train']:.3f}, validation "
+         f"{'n/a' if val is None else f'{val:.3f}'}; {report['evaluations']} evaluations, "
+         f"{report['seconds']:.1f} s on {report['executor']}")
+    gt = report.get("ground_truth")
+    if gt:
+        ratio = gt.get("nrmse_val_ratio_to_true_class_params")
+        echo(f"ground truth: tau/minGap/accel within 10 %: "
+             f"{'yes' if gt['tau_minGap_accel_within_10pct_of_followers_mean'] else 'NO'}; "
+             f"validation NRMSE / NRMSE with true class parameters = "
+             f"{'n/a' if ratio is None else f'{ratio:.3f}'}")
+    echo(f"wrote {site_dir}/calibration_report.json, {site_dir}/{report['files']['vtypes']}, "
+         f"{len(report['files']['plots'])} plots")
+    return 0
