@@ -77,3 +77,16 @@ def test_buildings_follow_the_osm_the_net_was_built_from(tmp_path, capsys):
 
     stage = Usd.Stage.Open(str(tmp_path / "o" / "pasadena" / "pasadena.usdc"))
     assert len(stage.GetPrimAtPath("/World/Map/Buildings").GetChildren()) >= 100
+
+
+def test_corrupt_net_and_osm_are_user_errors(small_osm_net, tmp_path, capsys):
+    bad_net = tmp_path / "bad.net.xml"
+    bad_net.write_text("<net><location netOffset='0,0' projParameter='!'/><edge id='e' ")
+    assert main(["export", "x", "--net", str(bad_net), "--out", str(tmp_path / "o")]) == 2
+    assert "bad.net.xml" in capsys.readouterr().err
+    bad_osm = tmp_path / "bad.osm"
+    bad_osm.write_text("<osm><node id='1' lat='1' lon=")
+    assert main(["export", "tempe", "--net", str(small_osm_net), "--osm", str(bad_osm),
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "bad.osm" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").rglob("*.usd*"))
