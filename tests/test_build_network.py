@@ -284,3 +284,56 @@ def test_intersection_without_a_map_asks_for_an_extract(tmp_path):
     with pytest.raises(UserInputError, match="--osm"):
         build_site(load_scenario("intersection_b"), tmp_path / "ib")
     assert not (tmp_path / "ib").exists()
+
+
+def _drive_every_movement(built, tmp_path, begin_gap_s=20):
+    """Trips from every edge entering the network to every edge leaving it that it connects to;
+    returns (trips, inserted, finished, teleports) from sumo's own statistics."""
+    from citysim_twin.network.netxml import read_net
+
+    net = read_net(built.net_file)
+    targets = set(net.edge_nodes.values())
+    froms = {n for n, _ in targets}
+    tos = {n for _, n in targets}
+    sources = sorted(e for e, (a, _) in net.edge_nodes.items() if a not in tos)
+    sinks = sorted(e for e, (_, b) in net.edge_nodes.items() if b not in froms)
+    import sumolib
+
+    graph = sumolib.net.readNet(str(built.net_file))
+    pairs = [(a, b) for a in sources for b in sinks
+             if graph.getShortestPath(graph.getEdge(a), graph.getEdge(b))[0] is not None]
+    trips = [f'    <trip id="t{k}" depart="{k * begin_gap_s}" from="{a}" to="{b}"/>'
+             for k, (a, b) in enumerate(pairs)]
+    rou = tmp_path / "trips.rou.xml"
+    rou.write_text("<routes>\n" + "\n".join(trips) + "\n</routes>\n")
+    stats = tmp_path / "stats.xml"
+    add = [str(built.tls_file)] if built.tls_file else []
+    cmd = [shutil.which("sumo"), "-n", str(built.net_file), "-r", str(rou),
+           "--statistic-output", str(stats), "--no-step-log",
+           "--end", str(len(trips) * begin_gap_s + 900)]
+    if add:
+        cmd += ["-a", ",".join(add)]
+    proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    from lxml import etree
+    root = etree.parse(str(stats)).getroot()
+    veh = root.find("vehicles")
+    tele = root.find("teleports")
+    running = int(veh.get("running")) + int(veh.get("waiting"))
+    return len(trips), int(veh.get("inserted")), int(veh.get("inserted")) - running, \
+        int(tele.get("total"))
+
+
+@pytest.mark.slow
+def test_every_entry_reaches_every_exit_without_teleports(built_a, tmp_path):
+    trips, inserted, finished, teleports = _drive_every_movement(built_a, tmp_path)
+    assert trips == 12  # 4 approaches x 3 other legs (no U-turns at the signal)
+    assert inserted == trips and finished == trips and teleports == 0
+
+
+@pytest.mark.slow
+def test_expressway_weaves_are_drivable(tmp_path):
+    built = build_site(load_scenario("expressway_a"), tmp_path / "ea")
+    trips, inserted, finished, teleports = _drive_every_movement(built, tmp_path, 10)
+    assert trips == 8  # per direction: main line and on-ramp to main line and off-ramp
+    assert inserted == trips and finished == trips and teleports == 0
