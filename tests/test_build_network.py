@@ -337,3 +337,23 @@ def test_expressway_weaves_are_drivable(tmp_path):
     trips, inserted, finished, teleports = _drive_every_movement(built, tmp_path, 10)
     assert trips == 8  # per direction: main line and on-ramp to main line and off-ramp
     assert inserted == trips and finished == trips and teleports == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("site", "routes"), [("freeway_b", 2), ("freeway_c", 4)])
+def test_freeways_are_drivable(site, routes, tmp_path):
+    built = build_site(load_scenario(site), tmp_path / site)
+    trips, inserted, finished, teleports = _drive_every_movement(built, tmp_path, 10)
+    assert trips == routes
+    assert inserted == trips and finished == trips and teleports == 0
+
+
+@pytest.mark.slow
+def test_cli_plain_build_of_any_extract(tmp_path, capsys):
+    osm = OSM_DIR / "osmnx_West-Oakland.osm.bz2"
+    assert main(["build", "--osm", str(osm), "--name", "oakland", "--out", str(tmp_path)]) == 0
+    folder = tmp_path / "oakland"
+    report = json.loads((folder / "build_report.json").read_text())
+    assert report["tls"] > 0 and (folder / "oakland.net.xml").is_file()
+    assert "+proj=tmerc" in report["proj4"]
+    assert main(["build", "--osm", str(osm), "--out", str(tmp_path)]) == 2
