@@ -29,6 +29,7 @@ import numpy as np
 
 from citysim_twin.export.names import escape_prim_name
 from citysim_twin.export.scene import MATERIALS, Part, Props, Scene
+from citysim_twin.export.strips import concat
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +106,7 @@ def _write_materials(w: StageWriter, root: str) -> None:
         out.connectionPathList.explicitItems = [w.Sdf.Path(f"{mpath}/PreviewSurface.outputs:surface")]
 
 
-def _write_mesh(w: StageWriter, path: str, part: Part, looks: str) -> None:
+def _write_mesh(w: StageWriter, path: str, part: Part, looks: str, normals=None) -> None:
     from pxr import Gf, Vt
 
     mesh = part.mesh
@@ -114,7 +115,8 @@ def _write_mesh(w: StageWriter, path: str, part: Part, looks: str) -> None:
     w.attr(spec, "points", "Point3fArray", Vt.Vec3fArray.FromNumpy(pts))
     w.attr(spec, "faceVertexCounts", "IntArray", Vt.IntArray.FromNumpy(np.full(mesh.n_faces, 3, np.int32)))
     w.attr(spec, "faceVertexIndices", "IntArray", Vt.IntArray.FromNumpy(mesh.tris.astype(np.int32).ravel()))
-    w.attr(spec, "normals", "Normal3fArray", Vt.Vec3fArray.FromNumpy(mesh.face_normals().astype(np.float32)),
+    normals = part.mesh.face_normals() if normals is None else normals
+    w.attr(spec, "normals", "Normal3fArray", Vt.Vec3fArray.FromNumpy(normals.astype(np.float32)),
            interpolation="uniform")
     w.attr(spec, "primvars:st", "TexCoord2fArray", Vt.Vec2fArray.FromNumpy(mesh.st.astype(np.float32)),
            interpolation="vertex")
@@ -142,9 +144,19 @@ def _custom_attrs(w: StageWriter, spec, attrs: dict) -> None:
             w.attr(spec, key, "String", str(value), custom=True)
 
 
+def batched_face_normals(meshes) -> list[np.ndarray]:
+    """Face normals of many meshes in one vectorised pass (cheaper than one call per mesh)."""
+    if not meshes:
+        return []
+    big = concat(list(meshes))
+    normals = big.face_normals()
+    return np.split(normals, np.cumsum([m.n_faces for m in meshes])[:-1])
+
+
 def _write_parts(w: StageWriter, parent: str, parts: list[Part], looks: str) -> None:
     groups: dict[str, set[str]] = {}
-    for part in parts:
+    normals = batched_face_normals([p.mesh for p in parts])
+    for part, nrm in zip(parts, normals):
         names = groups.setdefault(part.group, set())
         if not names:
             w.prim(f"{parent}/{part.group}", "Xform")
@@ -154,7 +166,7 @@ def _write_parts(w: StageWriter, parent: str, parts: list[Part], looks: str) -> 
             name = f"{base}_{k}"
             k += 1
         names.add(name)
-        _write_mesh(w, f"{parent}/{part.group}/{name}", part, looks)
+        _write_mesh(w, f"{parent}/{part.group}/{name}", part, looks, nrm)
 
 
 PROTOTYPES = {

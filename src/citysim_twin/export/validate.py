@@ -63,11 +63,13 @@ def mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def check_meshes(stage) -> StageCheck:
-    """Topology, degenerate faces and extents of every Mesh (in world space: no transforms on
-    the base map's meshes)."""
+    """Topology, degenerate faces, face orientation of ground surfaces and extents of every Mesh
+    (in world space: the base map's meshes carry no transforms). Per-mesh reads, then one
+    vectorised pass over all triangles."""
     from pxr import UsdGeom, UsdSemantics
 
     res = StageCheck()
+    paths, all_pts, all_tris, surface = [], [], [], []
     for prim in stage.Traverse():
         res.prims += 1
         if not prim.IsA(UsdGeom.Mesh):
@@ -84,31 +86,39 @@ def check_meshes(stage) -> StageCheck:
             continue
         pts = np.asarray(vt_pts, np.float64).reshape(-1, 3)
         counts = np.asarray(vt_counts, np.int64)
-        idx = np.asarray(vt_idx, np.int64)
         if len(counts) and (counts != 3).any():
             res.errors.append(f"{path}: non-triangle faces")
             continue
-        tris = idx.reshape(-1, 3)
-        res.triangles += len(tris)
-        rep = (tris[:, 0] == tris[:, 1]) | (tris[:, 1] == tris[:, 2]) | (tris[:, 0] == tris[:, 2])
-        area = TriMesh(pts, tris, np.zeros((len(pts), 2)), np.zeros(len(tris), np.int64)).face_areas()
-        bad = rep | (area < MIN_FACE_AREA_M2)
-        if bad.any():
-            res.errors.append(f"{path}: {int(bad.sum())} degenerate face(s)")
-        labels = set(UsdSemantics.LabelsAPI(prim, "class").GetLabelsAttr().Get() or [])
-        if labels & set(SURFACE_CLASSES):
-            down = int(np.count_nonzero(cross_z(pts, tris) <= 0))
-            if down:
-                res.errors.append(f"{path}: {down} face(s) of a ground surface point down")
         extent = mesh.GetExtentAttr().Get()
         if extent is None:
             res.errors.append(f"{path}: no extent")
         elif len(pts):
             ext = np.asarray(extent, float)
-            if np.abs(ext[0] - pts.min(axis=0)).max() > EXTENT_TOL_M or np.abs(ext[1] - pts.max(axis=0)).max() > EXTENT_TOL_M:
+            if max(np.abs(ext[0] - pts.min(axis=0)).max(), np.abs(ext[1] - pts.max(axis=0)).max()) > EXTENT_TOL_M:
                 res.errors.append(f"{path}: extent {ext.tolist()} does not match the points")
         if mesh.GetSubdivisionSchemeAttr().Get() != "none":
             res.errors.append(f"{path}: subdivisionScheme is not 'none'")
+        labels = UsdSemantics.LabelsAPI(prim, "class").GetLabelsAttr().Get() or []
+        paths.append(path)
+        all_pts.append(pts)
+        all_tris.append(np.asarray(vt_idx, np.int64).reshape(-1, 3))
+        surface.append(bool(set(labels) & set(SURFACE_CLASSES)))
+    if not paths:
+        return res
+    n_faces = np.array([len(t) for t in all_tris])
+    base = np.cumsum([0] + [len(p) for p in all_pts[:-1]])
+    pts = np.concatenate(all_pts)
+    tris = np.concatenate([t + b for t, b in zip(all_tris, base)])
+    owner = np.repeat(np.arange(len(paths)), n_faces)
+    res.triangles = int(len(tris))
+    rep = (tris[:, 0] == tris[:, 1]) | (tris[:, 1] == tris[:, 2]) | (tris[:, 0] == tris[:, 2])
+    area = TriMesh(pts, tris, np.zeros((len(pts), 2)), owner).face_areas()
+    degenerate = np.bincount(owner[rep | (area < MIN_FACE_AREA_M2)], minlength=len(paths))
+    down = np.bincount(owner[(cross_z(pts, tris) <= 0) & np.asarray(surface)[owner]], minlength=len(paths))
+    for i in np.flatnonzero(degenerate):
+        res.errors.append(f"{paths[i]}: {int(degenerate[i])} degenerate face(s)")
+    for i in np.flatnonzero(down):
+        res.errors.append(f"{paths[i]}: {int(down[i])} face(s) of a ground surface point down")
     return res
 
 
