@@ -105,8 +105,12 @@ def build_pieces(
     merge into one piece until the distance driven (∫ speed dt) reaches ``merge_m`` [m].
     """
     rows = sampled_rows(tracks, frame_stride(infer_fps(tracks), step_s))
-    rows = rows.sort_values(["track_id", "frame"], kind="stable")
     tid = rows["track_id"].to_numpy()
+    frame = rows["frame"].to_numpy()
+    if len(tid) > 1 and not np.all((tid[1:] > tid[:-1])
+                                   | ((tid[1:] == tid[:-1]) & (frame[1:] > frame[:-1]))):
+        rows = rows.sort_values(["track_id", "frame"], kind="stable")
+        tid = rows["track_id"].to_numpy()
     t = rows["t"].to_numpy(np.float64)
     x, y = rows["x"].to_numpy(np.float64), rows["y"].to_numpy(np.float64)
     h = rows["heading"].to_numpy(np.float64)
@@ -201,11 +205,11 @@ def _sigma_bounds(p: Pieces, ia, ib, eps: float = 1e-12):
         s_lo = np.maximum(s_lo, np.where(bflat, f_lo, -np.inf).max(axis=1))
         s_hi = np.minimum(s_hi, np.where(bflat, f_hi, np.inf).min(axis=1))
         dead = (flat & ~bflat & ((LO > 0) | (HI < 0))).any(axis=1)
-        # every (lower k, upper m): l0_k + l1_k σ ≤ u0_m + u1_m σ
+        # every (lower k, upper m): l0_k + l1_k σ ≤ u0_m + u1_m σ; a flat slab has l0 = −inf,
+        # u0 = +inf, so its combinations give c = −inf: no constraint whatever d is
         c = l0[:, :, None] - u0[:, None, :]
         d = slope[:, :, None] - slope[:, None, :]
-        d = np.where(flat[:, :, None] | flat[:, None, :], 0.0, d)
-        bound = -c / np.where(d == 0, 1.0, d)
+        bound = -c / d
         s_hi = np.minimum(s_hi, np.where(d > 0, bound, np.inf).min(axis=(1, 2)))
         s_lo = np.maximum(s_lo, np.where(d < 0, bound, -np.inf).max(axis=(1, 2)))
         dead |= ((d == 0) & (c > 0)).any(axis=(1, 2))
@@ -268,7 +272,7 @@ def _cell_occupancy(p: Pieces, cell: float):
     cx_min, cy_min = cx.min(), cy.min()
     cell_id = (cx - cx_min) * (int(cy.max() - cy_min) + 1) + (cy - cy_min)
     order = np.lexsort((piece, cell_id, p.track[piece]))
-    piece, cell_id = piece[order], cell_id[order]
+    piece, cell_id, cx, cy = piece[order], cell_id[order], cx[order], cy[order]
     trk = p.track[piece]
     new = np.r_[True, (trk[1:] != trk[:-1]) | (cell_id[1:] != cell_id[:-1])]
     starts = np.flatnonzero(new)
@@ -277,7 +281,7 @@ def _cell_occupancy(p: Pieces, cell: float):
     t_out = np.maximum.reduceat(p.t1[piece], starts)
     return {
         "track": trk[starts], "cell": cell_id[starts], "t_in": t_in, "t_out": t_out,
-        "first": starts, "count": ends - starts,
+        "first": starts, "count": ends - starts, "cx": cx[starts], "cy": cy[starts],
     }, piece
 
 
@@ -309,37 +313,139 @@ def pair_pet(tracks: pd.DataFrame, params: PetParams = PetParams()) -> pd.DataFr
     if tracks["track_id"].nunique() < 2:
         return empty
     p = build_pieces(tracks, step_s=params.step_s)
-    occ, occ_piece = _cell_occupancy(p, params.cell_m)
-    e, f, gap = _cell_pairs(occ, params.horizon_s)
-    if len(e) == 0:
+    jobs = _Jobs.of(p, params.cell_m, params.horizon_s)
+    if jobs is None:
         return empty
-    ta, tb = occ["track"][e], occ["track"][f]
-    swap = ta > tb
-    e, f = np.where(swap, f, e), np.where(swap, e, f)
-    ta, tb = np.minimum(ta, tb), np.maximum(ta, tb)
-    # best cells per vehicle pair: lowest lower bounds, within the slack of the pair's minimum
-    order = np.lexsort((gap, tb, ta))
-    e, f, gap, ta, tb = e[order], f[order], gap[order], ta[order], tb[order]
-    new_pair = np.r_[True, (ta[1:] != ta[:-1]) | (tb[1:] != tb[:-1])]
-    pair_id = np.cumsum(new_pair) - 1
-    rank = np.arange(len(e)) - np.flatnonzero(new_pair)[pair_id]
-    pair_min = gap[new_pair][pair_id]
-    sel = (rank < params.refine_cells) & (gap <= pair_min + params.refine_slack_s)
-    e, f, pair_id = e[sel], f[sel], pair_id[sel]
-    # every piece of A in the cell × every piece of B in the cell, in chunks of piece pairs
-    sizes = occ["count"][e] * occ["count"][f]
-    state = _Best(int(pair_id.max()) + 1, params.horizon_s)
+    best = _Best(jobs.n_pairs, params.horizon_s)
     bounds = p.bounds()
-    chunk_of = np.cumsum(sizes) // params.chunk_jobs
-    for c in np.unique(chunk_of):
-        sel = np.flatnonzero(chunk_of == c)
-        ce, cf = e[sel], f[sel]
-        na, nb = occ["count"][ce], occ["count"][cf]
-        job, k = expand_ranges(np.zeros(len(sel), np.int64), na * nb)
-        ia = occ_piece[occ["first"][ce][job] + k // nb[job]]
-        ib = occ_piece[occ["first"][cf][job] + k % nb[job]]
-        _refine_chunk(p, bounds, ia, ib, pair_id[sel][job], state, params)
-    return state.table(p)
+    # pass 1: each pair's most promising cells (lowest lower bounds) give an upper bound
+    rank = jobs.rank_in_pair()
+    first = (rank < params.refine_cells) & (jobs.gap <= jobs.pair_min_gap() + params.refine_slack_s)
+    horizon = np.full(jobs.n_pairs, params.horizon_s)
+    jobs.run(first, lambda ia, ib, pid: _refine_chunk(p, bounds, ia, ib, pid, best, params),
+             params.chunk_jobs, horizon)
+    # pass 2: every other cell whose lower bound could still beat the pair's best — exact
+    rest = ~first & (jobs.gap < best.pet[jobs.pair_id])
+    jobs.run(rest, lambda ia, ib, pid: _refine_chunk(p, bounds, ia, ib, pid, best, params),
+             params.chunk_jobs, np.minimum(best.pet, params.horizon_s))
+    # centre-point PET: every crossing of the two centre paths within the horizon
+    centre = Pieces(p.track, p.t0, p.t1, p.x0, p.y0, p.x1, p.y1, p.heading,
+                    np.zeros(len(p)), np.zeros(len(p)))
+    cjobs = _Jobs.of(centre, params.cell_m / 2.0, params.horizon_s)
+    if cjobs is not None:
+        cpid = jobs.pair_index(cjobs.pair_a, cjobs.pair_b)
+        cjobs.run(np.ones(len(cjobs.e), bool),
+                  lambda ia, ib, pid: _centre_chunk(p, ia, ib, cpid[pid], best),
+                  params.chunk_jobs, np.full(cjobs.n_pairs, params.horizon_s))
+    return best.table(p)
+
+
+@dataclass
+class _Jobs:
+    """(vehicle pair, grid cell) jobs: the pieces of both vehicles in a shared cell.
+
+    ``gap`` is the lower bound of the pair's PET from that cell's occupancy intervals. A piece
+    pair is evaluated only in its *owner* cell (the cell of the lower-left corner of the two
+    pieces' overlapping bounds), so pieces spanning several cells are not evaluated twice.
+    """
+
+    p: Pieces
+    cell_m: float
+    occ: dict
+    occ_piece: np.ndarray
+    e: np.ndarray
+    f: np.ndarray
+    gap: np.ndarray
+    pair_id: np.ndarray
+    pair_a: np.ndarray  # per pair id: smaller track id
+    pair_b: np.ndarray
+
+    @classmethod
+    def of(cls, p: Pieces, cell_m: float, horizon: float) -> "_Jobs | None":
+        occ, occ_piece = _cell_occupancy(p, cell_m)
+        e, f, gap = _cell_pairs(occ, horizon)
+        if len(e) == 0:
+            return None
+        ta, tb = occ["track"][e], occ["track"][f]
+        swap = ta > tb
+        e, f = np.where(swap, f, e), np.where(swap, e, f)
+        ta, tb = np.minimum(ta, tb), np.maximum(ta, tb)
+        order = np.lexsort((gap, tb, ta))
+        e, f, gap, ta, tb = e[order], f[order], gap[order], ta[order], tb[order]
+        new_pair = np.r_[True, (ta[1:] != ta[:-1]) | (tb[1:] != tb[:-1])]
+        return cls(p, cell_m, occ, occ_piece, e, f, gap, np.cumsum(new_pair) - 1,
+                   ta[new_pair], tb[new_pair])
+
+    @property
+    def n_pairs(self) -> int:
+        return len(self.pair_a)
+
+    def rank_in_pair(self) -> np.ndarray:
+        starts = np.flatnonzero(np.r_[True, self.pair_id[1:] != self.pair_id[:-1]])
+        return np.arange(len(self.e)) - starts[self.pair_id]
+
+    def pair_min_gap(self) -> np.ndarray:
+        starts = np.flatnonzero(np.r_[True, self.pair_id[1:] != self.pair_id[:-1]])
+        return self.gap[starts][self.pair_id]
+
+    def pair_index(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Pair ids of (a, b) track pairs in this job set (−1 when absent)."""
+        stride = int(max(self.pair_b.max(), b.max())) + 1
+        key = self.pair_a * stride + self.pair_b
+        want = a * stride + b
+        pos = np.clip(np.searchsorted(key, want), 0, len(key) - 1)
+        return np.where(key[pos] == want, pos, -1)
+
+    def run(self, mask: np.ndarray, work, chunk: int, bound: np.ndarray | None = None) -> None:
+        """Call ``work(ia, ib, pair_id)`` on the owned piece pairs of the selected jobs.
+
+        Only piece pairs whose time gap can be ≤ ``bound[pair_id]`` [s] are formed: the pieces
+        of one vehicle in one cell are time-ordered, so for each piece of A the candidate
+        pieces of B are one contiguous range, found by binary search.
+        """
+        sel_all = np.flatnonzero(mask)
+        if len(sel_all) == 0:
+            return
+        occ, p = self.occ, self.p
+        if bound is None:
+            bound = np.full(self.n_pairs, np.inf)
+        # time keys of the occupancy-ordered pieces, sortable across occupancies
+        pos_occ = np.repeat(np.arange(len(occ["first"])), occ["count"])
+        span = float(p.t1.max() - p.t0.min()) + 4.0 * float(np.nanmax(
+            np.where(np.isfinite(bound), bound, 0.0), initial=0.0)) + 10.0
+        t0 = p.t0[self.occ_piece] - p.t0.min()
+        t1 = p.t1[self.occ_piece] - p.t0.min()
+        k0, k1 = pos_occ * span + t0, pos_occ * span + t1
+        sizes = occ["count"][self.e[sel_all]] * occ["count"][self.f[sel_all]]
+        chunk_of = np.cumsum(sizes) // chunk
+        bounds = p.bounds()
+        for c in np.unique(chunk_of):
+            sel = sel_all[chunk_of == c]
+            ce, cf = self.e[sel], self.f[sel]
+            # every piece of A in the cell ...
+            job, qa = expand_ranges(occ["first"][ce], occ["count"][ce])
+            fe = cf[job]
+            lim = np.minimum(bound[self.pair_id[sel][job]], 1e9)
+            # ... with the pieces of B whose times come within the bound
+            lo = np.searchsorted(k1, fe * span + (t0[qa] - lim), "left")
+            hi = np.searchsorted(k0, fe * span + (t1[qa] + lim), "right")
+            lo = np.maximum(lo, occ["first"][fe])
+            hi = np.minimum(hi, occ["first"][fe] + occ["count"][fe])
+            owner, qb = expand_ranges(lo, np.maximum(hi - lo, 0))
+            ia, ib = self.occ_piece[qa[owner]], self.occ_piece[qb]
+            j = job[owner]
+            ox = np.floor(np.maximum(bounds[0][ia], bounds[0][ib]) / self.cell_m)
+            oy = np.floor(np.maximum(bounds[2][ia], bounds[2][ib]) / self.cell_m)
+            own = (ox == occ["cx"][ce][j]) & (oy == occ["cy"][ce][j])
+            work(ia[own], ib[own], self.pair_id[sel][j][own])
+
+
+def _centre_chunk(p: Pieces, ia, ib, pid, best: "_Best") -> None:
+    keep = pid >= 0
+    ia, ib, pid = ia[keep], ib[keep], pid[keep]
+    found, cta, ctb, _, _ = centre_crossings(p, ia, ib)
+    rows = _keep_min(best.cpet, pid, np.where(found, np.abs(ctb - cta), np.inf))
+    best.cia[pid[rows]], best.cib[pid[rows]] = ia[rows], ib[rows]
 
 
 class _Best:
@@ -393,16 +499,12 @@ def _refine_chunk(p: Pieces, bounds, ia, ib, pid, best: _Best, params: PetParams
           & (ymin[ia] <= ymax[ib]) & (ymin[ib] <= ymax[ia]))
     ok &= (p.t0[ib] - p.t1[ia] <= horizon) & (p.t0[ia] - p.t1[ib] <= horizon)
     ia, ib, pid = ia[ok], ib[ok], pid[ok]
-    # centre-point PET: crossings of the centre paths (cheap, on every remaining piece pair)
-    found, cta, ctb, _, _ = centre_crossings(p, ia, ib)
-    rows = _keep_min(best.cpet, pid, np.where(found, np.abs(ctb - cta), np.inf))
-    best.cia[pid[rows]], best.cib[pid[rows]] = ia[rows], ib[rows]
     # an upper bound per pair: sampled footprints (piece starts) that overlap; piece pairs that
     # are further apart in time than any such bound cannot hold the minimum
     static = boxes_overlap(_start_boxes(p, ia), _start_boxes(p, ib))
     np.minimum.at(best.ub, pid[static], np.abs(p.t0[ib] - p.t0[ia])[static])
     time_gap = np.maximum(np.maximum(p.t0[ib] - p.t1[ia], p.t0[ia] - p.t1[ib]), 0.0)
-    ok = time_gap <= best.ub[pid] + 1e-9
+    ok = time_gap <= np.minimum(best.ub[pid], best.pet[pid]) + 1e-9
     ia, ib, pid = ia[ok], ib[ok], pid[ok]
     for s in range(0, len(ia), params.chunk_pairs):
         sl = slice(s, s + params.chunk_pairs)
