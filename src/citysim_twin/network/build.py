@@ -318,16 +318,26 @@ def ensure_network(scenario: Scenario | str, out_dir: str | Path | None = None) 
         scenario = load_scenario(scenario)
     folder = Path(out_dir) if out_dir is not None else cache_dir() / "networks" / scenario.name
     key = build_key(scenario, site_inputs(scenario))
-    prov = folder / "provenance.json"
-    if prov.is_file():
-        try:
-            if json.loads(prov.read_text(encoding="utf-8")).get("build_key") == key:
-                log.debug("reusing the network build in %s", folder)
-                return load_built(folder, scenario)
-        except (OSError, ValueError):
-            pass
+    if _is_current(folder, key):
+        log.debug("reusing the network build in %s", folder)
+        return load_built(folder, scenario)
     log.info("building the %s network into %s", scenario.name, folder)
-    return build_site(scenario, folder)
+    try:
+        return build_site(scenario, folder)
+    except OSError:
+        # another process may have put the same build in place while this one was building
+        if _is_current(folder, key):
+            return load_built(folder, scenario)
+        raise
+
+
+def _is_current(folder: Path, key: str) -> bool:
+    """Whether ``folder`` holds a finished build with this build key."""
+    try:
+        prov = json.loads((folder / "provenance.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return prov.get("build_key") == key and (folder / "build_report.json").is_file()
 
 
 def build_osm_extract(osm: str | Path, name: str, out_dir: str | Path) -> dict:
