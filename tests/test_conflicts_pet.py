@@ -98,3 +98,19 @@ def test_box_pet_never_exceeds_centre_pet():
     both = r[np.isfinite(r["pet_centre"]) & ~r["pet_overlap"]]
     assert len(both) >= 5
     assert (both["pet_box"] <= both["pet_centre"] + 1e-9).all()
+
+
+def test_result_is_independent_of_the_grid_and_of_the_refinement_shortcuts():
+    from citysim_twin.safety.scenes import crossing_traffic
+
+    tracks = crossing_traffic(1.5, seed=8, vehicles_per_min=70)
+    fast = pair_pet(tracks)
+    exhaustive = pair_pet(tracks.sample(frac=1.0, random_state=2),
+                          PetParams(cell_m=2.5, refine_cells=10**6, refine_slack_s=1e9))
+    assert len(fast) > 50
+    merged = fast.merge(exhaustive, on=["track_a", "track_b"], how="outer",
+                        suffixes=("", "_x"))
+    assert len(merged) == len(fast) == len(exhaustive)
+    assert np.allclose(merged["pet_box"], merged["pet_box_x"], atol=1e-9, rtol=0)
+    assert np.allclose(merged["pet_centre"], merged["pet_centre_x"], atol=1e-9, rtol=0,
+                       equal_nan=True)

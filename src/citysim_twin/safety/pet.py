@@ -15,13 +15,16 @@ How it is computed, per segment of a recording:
    the occupancy interval [first, last] is kept. For two vehicles sharing a cell, the gap between
    their intervals is a *lower bound* of their PET, so pairs whose bound exceeds the horizon are
    dropped without any further work.
-3. **Exact refinement** on the pieces of the most promising cells of each pair: for one piece of
-   A (time α ∈ [0, T_A]) and one of B (β ∈ [0, T_B]) the four separating-axis conditions are
-   slabs in the (α, σ = β − α) plane, so the set of feasible time offsets τ = t_B − t_A is
-   an interval computed in closed form (:func:`offset_interval`). PET = min |τ| over the piece
-   pairs; 0 means the boxes overlapped at the same time (flagged as an overlap, not a PET).
-   Overlapping sampled footprints give an upper bound first, so piece pairs further apart in
-   time than the bound are skipped (this does not change the result).
+3. **Exact refinement** of piece pairs: for one piece of A (time α ∈ [0, T_A]) and one of B
+   (β ∈ [0, T_B]) the four separating-axis conditions are slabs in the (α, σ = β − α) plane, so
+   the set of feasible time offsets τ = t_B − t_A is an interval computed in closed form
+   (:func:`offset_interval`). PET = min |τ| over the piece pairs; 0 means the boxes overlapped
+   at the same time (flagged as an overlap, not a PET). Pass 1 refines each pair's most
+   promising cells; pass 2 every other cell whose lower bound is below the pass-1 value — so
+   the result is the exact minimum, independent of the grid (tested). Within a cell only piece
+   pairs close enough in time are formed (binary search on the time-ordered pieces), each piece
+   pair only in one cell, and overlapping sampled footprints give an early upper bound.
+4. **Centre-point PET**: all crossings of the two centre paths, on their own finer grid.
 
 Sampling at frame instants only biases PET upward (0.133 s at 30 fps for a case whose exact value
 is 0.091 s); step 3 is exact for the interpolated motion, so 10 Hz and 30 fps tracks agree.
