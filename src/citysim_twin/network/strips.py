@@ -101,6 +101,22 @@ def _valid_polygon(outline: np.ndarray) -> Polygon:
     return poly
 
 
+RAGGED_RATIO = 0.75
+"""An end cross-section narrower than this fraction of its inner neighbour cuts a slanted
+polygon end (not the lane) and is dropped [-]."""
+
+
+def _trim_ragged_ends(centres: np.ndarray, widths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop cross-sections at either end that cut across a slanted polygon end: each is much
+    narrower than the next one inwards (a lane narrows gradually, an end cap abruptly)."""
+    lo, hi = 0, len(widths)
+    while hi - lo > 3 and widths[lo] < RAGGED_RATIO * widths[lo + 1]:
+        lo += 1
+    while hi - lo > 3 and widths[hi - 1] < RAGGED_RATIO * widths[hi - 2]:
+        hi -= 1
+    return centres[lo:hi], widths[lo:hi]
+
+
 def _cross_sections(poly: Polygon, bases: np.ndarray, normals: np.ndarray, reach: float
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Midpoints (M,2) and lengths (M,) of the polygon's cuts through ``bases`` along
@@ -147,6 +163,7 @@ def lane_strip(index: int, outline_site: np.ndarray, *, spacing: float = CUT_SPA
         smooth, tangents = _smooth_fit(centres, axis, length, stations + float(mean @ axis))
         normals = np.c_[-tangents[:, 1], tangents[:, 0]]
         centres, widths = _cross_sections(poly, smooth, normals, reach)
+    centres, widths = _trim_ragged_ends(centres, widths)
     if len(centres) < 2:
         raise UserInputError(f"lane polygon {index}: too small or degenerate to measure")
     return LaneStrip(index, pts, axis, np.asarray(centres), np.asarray(widths), length, role)
