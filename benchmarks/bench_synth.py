@@ -6,6 +6,8 @@ route file for the same simulated time with no recording at all. The ratio synth
 the cost of recording, resampling, noise and writing on top of SUMO itself.
 
 Each measurement runs in its own spawned process (libsumo holds one simulation per process).
+Wall-clock seconds are what the targets are about; CPU seconds of the process are printed too,
+because the machine is shared (the load average is printed beside them).
 Usage: python benchmarks/bench_synth.py [--site intersection_a] [--skip-60]
 Prints a JSON summary.
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -30,7 +33,7 @@ def _bare_sumo(site: str, minutes: float) -> dict:
     sc = load_scenario(site)
     cfg = load_synth_config(sc).with_options(minutes=minutes)
     built = ensure_network(sc)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     routes = find_routes(built.net_file, built.georef, cfg)
     vehicles = draw_vehicles(routes, cfg, cfg.warmup_s + minutes * 60)
     with tempfile.TemporaryDirectory() as work:
@@ -45,7 +48,8 @@ def _bare_sumo(site: str, minutes: float) -> dict:
             while sim.simulation.getTime() < end:
                 sim.simulationStep()
                 steps += 1
-    return {"seconds": time.perf_counter() - t0, "steps": steps, "vehicles": len(vehicles)}
+    return {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
+            "steps": steps, "vehicles": len(vehicles)}
 
 
 def _synth(site: str, minutes: float) -> dict:
@@ -56,12 +60,12 @@ def _synth(site: str, minutes: float) -> dict:
     sc = load_scenario(site)
     ensure_network(sc)  # build (or reuse) outside the timed part
     with tempfile.TemporaryDirectory() as work:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         meta = synthesize(sc, Path(work) / site, minutes=minutes)
-        sec = time.perf_counter() - t0
+        sec, cpu = time.perf_counter() - t0, time.process_time() - c0
         size = sum(p.stat().st_size for p in (Path(work) / site).rglob("*") if p.is_file())
     rows = sum(s["rows"] for s in meta["segments"])
-    return {"seconds": sec, "rows": rows, "rows_per_s": rows / sec, "bytes": size,
+    return {"seconds": sec, "cpu_seconds": cpu, "rows": rows, "rows_per_s": rows / sec, "bytes": size,
             "segments": len(meta["segments"]), "sumo_version": meta["sumo_version"]}
 
 
@@ -77,7 +81,8 @@ def main() -> int:
     ap.add_argument("--skip-60", action="store_true", help="only the 10-minute measurement")
     a = ap.parse_args()
     _in_process(_synth, a.site, 0.1)  # warm: network build, caches, imports
-    out: dict = {"site": a.site, "targets_s": {"10": 120, "60": 600}}
+    out: dict = {"site": a.site, "targets_s": {"10": 120, "60": 600},
+                 "load_average_at_start": os.getloadavg()[0], "cores": os.cpu_count()}
     for minutes in (10,) if a.skip_60 else (10, 60):
         base = _in_process(_bare_sumo, a.site, minutes)
         synth = _in_process(_synth, a.site, minutes)

@@ -225,3 +225,28 @@ def test_same_seed_same_bytes(recordings, tmp_path):
     seeded = tmp_path / "seeded"
     synthesize(sc, seeded, minutes=SECONDS / 60.0, network=net, seed=7)
     assert (seeded / "ground_truth.json").read_bytes() != (first / "ground_truth.json").read_bytes()
+
+
+def test_segments_split_the_same_run_into_files(recordings, tmp_path):
+    """10 s segments of the 20 s run: same truth as one file, frames and carIds per file."""
+    from dataclasses import replace
+
+    from citysim_twin.sim.synth_config import load_synth_config
+
+    sc = load_scenario("intersection_a")
+    cfg = replace(load_synth_config(sc), segment_minutes=10 / 60)
+    folder = tmp_path / "split"
+    meta = synthesize(sc, folder, minutes=SECONDS / 60.0, noise=NoiseModel.off(),
+                      network=small_network("intersection_a", tmp_path), config=cfg)
+    assert [s["file"] for s in meta["segments"]] == [
+        "Trajectories/IntersectionA-01.csv.gz", "Trajectories/IntersectionA-02.csv.gz"]
+    parts = [pd.read_parquet(folder / s["ground_truth"]) for s in meta["segments"]]
+    assert [p["frame"].max() for p in parts] == [299, 299]
+    whole = _truth(recordings["intersection_a", "off"])
+    parts[1]["frame"] += 300
+    split = pd.concat(parts)
+    m = split.merge(whole, on=["sumo_id", "frame"], suffixes=("", "_one"))
+    assert len(m) == len(split) == len(whole)
+    assert np.abs(m["x"] - m["x_one"]).max() < 1e-9
+    first = pd.read_csv(folder / "Trajectories" / "IntersectionA-02.csv.gz")
+    assert first["carId"].min() == 1 and first["frameNum"].min() == 0

@@ -81,5 +81,14 @@ def test_site_network_recording_with_signals(tmp_path):
     assert report.files[0].lane_agreement == 1.0
     slog = read_signal_log(tmp_path / "rec" / meta["signals"][0], sc.signal_format)
     assert slog.start_frame[-1] + slog.duration_s[-1] * 30 == pytest.approx(0.4 * 60 * 30)
-    # vehicles stop at red: some through vehicle of every approach is slow near its stop line
-    assert (tracks["speed"] < 0.5).mean() > 0.05
+    assert (tracks["speed"] < 0.5).mean() > 0.05  # queues at red
+    # the signal CSV (SUMO's states per frame) is the build's signal log from frame 0 of the
+    # recording (= warm-up), to within one frame (SUMO switches on its 33 ms step boundaries)
+    from citysim_twin.network import ensure_network
+
+    built = ensure_network(sc)
+    full = read_signal_log(built.report["signal_program"]["log"]["source"], sc.signal_format)
+    shift = int(round(meta["warmup_s"] * 30))
+    for start, states in zip(slog.start_frame[1:], slog.states[1:]):
+        near = np.flatnonzero(np.abs(full.start_frame - shift - start) <= 1)
+        assert len(near) == 1 and (full.states[near[0]] == states).all(), start

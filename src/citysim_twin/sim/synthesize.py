@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -290,9 +291,13 @@ def _run(writer: "_SegmentWriter", args, cfg: SynthConfig, n_frames: int, seg_fr
         vars_ = [c.VAR_POSITION, c.VAR_ANGLE, c.VAR_SPEED]
         tls_id = writer.signals[0] if writer.signals else None
         departs: dict[int, float] = {}
-        segments: list[dict] = []
+        segments: list = []  # futures of the segment writes, in order
         n_seg = max(1, math.ceil(n_frames / seg_frames))
-        with progress_task(f"synthesize {writer.scenario.name}", n_steps) as advance:
+        # segments are written by one background thread while SUMO runs on (the heavy parts —
+        # gzip, CSV formatting, numpy — release the GIL); one worker keeps the order and the
+        # noise generator's sequence, so the bytes do not depend on timing
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="synth-writer")
+        with pool, progress_task(f"synthesize {writer.scenario.name}", n_steps) as advance:
             for k in range(1, n_steps + 1):
                 sim.simulationStep()
                 departed = sim.simulation.getDepartedIDList()
@@ -310,10 +315,13 @@ def _run(writer: "_SegmentWriter", args, cfg: SynthConfig, n_frames: int, seg_fr
                 seg = len(segments)
                 seg_end = min((seg + 1) * seg_frames, n_frames)
                 if 3 * step_ms * k > 3 * start_ms + 100 * (seg_end - 1):
-                    segments.append(writer.write(seg, seg * seg_frames, seg_end))
+                    samples = writer.buffer.take(writer.first_step_of_frame(seg_end))
+                    segments.append(pool.submit(writer.write, seg, seg * seg_frames, seg_end,
+                                                samples, list(writer.tls_states)))
                 advance()
                 if len(segments) >= n_seg:
                     break
+        segments = [f.result() for f in segments]
     finally:
         session.close()
     return segments, departs, sumo_version
@@ -340,14 +348,18 @@ class _SegmentWriter:
     buffer: StepBuffer = field(default_factory=StepBuffer)
     tls_states: list[str] = field(default_factory=list)
 
-    def write(self, seg: int, f_lo: int, f_hi: int) -> dict:
+    def first_step_of_frame(self, frame: int) -> int:
+        """The SUMO step at or just before the time of ``frame`` (frames count from warm-up)."""
+        return (3 * self.start_ms + 100 * frame) // (3 * self.step_ms) - 1
+
+    def write(self, seg: int, f_lo: int, f_hi: int, samples, tls_states: list[str]) -> dict:
+        """Files of frames [f_lo, f_hi) from ``samples`` = (step, vid, values) sorted by vid."""
         from citysim_twin.io.citysim_writer import citysim_table, write_citysim_csv
 
         sc, georef = self.scenario, self.georef
         name = recording_name(sc)
-        keep_from = (3 * self.start_ms + 100 * f_hi) // (3 * self.step_ms) - 1
         frame, vid, vals = resample_to_frames(
-            *self.buffer.take(keep_from), step_ms=self.step_ms, start_ms=self.start_ms,
+            *samples, step_ms=self.step_ms, start_ms=self.start_ms,
             frame_lo=f_lo, frame_hi=f_hi,
         )
         truth = truth_tracks(frame - f_lo, vid, vals, self.lengths, self.widths, georef, sc)
@@ -383,7 +395,7 @@ class _SegmentWriter:
             from citysim_twin.io.signals import write_signal_log
 
             slog = signal_log_from_states(
-                self.tls_states, self.first_step, self.signals[1], sc.signal_format.movements,
+                tls_states, self.first_step, self.signals[1], sc.signal_format.movements,
                 step_ms=self.step_ms, start_ms=self.start_ms, frame_lo=f_lo, frame_hi=f_hi,
             )
             rel = f"Signals/{name}-{seg + 1:02d}-signal.csv"
@@ -426,8 +438,9 @@ def signal_log_from_states(
 
     frames = np.arange(frame_lo, frame_hi)
     k = (3 * start_ms + round(3000 / fps) * frames) // (3 * step_ms)
-    codes = np.array([list(st.translate(SUMO_TO_CITYSIM_STATE)) for st in step_states])
-    per_frame = codes[k - first_step][:, links]
+    lo, hi = int(k.min()) - first_step, int(k.max()) - first_step + 1
+    codes = np.array([list(st.translate(SUMO_TO_CITYSIM_STATE)) for st in step_states[lo:hi]])
+    per_frame = codes[k - first_step - lo][:, links]
     change = np.r_[True, np.any(per_frame[1:] != per_frame[:-1], axis=1)]
     starts = np.flatnonzero(change)
     ends = np.r_[starts[1:], len(frames)]
@@ -467,6 +480,7 @@ def _metadata(scenario, cfg, built, segments, sumo_version, tmp: Path) -> dict:
         if p.is_file():
             files[p.relative_to(tmp).as_posix()] = sha256_file(p)
     net_hash = sha256_file(built.net_file) if Path(built.net_file).is_file() else None
+    tls = getattr(built, "tls_file", None)
     return {
         "synthetic": True,
         "site": scenario.name,
@@ -482,8 +496,11 @@ def _metadata(scenario, cfg, built, segments, sumo_version, tmp: Path) -> dict:
         "warmup_s": cfg.warmup_s,
         "noise": cfg.noise.describe(),
         "config": cfg.describe(),
-        "network": {"net_file_sha256": net_hash,
-                    "tls_file": str(built.tls_file) if getattr(built, "tls_file", None) else None},
+        "network": {
+            "net_file": Path(built.net_file).name, "net_file_sha256": net_hash,
+            "tls_file": Path(tls).name if tls else None,
+            "tls_file_sha256": sha256_file(tls) if tls else None,
+        },
         "georeference": built.georef.describe(),
         "segments": [{k: v for k, v in s.items() if k != "car_ids"} for s in segments],
         "signals": [s["signal_file"] for s in segments if s["signal_file"]],
