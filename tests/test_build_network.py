@@ -357,3 +357,23 @@ def test_cli_plain_build_of_any_extract(tmp_path, capsys):
     assert report["tls"] > 0 and (folder / "oakland.net.xml").is_file()
     assert "+proj=tmerc" in report["proj4"]
     assert main(["build", "--osm", str(osm), "--out", str(tmp_path)]) == 2
+
+
+@pytest.mark.slow
+def test_movements_come_from_the_leg_their_name_says(built_a):
+    from citysim_twin.network.netxml import read_net
+
+    net = read_net(built_a.net_file)
+    lanes = {ln.id: ln for ln in net.lanes}
+    ends = {link.link_index: lanes[f"{link.from_edge}_{link.from_lane}"].shape[-1]
+            for link in net.links}
+    centre = np.mean(list(ends.values()), axis=0)
+    expected_side = {"NB": (1, -1), "SB": (1, 1), "EB": (0, -1), "WB": (0, 1)}
+    mapping = built_a.report["signal_mapping"]["movements"]
+    for movement, links in mapping.items():
+        axis, sign = expected_side[movement[:2]]
+        for i in links:
+            offset = ends[i] - centre
+            # northbound traffic arrives from the south (below the centre in net y), etc.
+            assert sign * offset[axis] > 5.0, (movement, i, offset)
+            assert abs(offset[axis]) > abs(offset[1 - axis]), (movement, i, offset)
