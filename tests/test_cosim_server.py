@@ -190,6 +190,7 @@ def test_wgs84_frame_round_trip(net, tmp_path):
         assert err.value.code == P.E_SIMULATION
         again = client.step({"id": "ego", "x": float(lon), "y": float(lat), "yaw": 0.0})
         assert again["seq"] == 31 and again["time"] == pytest.approx(state["time"] + 0.1)
+        assert "ego" not in vehicles_by_id(client.step([])), "an ego left out is removed"
     e, n = georef.wgs84_to_local(v["x"], v["y"])
     assert math.hypot(float(e) + 120.0, float(n) + 4.8) < 0.01
     assert server.wait() == 0

@@ -190,18 +190,29 @@ class CosimEngine:
         not advanced."""
         sumo = self.sumo
         wanted = {e.id: e for e in egos}
+        new = [e for e in egos if e.id not in self.egos]
         try:
+            # check everything first, so that a refused command leaves SUMO untouched
+            present = set(sumo.vehicle.getIDList()) | set(sumo.simulation.getPendingVehicles())
+            for ego in new:
+                if ego.id in present:
+                    raise EngineError(f"ego id {ego.id!r} is already a SUMO vehicle")
+            edges = [sumo.simulation.convertRoad(e.x, e.y, False, e.vclass)[0] for e in new]
             for vid in [v for v in self.egos if v not in wanted]:
-                if vid in self._static:
-                    sumo.vehicle.remove(vid)
                 del self.egos[vid]
+                self._static.pop(vid, None)
+                if vid in present:
+                    sumo.vehicle.unsubscribe(vid)  # else the next step fails on its subscription
+                    sumo.vehicle.remove(vid)
+            for ego, edge in zip(new, edges):
+                self._add_ego(ego, edge)
             for ego in egos:
-                if ego.id not in self.egos:
-                    self._add_ego(ego)
                 sumo.vehicle.moveToXY(ego.id, "", -1, ego.x, ego.y, ego.angle, EGO_KEEP_ROUTE)
                 if ego.signals is not None:
                     sumo.vehicle.setSignals(ego.id, int(ego.signals))
                 self.egos[ego.id] = ego
+        except EngineError:
+            raise
         except Exception as exc:  # libsumo.TraCIException and friends
             raise EngineError(f"SUMO refused the ego command: {exc}") from None
         background = self.config.background
@@ -215,13 +226,12 @@ class CosimEngine:
         self._subscribe_new(sumo.simulation.getDepartedIDList())
         for vid in sumo.simulation.getArrivedIDList():
             self._static.pop(vid, None)
+            if self.egos.pop(vid, None) is not None:  # SUMO ended the ego's route: re-add next step
+                log.info("ego %s left SUMO at the end of its route; it is re-inserted", vid)
         return self._read_state()
 
-    def _add_ego(self, ego: EgoCommand) -> None:
+    def _add_ego(self, ego: EgoCommand, edge: str) -> None:
         sumo = self.sumo
-        if sumo.vehicle.getIDCount() and ego.id in sumo.vehicle.getIDList():
-            raise EngineError(f"ego id {ego.id!r} is already a SUMO vehicle")
-        edge, _pos, _lane = sumo.simulation.convertRoad(ego.x, ego.y, False, ego.vclass)
         route = f"{EGO_TYPE}_route_{ego.id}"
         if route not in sumo.route.getIDList():
             sumo.route.add(route, [edge])
