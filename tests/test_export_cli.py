@@ -14,6 +14,11 @@ from citysim_twin.scenario import load_scenario
 from export_helpers import PASADENA_CENTRE, PASADENA_OSM, netconvert_osm, netgenerate_grid
 
 
+def _err(capsys) -> str:
+    """stderr with all whitespace removed (the console wraps long lines anywhere)."""
+    return "".join(capsys.readouterr().err.split())
+
+
 @pytest.fixture(scope="module")
 def small_osm_net(tmp_path_factory):
     from export_helpers import DATA
@@ -44,10 +49,10 @@ def test_cli_usda_and_buildings(tmp_path, capsys):
 def test_cli_bad_inputs_exit_2_without_outputs(tmp_path, capsys):
     missing = tmp_path / "nope.net.xml"
     assert main(["export", "x", "--net", str(missing), "--out", str(tmp_path / "o")]) == 2
-    assert "nope.net.xml" in capsys.readouterr().err
+    assert "nope.net.xml" in _err(capsys)
     grid = netgenerate_grid(tmp_path / "g.net.xml", 2)
     assert main(["export", "mygrid", "--net", str(grid), "--out", str(tmp_path / "o")]) == 2
-    assert "no local tmerc projection" in capsys.readouterr().err.replace("\n", " ")
+    assert "nolocaltmercprojection" in _err(capsys)
     assert main(["export", "no_such_site", "--out", str(tmp_path / "o")]) == 2
     assert not any((tmp_path / "o").rglob("*.usd*"))
 
@@ -83,10 +88,10 @@ def test_corrupt_net_and_osm_are_user_errors(small_osm_net, tmp_path, capsys):
     bad_net = tmp_path / "bad.net.xml"
     bad_net.write_text("<net><location netOffset='0,0' projParameter='!'/><edge id='e' ")
     assert main(["export", "x", "--net", str(bad_net), "--out", str(tmp_path / "o")]) == 2
-    assert "bad.net.xml" in capsys.readouterr().err
+    assert "bad.net.xml" in _err(capsys)
     bad_osm = tmp_path / "bad.osm"
     bad_osm.write_text("<osm><node id='1' lat='1' lon=")
     assert main(["export", "tempe", "--net", str(small_osm_net), "--osm", str(bad_osm),
                  "--out", str(tmp_path / "o")]) == 2
-    assert "bad.osm" in capsys.readouterr().err
+    assert "bad.osm" in _err(capsys)
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").rglob("*.usd*"))
