@@ -23,7 +23,7 @@ def register(sub) -> None:
     p.add_argument(
         "--format", action="append", choices=FORMAT_CHOICES, dest="formats",
         help="output format; repeat for several (default: all = usd, xodr, gltf; "
-        "usda = USD as text)",
+        "usda = USD as text; the USD base map is always written)",
     )
     p.add_argument("--tracks", metavar="FILE",
                    help="animate these tracks (CitySim file/folder, or 'sample' for the bundled "

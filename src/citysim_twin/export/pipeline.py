@@ -80,8 +80,8 @@ def export_network(
     tile_threshold: int = DEFAULT_TILE_THRESHOLD,
     validate: bool = True,
 ) -> ExportResult:
-    """Export ``net_file`` into ``out_dir`` as ``<name>.usdc`` (``.usda`` with ``usda``) plus the
-    other ``formats`` (``xodr`` → ``<name>.xodr``, ``gltf`` → ``<name>.glb``) and, with ``tracks``
+    """Export ``net_file`` into ``out_dir`` as ``<name>.usdc`` (``.usda`` with ``usda``; the USD is
+    always written) plus the other ``formats`` (``xodr`` → ``<name>.xodr``, ``gltf`` → ``<name>.glb``) and, with ``tracks``
     (canonical track table, site frame), ``<name>_traffic.usdc``.
 
     ``georef``: the site's georeference (its net offset is replaced by the net's); without it the
@@ -104,7 +104,8 @@ def export_network(
     net_file = Path(net_file)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    steps = 3 + len(formats) + (tracks is not None)
+    # read, scene, USD (always written), other formats, traffic, checks
+    steps = 4 + len(set(formats) - {"usd"}) + (tracks is not None)
     with progress_task(f"export {name}", steps) as advance:
         geom = read_net_geometry(net_file)
         georef = georeference_for_net(geom.proj, geom.net_offset, georef)
@@ -148,6 +149,7 @@ def export_network(
                 errors = check.errors
                 if "traffic" in files:
                     errors += [f"traffic: {e}" for e in validate_stage(files["traffic"][0]).errors]
+            advance()
             for e in errors:
                 log.warning("validation: %s", e)
             usd_bytes = sum(p.stat().st_size for p in files["usd"] + files["tiles"])
