@@ -65,8 +65,8 @@ def lane_count_changes(strips, directions, net: NetSummary, georef: Georeference
     """Edges whose lane count differs from the number of polygons running along them."""
     from citysim_twin.network.refine import (
         DIRECTION_TOL_DEG,
-        _strip_in_net,
         nearest_on_polyline,
+        strip_in_net,
     )
 
     cos_tol = math.cos(math.radians(DIRECTION_TOL_DEG))
@@ -75,7 +75,7 @@ def lane_count_changes(strips, directions, net: NetSummary, georef: Georeference
         d = directions.get(s.index)
         if d is None:
             continue
-        centre, _ = _strip_in_net(s, georef)
+        centre, _ = strip_in_net(s, georef)
         tip = np.array(georef.site_to_sumo(*(s.midpoint + d)))
         base = np.array(georef.site_to_sumo(*s.midpoint))
         want = (tip - base) / np.linalg.norm(tip - base)

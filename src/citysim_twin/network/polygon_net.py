@@ -20,9 +20,9 @@ import numpy as np
 from citysim_twin.errors import UserInputError
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.reconstruction import (
-    _frame_exit_distance,
     bearing_of,
     compass,
+    frame_exit_distance,
     frame_rectangle_m,
 )
 from citysim_twin.network.refine import refine_strips, strip_directions
@@ -98,8 +98,8 @@ def plain_xml(scenario, settings) -> tuple[str, str]:
             else:
                 events.append((b, -1, None))
         events.sort()
-        far0 = s0 - _frame_exit_distance(ref + s0 * u, -u, frame) - EXTEND_M
-        far1 = s1 + _frame_exit_distance(ref + s1 * u, u, frame) + EXTEND_M
+        far0 = s0 - frame_exit_distance(ref + s0 * u, -u, frame) - EXTEND_M
+        far1 = s1 + frame_exit_distance(ref + s1 * u, u, frame) + EXTEND_M
         stations = [far0] + [e[0] for e in events] + [far1]
         ids = [node(ref + s * u) for s in stations]
         lanes = len(through)

@@ -102,7 +102,7 @@ def _line_intersection(p: np.ndarray, d: np.ndarray, q: np.ndarray, e: np.ndarra
     return p + s * d
 
 
-def _frame_exit_distance(point: np.ndarray, direction: np.ndarray, frame_m: tuple) -> float:
+def frame_exit_distance(point: np.ndarray, direction: np.ndarray, frame_m: tuple) -> float:
     """Distance from ``point`` along ``direction`` to the boundary of the site-frame image
     rectangle ``(xmin, xmax, ymin, ymax)`` [m] (0 when already outside)."""
     xmin, xmax, ymin, ymax = frame_m
@@ -230,7 +230,7 @@ def intersection_osm(polygons_px, georef: Georeference, frame_size_px, spec: dic
         u = app.direction
         in_frame = -app.start_station() + app.end_station(u)  # length of the lanes in the frame
         pocket_len = max(pocket, in_frame + 20.0)
-        to_edge = _frame_exit_distance(stop, -u, frame)
+        to_edge = frame_exit_distance(stop, -u, frame)
         far = stop - (to_edge + extend) * u
         pocket_start = stop - pocket_len * u
         far_id = doc.node(far)
@@ -248,7 +248,7 @@ def intersection_osm(polygons_px, georef: Georeference, frame_size_px, spec: dic
         n_dep = len(dep.strips)
         doc.way([cross[0][1], cross[1][1]], tags | {"lanes": str(n_dep)})
         v = dep.direction
-        to_edge = _frame_exit_distance(exit_, v, frame)
+        to_edge = frame_exit_distance(exit_, v, frame)
         exit_id = doc.node(exit_)
         far_dep = doc.node(exit_ + (to_edge + extend) * v)
         doc.way([cross[1][1], exit_id, far_dep], tags | {"lanes": str(n_dep)})
@@ -345,8 +345,8 @@ def weaving_osm(polygons_px, georef: Georeference, frame_size_px, spec: dict) ->
         # mainline way along the centre of the through lanes
         stations = np.concatenate([(s.outline - centre) @ u for s in through])
         start, end = centre + stations.min() * u, centre + stations.max() * u
-        far_start = start - (_frame_exit_distance(start, -u, frame) + extend) * u
-        far_end = end + (_frame_exit_distance(end, u, frame) + extend) * u
+        far_start = start - (frame_exit_distance(start, -u, frame) + extend) * u
+        far_end = end + (frame_exit_distance(end, u, frame) + extend) * u
         ramps = _ramps_of(aux, [strips[i] for i in ramp_ids], centre, u, left)
         cut = []  # (station along the mainline, kind, ramp strip)
         for a in aux:

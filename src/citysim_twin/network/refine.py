@@ -143,7 +143,7 @@ def _r(v):
     return None if v is None else round(float(v), 4)
 
 
-def _strip_in_net(strip: LaneStrip, georef: Georeference, smooth: bool = False
+def strip_in_net(strip: LaneStrip, georef: Georeference, smooth: bool = False
                   ) -> tuple[np.ndarray, np.ndarray]:
     """(centre points (M,2), axis direction) of a strip in net coordinates: the measured
     cross-section midpoints, or (``smooth``) the thinned centre-line used for patching."""
@@ -159,7 +159,7 @@ def match_strip(strip: LaneStrip, direction: np.ndarray | None, net: NetSummary,
     """Match one strip to normal and internal lanes; returns the match and, per matched lane,
     the mask of its samples. Reported lanes are the normal ones (internal lanes in junctions
     between them count for the offsets)."""
-    centre, axis_dir = _strip_in_net(strip, georef)
+    centre, axis_dir = strip_in_net(strip, georef)
     if direction is not None:
         tip = np.array(georef.site_to_sumo(*(strip.midpoint + direction)))
         base = np.array(georef.site_to_sumo(*strip.midpoint))
@@ -251,8 +251,8 @@ def build_patch(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
     per_lane: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for idx, lanes in evaluation["_used"].items():
         s = by_strip[idx]
-        centre, _ = _strip_in_net(s, georef)
-        smooth, _ = _strip_in_net(s, georef, smooth=True)
+        centre, _ = strip_in_net(s, georef)
+        smooth, _ = strip_in_net(s, georef, smooth=True)
         for lane, mask in lanes:
             if not mask.any() or lane.edge.startswith(":"):
                 continue  # internal lanes follow from the patched normal lanes
@@ -300,7 +300,7 @@ def taper_splits(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
     widths: dict[str, float] = {}
     for idx, lanes in evaluation["_used"].items():
         s = by_strip[idx]
-        centre, _ = _strip_in_net(s, georef)
+        centre, _ = strip_in_net(s, georef)
         for lane, mask in lanes:
             if lane.edge.startswith(":") or len(net.edge_lanes(lane.edge)) != 1 or mask.sum() < 4:
                 continue
