@@ -41,6 +41,27 @@ def citysim_table(
     ``tracks`` needs ``frame, car_id, x, y, heading, speed`` and either the corner columns or
     ``length, width``. ``polygons`` = the site's lane polygons (None → laneId −1 everywhere).
     """
+    return pd.DataFrame(citysim_columns(tracks, georef, polygons, with_latlon=with_latlon))
+
+
+def lane_ids_as_written(
+    x: np.ndarray, y: np.ndarray, georef: Georeference, polygons: list[np.ndarray] | None
+) -> np.ndarray:
+    """laneId the writer gives box centres at site x, y [m]: the rule on the rounded pixel."""
+    X, Y = georef.site_to_px(x, y)
+    if not polygons:
+        return np.full(len(X), -1, np.int32)
+    return lane_id_at(polygons, np.round(X, DECIMALS["px"]), np.round(Y, DECIMALS["px"]))
+
+
+def citysim_columns(
+    tracks: pd.DataFrame,
+    georef: Georeference,
+    polygons: list[np.ndarray] | None,
+    *,
+    with_latlon: bool = True,
+) -> dict[str, np.ndarray]:
+    """:func:`citysim_table` as a dict of columns (in file order), without a DataFrame."""
     order = np.lexsort((tracks["car_id"].to_numpy(), tracks["frame"].to_numpy()))
     df = tracks.iloc[order]
     n = len(df)
@@ -77,8 +98,7 @@ def citysim_table(
         cols["laneId"] = lane_id_at(polygons, cols["carCenterX"], cols["carCenterY"])
     else:
         cols["laneId"] = np.full(n, -1, np.int32)
-    names = [c for c in CITYSIM_COLUMNS if c in cols]
-    return pd.DataFrame({c: cols[c] for c in names})
+    return {c: cols[c] for c in CITYSIM_COLUMNS if c in cols}
 
 
 def _angle_0_360(deg: np.ndarray) -> np.ndarray:
@@ -88,22 +108,25 @@ def _angle_0_360(deg: np.ndarray) -> np.ndarray:
     return a
 
 
-def citysim_csv_bytes(table: pd.DataFrame) -> bytes:
-    """CSV text of a CitySim table (header line, no index, no quoting), deterministic."""
+def citysim_csv_bytes(table: pd.DataFrame | dict[str, np.ndarray]) -> bytes:
+    """CSV text of a CitySim table or column dict (header, no index, no quoting), deterministic."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
+    if isinstance(table, pd.DataFrame):
+        arrow = pa.Table.from_pandas(table, preserve_index=False)
+    else:
+        arrow = pa.table(table)
     buf = io.BytesIO()
-    buf.write((",".join(table.columns) + "\n").encode("ascii"))
-    if len(table):
-        pacsv.write_csv(
-            pa.Table.from_pandas(table, preserve_index=False), buf,
-            pacsv.WriteOptions(include_header=False, quoting_style="none"),
-        )
+    buf.write((",".join(arrow.column_names) + "\n").encode("ascii"))
+    if arrow.num_rows:
+        pacsv.write_csv(arrow, buf, pacsv.WriteOptions(include_header=False, quoting_style="none"))
     return buf.getvalue()
 
 
-def write_citysim_csv(path: str | Path, table: pd.DataFrame, *, compresslevel: int = 6) -> Path:
+def write_citysim_csv(
+    path: str | Path, table: pd.DataFrame | dict[str, np.ndarray], *, compresslevel: int = 6
+) -> Path:
     """Write a CitySim table atomically; ``.csv.gz`` is gzip with a fixed header (mtime 0)."""
     path = Path(path)
     data = citysim_csv_bytes(table)

@@ -354,7 +354,11 @@ class _SegmentWriter:
 
     def write(self, seg: int, f_lo: int, f_hi: int, samples, tls_states: list[str]) -> dict:
         """Files of frames [f_lo, f_hi) from ``samples`` = (step, vid, values) sorted by vid."""
-        from citysim_twin.io.citysim_writer import citysim_table, write_citysim_csv
+        from citysim_twin.io.citysim_writer import (
+            citysim_columns,
+            lane_ids_as_written,
+            write_citysim_csv,
+        )
 
         sc, georef = self.scenario, self.georef
         name = recording_name(sc)
@@ -363,11 +367,11 @@ class _SegmentWriter:
             frame_lo=f_lo, frame_hi=f_hi,
         )
         truth = truth_tracks(frame - f_lo, vid, vals, self.lengths, self.widths, georef, sc)
-        table = citysim_table(truth, georef, self.polygons)
-        truth["lane_id"] = table["laneId"].to_numpy()  # both sorted by (frame, car_id)
+        truth["lane_id"] = lane_ids_as_written(truth["x"].to_numpy(), truth["y"].to_numpy(),
+                                               georef, self.polygons)
         obs = observe(truth, self.noise, self.rng, georef, sc.frame_size_px)
         file_name = trajectory_file_name(sc, seg, gz=self.compress)
-        obs_table = citysim_table(obs, georef, self.polygons)
+        obs_table = citysim_columns(obs, georef, self.polygons)
         write_citysim_csv(self.folder / "Trajectories" / file_name, obs_table,
                           compresslevel=self.compresslevel)
         # corners are exactly corners_from_pose of the true pose: not stored (smaller files)
@@ -385,7 +389,7 @@ class _SegmentWriter:
             "segment": seg + 1,
             "frames": int(f_hi - f_lo),
             "duration_s": (f_hi - f_lo) / CITYSIM_FPS,
-            "rows": int(len(obs_table)),
+            "rows": int(len(obs_table["frameNum"])),
             "truth_rows": int(len(truth)),
             "vehicles": int(truth["car_id"].nunique()),
             "car_ids": car_map,
