@@ -25,6 +25,7 @@ def test_ego_among_replayed_traffic(tmp_path, mode):
     server = Server(None, tmp_path, "--mode", mode, "--data", str(SAMPLE), "--max-steps", "120")
     with Client(port=server.port) as client:
         assert client.welcome["background"] == mode
+        assert client.welcome["background_synthetic"] is True  # the bundled sample is synthetic
         frame = client.welcome["frame"]
         assert frame["proj4"] == load_scenario(SITE).georef.proj4
         link = client.welcome["traffic_lights"][0]["links"][0]

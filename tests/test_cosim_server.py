@@ -102,6 +102,7 @@ def test_lockstep_determinism_and_outputs(net, tmp_path):
         assert (sa.out / name).read_bytes() == (sb.out / name).read_bytes(), name
     report = sa.report()
     assert report["end_reason"] == "client_bye" and report["steps"] == 200
+    assert report["background_synthetic"] is True
     tracks = pd.read_parquet(sa.out / "ego_tracks.parquet")
     assert len(tracks) == 200 and (tracks["vehicle_id"] == "ego").all()
 

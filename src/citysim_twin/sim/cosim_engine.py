@@ -68,6 +68,8 @@ class RouteFileBackground:
 
     route_files: Sequence[Path]
     name: str = "flows"
+    synthetic: bool = True  # uniform flows are synthetic demand
+    source: str = "fringe-to-fringe flows"
 
     def sumo_options(self) -> list[str]:
         return ["-r", ",".join(str(p) for p in self.route_files)] if self.route_files else []
@@ -191,14 +193,17 @@ class CosimEngine:
         sumo = self.sumo
         wanted = {e.id: e for e in egos}
         new = [e for e in egos if e.id not in self.egos]
+        gone = [v for v in self.egos if v not in wanted]
         try:
             # check everything first, so that a refused command leaves SUMO untouched
-            present = set(sumo.vehicle.getIDList()) | set(sumo.simulation.getPendingVehicles())
+            present = set()
+            if new or gone:
+                present = set(sumo.vehicle.getIDList()) | set(sumo.simulation.getPendingVehicles())
             for ego in new:
                 if ego.id in present:
                     raise EngineError(f"ego id {ego.id!r} is already a SUMO vehicle")
             edges = [sumo.simulation.convertRoad(e.x, e.y, False, e.vclass)[0] for e in new]
-            for vid in [v for v in self.egos if v not in wanted]:
+            for vid in gone:
                 del self.egos[vid]
                 self._static.pop(vid, None)
                 if vid in present:

@@ -31,6 +31,8 @@ class ReplayBackground:
     replay: object  # citysim_twin.sim.replay.ReplayEngine
     name: str = "exact"
     additional: tuple = ()  # extra SUMO additional files (calibrated vTypes)
+    synthetic: bool = False  # the recording is synthetic (labelled so in outputs)
+    source: str = ""
 
     @property
     def step_length(self) -> float:
@@ -71,6 +73,7 @@ class ReplayBackground:
             ) from None
         source = resolve_recording(scenario, settings.data_dir)
         tracks, _report = read_tracks(source, scenario)
+        synthetic = bool(tracks.attrs.get("synthetic", False))
         first = tracks["segment"].min()
         tracks = tracks[tracks["segment"] == first].reset_index(drop=True)
         try:  # newer replay plans want the tracks on the step grid first
@@ -95,7 +98,7 @@ class ReplayBackground:
         log.info("replay background: %d vehicles (%s, %d model-driven) from %s",
                  len(plan.vehicles), mode, len(model_ids) if mode == "hybrid" else
                  (len(plan.vehicles) if mode == "model" else 0), source)  # fmt: skip
-        return cls(replay, name=mode, additional=vtypes)
+        return cls(replay, name=mode, additional=vtypes, synthetic=synthetic, source=str(source))
 
 
 def hybrid_selection(tracks, spec: str | None) -> set[int]:

@@ -139,6 +139,8 @@ def run_cosim(
         "site": scenario.name,
         "mode": settings.mode,
         "background": background.name,
+        "background_synthetic": bool(getattr(background, "synthetic", False)),
+        "background_source": Path(str(getattr(background, "source", ""))).name,
         "step_length": step_length,
         "seed": settings.seed,
         "net_file": network.net_file.name,
