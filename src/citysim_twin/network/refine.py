@@ -143,11 +143,11 @@ def _r(v):
     return None if v is None else round(float(v), 4)
 
 
-def strip_in_net(strip: LaneStrip, georef: Georeference, smooth: bool = False
+def strip_in_net(strip: LaneStrip, georef: Georeference, thinned: bool = False
                   ) -> tuple[np.ndarray, np.ndarray]:
     """(centre points (M,2), axis direction) of a strip in net coordinates: the measured
-    cross-section midpoints, or (``smooth``) the thinned centre-line used for patching."""
-    pts = strip.patch_centre() if smooth else strip.centre
+    cross-section midpoints, or (``thinned``) the thinned centre-line used for patching."""
+    pts = strip.patch_centre() if thinned else strip.centre
     x, y = georef.site_to_sumo(pts[:, 0], pts[:, 1])
     c = np.c_[x, y]
     d = c[-1] - c[0]
@@ -252,16 +252,16 @@ def build_patch(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
     for idx, lanes in evaluation["_used"].items():
         s = by_strip[idx]
         centre, _ = strip_in_net(s, georef)
-        smooth, _ = strip_in_net(s, georef, smooth=True)
+        thinned, _ = strip_in_net(s, georef, thinned=True)
         for lane, mask in lanes:
             if not mask.any() or lane.edge.startswith(":"):
                 continue  # internal lanes follow from the patched normal lanes
-            # the smooth centre-line over the stretch where this lane was the match
+            # the thinned centre-line over the stretch where this lane was the match
             seg = centre[mask]
             part = seg
             if len(seg) >= 2:
-                hit = nearest_on_polyline(smooth, seg)
-                thin = smooth[(hit.distance < MATCH_RADIUS_M) & hit.interior]
+                hit = nearest_on_polyline(thinned, seg)
+                thin = thinned[(hit.distance < MATCH_RADIUS_M) & hit.interior]
                 part = thin if len(thin) >= 2 else seg
             per_lane.setdefault(lane.id, []).append((part, s.widths[mask]))
     edges: dict[str, list[str]] = {}

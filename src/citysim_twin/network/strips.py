@@ -34,10 +34,9 @@ def _fit_degree(length_m: float, n: int) -> int:
 
 def _smooth_fit(points: np.ndarray, axis: np.ndarray, length_m: float, stations=None
                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Polynomial fit of lateral offset over station along ``axis`` (see
-    :meth:`LaneStrip.smooth_centre`); points and unit tangents at ``stations`` = positions
-    along ``axis`` from the coordinate origin (default: those of ``points``), clipped to the
-    points' range."""
+    """Polynomial fit of lateral offset over station along ``axis`` (degree 2, 3 for strips
+    longer than 100 m); points and unit tangents at ``stations`` = positions along ``axis`` from
+    the coordinate origin (default: those of ``points``), clipped to the points' range."""
     normal = np.array([-axis[1], axis[0]])
     st = points @ axis
     lat = points @ normal
