@@ -122,3 +122,24 @@ def test_frame_centre_front_and_angles_roundtrip():
     lon, lat = frame.sumo_to_frame(250.0, -30.0, "wgs84")
     assert math.isclose(float(lon), -81.20777, abs_tol=1e-9)
     assert math.isclose(float(lat), 28.59778, abs_tol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--port", "70000"],
+        ["--host", "no such host name!"],
+        ["--step-timeout", "0"],
+        ["--step-length", "0"],
+        ["--max-message-bytes", "10"],
+        ["--mode", "flows", "--net", "missing.net.xml"],
+        ["--vtypes", "missing.add.xml"],
+    ],
+)
+def test_cli_bad_input_exits_2_without_traceback(argv, capsys, tmp_path):
+    from citysim_twin.cli import main
+
+    assert main(["cosim", "intersection_a", "--out", str(tmp_path), *argv]) == 2
+    err = capsys.readouterr().err
+    assert "error" in err and "Traceback" not in err
+    assert not any(tmp_path.iterdir()), "nothing written"

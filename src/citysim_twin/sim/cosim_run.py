@@ -114,8 +114,8 @@ def run_cosim(
 ) -> str:
     """Serve one co-simulation client; returns the end reason. Outputs go to ``out_dir``."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     network = resolve_network(scenario, settings.net_file)
+    out_dir.mkdir(parents=True, exist_ok=True)
     background = make_background(scenario, network, settings, out_dir)
     data_step = getattr(background, "step_length", None)
     if data_step and settings.step_length and abs(settings.step_length - data_step) > 1e-9:
