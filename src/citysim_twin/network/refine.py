@@ -52,7 +52,12 @@ LANE_COUNT_ROUNDS = 3
 TAPER_SPREAD_M = 0.6
 """A one-lane edge is split into pieces when its polygon's width varies more than this [m]."""
 TAPER_PIECE_M = 6.0
-"""Length of the pieces a tapering one-lane edge is split into [m] (each gets its own width)."""
+"""Shortest piece a tapering edge is split into [m] (each piece gets its own widths)."""
+TAPER_MIN_FRACTION = 0.6
+"""A lane beside others tapers when its polygon narrows below this fraction of its median
+width (a merge or diverge taper) [-]."""
+TAPER_MAX_PIECES = 12
+"""Most pieces over one taper [-] (long freeway tapers get longer pieces)."""
 
 
 @dataclass
@@ -242,10 +247,10 @@ def lane_patch_shape(lane: NetLane, centre: np.ndarray) -> np.ndarray:
 
 
 def build_patch(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
-                georef: Georeference, piece_widths: dict[str, float] | None = None
+                georef: Georeference, piece_widths: dict[tuple[str, int], float] | None = None
                 ) -> tuple[str, dict]:
     """Plain-XML edge patch (lane shapes and widths) from the matched strips; ``piece_widths``
-    gives the width of the one-lane pieces of split tapering edges."""
+    gives the lane widths on the pieces of split tapering edges, by (piece, lane index)."""
     piece_widths = piece_widths or {}
     by_strip = {s.index: s for s in strips}
     per_lane: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
@@ -273,13 +278,14 @@ def build_patch(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
         centre = np.vstack([p[0] for p in pieces])
         widths = np.concatenate([p[1] for p in pieces])
         shape = lane_patch_shape(lane, centre)
-        width = piece_widths.get(lane.edge, float(np.median(widths)))
+        width = piece_widths.get((lane.edge, lane.index), float(np.median(widths)))
         edges.setdefault(lane.edge, []).append(
             f'        <lane index="{lane.index}" width="{width:.2f}" '
             f'shape="{_fmt_shape(shape)}"/>')
-    for edge, width in sorted(piece_widths.items()):
-        if edge not in edges and edge in net.edge_nodes:
-            edges[edge] = [f'        <lane index="0" width="{width:.2f}"/>']
+    patched = {(lane_id.rsplit("_", 1)[0], int(lane_id.rsplit("_", 1)[1])) for lane_id in per_lane}
+    for (edge, index), width in sorted(piece_widths.items()):
+        if (edge, index) not in patched and edge in net.edge_nodes:
+            edges.setdefault(edge, []).append(f'        <lane index="{index}" width="{width:.2f}"/>')
     lines = ["<edges>"]
     for edge in sorted(edges):
         lines.append(f'    <edge id="{edge}">')
@@ -290,45 +296,58 @@ def build_patch(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
 
 
 def taper_splits(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
-                 georef: Georeference) -> tuple[str | None, dict[str, float]]:
-    """Plain-XML patch splitting one-lane edges whose polygon tapers (a ramp fanning out
-    towards its gore) into pieces of :data:`TAPER_PIECE_M`, and the measured width of each
-    piece (median of the polygon's cross-sections over the piece, interpolated where none
-    falls inside); (None, {}) when no edge needs it. Piece ``k`` of edge ``E`` is ``E.tK``."""
+                 georef: Georeference, multi_lane: bool = False
+                 ) -> tuple[str | None, dict[tuple[str, int], float]]:
+    """Plain-XML patch splitting edges with a tapering polygon (a ramp fanning out towards its
+    gore; with ``multi_lane`` also a merge/diverge taper lane beside others, see
+    :data:`TAPER_MIN_FRACTION`) into pieces of at
+    least :data:`TAPER_PIECE_M` (at most :data:`TAPER_MAX_PIECES` over the taper), and the
+    measured width of every matched lane on each piece (median of its polygon's cross-sections
+    over the piece, interpolated where none falls inside); (None, {}) when no edge needs it.
+    Piece ``k`` of edge ``E`` is ``E.tK``; widths are keyed by (piece, lane index)."""
     by_strip = {s.index: s for s in strips}
-    splits: dict[str, list[float]] = {}
-    widths: dict[str, float] = {}
+    profiles: dict[str, list[tuple[int, np.ndarray, np.ndarray]]] = {}  # edge -> lane profiles
+    cuts: dict[str, list[float]] = {}
     for idx, lanes in evaluation["_used"].items():
         s = by_strip[idx]
         centre, _ = strip_in_net(s, georef)
         for lane, mask in lanes:
-            if lane.edge.startswith(":") or len(net.edge_lanes(lane.edge)) != 1 or mask.sum() < 4:
-                continue
-            w = s.widths[mask]
-            if float(w.max() - w.min()) <= TAPER_SPREAD_M or lane.edge in splits:
+            n_lanes = len(net.edge_lanes(lane.edge)) if not lane.edge.startswith(":") else 0
+            if n_lanes == 0 or mask.sum() < 4:
                 continue
             st = nearest_on_polyline(centre[mask], lane.shape).station
             order = np.argsort(st)
-            st, w = st[order], w[order]
-            length = float(np.sum(np.linalg.norm(np.diff(lane.shape, axis=0), axis=1)))
-            cuts = [float(c) for c in np.arange(st.min() + TAPER_PIECE_M, st.max(), TAPER_PIECE_M)
-                    if 1.0 < c < length - 1.0]
-            if not cuts:
+            st, w = st[order], s.widths[mask][order]
+            profiles.setdefault(lane.edge, []).append((lane.index, st, w))
+            tapering = float(w.max() - w.min()) > TAPER_SPREAD_M
+            if n_lanes > 1:  # beside other lanes only a real taper (towards a point) counts
+                tapering = multi_lane and float(w.min()) < TAPER_MIN_FRACTION * float(np.median(w))
+            if not tapering or lane.edge in cuts:
                 continue
-            splits[lane.edge] = cuts
-            bounds = [0.0, *cuts, length]
+            length = float(np.sum(np.linalg.norm(np.diff(lane.shape, axis=0), axis=1)))
+            piece = max(TAPER_PIECE_M, float(st.max() - st.min()) / TAPER_MAX_PIECES)
+            edge_cuts = [float(c) for c in np.arange(st.min() + piece, st.max(), piece)
+                         if 1.0 < c < length - 1.0]
+            if edge_cuts:
+                cuts[lane.edge] = edge_cuts
+    if not cuts:
+        return None, {}
+    widths: dict[tuple[str, int], float] = {}
+    for edge, edge_cuts in cuts.items():
+        length = float(np.sum(np.linalg.norm(np.diff(net.edge_lanes(edge)[0].shape, axis=0),
+                                             axis=1)))
+        bounds = [0.0, *edge_cuts, max(length, edge_cuts[-1] + 1.0)]
+        for index, st, w in profiles[edge]:
             for k, (a, b) in enumerate(pairwise(bounds)):
                 inside = (st >= a) & (st < b)
-                piece = lane.edge if k == 0 else f"{lane.edge}.t{k}"
-                widths[piece] = float(np.median(w[inside]) if inside.any()
-                                      else np.interp(0.5 * (a + b), st, w))
-    if not splits:
-        return None, {}
+                piece = edge if k == 0 else f"{edge}.t{k}"
+                widths[(piece, index)] = float(np.median(w[inside]) if inside.any()
+                                               else np.interp(0.5 * (a + b), st, w))
     lines = ["<edges>"]
-    for edge in sorted(splits):
+    for edge in sorted(cuts):
         lines.append(f'    <edge id="{edge}">')
         lines += [f'        <split pos="{p:.2f}" idBefore="{edge if k == 1 else f"{edge}.t{k - 1}"}" '
-                  f'idAfter="{edge}.t{k}"/>' for k, p in enumerate(splits[edge], start=1)]
+                  f'idAfter="{edge}.t{k}"/>' for k, p in enumerate(cuts[edge], start=1)]
         lines.append("    </edge>")
     lines.append("</edges>")
     return "\n".join(lines) + "\n", widths
@@ -464,7 +483,8 @@ def refine_network(net_path: Path, work: Path, site, scenario, settings, georef:
         counts += changes
     if counts:
         _, evaluation = evaluate(strips, directions, net, georef)
-    split_text, piece_widths = taper_splits(strips, evaluation, net, georef)
+    split_text, piece_widths = taper_splits(strips, evaluation, net, georef,
+                                            multi_lane=scenario.kind == "freeway")
     if split_text is not None:
         current = _apply_patch(current, split_text, work / f"{site}.split.edg.xml",
                                work / f"{site}.split.net.xml")
