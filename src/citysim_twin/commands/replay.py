@@ -81,12 +81,14 @@ def run(args) -> int:
 
     staged = Path(tempfile.mkdtemp(prefix=".replay.", suffix=".tmp", dir=out_dir))
     try:
+        signals, segment_tls = _signal_programmes(source, scenario, built, staged)
         options = ReplayOptions(
             mode=args.mode,
             simulate_ids=simulate,
             step_frames=args.step_frames,
             vtypes_file=Path(args.vtypes) if args.vtypes else None,
-            additional=[built.tls_file] if built.tls_file else [],
+            additional=[] if segment_tls else ([built.tls_file] if built.tls_file else []),
+            segment_additional=segment_tls,
             fcd_file=staged / "replay_fcd.xml" if args.fcd else None,
             gui=args.gui,
             seed=args.seed,
@@ -98,7 +100,7 @@ def run(args) -> int:
         outcome.report["site"] = scenario.name
         outcome.report["recording"] = str(source)
         outcome.report["network"] = str(built.net_file)
-        outcome.report["signals"] = str(built.tls_file) if built.tls_file else "none"
+        outcome.report["signals"] = signals
         if args.compare:
             outcome.report["compare"] = _compare(tracks, outcome)
         _add_lane_ids(outcome, scenario, built.georef)
@@ -127,6 +129,27 @@ def run(args) -> int:
         stderr.print("exact-replay fidelity targets missed (see 'targets' in the report)")
         return 1
     return 0
+
+
+def _signal_programmes(source, scenario, built, folder):
+    """Per-segment tlLogic from the recording's own signal logs (else the network's programme)."""
+    from citysim_twin.sim.replay_signals import segment_signal_logs, write_tls_for_log
+
+    logs = segment_signal_logs(source, scenario) if built.tls_file else []
+    segment_tls, facts = {}, []
+    for seg, log_path in enumerate(logs):
+        if log_path is None:
+            continue
+        out = folder / f".segment{seg}.tls.add.xml"
+        facts.append(write_tls_for_log(built.net_file, built.georef, scenario, log_path, out)
+                     | {"segment": seg})
+        segment_tls[seg] = [out]
+    if segment_tls:
+        return {"source": "recording signal logs", "programmes": facts}, segment_tls
+    if built.tls_file:
+        return {"source": "network programme (not this recording's log)",
+                "file": str(built.tls_file)}, {}
+    return {"source": "none"}, {}
 
 
 def _add_lane_ids(outcome, scenario, georef) -> None:

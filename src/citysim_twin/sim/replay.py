@@ -51,6 +51,9 @@ KEEP_ROUTE = 3
 """moveToXY keepRoute bits: 1 = map onto the route, 2 = exact x/y (see docs/sumo_notes)."""
 MODEL_EXTRA_S = 300.0
 """How long [s] model-driven vehicles may keep driving after the last observed step."""
+INSERTION_CHECKS = "collision"
+"""SUMO insertion checks for model-driven vehicles: observed vehicles really were there, so only
+a physical overlap may delay them (SUMO's default safe-gap checks would hold queued vehicles back)."""
 INVALID_BELOW = -1e9
 """Subscription values below this are SUMO's INVALID_DOUBLE (vehicle not in the network yet)."""
 DISTANCE_TOLERANCE_M = 0.5
@@ -106,6 +109,7 @@ class ReplayEngine:
         seed: int = 42,
         keep_route: int = KEEP_ROUTE,
         record_signals: bool = False,
+        insertion_checks: str = INSERTION_CHECKS,
         sumo_extra: Sequence[str] = (),
     ):
         self.plan = plan
@@ -117,6 +121,7 @@ class ReplayEngine:
         self.seed = seed
         self.keep_route = keep_route
         self.record_signals = record_signals
+        self.insertion_checks = insertion_checks
         self.sumo_extra = list(sumo_extra)
         self.sumo = None
         self._k = 0
@@ -170,6 +175,8 @@ class ReplayEngine:
         extra = list(self.sumo_extra)
         if self.fcd_file is not None:
             extra += ["--fcd-output", str(self.fcd_file)]
+        if any(v.mode == MODEL for v in self.plan.vehicles) and self.insertion_checks:
+            extra += ["--insertion-checks", self.insertion_checks]
         return session.sumo_args(
             self.net_file,
             additional=self.additional,

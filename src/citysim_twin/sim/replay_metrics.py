@@ -2,9 +2,10 @@
 
 * exact replay: box-centre position error [m] against the (resampled) observation, lane
   agreement (SUMO's lane = map-matched lane hint), vehicles lost;
-* model-driven vehicles: per-vehicle insertion delay [s], travel time over the observed path
-  length [s] and its error, speed-profile RMSE [m/s] (aligned on time since entry), and time
-  headways [s] of observed vs simulated vehicles computed the same way on both.
+* model-driven vehicles: per-vehicle insertion delay [s]; travel time [s] from the observed
+  entry time until the observed path length is covered (so an insertion delay counts) and its
+  error against the observation; speed-profile RMSE [m/s] on the common clock (same data times);
+  time headways [s] of observed vs simulated vehicles computed the same way on both.
 """
 
 from __future__ import annotations
@@ -173,15 +174,15 @@ def model_metrics(res: ReplayResult) -> tuple[dict, pd.DataFrame]:
         rec.update(inserted=True, insertion_delay_s=ins - v.depart_time)
         reached = g[g["distance"] >= v.observed_distance_m - DISTANCE_TOLERANCE_M]
         end_step = reached["step"].iloc[0] if len(reached) else res.arrived_step.get(i)
-        if end_step is not None:
-            tt = end_step * dt - ins
+        if end_step is not None:  # from the observed entry: insertion delay is part of it
+            tt = end_step * dt - v.depart_time
             rec.update(completed=True, simulated_travel_time_s=tt,
                        travel_time_error_s=tt - v.observed_duration_s)
         else:
             rec.update(completed=False)
         o = obs[(obs["vehicle"] == i) & (obs["step"] >= v.first_step)]
         o_rel = o["step"].to_numpy() - v.first_step
-        s_rel = g["step"].to_numpy() - res.inserted_step[i]
+        s_rel = g["step"].to_numpy() - v.first_step  # same clock: time since observed entry
         common, io, is_ = np.intersect1d(o_rel, s_rel, return_indices=True)
         if len(common):
             diff = o["speed"].to_numpy()[io] - g["speed"].to_numpy()[is_] / res.georef.scale

@@ -45,6 +45,8 @@ class ReplayOptions:
     step_frames: int = 3
     vtypes_file: Path | None = None
     additional: Sequence[Path] = ()
+    segment_additional: dict[int, Sequence[Path]] = field(default_factory=dict)
+    """extra additional files of one segment only (e.g. its own signal programme)"""
     fcd_file: Path | None = None
     gui: bool = False
     seed: int = 42
@@ -115,7 +117,8 @@ def replay_tracks(
             if tracks["segment"].nunique() > 1:
                 fcd = fcd.with_name(f"{fcd.stem}.seg{int(seg)}{fcd.suffix}")
             fcds.append(fcd)
-        engine = ReplayEngine(plan, net_file, georef, additional=additional, fcd_file=fcd,
+        extra = [Path(a) for a in options.segment_additional.get(int(seg), ())]
+        engine = ReplayEngine(plan, net_file, georef, additional=additional + extra, fcd_file=fcd,
                               gui=options.gui, seed=options.seed)
         engine.start()
         try:
