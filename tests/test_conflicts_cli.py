@@ -51,6 +51,11 @@ def test_cli_bad_input_exits_2_with_a_message(tmp_path, capsys):
     assert "nope.parquet: track file not found" in err
     assert main(["conflicts", "intersection_a", "--tracks", str(tmp_path / "x.csv"),
                  "--ttc", "-1", "--out", str(tmp_path)]) == 2
+    garbage = tmp_path / "garbage.csv"
+    garbage.write_text("a,b,c\n1,2,3\n")
+    assert main(["conflicts", "intersection_a", "--tracks", str(garbage),
+                 "--out", str(tmp_path)]) == 2
+    assert "garbage.csv" in capsys.readouterr().err.replace("\n", "")
     assert main(["conflicts", "intersection_a", "--compare", str(tmp_path / "a"),
                  str(tmp_path / "b"), "--out", str(tmp_path)]) == 2
     assert not (tmp_path / "intersection_a").exists()
