@@ -63,6 +63,9 @@ def run(args) -> int:
     if args.vtypes and not Path(args.vtypes).is_file():
         raise UserInputError(f"{args.vtypes}: vType file not found (--vtypes)")
     scenario = load_scenario(args.site)
+    from citysim_twin.sim.replay_plan import step_length_s
+
+    step_length_s(args.step_frames, scenario.fps)  # fail early on an impossible step
     from citysim_twin.io.citysim import read_tracks
     from citysim_twin.network import ensure_network
     from citysim_twin.recordings import resolve_recording
