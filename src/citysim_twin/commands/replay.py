@@ -105,7 +105,7 @@ def run(args) -> int:
         outcome.report["network"] = str(built.net_file)
         outcome.report["signals"] = signals
         if args.compare:
-            outcome.report["compare"] = _compare(tracks, outcome)
+            outcome.report["compare"] = _compare(tracks, outcome, scenario, args.step_frames)
         _add_lane_ids(outcome, scenario, built.georef)
         written = write_outputs(out_dir, outcome, staged=staged)
     finally:
@@ -166,14 +166,22 @@ def _add_lane_ids(outcome, scenario, georef) -> None:
     outcome.tracks["lane_id"] = lane_id_at(polygons, X, Y).astype("int32")
 
 
-def _compare(observed, outcome) -> dict:
-    """Observed-vs-simulated conflict comparison through the safety package, when it has one."""
+def _compare(observed, outcome, scenario, step_frames: int) -> dict:
+    """Observed vs simulated conflicts with the conflicts part's one implementation.
+
+    Both sides on the same clock: the observation resampled to the replay's step grid.
+    """
+    compare = None
     try:
-        from citysim_twin import safety
-    except ImportError:
-        return {"available": False}
-    compare = getattr(safety, "compare", None)
+        from citysim_twin.safety import compare_conflicts as compare
+    except (ImportError, AttributeError):
+        try:
+            from citysim_twin.safety.comparison import compare_conflicts as compare
+        except ImportError:
+            compare = None
     if compare is None:
-        return {"available": False, "note": "citysim_twin.safety has no compare function yet"}
-    result = compare(observed, outcome.tracks)
-    return result if isinstance(result, dict) else {"result": str(result)}
+        return {"available": False, "note": "citysim_twin.safety offers no compare_conflicts"}
+    from citysim_twin.sim.replay_plan import resample_tracks
+
+    result = compare(resample_tracks(observed, step_frames), outcome.tracks, scenario, n_boot=200)
+    return {"available": True, "report": getattr(result, "report", result)}
