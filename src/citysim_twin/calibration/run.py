@@ -288,7 +288,7 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
         "params_note": "value = median of per-pair fits over the class's training pairs; "
                        "std_error/ci95 from a seeded bootstrap over those pairs; pair_iqr = "
                        "between-pair spread. Classes absent here use 'global'.",
-        "nrmse_train": train_parts and _summary(train_parts)["objective"],
+        "nrmse_train": _summary(train_parts)["objective"],
         "nrmse_val": _summary(val_parts)["objective"] if val_parts else None,
         "validation": {
             "train_class_params": _summary(train_parts),
