@@ -10,7 +10,7 @@ import pytest
 
 from citysim_twin.cli import main
 from citysim_twin.safety.analysis import analyse_conflicts
-from citysim_twin.safety.compare import compare_conflicts
+from citysim_twin.safety.comparison import compare_conflicts
 from citysim_twin.safety.scenes import crossing_traffic
 from citysim_twin.scenario import load_scenario
 
@@ -89,6 +89,12 @@ def test_compare_outputs_and_library_function(track_file, tmp_path):
              and x["measure"] == "pet" and x["variant"] == "box")
     assert d["ks_statistic"] == 0.0 and d["wasserstein_s"] == 0.0
     assert res.report["simulated"]["runs"] == 2
+    # the hook replay --compare uses: citysim_twin.safety.compare(observed, simulated) -> dict
+    from citysim_twin import safety
+
+    tracks.attrs["site"] = "intersection_a"
+    rep = safety.compare(tracks, tracks, n_boot=50)
+    assert isinstance(rep, dict) and rep["site"] == "intersection_a"
 
 
 @pytest.mark.slow

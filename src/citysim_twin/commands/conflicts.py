@@ -62,7 +62,7 @@ def run(args) -> int:
     params = _params(args)
     out_dir = Path(args.out) / scenario.name
     if args.compare:
-        from citysim_twin.safety.compare import compare_sources
+        from citysim_twin.safety.comparison import compare_sources
 
         result = compare_sources(args.compare[0], args.compare[1], scenario, params,
                                  out_dir / "compare", n_boot=args.bootstrap, seed=args.seed)

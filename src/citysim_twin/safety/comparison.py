@@ -1,8 +1,10 @@
 """Observed vs simulated conflicts: the same analysis on both sides, then numbers — not a verdict.
 
-:func:`compare_conflicts` (library; used by ``replay --mode model --compare``) takes an observed
-and one or more simulated track tables; :func:`compare_sources` (``conflicts --compare A B``)
-also accepts folders written by ``citysim-twin conflicts``. Both produce:
+:func:`compare_conflicts` (library) takes an observed and one or more simulated track tables;
+:func:`compare` is the same returning the report dict (``replay --mode model --compare`` calls it
+as ``citysim_twin.safety.compare(observed, simulated)``); :func:`compare_sources`
+(``conflicts --compare A B``) also accepts folders written by ``citysim-twin conflicts``.
+All produce:
 
 * counts and rates [events/h] per event type, measure (TTC, PET), variant (box, centre) and
   threshold, with block-bootstrap 95 % confidence intervals (time blocks resampled with
@@ -490,3 +492,26 @@ def compare_sources(a: str | Path, b: str | Path, scenario, params: ConflictPara
     obs, extent = _side(a, f"A: {Path(a).name}", scenario, params)
     sim, _ = _side(b, f"B: {Path(b).name}", scenario, params, extent)
     return _finish(obs, sim, scenario, params, out_dir, n_boot, seed, extent)
+
+
+def compare(observed_tracks: pd.DataFrame, simulated_tracks, scenario=None, *,
+            out_dir=None, **kwargs) -> dict:
+    """:func:`compare_conflicts` returning the report dict (with ``files`` when written).
+
+    ``scenario`` defaults to the observed table's site (``attrs['site']``, set by the readers).
+    """
+    if scenario is None:
+        from citysim_twin.errors import UserInputError
+        from citysim_twin.scenario import load_scenario
+
+        site = observed_tracks.attrs.get("site")
+        if not site:
+            raise UserInputError("compare: the observed tracks do not name their site "
+                                 "(attrs['site']); pass scenario=")
+        scenario = load_scenario(site)
+    result = compare_conflicts(observed_tracks, simulated_tracks, scenario,
+                               out_dir=out_dir, **kwargs)
+    report = dict(result.report)
+    if result.paths:
+        report["files"] = {k: str(v) for k, v in sorted(result.paths.items())}
+    return report
