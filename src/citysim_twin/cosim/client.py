@@ -45,8 +45,14 @@ class Client:
     ):
         self.timeout = timeout
         self.max_message_bytes = max_message_bytes
-        self.sock = socket.create_connection((host, port), timeout=timeout)
-        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        P.set_buffers(self.sock)
+        self.sock.settimeout(timeout)
+        try:
+            self.sock.connect((host, port))
+        except OSError:
+            self.sock.close()
+            raise
         self.seq = 0
         self.closed = False
         self.ended = False  # the server sent its final state (--max-steps reached)

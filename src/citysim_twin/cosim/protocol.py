@@ -73,6 +73,21 @@ class MessageTimeout(Exception):
     """No complete message arrived within the allowed time."""
 
 
+SOCKET_BUFFER_BYTES = 1 << 22
+"""Socket send/receive buffers [bytes]: a whole state message fits, so ``sendall`` never waits
+for the peer to drain (Linux starts TCP send buffers at 16 KiB; 150 vehicles ≈ 27 KiB)."""
+
+
+def set_buffers(sock: socket.socket, size: int = SOCKET_BUFFER_BYTES) -> None:
+    """Large send/receive buffers and no Nagle delay (before connect/listen for full effect)."""
+    for opt in (socket.SO_SNDBUF, socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+        except OSError:  # capped by the kernel (net.core.wmem_max); the default still works
+            pass
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
 # ---- framing ----------------------------------------------------------------------------------
 def encode(message: dict[str, Any]) -> bytes:
     """One framed message: length header + MessagePack payload."""

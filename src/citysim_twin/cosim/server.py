@@ -76,6 +76,7 @@ class CosimServer:
         """Bind and listen; returns the (host, port) actually bound (port 0 → ephemeral)."""
         listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        P.set_buffers(listener)  # inherited by the accepted connection
         listener.bind((self.options.host, self.options.port))
         listener.listen(1)
         self._listener = listener
