@@ -175,8 +175,7 @@ class ReplayEngine:
         extra = list(self.sumo_extra)
         if self.fcd_file is not None:
             extra += ["--fcd-output", str(self.fcd_file)]
-        if any(v.mode == MODEL for v in self.plan.vehicles) and self.insertion_checks:
-            extra += ["--insertion-checks", self.insertion_checks]
+        extra += self.required_sumo_options()
         return session.sumo_args(
             self.net_file,
             additional=self.additional,
@@ -193,14 +192,24 @@ class ReplayEngine:
         self._prepare()
         return self.sumo
 
-    def attach(self, sumo) -> None:
-        """Drive an already running simulation (its step must equal the plan's step)."""
+    def attach(self, sumo, *, delay_signals: bool = True) -> None:
+        """Drive an already running simulation (its step must equal the plan's step).
+
+        Start it at :attr:`begin_time` with :meth:`required_sumo_options`; when that implies a
+        time shift the signals are delayed by it, as in :meth:`start`.
+        """
         self.sumo = sumo
         dt = sumo.simulation.getDeltaT()
         if abs(dt - self.plan.step_length) > 1e-9:
             raise ValueError(f"running simulation steps {dt} s, the plan needs {self.plan.step_length} s")
         self.time_shift = round(sumo.simulation.getTime() + dt - self.plan.data_begin_time, 6)
-        self._prepare(delay_signals=False)
+        self._prepare(delay_signals=delay_signals)
+
+    def required_sumo_options(self) -> list[str]:
+        """SUMO options this plan needs besides net/step/begin (insertion checks of model mode)."""
+        if any(v.mode == MODEL for v in self.plan.vehicles) and self.insertion_checks:
+            return ["--insertion-checks", self.insertion_checks]
+        return []
 
     def _prepare(self, delay_signals: bool = True) -> None:
         sumo = self.sumo
