@@ -88,19 +88,19 @@ def _native_fidelity(out_fcd: Path, plan, georef, lane_ids) -> dict:
     obs = plan.obs[plan.obs["mode"] == "exact"]
     obs = obs.assign(vid=obs["track_id"].astype(str),
                      hint=np.asarray(lane_ids, dtype=object)[obs["match_lane"].to_numpy()])
-    best = None
-    for lag in range(-3, 4):
+    by_lag = {}
+    for lag in range(-10, 11):
         m = obs.merge(nat.assign(step=nat["step"] + lag), on=["vid", "step"], suffixes=("", "_n"))
         if m.empty:
             continue
         err = np.hypot(m["x"] - m["x_n"], m["y"] - m["y_n"])
-        res = {"lag_steps": lag, "rows": int(len(m)),
-               "position_error_p99_m": float(np.percentile(err, 99)),
-               "lane_agreement": float((m["hint"] == m["lane"]).mean()),
-               "coverage": float(len(m) / len(obs))}
-        if best is None or res["position_error_p99_m"] < best["position_error_p99_m"]:
-            best = res
-    return best
+        by_lag[lag] = {"rows": int(len(m)), "coverage": float(len(m) / len(obs)),
+                       "position_error_p99_m": float(np.percentile(err, 99)),
+                       "position_error_p50_m": float(np.percentile(err, 50)),
+                       "lane_agreement": float((m["hint"] == m["lane"]).mean())}
+    best = min(by_lag, key=lambda k: by_lag[k]["position_error_p99_m"])
+    # same clock (lag 0) is what a twin needs; the best constant lag is shown in its favour
+    return by_lag.get(0, {}) | {"best_lag_steps": best, "at_best_lag": by_lag[best]}
 
 
 def main(argv=None) -> int:
