@@ -46,9 +46,10 @@ def site_network(work: Path):
 
         net = resolve_network(scenario)
         return net.net_file, list(net.additional), net.georef, "intersection_a (built)"
-    except Exception as exc:  # build part missing or failing: say so and use the test cross
+    except Exception as exc:  # noqa: BLE001 - build part missing or failing: say so and use the test cross
         sys.path.insert(0, str(ROOT / "tests"))
         from cosim_testnet import build_cross_net
+
         from citysim_twin.sim.cosim_demand import net_offset
 
         net_file = build_cross_net(work, scenario.georef, lanes=3)
@@ -63,7 +64,7 @@ def ego_path(welcome: dict) -> np.ndarray:
 
     links = [l for t in welcome["traffic_lights"] for l in t["links"] if l["from_lane"]]
     link = min(links, key=lambda l: abs(math.remainder(
-        heading(*l["to_shape"][:2]) - heading(*l["from_shape"][-2:]), math.tau)))  # fmt: skip
+        heading(*l["to_shape"][:2]) - heading(*l["from_shape"][-2:]), math.tau)))
     return np.array(link["from_shape"] + link["to_shape"])
 
 
@@ -85,9 +86,9 @@ def bridged(net_file: Path, out: Path, rate: float, steps: int, vehicles: int, m
     from citysim_twin.cosim.protocol import vehicle_count
 
     cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, "--mode", "flows",
-           "--net", str(net_file), "--port", "0", "--out", str(out), "--flow-rate", str(rate)]  # fmt: skip
+           "--net", str(net_file), "--port", "0", "--out", str(out), "--flow-rate", str(rate)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
         port = int(re.search(r":(\d+) ", proc.stdout.readline()).group(1))
         with Client(port=port, name="bench", layout=layout) as client:
@@ -120,15 +121,19 @@ def in_process(net_file, additional, georef, flows, poses, warm, steps, bare, qu
     from citysim_twin.cosim.frame import CosimFrame
     from citysim_twin.cosim.protocol import parse_step
     from citysim_twin.cosim.server import ego_commands
-    from citysim_twin.sim.cosim_engine import CosimEngine, EngineConfig, RouteFileBackground
+    from citysim_twin.sim.cosim_engine import (
+        CosimEngine,
+        EngineConfig,
+        RouteFileBackground,
+    )
 
     frame = CosimFrame(georef)
     engine = CosimEngine(EngineConfig(Path(net_file), additional,
-                                      RouteFileBackground([Path(flows)]), seed=42))  # fmt: skip
+                                      RouteFileBackground([Path(flows)]), seed=42))
     engine.start()
     sizes = {}
     commands = [ego_commands(frame, parse_step({"seq": 1, "egos": [p]}, 1, "local"), "local", sizes)
-                for p in poses[: warm + steps]]  # fmt: skip
+                for p in poses[: warm + steps]]
     sumo = engine.sumo
     times = []
     for k in range(warm + steps):
@@ -189,7 +194,7 @@ def main() -> int:
         "warmup_steps": warm,
         "measured_steps": args.steps,
         "background_vehicles": {"min": int(min(counts)), "median": float(np.median(counts)),
-                                "max": int(max(counts))},  # fmt: skip
+                                "max": int(max(counts))},
         "round_trip": dist(rtt),
         "round_trip_columns_layout": dist(rtt_columns),
         "cpu_per_step": {
@@ -205,7 +210,7 @@ def main() -> int:
         "bare_sumo_step": dist(bare_t),
         "throughput_steps_per_s": {"bridged": len(rtt) / sum(rtt),
                                    "in_process": len(engine_t) / sum(engine_t),
-                                   "bare_sumo": len(bare_t) / sum(bare_t)},  # fmt: skip
+                                   "bare_sumo": len(bare_t) / sum(bare_t)},
         "target_median_ms": TARGET_MEDIAN_MS,
         "machine": {"cpus": os.cpu_count(), "load_average_1_5_15": list(os.getloadavg())},
         "median_ms": med,

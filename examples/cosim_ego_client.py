@@ -14,8 +14,8 @@ from citysim_twin.cosim import Client
 
 with Client(port=int(sys.argv[1]) if len(sys.argv) > 1 else 8815, name="example ego") as sim:
     tls = sim.welcome["traffic_lights"][0]
-    heading = lambda a, b: math.atan2(b[1] - a[1], b[0] - a[0])  # noqa: E731
-    turn = lambda l: abs(math.remainder(heading(*l["to_shape"][:2]) - heading(*l["from_shape"][-2:]), math.tau))  # noqa: E731
+    heading = lambda a, b: math.atan2(b[1] - a[1], b[0] - a[0])
+    turn = lambda l: abs(math.remainder(heading(*l["to_shape"][:2]) - heading(*l["from_shape"][-2:]), math.tau))
     link = min((l for l in tls["links"] if l["from_lane"]), key=turn)  # a through movement
     path = np.array(link["from_shape"] + link["to_shape"])  # approach, then the exit lane
     seg = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]

@@ -21,7 +21,7 @@ def build_cross_net(out_dir: Path, georef: Georeference, lanes: int = 2) -> Path
     """Write ``cross.net.xml`` (4 arms of ``ARM_M`` m, ``lanes`` lanes each way, traffic light)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     local = {"C": (0.0, 0.0), "N": (0.0, ARM_M), "S": (0.0, -ARM_M), "E": (ARM_M, 0.0),
-             "W": (-ARM_M, 0.0)}  # fmt: skip
+             "W": (-ARM_M, 0.0)}
     nodes = ["<nodes>"]
     for name, (e, n) in local.items():
         lon, lat = georef.local_to_wgs84(e, n)
@@ -41,5 +41,5 @@ def build_cross_net(out_dir: Path, georef: Georeference, lanes: int = 2) -> Path
          "-e", str(out_dir / "cross.edg.xml"), "--proj.plain-geo", "true",
          "--proj", georef.proj4, "--no-turnarounds", "true", "-o", str(net)],
         check=True, capture_output=True,
-    )  # fmt: skip
+    )
     return net

@@ -17,11 +17,11 @@ import pytest
 import sumolib
 
 sys.path.insert(0, str(Path(__file__).parent))
-from cosim_testnet import build_cross_net  # noqa: E402
+from cosim_testnet import build_cross_net
 
-from citysim_twin.cosim.frame import CosimFrame  # noqa: E402
-from citysim_twin.scenario import load_scenario  # noqa: E402
-from citysim_twin.sim.cosim_demand import net_offset, read_location  # noqa: E402
+from citysim_twin.cosim.frame import CosimFrame
+from citysim_twin.scenario import load_scenario
+from citysim_twin.sim.cosim_demand import net_offset, read_location
 
 
 def carla_bridge_pose(front_x, front_y, angle_deg, length, offset):
@@ -63,7 +63,7 @@ def test_xodr_roads_sit_in_the_cosim_frame(tmp_path):
         across = -(gx - ex) * math.sin(hdg) + (gy - ey) * math.cos(hdg)
         assert abs(along) < 0.01 and abs(across) <= width + 0.01, road.get("id")
     # header bounds = the net's boundary in the local frame
-    x0, y0, x1, y1 = map(float, read_location(net_file)["convBoundary"].split(","))
+    x0, _y0, _x1, y1 = map(float, read_location(net_file)["convBoundary"].split(","))
     assert float(header.get("west")) == pytest.approx(x0 - offset[0], abs=0.01)
     assert float(header.get("north")) == pytest.approx(y1 - offset[1], abs=0.01)
 

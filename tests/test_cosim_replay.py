@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_cosim_server import SITE, Server  # noqa: E402
+from test_cosim_server import SITE, Server
 
-from citysim_twin.cosim import Client, vehicles_by_id  # noqa: E402
-from citysim_twin.scenario import load_scenario  # noqa: E402
+from citysim_twin.cosim import Client, vehicles_by_id
+from citysim_twin.scenario import load_scenario
 
 SAMPLE = Path(__file__).resolve().parents[1] / "scenarios" / "samples" / SITE
 

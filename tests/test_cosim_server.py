@@ -17,19 +17,18 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import msgpack
-import numpy as np
 import pandas as pd
 import pytest
 import sumolib
 from pyproj import Transformer
 
 sys.path.insert(0, str(Path(__file__).parent))
-from cosim_testnet import build_cross_net  # noqa: E402
-from test_cosim_carla import carla_bridge_pose  # noqa: E402
+from cosim_testnet import build_cross_net
+from test_cosim_carla import carla_bridge_pose
 
-from citysim_twin.cosim import Client, ServerError, vehicles_by_id  # noqa: E402
-from citysim_twin.cosim import protocol as P  # noqa: E402
-from citysim_twin.scenario import load_scenario  # noqa: E402
+from citysim_twin.cosim import Client, ServerError, vehicles_by_id
+from citysim_twin.cosim import protocol as P
+from citysim_twin.scenario import load_scenario
 
 SITE = "intersection_a"
 
@@ -46,10 +45,10 @@ class Server:
     def __init__(self, net: Path | None, out: Path, *extra: str):
         where = ["--mode", "flows", "--net", str(net), "--flow-rate", "3000"] if net else []
         cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, *where, "--port", "0",
-               "--out", str(out), "--accept-timeout", "60", *extra]  # fmt: skip
+               "--out", str(out), "--accept-timeout", "60", *extra]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, env=env)  # fmt: skip
+                                     text=True, env=env)
         line = self.proc.stdout.readline()
         match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
         if not match:
@@ -246,10 +245,9 @@ def test_malformed_and_out_of_order_input_never_desynchronise(net, tmp_path):
 
 def test_step_timeout_and_fatal_framing(net, tmp_path):
     server = Server(net, tmp_path / "timeout", "--step-timeout", "1")
-    with pytest.raises(ServerError) as err:
-        with Client(port=server.port, timeout=10) as client:
-            client.step([])
-            client.receive()  # silence: the server gives up after 1 s and says so
+    with pytest.raises(ServerError) as err, Client(port=server.port, timeout=10) as client:
+        client.step([])
+        client.receive()  # silence: the server gives up after 1 s and says so
     assert err.value.code == "timeout"
     assert server.wait() == 0 and server.report()["end_reason"] == "step_timeout"
 
@@ -272,7 +270,7 @@ def test_background_traffic_reacts_to_the_ego(tmp_path):
             state = client.step(ego)
     assert server.wait() == 0
     same_lane = [v for v in state["vehicles"] if not v["ego"] and abs(v["y"] + 1.6) < 0.5
-                 and abs(math.remainder(v["yaw"], math.tau)) < 0.1]  # fmt: skip
+                 and abs(math.remainder(v["yaw"], math.tau)) < 0.1]
     queued = [v for v in same_lane if -60.0 - 30.0 < v["x"] < -60.0 and v["speed"] < 0.2]
     assert queued, "a vehicle waits behind the ego"
     leader = max(queued, key=lambda v: v["x"])
@@ -297,7 +295,7 @@ def _random_value(rng, depth=0):
     if kind == "list":
         return [_random_value(rng, depth + 1) for _ in range(rng.randint(0, 4))]
     return {rng.choice(["x", "y", "yaw", "id", "seq", "egos", "type"]): _random_value(rng, depth + 1)
-            for _ in range(rng.randint(0, 4))}  # fmt: skip
+            for _ in range(rng.randint(0, 4))}
 
 
 def test_fuzzed_messages_never_crash_or_desynchronise(net, tmp_path):
@@ -319,7 +317,7 @@ def test_fuzzed_messages_never_crash_or_desynchronise(net, tmp_path):
                 ego = dict(good)
                 ego[rng.choice(list(ego))] = _random_value(rng)
                 msg = {"type": "step", "seq": client.seq + 1 + rng.choice([0, 0, 1, -1]),
-                       "egos": rng.choice([[ego], ego, [ego, ego], None])}  # fmt: skip
+                       "egos": rng.choice([[ego], ego, [ego, ego], None])}
                 payload = msgpack.packb(msg, use_bin_type=True)
             sock.sendall(len(payload).to_bytes(4, "big") + payload)
             reply = P.recv_message(sock, timeout=10)
@@ -328,7 +326,7 @@ def test_fuzzed_messages_never_crash_or_desynchronise(net, tmp_path):
                 advanced += 1
             else:
                 codes = {P.E_MALFORMED, P.E_TOO_LARGE, P.E_INVALID, P.E_UNKNOWN_TYPE,
-                         P.E_NOT_READY, P.E_OUT_OF_ORDER}  # fmt: skip
+                         P.E_NOT_READY, P.E_OUT_OF_ORDER}
                 assert reply["type"] == "error" and reply["code"] in codes, reply
         state = client.step(good)  # still in lockstep
         assert state["seq"] == client.seq

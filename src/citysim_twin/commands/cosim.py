@@ -27,7 +27,7 @@ def register(sub) -> None:
         "vTypes), hybrid, or synthetic fringe-to-fringe flows (default: exact)",
     )
     p.add_argument("--port", type=int, default=DEFAULT_PORT,
-                   help=f"TCP port (default {DEFAULT_PORT}; 0 = any free port)")  # fmt: skip
+                   help=f"TCP port (default {DEFAULT_PORT}; 0 = any free port)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default ./out)")
     p.add_argument("--data", type=Path, default=None, help="CitySim recording folder")
@@ -37,16 +37,16 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=42, help="SUMO random seed")
     p.add_argument("--flow-rate", type=float, default=2400.0, help="--mode flows demand [veh/h]")
     p.add_argument("--step-timeout", type=float, default=30.0,
-                   help="end the run when the client is silent this long [s]")  # fmt: skip
+                   help="end the run when the client is silent this long [s]")
     p.add_argument("--accept-timeout", type=float, default=3600.0,
-                   help="give up when no client connects within this time [s]")  # fmt: skip
+                   help="give up when no client connects within this time [s]")
     p.add_argument("--max-message-bytes", type=int, default=1 << 20, help="bound on one message")
     p.add_argument("--max-steps", type=int, default=None, help="end after this many steps")
     p.add_argument("--simulate-ids", metavar="IDS", default=None,
                    help="hybrid: model-driven vehicles, as in `replay --simulate-ids` "
-                   "(default every second vehicle)")  # fmt: skip
+                   "(default every second vehicle)")
     p.add_argument("--vtypes", type=Path, default=None,
-                   help="calibrated vType additional file for model/hybrid traffic")  # fmt: skip
+                   help="calibrated vType additional file for model/hybrid traffic")
     p.add_argument("--fcd", action="store_true", help="also write SUMO's fcd.xml of every vehicle")
     p.set_defaults(func=run)
 

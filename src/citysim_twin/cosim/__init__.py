@@ -9,4 +9,4 @@ never imports libsumo: the SUMO side is :mod:`citysim_twin.sim.cosim_engine`. Sp
 from citysim_twin.cosim.client import Client, ServerError, vehicles_by_id
 from citysim_twin.cosim.protocol import PROTOCOL_VERSION, ProtocolError
 
-__all__ = ["Client", "ServerError", "vehicles_by_id", "PROTOCOL_VERSION", "ProtocolError"]
+__all__ = ["PROTOCOL_VERSION", "Client", "ProtocolError", "ServerError", "vehicles_by_id"]

@@ -58,7 +58,7 @@ class Client:
         self.ended = False  # the server sent its final state (--max-steps reached)
         self.welcome = self.request(
             {"type": "hello", "protocol": P.PROTOCOL_VERSION, "client": name, "frame": frame,
-             "layout": layout}  # fmt: skip
+             "layout": layout}
         )
 
     # ---- raw messaging -------------------------------------------------------------------
@@ -114,7 +114,7 @@ class Client:
         finally:
             self.sock.close()
 
-    def __enter__(self) -> "Client":
+    def __enter__(self) -> Client:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -99,7 +99,7 @@ def decode(payload: bytes) -> dict[str, Any]:
     """Payload bytes → message map; raises :class:`ProtocolError` (``malformed``)."""
     try:
         message = msgpack.unpackb(payload, raw=False, strict_map_key=True)
-    except Exception as exc:  # msgpack raises several unrelated exception types
+    except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated exception types
         raise ProtocolError(E_MALFORMED, f"payload is not valid MessagePack ({exc})") from None
     if not isinstance(message, dict) or not isinstance(message.get("type"), str):
         raise ProtocolError(E_MALFORMED, "payload must be a map with a string 'type'")
@@ -125,7 +125,7 @@ def _recv_exact(sock: socket.socket, n: int, deadline: float | None, started: bo
             sock.settimeout(left)
         try:
             k = sock.recv_into(view[got:], n - got)
-        except socket.timeout:
+        except TimeoutError:
             raise MessageTimeout("no complete message within the timeout") from None
         except (ConnectionResetError, BrokenPipeError) as exc:
             raise ConnectionClosed(f"connection reset ({exc})") from None

@@ -94,7 +94,7 @@ class CosimRecorder:
             index = self._ego_index.setdefault(pose.id, len(self._ego_index))
             self.rows.append(
                 (time_s, seq, index, pose.id, pose.x, pose.y, v["x"], v["y"], v["yaw"],
-                 v["speed"], v["length"], v["width"])  # fmt: skip
+                 v["speed"], v["length"], v["width"])
             )
 
     def ego_tracks(self) -> pd.DataFrame:
@@ -102,7 +102,7 @@ class CosimRecorder:
         from citysim_twin.tracks import conform
 
         cols = ["t", "frame", "car_id", "vehicle_id", "sent_x", "sent_y", "rx", "ry", "yaw",
-                "speed", "length", "width"]  # fmt: skip
+                "speed", "length", "width"]
         df = pd.DataFrame(self.rows, columns=cols)
         georef = self.frame.georef
         if self.client_frame == "wgs84":
@@ -117,7 +117,7 @@ class CosimRecorder:
         out = conform(df)
         out.attrs.update(
             {"site": self.info.get("site", ""), "source": "cosim", "synthetic": False,
-             "fps": 1.0 / float(self.info.get("step_length", 1.0)), "frame": "site"}  # fmt: skip
+             "fps": 1.0 / float(self.info.get("step_length", 1.0)), "frame": "site"}
         )
         return out
 
@@ -140,7 +140,7 @@ class CosimRecorder:
             "end_time_s": self.end_time,
             "errors": dict(sorted(self.errors.items())),
             "egos": sorted(self._ego_index),
-            "ego_samples": int(len(tracks)),
+            "ego_samples": len(tracks),
             "ego_pose_error_max_m": float(err.max()) if err.size else None,
             "vehicles_per_step": {"max": int(counts.max()), "mean": float(counts.mean())},
             "outputs": [EGO_TRACKS_FILE, REPORT_FILE, TIMING_FILE],
@@ -150,9 +150,9 @@ class CosimRecorder:
             self.out_dir / TIMING_FILE,
             {"server_step_time": distribution_ms(self.step_seconds),
              "server_step_cpu_time": distribution_ms(self.step_cpu_seconds),
-             "steps": self.steps},  # fmt: skip
+             "steps": self.steps},
         )
         log.info("co-simulation ended (%s) after %d steps; outputs in %s", reason, self.steps,
-                 self.out_dir)  # fmt: skip
+                 self.out_dir)
         self._summary = {"end_reason": reason, "out_dir": str(self.out_dir)}
         return self._summary

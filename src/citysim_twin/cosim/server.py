@@ -34,7 +34,7 @@ END_SIMULATION = "simulation_ended"
 END_INTERRUPTED = "interrupted"
 END_ERROR = "server_error"
 STATE_FIELDS = ("id", "type", "vclass", "length", "width", "height", "x", "y", "z", "yaw",
-                "speed", "signals", "ego")  # fmt: skip
+                "speed", "signals", "ego")
 """Keys of one vehicle in a ``state`` message (box centre, client frame; see the spec)."""
 E_INTERNAL = "internal"
 
@@ -59,14 +59,14 @@ class CosimServer:
         engine,
         frame: CosimFrame,
         recorder: CosimRecorder,
-        options: ServerOptions = ServerOptions(),
+        options: ServerOptions | None = None,
         *,
         info: dict | None = None,
     ):
         self.engine = engine
         self.frame = frame
         self.recorder = recorder
-        self.options = options
+        self.options = options or ServerOptions()
         self.info = dict(info or {})
         self._listener: socket.socket | None = None
         self._ego_sizes: dict[str, tuple[float, float]] = {}
@@ -93,7 +93,7 @@ class CosimServer:
         try:
             try:
                 conn, peer = listener.accept()
-            except socket.timeout:
+            except TimeoutError:
                 log.warning("no client connected within %s s", self.options.accept_timeout_s)
                 return reason
             finally:
@@ -231,7 +231,7 @@ class CosimServer:
             cx, cy = frame.front_to_centre(np.asarray(x), np.asarray(y), yaw, lengths)
             fx, fy = frame.sumo_to_frame(cx, cy, frame_name)
             columns = zip(ids, types, vcls, lengths, widths, heights, np.asarray(fx).tolist(),
-                          np.asarray(fy).tolist(), z, yaw.tolist(), speed, signals, ego)  # fmt: skip
+                          np.asarray(fy).tolist(), z, yaw.tolist(), speed, signals, ego)
             if layout == "columns":
                 vehicles = dict(zip(STATE_FIELDS, map(list, zip(*columns))))
             else:
@@ -264,5 +264,5 @@ def ego_commands(frame: CosimFrame, poses: list[P.EgoPose], frame_name: str, siz
                 id=pose.id, x=float(fx), y=float(fy), angle=frame.yaw_to_angle(pose.yaw),
                 length=length, width=width, vclass=pose.vclass, signals=pose.signals,
             )
-        )  # fmt: skip
+        )
     return commands

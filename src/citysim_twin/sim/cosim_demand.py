@@ -66,8 +66,8 @@ def fringe_flows(
         raise UserInputError(f"{net_file}: no fringe-to-fringe route for vClass {vclass}")
     rate = veh_per_hour / len(pairs)
     lines = [
-        "<!-- SYNTHETIC background demand (uniform fringe-to-fringe flows) written by "
-        "citysim-twin for co-simulation; not a replay of any recording -->",
+        ("<!-- SYNTHETIC background demand (uniform fringe-to-fringe flows) written by "
+         "citysim-twin for co-simulation; not a replay of any recording -->"),
         "<routes>",
         f'    <vType id="background" vClass="{vclass}"/>',
     ]

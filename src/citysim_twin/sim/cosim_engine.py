@@ -96,7 +96,7 @@ class EngineConfig:
 
 
 VEHICLE_FIELDS = ("id", "type", "vclass", "length", "width", "height", "x", "y", "z", "angle",
-                  "speed", "signals", "ego")  # fmt: skip
+                  "speed", "signals", "ego")
 """Order of the values in :attr:`StepState.vehicles` rows (SUMO conventions, see module doc)."""
 
 
@@ -218,7 +218,7 @@ class CosimEngine:
                 self.egos[ego.id] = ego
         except EngineError:
             raise
-        except Exception as exc:  # libsumo.TraCIException and friends
+        except Exception as exc:  # noqa: BLE001 - libsumo.TraCIException and friends
             raise EngineError(f"SUMO refused the ego command: {exc}") from None
         background = self.config.background
         if background is not None:
@@ -263,7 +263,7 @@ class CosimEngine:
                 veh.subscribe(vid, variables)
                 self._static[vid] = (veh.getTypeID(vid), veh.getVehicleClass(vid),
                                      float(veh.getLength(vid)), float(veh.getWidth(vid)),
-                                     float(veh.getHeight(vid)))  # fmt: skip
+                                     float(veh.getHeight(vid)))
                 known += 1
             except sumo.TraCIException:  # removed by the background in the same step
                 log.debug("vehicle %s vanished before it could be subscribed", vid)

@@ -59,7 +59,7 @@ class ReplayBackground:
             self.replay.step()
 
     @classmethod
-    def for_site(cls, scenario, network, settings) -> "ReplayBackground":
+    def for_site(cls, scenario, network, settings) -> ReplayBackground:
         """Plan the site's recording (first segment) on ``network`` for ``settings.mode``."""
         try:
             from citysim_twin.io.citysim import read_tracks
@@ -91,13 +91,13 @@ class ReplayBackground:
         plan = build_plan(
             tracks, matches, index, network.georef, fps=scenario.fps, step_frames=STEP_FRAMES,
             model_ids=model_ids, all_model=(mode == "model"),
-        )  # fmt: skip
+        )
         vtypes = (Path(settings.vtypes_file),) if settings.vtypes_file else ()
         replay = ReplayEngine(plan, network.net_file, network.georef,
-                              additional=network.additional + vtypes, seed=settings.seed)  # fmt: skip
+                              additional=network.additional + vtypes, seed=settings.seed)
         log.info("replay background: %d vehicles (%s, %d model-driven) from %s",
                  len(plan.vehicles), mode, len(model_ids) if mode == "hybrid" else
-                 (len(plan.vehicles) if mode == "model" else 0), source)  # fmt: skip
+                 (len(plan.vehicles) if mode == "model" else 0), source)
         return cls(replay, name=mode, additional=vtypes, synthetic=synthetic, source=str(source))
 
 

@@ -71,7 +71,7 @@ def resolve_network(scenario: Scenario, net_file: Path | None = None) -> SiteNet
         proj = location.get("projParameter", "!")
         if proj not in ("!", scenario.georef.proj4):
             log.warning("%s: projection %r differs from the site's %r; the frame follows the site",
-                        net_file, proj, scenario.georef.proj4)  # fmt: skip
+                        net_file, proj, scenario.georef.proj4)
         return SiteNetwork(net_file, (), scenario.georef.with_net_offset(offset))
     try:
         from citysim_twin.network import ensure_network
@@ -107,12 +107,14 @@ def make_background(scenario: Scenario, network: SiteNetwork, settings: CosimSet
 def run_cosim(
     scenario: Scenario,
     out_dir: Path,
-    settings: CosimSettings = CosimSettings(),
-    options: ServerOptions = ServerOptions(),
+    settings: CosimSettings | None = None,
+    options: ServerOptions | None = None,
     *,
     on_listening: Callable[[str, int], None] | None = None,
 ) -> str:
     """Serve one co-simulation client; returns the end reason. Outputs go to ``out_dir``."""
+    settings = settings or CosimSettings()
+    options = options or ServerOptions()
     out_dir = Path(out_dir)
     network = resolve_network(scenario, settings.net_file)
     out_dir.mkdir(parents=True, exist_ok=True)
