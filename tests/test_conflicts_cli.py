@@ -39,6 +39,7 @@ def test_cli_writes_events_report_and_plots_deterministically(track_file, tmp_pa
     events = pd.read_parquet(out_a / "conflict_events.parquet")
     assert len(events) == rep["events"] > 0
     assert rep["counts"]["pet"]["box"]["5"] == int((events["min_pet_box"] < 5).sum())
+    assert rep["counts"]["drac"]["box"]["3.4"] == int((events["max_drac"] >= 3.4).sum())
     csv = pd.read_csv(out_a / "conflict_events.csv")
     assert list(csv.columns) == list(events.columns)
     assert "conflict events" in capsys.readouterr().out

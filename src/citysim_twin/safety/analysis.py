@@ -43,6 +43,7 @@ class ConflictParams:
 
     ttc_thresholds_s: tuple[float, ...] = (1.5, 3.0, 5.0)
     pet_thresholds_s: tuple[float, ...] = (1.0, 2.5, 5.0)
+    drac_thresholds_mps2: tuple[float, ...] = (3.4,)
     step_s: float = 0.1
     heat_cell_m: float = 2.0
     pet_cell_m: float = 4.0
@@ -169,7 +170,8 @@ def _key(v: float) -> str:
 
 
 def threshold_counts(events: pd.DataFrame, params: ConflictParams) -> dict:
-    """Event counts at each threshold: {"ttc": {"box": {"1.5": n}, "centre": ...}, "pet": ...}."""
+    """Event counts at each threshold: {"ttc": {"box": {"1.5": n}, "centre": ...}, "pet": ...};
+    ``drac`` counts events whose maximum box DRAC is at least the threshold [m/s²]."""
     out: dict = {}
     for measure, thresholds in (("ttc", params.ttc_thresholds_s), ("pet", params.pet_thresholds_s)):
         out[measure] = {}
@@ -177,6 +179,8 @@ def threshold_counts(events: pd.DataFrame, params: ConflictParams) -> dict:
             col = f"min_{measure}_{variant}"
             v = events[col].to_numpy(np.float64) if col in events else np.zeros(0)
             out[measure][variant] = {_key(t): int((v < t).sum()) for t in thresholds}
+    drac = events["max_drac"].to_numpy(np.float64) if "max_drac" in events else np.zeros(0)
+    out["drac"] = {"box": {_key(t): int((drac >= t).sum()) for t in params.drac_thresholds_mps2}}
     return out
 
 
