@@ -318,7 +318,13 @@ def taper_splits(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
             st = nearest_on_polyline(centre[mask], lane.shape).station
             order = np.argsort(st)
             st, w = st[order], s.widths[mask][order]
-            profiles.setdefault(lane.edge, []).append((lane.index, st, w))
+            # the polygon with the most samples on a lane defines that lane's widths
+            edge_profiles = profiles.setdefault(lane.edge, [])
+            known = next((p for p in edge_profiles if p[0] == lane.index), None)
+            if known is None or len(known[1]) < len(st):
+                if known is not None:
+                    edge_profiles.remove(known)
+                edge_profiles.append((lane.index, st, w))
             tapering = float(w.max() - w.min()) > TAPER_SPREAD_M
             if n_lanes > 1:  # beside other lanes only a real taper (towards a point) counts
                 tapering = multi_lane and float(w.min()) < TAPER_MIN_FRACTION * float(np.median(w))
@@ -330,6 +336,21 @@ def taper_splits(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
                          if 1.0 < c < length - 1.0]
             if edge_cuts:
                 cuts[lane.edge] = edge_cuts
+    for edge, edge_cuts in list(cuts.items()):
+        # every piece must hold samples of every lane measured on the edge
+        spans: dict[int, list[float]] = {}
+        for index, st, _ in profiles[edge]:
+            span = spans.setdefault(index, [math.inf, -math.inf])
+            span[0], span[1] = min(span[0], float(st.min())), max(span[1], float(st.max()))
+        taper = edge_cuts[-1] - edge_cuts[0]
+        full = [sp for sp in spans.values() if sp[1] - sp[0] >= 0.5 * taper]
+        lo = max(sp[0] for sp in full)
+        hi = min(sp[1] for sp in full)
+        kept = [c for c in edge_cuts if lo + 1.0 < c < hi - 1.0]
+        if kept:
+            cuts[edge] = kept
+        else:
+            del cuts[edge]
     if not cuts:
         return None, {}
     widths: dict[tuple[str, int], float] = {}

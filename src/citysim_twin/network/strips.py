@@ -23,7 +23,9 @@ from citysim_twin.geo import Georeference
 CUT_SPACING_M = 2.0
 """Spacing of the cross-sections that sample a strip's centre-line and width [m]."""
 END_TRIM_FRACTION = 0.04
-"""Fraction of a strip's length ignored at each end (ragged polygon ends) [-]."""
+"""Fraction of a strip's length ignored at each end (ragged polygon ends) [-] ..."""
+END_TRIM_MAX_M = 2.0
+"""... but no more than this [m] (slanted end caps are dropped by :func:`_trim_ragged_ends`)."""
 CUT_ITERATIONS = 3
 """Re-cuts perpendicular to the smoothed centre-line (curved strips converge in 2-3) [-]."""
 
@@ -148,7 +150,7 @@ def lane_strip(index: int, outline_site: np.ndarray, *, spacing: float = CUT_SPA
     lo, hi = float(along.min()), float(along.max())
     length = hi - lo
     poly = _valid_polygon(pts)
-    trim = END_TRIM_FRACTION * length
+    trim = min(END_TRIM_FRACTION * length, END_TRIM_MAX_M)
     n_cuts = max(3, math.floor((length - 2 * trim) / spacing) + 1)
     stations = np.linspace(lo + trim, hi - trim, n_cuts)
     reach = float(np.abs((pts - mean) @ normal).max()) + 10.0
