@@ -80,12 +80,14 @@ for the peer to drain (Linux starts TCP send buffers at 16 KiB; 150 vehicles ≈
 
 def set_buffers(sock: socket.socket, size: int = SOCKET_BUFFER_BYTES) -> None:
     """Large send/receive buffers and no Nagle delay (before connect/listen for full effect)."""
-    for opt in (socket.SO_SNDBUF, socket.SO_RCVBUF):
+    options = [(socket.SOL_SOCKET, socket.SO_SNDBUF, size), (socket.SOL_SOCKET, socket.SO_RCVBUF, size)]
+    if sock.family in (socket.AF_INET, socket.AF_INET6):
+        options.append((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1))
+    for level, opt, value in options:
         try:
-            sock.setsockopt(socket.SOL_SOCKET, opt, size)
-        except OSError:  # capped by the kernel (net.core.wmem_max); the default still works
+            sock.setsockopt(level, opt, value)
+        except OSError:  # e.g. capped by net.core.wmem_max: the defaults still work
             pass
-    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
 # ---- framing ----------------------------------------------------------------------------------
