@@ -69,15 +69,15 @@ def class_estimates(
     fits: list[PairFit], names: tuple[str, ...], *, n_boot: int = 200, seed: int = 0,
     max_cost: float = 1.0, min_pairs: int = 3,
 ) -> dict[str, dict[str, ParamEstimate]]:
-    """``{class: {param: estimate}}`` plus ``global``; classes with < ``min_pairs`` are left out
-    (they fall back to ``global`` when parameters are looked up)."""
+    """``{class: {param: estimate}}`` plus ``global`` (any number of pairs); classes with fewer
+    than ``min_pairs`` are left out (they fall back to ``global`` when parameters are looked up)."""
     good = [f for f in fits if usable(f, max_cost)]
     groups: dict[str, list[PairFit]] = {GLOBAL: good}
     for f in good:
         groups.setdefault(f.follower_class, []).append(f)
     out: dict[str, dict[str, ParamEstimate]] = {}
     for k, (cls, group) in enumerate(sorted(groups.items())):
-        if len(group) < min_pairs:
+        if len(group) < (1 if cls == GLOBAL else min_pairs):
             continue
         out[cls] = {
             n: estimate([f.params[n] for f in group], n_boot=n_boot, seed=seed + 7919 * k + j)

@@ -240,7 +240,8 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
     )
     if aggregate.GLOBAL not in estimates:
         raise UserInputError(
-            f"only {len(train)} training pair(s) with a usable fit; at least 3 are needed"
+            f"none of the {len(train)} training pair(s) has a usable fit (objective <= "
+            f"{config.max_pair_cost:g}, no collision); see {site_dir}/.checkpoint for the fits"
         )
 
     def class_params(p: Pair) -> dict[str, float]:
@@ -311,7 +312,10 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
         "files": {"vtypes": vt_name, "pairs_table": "calibration_pairs.csv",
                   "plots": [f"calibration_plots/{n}" for n in plots]},
     }
-    if truth is not None:
+    if truth is not None and model.name != "idm":
+        report["ground_truth"] = {"note": "the synthetic ground truth is IDM; parameters of "
+                                          f"{model.name} are not comparable with it"}
+    elif truth is not None:
         report["ground_truth"] = _truth_check(truth, estimates, train, val, model, objective,
                                               backend, report["nrmse_val"])
     return report
@@ -350,7 +354,7 @@ def _plots(folder, pairs, fits, class_params, model, backend) -> list[str]:
 def _truth_check(truth: Truth, estimates, train, val, model, objective, backend, nrmse_val):
     """Fitted class parameters vs the generating ones, and validation NRMSE with the truth."""
     out: dict = {"tolerance": 0.10, "compared": list(COMPARED), "classes": {}}
-    ok_all = True
+    ok_all, compared = True, 0
     for cls, est in sorted(estimates.items()):
         if cls == aggregate.GLOBAL:
             continue
@@ -372,8 +376,9 @@ def _truth_check(truth: Truth, estimates, train, val, model, objective, backend,
             }
             if n in ("tau", "minGap", "accel") and used_mean:
                 ok_all &= abs(fitted / used_mean - 1.0) <= 0.10
+                compared += 1
         out["classes"][cls] = {"train_pairs": est[model.names[0]].n_pairs, "params": rows}
-    out["tau_minGap_accel_within_10pct_of_followers_mean"] = bool(ok_all)
+    out["tau_minGap_accel_within_10pct_of_followers_mean"] = bool(ok_all) if compared else None
     if val:
         def true_class_params(p: Pair) -> dict[str, float]:
             fitted = aggregate.params_for(estimates, p.follower_class)

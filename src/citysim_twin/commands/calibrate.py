@@ -75,10 +75,11 @@ def run(args) -> int:
          f"{'n/a' if val is None else f'{val:.3f}'}; {report['evaluations']} evaluations, "
          f"{report['seconds']:.1f} s on {report['executor']}")
     gt = report.get("ground_truth")
-    if gt:
+    if gt and "classes" in gt:
         ratio = gt.get("nrmse_val_ratio_to_true_class_params")
+        within = gt["tau_minGap_accel_within_10pct_of_followers_mean"]
         echo(f"ground truth: tau/minGap/accel within 10 %: "
-             f"{'yes' if gt['tau_minGap_accel_within_10pct_of_followers_mean'] else 'NO'}; "
+             f"{'n/a (no class fitted)' if within is None else 'yes' if within else 'NO'}; "
              f"validation NRMSE / NRMSE with true class parameters = "
              f"{'n/a' if ratio is None else f'{ratio:.3f}'}")
     echo(f"wrote {site_dir}/calibration_report.json, {site_dir}/{report['files']['vtypes']}, "
