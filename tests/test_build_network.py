@@ -286,7 +286,7 @@ def test_intersection_without_a_map_asks_for_an_extract(tmp_path):
     assert not (tmp_path / "ib").exists()
 
 
-def _drive_every_movement(built, tmp_path, begin_gap_s=20):
+def _drive_every_movement(built, tmp_path, begin_gap_s=20, veh_per_hour=None):
     """Trips from every edge entering the network to every edge leaving it that it connects to;
     returns (trips, inserted, finished, teleports) from sumo's own statistics."""
     from citysim_twin.network.netxml import read_net
@@ -304,13 +304,17 @@ def _drive_every_movement(built, tmp_path, begin_gap_s=20):
              if graph.getShortestPath(graph.getEdge(a), graph.getEdge(b))[0] is not None]
     trips = [f'    <trip id="t{k}" depart="{k * begin_gap_s}" from="{a}" to="{b}"/>'
              for k, (a, b) in enumerate(pairs)]
+    if veh_per_hour is not None:  # 30 min of flows on every connection instead of single trips
+        trips = [f'    <flow id="f{k}" begin="0" end="1800" vehsPerHour="{veh_per_hour}" '
+                 f'from="{a}" to="{b}" departLane="best" departSpeed="max"/>'
+                 for k, (a, b) in enumerate(pairs)]
     rou = tmp_path / "trips.rou.xml"
     rou.write_text("<routes>\n" + "\n".join(trips) + "\n</routes>\n")
     stats = tmp_path / "stats.xml"
     add = [str(built.tls_file)] if built.tls_file else []
     cmd = [shutil.which("sumo"), "-n", str(built.net_file), "-r", str(rou),
            "--statistic-output", str(stats), "--no-step-log",
-           "--end", str(len(trips) * begin_gap_s + 900)]
+           "--end", str(max(len(trips) * begin_gap_s, 1800) + 900)]
     if add:
         cmd += ["-a", ",".join(add)]
     proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
@@ -329,6 +333,13 @@ def test_every_entry_reaches_every_exit_without_teleports(built_a, tmp_path):
     trips, inserted, finished, teleports = _drive_every_movement(built_a, tmp_path)
     assert trips == 12  # 4 approaches x 3 other legs (no U-turns at the signal)
     assert inserted == trips and finished == trips and teleports == 0
+
+
+@pytest.mark.slow
+def test_the_signalised_junction_clears_heavy_traffic(built_a, tmp_path):
+    # 12 movements x 250 veh/h for 30 min under the logged signal program
+    _, inserted, finished, teleports = _drive_every_movement(built_a, tmp_path, veh_per_hour=250)
+    assert inserted == 12 * 125 and finished == inserted and teleports == 0
 
 
 @pytest.mark.slow
