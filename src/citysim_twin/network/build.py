@@ -287,10 +287,18 @@ def _provenance(scenario: Scenario, inputs: BuildInputs, options: list[str]) -> 
     }
 
 
+def code_hash() -> str:
+    """Hash of the build's own source (this package and the signal check), so that a cached
+    build made by older code is not reused."""
+    here = Path(__file__).resolve().parent
+    files = sorted(here.glob("*.py")) + [here.parent / "sim" / "tls_check.py"]
+    return sha256_bytes(b"".join(f.read_bytes() for f in files if f.is_file()))
+
+
 def build_key(scenario: Scenario, inputs: BuildInputs) -> str:
-    """Hash of everything a build depends on (input bytes, versions, settings)."""
+    """Hash of everything a build depends on (input bytes, code, versions, settings)."""
     blob = json.dumps({"hashes": inputs.hashes(scenario.path), "version": __version__,
-                       "format": BUILD_FORMAT, "sumo": nc.sumo_version(),
+                       "format": BUILD_FORMAT, "code": code_hash(), "sumo": nc.sumo_version(),
                        "settings": inputs.settings}, sort_keys=True, default=str)
     return sha256_bytes(blob.encode())
 
