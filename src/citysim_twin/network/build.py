@@ -280,7 +280,8 @@ def _provenance(scenario: Scenario, inputs: BuildInputs, options: list[str]) -> 
         "inputs": {k: {"path": str(p), "sha256": sha256_file(p)}
                    for k, p in inputs.files(scenario.path).items()},
         "versions": {"citysim_twin": __version__, "netconvert": nc.sumo_version(),
-                     "build_format": BUILD_FORMAT},
+                     "build_format": BUILD_FORMAT, "build_code_sha256": code_hash(),
+                     **_library_versions()},
         "netconvert_options": options,
         "settings": inputs.settings,
         "georeference": scenario.georef.describe() | {"note": scenario.georef_note},
@@ -293,6 +294,18 @@ def code_hash() -> str:
     here = Path(__file__).resolve().parent
     files = sorted(here.glob("*.py")) + [here.parent / "sim" / "tls_check.py"]
     return sha256_bytes(b"".join(f.read_bytes() for f in files if f.is_file()))
+
+
+def _library_versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in ("numpy", "shapely", "pyproj", "lxml", "sumolib", "libsumo"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
 
 
 def build_key(scenario: Scenario, inputs: BuildInputs) -> str:
