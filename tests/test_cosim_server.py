@@ -144,6 +144,10 @@ def test_ego_pose_in_sumo_and_in_states_within_1cm(net, tmp_path):
 
 
 def test_frame_matches_usd_georeference_and_sumo_projection(net, tmp_path):
+    from pxr import Usd
+
+    from citysim_twin.export.pipeline import export_network
+
     server = Server(net, tmp_path, "--max-steps", "50")
     with Client(port=server.port, frame="local") as client:
         frame = client.welcome["frame"]
@@ -154,24 +158,30 @@ def test_frame_matches_usd_georeference_and_sumo_projection(net, tmp_path):
             client.step([])
     assert server.wait() == 0
     assert server.report()["end_reason"] == "simulation_ended"
+    # the USD base map of the same network, as `citysim-twin export` writes it
+    usd = export_network(net, tmp_path / "usd", "cross", formats=("usd",), validate=False)
+    stage = Usd.Stage.Open(str(usd.files["usd"][0]))
+    usd_geo = stage.GetRootLayer().customLayerData["citysimTwin:georeference"]
+    assert list(usd_geo["net_offset"]) == frame["net_offset"]
+    cesium = stage.GetPrimAtPath("/World/CesiumGeoreference")
+    usd_origin = (cesium.GetAttribute("cesium:georeferenceOrigin:longitude").Get(),
+                  cesium.GetAttribute("cesium:georeferenceOrigin:latitude").Get())
+    usd_to_wgs = Transformer.from_crs(usd_geo["proj4"], "EPSG:4326", always_xy=True)
     to_wgs = Transformer.from_crs(frame["proj4"], "EPSG:4326", always_xy=True)
     sumo_net = sumolib.net.readNet(str(net))
-    try:
-        from citysim_twin.export.frame import georeference_for_net
-
-        usd_georef = georeference_for_net(frame["proj4"], tuple(frame["net_offset"]), None)
-    except ImportError:  # export part not installed: compare with the scenario georeference
-        usd_georef = load_scenario(SITE).georef.with_net_offset(tuple(frame["net_offset"]))
     points = [(v["x"], v["y"]) for v in state["vehicles"]] + [(0.0, 0.0), (120.0, -80.0)]
     assert len(points) > 5
+
+    def metres(a, b):
+        return math.hypot((a[0] - b[0]) * 111320 * math.cos(math.radians(a[1])), (a[1] - b[1]) * 110540)
+
     for x, y in points:
-        lon, lat = to_wgs.transform(x, y)
-        slon, slat = sumo_net.convertXY2LonLat(x + frame["net_offset"][0], y + frame["net_offset"][1])
-        ulon, ulat = usd_georef.local_to_wgs84(x, y)
-        for olon, olat in ((slon, slat), (float(ulon), float(ulat))):
-            d = math.hypot((olon - lon) * 111320 * math.cos(math.radians(lat)), (olat - lat) * 110540)
-            assert d < 0.1
-    assert (frame["origin_lat"], frame["origin_lon"]) == (usd_georef.origin_lat, usd_georef.origin_lon)
+        ours = to_wgs.transform(x, y)
+        sumo = sumo_net.convertXY2LonLat(x + frame["net_offset"][0], y + frame["net_offset"][1])
+        assert metres(ours, usd_to_wgs.transform(x, y)) < 0.1
+        assert metres(ours, sumo) < 0.1
+    assert metres(to_wgs.transform(0.0, 0.0), usd_origin) < 0.1
+    assert metres((frame["origin_lon"], frame["origin_lat"]), usd_origin) < 0.1
 
 
 def test_wgs84_frame_round_trip(net, tmp_path):
