@@ -45,7 +45,6 @@ def main(argv=None) -> int:
     from citysim_twin.calibration.models import get_model
     from citysim_twin.calibration.objective import Objective
     from citysim_twin.calibration.run import CalibrationConfig, calibrate
-    from citysim_twin.calibration.simulate import base_types
     from citysim_twin.calibration.synthetic import as_truth, make_platoons
     from citysim_twin.scenario import load_scenario
     from citysim_twin.sim import pair_sim, session
@@ -120,7 +119,8 @@ def main(argv=None) -> int:
     print(json.dumps(result, indent=2, sort_keys=True))
     e = result["evaluations_per_s"]
     print("\n| measure | value |\n|---|---|")
-    print(f"| {result['pairs']} pairs, {args.workers} workers | {wall:.1f} s (target ≤ {TARGET_S:.0f} s) |")
+    print(f"| {result['pairs']} pairs, {args.workers} workers | {wall:.1f} s "
+          f"(target ≤ {TARGET_S:.0f} s) |")
     for k, v in e.items():
         print(f"| evaluations/s, {k} | {v:,.0f} |")
     for k, v in result["ratios"].items():

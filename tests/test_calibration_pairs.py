@@ -7,7 +7,10 @@ import pandas as pd
 import pytest
 
 from citysim_twin.calibration.pairs import (
-    PairOptions, class_from_length, extract_pairs, find_links,
+    PairOptions,
+    class_from_length,
+    extract_pairs,
+    find_links,
 )
 from citysim_twin.errors import UserInputError
 from citysim_twin.tracks import conform
@@ -43,7 +46,8 @@ def test_gap_is_rear_minus_front_along_heading():
     heading = np.radians(30.0)
     lx, ly = _straight(n, 30.0, 8.0, heading)
     fx, fy = _straight(n, 10.0, 8.0, heading)
-    df = _table(_track(1, lx, ly, heading, 3, length=5.0), _track(2, fx, fy, heading, 3, length=4.0))
+    df = _table(_track(1, lx, ly, heading, 3, length=5.0),
+                _track(2, fx, fy, heading, 3, length=4.0))
     pairs, rep = extract_pairs(df)
     assert rep.pairs == 1 and len(pairs) == 1
     p = pairs[0]
@@ -118,7 +122,8 @@ def test_ordering_in_a_lane_and_classes():
     b = _track(2, np.full(n, 40.0), np.zeros(n), np.pi, 0)
     links = find_links(_table(a, b))
     assert set(zip(links["follower"], links["leader"])) == {(1, 2)}
-    assert list(class_from_length(np.array([4.5, 5.2, 9.0, 12.0]))) == ["car", "suv", "truck", "bus"]
+    classes = class_from_length(np.array([4.5, 5.2, 9.0, 12.0]))
+    assert list(classes) == ["car", "suv", "truck", "bus"]
 
 
 def test_bad_options_are_user_errors():

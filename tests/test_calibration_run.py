@@ -49,14 +49,16 @@ def test_outputs_report_and_vtypes(full_run):
     on_disk = json.loads((site / "calibration_report.json").read_text())
     for key in ("model", "pairs_used", "params", "nrmse_train", "nrmse_val", "seconds"):
         assert key in on_disk
-    assert on_disk["model"] == "idm" and on_disk["pairs_used"] + on_disk["pairs_validation"] == N_PAIRS
+    assert on_disk["model"] == "idm"
+    assert on_disk["pairs_used"] + on_disk["pairs_validation"] == N_PAIRS
     assert on_disk["pair_extraction"]["pairs"] == N_PAIRS
     car = on_disk["params"]["car"]
     for name in ("accel", "decel", "tau", "minGap", "maxSpeed"):
         est = car[name]
         assert est["ci95"][0] <= est["value"] <= est["ci95"][1] and est["std_error"] >= 0
     gt = report["ground_truth"]
-    assert gt["classes"]["car"]["params"]["tau"]["rel_error_vs_followers"] == pytest.approx(0, abs=0.1)
+    tau = gt["classes"]["car"]["params"]["tau"]
+    assert tau["rel_error_vs_followers"] == pytest.approx(0, abs=0.1)
     assert gt["nrmse_val_ratio_to_true_class_params"] < 1.1
     assert report["sumo_confirmation"]["max_abs_objective_difference"] < 1e-9
     root = ET.parse(site / "intersection_a.vtypes.add.xml").getroot()

@@ -205,8 +205,8 @@ def fit_pairs(
     for r in results:
         if isinstance(r, BaseException):
             raise r
-    finals = evaluate_batch([(p, np.array([list(r.params.values())])) for p, r in zip(pairs, results)],
-                            model, objective, backend)
+    best = [(p, np.array([list(r.params.values())])) for p, r in zip(pairs, results)]
+    finals = evaluate_batch(best, model, objective, backend)
     for r, parts in zip(results, finals):
         r.cost = float(parts["cost"][0])
         r.nrmse_spacing = float(parts["nrmse_spacing"][0])

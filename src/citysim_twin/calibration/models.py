@@ -101,5 +101,7 @@ def get_model(name: str) -> ModelSpec:
     """The model called ``name`` (case-insensitive); ``UserInputError`` naming the choices."""
     key = str(name).lower()
     if key not in MODELS:
-        raise UserInputError(f"unknown car-following model {name!r}; choose one of {', '.join(MODELS)}")
+        raise UserInputError(
+            f"unknown car-following model {name!r}; choose one of {', '.join(MODELS)}"
+        )
     return MODELS[key]

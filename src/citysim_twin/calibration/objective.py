@@ -39,7 +39,8 @@ class Objective:
         }
 
     def combine(self, parts: dict[str, np.ndarray]) -> np.ndarray:
-        cost = self.spacing_weight * parts["nrmse_spacing"] + self.speed_weight * parts["nrmse_speed"]
+        cost = (self.spacing_weight * parts["nrmse_spacing"]
+                + self.speed_weight * parts["nrmse_speed"])
         frac = parts["collision_fraction"]
         return cost + np.where(frac > 0, self.collision_penalty * (1.0 + frac), 0.0)
 

@@ -23,13 +23,21 @@ import numpy as np
 
 from citysim_twin.calibration import aggregate
 from citysim_twin.calibration.executors import (
-    ChunkTask, check_executor_options, open_executor, run_chunk,
+    ChunkTask,
+    check_executor_options,
+    open_executor,
+    run_chunk,
 )
 from citysim_twin.calibration.fit import DESettings, PairFit, evaluate_batch
 from citysim_twin.calibration.models import ModelSpec, get_model
 from citysim_twin.calibration.objective import Objective
 from citysim_twin.calibration.outputs import (
-    CLASSES, Checkpoint, pairs_table_csv, vtypes_xml, write_plots, write_text,
+    CLASSES,
+    Checkpoint,
+    pairs_table_csv,
+    vtypes_xml,
+    write_plots,
+    write_text,
 )
 from citysim_twin.calibration.pairs import Pair, PairOptions, PairReport, extract_pairs
 from citysim_twin.calibration.simulate import resolve_backend
@@ -111,7 +119,8 @@ def fit_all(
     todo = [p for p in pairs if p.pair_id not in done]
     from_checkpoint = len(pairs) - len(todo)
     if from_checkpoint:
-        log.info("resuming: %d of %d pairs already fitted (checkpoint)", from_checkpoint, len(pairs))
+        log.info("resuming: %d of %d pairs already fitted (checkpoint)", from_checkpoint,
+                 len(pairs))
     todo.sort(key=lambda p: (-p.n_steps, p.pair_id))  # similar lengths share a chunk
     chunks = [todo[i : i + config.chunk_size] for i in range(0, len(todo), config.chunk_size)]
     description = "nothing to run (all pairs from the checkpoint)"
@@ -255,7 +264,8 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
 
     lengths = {}
     for cls in {p.follower_class for p in pairs}:
-        lengths[cls] = float(np.median([p.follower_length for p in pairs if p.follower_class == cls]))
+        own = [p.follower_length for p in pairs if p.follower_class == cls]
+        lengths[cls] = float(np.median(own))
     fitted_classes = {c for c in estimates if c != aggregate.GLOBAL}
     vtype_classes = sorted(set(CLASSES) | fitted_classes)
     vtype_params = {c: aggregate.params_for(estimates, c) for c in vtype_classes}

@@ -41,7 +41,8 @@ def base_types(model: ModelSpec) -> dict[str, tuple[str, dict[str, float]]]:
 def simulate_pair(
     pair: Pair, model: ModelSpec, X: np.ndarray, backend: str = "auto"
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Follower front position [m] and speed [m/s], shape (T, M), for parameter rows ``X`` (M, D)."""
+    """Follower front position [m] and speed [m/s], shape (T, M), for parameter rows ``X``
+    (M, D)."""
     X = np.atleast_2d(np.asarray(X, float))
     backend = resolve_backend(model, backend)
     if backend == "surrogate":

@@ -2,9 +2,10 @@
 
 It integrates one follower behind a replayed leader on one lane, step for step as SUMO does:
 ``_v`` (IDM acceleration with SUMO's ``stepping`` sub-iterations, the net gap floored at
-``NUMERICAL_EPS``), capped by the desired speed as in ``planMove``, then ``finalizeSpeed`` (deceleration bounded by ``decel``/``emergencyDecel``,
-speed capped by the desired speed ``maxSpeed``), then ``x += v·dt``. The follower reacts to the
-leader's state of the previous step (SUMO plans all moves before executing them).
+``NUMERICAL_EPS``), capped by the desired speed ``maxSpeed`` as in ``planMove``, then
+``finalizeSpeed`` (deceleration bounded by ``decel``/``emergencyDecel``), then ``x += v·dt``.
+The follower reacts to the leader's state of the previous step (SUMO plans all moves before
+executing them).
 Agreement with SUMO itself is a test (``tests/test_calibration_surrogate.py``).
 
 Everything is vectorised over columns: one column = one (pair, parameter vector) combination,

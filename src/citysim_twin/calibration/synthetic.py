@@ -19,7 +19,8 @@ from citysim_twin.tracks import conform
 
 CLASS_PARAMS = {
     "car": {"accel": 1.6, "decel": 2.2, "tau": 1.2, "minGap": 2.0, "maxSpeed": 15.0, "length": 4.6},
-    "truck": {"accel": 0.9, "decel": 1.8, "tau": 1.5, "minGap": 2.5, "maxSpeed": 13.0, "length": 9.5},
+    "truck": {"accel": 0.9, "decel": 1.8, "tau": 1.5, "minGap": 2.5, "maxSpeed": 13.0,
+              "length": 9.5},
 }
 """Class means of the synthetic platoons' IDM attributes [SI]."""
 RELATIVE_SD = 0.08

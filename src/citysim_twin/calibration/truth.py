@@ -40,7 +40,10 @@ def _stem(name: str) -> str:
 
 
 def load_truth(recording: Path, segment_files: dict[int, str]) -> Truth | None:
-    """The truth of ``recording`` (a folder) or ``None``; ``segment_files`` = segment → file path."""
+    """The truth of ``recording`` (a folder) or ``None``.
+
+    ``segment_files`` maps the reader's segment index to its trajectory file path.
+    """
     path = Path(recording) / "ground_truth.json"
     if not Path(recording).is_dir() or not path.is_file():
         return None

@@ -68,7 +68,8 @@ def run(args) -> int:
          f"(dropped: {ext['dropped']}); train {report['pairs_used']}, "
          f"validation {report['pairs_validation']}")
     for cls, est in sorted(report["params"].items()):
-        vals = ", ".join(f"{k}={v['value']:.3g}±{v['std_error']:.2g}" for k, v in sorted(est.items()))
+        vals = ", ".join(f"{k}={v['value']:.3g}±{v['std_error']:.2g}"
+                         for k, v in sorted(est.items()))
         echo(f"  {cls:<7} ({est[next(iter(est))]['n_pairs']} pairs): {vals}")
     val = report["nrmse_val"]
     echo(f"NRMSE (spacing+speed) train {report['nrmse_train']:.3f}, validation "

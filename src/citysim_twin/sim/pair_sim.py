@@ -193,7 +193,9 @@ class PairSimulator:
                 )
             bad = [k for k in r.attrs if k not in SETTABLE]
             if bad:
-                raise ValueError(f"vType attribute(s) {bad} cannot vary per run (fix them in the base type)")
+                raise ValueError(
+                    f"vType attribute(s) {bad} cannot vary per run (fix them in the base type)"
+                )
             type_id = self._slot_type(slot, r.base_type)
             for k, v in r.attrs.items():
                 getattr(sumo.vehicletype, SETTABLE[k])(type_id, float(v))
