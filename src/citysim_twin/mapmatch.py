@@ -445,11 +445,15 @@ def match_vehicle(
         covered[sl] = True
         lanes = index.lanes_of_edge[route[i]]
         geo, gd, go = lane[sl].copy(), dist[sl].copy(), off[sl].copy()
-        foreign = ~np.isin(geo, lanes)  # blips onto other edges, unmatched samples
+        # blips onto other edges, unmatched samples: the nearest lane along the route nearby
+        # (SUMO's own rule, so a point just past the stop line may be on the junction lane)
+        near = _route_lanes(index, route[max(i - 1, 0) : i + 2])
+        foreign = ~np.isin(geo, near)
         if foreign.any():
-            geo[foreign], gd[foreign], go[foreign] = index.nearest_on_lanes(xy[sl][foreign], lanes)
+            geo[foreign], gd[foreign], go[foreign] = index.nearest_on_lanes(xy[sl][foreign], near)
         smooth = _drop_short_runs(geo, options.min_lane_run)
-        differs = np.flatnonzero(smooth != geo)
+        own = np.isin(geo, lanes) & np.isin(smooth, lanes)  # smoothing only among this edge's lanes
+        differs = np.flatnonzero((smooth != geo) & own)
         pick, pd_, po = geo, gd, go
         if len(differs):
             sd, so = np.empty(len(differs)), np.empty(len(differs))
@@ -470,12 +474,9 @@ def match_vehicle(
         before = span_at[g0 - 1] if g0 > 0 else 0
         after = span_at[g1] if g1 < n else len(route) - 1
         lanes = _route_lanes(index, route[before : after + 1])
-        gl, gd, go = lane[g0:g1].copy(), dist[g0:g1].copy(), off[g0:g1].copy()
-        # the nearest lane overall is the nearest route lane whenever it is on the route
-        other = ~np.isin(gl, lanes)
-        if other.any():
-            gl[other], gd[other], go[other] = index.nearest_on_lanes(xy[g0:g1][other], lanes)
-        out_lane[g0:g1], out_dist[g0:g1], out_off[g0:g1] = gl, gd, go
+        out_lane[g0:g1], out_dist[g0:g1], out_off[g0:g1] = index.nearest_on_lanes(
+            xy[g0:g1], lanes
+        )
     return VehicleMatch(True, route, out_lane, out_off, out_dist, matched, "")
 
 

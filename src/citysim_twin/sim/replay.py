@@ -219,6 +219,7 @@ class ReplayEngine:
             self._type_of_class.setdefault(sumo.vehicletype.getVehicleClass(t), t)
         for v in self.plan.vehicles:
             sumo.route.add(f"route_{v.vid}", v.route)
+        enable_lane_hints(sumo, self.plan.lane_ids)
         if delay_signals and self.time_shift > 0:
             shift_signals(sumo, self.time_shift)
 
@@ -297,6 +298,7 @@ class ReplayEngine:
         try:
             if v.mode == EXACT:
                 veh.add(v.vid, f"route_{v.vid}", typeID=vtype, depart="now")
+                veh.setLaneChangeMode(v.vid, 0)  # SUMO's lane changer must not move it
                 variables = [c.VAR_POSITION, c.VAR_ANGLE, c.VAR_LANE_ID, c.VAR_SPEED]
             else:
                 speed = min(v.depart_speed, self.sumo.vehicletype.getMaxSpeed(vtype))
@@ -399,6 +401,21 @@ class ReplayEngine:
         if self._own_sim and self.sumo is not None:
             session.close(self.sumo)
         self.sumo = None
+
+
+def enable_lane_hints(sumo, lane_ids) -> None:
+    """Make moveToXY's lane hint work on nets that carry ``origId`` lane parameters.
+
+    moveToXY compares ``edge + "_" + lane index`` with each lane's ``origId`` parameter (its id
+    when absent); netconvert's ``--output.original-names`` sets ``origId`` to the OSM way id, so
+    no hint could ever match. Setting the parameter of the simulation's normal lanes to their
+    own id (in memory only; the net file is untouched) restores the hints.
+    """
+    for lane in lane_ids:
+        if lane.startswith(":"):
+            continue
+        if sumo.lane.getParameter(lane, "origId") not in ("", lane):
+            sumo.lane.setParameter(lane, "origId", lane)
 
 
 def shift_signals(sumo, delay_s: float) -> None:
