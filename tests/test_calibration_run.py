@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import subprocess
 import xml.etree.ElementTree as ET
 
 import pytest
@@ -11,6 +12,8 @@ from citysim_twin.calibration.fit import DESettings
 from citysim_twin.calibration.run import CalibrationConfig, calibrate
 from citysim_twin.calibration.synthetic import as_truth, make_platoons
 from citysim_twin.scenario import load_scenario
+from citysim_twin.sim.pair_sim import pair_network
+from citysim_twin.sim.session import sumo_binary
 
 SETTINGS = DESettings(popsize=6, maxiter=25)
 N_PAIRS = 15
@@ -67,6 +70,12 @@ def test_outputs_report_and_vtypes(full_run):
     assert types["car"]["carFollowModel"] == "IDM" and types["truck"]["vClass"] == "truck"
     assert float(types["car"]["tau"]) == pytest.approx(car["tau"]["value"], rel=1e-3)
     assert (site / "calibration_plots" / "pair_00.png").stat().st_size > 1000
+    # SUMO itself loads the vTypes (what replay --mode model --vtypes does)
+    net = pair_network(2, 1000.0)
+    done = subprocess.run([sumo_binary(), "-n", str(net), "-a",
+                           str(site / "intersection_a.vtypes.add.xml"), "--end", "1"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
     assert not (site / ".checkpoint").exists()  # removed after success
 
 
