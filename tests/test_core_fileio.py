@@ -41,3 +41,24 @@ def test_write_json_is_deterministic_and_plain(tmp_path):
     p2 = write_json(tmp_path / "2.json", dict(reversed(list(data.items()))))
     assert sha256_file(p1) == sha256_file(p2)
     assert p1.read_text() == '{\n  "a": [\n    2,\n    [\n      3,\n      4\n    ]\n  ],\n  "b": 1.5,\n  "nan": null\n}\n'
+
+
+def test_staged_outputs_keep_other_commands_files(tmp_path):
+    from citysim_twin.fileio import staged_outputs
+
+    final = tmp_path / "site"
+    final.mkdir()
+    (final / "other_command.json").write_text("kept")
+    (final / "mine.json").write_text("old")
+    with staged_outputs(final) as stage:
+        (stage / "mine.json").write_text("new")
+        (stage / "sub").mkdir()
+        (stage / "sub" / "f").write_text("x")
+    with pytest.raises(RuntimeError):
+        with staged_outputs(final) as stage:
+            (stage / "mine.json").write_text("half")
+            raise RuntimeError("interrupted")
+    assert (final / "other_command.json").read_text() == "kept"
+    assert (final / "mine.json").read_text() == "new"
+    assert (final / "sub" / "f").read_text() == "x"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["site"]

@@ -98,6 +98,35 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
         shutil.rmtree(old, ignore_errors=True)
 
 
+@contextmanager
+def staged_outputs(final: str | Path) -> Iterator[Path]:
+    """Stage a command's outputs in a temporary sibling, then move them into ``final``.
+
+    Unlike :func:`atomic_dir`, other files already in ``final`` (other commands' outputs in a
+    shared ``out/<site>/``) are kept: each staged entry replaces only its namesake. On any
+    exception nothing in ``final`` changes.
+    """
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    final.mkdir(exist_ok=True)
+    for entry in sorted(tmp.iterdir()):
+        target = final / entry.name
+        if entry.is_dir() and target.is_dir():
+            old = final / f".{entry.name}.old-{os.getpid()}"
+            os.replace(target, old)
+            os.replace(entry, target)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(entry, target)
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
 def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
     """Hex SHA-256 of a file's bytes."""
     h = hashlib.sha256()

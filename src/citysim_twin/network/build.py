@@ -22,7 +22,7 @@ import numpy as np
 
 from citysim_twin import __version__
 from citysim_twin.errors import UserInputError, display_path
-from citysim_twin.fileio import atomic_dir, sha256_bytes, sha256_file, write_json
+from citysim_twin.fileio import sha256_bytes, sha256_file, staged_outputs, write_json
 from citysim_twin.geo import Georeference, tmerc_proj4
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.netxml import read_net
@@ -225,7 +225,7 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
     site = scenario.name
     report: dict = {"site": site, "reconstruction": bool(inputs.settings.get("reconstruction"))
                     and osm is None}
-    with atomic_dir(out_dir) as work:
+    with staged_outputs(out_dir) as work:
         stage = work / "build"
         stage.mkdir()
         georef = scenario.georef
@@ -368,7 +368,7 @@ def build_osm_extract(osm: str | Path, name: str, out_dir: str | Path) -> dict:
     t0 = time.perf_counter()
     osm = Path(osm)
     check_osm_path(osm)
-    with atomic_dir(out_dir) as work:
+    with staged_outputs(out_dir) as work:
         plain = plain_osm_copy(osm, work)
         lon0, lat0, lon1, lat1 = osm_extent(plain)
         proj4 = tmerc_proj4(0.5 * (lat0 + lat1), 0.5 * (lon0 + lon1))
