@@ -114,3 +114,17 @@ def test_fitted_georeference_recovers_a_known_transform(name, rotation, scale, s
     e1, n1 = fitted.site_to_local(px, py)
     e2, n2 = truth.site_to_local(px, py)
     assert np.hypot(e1 - e2, n1 - n2).max() < MM
+
+
+def test_inplace_conversions_match_the_default():
+    rng = np.random.default_rng(5)
+    X, Y, course = rng.uniform(-1e4, 1e4, 1000), rng.uniform(-1e4, 1e4, 1000), rng.uniform(0, 360, 1000)
+    x, y = Georeference.ft_to_site(X, Y)
+    h = course_to_heading(course)
+    X2, Y2, c2 = X.copy(), Y.copy(), course.copy()
+    xi, yi = Georeference.ft_to_site(X2, Y2, inplace=True)
+    hi = course_to_heading(c2, inplace=True)
+    assert xi is X2 and hi is c2
+    np.testing.assert_array_equal(xi, x)
+    np.testing.assert_array_equal(yi, y)
+    np.testing.assert_array_equal(hi, h)

@@ -139,8 +139,18 @@ class Georeference:
         return np.asarray(Xft, float) / self.ft_per_px, np.asarray(Yft, float) / self.ft_per_px
 
     @staticmethod
-    def ft_to_site(Xft: ArrayLike, Yft: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """CitySim feet (Y down) → site metres (y up)."""
+    def ft_to_site(
+        Xft: ArrayLike, Yft: ArrayLike, *, inplace: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """CitySim feet (Y down) → site metres (y up).
+
+        ``inplace=True`` overwrites float64 input arrays (no new memory: for 10⁶-row readers).
+        """
+        if inplace:
+            Xft, Yft = np.asarray(Xft, float), np.asarray(Yft, float)
+            np.multiply(Xft, FT_TO_M, out=Xft)
+            np.multiply(Yft, -FT_TO_M, out=Yft)
+            return Xft, Yft
         return np.asarray(Xft, float) * FT_TO_M, np.asarray(Yft, float) * -FT_TO_M
 
     @staticmethod
@@ -267,10 +277,22 @@ def wrap_angle(a: ArrayLike) -> np.ndarray:
     return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
 
 
-def course_to_heading(course_deg: ArrayLike) -> np.ndarray:
+def course_to_heading(course_deg: ArrayLike, *, inplace: bool = False) -> np.ndarray:
     """CitySim ``course`` [deg, from image +X towards image +Y, clockwise on screen] → site
-    heading [rad, 0 = +x, counter-clockwise] in (−π, π]. The y flip turns clockwise into −."""
-    return wrap_angle(-np.radians(np.asarray(course_deg, float)))
+    heading [rad, 0 = +x, counter-clockwise] in (−π, π]. The y flip turns clockwise into −.
+
+    ``inplace=True`` overwrites a float64 input array (same values as the default).
+    """
+    if not inplace:
+        return wrap_angle(-np.radians(np.asarray(course_deg, float)))
+    a = np.asarray(course_deg, float)
+    np.radians(a, out=a)
+    np.negative(a, out=a)
+    # wrap_angle in place: π − mod(π − a, 2π)
+    np.subtract(np.pi, a, out=a)
+    np.mod(a, 2.0 * np.pi, out=a)
+    np.subtract(np.pi, a, out=a)
+    return a
 
 
 def heading_to_course(heading_rad: ArrayLike) -> np.ndarray:

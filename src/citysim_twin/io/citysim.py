@@ -455,11 +455,22 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
             for i in first
         )
 
+    # scale fit (pixels vs feet of the centre)
+    try:
+        every = slice(None, None, max(1, len(frame) // SCALE_SAMPLE))
+        k, kfit = fit_ft_per_px(np.r_[take["carCenterX"][every], take["carCenterY"][every]],
+                                np.r_[take["carCenterXft"][every], take["carCenterYft"][every]])
+        report.ft_per_px, report.scale_fit = k, kfit
+    except ValueError as exc:
+        warnings.append(Problem(source, f"pixel scale not fitted: {exc}", column="carCenterX"))
+
     # positions and box in the site frame
-    x, y = Georeference.ft_to_site(take["carCenterXft"], take["carCenterYft"])
+    # (conversions overwrite the gathered arrays: they are ours, and 10⁶ rows of fresh memory cost)
+    x, y = Georeference.ft_to_site(take["carCenterXft"], take["carCenterYft"], inplace=True)
     corners = {}
     for i in range(1, 5):
-        cx, cy = Georeference.ft_to_site(take[f"boundingBox{i}Xft"], take[f"boundingBox{i}Yft"])
+        cx, cy = Georeference.ft_to_site(take[f"boundingBox{i}Xft"], take[f"boundingBox{i}Yft"],
+                                         inplace=True)
         corners[f"c{i}x"], corners[f"c{i}y"] = cx, cy
     seg_len = np.hypot(corners["c1x"] - corners["c2x"], corners["c1y"] - corners["c2y"])
     seg_wid = np.hypot(corners["c1x"] - corners["c4x"], corners["c1y"] - corners["c4y"])
@@ -477,22 +488,13 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
         "car_id": car,
         "x": x,
         "y": y,
-        "heading": course_to_heading(take["course"]),
-        "speed": take["speed"] * MPH_TO_MS,
+        "heading": course_to_heading(take["course"], inplace=True),
+        "speed": np.multiply(take["speed"], MPH_TO_MS, out=take["speed"]),
         "length": length.astype(np.float32),
         "width": width.astype(np.float32),
         "lane_id": lane_file,
         **corners,
     }, copy=False)
-
-    # scale fit (pixels vs feet of the centre)
-    try:
-        every = slice(None, None, max(1, len(frame) // SCALE_SAMPLE))
-        k, kfit = fit_ft_per_px(np.r_[take["carCenterX"][every], take["carCenterY"][every]],
-                                np.r_[take["carCenterXft"][every], take["carCenterYft"][every]])
-        report.ft_per_px, report.scale_fit = k, kfit
-    except ValueError as exc:
-        warnings.append(Problem(source, f"pixel scale not fitted: {exc}", column="carCenterX"))
 
     # laneId against the official polygon test
     if polygons is not None:
