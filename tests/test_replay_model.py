@@ -45,8 +45,8 @@ def test_model_vehicles_with_a_very_cautious_vtype_are_slower(world, tmp_path):
     net, truth = world
     vtypes = tmp_path / "slow.vtypes.add.xml"
     vtypes.write_text(
-        '<additional><vType id="passenger" vClass="passenger" maxSpeed="6" accel="1.0" '
-        'sigma="0"/></additional>\n'
+        '<additional><vType id="car" vClass="passenger" maxSpeed="6" accel="1.0" sigma="0"/>'
+        '<vType id="suv" vClass="passenger" maxSpeed="6" accel="1.0" sigma="0"/></additional>\n'
     )
     rep = replay_tracks(truth.tracks, net, GEOREF,
                         ReplayOptions(mode="model", vtypes_file=vtypes)).report

@@ -224,9 +224,12 @@ class ReplayEngine:
             shift_signals(sumo, self.time_shift)
 
     def _vtype_for(self, vclass: str) -> str:
+        """vType of a model-driven vehicle: by class name (``car``…), else by SUMO vClass."""
+        from citysim_twin.sim.synth_config import SUMO_VCLASS
+
         if vclass in self._types:
             return vclass
-        return self._type_of_class.get(vclass, "DEFAULT_VEHTYPE")
+        return self._type_of_class.get(SUMO_VCLASS.get(vclass, vclass), "DEFAULT_VEHTYPE")
 
     @property
     def done(self) -> bool:
@@ -294,13 +297,13 @@ class ReplayEngine:
         v = self.plan.vehicles[i]
         veh = self.sumo.vehicle
         c = self.sumo.constants
-        vtype = self._vtype_for(v.vclass)
         try:
-            if v.mode == EXACT:
-                veh.add(v.vid, f"route_{v.vid}", typeID=vtype, depart="now")
+            if v.mode == EXACT:  # pose-driven: the class must not restrict the lanes it may use
+                veh.add(v.vid, f"route_{v.vid}", typeID="DEFAULT_VEHTYPE", depart="now")
                 veh.setLaneChangeMode(v.vid, 0)  # SUMO's lane changer must not move it
                 variables = [c.VAR_POSITION, c.VAR_ANGLE, c.VAR_LANE_ID, c.VAR_SPEED]
             else:
+                vtype = self._vtype_for(v.vclass)
                 speed = min(v.depart_speed, self.sumo.vehicletype.getMaxSpeed(vtype))
                 veh.add(
                     v.vid, f"route_{v.vid}", typeID=vtype, depart="now",

@@ -199,7 +199,7 @@ def build_plan(
     car = tracks["car_id"].to_numpy()
     seg = tracks["segment"].to_numpy()
     width = tracks["width"].to_numpy(np.float64)
-    vclass = tracks["vclass"].to_numpy() if "vclass" in tracks else None
+    vclass = _vehicle_classes(tracks)
     interp = tracks["interpolated"].to_numpy() if "interpolated" in tracks else np.zeros(len(tid), bool)
     vehicles: list[PlannedVehicle] = []
     for s, e in zip(start.tolist(), end.tolist()):
@@ -214,7 +214,7 @@ def build_plan(
             route=list(m.route), length=float(np.median(length[s:e])),
             width=float(np.median(width[s:e])), mode=mode,
             first_step=int(steps[s]), last_step=int(steps[e - 1]),
-            vclass=str(vclass[s]) if vclass is not None else "passenger",
+            vclass=str(vclass[s]),
             interpolated_samples=int(interp[s:e].sum()),
         )
         pv.observed_distance_m = _path_length(sx[s:e], sy[s:e])
@@ -252,6 +252,16 @@ def build_plan(
         obs=obs,
         lane_ids=index.lane_ids,
     )
+
+
+def _vehicle_classes(tracks: pd.DataFrame) -> np.ndarray:
+    """Vehicle class per row: the table's ``vclass`` column, else the calibration part's
+    length classes (``car``/``suv``/``truck``/``bus``; the names calibrated vTypes carry)."""
+    if "vclass" in tracks:
+        return tracks["vclass"].astype(str).to_numpy()
+    from citysim_twin.calibration.pairs import class_from_length
+
+    return class_from_length(tracks["length"].to_numpy(np.float64))
 
 
 def _path_length(x: np.ndarray, y: np.ndarray) -> float:
