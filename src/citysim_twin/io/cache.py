@@ -33,7 +33,7 @@ from citysim_twin.tracks import SCHEMA_VERSION
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 """Bump when the reader's output for the same input changes."""
 _META_KEY = b"citysim_twin"
 _EDGE = 1 << 20
@@ -80,7 +80,9 @@ def load(key: str) -> tuple[pd.DataFrame, dict] | None:
     try:
         table = pq.ParquetFile(path).read()  # no dataset discovery: faster for one file
         meta = json.loads((table.schema.metadata or {}).get(_META_KEY, b"{}"))
-        df = table.to_pandas()
+        # zero-copy: one block per column, Arrow buffers handed over (the table is not reused)
+        df = table.to_pandas(split_blocks=True, self_destruct=True)
+        del table
     except (OSError, ValueError, pa.ArrowException) as exc:
         log.warning("ignoring damaged cache entry %s (%s)", path, exc)
         return None

@@ -28,6 +28,7 @@ CitySim CSV) is :mod:`citysim_twin.io.citysim_writer`.
 
 from __future__ import annotations
 
+import base64
 import csv
 import fnmatch
 import gzip
@@ -107,7 +108,11 @@ class FileReport:
     def to_meta(self) -> dict:
         out = self.describe()
         out["warnings"] = [asdict(p) for p in self.warnings]
-        out["fit_sample"] = None if self.fit_sample is None else self.fit_sample.tolist()
+        if self.fit_sample is not None:  # base64 of float64: JSON lists parse 10x slower
+            sample = np.ascontiguousarray(self.fit_sample, "<f8")
+            out["fit_sample"] = base64.b64encode(sample.tobytes()).decode("ascii")
+        else:
+            out["fit_sample"] = None
         return out
 
     @classmethod
@@ -118,7 +123,8 @@ class FileReport:
             if meta.get(name) is not None:
                 meta[name] = GeorefFit(**meta[name])
         if meta.get("fit_sample") is not None:
-            meta["fit_sample"] = np.asarray(meta["fit_sample"], float).reshape(-1, 4)
+            raw = base64.b64decode(meta["fit_sample"])
+            meta["fit_sample"] = np.frombuffer(raw, "<f8").reshape(-1, 4).copy()
         meta.update(path=path, segment=segment, cached=True)
         return cls(**{k: v for k, v in meta.items() if k in cls.__dataclass_fields__})
 
