@@ -72,3 +72,23 @@ def test_leader_replay_speeds_reproduce_positions():
     v = replay_speeds(p)
     assert v[0] == 9.0
     np.testing.assert_allclose(front[0] + np.cumsum(v[1:] * 0.1), front[1:])
+
+
+def test_pair_simulator_refuses_steps_sumo_cannot_represent():
+    from citysim_twin.sim.pair_sim import PairSimulator
+
+    with pytest.raises(ValueError, match="whole number of milliseconds"):
+        PairSimulator(base_types(IDM), dt=1.0 / 30.0, n_slots=2)
+
+
+def test_pair_simulator_survives_another_simulation_in_the_process():
+    from citysim_twin.sim import session
+    from citysim_twin.sim.pair_sim import pair_network
+
+    runs = _runs(0.1, 2, seed=3)
+    first = get_pair_simulator(base_types(IDM), dt=0.1).run(runs)
+    other = pair_network(2, 1000.0)
+    session.start(session.sumo_args(other, step_length=0.1))  # someone else's simulation
+    again = get_pair_simulator(base_types(IDM), dt=0.1).run(runs)
+    for (xa, _), (xb, _) in zip(first, again):
+        np.testing.assert_array_equal(xa, xb)
