@@ -54,6 +54,13 @@ def make_track_id(segment: np.ndarray | int, car_id: np.ndarray | int) -> np.nda
     return np.asarray(segment, dtype=np.int64) * TRACK_ID_STRIDE + np.asarray(car_id, np.int64)
 
 
+def _copy_on_write() -> bool:
+    """True when pandas' Copy-on-Write protects a shallow copy's caller (always in pandas ≥ 3)."""
+    if int(pd.__version__.split(".")[0]) >= 3:
+        return True
+    return bool(pd.options.mode.copy_on_write)
+
+
 def has_corners(df: pd.DataFrame) -> bool:
     """True when the table carries the four box corners."""
     return all(c in df.columns for c in CORNER_COLUMNS)
@@ -65,7 +72,7 @@ def conform(df: pd.DataFrame, *, sort: bool = True) -> pd.DataFrame:
     Missing ``segment``/``car_id``/``track_id`` are derived; other missing base columns raise
     ``ValueError`` naming them.
     """
-    df = df.copy(deep=False)  # columns are replaced, never written in place
+    df = df.copy(deep=not _copy_on_write())  # with CoW a shallow copy is safe and free
     if "segment" not in df:
         df["segment"] = 0
     if "car_id" not in df and "track_id" in df:
