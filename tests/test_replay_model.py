@@ -35,6 +35,8 @@ def test_model_mode_reproduces_sumo_driven_travel_times(world):
     hw = rep["headway_s"]
     assert hw["observed"]["n"] > 100 and hw["simulated"]["n"] > 100
     assert 0.5 < hw["simulated"]["p50"] / hw["observed"]["p50"] < 2.0
+    for side in ("observed", "simulated"):
+        assert sum(hw["histogram"][side]) == pytest.approx(1.0, abs=1e-3)
     v = out.vehicles
     assert set(v.columns) >= {"track_id", "insertion_delay_s", "travel_time_error_s",
                               "speed_rmse_mps"}

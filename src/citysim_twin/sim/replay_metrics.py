@@ -148,6 +148,20 @@ def _quantiles(x: np.ndarray) -> dict:
             "p90": float(q[2])}
 
 
+HEADWAY_BINS_S = np.r_[np.arange(0.0, 6.01, 0.5), 8.0, 10.0, np.inf]
+"""Bin edges [s] of the headway histograms in the report."""
+
+
+def _histograms(observed: np.ndarray, simulated: np.ndarray) -> dict:
+    """Share of headways per bin (observed vs simulated), bins as :data:`HEADWAY_BINS_S`."""
+    def share(x):
+        counts, _ = np.histogram(x, HEADWAY_BINS_S)
+        return (counts / max(len(x), 1)).round(4).tolist()
+
+    edges = [float(e) if np.isfinite(e) else "inf" for e in HEADWAY_BINS_S]
+    return {"bin_edges_s": edges, "observed": share(observed), "simulated": share(simulated)}
+
+
 def model_metrics(res: ReplayResult) -> tuple[dict, pd.DataFrame]:
     """Per-vehicle table and aggregates for model-driven vehicles (empty when there are none)."""
     plan = res.plan
@@ -210,6 +224,7 @@ def model_metrics(res: ReplayResult) -> tuple[dict, pd.DataFrame]:
         "travel_time_mae_s": float(done["travel_time_error_s"].abs().mean()) if len(done) else None,
         "speed_rmse_mps": float(np.sqrt(sq_err / n_err)) if n_err else None,
         "insertion_delay_s": _quantiles(delays),
-        "headway_s": {"observed": _quantiles(obs_hw), "simulated": _quantiles(sim_hw)},
+        "headway_s": {"observed": _quantiles(obs_hw), "simulated": _quantiles(sim_hw),
+                      "histogram": _histograms(obs_hw, sim_hw)},
     }
     return summary, tab
