@@ -11,8 +11,8 @@ with SYNTHETIC fringe-to-fringe flows, an ego driven along a through movement:
 
 The round trip is measured with the default ``records`` layout and again with ``columns``.
 
-Target: median round trip ≤ 2 ms with 150 background vehicles, judged on the ``columns`` layout
-(the protocol's high-rate choice); ``records`` is reported next to it. Prints a JSON summary.
+Target: median round trip ≤ 2 ms with 150 background vehicles, judged on the default ``records``
+layout; ``columns`` is reported next to it. Prints a JSON summary.
 Usage: ``python benchmarks/bench_cosim.py [--steps 1500] [--vehicles 150]``.
 """
 
@@ -222,8 +222,7 @@ def main() -> int:
         "records": bool(enough and med <= TARGET_MEDIAN_MS),
         "columns": bool(enough and summary["median_ms_columns"] <= TARGET_MEDIAN_MS),
     }
-    # the columns layout is the protocol's documented choice for high-rate clients
-    summary["passed"] = summary["target_met"]["columns"]
+    summary["passed"] = summary["target_met"]["records"]  # the default layout
     tp = summary["throughput_steps_per_s"]
     summary["throughput_ratio_bridged_vs_in_process"] = tp["bridged"] / tp["in_process"]
     summary["throughput_ratio_bridged_vs_bare_sumo"] = tp["bridged"] / tp["bare_sumo"]
