@@ -20,7 +20,7 @@ SAMPLE = Path(__file__).resolve().parents[1] / "scenarios" / "samples" / SITE
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("mode", ["exact", "hybrid"])
+@pytest.mark.parametrize("mode", ["exact", "model", "hybrid"])
 def test_ego_among_replayed_traffic(tmp_path, mode):
     server = Server(None, tmp_path, "--mode", mode, "--data", str(SAMPLE), "--max-steps", "120")
     with Client(port=server.port) as client:
