@@ -89,6 +89,7 @@ def replay_tracks(
     t_res = time.perf_counter()
     tracks = resample_tracks(tracks, options.step_frames)
     timings = {"resample_s": time.perf_counter() - t_res}
+    too_short = observed - int(tracks["track_id"].nunique())  # no sample on the step grid
     t_index = time.perf_counter()
     index = LaneIndex.from_net(net_file)
     timings["index_s"] = time.perf_counter() - t_index
@@ -132,6 +133,7 @@ def replay_tracks(
         raise UserInputError("no observed vehicle could be matched to the network; nothing to replay")
     sim = pd.concat(sims, ignore_index=True) if len(sims) > 1 else sims[0]
     report, vehicles = _report(results, mreport, options, observed, synthetic)
+    report["vehicles_without_grid_sample"] = too_short
     wall = time.perf_counter() - wall0
     sim_seconds = float(sum(r.steps_run for r in results) * dt)
     report.update(
