@@ -97,7 +97,9 @@ def run(args) -> int:
             seed=args.seed,
             match=MatchOptions(max_distance_m=args.max_match_distance),
         )
-        with progress_task(f"replay {scenario.name} ({args.mode})", None) as advance:
+        span = tracks.groupby("segment")["frame"].agg(lambda f: f.max() - f.min())
+        total = int((span // args.step_frames + 1).sum()) if len(tracks) else None
+        with progress_task(f"replay {scenario.name} ({args.mode})", total) as advance:
             outcome = replay_tracks(tracks, built.net_file, built.georef, options,
                                     fps=scenario.fps, advance=advance)
         outcome.report["site"] = scenario.name
