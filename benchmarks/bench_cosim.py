@@ -9,7 +9,8 @@ with SYNTHETIC fringe-to-fringe flows, an ego driven along a through movement:
   warm-up stepped in-process (spawned process; libsumo allows one simulation per process);
 * **bare SUMO**: moveToXY + simulationStep only, no state read (the floor).
 
-The round trip is measured with the default ``records`` layout and again with ``columns``.
+The round trip is measured with the default ``records`` layout and with ``columns``: two servers
+stepped alternately, so both layouts see the same machine load.
 
 Target: median round trip ≤ 2 ms with 150 background vehicles, judged on the default ``records``
 layout; ``columns`` is reported next to it. Prints a JSON summary.
@@ -81,40 +82,54 @@ def ego_poses(path: np.ndarray, n: int, speed: float, dt: float) -> list[dict]:
     return out
 
 
-def bridged(net_file: Path, out: Path, rate: float, steps: int, vehicles: int, max_warm: int,
-            layout: str = "records"):
+def bridged(net_file: Path, out: Path, rate: float, steps: int, vehicles: int, max_warm: int):
+    """Two servers (records and columns layout), stepped alternately so both see the same load."""
     from citysim_twin.cosim import Client
     from citysim_twin.cosim.protocol import vehicle_count
 
-    cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, "--mode", "flows",
-           "--net", str(net_file), "--port", "0", "--out", str(out), "--flow-rate", str(rate)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    layouts = ("records", "columns")
+    procs, clients = [], []
     try:
-        port = int(re.search(r":(\d+) ", proc.stdout.readline()).group(1))
-        with Client(port=port, name="bench", layout=layout) as client:
-            poses = ego_poses(ego_path(client.welcome), max_warm + steps, 10.0, client.step_length)
-            warm = 0
-            while warm < max_warm:  # until the background reaches the target
-                state = client.step(poses[warm])
-                warm += 1
-                if vehicle_count(state["vehicles"]) - 1 >= vehicles:
-                    break
-            rtt, cpu, counts = [], [], []
-            for k in range(warm, warm + steps):
+        for layout in layouts:
+            cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, "--mode", "flows",
+                   "--net", str(net_file), "--port", "0", "--out", str(out / layout),
+                   "--flow-rate", str(rate)]
+            procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True,
+                                          env=dict(os.environ, PYTHONUNBUFFERED="1")))
+            port = int(re.search(r":(\d+) ", procs[-1].stdout.readline()).group(1))
+            clients.append(Client(port=port, name=f"bench {layout}", layout=layout))
+        welcome = clients[0].welcome
+        poses = ego_poses(ego_path(welcome), max_warm + steps, 10.0, clients[0].step_length)
+        warm = 0
+        while warm < max_warm:  # until the background reaches the target (same in both runs)
+            states = [c.step(poses[warm]) for c in clients]
+            warm += 1
+            if vehicle_count(states[0]["vehicles"]) - 1 >= vehicles:
+                break
+        rtt = {layout: [] for layout in layouts}
+        cpu = {layout: [] for layout in layouts}
+        counts = []
+        for k in range(warm, warm + steps):
+            for layout, client in zip(layouts, clients):
                 t0, c0 = time.perf_counter(), time.thread_time()
                 state = client.step(poses[k])
-                rtt.append(time.perf_counter() - t0)
-                cpu.append(time.thread_time() - c0)
-                counts.append(vehicle_count(state["vehicles"]) - 1)
-            welcome = client.welcome
-        proc.wait(30)
+                rtt[layout].append(time.perf_counter() - t0)
+                cpu[layout].append(time.thread_time() - c0)
+            counts.append(vehicle_count(state["vehicles"]) - 1)
+        for client in clients:
+            client.close()
+        for proc in procs:
+            proc.wait(30)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-    timing = json.loads((out / SITE / "cosim" / "cosim_timing.json").read_text())
-    server_cpu = timing["server_step_cpu_time"]["median_ms"]
-    return welcome, poses, warm, rtt, counts, {"client_cpu": dist(cpu), "server_cpu_median_ms": server_cpu}
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+    cpu_summary = {}
+    for layout in layouts:
+        timing = json.loads((out / layout / SITE / "cosim" / "cosim_timing.json").read_text())
+        cpu_summary[layout] = {"client_median_ms": dist(cpu[layout])["median_ms"],
+                               "server_median_ms": timing["server_step_cpu_time"]["median_ms"]}
+    return welcome, poses, warm, rtt, counts, cpu_summary
 
 
 def in_process(net_file, additional, georef, flows, poses, warm, steps, bare, queue):
@@ -177,13 +192,11 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench_cosim_") as tmp:
         tmp = Path(tmp)
         net_file, additional, georef, net_name = site_network(tmp)
-        welcome, poses, warm, rtt, counts, cpu = bridged(
+        welcome, poses, warm, rtts, counts, cpu = bridged(
             net_file, tmp / "out", args.flow_rate, args.steps, args.vehicles, args.max_warmup
         )
-        _, _, _, rtt_columns, _, cpu_columns = bridged(
-            net_file, tmp / "out_columns", args.flow_rate, args.steps, args.vehicles, warm, "columns"
-        )
-        flows = tmp / "out" / SITE / "cosim" / "background_flows.rou.xml"
+        rtt, rtt_columns = rtts["records"], rtts["columns"]
+        flows = tmp / "out" / "records" / SITE / "cosim" / "background_flows.rou.xml"
         engine_t = spawn_run(str(net_file), additional, georef, str(flows), poses, warm, args.steps, False)
         bare_t = spawn_run(str(net_file), additional, georef, str(flows), poses, warm, args.steps, True)
     med = float(np.median(rtt) * 1e3)
@@ -198,11 +211,7 @@ def main() -> int:
                                 "max": int(max(counts))},
         "round_trip": dist(rtt),
         "round_trip_columns_layout": dist(rtt_columns),
-        "cpu_per_step": {
-            "records": {"client_median_ms": cpu["client_cpu"]["median_ms"],
-                        "server_median_ms": cpu["server_cpu_median_ms"]},
-            "columns": {"client_median_ms": cpu_columns["client_cpu"]["median_ms"],
-                        "server_median_ms": cpu_columns["server_cpu_median_ms"]},
+        "cpu_per_step": cpu | {
             "note": "CPU time spent in the client and in the server per step: the round trip on an "
                     "idle machine is about their sum plus the loopback hop",
         },
