@@ -302,7 +302,11 @@ def test_every_problem_of_every_file_is_collected(tmp_path, scenario, frame):
 def test_missing_source_and_empty_file(tmp_path, scenario):
     with pytest.raises(UserInputError, match="no such file or folder"):
         _read(tmp_path / "nope.csv", scenario)
-    empty = tmp_path / "empty.csv"
-    empty.write_text(",".join(CITYSIM_COLUMNS) + "\n")
+    header_only = tmp_path / "header_only.csv"
+    header_only.write_text(",".join(CITYSIM_COLUMNS) + "\n")
     with pytest.raises(DataValidationError, match="no usable trajectory row"):
+        _read(header_only, scenario)
+    empty = tmp_path / "empty.csv"
+    empty.write_bytes(b"")
+    with pytest.raises(DataValidationError, match="empty file: no header line"):
         _read(empty, scenario)

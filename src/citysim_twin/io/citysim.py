@@ -363,6 +363,8 @@ def _read_raw(path: Path, source: str):
     else:
         table = None
         names = _header_columns(path)
+    if not any(n.strip() for n in names):
+        raise DataValidationError([Problem(source, "empty file: no header line")])
     mapping, errors, warnings = _map_columns(source, names)
     if errors:
         raise DataValidationError(errors)
