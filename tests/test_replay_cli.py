@@ -35,8 +35,9 @@ def test_replay_command_exact_and_model_on_the_bundled_sample(tmp_path, capsys):
     assert (sim["lane_id"] >= 0).mean() > 0.5  # CitySim lane polygons of the simulated boxes
     first = (folder / "replay_tracks.parquet").read_bytes()
 
-    assert main(common + ["--mode", "model"]) == 0
+    assert main(common + ["--mode", "model", "--compare"]) == 0
     rep = json.loads((folder / "replay_report.json").read_text())
+    assert rep["compare"]["available"] and rep["compare"]["report"]["site"] == "intersection_a"
     assert REPORT_KEYS | {"travel_time_mae_s", "speed_rmse_mps"} <= set(rep)
     assert rep["mode"] == "model" and rep["travel_time_mae_s"] is not None
     assert (folder / "replay_vehicles.csv").is_file()

@@ -169,21 +169,15 @@ def _add_lane_ids(outcome, scenario, georef) -> None:
 
 
 def _compare(observed, outcome, scenario, step_frames: int) -> dict:
-    """Observed vs simulated conflicts with the conflicts part's one implementation.
+    """Observed vs simulated conflicts through the conflicts part's ``safety.compare`` hook.
 
     Both sides on the same clock: the observation resampled to the replay's step grid.
     """
-    compare = None
     try:
-        from citysim_twin.safety import compare_conflicts as compare
+        from citysim_twin.safety import compare
     except (ImportError, AttributeError):
-        try:
-            from citysim_twin.safety.comparison import compare_conflicts as compare
-        except ImportError:
-            compare = None
-    if compare is None:
-        return {"available": False, "note": "citysim_twin.safety offers no compare_conflicts"}
+        return {"available": False, "note": "citysim_twin.safety offers no compare()"}
     from citysim_twin.sim.replay_plan import resample_tracks
 
-    result = compare(resample_tracks(observed, step_frames), outcome.tracks, scenario, n_boot=200)
-    return {"available": True, "report": getattr(result, "report", result)}
+    report = compare(resample_tracks(observed, step_frames), outcome.tracks, scenario, n_boot=200)
+    return {"available": True, "report": report}
