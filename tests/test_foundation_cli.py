@@ -17,7 +17,8 @@ ENTRY_POINTS = {
 
 
 def _run(entry, *args):
-    return subprocess.run([*ENTRY_POINTS[entry], *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([*ENTRY_POINTS[entry], *args], capture_output=True, text=True,
+                          timeout=120, check=False)
 
 
 @pytest.fixture(scope="module")

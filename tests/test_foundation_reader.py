@@ -172,7 +172,7 @@ def test_duplicate_header_and_unknown_column(tmp_path, scenario, frame):
     extra = frame.copy()
     extra["myNotes"] = 1.0
     path = write_csv(tmp_path / "extra.csv", extra)
-    df, report = _read(path, scenario)
+    _, report = _read(path, scenario)
     assert [(p.column, p.message) for p in report.problems] == [("myNotes", "unknown column, ignored")]
     with pytest.raises(DataValidationError, match="myNotes"):
         _read(path, scenario, strict=True)
@@ -265,7 +265,7 @@ def test_gaps_warn_with_row(tmp_path, scenario, frame):
     idx = frame.index[frame.carId == car]
     gapped = frame.drop(index=idx[10:13]).reset_index(drop=True)
     path = write_csv(tmp_path / "gaps.csv", gapped)
-    df, report = _read(path, scenario)
+    _, report = _read(path, scenario)
     assert report.files[0].gaps == 1
     row = int(gapped.index[(gapped.carId == car)][10]) + 1
     hit = _problem_at(report.problems, row, "frameNum")

@@ -136,15 +136,15 @@ def format_info(info: dict) -> list[str]:
     s = info["site"]
     g = s["georeference"]
     lines = [
-        f"site        {s['name']} ({s['paper_name']}, CitySim folder {s['repo_name']}), {s['kind']}"
-        f"{', signalised' if s['signalized'] else ''}",
+        (f"site        {s['name']} ({s['paper_name']}, CitySim folder {s['repo_name']}), "
+         f"{s['kind']}{', signalised' if s['signalized'] else ''}"),
         f"frame       {s['frame_size_px'][0]}x{s['frame_size_px'][1]} px at {s['fps']:g} fps; "
         + (f"scale {s['px_per_m']:g} px/m{' (published)' if s['px_per_m_known'] else ''}"
            if isinstance(s["px_per_m"], (int, float))
            else f"scale fitted from data (estimate {g['px_per_m']:.4g} px/m)"),
         f"lanes       {s['lane_polygons']} polygons ({s['lanes_file']})",
-        f"georef      {'APPROXIMATE ' if g['approximate'] else ''}origin {g['origin_lat']:.6f}, "
-        f"{g['origin_lon']:.6f}; image +X bearing {g['image_x_bearing_deg']:.1f} deg",
+        (f"georef      {'APPROXIMATE ' if g['approximate'] else ''}origin {g['origin_lat']:.6f}, "
+         f"{g['origin_lon']:.6f}; image +X bearing {g['image_x_bearing_deg']:.1f} deg"),
     ]
     rec = info.get("recording")
     if rec is None:
@@ -153,8 +153,8 @@ def format_info(info: dict) -> list[str]:
     lines += [
         f"recording   {rec['path']}{'  [SYNTHETIC]' if rec['synthetic'] else ''}",
         f"files       {len(rec['files'])}: " + ", ".join(Path(f["path"]).name for f in rec["files"]),
-        f"tracks      {rec['rows']} rows, {rec['vehicles']} vehicles, {rec['frames']} frames, "
-        f"{rec['duration_s']:.1f} s",
+        (f"tracks      {rec['rows']} rows, {rec['vehicles']} vehicles, {rec['frames']} frames, "
+         f"{rec['duration_s']:.1f} s"),
         f"lanes seen  {len(rec['lanes_seen'])}: {rec['lanes_seen']}",
         f"signals     {rec['signal_events']} events in {len(rec['signals'])} file(s)",
     ]

@@ -43,8 +43,13 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from citysim_twin import tracks as tr
-from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
-from citysim_twin.geo import GeorefFit, Georeference, course_to_heading, fit_ft_per_px
+from citysim_twin.errors import (
+    DataValidationError,
+    Problem,
+    UserInputError,
+    display_path,
+)
+from citysim_twin.geo import Georeference, GeorefFit, course_to_heading, fit_ft_per_px
 from citysim_twin.io import cache
 from citysim_twin.io.lanes import lane_id_at, lane_polygons_cached
 from citysim_twin.io.schema import ALIASES, CITYSIM_COLUMNS, LATLON_COLUMNS
@@ -116,7 +121,7 @@ class FileReport:
         return out
 
     @classmethod
-    def from_meta(cls, meta: dict, path: str, segment: int) -> "FileReport":
+    def from_meta(cls, meta: dict, path: str, segment: int) -> FileReport:
         meta = dict(meta)
         meta["warnings"] = [Problem(**p) for p in meta.get("warnings", [])]
         for name in ("scale_fit", "wgs84_fit"):
@@ -450,7 +455,7 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     # gaps
     same = car[1:] == car[:-1]
     gap_at = np.flatnonzero(same & (np.diff(frame) > 1)) + 1
-    report.gaps = int(len(gap_at))
+    report.gaps = len(gap_at)
     if len(gap_at):
         missing = int((np.diff(frame)[gap_at - 1] - 1).sum())
         warnings.append(Problem(
@@ -542,7 +547,7 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
                                     "georeference kept", column="carCenterLat"))
 
     report.rows_kept = len(df)
-    report.vehicles = int(len(starts))
+    report.vehicles = len(starts)
     report.first_frame, report.last_frame = int(frame.min()), int(frame.max())
     return df, report
 

@@ -56,7 +56,7 @@ class NumpyOnlyUnpickler(pickle.Unpickler):
         self._source = source
         self._allowed = _allowed_globals()
 
-    def find_class(self, module: str, name: str):  # noqa: D102 - pickle hook
+    def find_class(self, module: str, name: str):
         obj = self._allowed.get((module, name))
         if obj is None:
             raise UserInputError(
@@ -65,7 +65,7 @@ class NumpyOnlyUnpickler(pickle.Unpickler):
             )
         return obj
 
-    def persistent_load(self, pid):  # noqa: D102 - pickle hook
+    def persistent_load(self, pid):
         raise UserInputError(f"{self._source}: refusing persistent pickle id {pid!r}")
 
 
@@ -81,9 +81,9 @@ def safe_load_npy(path: str | Path) -> np.ndarray:
     try:
         version = npy_format.read_magic(fh)
         if version == (1, 0):
-            shape, fortran, dtype = npy_format.read_array_header_1_0(fh)
+            shape, _fortran, dtype = npy_format.read_array_header_1_0(fh)
         else:
-            shape, fortran, dtype = npy_format.read_array_header_2_0(fh)
+            shape, _fortran, dtype = npy_format.read_array_header_2_0(fh)
     except (ValueError, OSError) as exc:
         raise UserInputError(f"{source}: not a numpy .npy file ({exc})") from None
     if not dtype.hasobject:
@@ -96,7 +96,7 @@ def safe_load_npy(path: str | Path) -> np.ndarray:
         arr = NumpyOnlyUnpickler(fh, source).load()
     except UserInputError:
         raise
-    except Exception as exc:  # any malformed pickle stream
+    except Exception as exc:  # noqa: BLE001 - a malformed pickle stream can raise anything
         raise UserInputError(f"{source}: damaged pickled lane array ({exc})") from None
     if not isinstance(arr, np.ndarray):
         raise UserInputError(f"{source}: pickle payload is {type(arr).__name__}, not an array")
@@ -249,7 +249,7 @@ class LaneRaster:
     labels: np.ndarray  # int16 (rows, cols), −1 outside every polygon
 
     @classmethod
-    def build(cls, polygons: list[np.ndarray]) -> "LaneRaster":
+    def build(cls, polygons: list[np.ndarray]) -> LaneRaster:
         allv = np.concatenate(polygons).astype(np.int64)
         x0, y0 = int(allv[:, 0].min()), int(allv[:, 1].min())
         shape = (int(allv[:, 1].max()) - y0 + 1, int(allv[:, 0].max()) - x0 + 1)

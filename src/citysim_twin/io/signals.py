@@ -21,7 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
+from citysim_twin.errors import (
+    DataValidationError,
+    Problem,
+    UserInputError,
+    display_path,
+)
 from citysim_twin.fileio import atomic_write_text
 from citysim_twin.scenario import DEFAULT_SIGNAL_COLUMNS, SignalFormat
 from citysim_twin.units import CITYSIM_FPS
@@ -187,7 +192,7 @@ def read_signal_log(
     for r, cells in enumerate(rows[1:]):
         row = r + 1  # 1-based data row
 
-        def cell(col: str) -> str:
+        def cell(col: str, cells=cells) -> str:
             i = pos[col]
             return cells[i].strip() if i < len(cells) else ""
 
