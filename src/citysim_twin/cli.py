@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         stderr.print(f"[bold red]error:[/] {exc}", markup=True, highlight=False)
         return code
     except KeyboardInterrupt:
-        stderr.print("interrupted; no partial outputs were kept", highlight=False)
+        stderr.print("interrupted: outputs completed so far are kept; none is left half-written", highlight=False)
         return 130
 
 
