@@ -43,6 +43,7 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from citysim_twin import tracks as tr
+from citysim_twin.console import progress
 from citysim_twin.errors import (
     DataValidationError,
     Problem,
@@ -639,7 +640,7 @@ def read_tracks(source: str | Path, scenario, *, strict: bool = False, use_cache
     else:
         raise UserInputError(f"{display_path(source)}: no such file or folder")
     tables, reports, errors = [], [], []
-    for segment, path in enumerate(files):
+    for segment, path in progress(list(enumerate(files)), "reading trajectories"):
         try:
             df, rep = read_file(path, scenario, segment=segment, use_cache=use_cache)
         except DataValidationError as exc:
