@@ -21,7 +21,12 @@ from scipy.optimize import differential_evolution
 from citysim_twin.calibration.models import ModelSpec
 from citysim_twin.calibration.objective import Objective
 from citysim_twin.calibration.pairs import Pair
-from citysim_twin.calibration.simulate import replay_speeds, resolve_backend, simulate_pair
+from citysim_twin.calibration.simulate import (
+    replay_speeds,
+    resolve_backend,
+    simulate_pair,
+    simulate_sumo_batch,
+)
 from citysim_twin.calibration.surrogate import simulate_idm
 
 log = logging.getLogger(__name__)
@@ -86,7 +91,7 @@ def evaluate_batch(
     if backend == "surrogate":
         sims = _simulate_surrogate_batch(items, model)
     else:
-        sims = [simulate_pair(pair, model, X, "sumo") for pair, X in items]
+        sims = simulate_sumo_batch(items, model)
     out = []
     for (pair, _X), (x, v) in zip(items, sims):
         gap_sim = pair.leader_rear[:, None] - x

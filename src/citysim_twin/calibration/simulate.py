@@ -52,9 +52,20 @@ def simulate_pair(
             np.full(len(X), pair.follower_front[0]), np.full(len(X), pair.initial_speed),
             params, pair.dt,
         )
+    return simulate_sumo_batch([(pair, X)], model)[0]
+
+
+def simulate_sumo_batch(
+    items: list[tuple[Pair, np.ndarray]], model: ModelSpec
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """SUMO-in-the-loop runs of many (pair, parameter rows) items, sharing simulation steps:
+    every (pair, candidate) gets its own edge of the process's persistent pair simulator."""
     from citysim_twin.sim.pair_sim import PairRun, get_pair_simulator
 
-    sim = get_pair_simulator(base_types(model), dt=pair.dt)
+    dts = {p.dt for p, _ in items}
+    if len(dts) != 1:
+        raise ValueError(f"pairs of one SUMO batch must share the step, got {sorted(dts)}")
+    sim = get_pair_simulator(base_types(model), dt=dts.pop())
     runs = [
         PairRun(
             leader_front=pair.leader_front, leader_speed0=float(pair.leader_speed[0]),
@@ -63,7 +74,15 @@ def simulate_pair(
             base_type=f"cal_{model.name}",
             attrs={name: float(x[j]) for j, name in enumerate(model.names)},
         )
-        for x in X
+        for pair, X in items
+        for x in np.atleast_2d(X)
     ]
     out = sim.run(runs)
-    return np.stack([x for x, _ in out], axis=1), np.stack([v for _, v in out], axis=1)
+    result, k = [], 0
+    for _pair, X in items:
+        n = len(np.atleast_2d(X))
+        chunk = out[k : k + n]
+        result.append((np.stack([x for x, _ in chunk], axis=1),
+                       np.stack([v for _, v in chunk], axis=1)))
+        k += n
+    return result
