@@ -297,19 +297,16 @@ def _run(writer: "_SegmentWriter", args, cfg: SynthConfig, n_frames: int, seg_fr
         # gzip, CSV formatting, numpy — release the GIL); one worker keeps the order and the
         # noise generator's sequence, so the bytes do not depend on timing
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="synth-writer")
+        rec_from = max(writer.first_step, 1)
         with pool, progress_task(f"synthesize {writer.scenario.name}", n_steps) as advance:
             for k in range(1, n_steps + 1):
                 sim.simulationStep()
-                departed = sim.simulation.getDepartedIDList()
-                for v in departed:
+                for v in sim.simulation.getDepartedIDList():
                     departs[int(v)] = k * step_ms / 1000.0
-                # subscriptions cost SUMO time: start them when recording starts
-                if k == writer.first_step:
-                    departed = sim.vehicle.getIDList()
-                for v in departed if k >= writer.first_step else ():
-                    sim.vehicle.subscribe(v, vars_)
-                if k >= writer.first_step:
-                    writer.buffer.add(k, sim.vehicle.getAllSubscriptionResults())
+                if k == rec_from:
+                    centre = _frame_watch(sim, writer.scenario, writer.georef, vars_)
+                if k >= rec_from:
+                    writer.buffer.add(k, sim.poi.getContextSubscriptionResults(centre))
                     if tls_id is not None:
                         writer.tls_states.append(sim.trafficlight.getRedYellowGreenState(tls_id))
                 seg = len(segments)
@@ -325,6 +322,27 @@ def _run(writer: "_SegmentWriter", args, cfg: SynthConfig, n_frames: int, seg_fr
     finally:
         session.close()
     return segments, departs, sumo_version
+
+
+FRAME_WATCH_MARGIN_M = 30.0
+"""Beyond the frame's circumcircle, SUMO does not report vehicles (front bumper → box centre
+is at most half a bus length; the box must be inside the frame to be written)."""
+
+
+def _frame_watch(sim, scenario: Scenario, georef: Georeference, vars_: list[int]) -> str:
+    """A POI at the image centre with a context subscription: the vehicles near the frame.
+
+    Returns the POI id. Only these vehicles are sampled, which is the same set of written rows
+    as sampling all vehicles (the circle contains the frame plus a margin) at a fraction of the
+    cost on networks that extend far beyond the frame.
+    """
+    W, H = scenario.frame_size_px
+    cx, cy = georef.site_to_sumo(*georef.px_to_site(W / 2.0, H / 2.0))
+    radius = 0.5 * math.hypot(W, H) / georef.px_per_m + FRAME_WATCH_MARGIN_M
+    poi = "citysim_twin_frame_centre"
+    sim.poi.add(poi, float(cx), float(cy), (0, 0, 0, 0))
+    sim.poi.subscribeContext(poi, sim.constants.CMD_GET_VEHICLE_VARIABLE, radius, vars_)
+    return poi
 
 
 @dataclass
