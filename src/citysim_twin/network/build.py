@@ -175,7 +175,7 @@ def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: 
         event_bounds_ms,
         fixed_time_additional_xml,
         log_phases,
-        map_links,
+        site_link_mapping,
         tls_additional_xml,
     )
     from citysim_twin.sim.tls_check import check_in_subprocess
@@ -183,10 +183,8 @@ def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: 
     if inputs.signal_log is None:
         return None, None
     slog = read_signal_log(inputs.signal_log, scenario.signal_format, fps=scenario.fps)
-    net = read_net(net_path)
-    w, h = scenario.frame_size_px
-    centre = np.array(georef.site_to_sumo(*georef.px_to_site(w / 2, h / 2)), float)
-    mapping = map_links(net, slog.movements, inputs.settings, centre)
+    mapping = site_link_mapping(read_net(net_path), slog.movements, scenario, georef,
+                                inputs.settings)
     text, facts = tls_additional_xml(slog, mapping, f"{site} signal log {inputs.signal_log.name}")
     tls_file = work / f"{site}.tls.add.xml"
     tls_file.write_text(text, encoding="utf-8")

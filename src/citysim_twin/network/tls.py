@@ -132,6 +132,18 @@ def map_links(net: NetSummary, movements: tuple[str, ...], settings: dict | None
     return LinkMapping(tls_id, n_links, mapping, how, rights)
 
 
+def site_link_mapping(net: NetSummary, movements: tuple[str, ...], scenario, georef,
+                      settings: dict | None = None) -> LinkMapping:
+    """:func:`map_links` for a CitySim site: the signal nearest the drone frame's centre.
+
+    ``settings`` defaults to the scenario's ``[build]`` section."""
+    w, h = scenario.frame_size_px
+    centre = np.array(georef.site_to_sumo(*georef.px_to_site(w / 2, h / 2)), float)
+    if settings is None:
+        settings = scenario.section("build")
+    return map_links(net, movements, settings, centre)
+
+
 def link_states(mapping: LinkMapping, movements: tuple[str, ...], row: np.ndarray) -> str:
     """SUMO state string (one char per link) for one logged row of movement states."""
     col = {m: i for i, m in enumerate(movements)}

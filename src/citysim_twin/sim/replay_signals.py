@@ -13,7 +13,6 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -34,12 +33,10 @@ def write_tls_for_log(net_file: str | Path, georef, scenario, log_path: str | Pa
     """Write the static tlLogic replaying ``log_path`` on ``net_file``; returns its facts."""
     from citysim_twin.io.signals import read_signal_log
     from citysim_twin.network.netxml import read_net
-    from citysim_twin.network.tls import map_links, tls_additional_xml
+    from citysim_twin.network.tls import site_link_mapping, tls_additional_xml
 
     slog = read_signal_log(log_path, scenario.signal_format, fps=scenario.fps)
-    w, h = scenario.frame_size_px
-    centre = np.array(georef.site_to_sumo(*georef.px_to_site(w / 2, h / 2)), float)
-    mapping = map_links(read_net(net_file), slog.movements, scenario.section("build"), centre)
+    mapping = site_link_mapping(read_net(net_file), slog.movements, scenario, georef)
     text, facts = tls_additional_xml(slog, mapping, f"{scenario.name} recording log {Path(log_path).name}")
     Path(out_file).write_text(text, encoding="utf-8")
     return facts | {"log": str(log_path), "tls": mapping.tls_id}
