@@ -135,20 +135,25 @@ def fit_all(
                                                    config.settings, config.seed, backend)): c
                     for c in chunks
                 }
-                while pending:
-                    finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        chunk = pending.pop(fut)
-                        results = fut.result()
-                        if checkpoint:
-                            checkpoint.append(results)
-                        for r in results:
-                            fit = PairFit.from_json(r)
-                            done[fit.pair_id] = fit
-                            evaluations += fit.nfev
-                        advance(len(chunk))
-                        if on_chunk:
-                            on_chunk(len(chunk))
+                try:
+                    while pending:
+                        finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+                        for fut in finished:
+                            chunk = pending.pop(fut)
+                            results = fut.result()
+                            if checkpoint:
+                                checkpoint.append(results)
+                            for r in results:
+                                fit = PairFit.from_json(r)
+                                done[fit.pair_id] = fit
+                                evaluations += fit.nfev
+                            advance(len(chunk))
+                            if on_chunk:
+                                on_chunk(len(chunk))
+                except BaseException:
+                    for fut in pending:  # finished chunks are in the checkpoint; drop the rest
+                        fut.cancel()
+                    raise
     return FitRun([done[p.pair_id] for p in pairs], from_checkpoint, description,
                   time.perf_counter() - t0, evaluations)
 

@@ -71,6 +71,8 @@ def run(args) -> int:
         vals = ", ".join(f"{k}={v['value']:.3g}±{v['std_error']:.2g}"
                          for k, v in sorted(est.items()))
         echo(f"  {cls:<7} ({est[next(iter(est))]['n_pairs']} pairs): {vals}")
+    if report["pairs_from_checkpoint"]:
+        echo(f"resumed: {report['pairs_from_checkpoint']} pair fits taken from the checkpoint")
     val = report["nrmse_val"]
     echo(f"NRMSE (spacing+speed) train {report['nrmse_train']:.3f}, validation "
          f"{'n/a' if val is None else f'{val:.3f}'}; {report['evaluations']} evaluations, "
