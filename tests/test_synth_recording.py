@@ -250,3 +250,20 @@ def test_segments_split_the_same_run_into_files(recordings, tmp_path):
     assert np.abs(m["x"] - m["x_one"]).max() < 1e-9
     first = pd.read_csv(folder / "Trajectories" / "IntersectionA-02.csv.gz")
     assert first["carId"].min() == 1 and first["frameNum"].min() == 0
+
+
+def test_rerun_keeps_other_outputs_and_leaves_no_stale_segments(tmp_path):
+    from dataclasses import replace
+
+    from citysim_twin.sim.synth_config import load_synth_config
+
+    sc = load_scenario("expressway_a")
+    net = small_network("expressway_a", tmp_path)
+    out = tmp_path / "out" / "expressway_a"
+    cfg = replace(load_synth_config(sc), segment_minutes=5 / 60)
+    synthesize(sc, out, minutes=10 / 60, network=net, config=cfg)
+    assert len(list((out / "Trajectories").iterdir())) == 2
+    (out / "conflicts_report.json").write_text("{}")  # another command's output
+    synthesize(sc, out, minutes=5 / 60, network=net, config=cfg)
+    assert [p.name for p in (out / "Trajectories").iterdir()] == ["ExpresswayA-01.csv.gz"]
+    assert (out / "conflicts_report.json").read_text() == "{}"

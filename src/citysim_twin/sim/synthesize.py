@@ -34,7 +34,7 @@ import pandas as pd
 from citysim_twin import __version__
 from citysim_twin.console import progress_task
 from citysim_twin.errors import UserInputError
-from citysim_twin.fileio import atomic_dir, atomic_write_text, sha256_file, write_json
+from citysim_twin.fileio import atomic_write_text, sha256_file, staged_outputs, write_json
 from citysim_twin.geo import Georeference, wrap_angle
 from citysim_twin.scenario import Scenario
 from citysim_twin.sim import session
@@ -219,7 +219,7 @@ def synthesize(
     network=None,
     config: SynthConfig | None = None,
 ) -> dict[str, Any]:
-    """Generate a synthetic CitySim recording of ``scenario`` into ``out_dir`` (atomically).
+    """Generate a synthetic CitySim recording of ``scenario`` into ``out_dir`` (staged).
 
     ``minutes`` [min] of video after the warm-up; ``noise`` None = the scenario's model;
     ``network`` a BuiltNetwork (default: ``network.ensure_network(scenario)``); ``compress``
@@ -248,9 +248,10 @@ def synthesize(
     widths = np.array([v.width for v in vehicles])
     rng_noise = np.random.default_rng([cfg.seed, 1])
     out_dir = Path(out_dir)
-    name = recording_name(scenario)
 
-    with atomic_dir(out_dir) as tmp, tempfile.TemporaryDirectory(prefix="synth-") as work:
+    # staged: nothing changes on failure; other commands' outputs in a shared out/<site>/ stay,
+    # while Trajectories/, Signals/ and ground_truth/ are replaced as wholes (no stale segments)
+    with staged_outputs(out_dir) as tmp, tempfile.TemporaryDirectory(prefix="synth-") as work:
         route_file = Path(work) / "synthetic.rou.xml"
         route_file.write_text(routes_xml(routes, vehicles, cfg), encoding="utf-8")
         additional = [built.tls_file] if getattr(built, "tls_file", None) else []
