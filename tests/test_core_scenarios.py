@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from citysim_twin.errors import ScenarioError
-from citysim_twin.geo import Georeference, fit_similarity
+from citysim_twin.geo import fit_similarity
 from citysim_twin.scenario import list_sites, load_scenario
 
 SITES = ["expressway_a", "freeway_b", "freeway_c", "intersection_a", "intersection_b"]
