@@ -52,3 +52,14 @@ def test_standard_sample_generated_once_into_the_cache(tmp_path, caplog, monkeyp
     assert resolve_recording(sc) == first
     assert (first / "metadata.json").stat().st_mtime_ns == stamp  # reused, not regenerated
     assert not any("generating" in r.message for r in caplog.records)
+    # a rebuilt network (different net file hash) makes the sample stale
+    import json
+
+    meta_path = first / "metadata.json"
+    meta = json.loads(meta_path.read_text())
+    meta["network"]["net_file_sha256"] = "0" * 64
+    meta_path.write_text(json.dumps(meta))
+    caplog.clear()
+    assert resolve_recording(sc) == first
+    assert any("network changed" in r.message for r in caplog.records)
+    assert json.loads(meta_path.read_text())["network"]["net_file_sha256"] != "0" * 64

@@ -53,6 +53,27 @@ def is_standard_sample(folder: Path, scenario: Scenario) -> bool:
     return all((folder / rel).is_file() for rel in meta.get("files_sha256", {}))
 
 
+def _made_on_current_network(folder: Path, scenario: Scenario) -> bool:
+    """True unless the site network was rebuilt since the sample was generated.
+
+    When the network cannot be built now, the existing sample is kept (with a warning).
+    """
+    from citysim_twin.fileio import sha256_file
+
+    try:
+        from citysim_twin.network import ensure_network
+
+        built = ensure_network(scenario)
+    except CitySimTwinError as exc:
+        log.warning("cannot check the %s network (%s); using the cached sample", scenario.name, exc)
+        return True
+    meta = json.loads((folder / "metadata.json").read_text(encoding="utf-8"))
+    same = meta.get("network", {}).get("net_file_sha256") == sha256_file(built.net_file)
+    if not same:
+        log.info("the %s network changed since its synthetic sample was made", scenario.name)
+    return same
+
+
 def resolve_recording(scenario: Scenario, data_dir: str | Path | None = None) -> Path:
     """The recording folder (or file) a command should read.
 
@@ -65,7 +86,7 @@ def resolve_recording(scenario: Scenario, data_dir: str | Path | None = None) ->
             raise UserInputError(f"{display_path(p)}: recording folder or file not found (--data)")
         return p
     cached = standard_sample_dir(scenario)
-    if is_standard_sample(cached, scenario):
+    if is_standard_sample(cached, scenario) and _made_on_current_network(cached, scenario):
         return cached
     bundled = scenario.sample_dir
     has_config = bool(scenario.section("synthesize"))
