@@ -64,6 +64,8 @@ def test_outputs_report_and_vtypes(full_run):
     assert tau["rel_error_vs_followers"] == pytest.approx(0, abs=0.1)
     assert gt["nrmse_val_ratio_to_true_class_params"] < 1.1
     assert report["sumo_confirmation"]["max_abs_objective_difference"] < 1e-9
+    joint = report["joint_fits"]["car"]  # one parameter set fitted to all car pairs at once
+    assert set(joint["params"]) == set(car) and joint["objective_train"] < 0.5
     root = ET.parse(site / "intersection_a.vtypes.add.xml").getroot()
     types = {t.get("id"): t.attrib for t in root.iter("vType")}
     assert {"car", "suv", "truck", "bus", "passenger"} <= set(types)

@@ -73,6 +73,7 @@ class CalibrationConfig:
     max_pair_cost: float = 1.0
     n_plots: int = 4
     confirm_pairs: int = 5
+    joint_fits: bool = True
 
     def key(self, pairs: list[Pair]) -> str:
         """Hash of the settings and the pair data: the checkpoint's identity."""
@@ -327,6 +328,8 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
         "files": {"vtypes": vt_name, "pairs_table": "calibration_pairs.csv",
                   "plots": [f"calibration_plots/{n}" for n in plots]},
     }
+    if config.joint_fits and backend == "surrogate":
+        report["joint_fits"] = _joint_fits(estimates, train, val, model, objective, config.seed)
     if truth is not None and model.name != "idm":
         report["ground_truth"] = {"note": "the synthetic ground truth is IDM; parameters of "
                                           f"{model.name} are not comparable with it"}
@@ -334,6 +337,28 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
         report["ground_truth"] = _truth_check(truth, estimates, train, val, model, objective,
                                               backend, report["nrmse_val"])
     return report
+
+
+def _joint_fits(estimates, train, val, model, objective, seed) -> dict:
+    """Per class (and global) one parameter set fitted to all its training pairs at once."""
+    from citysim_twin.calibration.joint import fit_jointly, mean_cost
+
+    out = {}
+    for k, cls in enumerate(sorted(estimates)):
+        mine = [p for p in train if cls == aggregate.GLOBAL or p.follower_class == cls]
+        held = [p for p in val if cls == aggregate.GLOBAL or p.follower_class == cls]
+        start = {n: e.value for n, e in estimates[cls].items()}
+        params, cost, used = fit_jointly(mine, model, objective, seed=seed + k, start=start)
+        x = np.array([[params[n] for n in model.names]])
+        out[cls] = {
+            "params": params, "objective_train": cost, "train_pairs": used,
+            "objective_val": float(mean_cost(held, model, objective, x)[0]) if held else None,
+            "objective_val_with_medians": (
+                float(mean_cost(held, model, objective,
+                                np.array([[start[n] for n in model.names]]))[0])
+                if held else None),
+        }
+    return out
 
 
 def _fit_parts(f: PairFit) -> dict:
