@@ -323,8 +323,30 @@ def _columns_from_table(table: pa.Table, mapping: dict[str, str], source: str):
     return arrays, errors
 
 
+def _read_csv_columns_polars(path: Path, mapping: dict[str, str]):
+    """Fast path: polars' multi-threaded CSV reader parses only the used columns as float64.
+
+    Returns None when polars cannot parse the file cleanly or finds empty cells (a short, ragged
+    row looks like one to polars); the pyarrow path then locates every bad row and cell."""
+    import polars as pl
+
+    names = list(mapping.values())
+    try:
+        frame = pl.read_csv(path, columns=names, schema_overrides={n: pl.Float64 for n in names},
+                            null_values=["", "NaN", "nan", "NA", "null", "NULL"])
+    except (pl.exceptions.PolarsError, OSError, ValueError):
+        return None
+    if frame.width != len(names) or any(frame.null_count().row(0)):
+        return None
+    return {official: frame.get_column(name).to_numpy().astype(np.float64, copy=False)
+            for official, name in mapping.items()}
+
+
 def _read_csv_columns(path: Path, mapping: dict[str, str], source: str):
-    """Parse the used columns of a CitySim CSV as float64 (fast path, multi-threaded)."""
+    """Parse the used columns of a CitySim CSV as float64 (polars fast path, then pyarrow)."""
+    arrays = _read_csv_columns_polars(path, mapping)
+    if arrays is not None:
+        return arrays, []
     wanted = {name: pa.float64() for name in mapping.values()}
     read_opts = pacsv.ReadOptions(use_threads=True)  # 1 MiB blocks: least CPU (measured)
     conv = pacsv.ConvertOptions(column_types=wanted, include_columns=list(wanted),
