@@ -37,7 +37,6 @@ def setup_logging(verbosity: int = 0, *, show_progress: bool | None = None) -> N
     handler.setFormatter(logging.Formatter("%(message)s"))
     logger.addHandler(handler)
     logger.setLevel(level)
-    logger.propagate = False
     _state["progress"] = (verbosity >= 0) if show_progress is None else show_progress
 
 
