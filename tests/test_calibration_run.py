@@ -31,7 +31,8 @@ def scenario():
 
 
 def _config(**kw):
-    return CalibrationConfig(settings=SETTINGS, chunk_size=5, n_boot=50, n_plots=1, **kw)
+    return CalibrationConfig(settings=SETTINGS, chunk_size=5, n_boot=50, n_plots=1,
+                             min_class_pairs=3, **kw)
 
 
 def _run(scenario, platoons, out, **kw):

@@ -5,6 +5,9 @@
 * Class and global estimates: the median of the per-pair fitted parameters over the training
   pairs of the class (all training pairs for ``global``), which is robust to the few pairs whose
   weakly identified parameters (decel, desired speed) wander to the bounds.
+* Small classes: a class with fewer than ``min_pairs`` usable training pairs takes the estimate
+  of its vehicle group (``light`` = car + suv, ``heavy`` = truck + bus, pooled), else ``global``;
+  the report names the source of every class's parameters.
 * Uncertainty: a seeded bootstrap over the training pairs (``n_boot`` resamples): standard error
   and 2.5/97.5 % percentiles of the median; also the interquartile range of the per-pair values
   (the between-driver spread, not an error).
@@ -20,6 +23,8 @@ import numpy as np
 from citysim_twin.calibration.fit import PairFit
 
 GLOBAL = "global"
+GROUPS = {"car": "light", "suv": "light", "truck": "heavy", "bus": "heavy"}
+"""Vehicle groups pooled for classes with too few pairs (similar dynamics and size)."""
 
 
 def is_validation(seed: int, follower_id: int, fraction: float) -> bool:
@@ -67,14 +72,14 @@ def usable(fit: PairFit, max_cost: float) -> bool:
 
 def class_estimates(
     fits: list[PairFit], names: tuple[str, ...], *, n_boot: int = 200, seed: int = 0,
-    max_cost: float = 1.0, min_pairs: int = 3,
+    max_cost: float = 1.0, min_pairs: int = 5,
 ) -> dict[str, dict[str, ParamEstimate]]:
-    """``{class: {param: estimate}}`` plus ``global`` (any number of pairs); classes with fewer
-    than ``min_pairs`` are left out (they fall back to ``global`` when parameters are looked up)."""
+    """``{class or group: {param: estimate}}`` plus ``global`` (any number of pairs); classes and
+    groups with fewer than ``min_pairs`` are left out (see :func:`estimate_source`)."""
     good = [f for f in fits if usable(f, max_cost)]
-    groups: dict[str, list[PairFit]] = {GLOBAL: good}
-    for f in good:
-        groups.setdefault(f.follower_class, []).append(f)
+    names_ = {GLOBAL} | {f.follower_class for f in good} | {
+        GROUPS[f.follower_class] for f in good if f.follower_class in GROUPS}
+    groups = {g: [f for f in good if belongs(f.follower_class, g)] for g in names_}
     out: dict[str, dict[str, ParamEstimate]] = {}
     for k, (cls, group) in enumerate(sorted(groups.items())):
         if len(group) < (1 if cls == GLOBAL else min_pairs):
@@ -86,7 +91,20 @@ def class_estimates(
     return out
 
 
+def belongs(follower_class: str, estimate: str) -> bool:
+    """Whether pairs of ``follower_class`` enter the estimate named ``estimate``."""
+    return estimate in (GLOBAL, follower_class) or GROUPS.get(follower_class) == estimate
+
+
+def estimate_source(estimates: dict[str, dict[str, ParamEstimate]], cls: str) -> str:
+    """Which estimate serves ``cls``: the class itself, else its group, else ``global``."""
+    if cls in estimates:
+        return cls
+    if GROUPS.get(cls) in estimates:
+        return GROUPS[cls]
+    return GLOBAL
+
+
 def params_for(estimates: dict[str, dict[str, ParamEstimate]], cls: str) -> dict[str, float]:
-    """Point parameters of ``cls`` (or of ``global`` when the class had too few pairs)."""
-    group = estimates.get(cls) or estimates[GLOBAL]
-    return {n: e.value for n, e in group.items()}
+    """Point parameters of ``cls`` (from :func:`estimate_source`)."""
+    return {n: e.value for n, e in estimates[estimate_source(estimates, cls)].items()}

@@ -4,7 +4,7 @@
   the synthesizer and replay (``car``, ``suv``, ``truck``, ``bus``; SUMO ``vClass`` set so replay
   can also find them by SUMO class; ``passenger`` repeats ``car`` under the SUMO class name),
   ``carFollowModel`` and the fitted + fixed attributes.
-  Classes without enough pairs get the global fit (said in a comment).
+  Classes without enough pairs get their group's or the global fit (said in a comment).
 * ``calibration_plots/`` — observed vs simulated gap of sample validation pairs (matplotlib Agg).
 * ``.checkpoint/calibration-<key>.jsonl`` — one JSON line per finished pair, appended as chunks
   finish; a rerun with the same inputs and settings skips those pairs. Removed after success.
@@ -32,9 +32,10 @@ SUMO_VCLASS = {"car": "passenger", "suv": "passenger", "truck": "truck", "bus": 
 
 def vtypes_xml(
     model: ModelSpec, params: dict[str, dict[str, float]], lengths: dict[str, float],
-    fitted_classes: set[str], site: str,
+    sources: dict[str, str], site: str,
 ) -> str:
-    """The ``<additional>`` file text; ``params[cls]`` = fitted attributes of each class."""
+    """The ``<additional>`` file text; ``params[cls]`` = fitted attributes of each class,
+    ``sources[cls]`` = the estimate they come from (the class, its group or ``global``)."""
     lines = [
         "<?xml version='1.0' encoding='UTF-8'?>",
         f"<!-- citysim-twin calibrate {site}: car-following model {model.sumo_model}, "
@@ -50,8 +51,8 @@ def vtypes_xml(
             attrs["length"] = f"{lengths[cls]:.2f}"
         values = dict(params[cls]) | dict(model.fixed)
         attrs |= {k: f"{values[k]:.4g}" for k in sorted(values)}
-        if cls not in fitted_classes:
-            lines.append(f"    <!-- {cls}: too few pairs, global fit -->")
+        if sources.get(cls, cls) != cls:
+            lines.append(f"    <!-- {cls}: too few pairs; parameters of {sources[cls]} -->")
         body = " ".join(f"{k}={quoteattr(str(v))}" for k, v in attrs.items())
         lines.append(f"    <vType {body}/>")
     if "car" in params and "passenger" not in params:

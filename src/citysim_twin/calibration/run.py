@@ -74,6 +74,7 @@ class CalibrationConfig:
     n_plots: int = 4
     confirm_pairs: int = 5
     joint_fits: bool = True
+    min_class_pairs: int = 5
 
     def key(self, pairs: list[Pair]) -> str:
         """Hash of the settings and the pair data: the checkpoint's identity."""
@@ -251,7 +252,7 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
         train, val = val, []
     estimates = aggregate.class_estimates(
         [fits[p.pair_id] for p in train], model.names, n_boot=config.n_boot, seed=config.seed,
-        max_cost=config.max_pair_cost,
+        max_cost=config.max_pair_cost, min_pairs=config.min_class_pairs,
     )
     if aggregate.GLOBAL not in estimates:
         raise UserInputError(
@@ -272,11 +273,12 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
     for cls in {p.follower_class for p in pairs}:
         own = [p.follower_length for p in pairs if p.follower_class == cls]
         lengths[cls] = float(np.median(own))
-    fitted_classes = {c for c in estimates if c != aggregate.GLOBAL}
-    vtype_classes = sorted(set(CLASSES) | fitted_classes)
+    observed_classes = {p.follower_class for p in pairs}
+    vtype_classes = sorted(set(CLASSES) | observed_classes)
+    sources = {c: aggregate.estimate_source(estimates, c) for c in vtype_classes}
     vtype_params = {c: aggregate.params_for(estimates, c) for c in vtype_classes}
     vt_name = f"{scenario.name}.vtypes.add.xml"
-    write_text(site_dir / vt_name, vtypes_xml(model, vtype_params, lengths, fitted_classes,
+    write_text(site_dir / vt_name, vtypes_xml(model, vtype_params, lengths, sources,
                                               scenario.name))
     rows = []
     for p in pairs:
@@ -304,7 +306,10 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
         "params": {c: {n: e.describe() for n, e in est.items()} for c, est in estimates.items()},
         "params_note": "value = median of per-pair fits over the class's training pairs; "
                        "std_error/ci95 from a seeded bootstrap over those pairs; pair_iqr = "
-                       "between-pair spread. Classes absent here use 'global'.",
+                       f"between-pair spread. A class with fewer than {config.min_class_pairs} "
+                       "usable training pairs takes its group's pooled estimate (light = "
+                       "car+suv, heavy = truck+bus), else global: see class_sources.",
+        "class_sources": sources,
         "nrmse_train": _summary(train_parts)["objective"],
         "nrmse_val": _summary(val_parts)["objective"] if val_parts else None,
         "validation": {
@@ -345,8 +350,8 @@ def _joint_fits(estimates, train, val, model, objective, seed) -> dict:
 
     out = {}
     for k, cls in enumerate(sorted(estimates)):
-        mine = [p for p in train if cls == aggregate.GLOBAL or p.follower_class == cls]
-        held = [p for p in val if cls == aggregate.GLOBAL or p.follower_class == cls]
+        mine = [p for p in train if aggregate.belongs(p.follower_class, cls)]
+        held = [p for p in val if aggregate.belongs(p.follower_class, cls)]
         start = {n: e.value for n, e in estimates[cls].items()}
         params, cost, used = fit_jointly(mine, model, objective, seed=seed + k, start=start)
         x = np.array([[params[n] for n in model.names]])
@@ -395,9 +400,9 @@ def _truth_check(truth: Truth, estimates, train, val, model, objective, backend,
     """Fitted class parameters vs the generating ones, and validation NRMSE with the truth."""
     out: dict = {"tolerance": 0.10, "compared": list(COMPARED), "classes": {}}
     ok_all, compared = True, 0
-    for cls, est in sorted(estimates.items()):
-        if cls == aggregate.GLOBAL:
-            continue
+    for cls in sorted({p.follower_class for p in train} & set(truth.class_means)):
+        source = aggregate.estimate_source(estimates, cls)
+        est = estimates[source]
         followers = sorted({p.follower_id for p in train if p.follower_class == cls})
         rows = {}
         for n in COMPARED:
@@ -417,7 +422,8 @@ def _truth_check(truth: Truth, estimates, train, val, model, objective, backend,
             if n in ("tau", "minGap", "accel") and used_mean:
                 ok_all &= abs(fitted / used_mean - 1.0) <= 0.10
                 compared += 1
-        out["classes"][cls] = {"train_pairs": est[model.names[0]].n_pairs, "params": rows}
+        out["classes"][cls] = {"train_pairs": len([p for p in train if p.follower_class == cls]),
+                               "estimate_source": source, "params": rows}
     out["tau_minGap_accel_within_10pct_of_followers_mean"] = bool(ok_all) if compared else None
     if val:
         def true_class_params(p: Pair) -> dict[str, float]:
