@@ -83,3 +83,13 @@ def test_bad_scenario_file_lists_every_problem(tmp_path):
 def test_sites_command_lists_the_five_sites(entry):
     out = subprocess.run(entry + ["sites", "--json"], capture_output=True, text=True, check=True)
     assert [s["name"] for s in json.loads(out.stdout)] == SITES
+
+
+def test_user_errors_exit_2_with_the_message_verbatim(tmp_path, capsys):
+    from citysim_twin.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[site]\nkind = "river"\n')
+    assert main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "[site] kind" in err and "Traceback" not in err

@@ -12,6 +12,8 @@ import importlib
 import logging
 import sys
 
+from rich.markup import escape
+
 from citysim_twin import __version__
 from citysim_twin.console import setup_logging, stderr
 from citysim_twin.errors import CitySimTwinError
@@ -62,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(result or 0)
     except CitySimTwinError as exc:
         code = getattr(exc, "exit_code", 2)
-        stderr.print(f"[bold red]error:[/] {exc}", markup=True, highlight=False)
+        stderr.print(f"[bold red]error:[/] {escape(str(exc))}", markup=True, highlight=False)
         return code
     except KeyboardInterrupt:
         stderr.print("interrupted: outputs completed so far are kept; none is left half-written", highlight=False)
