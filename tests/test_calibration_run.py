@@ -54,7 +54,8 @@ def test_outputs_report_and_vtypes(full_run):
     for key in ("model", "pairs_used", "params", "nrmse_train", "nrmse_val", "seconds"):
         assert key in on_disk
     assert on_disk["model"] == "idm"
-    assert on_disk["pairs_used"] + on_disk["pairs_validation"] == N_PAIRS
+    assert on_disk["pairs_train"] + on_disk["pairs_validation"] == N_PAIRS
+    assert 0 < on_disk["pairs_used"] <= on_disk["pairs_train"]
     assert on_disk["pair_extraction"]["pairs"] == N_PAIRS
     car = on_disk["params"]["car"]
     for name in ("accel", "decel", "tau", "minGap", "maxSpeed"):

@@ -65,8 +65,8 @@ def run(args) -> int:
     echo(f"calibrated {report['model']} on {label} {report['recording']}")
     ext = report["pair_extraction"]
     echo(f"pairs: {ext['pairs']} of {ext['candidates']} candidate episodes "
-         f"(dropped: {ext['dropped']}); train {report['pairs_used']}, "
-         f"validation {report['pairs_validation']}")
+         f"(dropped: {ext['dropped']}); train {report['pairs_train']} "
+         f"({report['pairs_used']} usable fits), validation {report['pairs_validation']}")
     for cls, est in sorted(report["params"].items()):
         vals = ", ".join(f"{k}={v['value']:.3g}±{v['std_error']:.2g}"
                          for k, v in sorted(est.items()))
