@@ -61,6 +61,22 @@ def _copy_on_write() -> bool:
     return bool(pd.options.mode.copy_on_write)
 
 
+# Length classes used only when a recording carries no vehicle class (real CitySim data):
+# an approximation by box length [m]; synthetic recordings carry the true class. The names are
+# the vType ids of calibrated and synthetic vehicles.
+LENGTH_CLASSES: tuple[tuple[float, str], ...] = ((4.85, "car"), (6.5, "suv"), (11.0, "truck"))
+LONGEST_CLASS = "bus"
+
+
+def class_from_length(length_m: np.ndarray) -> np.ndarray:
+    """Approximate vehicle class (car/suv/truck/bus) from box length [m]."""
+    length_m = np.asarray(length_m, float)
+    out = np.full(length_m.shape, LONGEST_CLASS, dtype=object)
+    for upper, name in reversed(LENGTH_CLASSES):
+        out[length_m < upper] = name
+    return out
+
+
 def has_corners(df: pd.DataFrame) -> bool:
     """True when the table carries the four box corners."""
     return all(c in df.columns for c in CORNER_COLUMNS)

@@ -33,13 +33,10 @@ from scipy.optimize import isotonic_regression
 from scipy.signal import savgol_filter
 
 from citysim_twin.errors import UserInputError
+from citysim_twin.tracks import class_from_length
 
 log = logging.getLogger(__name__)
 
-# Length classes used only when a recording carries no vehicle class (real CitySim data):
-# an approximation by box length [m]; synthetic recordings carry the true class.
-LENGTH_CLASSES: tuple[tuple[float, str], ...] = ((4.85, "car"), (6.5, "suv"), (11.0, "truck"))
-LONGEST_CLASS = "bus"
 
 
 @dataclass(frozen=True)
@@ -134,15 +131,6 @@ class PairReport:
             "vehicles": self.vehicles,
             "class_source": self.class_source,
         }
-
-
-def class_from_length(length_m: np.ndarray) -> np.ndarray:
-    """Approximate vehicle class from box length [m] (when the data carries no class)."""
-    length_m = np.asarray(length_m, float)
-    out = np.full(length_m.shape, LONGEST_CLASS, dtype=object)
-    for upper, name in reversed(LENGTH_CLASSES):
-        out[length_m < upper] = name
-    return out
 
 
 def _lane_directions(lane: np.ndarray, heading: np.ndarray) -> dict[int, tuple[float, float]]:

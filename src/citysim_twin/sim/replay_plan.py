@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from citysim_twin import tracks as tr
 from citysim_twin.errors import UserInputError
 from citysim_twin.geo import Georeference, wrap_angle
 from citysim_twin.mapmatch import LaneIndex, VehicleMatch, front_bumper
@@ -256,12 +257,10 @@ def build_plan(
 
 def _vehicle_classes(tracks: pd.DataFrame) -> np.ndarray:
     """Vehicle class per row: the table's ``vclass`` column, else the calibration part's
-    length classes (``car``/``suv``/``truck``/``bus``; the names calibrated vTypes carry)."""
+    length classes (:func:`citysim_twin.tracks.class_from_length`)."""
     if "vclass" in tracks:
         return tracks["vclass"].astype(str).to_numpy()
-    from citysim_twin.calibration.pairs import class_from_length
-
-    return class_from_length(tracks["length"].to_numpy(np.float64))
+    return tr.class_from_length(tracks["length"].to_numpy(np.float64))
 
 
 def _path_length(x: np.ndarray, y: np.ndarray) -> float:
