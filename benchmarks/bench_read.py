@@ -146,10 +146,23 @@ def reader(path: str, use_cache: bool) -> int:
     return len(df)
 
 
-def _child(mode: str, path: str) -> None:
-    """Run one measurement in this (fresh) process and print JSON."""
+def _peak_rss_mb() -> float:
+    """This process's own peak RSS [MB]: VmHWM (Linux), which starts afresh at exec, unlike
+    ``ru_maxrss``, which a child inherits from the parent that generated the CSV."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     import resource
 
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _child(mode: str, path: str) -> None:
+    """Run one measurement in this (fresh) process and print JSON."""
     import pandas  # noqa: F401 - imports are not part of the timing
     import pyarrow.csv  # noqa: F401
 
@@ -165,7 +178,7 @@ def _child(mode: str, path: str) -> None:
         n = reader(path, use_cache=mode != "reader")
     elapsed = time.perf_counter() - t0
     cpu = time.process_time() - cpu0
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    peak_mb = _peak_rss_mb()
     print(json.dumps({"mode": mode, "rows": n, "seconds": elapsed, "cpu_seconds": cpu,
                       "peak_rss_mb": peak_mb}))
 
