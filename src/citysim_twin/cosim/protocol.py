@@ -182,11 +182,11 @@ def vehicle_records(vehicles, *, egos_only: bool = False) -> list[dict[str, Any]
     """``state["vehicles"]`` as a list of maps whatever the layout (optionally egos only)."""
     if isinstance(vehicles, dict):
         keys = list(vehicles)
-        rows = zip(*(vehicles[k] for k in keys))
-        records = (dict(zip(keys, row)) for row in rows)
-    else:
-        records = iter(vehicles)
-    return [v for v in records if v["ego"]] if egos_only else list(records)
+        if egos_only:  # build maps for the few egos only, not for every vehicle
+            return [{k: vehicles[k][i] for k in keys}
+                    for i, is_ego in enumerate(vehicles["ego"]) if is_ego]
+        return [dict(zip(keys, row)) for row in zip(*(vehicles[k] for k in keys))]
+    return [v for v in vehicles if v["ego"]] if egos_only else list(vehicles)
 
 
 # ---- message validation -----------------------------------------------------------------------
