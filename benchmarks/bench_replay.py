@@ -22,6 +22,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -42,7 +43,6 @@ def _write_fcd(plan, index, path: Path, vtypes: Path, time_shift: float) -> int:
             fh.write(f'  <vType id="t{v.vid}" length="{v.length:.3f}" width="{v.width:.3f}"/>\n')
         fh.write("</additional>\n")
     obs = plan.obs
-    steps = plan.row_step
     vid = [plan.vehicles[i].vid for i in plan.row_vehicle.tolist()]
     speed = obs.loc[obs["mode"] == "exact", "speed"].to_numpy()
     lpos = obs.loc[obs["mode"] == "exact", "lane_pos"].to_numpy()
@@ -227,8 +227,13 @@ def main(argv=None) -> int:
         "targets": {"throughput_ratio": 1.5, "realtime_factor": 20.0},
         "load_average": list(os.getloadavg()),
     }
+    summary["met"] = {
+        "throughput_ratio": summary["throughput_ratio"]["wall"] >= 1.5,
+        "realtime_factor": summary["realtime_factor"]["wall"] >= 20.0,
+    }
+    shutil.rmtree(work, ignore_errors=True)
     print(json.dumps(summary, indent=2, sort_keys=True))
-    return 0
+    return 0 if all(summary["met"].values()) else 1
 
 
 if __name__ == "__main__":
