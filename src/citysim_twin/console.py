@@ -26,6 +26,8 @@ from rich.progress import (
 T = TypeVar("T")
 _state = {"progress": False}
 stderr = Console(stderr=True)
+if not stderr.is_terminal:  # logs and errors piped to a file/script: one line per message
+    stderr = Console(stderr=True, width=400, soft_wrap=True)
 
 
 def setup_logging(verbosity: int = 0, *, show_progress: bool | None = None) -> None:
@@ -33,11 +35,18 @@ def setup_logging(verbosity: int = 0, *, show_progress: bool | None = None) -> N
     level = logging.WARNING if verbosity < 0 else logging.INFO if verbosity == 0 else logging.DEBUG
     logger = logging.getLogger("citysim_twin")
     logger.handlers.clear()
-    handler = RichHandler(console=stderr, show_path=False, show_time=False, markup=False)
-    handler.setFormatter(logging.Formatter("%(message)s"))
+    if stderr.is_terminal:
+        handler: logging.Handler = RichHandler(console=stderr, show_path=False, show_time=False,
+                                               markup=False)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+    else:  # piped to a file or a script: plain, unwrapped lines
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
     logger.addHandler(handler)
     logger.setLevel(level)
-    _state["progress"] = (verbosity >= 0) if show_progress is None else show_progress
+    if show_progress is None:  # bars only where a person watches a terminal
+        show_progress = verbosity >= 0 and stderr.is_terminal
+    _state["progress"] = show_progress
 
 
 @contextmanager
@@ -53,7 +62,7 @@ def progress_task(description: str, total: float | None) -> Iterator:
         TimeElapsedColumn(),
         TimeRemainingColumn(),
     ]
-    with Progress(*columns, console=stderr, transient=not stderr.is_terminal) as bar:
+    with Progress(*columns, console=stderr) as bar:
         task = bar.add_task(description, total=total)
         yield lambda n=1: bar.advance(task, n)
 
