@@ -230,12 +230,19 @@ class CosimServer:
             yaw = frame.angle_to_yaw(angle)
             cx, cy = frame.front_to_centre(np.asarray(x), np.asarray(y), yaw, lengths)
             fx, fy = frame.sumo_to_frame(cx, cy, frame_name)
-            columns = zip(ids, types, vcls, lengths, widths, heights, np.asarray(fx).tolist(),
-                          np.asarray(fy).tolist(), z, yaw.tolist(), speed, signals, ego)
+            fx, fy, yaw = fx.tolist(), fy.tolist(), yaw.tolist()
             if layout == "columns":
-                vehicles = dict(zip(STATE_FIELDS, map(list, zip(*columns))))
-            else:
-                vehicles = [dict(zip(STATE_FIELDS, row)) for row in columns]
+                vehicles = dict(zip(STATE_FIELDS, map(list, (
+                    ids, types, vcls, lengths, widths, heights, fx, fy, z, yaw, speed, signals, ego
+                ))))
+            else:  # a dict literal per vehicle (twice as fast as dict(zip(...))), STATE_FIELDS order
+                vehicles = [
+                    {"id": i, "type": t, "vclass": c, "length": ln, "width": w, "height": h,
+                     "x": xx, "y": yy, "z": zz, "yaw": a, "speed": v, "signals": sg, "ego": e}
+                    for i, t, c, ln, w, h, xx, yy, zz, a, v, sg, e in zip(
+                        ids, types, vcls, lengths, widths, heights, fx, fy, z, yaw, speed, signals,
+                        ego)
+                ]
         else:
             vehicles = {k: [] for k in STATE_FIELDS} if layout == "columns" else []
         return {
@@ -245,7 +252,6 @@ class CosimServer:
             "vehicles": vehicles,
             "traffic_lights": [{"id": tls, "state": s} for tls, s in st.tls_states],
         }
-
 
 def ego_commands(frame: CosimFrame, poses: list[P.EgoPose], frame_name: str, sizes: dict) -> list:
     """Client poses (box centre, frame) → engine commands (front bumper, SUMO net, bearing).
