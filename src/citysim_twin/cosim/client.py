@@ -32,6 +32,11 @@ class Client:
     """One lockstep connection. ``frame``: "local" or "wgs84"; ``layout``: "records" (a map per
     vehicle) or "columns" (a map of arrays, faster for many vehicles); ``timeout`` [s] per reply."""
 
+    spin_s: float = 0.003
+    """How long [s] :meth:`receive` polls the socket without sleeping before it blocks: a
+    sleeping thread wakes ~0.1 ms late, a lockstep reply comes within milliseconds. This burns
+    one core while it waits; set it to 0 on an instance (or the class) to always sleep."""
+
     def __init__(
         self,
         host: str = "127.0.0.1",
@@ -66,7 +71,8 @@ class Client:
         P.send_message(self.sock, message)
 
     def receive(self) -> dict[str, Any]:
-        reply = P.recv_message(self.sock, max_bytes=self.max_message_bytes, timeout=self.timeout)
+        reply = P.recv_message(self.sock, max_bytes=self.max_message_bytes, timeout=self.timeout,
+                               spin_s=self.spin_s)
         if reply["type"] == "error":
             raise ServerError(reply.get("code", "?"), reply.get("message", ""), reply.get("seq"))
         return reply

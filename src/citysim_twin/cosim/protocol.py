@@ -138,19 +138,41 @@ def _recv_exact(sock: socket.socket, n: int, deadline: float | None, started: bo
     return bytes(buf)
 
 
+def _wait_readable(sock: socket.socket, spin_s: float) -> None:
+    """Poll ``sock`` without sleeping for up to ``spin_s`` [s] (a sleeping thread wakes late)."""
+    end = time.perf_counter() + spin_s
+    timeout = sock.gettimeout()
+    sock.settimeout(0.0)  # with a timeout, every recv would first sleep in poll()
+    try:
+        while time.perf_counter() < end:
+            try:
+                sock.recv(1, socket.MSG_PEEK)
+                return  # data, or the peer closed: the blocking read reports either
+            except BlockingIOError:
+                continue
+            except OSError:
+                return
+    finally:
+        sock.settimeout(timeout)
+
+
 def recv_message(
     sock: socket.socket,
     *,
     max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
     timeout: float | None = None,
+    spin_s: float = 0.0,
 ) -> dict[str, Any]:
     """Receive and decode one message.
 
     Raises :class:`ConnectionClosed`, :class:`MessageTimeout` (``timeout`` [s] for the whole
     message), or :class:`ProtocolError`: ``too_large`` after skipping the payload (stream still in
-    sync; fatal when the declared length is absurd) or ``malformed``.
+    sync; fatal when the declared length is absurd) or ``malformed``. ``spin_s`` [s]: first poll
+    without sleeping for that long (lower latency for a reply that is due soon, at a core's cost).
     """
     deadline = None if timeout is None else time.monotonic() + timeout
+    if spin_s > 0:
+        _wait_readable(sock, spin_s)
     (length,) = HEADER.unpack(_recv_exact(sock, HEADER.size, deadline, False))
     if length > max_bytes:
         if length > HARD_MAX_DISCARD_BYTES:

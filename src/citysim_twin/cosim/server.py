@@ -253,6 +253,7 @@ class CosimServer:
             "traffic_lights": [{"id": tls, "state": s} for tls, s in st.tls_states],
         }
 
+
 def ego_commands(frame: CosimFrame, poses: list[P.EgoPose], frame_name: str, sizes: dict) -> list:
     """Client poses (box centre, frame) → engine commands (front bumper, SUMO net, bearing).
 
