@@ -33,6 +33,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from citysim_twin.tracks import front_from_centre
+
 log = logging.getLogger(__name__)
 
 SEGMENT_MAX_M = 2.0
@@ -583,12 +585,6 @@ class MatchReport:
         }
 
 
-def front_bumper(x, y, heading, length):
-    """Front-bumper centre [m] of boxes centred at (x, y) with heading [rad], same frame."""
-    half = np.asarray(length, float) / 2.0
-    return np.asarray(x) + half * np.cos(heading), np.asarray(y) + half * np.sin(heading)
-
-
 def match_tracks(tracks, georef, index: LaneIndex, options: MatchOptions = MatchOptions()):
     """Match every vehicle of a canonical track table.
 
@@ -602,7 +598,7 @@ def match_tracks(tracks, georef, index: LaneIndex, options: MatchOptions = Match
     bounds = np.flatnonzero(np.diff(tid)) + 1
     starts = np.r_[0, bounds]
     ends = np.r_[bounds, len(tid)]
-    fx, fy = front_bumper(
+    fx, fy = front_from_centre(
         tracks["x"].to_numpy(), tracks["y"].to_numpy(), tracks["heading"].to_numpy(),
         tracks["length"].to_numpy(np.float64),
     )

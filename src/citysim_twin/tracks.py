@@ -141,6 +141,20 @@ def corners_from_pose(
     return out
 
 
+def front_from_centre(x, y, heading, length) -> tuple[np.ndarray, np.ndarray]:
+    """Front-bumper centre [m] of boxes centred at (x, y) with heading [rad] (any metric frame).
+
+    SUMO positions a vehicle by its front bumper; the drone data give the box centre."""
+    half = np.asarray(length, float) / 2.0
+    return np.asarray(x) + half * np.cos(heading), np.asarray(y) + half * np.sin(heading)
+
+
+def centre_from_front(x, y, heading, length) -> tuple[np.ndarray, np.ndarray]:
+    """Box centre [m] from the front-bumper centre (inverse of :func:`front_from_centre`)."""
+    half = np.asarray(length, float) / 2.0
+    return np.asarray(x) - half * np.cos(heading), np.asarray(y) - half * np.sin(heading)
+
+
 def iter_segments(df: pd.DataFrame):
     """Yield ``(segment, sub_table)`` — analyses that pair vehicles work within one segment."""
     for seg, sub in df.groupby("segment", sort=True):

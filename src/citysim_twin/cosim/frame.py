@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from citysim_twin.geo import Georeference
+from citysim_twin.geo import Georeference, wrap_angle
+from citysim_twin.tracks import centre_from_front, front_from_centre
 
 AXES = "x east, y north, z up [m]; yaw [rad] counter-clockwise from +x (east)"
 
@@ -69,17 +70,14 @@ class CosimFrame:
     @staticmethod
     def angle_to_yaw(angle_deg):
         """SUMO angle [deg] → yaw [rad] in (−π, π]."""
-        a = np.radians(90.0 - np.asarray(angle_deg, float))
-        return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+        return wrap_angle(np.radians(90.0 - np.asarray(angle_deg, float)))
 
     @staticmethod
     def centre_to_front(x, y, yaw, length):
         """Box centre → front-bumper centre [m] (same frame), heading ``yaw`` [rad]."""
-        half = 0.5 * np.asarray(length, float)
-        return x + half * np.cos(yaw), y + half * np.sin(yaw)
+        return front_from_centre(x, y, yaw, length)
 
     @staticmethod
     def front_to_centre(x, y, yaw, length):
         """Front-bumper centre → box centre [m]."""
-        half = 0.5 * np.asarray(length, float)
-        return x - half * np.cos(yaw), y - half * np.sin(yaw)
+        return centre_from_front(x, y, yaw, length)

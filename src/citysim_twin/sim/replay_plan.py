@@ -23,7 +23,7 @@ import pandas as pd
 from citysim_twin import tracks as tr
 from citysim_twin.errors import UserInputError
 from citysim_twin.geo import Georeference, wrap_angle
-from citysim_twin.mapmatch import LaneIndex, VehicleMatch, front_bumper
+from citysim_twin.mapmatch import LaneIndex, VehicleMatch
 
 log = logging.getLogger(__name__)
 
@@ -189,7 +189,7 @@ def build_plan(
     start, end = _vehicle_bounds(tid)
     heading = tracks["heading"].to_numpy()
     length = tracks["length"].to_numpy(np.float64)
-    fx, fy = front_bumper(tracks["x"].to_numpy(), tracks["y"].to_numpy(), heading, length)
+    fx, fy = tr.front_from_centre(tracks["x"].to_numpy(), tracks["y"].to_numpy(), heading, length)
     sx, sy = georef.site_to_sumo(fx, fy)
     lane = np.full(len(tid), -1, np.int64)
     lpos = np.zeros(len(tid))

@@ -40,7 +40,7 @@ from citysim_twin.scenario import Scenario
 from citysim_twin.sim import session
 from citysim_twin.sim.synth_config import NoiseModel, SynthConfig, load_synth_config
 from citysim_twin.sim.synth_demand import draw_vehicles, find_routes, routes_xml
-from citysim_twin.tracks import CORNER_COLUMNS, conform, corners_from_pose
+from citysim_twin.tracks import CORNER_COLUMNS, centre_from_front, conform, corners_from_pose
 from citysim_twin.units import CITYSIM_FPS
 
 log = logging.getLogger(__name__)
@@ -125,8 +125,8 @@ def boxes_from_front(
     """Site-frame box centre x, y [m] and heading [rad] from SUMO front bumper + angle."""
     fx, fy = georef.sumo_to_site(vals[:, 0], vals[:, 1])
     h = georef.bearing_to_site_heading(vals[:, 2])
-    half = 0.5 * lengths
-    return fx - half * np.cos(h), fy - half * np.sin(h), h
+    cx, cy = centre_from_front(fx, fy, h, lengths)
+    return cx, cy, h
 
 
 def in_frame(x: np.ndarray, y: np.ndarray, georef: Georeference, size_px: tuple[int, int]):
