@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import logging
 import re
-import shutil
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -20,22 +18,6 @@ Z_UP_TO_Y_UP = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]
 """(x, y, z) → (x, z, −y): local east stays +X, up becomes +Y, north becomes −Z."""
 
 
-def netconvert_binary() -> str:
-    """Path of SUMO's netconvert (the eclipse-sumo wheel puts it on PATH)."""
-    try:
-        import sumolib
-
-        exe = sumolib.checkBinary("netconvert")
-        if shutil.which(exe) or Path(exe).is_file():
-            return exe
-    except Exception:  # sumolib falls back to SUMO_HOME; only PATH matters here
-        pass
-    exe = shutil.which("netconvert")
-    if not exe:
-        raise ExternalToolError("netconvert not found on PATH (install the eclipse-sumo package)")
-    return exe
-
-
 def write_opendrive(net_file: Path, out: Path, net_offset: tuple[float, float]) -> Path:
     """OpenDRIVE of ``net_file`` at ``out``, in the export's local frame.
 
@@ -45,17 +27,16 @@ def write_opendrive(net_file: Path, out: Path, net_offset: tuple[float, float]) 
     so the same net gives the same bytes.
     """
     from citysim_twin.fileio import sha256_file
+    from citysim_twin.network.netconvert import run_netconvert
 
     raw = out.with_name(out.name + ".raw")
-    cmd = [netconvert_binary(), "--sumo-net-file", str(net_file), "--opendrive-output", str(raw),
-           "--offset.x", repr(-float(net_offset[0])), "--offset.y", repr(-float(net_offset[1])),
-           "--no-warnings", "--output.original-names"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0 or not raw.is_file():
-        raise ExternalToolError(
-            f"netconvert --opendrive-output failed for {net_file} (exit {proc.returncode}): "
-            f"{proc.stderr.strip()[-2000:]}"
-        )
+    run_netconvert(
+        ["--sumo-net-file", str(Path(net_file).resolve()), "--opendrive-output", str(raw.resolve()),
+         "--offset.x", repr(-float(net_offset[0])), "--offset.y", repr(-float(net_offset[1])),
+         "--output.original-names"],
+        cwd=raw.parent, what=f"OpenDRIVE export of {net_file}")
+    if not raw.is_file():
+        raise ExternalToolError(f"netconvert wrote no OpenDRIVE file for {net_file}")
     text = raw.read_text(encoding="utf-8")
     raw.unlink()
     note = (f"<!-- OpenDRIVE of {Path(net_file).name} (sha256 {sha256_file(net_file)[:16]}) by "

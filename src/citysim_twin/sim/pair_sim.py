@@ -24,7 +24,6 @@ import json
 import logging
 import os
 import shutil
-import subprocess
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -32,10 +31,10 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
-import sumolib
 
 from citysim_twin.errors import ExternalToolError
 from citysim_twin.fileio import atomic_write_text
+from citysim_twin.network.netconvert import run_netconvert
 from citysim_twin.paths import cache_dir
 from citysim_twin.sim import session
 
@@ -100,13 +99,8 @@ def pair_network(n_slots: int, edge_length_m: float) -> Path:
             edges.append(f'  <edge id="e{i}" from="a{i}" to="b{i}" numLanes="1" speed="70"/>')
         (tmp / "p.nod.xml").write_text("\n".join(nodes + ["</nodes>\n"]))
         (tmp / "p.edg.xml").write_text("\n".join(edges + ["</edges>\n"]))
-        cmd = [
-            sumolib.checkBinary("netconvert"), "-n", "p.nod.xml", "-e", "p.edg.xml",
-            "-o", "p.net.xml", "--no-turnarounds", "true", "--no-warnings", "true",
-        ]
-        done = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True)
-        if done.returncode != 0:
-            raise ExternalToolError(f"netconvert failed building the pair network: {done.stderr}")
+        run_netconvert(["-n", "p.nod.xml", "-e", "p.edg.xml", "-o", "p.net.xml",
+                        "--no-turnarounds", "true"], cwd=tmp, what="the pair network")
         os.replace(tmp / "p.net.xml", net)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
