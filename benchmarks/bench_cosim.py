@@ -52,11 +52,11 @@ def site_network(work: Path):
         sys.path.insert(0, str(ROOT / "tests"))
         from cosim_testnet import build_cross_net
 
-        from citysim_twin.sim.cosim_demand import net_offset
+        from citysim_twin.network.netxml import read_location
 
         net_file = build_cross_net(work, scenario.georef, lanes=3)
         print(f"note: site network unavailable ({exc}); using the synthetic cross", file=sys.stderr)
-        return net_file, [], scenario.georef.with_net_offset(net_offset(net_file)), "synthetic cross"
+        return net_file, [], scenario.georef.with_net_offset(read_location(net_file).net_offset), "synthetic cross"
 
 
 def ego_path(welcome: dict) -> np.ndarray:

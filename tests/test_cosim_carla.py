@@ -20,8 +20,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from cosim_testnet import build_cross_net
 
 from citysim_twin.cosim.frame import CosimFrame
+from citysim_twin.network.netxml import read_location
 from citysim_twin.scenario import load_scenario
-from citysim_twin.sim.cosim_demand import net_offset, read_location
 
 
 def carla_bridge_pose(front_x, front_y, angle_deg, length, offset):
@@ -37,12 +37,12 @@ def test_xodr_roads_sit_in_the_cosim_frame(tmp_path):
 
     georef = load_scenario("intersection_a").georef
     net_file = build_cross_net(tmp_path, georef)
-    offset = net_offset(net_file)
+    offset = read_location(net_file).net_offset
     assert offset != (0.0, 0.0), "the test must exercise a non-zero netOffset"
     xodr = write_opendrive(net_file, tmp_path / "cross.xodr", offset)
     root = ET.parse(xodr).getroot()
     header = root.find("header")
-    assert header.find("geoReference").text.strip() == read_location(net_file)["projParameter"]
+    assert header.find("geoReference").text.strip() == read_location(net_file).proj
     assert header.find("geoReference").text.strip() == georef.proj4
     frame = CosimFrame(georef.with_net_offset(offset))
     net = sumolib.net.readNet(str(net_file))
@@ -63,7 +63,7 @@ def test_xodr_roads_sit_in_the_cosim_frame(tmp_path):
         across = -(gx - ex) * math.sin(hdg) + (gy - ey) * math.cos(hdg)
         assert abs(along) < 0.01 and abs(across) <= width + 0.01, road.get("id")
     # header bounds = the net's boundary in the local frame
-    x0, _y0, _x1, y1 = map(float, read_location(net_file)["convBoundary"].split(","))
+    x0, _y0, _x1, y1 = map(float, read_location(net_file).attrib["convBoundary"].split(","))
     assert float(header.get("west")) == pytest.approx(x0 - offset[0], abs=0.01)
     assert float(header.get("north")) == pytest.approx(y1 - offset[1], abs=0.01)
 

@@ -77,8 +77,8 @@ def usd_frame(built_network) -> tuple[Georeference, str]:
     ``built_network`` is a :class:`citysim_twin.network.BuiltNetwork` (anything with ``georef``
     and ``net_file``); the georeference carries the net's netOffset.
     """
-    from citysim_twin.export.netgeom import read_location
+    from citysim_twin.network.netxml import read_location
 
-    proj, offset = read_location(built_network.net_file)
-    georef = georeference_for_net(proj, offset, getattr(built_network, "georef", None))
+    location = read_location(built_network.net_file)
+    georef = georeference_for_net(location.proj, location.net_offset, getattr(built_network, "georef", None))
     return georef, FRAME_DESCRIPTION

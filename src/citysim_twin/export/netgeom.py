@@ -16,6 +16,7 @@ import numpy as np
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.export.strips import Polylines
+from citysim_twin.network.netxml import read_location
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +95,7 @@ def read_net_geometry(net_file: str | Path) -> NetGeometry:
     except Exception as exc:  # sumolib raises plain exceptions from the SAX parser
         raise UserInputError(f"{net_file}: not a readable SUMO network ({exc})") from None
     ox, oy = (float(v) for v in net.getLocationOffset())
-    proj, _ = read_location(net_file)
+    proj = read_location(net_file).proj
 
     lane_ids, lane_edge, lane_to, lane_perm, shapes = [], [], [], [], []
     index, width, kind, tls = [], [], [], []
@@ -209,13 +210,3 @@ def _read_crossings(net_file: Path, net) -> tuple[list[str], list[float], list]:
             pts = [tuple(map(float, p.split(","))) for p in lane.shape.split()]
             shapes.append(pts)
     return ids, widths, shapes
-
-
-def read_location(net_file: str | Path) -> tuple[str, tuple[float, float]]:
-    """(projParameter, netOffset) from the ``<location>`` element near the top of a net."""
-    import sumolib
-
-    for loc in sumolib.xml.parse(str(net_file), "location"):
-        ox, oy = (float(v) for v in loc.netOffset.split(","))
-        return loc.projParameter, (ox, oy)
-    raise UserInputError(f"{net_file}: no <location> element; not a SUMO network")

@@ -69,6 +69,29 @@ class NetSummary:
         return sorted((ln for ln in self.lanes if ln.edge == edge), key=lambda ln: ln.index)
 
 
+@dataclass(frozen=True)
+class NetLocation:
+    """A net's ``<location>``: ``proj`` (projParameter), ``net_offset`` [m] and every attribute."""
+
+    proj: str
+    net_offset: tuple[float, float]
+    attrib: dict[str, str]
+
+
+def read_location(path: str | Path) -> NetLocation:
+    """The ``<location>`` element near the top of a net, without parsing the rest."""
+    from citysim_twin.errors import UserInputError
+
+    try:
+        for _event, elem in etree.iterparse(str(path), events=("start",), tag="location"):
+            attrib = dict(elem.attrib)
+            ox, oy = (float(v) for v in attrib.get("netOffset", "0,0").split(","))
+            return NetLocation(attrib.get("projParameter", "!"), (ox, oy), attrib)
+    except (OSError, etree.XMLSyntaxError, ValueError) as exc:
+        raise UserInputError(f"{path}: cannot read the network's <location>: {exc}") from None
+    raise UserInputError(f"{path}: no <location> element; not a SUMO network")
+
+
 def read_net(path: str | Path) -> NetSummary:
     """Parse a .net.xml into a :class:`NetSummary`."""
     tree = etree.parse(str(path))

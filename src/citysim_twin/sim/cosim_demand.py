@@ -7,27 +7,12 @@ replay of the site's recording; the route file says so in a comment.
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import sumolib
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import atomic_write_text
-
-
-def read_location(net_file: str | Path) -> dict[str, str]:
-    """The attributes of a net's ``<location>`` element (netOffset, projParameter, …)."""
-    for _event, elem in ET.iterparse(str(net_file), events=("start",)):
-        if elem.tag == "location":
-            return dict(elem.attrib)
-    raise ValueError(f"{net_file}: no <location> element; not a SUMO network")
-
-
-def net_offset(net_file: str | Path) -> tuple[float, float]:
-    """SUMO net coordinates minus projected coordinates [m] (the net's ``netOffset``)."""
-    x, y = read_location(net_file)["netOffset"].split(",")
-    return float(x), float(y)
 
 
 def fringe_flows(

@@ -17,8 +17,9 @@ from citysim_twin.cosim.frame import CosimFrame
 from citysim_twin.cosim.recorder import CosimRecorder
 from citysim_twin.cosim.server import CosimServer, ServerOptions
 from citysim_twin.errors import UserInputError
+from citysim_twin.network.netxml import read_location
 from citysim_twin.scenario import Scenario
-from citysim_twin.sim.cosim_demand import fringe_flows, net_offset, read_location
+from citysim_twin.sim.cosim_demand import fringe_flows
 from citysim_twin.sim.cosim_engine import CosimEngine, EngineConfig, RouteFileBackground
 
 log = logging.getLogger(__name__)
@@ -63,12 +64,8 @@ def resolve_network(scenario: Scenario, net_file: Path | None = None) -> SiteNet
         net_file = Path(net_file)
         if not net_file.is_file():
             raise UserInputError(f"{net_file}: network file not found")
-        try:
-            location = read_location(net_file)
-            offset = net_offset(net_file)
-        except (ValueError, KeyError) as exc:
-            raise UserInputError(f"{net_file}: cannot read the network's <location>: {exc}") from None
-        proj = location.get("projParameter", "!")
+        location = read_location(net_file)
+        offset, proj = location.net_offset, location.proj
         if proj not in ("!", scenario.georef.proj4):
             log.warning("%s: projection %r differs from the site's %r; the frame follows the site",
                         net_file, proj, scenario.georef.proj4)
