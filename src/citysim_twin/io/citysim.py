@@ -51,7 +51,7 @@ from citysim_twin.errors import (
     display_path,
 )
 from citysim_twin.geo import Georeference, GeorefFit, course_to_heading, fit_ft_per_px
-from citysim_twin.io import cache
+from citysim_twin.io import cache, fastcsv
 from citysim_twin.io.lanes import lane_id_at, lane_polygons_cached
 from citysim_twin.io.schema import ALIASES, CITYSIM_COLUMNS, LATLON_COLUMNS
 from citysim_twin.units import FT_TO_M, MPH_TO_MS
@@ -342,8 +342,14 @@ def _read_csv_columns_polars(path: Path, mapping: dict[str, str]):
             for official, name in mapping.items()}
 
 
-def _read_csv_columns(path: Path, mapping: dict[str, str], source: str):
-    """Parse the used columns of a CitySim CSV as float64 (polars fast path, then pyarrow)."""
+def _read_csv_columns(path: Path, mapping: dict[str, str], source: str,
+                      header: list[str] | None = None):
+    """Parse the used columns of a CitySim CSV as float64: the native accelerator on plain
+    files (:mod:`.fastcsv`), else polars, else pyarrow (which locates every bad cell)."""
+    if header is not None and not path.name.endswith(".gz"):
+        native = fastcsv.read_columns(path, header, list(mapping.values()))
+        if native is not None:
+            return {official: native[name] for official, name in mapping.items()}, []
     arrays = _read_csv_columns_polars(path, mapping)
     if arrays is not None:
         return arrays, []
@@ -400,7 +406,7 @@ def _read_raw(path: Path, source: str):
     if table is not None:
         arrays, errors = _columns_from_table(table.select(list(mapping.values())), mapping, source)
     else:
-        arrays, errors = _read_csv_columns(path, mapping, source)
+        arrays, errors = _read_csv_columns(path, mapping, source, header=names)
     if errors:
         raise DataValidationError(errors)
     return arrays, warnings
@@ -450,11 +456,16 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     rows = np.flatnonzero(keep)  # 0-based file rows of kept data
     if len(rows) == 0:
         raise DataValidationError([Problem(source, "no usable trajectory row")])
-    frame = arrays["frameNum"][rows].astype(np.int64)
-    car = arrays["carId"][rows].astype(np.int64)
+    if len(rows) == n:  # nothing dropped: no gather needed
+        frame_f, car_f = arrays["frameNum"], arrays["carId"]
+    else:
+        frame_f, car_f = arrays["frameNum"][rows], arrays["carId"][rows]
+    frame, car = frame_f.astype(np.int64), car_f.astype(np.int64)
 
     # order: stable by car keeps file order within a vehicle
-    by_car = np.argsort(car, kind="stable")
+    by_car = fastcsv.stable_order(car_f)
+    if by_car is None:
+        by_car = np.argsort(car, kind="stable")
     c_sorted, f_sorted = car[by_car], frame[by_car]
     same_car = c_sorted[1:] == c_sorted[:-1]
     step = np.diff(f_sorted)
@@ -473,7 +484,9 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     else:
         order = by_car
     rows, frame, car = rows[order], frame[order], car[order]
-    take = {col: arrays[col][rows] for col in USED_COLUMNS}  # Lat/Lon: sampled below
+    # the used columns in this order (their parsed arrays are recycled: ours, and 10⁶ rows of
+    # fresh memory cost); Lat/Lon are only sampled below
+    take = _gather({col: arrays.pop(col) for col in USED_COLUMNS}, rows, reuse=len(rows) == n)
 
     # gaps
     same = car[1:] == car[:-1]
@@ -508,8 +521,8 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
         cx, cy = Georeference.ft_to_site(take[f"boundingBox{i}Xft"], take[f"boundingBox{i}Yft"],
                                          inplace=True)
         corners[f"c{i}x"], corners[f"c{i}y"] = cx, cy
-    seg_len = np.hypot(corners["c1x"] - corners["c2x"], corners["c1y"] - corners["c2y"])
-    seg_wid = np.hypot(corners["c1x"] - corners["c4x"], corners["c1y"] - corners["c4y"])
+    seg_len = _distance(corners["c1x"], corners["c1y"], corners["c2x"], corners["c2y"])
+    seg_wid = _distance(corners["c1x"], corners["c1y"], corners["c4x"], corners["c4y"])
     starts = np.r_[0, np.flatnonzero(~same) + 1]
     length = _per_track_median(seg_len, starts)
     width = _per_track_median(seg_wid, starts)
@@ -575,8 +588,30 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     return df, report
 
 
+def _distance(ax, ay, bx, by) -> np.ndarray:
+    """Point-to-point distance [same unit], with one temporary array instead of three."""
+    dx = np.subtract(ax, bx)
+    dy = np.subtract(ay, by)
+    return np.hypot(dx, dy, out=dx)
+
+
+def _gather(arrays: dict[str, np.ndarray], rows: np.ndarray, *, reuse: bool = False
+            ) -> dict[str, np.ndarray]:
+    """``{name: a[rows]}``, on all cores when the accelerator is available (``reuse``: the
+    inputs' buffers may be recycled, see :func:`.fastcsv.gather`)."""
+    names = list(arrays)
+    native = fastcsv.gather([arrays[n] for n in names], rows, reuse=reuse)
+    if native is not None:
+        return dict(zip(names, native))
+    return {n: arrays[n][rows] for n in names}
+
+
 def _per_track_median(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
     """Median of ``values`` over each run [starts[i], starts[i+1]), broadcast back per row."""
+    if np.isfinite(values).all():
+        native = fastcsv.run_median(values, starts)
+        if native is not None:
+            return native
     groups = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(values)]))
     med = pd.Series(values).groupby(groups, sort=False).median().to_numpy()
     return med[groups]

@@ -273,17 +273,56 @@ class LaneRaster:
 _RASTERS: dict[str, LaneRaster] = {}
 
 
+RASTER_VERSION = 1
+"""Bump when :meth:`LaneRaster.build` changes: raster files in the cache are keyed on it."""
+
+
 def lane_raster(polygons: list[np.ndarray]) -> LaneRaster | None:
-    """The memoised :class:`LaneRaster` of integer polygons (None when a vertex is fractional)."""
+    """The :class:`LaneRaster` of integer polygons (None when a vertex is fractional).
+
+    Memoised in the process and stored in the user cache (``<cache>/lanes/``): building one
+    takes ~0.2 s, loading it a few milliseconds.
+    """
     if not all(np.all(p == np.round(p)) for p in polygons) or len(polygons) > 32767:
         return None
-    h = hashlib.sha256()
+    h = hashlib.sha256(f"raster-v{RASTER_VERSION}|".encode())
     for p in polygons:
         h.update(np.ascontiguousarray(p, np.float64).tobytes() + b"|")
     key = h.hexdigest()
     if key not in _RASTERS:
-        _RASTERS[key] = LaneRaster.build(polygons)
+        _RASTERS[key] = _load_raster(key) or _store_raster(key, LaneRaster.build(polygons))
     return _RASTERS[key]
+
+
+def _raster_file(key: str) -> Path:
+    from citysim_twin.paths import cache_dir
+
+    return cache_dir() / "lanes" / f"raster-{key[:32]}.npz"
+
+
+def _load_raster(key: str) -> LaneRaster | None:
+    """The cached raster of ``key``, or None (missing or unreadable)."""
+    try:
+        with np.load(_raster_file(key), allow_pickle=False) as stored:
+            labels, origin = stored["labels"], stored["origin"]
+    except (OSError, ValueError, KeyError):
+        return None
+    if labels.ndim != 2 or labels.dtype != np.int16 or origin.shape != (2,):
+        return None
+    return LaneRaster(int(origin[0]), int(origin[1]), labels)
+
+
+def _store_raster(key: str, raster: LaneRaster) -> LaneRaster:
+    """Write ``raster`` to the cache (best effort: an unwritable cache only costs the rebuild)."""
+    from citysim_twin.fileio import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez(buf, labels=raster.labels, origin=np.array([raster.x0, raster.y0], np.int64))
+    try:
+        atomic_write_bytes(_raster_file(key), buf.getvalue())
+    except OSError as exc:
+        log.debug("lane raster not cached: %s", exc)
+    return raster
 
 
 def lane_id_at(polygons: list[np.ndarray], X_px, Y_px) -> np.ndarray:
@@ -295,12 +334,18 @@ def lane_id_at(polygons: list[np.ndarray], X_px, Y_px) -> np.ndarray:
     """
     X = np.asarray(X_px, np.float64)
     Y = np.asarray(Y_px, np.float64)
+    raster = lane_raster(polygons) if polygons else None
+    if raster is not None:
+        from citysim_twin.io import fastcsv
+
+        native = fastcsv.raster_lookup(X, Y, raster.labels, raster.x0, raster.y0)
+        if native is not None:
+            return native
     ok = np.isfinite(X) & np.isfinite(Y) & (np.abs(X) < 2**31) & (np.abs(Y) < 2**31)
     Xi = np.where(ok, np.trunc(np.where(ok, X, 0.0)), 0).astype(np.int64)
     Yi = np.where(ok, np.trunc(np.where(ok, Y, 0.0)), 0).astype(np.int64)
     if not polygons:
         return np.full(X.shape, -1, dtype=np.int32)
-    raster = lane_raster(polygons)
     if raster is not None:
         out = raster.lookup(Xi, Yi)
         out[~ok] = -1

@@ -1,0 +1,251 @@
+"""Optional native accelerator of the CitySim reader: column parsing, row gathers, run medians.
+
+``_fastcsv.c`` (plain C, no Python headers) is compiled on first use with the system C compiler
+(``$CC``, else Python's configured compiler, else ``cc``) into the user cache
+(``<cache>/native/``, keyed on the source hash and the platform) and loaded through ctypes,
+which releases the GIL around each call; the work runs on ``os.cpu_count()`` threads.
+
+Everything here is an accelerator, never a requirement: when no compiler is available, the
+compile fails, ``CITYSIM_TWIN_NATIVE=0`` is set, or a file holds anything but plain numbers,
+the functions return ``None`` and the reader falls back to polars / pyarrow, which also report
+bad cells with their rows and columns. On valid files both paths give identical doubles
+(tested). Nothing in this module imports SUMO.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import mmap
+import os
+import shlex
+import subprocess
+import sys
+import sysconfig
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from citysim_twin import paths
+
+log = logging.getLogger(__name__)
+
+SOURCE = Path(__file__).with_name("_fastcsv.c")
+ENV_SWITCH = "CITYSIM_TWIN_NATIVE"
+"""Set to ``0`` to disable the native accelerator (polars / pyarrow paths only)."""
+COMPILE_TIMEOUT_S = 120.0
+MAX_THREADS = 64
+
+_state: dict[str, object] = {}
+
+
+def _threads() -> int:
+    return max(1, min(MAX_THREADS, os.cpu_count() or 1))
+
+
+def _compiler() -> list[str]:
+    cc = os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc"
+    return shlex.split(cc)
+
+
+def _library_path(source: bytes) -> Path:
+    tag = f"{sys.implementation.cache_tag}-{sysconfig.get_platform()}"
+    digest = hashlib.sha256(source + tag.encode()).hexdigest()[:16]
+    return paths.cache_dir() / "native" / f"fastcsv-{digest}-{tag}.so"
+
+
+def _compile(target: Path, source_path: Path) -> None:
+    """Compile the accelerator into ``target`` atomically (temp file, then rename)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=target.stem + ".", suffix=".tmp.so", dir=target.parent)
+    os.close(fd)
+    cmd = _compiler() + ["-O3", "-std=c99", "-shared", "-fPIC", "-pthread",
+                         str(source_path), "-o", tmp]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S,
+                              check=False)
+        if proc.returncode != 0:
+            raise OSError(f"{' '.join(cmd)} failed: {proc.stderr.strip()[:500]}")
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
+    i64p = ctypes.POINTER(ctypes.c_int64)
+    i32p = ctypes.POINTER(ctypes.c_int32)
+    vpp = ctypes.POINTER(ctypes.c_void_p)
+    lib.fcsv_split.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int, i64p, i64p]
+    lib.fcsv_split.restype = ctypes.c_int64
+    lib.fcsv_parse.argtypes = [ctypes.c_void_p, i64p, i64p, ctypes.c_int64, ctypes.c_int32,
+                               i32p, vpp, i64p]
+    lib.fcsv_parse.restype = ctypes.c_int32
+    lib.fcsv_gather.argtypes = [vpp, vpp, ctypes.c_int32, i64p, ctypes.c_int64, ctypes.c_int32]
+    lib.fcsv_gather.restype = None
+    lib.fcsv_run_median.argtypes = [ctypes.c_void_p, i64p, ctypes.c_int64, ctypes.c_void_p,
+                                    ctypes.c_void_p]
+    lib.fcsv_run_median.restype = None
+    lib.fcsv_stable_order.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
+                                      ctypes.c_int64, i64p, i64p]
+    lib.fcsv_stable_order.restype = None
+    lib.fcsv_raster_lookup.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64,
+                                       ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
+                                       ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p]
+    lib.fcsv_raster_lookup.restype = None
+    return lib
+
+
+def library() -> ctypes.CDLL | None:
+    """The loaded accelerator, compiling it once if needed; None when unavailable (logged once)."""
+    if os.environ.get(ENV_SWITCH, "1").strip().lower() in ("0", "false", "no", "off"):
+        return None
+    if "lib" in _state:
+        return _state["lib"]  # type: ignore[return-value]
+    lib = None
+    try:
+        source = SOURCE.read_bytes()
+        target = _library_path(source)
+        if not target.is_file():
+            _compile(target, SOURCE)
+            log.debug("native accelerator compiled: %s", target)
+        lib = _bind(ctypes.CDLL(str(target)))
+    except (OSError, subprocess.SubprocessError, AttributeError) as exc:
+        log.info("native CSV accelerator unavailable (%s); using polars", exc)
+    _state["lib"] = lib
+    return lib
+
+
+def available() -> bool:
+    """True when the accelerator can be used in this process."""
+    return library() is not None
+
+
+def _ptr(a: np.ndarray, ctype=ctypes.c_int64):
+    return a.ctypes.data_as(ctypes.POINTER(ctype))
+
+
+def _pointers(arrays) -> ctypes.Array:
+    return (ctypes.c_void_p * max(1, len(arrays)))(*[a.ctypes.data for a in arrays])
+
+
+def read_columns(path: Path, header: list[str], wanted: list[str]) -> dict[str, np.ndarray] | None:
+    """Columns ``wanted`` (header names) of an uncompressed CSV as float64 arrays.
+
+    ``header`` is the file's first line split on commas. Returns None (caller falls back) when
+    the accelerator is unavailable or any row or wanted cell is not plain numeric CSV.
+    """
+    lib = library()
+    if lib is None:
+        return None
+    index = {name: i for i, name in enumerate(header)}
+    if len(index) != len(header) or any(w not in index for w in wanted):
+        return None
+    slot = np.full(len(header), -1, np.int32)
+    for k, name in enumerate(wanted):
+        slot[index[name]] = k
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size == 0:
+            return None
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            view = np.frombuffer(mm, np.uint8)
+            try:
+                first = mm.find(b"\n")
+                if first < 0:
+                    return {name: np.zeros(0) for name in wanted}
+                base = view[first + 1:]
+                bounds = np.zeros(MAX_THREADS + 1, np.int64)
+                counts = np.zeros(MAX_THREADS, np.int64)
+                address = base.ctypes.data if len(base) else view.ctypes.data
+                n_chunks = lib.fcsv_split(address, len(base), _threads(), _ptr(bounds), _ptr(counts))
+                rows = int(counts[:n_chunks].sum())
+                out = [np.empty(rows, np.float64) for _ in wanted]
+                err = np.zeros(2, np.int64)
+                code = lib.fcsv_parse(address, _ptr(bounds), _ptr(counts), n_chunks, len(header),
+                                      _ptr(slot, ctypes.c_int32), _pointers(out), _ptr(err))
+            finally:
+                del view, base
+    if code != 0:
+        log.debug("%s: native parser stopped at data row %d, field %d (code %d); falling back",
+                  path, err[0] + 1, err[1], code)
+        return None
+    return dict(zip(wanted, out))
+
+
+def gather(arrays: list[np.ndarray], index: np.ndarray, *, reuse: bool = False
+           ) -> list[np.ndarray] | None:
+    """``[a[index] for a in arrays]`` on all cores (float64 arrays, int64 index in range).
+
+    ``reuse=True`` (``index`` a permutation, arrays writable and of its length) recycles the
+    inputs' memory: each result lands in the buffer freed by the previous column, so the whole
+    gather needs one extra array instead of one per column. The inputs are clobbered.
+    """
+    lib = library()
+    if lib is None or any(a.dtype != np.float64 or not a.flags.c_contiguous for a in arrays):
+        return None
+    index = np.ascontiguousarray(index, np.int64)
+    n = len(index)
+    if reuse and all(a.flags.writeable and len(a) == n for a in arrays):
+        out, spare = [], np.empty(n, np.float64)
+        for a in arrays:
+            lib.fcsv_gather(_pointers([a]), _pointers([spare]), 1, _ptr(index), n, _threads())
+            out.append(spare)
+            spare = a
+        return out
+    out = [np.empty(n, np.float64) for _ in arrays]
+    lib.fcsv_gather(_pointers(arrays), _pointers(out), len(arrays), _ptr(index), n, _threads())
+    return out
+
+
+def run_median(values: np.ndarray, starts: np.ndarray) -> np.ndarray | None:
+    """Median of each run ``values[starts[g]:starts[g+1]]`` (last run to the end), per row.
+
+    Values must be finite float64; even-sized runs give the mean of the two middle values.
+    """
+    lib = library()
+    if lib is None:
+        return None
+    values = np.ascontiguousarray(values, np.float64)
+    bounds = np.ascontiguousarray(np.r_[starts, len(values)], np.int64)
+    out = np.empty_like(values)
+    scratch = np.empty_like(values)
+    lib.fcsv_run_median(values.ctypes.data, _ptr(bounds), len(bounds) - 1, out.ctypes.data,
+                        scratch.ctypes.data)
+    return out
+
+
+MAX_ORDER_RANGE = 1 << 26
+"""Largest key range [ids] sorted by counting (64 bit counters: 512 MB); wider ranges: numpy."""
+
+
+def stable_order(keys: np.ndarray) -> np.ndarray | None:
+    """``np.argsort(keys, kind="stable")`` of finite integer-valued float64 keys, in O(n)."""
+    lib = library()
+    if lib is None or len(keys) == 0:
+        return None
+    keys = np.ascontiguousarray(keys, np.float64)
+    lo, hi = int(keys.min()), int(keys.max())
+    if hi - lo >= MAX_ORDER_RANGE or hi - lo > 8 * len(keys) + 1024:
+        return None
+    order = np.empty(len(keys), np.int64)
+    count = np.empty(hi - lo + 2, np.int64)
+    lib.fcsv_stable_order(keys.ctypes.data, len(keys), lo, hi, _ptr(order), _ptr(count))
+    return order
+
+
+def raster_lookup(X: np.ndarray, Y: np.ndarray, labels: np.ndarray, x0: int, y0: int
+                  ) -> np.ndarray | None:
+    """``labels[trunc(Y) - y0, trunc(X) - x0]`` as int32, −1 outside or for non-finite input."""
+    lib = library()
+    if lib is None or labels.dtype != np.int16 or labels.ndim != 2:
+        return None
+    X = np.ascontiguousarray(X, np.float64)
+    Y = np.ascontiguousarray(Y, np.float64)
+    labels = np.ascontiguousarray(labels)
+    out = np.empty(X.shape, np.int32)
+    lib.fcsv_raster_lookup(X.ctypes.data, Y.ctypes.data, X.size, labels.ctypes.data,
+                           labels.shape[0], labels.shape[1], x0, y0, out.ctypes.data)
+    return out
