@@ -10,13 +10,15 @@ temporary folder, then times, each in a fresh subprocess (clean peak RSS):
 * ``baseline_minimal`` — only the pandas read and conversion, no checks (reported, for honesty:
   ``speedup_vs_minimal``);
 * ``reader`` — ``citysim_twin.io.citysim.read_tracks(..., use_cache=False)`` (full validation,
-  laneId polygon check, scale and WGS84 fits);
+  laneId polygon check, scale and WGS84 fits; its native accelerator when a C compiler is
+  available, reported as ``native_accelerator``; ``CITYSIM_TWIN_NATIVE=0`` measures the polars
+  path);
 * ``reader_first`` — the same with the cache on and empty (includes writing the cache entry);
 * ``reload`` — the same call again: served from the Parquet cache.
 
 Targets: reader ≤ 3 s, baseline / reader ≥ 3, reload ≤ 0.3 s, peak RSS ≤ 1.5 GB.
 Each mode runs ``--repeat`` times (default 3), interleaved so that all modes share the machine's
-load; the fastest run of each counts. CPU seconds and the load average are printed too (the
+load; the fastest run of each counts (medians are reported too). CPU seconds and the load average are printed too (the
 machine is shared). Prints one JSON object; exit code 1 when a target is missed. Usage:
 ``python benchmarks/bench_read.py [--rows N] [--keep DIR] [--repeat N]``.
 """
@@ -27,6 +29,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -146,6 +149,13 @@ def reader(path: str, use_cache: bool) -> int:
     return len(df)
 
 
+def _accelerated() -> bool:
+    """Whether the reader ran with its native accelerator (see citysim_twin.io.fastcsv)."""
+    from citysim_twin.io import fastcsv
+
+    return fastcsv.available()
+
+
 def _peak_rss_mb() -> float:
     """This process's own peak RSS [MB]: VmHWM (Linux), which starts afresh at exec, unlike
     ``ru_maxrss``, which a child inherits from the parent that generated the CSV."""
@@ -220,6 +230,7 @@ def main() -> int:
                     shutil.rmtree(Path(env["CITYSIM_TWIN_CACHE"]) / "tracks", ignore_errors=True)
                 runs[m].append(_run_child(m, csv, env))
         results = {m: min(r, key=lambda x: x["seconds"]) for m, r in runs.items()}
+        medians = {m: statistics.median(x["seconds"] for x in r) for m, r in runs.items()}
 
     summary = {
         "rows": args.rows,
@@ -233,6 +244,10 @@ def main() -> int:
         "speedup": round(results["baseline"]["seconds"] / results["reader"]["seconds"], 2),
         "speedup_vs_minimal": round(
             results["baseline_minimal"]["seconds"] / results["reader"]["seconds"], 2),
+        "median_s": {m: round(v, 3) for m, v in medians.items()},
+        "speedup_of_medians": round(medians["baseline"] / medians["reader"], 2),
+        "speedup_vs_minimal_of_medians": round(medians["baseline_minimal"] / medians["reader"], 2),
+        "native_accelerator": _accelerated(),
         "peak_rss_mb": {m: round(r["peak_rss_mb"], 1) for m, r in results.items()},
         "cpu_s": {m: round(r["cpu_seconds"], 2) for m, r in results.items()},
         "load_average_1min": round(os.getloadavg()[0], 2),

@@ -4,7 +4,10 @@ Both replay the same recording (the bundled intersection_a sample — a SYNTHETI
 or ``--data``) on the same built network, at the same 0.1 s step:
 
 * **ours**: read the CitySim CSV, resample, map-match, replay through libsumo (moveToXY with
-  full routes and lane hints), write ``replay_tracks.parquet`` — all timed, in this process;
+  full routes and lane hints), write ``replay_tracks.parquet`` — all timed, in this process.
+  The native device reads a plain (uncompressed) FCD file, so ours reads the recording as plain
+  CSV too (the bundled sample is stored gzip-compressed; it is decompressed once, untimed, like
+  the FCD conversion); ``ours_gzip_input`` times the same run on the compressed files;
 * **native**: the recording converted to an FCD file (front bumper, angle, lane, lanePos, speed;
   one vType per vehicle for its own length and width — conversion *not* timed), then
   ``sumo --device.fcd-replay.file F --fcd-output OUT`` timed from launch to exit (SUMO parses
@@ -31,6 +34,23 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+
+
+def _plain_copy(source: Path, dest: Path) -> Path:
+    """``source`` (file or folder) copied to ``dest`` with every ``*.gz`` decompressed."""
+    import gzip
+
+    files = [source] if source.is_file() else sorted(p for p in source.rglob("*") if p.is_file())
+    for f in files:
+        rel = Path(f.name) if source.is_file() else f.relative_to(source)
+        out = dest / (rel.with_suffix("") if f.suffix == ".gz" else rel)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if f.suffix == ".gz":
+            with gzip.open(f, "rb") as src, open(out, "wb") as dst:
+                shutil.copyfileobj(src, dst)
+        else:
+            shutil.copyfile(f, out)
+    return dest / source.name if source.is_file() else dest
 
 
 def _write_fcd(plan, index, path: Path, vtypes: Path, time_shift: float) -> int:
@@ -130,9 +150,11 @@ def main(argv=None) -> int:
         source = resolve_recording(scenario)
     work = Path(tempfile.mkdtemp(prefix="bench_replay_"))
     fcd_in, vtypes = work / "input.fcd.xml", work / "vtypes.add.xml"
+    compressed = source
+    source = _plain_copy(source, work / "recording")
 
-    def load(use_cache: bool = False):
-        tracks, _ = read_tracks(source, scenario, use_cache=use_cache)
+    def load(use_cache: bool = False, src: Path | None = None):
+        tracks, _ = read_tracks(src or source, scenario, use_cache=use_cache)
         if args.duration:
             tracks = tracks[tracks["t"] - tracks["t"].min() <= args.duration].reset_index(drop=True)
         return tracks
@@ -148,10 +170,10 @@ def main(argv=None) -> int:
         rows = _write_fcd(plan, index, fcd_in, vtypes, shift)
         return plan, index, rows, begin, shift
 
-    def ours(use_cache: bool):
+    def ours(use_cache: bool, src: Path | None = None):
         c0, w0 = time.process_time(), time.perf_counter()
         outcome = replay_tracks(
-            load(use_cache), built.net_file, built.georef,
+            load(use_cache, src), built.net_file, built.georef,
             ReplayOptions(mode="exact", additional=[built.tls_file] if built.tls_file else []),
             fps=scenario.fps,
         )
@@ -172,9 +194,10 @@ def main(argv=None) -> int:
         "--time-to-teleport", "-1", "--collision.action", "warn", "--seed", "42",
     ]
     load(use_cache=True)  # fill the parsed-track cache for the warm runs
-    runs: dict[str, list] = {"ours": [], "ours_warm": [], "native": []}
+    runs: dict[str, list] = {"ours": [], "ours_warm": [], "ours_gz": [], "native": []}
     for _ in range(args.repeat):  # interleaved, best of each
         runs["ours"].append(ours(use_cache=False))
+        runs["ours_gz"].append(ours(use_cache=False, src=compressed))
         runs["ours_warm"].append(ours(use_cache=True))
         r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         w0 = time.perf_counter()
@@ -191,14 +214,14 @@ def main(argv=None) -> int:
             for name, rs in runs.items()}
     rep = runs["ours"][0]["report"]
     sim_s = rep["sim_seconds"]
-    o, w, n = best["ours"], best["ours_warm"], best["native"]
+    o, w, n, g = best["ours"], best["ours_warm"], best["native"], best["ours_gz"]
     nc = {k: n[k] + conversion[k] for k in n}
 
     def ratios(mine, theirs):
         return {"wall": theirs["wall_s"] / mine["wall_s"], "cpu": theirs["cpu_s"] / mine["cpu_s"]}
 
     summary = {
-        "recording": str(source),
+        "recording": str(compressed),
         "synthetic": bool(rep.get("synthetic_input")),
         "vehicles": rep["vehicles_observed"],
         "vehicle_steps": rows,
@@ -212,6 +235,8 @@ def main(argv=None) -> int:
             "timings_s": rep["timings_s"],
             "note": "CitySim CSV parsed (no cache) + resample + match + replay + parquet",
         },
+        "ours_gzip_input": {**g, "vehicle_steps_per_s": rows / g["wall_s"],
+                            "note": "as ours, reading the gzip-compressed CSV"},
         "ours_warm_cache": {**w, "vehicle_steps_per_s": rows / w["wall_s"],
                             "note": "as ours, tracks from the parsed-track cache"},
         "native_fcd_replay": {
@@ -222,6 +247,7 @@ def main(argv=None) -> int:
         "recording_to_fcd_conversion": conversion,
         "throughput_ratio": ratios(o, n),
         "throughput_ratio_warm_cache": ratios(w, n),
+        "throughput_ratio_gzip_input": ratios(g, n),
         "throughput_ratio_both_from_recording": ratios(o, nc),
         "realtime_factor": {"wall": sim_s / o["wall_s"], "cpu": sim_s / o["cpu_s"]},
         "targets": {"throughput_ratio": 1.5, "realtime_factor": 20.0},

@@ -446,6 +446,8 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     # rows with missing values are dropped
     keep = np.ones(n, dtype=bool)
     for col in USED_COLUMNS:
+        if np.isfinite(arrays[col]).all():
+            continue
         nan = ~np.isfinite(arrays[col])
         if nan.any():
             warnings.extend(_row_problems(source, np.flatnonzero(nan) + 1, col,
@@ -481,19 +483,21 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
         warnings.extend(_row_problems(
             source, np.sort(rows[by_car[back]]) + 1, "frameNum",
             "frame goes backwards for this vehicle (file order); rows sorted"))
-    else:
+        rows, frame, car = rows[order], frame[order], car[order]
+        same, dframe = car[1:] == car[:-1], np.diff(frame)
+    else:  # the common case: file order within each vehicle is already frame order
         order = by_car
-    rows, frame, car = rows[order], frame[order], car[order]
+        rows = order if len(rows) == n else rows[order]
+        frame, car, same, dframe = f_sorted, c_sorted, same_car, step
     # the used columns in this order (their parsed arrays are recycled: ours, and 10⁶ rows of
     # fresh memory cost); Lat/Lon are only sampled below
     take = _gather({col: arrays.pop(col) for col in USED_COLUMNS}, rows, reuse=len(rows) == n)
 
     # gaps
-    same = car[1:] == car[:-1]
-    gap_at = np.flatnonzero(same & (np.diff(frame) > 1)) + 1
+    gap_at = np.flatnonzero(same & (dframe > 1)) + 1
     report.gaps = len(gap_at)
     if len(gap_at):
-        missing = int((np.diff(frame)[gap_at - 1] - 1).sum())
+        missing = int((dframe[gap_at - 1] - 1).sum())
         warnings.append(Problem(
             source, f"{len(gap_at)} gap(s) in vehicles' frames ({missing} missing frames in "
             f"{len(np.unique(car[gap_at]))} vehicles); rows kept", None, "frameNum"))
@@ -561,7 +565,7 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
                         int(rows[i]) + 1, "laneId")
                 for i in bad[:5]
             )
-    report.lanes_seen = sorted(int(v) for v in np.unique(lane_file) if v >= 0)
+    report.lanes_seen = _lanes_seen(lane_file)
 
     # WGS84 fit when the centre Lat/Lon are present and usable
     if fit_georef and all(c in arrays for c in FIT_LATLON_COLUMNS):
@@ -586,6 +590,16 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     report.vehicles = len(starts)
     report.first_frame, report.last_frame = int(frame.min()), int(frame.max())
     return df, report
+
+
+def _lanes_seen(lane_id: np.ndarray) -> list[int]:
+    """Sorted distinct laneIds ≥ 0 (a bincount: laneIds are small integers)."""
+    valid = lane_id[lane_id >= 0]
+    if len(valid) == 0:
+        return []
+    if valid.max() > 1_000_000:
+        return sorted(int(v) for v in np.unique(valid))
+    return np.flatnonzero(np.bincount(valid)).tolist()
 
 
 def _distance(ax, ay, bx, by) -> np.ndarray:
