@@ -51,6 +51,17 @@ def test_missing_carCenterXft_exits_2_naming_the_column(entry, tmp_path):
     assert "Traceback" not in out.stderr
 
 
+def test_missing_column_is_named_even_when_the_file_name_does_not_tell_the_site(tmp_path):
+    frame = citysim_frame(make_tracks(n_vehicles=2, n_frames=10)).drop(columns=["carCenterXft"])
+    path = write_csv(tmp_path / "my_tracks.csv", frame)
+    out = _run("python-m", "info", str(path))
+    assert out.returncode == 2
+    assert "carCenterXft" in out.stderr and "missing required column" in out.stderr
+    good = write_csv(tmp_path / "other.csv", citysim_frame(make_tracks(n_vehicles=2, n_frames=10)))
+    out = _run("python-m", "info", str(good))  # a valid header: the site is what is missing
+    assert out.returncode == 2 and "--site" in out.stderr and "Traceback" not in out.stderr
+
+
 def test_info_site_with_data_folder_text_output(tmp_path):
     root = write_recording(tmp_path / "rec", segments=2, n_frames=15)
     (root / "Signals").mkdir()

@@ -48,6 +48,22 @@ def infer_site(path: Path):
     )
 
 
+def _site_of_file(path: Path):
+    """The site of a recording path; when its name does not tell, a trajectory file's header
+    errors (which need no site) are reported before asking for ``--site``."""
+    from citysim_twin.errors import DataValidationError, UserInputError
+    from citysim_twin.io.citysim import header_problems
+
+    try:
+        return infer_site(path.resolve())
+    except UserInputError:
+        if path.is_file():
+            problems = header_problems(path)
+            if problems:
+                raise DataValidationError(problems) from None
+        raise
+
+
 def collect(scenario, data: Path | None, *, strict: bool = False) -> dict:
     """The info summary of a site and (when given) its recording, as a JSON-able dict."""
     from citysim_twin import tracks as tr
@@ -111,7 +127,7 @@ def run(args) -> int:
 
     target = Path(args.target)
     if target.exists() and target.suffix != ".toml":
-        scenario = load_scenario(args.site) if args.site else infer_site(target.resolve())
+        scenario = load_scenario(args.site) if args.site else _site_of_file(target)
         data = target
         if args.data:
             raise UserInputError("give either a PATH or --data, not both")

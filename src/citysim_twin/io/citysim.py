@@ -386,6 +386,25 @@ def _read_csv_columns(path: Path, mapping: dict[str, str], source: str,
     return arrays, type_errors
 
 
+def header_problems(path: str | Path) -> list[Problem]:
+    """Errors in a trajectory file's header alone (missing, duplicate or unknown columns) — no
+    site needed; ``[]`` when the header is usable or the file is a canonical track table."""
+    path = Path(path)
+    source = display_path(path)
+    if path.suffix == ".parquet":
+        if _is_canonical_parquet(path):
+            return []
+        try:
+            names = pq.read_schema(path).names
+        except (OSError, pa.ArrowException) as exc:
+            return [Problem(source, f"cannot read Parquet: {exc}")]
+    else:
+        names = _header_columns(path)
+    if not any(n.strip() for n in names):
+        return [Problem(source, "empty file: no header line")]
+    return _map_columns(source, names)[1]
+
+
 def _read_raw(path: Path, source: str):
     """Official name → float64 arrays of one file, and header warnings. Raises on errors."""
     if path.suffix == ".parquet":
