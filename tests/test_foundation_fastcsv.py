@@ -167,3 +167,15 @@ def test_no_compiler_falls_back_quietly(tmp_path, monkeypatch, caplog):
 
 def test_switch_off(native_off):
     assert fastcsv.library() is None
+
+
+def test_distance_and_in_place_median_match_numpy():
+    rng = np.random.default_rng(8)
+    a, b, c, d = (rng.normal(0, 300, 100_000) for _ in range(4))
+    np.testing.assert_array_equal(fastcsv.distance(a, b, c, d), np.hypot(a - c, b - d))
+    sizes = rng.integers(1, 30, 2000)
+    starts = np.r_[0, np.cumsum(sizes)[:-1]]
+    values = rng.normal(size=int(sizes.sum()))
+    want = fastcsv.run_median(values, starts)
+    got = fastcsv.run_median(values.copy(), starts, consume=True)
+    np.testing.assert_array_equal(got, want)

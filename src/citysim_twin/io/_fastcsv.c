@@ -11,6 +11,7 @@
  * every problem with its row and column. This parser never guesses; every value it returns is
  * finite.
  */
+#include <math.h>
 #include <pthread.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -400,14 +401,15 @@ static double select_kth(double *a, int64_t n, int64_t k) {
 }
 
 /* For runs [starts[g], starts[g+1]) of values (starts[ngroups] = n), out[row] = the run's
- * median (mean of the two middle values for an even count; NaN-free input). scratch: n doubles. */
+ * median (mean of the two middle values for an even count; NaN-free input). scratch: n doubles.
+ * out and scratch may both be `values` itself (in place: the values are consumed). */
 void fcsv_run_median(const double *values, const int64_t *starts, int64_t ngroups, double *out,
                      double *scratch) {
     for (int64_t g = 0; g < ngroups; g++) {
         int64_t a = starts[g], b = starts[g + 1], m = b - a;
         if (m <= 0) continue;
         double *s = scratch + a;
-        memcpy(s, values + a, sizeof(double) * (size_t)m);
+        if (s != values + a) memcpy(s, values + a, sizeof(double) * (size_t)m);
         double med = select_kth(s, m, m / 2);
         if (m % 2 == 0) {
             double lower = s[0]; /* after selection, s[0:m/2) <= med: take their maximum */
@@ -447,5 +449,14 @@ void fcsv_raster_lookup(const double *X, const double *Y, int64_t n, const int16
         const int64_t c = (int64_t)x - x0, r = (int64_t)y - y0; /* casts truncate toward 0 */
         if (c >= 0 && c < w && r >= 0 && r < h) v = labels[r * w + c];
         out[i] = v;
+    }
+}
+
+/* ---- box dimensions ------------------------------------------------------------------------ */
+/* out[i] = distance between corners (ax, ay) and (bx, by) [same unit]; C's hypot, as numpy's. */
+void fcsv_distance(const double *ax, const double *ay, const double *bx, const double *by,
+                   int64_t n, double *out) {
+    for (int64_t i = 0; i < n; i++) {
+        out[i] = hypot(ax[i] - bx[i], ay[i] - by[i]);
     }
 }

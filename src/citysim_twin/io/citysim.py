@@ -547,8 +547,8 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     seg_len = _distance(corners["c1x"], corners["c1y"], corners["c2x"], corners["c2y"])
     seg_wid = _distance(corners["c1x"], corners["c1y"], corners["c4x"], corners["c4y"])
     starts = np.r_[0, np.flatnonzero(~same) + 1]
-    length = _per_track_median(seg_len, starts)
-    width = _per_track_median(seg_wid, starts)
+    length = _per_track_median(seg_len, starts, consume=True)
+    width = _per_track_median(seg_wid, starts, consume=True)
 
     lane_file = take["laneId"].astype(np.int32)
     fps = float(scenario.fps)
@@ -623,6 +623,9 @@ def _lanes_seen(lane_id: np.ndarray) -> list[int]:
 
 def _distance(ax, ay, bx, by) -> np.ndarray:
     """Point-to-point distance [same unit], with one temporary array instead of three."""
+    native = fastcsv.distance(ax, ay, bx, by)
+    if native is not None:
+        return native
     dx = np.subtract(ax, bx)
     dy = np.subtract(ay, by)
     return np.hypot(dx, dy, out=dx)
@@ -639,10 +642,12 @@ def _gather(arrays: dict[str, np.ndarray], rows: np.ndarray, *, reuse: bool = Fa
     return {n: arrays[n][rows] for n in names}
 
 
-def _per_track_median(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """Median of ``values`` over each run [starts[i], starts[i+1]), broadcast back per row."""
+def _per_track_median(values: np.ndarray, starts: np.ndarray, *, consume: bool = False
+                      ) -> np.ndarray:
+    """Median of ``values`` over each run [starts[i], starts[i+1]), broadcast back per row
+    (``consume``: ``values`` may be overwritten)."""
     if np.isfinite(values).all():
-        native = fastcsv.run_median(values, starts)
+        native = fastcsv.run_median(values, starts, consume=consume)
         if native is not None:
             return native
     groups = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(values)]))

@@ -62,7 +62,7 @@ def _compile(target: Path, source_path: Path) -> None:
     fd, tmp = tempfile.mkstemp(prefix=target.stem + ".", suffix=".tmp.so", dir=target.parent)
     os.close(fd)
     cmd = _compiler() + ["-O3", "-std=c99", "-shared", "-fPIC", "-pthread",
-                         str(source_path), "-o", tmp]
+                         str(source_path), "-o", tmp, "-lm"]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S,
                               check=False)
@@ -88,6 +88,8 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.fcsv_run_median.argtypes = [ctypes.c_void_p, i64p, ctypes.c_int64, ctypes.c_void_p,
                                     ctypes.c_void_p]
     lib.fcsv_run_median.restype = None
+    lib.fcsv_distance.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int64, ctypes.c_void_p]
+    lib.fcsv_distance.restype = None
     lib.fcsv_stable_order.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
                                       ctypes.c_int64, i64p, i64p]
     lib.fcsv_stable_order.restype = None
@@ -200,20 +202,38 @@ def gather(arrays: list[np.ndarray], index: np.ndarray, *, reuse: bool = False
     return out
 
 
-def run_median(values: np.ndarray, starts: np.ndarray) -> np.ndarray | None:
+def run_median(values: np.ndarray, starts: np.ndarray, *, consume: bool = False
+               ) -> np.ndarray | None:
     """Median of each run ``values[starts[g]:starts[g+1]]`` (last run to the end), per row.
 
     Values must be finite float64; even-sized runs give the mean of the two middle values.
+    ``consume=True`` computes in place: ``values`` (a writable float64 array) is overwritten
+    and returned, with no new memory.
     """
     lib = library()
     if lib is None:
         return None
-    values = np.ascontiguousarray(values, np.float64)
+    if consume and values.dtype == np.float64 and values.flags.c_contiguous \
+            and values.flags.writeable:
+        out = scratch = values
+    else:
+        values = np.ascontiguousarray(values, np.float64)
+        out, scratch = np.empty_like(values), np.empty_like(values)
     bounds = np.ascontiguousarray(np.r_[starts, len(values)], np.int64)
-    out = np.empty_like(values)
-    scratch = np.empty_like(values)
     lib.fcsv_run_median(values.ctypes.data, _ptr(bounds), len(bounds) - 1, out.ctypes.data,
                         scratch.ctypes.data)
+    return out
+
+
+def distance(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray
+             ) -> np.ndarray | None:
+    """Point-to-point distance of float64 arrays [same unit], without temporaries."""
+    lib = library()
+    arrays = (ax, ay, bx, by)
+    if lib is None or any(a.dtype != np.float64 or not a.flags.c_contiguous for a in arrays):
+        return None
+    out = np.empty(len(ax), np.float64)
+    lib.fcsv_distance(*(a.ctypes.data for a in arrays), len(ax), out.ctypes.data)
     return out
 
 
