@@ -25,6 +25,9 @@ import numpy as np
 from numpy.lib import format as npy_format
 
 from citysim_twin.errors import UserInputError, display_path
+from citysim_twin.fileio import atomic_write_bytes
+from citysim_twin.io import fastcsv
+from citysim_twin.paths import cache_dir
 
 log = logging.getLogger(__name__)
 
@@ -295,8 +298,6 @@ def lane_raster(polygons: list[np.ndarray]) -> LaneRaster | None:
 
 
 def _raster_file(key: str) -> Path:
-    from citysim_twin.paths import cache_dir
-
     return cache_dir() / "lanes" / f"raster-{key[:32]}.npz"
 
 
@@ -314,8 +315,6 @@ def _load_raster(key: str) -> LaneRaster | None:
 
 def _store_raster(key: str, raster: LaneRaster) -> LaneRaster:
     """Write ``raster`` to the cache (best effort: an unwritable cache only costs the rebuild)."""
-    from citysim_twin.fileio import atomic_write_bytes
-
     buf = io.BytesIO()
     np.savez(buf, labels=raster.labels, origin=np.array([raster.x0, raster.y0], np.int64))
     try:
@@ -336,8 +335,6 @@ def lane_id_at(polygons: list[np.ndarray], X_px, Y_px) -> np.ndarray:
     Y = np.asarray(Y_px, np.float64)
     raster = lane_raster(polygons) if polygons else None
     if raster is not None:
-        from citysim_twin.io import fastcsv
-
         native = fastcsv.raster_lookup(X, Y, raster.labels, raster.x0, raster.y0)
         if native is not None:
             return native
