@@ -179,3 +179,15 @@ def test_distance_and_in_place_median_match_numpy():
     want = fastcsv.run_median(values, starts)
     got = fastcsv.run_median(values.copy(), starts, consume=True)
     np.testing.assert_array_equal(got, want)
+
+
+def test_validation_passes_match_numpy():
+    a = np.array([0.0, 3.0, -1.0, 7.0, 2.0])
+    assert fastcsv.all_finite(a) and not fastcsv.all_finite(np.r_[a, np.nan])
+    assert not fastcsv.all_finite(np.r_[a, -np.inf])
+    assert fastcsv.all_integers_within(a, -np.inf, np.inf)
+    assert fastcsv.all_integers_within(np.r_[a, np.nan], -1, 7)  # NaN: reported as missing
+    assert not fastcsv.all_integers_within(np.r_[a, 2.5], -np.inf, np.inf)
+    assert not fastcsv.all_integers_within(a, 0, 7)  # −1 outside the range
+    assert fastcsv.distinct_small_integers(np.r_[a, a, np.nan]) == [0, 2, 3, 7]
+    assert fastcsv.distinct_small_integers(np.r_[a, 70_000.0], 65535) is None

@@ -460,3 +460,30 @@ void fcsv_distance(const double *ax, const double *ay, const double *bx, const d
         out[i] = hypot(ax[i] - bx[i], ay[i] - by[i]);
     }
 }
+
+/* ---- validation passes (no temporaries) ----------------------------------------------------- */
+/* Number of values that are not finite. */
+int64_t fcsv_count_nonfinite(const double *a, int64_t n) {
+    int64_t bad = 0;
+    for (int64_t i = 0; i < n; i++) bad += (a[i] - a[i] != 0.0);
+    return bad;
+}
+
+/* Number of finite values that are not integers or lie outside [lo, hi]. */
+int64_t fcsv_count_bad_integers(const double *a, int64_t n, double lo, double hi) {
+    int64_t bad = 0;
+    for (int64_t i = 0; i < n; i++) {
+        const double v = a[i];
+        if (v - v != 0.0) continue; /* not finite: reported as missing elsewhere */
+        bad += (v < lo || v > hi || v != floor(v));
+    }
+    return bad;
+}
+
+/* seen[v] = 1 for every integer value 0 <= v <= maxv in a (others ignored). */
+void fcsv_mark_values(const double *a, int64_t n, int64_t maxv, uint8_t *seen) {
+    for (int64_t i = 0; i < n; i++) {
+        const double v = a[i];
+        if (v >= 0.0 && v <= (double)maxv) seen[(int64_t)v] = 1;
+    }
+}

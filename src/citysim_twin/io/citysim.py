@@ -453,11 +453,15 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     # integral ids
     for col in INTEGER_COLUMNS:
         a = arrays[col]
+        if fastcsv.all_integers_within(a, -np.inf, np.inf):
+            continue
         bad = np.flatnonzero(np.isfinite(a) & (a != np.round(a)))
         if len(bad):
             errors += _row_problems(source, bad + 1, col, f"not an integer (e.g. {a[bad[0]]!r})")
     for col, high in (("frameNum", 2**31 - 1), ("carId", tr.TRACK_ID_STRIDE - 1)):
         a = arrays[col]
+        if fastcsv.all_integers_within(a, 0, high):
+            continue
         bad = np.flatnonzero(np.isfinite(a) & ((a < 0) | (a > high)))
         if len(bad):
             errors += _row_problems(source, bad + 1, col,
@@ -465,7 +469,8 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     # rows with missing values are dropped
     keep = np.ones(n, dtype=bool)
     for col in USED_COLUMNS:
-        if np.isfinite(arrays[col]).all():
+        finite = fastcsv.all_finite(arrays[col])
+        if finite or (finite is None and np.isfinite(arrays[col]).all()):
             continue
         nan = ~np.isfinite(arrays[col])
         if nan.any():
@@ -477,40 +482,36 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     rows = np.flatnonzero(keep)  # 0-based file rows of kept data
     if len(rows) == 0:
         raise DataValidationError([Problem(source, "no usable trajectory row")])
-    if len(rows) == n:  # nothing dropped: no gather needed
-        frame_f, car_f = arrays["frameNum"], arrays["carId"]
-    else:
-        frame_f, car_f = arrays["frameNum"][rows], arrays["carId"][rows]
-    frame, car = frame_f.astype(np.int64), car_f.astype(np.int64)
+    all_kept = len(rows) == n
 
-    # order: stable by car keeps file order within a vehicle
+    # order: stable by car keeps file order within a vehicle (frame order, in CitySim files)
+    car_f = arrays["carId"] if all_kept else arrays["carId"][rows]
     by_car = fastcsv.stable_order(car_f)
     if by_car is None:
-        by_car = np.argsort(car, kind="stable")
-    c_sorted, f_sorted = car[by_car], frame[by_car]
-    same_car = c_sorted[1:] == c_sorted[:-1]
-    step = np.diff(f_sorted)
-    if np.any(same_car & (step <= 0)):
-        order = np.lexsort((frame, car))
-        c_o, f_o = car[order], frame[order]
+        by_car = np.argsort(car_f, kind="stable")
+    rows = by_car if all_kept else rows[by_car]
+    # the used columns in this order (their parsed arrays are recycled: ours, and 10⁶ rows of
+    # fresh memory cost); Lat/Lon are only sampled below
+    take = _gather({col: arrays.pop(col) for col in USED_COLUMNS}, rows, reuse=all_kept)
+    car_s, frame_s = take["carId"], take["frameNum"]
+    same, dframe = car_s[1:] == car_s[:-1], np.diff(frame_s)
+    if np.any(same & (dframe <= 0)):  # rare: frames out of order within a vehicle
+        order = np.lexsort((frame_s, car_s))
+        c_o, f_o = car_s[order], frame_s[order]
         dup = np.flatnonzero((c_o[1:] == c_o[:-1]) & (f_o[1:] == f_o[:-1])) + 1
         if len(dup):
             raise DataValidationError(_row_problems(
                 source, np.sort(rows[order[dup]]) + 1, "frameNum",
                 "duplicate (carId, frameNum): this vehicle already has a row at this frame"))
-        back = np.flatnonzero(same_car & (step < 0)) + 1
+        back = np.flatnonzero(same & (dframe < 0)) + 1
         warnings.extend(_row_problems(
-            source, np.sort(rows[by_car[back]]) + 1, "frameNum",
+            source, np.sort(rows[back]) + 1, "frameNum",
             "frame goes backwards for this vehicle (file order); rows sorted"))
-        rows, frame, car = rows[order], frame[order], car[order]
-        same, dframe = car[1:] == car[:-1], np.diff(frame)
-    else:  # the common case: file order within each vehicle is already frame order
-        order = by_car
-        rows = order if len(rows) == n else rows[order]
-        frame, car, same, dframe = f_sorted, c_sorted, same_car, step
-    # the used columns in this order (their parsed arrays are recycled: ours, and 10⁶ rows of
-    # fresh memory cost); Lat/Lon are only sampled below
-    take = _gather({col: arrays.pop(col) for col in USED_COLUMNS}, rows, reuse=len(rows) == n)
+        take = {col: a[order] for col, a in take.items()}
+        rows = rows[order]
+        car_s, frame_s = take["carId"], take["frameNum"]
+        same, dframe = car_s[1:] == car_s[:-1], np.diff(frame_s)
+    frame, car = frame_s.astype(np.int32), car_s.astype(np.int64)  # frameNum ≤ 2³¹−1: checked
 
     # gaps
     gap_at = np.flatnonzero(same & (dframe > 1)) + 1
@@ -553,8 +554,8 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     lane_file = take["laneId"].astype(np.int32)
     fps = float(scenario.fps)
     df = pd.DataFrame({
-        "t": frame / fps,
-        "frame": frame.astype(np.int32),
+        "t": frame_s / fps,
+        "frame": frame,
         "segment": np.zeros(len(frame), np.int16),
         "track_id": car,
         "car_id": car,
@@ -584,7 +585,8 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
                         int(rows[i]) + 1, "laneId")
                 for i in bad[:5]
             )
-    report.lanes_seen = _lanes_seen(lane_file)
+    seen = fastcsv.distinct_small_integers(take["laneId"], 65535)
+    report.lanes_seen = seen if seen is not None else _lanes_seen(lane_file)
 
     # WGS84 fit when the centre Lat/Lon are present and usable
     if fit_georef and all(c in arrays for c in FIT_LATLON_COLUMNS):

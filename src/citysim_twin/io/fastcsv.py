@@ -90,6 +90,14 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.fcsv_run_median.restype = None
     lib.fcsv_distance.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int64, ctypes.c_void_p]
     lib.fcsv_distance.restype = None
+    lib.fcsv_count_nonfinite.argtypes = [ctypes.c_void_p, ctypes.c_int64]
+    lib.fcsv_count_nonfinite.restype = ctypes.c_int64
+    lib.fcsv_count_bad_integers.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_double,
+                                            ctypes.c_double]
+    lib.fcsv_count_bad_integers.restype = ctypes.c_int64
+    lib.fcsv_mark_values.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
+                                     ctypes.c_void_p]
+    lib.fcsv_mark_values.restype = None
     lib.fcsv_stable_order.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
                                       ctypes.c_int64, i64p, i64p]
     lib.fcsv_stable_order.restype = None
@@ -269,3 +277,34 @@ def raster_lookup(X: np.ndarray, Y: np.ndarray, labels: np.ndarray, x0: int, y0:
     lib.fcsv_raster_lookup(X.ctypes.data, Y.ctypes.data, X.size, labels.ctypes.data,
                            labels.shape[0], labels.shape[1], x0, y0, out.ctypes.data)
     return out
+
+
+def _float64(a: np.ndarray) -> bool:
+    return a.dtype == np.float64 and a.flags.c_contiguous
+
+
+def all_finite(a: np.ndarray) -> bool | None:
+    """True when every value is finite (one pass, no temporaries); None: not available."""
+    lib = library()
+    if lib is None or not _float64(a):
+        return None
+    return lib.fcsv_count_nonfinite(a.ctypes.data, len(a)) == 0
+
+
+def all_integers_within(a: np.ndarray, lo: float, hi: float) -> bool | None:
+    """True when every finite value is an integer in [lo, hi]; None: not available."""
+    lib = library()
+    if lib is None or not _float64(a):
+        return None
+    return lib.fcsv_count_bad_integers(a.ctypes.data, len(a), float(lo), float(hi)) == 0
+
+
+def distinct_small_integers(a: np.ndarray, high: int = 1 << 20) -> list[int] | None:
+    """Sorted distinct integer values 0..high of ``a`` (negatives ignored); None when a value
+    exceeds ``high`` or the accelerator is unavailable."""
+    lib = library()
+    if lib is None or not _float64(a) or (len(a) and np.nanmax(a) > high):
+        return None
+    seen = np.zeros(high + 1, np.uint8)
+    lib.fcsv_mark_values(a.ctypes.data, len(a), high, seen.ctypes.data)
+    return np.flatnonzero(seen).tolist()

@@ -253,9 +253,7 @@ class LaneRaster:
 
     @classmethod
     def build(cls, polygons: list[np.ndarray]) -> LaneRaster:
-        allv = np.concatenate(polygons).astype(np.int64)
-        x0, y0 = int(allv[:, 0].min()), int(allv[:, 1].min())
-        shape = (int(allv[:, 1].max()) - y0 + 1, int(allv[:, 0].max()) - x0 + 1)
+        x0, y0, shape = _raster_frame(polygons)
         labels = np.full(shape, -1, np.int16)
         for lane, poly in enumerate(polygons):  # later lanes overwrite: last match wins
             px, py, mask = _scanline_mask(poly)
@@ -276,7 +274,7 @@ class LaneRaster:
 _RASTERS: dict[str, LaneRaster] = {}
 
 
-RASTER_VERSION = 1
+RASTER_VERSION = 2
 """Bump when :meth:`LaneRaster.build` changes: raster files in the cache are keyed on it."""
 
 
@@ -293,30 +291,39 @@ def lane_raster(polygons: list[np.ndarray]) -> LaneRaster | None:
         h.update(np.ascontiguousarray(p, np.float64).tobytes() + b"|")
     key = h.hexdigest()
     if key not in _RASTERS:
-        _RASTERS[key] = _load_raster(key) or _store_raster(key, LaneRaster.build(polygons))
+        _RASTERS[key] = (_load_raster(key, polygons)
+                         or _store_raster(key, LaneRaster.build(polygons)))
     return _RASTERS[key]
 
 
 def _raster_file(key: str) -> Path:
-    return cache_dir() / "lanes" / f"raster-{key[:32]}.npz"
+    return cache_dir() / "lanes" / f"raster-{key[:32]}.npy"
 
 
-def _load_raster(key: str) -> LaneRaster | None:
-    """The cached raster of ``key``, or None (missing or unreadable)."""
+def _raster_frame(polygons: list[np.ndarray]) -> tuple[int, int, tuple[int, int]]:
+    """Origin (x0, y0) and (rows, cols) of the raster of ``polygons``: their union bbox."""
+    allv = np.concatenate(polygons).astype(np.int64)
+    x0, y0 = int(allv[:, 0].min()), int(allv[:, 1].min())
+    return x0, y0, (int(allv[:, 1].max()) - y0 + 1, int(allv[:, 0].max()) - x0 + 1)
+
+
+def _load_raster(key: str, polygons: list[np.ndarray]) -> LaneRaster | None:
+    """The cached raster of ``key`` (memory-mapped: only the pixels looked up are read), or None
+    when missing or not of the polygons' frame."""
+    x0, y0, shape = _raster_frame(polygons)
     try:
-        with np.load(_raster_file(key), allow_pickle=False) as stored:
-            labels, origin = stored["labels"], stored["origin"]
-    except (OSError, ValueError, KeyError):
+        labels = np.load(_raster_file(key), mmap_mode="r", allow_pickle=False)
+    except (OSError, ValueError):
         return None
-    if labels.ndim != 2 or labels.dtype != np.int16 or origin.shape != (2,):
+    if labels.shape != shape or labels.dtype != np.int16:
         return None
-    return LaneRaster(int(origin[0]), int(origin[1]), labels)
+    return LaneRaster(x0, y0, labels)
 
 
 def _store_raster(key: str, raster: LaneRaster) -> LaneRaster:
     """Write ``raster`` to the cache (best effort: an unwritable cache only costs the rebuild)."""
     buf = io.BytesIO()
-    np.savez(buf, labels=raster.labels, origin=np.array([raster.x0, raster.y0], np.int64))
+    np.save(buf, np.ascontiguousarray(raster.labels), allow_pickle=False)
     try:
         atomic_write_bytes(_raster_file(key), buf.getvalue())
     except OSError as exc:
