@@ -9,7 +9,7 @@
  * operands (the same double as strtod); anything longer goes through strtod. Any other cell
  * (empty, "nan", text, quotes) is an error: the caller then falls back to a reader that reports
  * every problem with its row and column. This parser never guesses; every value it returns is
- * finite.
+ * finite, and integer columns (as asked) hold integers within their range.
  */
 #include <math.h>
 #include <pthread.h>
@@ -26,7 +26,7 @@ static const double POW10[23] = {1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,
                                  1e8,  1e9,  1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
                                  1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
 
-enum { OK = 0, BAD_NUMBER = 1, TOO_FEW = 2, TOO_MANY = 3 };
+enum { OK = 0, BAD_NUMBER = 1, TOO_FEW = 2, TOO_MANY = 3, BAD_INTEGER = 4 };
 
 /* One number starting at p; returns the end pointer (at ',', '\r', '\n' or end), NULL if bad. */
 static const char *parse_number(const char *p, const char *end, double *value) {
@@ -208,9 +208,20 @@ typedef struct {
     int ncols;
     const int32_t *slot;
     double *const *out;
+    const uint8_t *integral; /* per output column: values must be integers in [lo, hi] */
+    const double *lo, *hi;
     int64_t err_row;
     int32_t err_field, err_code;
 } ParseJob;
+
+/* Parse cell [s, e) into output column k at row; checks integer columns. Returns 0 or an error. */
+static inline int store(ParseJob *j, int k, const char *s, const char *e, int64_t row) {
+    double v;
+    if (!parse_cell(s, e, &v)) return BAD_NUMBER;
+    if (j->integral[k] && (v != floor(v) || v < j->lo[k] || v > j->hi[k])) return BAD_INTEGER;
+    j->out[k][row] = v;
+    return OK;
+}
 
 /* Bit g of the result is set when block[g] is ',' or '\n' (64 bytes from b; b+64 <= limit). */
 static inline uint64_t delimiter_mask(const char *b) {
@@ -238,9 +249,8 @@ static inline int take_field(ParseJob *j, const char *s, const char *d, int *f, 
         const char *stop = (d > s && d[-1] == '\r') ? d - 1 : d;
         if (*f != ncols - 1) return TOO_FEW;
         if (k >= 0) {
-            double v;
-            if (!parse_cell(s, stop, &v)) return BAD_NUMBER;
-            j->out[k][*row] = v;
+            const int code = store(j, k, s, stop, *row);
+            if (code != OK) return code;
         }
         *f = 0;
         (*row)++;
@@ -248,9 +258,8 @@ static inline int take_field(ParseJob *j, const char *s, const char *d, int *f, 
     }
     if (*f == ncols - 1) return TOO_MANY;
     if (k >= 0) {
-        double v;
-        if (!parse_cell(s, d, &v)) return BAD_NUMBER;
-        j->out[k][*row] = v;
+        const int code = store(j, k, s, d, *row);
+        if (code != OK) return code;
     }
     (*f)++;
     return OK;
@@ -285,14 +294,7 @@ static void *parse_worker(void *arg) {
             code = TOO_FEW;
             goto fail;
         }
-        if (k >= 0) {
-            double v;
-            if (!parse_cell(field, stop, &v)) {
-                code = BAD_NUMBER;
-                goto fail;
-            }
-            j->out[k][row] = v;
-        }
+        if (k >= 0 && (code = store(j, k, field, stop, row)) != OK) goto fail;
         row++;
     }
     return NULL;
@@ -302,10 +304,12 @@ fail:
 }
 
 /* Parse the chunks found by fcsv_split. slot[f] is the output column of field f (-1: skip);
- * out[k] has room for every row. Returns 0, or an error code with err[0] = 0-based row and
- * err[1] = 0-based field of the first problem found. */
+ * out[k] has room for every row; where integral[k], values must be integers in [lo[k], hi[k]].
+ * Returns 0, or an error code with err[0] = 0-based row and err[1] = 0-based field of the
+ * first problem found. */
 int32_t fcsv_parse(const char *data, const int64_t *bounds, const int64_t *rows, int64_t nchunks,
-                   int32_t ncols, const int32_t *slot, double *const *out, int64_t *err) {
+                   int32_t ncols, const int32_t *slot, double *const *out,
+                   const uint8_t *integral, const double *lo, const double *hi, int64_t *err) {
     ParseJob jobs[MAX_THREADS];
     int64_t first = 0;
     if (nchunks > MAX_THREADS) return -1;
@@ -316,6 +320,9 @@ int32_t fcsv_parse(const char *data, const int64_t *bounds, const int64_t *rows,
         jobs[t].ncols = ncols;
         jobs[t].slot = slot;
         jobs[t].out = out;
+        jobs[t].integral = integral;
+        jobs[t].lo = lo;
+        jobs[t].hi = hi;
         jobs[t].err_row = -1;
         jobs[t].err_field = 0;
         jobs[t].err_code = OK;

@@ -60,6 +60,9 @@ log = logging.getLogger(__name__)
 
 CORNER_FT_COLUMNS: tuple[str, ...] = tuple(f"boundingBox{i}{a}ft" for i in range(1, 5) for a in "XY")
 INTEGER_COLUMNS: tuple[str, ...] = ("frameNum", "carId", "laneId")
+INTEGER_RANGES: dict[str, tuple[float, float]] = {
+    "frameNum": (0, 2**31 - 1), "carId": (0, tr.TRACK_ID_STRIDE - 1), "laneId": (-np.inf, np.inf),
+}
 USED_COLUMNS: tuple[str, ...] = (
     "frameNum", "carId", "carCenterX", "carCenterY", "carCenterXft", "carCenterYft",
     *CORNER_FT_COLUMNS, "speed", "course", "laneId",
@@ -342,14 +345,20 @@ def _read_csv_columns_polars(path: Path, mapping: dict[str, str]):
             for official, name in mapping.items()}
 
 
+class _Checked(dict):
+    """Columns already known finite, with valid integer columns (the native parser's)."""
+
+
 def _read_csv_columns(path: Path, mapping: dict[str, str], source: str,
                       header: list[str] | None = None):
     """Parse the used columns of a CitySim CSV as float64: the native accelerator on plain
     files (:mod:`.fastcsv`), else polars, else pyarrow (which locates every bad cell)."""
     if header is not None and not path.name.endswith(".gz"):
-        native = fastcsv.read_columns(path, header, list(mapping.values()))
+        integers = {mapping[c]: INTEGER_RANGES[c] for c in INTEGER_COLUMNS if c in mapping}
+        native = fastcsv.read_columns(path, header, list(mapping.values()), integers)
         if native is not None:
-            return {official: native[name] for official, name in mapping.items()}, []
+            arrays = {official: native[name] for official, name in mapping.items()}
+            return _Checked(arrays), []
     arrays = _read_csv_columns_polars(path, mapping)
     if arrays is not None:
         return arrays, []
@@ -450,39 +459,40 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     errors: list[Problem] = []
     warnings = report.warnings
 
+    checked = isinstance(arrays, _Checked)
     # integral ids
-    for col in INTEGER_COLUMNS:
+    for col in () if checked else INTEGER_COLUMNS:
         a = arrays[col]
         if fastcsv.all_integers_within(a, -np.inf, np.inf):
             continue
         bad = np.flatnonzero(np.isfinite(a) & (a != np.round(a)))
         if len(bad):
             errors += _row_problems(source, bad + 1, col, f"not an integer (e.g. {a[bad[0]]!r})")
-    for col, high in (("frameNum", 2**31 - 1), ("carId", tr.TRACK_ID_STRIDE - 1)):
+    for col in () if checked else ("frameNum", "carId"):
         a = arrays[col]
-        if fastcsv.all_integers_within(a, 0, high):
+        low, high = INTEGER_RANGES[col]
+        if fastcsv.all_integers_within(a, low, high):
             continue
         bad = np.flatnonzero(np.isfinite(a) & ((a < 0) | (a > high)))
         if len(bad):
             errors += _row_problems(source, bad + 1, col,
-                                    f"{a[bad[0]]:g} is outside the valid range 0..{high}")
+                                    f"{a[bad[0]]:g} is outside the valid range 0..{high:.0f}")
     # rows with missing values are dropped
-    keep = np.ones(n, dtype=bool)
-    for col in USED_COLUMNS:
+    keep = None  # mask of kept rows, made only when a value is missing
+    for col in () if checked else USED_COLUMNS:
         finite = fastcsv.all_finite(arrays[col])
         if finite or (finite is None and np.isfinite(arrays[col]).all()):
             continue
         nan = ~np.isfinite(arrays[col])
-        if nan.any():
-            warnings.extend(_row_problems(source, np.flatnonzero(nan) + 1, col,
-                                          "missing value; row dropped"))
-            keep &= ~nan
+        warnings.extend(_row_problems(source, np.flatnonzero(nan) + 1, col,
+                                      "missing value; row dropped"))
+        keep = ~nan if keep is None else keep & ~nan
     if errors:
         raise DataValidationError(errors)
-    rows = np.flatnonzero(keep)  # 0-based file rows of kept data
-    if len(rows) == 0:
+    all_kept = keep is None
+    rows = None if all_kept else np.flatnonzero(keep)  # 0-based file rows of kept data
+    if n == 0 or (rows is not None and len(rows) == 0):
         raise DataValidationError([Problem(source, "no usable trajectory row")])
-    all_kept = len(rows) == n
 
     # order: stable by car keeps file order within a vehicle (frame order, in CitySim files)
     car_f = arrays["carId"] if all_kept else arrays["carId"][rows]

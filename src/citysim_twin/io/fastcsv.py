@@ -81,7 +81,7 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.fcsv_split.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int, i64p, i64p]
     lib.fcsv_split.restype = ctypes.c_int64
     lib.fcsv_parse.argtypes = [ctypes.c_void_p, i64p, i64p, ctypes.c_int64, ctypes.c_int32,
-                               i32p, vpp, i64p]
+                               i32p, vpp, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, i64p]
     lib.fcsv_parse.restype = ctypes.c_int32
     lib.fcsv_gather.argtypes = [vpp, vpp, ctypes.c_int32, i64p, ctypes.c_int64, ctypes.c_int32]
     lib.fcsv_gather.restype = None
@@ -141,11 +141,15 @@ def _pointers(arrays) -> ctypes.Array:
     return (ctypes.c_void_p * max(1, len(arrays)))(*[a.ctypes.data for a in arrays])
 
 
-def read_columns(path: Path, header: list[str], wanted: list[str]) -> dict[str, np.ndarray] | None:
+def read_columns(path: Path, header: list[str], wanted: list[str],
+                 integers: dict[str, tuple[float, float]] | None = None
+                 ) -> dict[str, np.ndarray] | None:
     """Columns ``wanted`` (header names) of an uncompressed CSV as float64 arrays.
 
-    ``header`` is the file's first line split on commas. Returns None (caller falls back) when
-    the accelerator is unavailable or any row or wanted cell is not plain numeric CSV.
+    ``header`` is the file's first line split on commas; ``integers`` maps wanted names whose
+    values must be integers to their allowed range ``(lo, hi)``. Every returned value is finite
+    and every integer column valid. Returns None (the caller falls back to a reader that reports
+    each problem) when the accelerator is unavailable or any row or wanted cell does not pass.
     """
     lib = library()
     if lib is None:
@@ -154,19 +158,23 @@ def read_columns(path: Path, header: list[str], wanted: list[str]) -> dict[str, 
     if len(index) != len(header) or any(w not in index for w in wanted):
         return None
     slot = np.full(len(header), -1, np.int32)
+    integral = np.zeros(max(1, len(wanted)), np.uint8)
+    lo, hi = np.full(len(integral), -np.inf), np.full(len(integral), np.inf)
     for k, name in enumerate(wanted):
         slot[index[name]] = k
+        if integers and name in integers:
+            integral[k] = 1
+            lo[k], hi[k] = integers[name]
     with open(path, "rb") as fh:
-        size = os.fstat(fh.fileno()).st_size
-        if size == 0:
+        if os.fstat(fh.fileno()).st_size == 0:
             return None
         with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            first = mm.find(b"\n")
+            if first < 0:
+                return {name: np.zeros(0) for name in wanted}
             view = np.frombuffer(mm, np.uint8)
+            base = view[first + 1:]
             try:
-                first = mm.find(b"\n")
-                if first < 0:
-                    return {name: np.zeros(0) for name in wanted}
-                base = view[first + 1:]
                 bounds = np.zeros(MAX_THREADS + 1, np.int64)
                 counts = np.zeros(MAX_THREADS, np.int64)
                 address = base.ctypes.data if len(base) else view.ctypes.data
@@ -175,9 +183,11 @@ def read_columns(path: Path, header: list[str], wanted: list[str]) -> dict[str, 
                 out = [np.empty(rows, np.float64) for _ in wanted]
                 err = np.zeros(2, np.int64)
                 code = lib.fcsv_parse(address, _ptr(bounds), _ptr(counts), n_chunks, len(header),
-                                      _ptr(slot, ctypes.c_int32), _pointers(out), _ptr(err))
+                                      _ptr(slot, ctypes.c_int32), _pointers(out),
+                                      integral.ctypes.data, lo.ctypes.data, hi.ctypes.data,
+                                      _ptr(err))
             finally:
-                del view, base
+                del view, base  # the map can only close once no array points into it
     if code != 0:
         log.debug("%s: native parser stopped at data row %d, field %d (code %d); falling back",
                   path, err[0] + 1, err[1], code)
