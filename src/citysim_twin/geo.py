@@ -26,6 +26,9 @@ from pyproj import Transformer
 
 from citysim_twin.units import FT_TO_M
 
+FT_TO_SITE: tuple[float, float] = (FT_TO_M, -FT_TO_M)
+"""Factors CitySim feet (X right, Y down) → site metres (x right, y up): x = kx·X, y = ky·Y."""
+
 ArrayLike = np.ndarray | float
 
 
@@ -146,12 +149,13 @@ class Georeference:
 
         ``inplace=True`` overwrites float64 input arrays (no new memory: for 10⁶-row readers).
         """
+        kx, ky = FT_TO_SITE
         if inplace:
             Xft, Yft = np.asarray(Xft, float), np.asarray(Yft, float)
-            np.multiply(Xft, FT_TO_M, out=Xft)
-            np.multiply(Yft, -FT_TO_M, out=Yft)
+            np.multiply(Xft, kx, out=Xft)
+            np.multiply(Yft, ky, out=Yft)
             return Xft, Yft
-        return np.asarray(Xft, float) * FT_TO_M, np.asarray(Yft, float) * -FT_TO_M
+        return np.asarray(Xft, float) * kx, np.asarray(Yft, float) * ky
 
     @staticmethod
     def site_to_ft(x: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:

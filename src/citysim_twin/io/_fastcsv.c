@@ -343,6 +343,7 @@ int32_t fcsv_parse(const char *data, const int64_t *bounds, const int64_t *rows,
 typedef struct {
     const double *const *src;
     double *const *dst;
+    const double *scale;
     int ncols;
     const int64_t *idx;
     int64_t lo, hi;
@@ -353,19 +354,24 @@ static void *gather_worker(void *arg) {
     for (int c = 0; c < j->ncols; c++) {
         const double *s = j->src[c];
         double *d = j->dst[c];
-        for (int64_t i = j->lo; i < j->hi; i++) d[i] = s[j->idx[i]];
+        const double k = j->scale[c];
+        if (k == 1.0)
+            for (int64_t i = j->lo; i < j->hi; i++) d[i] = s[j->idx[i]];
+        else
+            for (int64_t i = j->lo; i < j->hi; i++) d[i] = s[j->idx[i]] * k;
     }
     return NULL;
 }
 
-/* dst[c][i] = src[c][idx[i]] for every column c and i < n (idx must be in range). */
+/* dst[c][i] = src[c][idx[i]] * scale[c] for every column c and i < n (idx must be in range). */
 void fcsv_gather(const double *const *src, double *const *dst, int32_t ncols, const int64_t *idx,
-                 int64_t n, int32_t nthreads) {
+                 int64_t n, int32_t nthreads, const double *scale) {
     nthreads = clamp_threads(nthreads);
     if (n < 100000) nthreads = 1;
     GatherJob jobs[MAX_THREADS];
     for (int t = 0; t < nthreads; t++) {
         jobs[t].src = src, jobs[t].dst = dst, jobs[t].ncols = ncols, jobs[t].idx = idx;
+        jobs[t].scale = scale;
         jobs[t].lo = n * t / nthreads, jobs[t].hi = n * (t + 1) / nthreads;
     }
     run_threads(gather_worker, jobs, sizeof(GatherJob), nthreads);

@@ -50,7 +50,13 @@ from citysim_twin.errors import (
     UserInputError,
     display_path,
 )
-from citysim_twin.geo import Georeference, GeorefFit, course_to_heading, fit_ft_per_px
+from citysim_twin.geo import (
+    FT_TO_SITE,
+    Georeference,
+    GeorefFit,
+    course_to_heading,
+    fit_ft_per_px,
+)
 from citysim_twin.io import cache, fastcsv
 from citysim_twin.io.lanes import lane_id_at, lane_polygons_cached
 from citysim_twin.io.schema import ALIASES, CITYSIM_COLUMNS, LATLON_COLUMNS
@@ -63,6 +69,12 @@ INTEGER_COLUMNS: tuple[str, ...] = ("frameNum", "carId", "laneId")
 INTEGER_RANGES: dict[str, tuple[float, float]] = {
     "frameNum": (0, 2**31 - 1), "carId": (0, tr.TRACK_ID_STRIDE - 1), "laneId": (-np.inf, np.inf),
 }
+GATHER_SCALE: dict[str, float] = {
+    **{c: FT_TO_SITE[0] for c in ("carCenterXft", *CORNER_FT_COLUMNS) if c.endswith("Xft")},
+    **{c: FT_TO_SITE[1] for c in ("carCenterYft", *CORNER_FT_COLUMNS) if c.endswith("Yft")},
+    "speed": MPH_TO_MS,
+}
+"""Factors applied while the used columns are gathered: feet → site metres, mph → m/s."""
 USED_COLUMNS: tuple[str, ...] = (
     "frameNum", "carId", "carCenterX", "carCenterY", "carCenterXft", "carCenterYft",
     *CORNER_FT_COLUMNS, "speed", "course", "laneId",
@@ -494,6 +506,17 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     if n == 0 or (rows is not None and len(rows) == 0):
         raise DataValidationError([Problem(source, "no usable trajectory row")])
 
+    # scale fit (pixels vs feet of the centre) on every k-th kept row, in file order
+    try:
+        n_kept = n if all_kept else len(rows)
+        every = slice(None, None, max(1, n_kept // SCALE_SAMPLE))
+        pick = every if all_kept else rows[every]
+        k, kfit = fit_ft_per_px(np.r_[arrays["carCenterX"][pick], arrays["carCenterY"][pick]],
+                                np.r_[arrays["carCenterXft"][pick], arrays["carCenterYft"][pick]])
+        report.ft_per_px, report.scale_fit = k, kfit
+    except ValueError as exc:
+        warnings.append(Problem(source, f"pixel scale not fitted: {exc}", column="carCenterX"))
+
     # order: stable by car keeps file order within a vehicle (frame order, in CitySim files)
     car_f = arrays["carId"] if all_kept else arrays["carId"][rows]
     by_car = fastcsv.stable_order(car_f)
@@ -502,7 +525,9 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     rows = by_car if all_kept else rows[by_car]
     # the used columns in this order (their parsed arrays are recycled: ours, and 10⁶ rows of
     # fresh memory cost); Lat/Lon are only sampled below
-    take = _gather({col: arrays.pop(col) for col in USED_COLUMNS}, rows, reuse=all_kept)
+    # and in site units: feet → metres with y flipped, mph → m/s (one pass with the gather)
+    take = _gather({col: arrays.pop(col) for col in USED_COLUMNS}, rows, reuse=all_kept,
+                   scale=GATHER_SCALE)
     car_s, frame_s = take["carId"], take["frameNum"]
     same, dframe = car_s[1:] == car_s[:-1], np.diff(frame_s)
     if np.any(same & (dframe <= 0)):  # rare: frames out of order within a vehicle
@@ -538,23 +563,12 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
             for i in first
         )
 
-    # scale fit (pixels vs feet of the centre)
-    try:
-        every = slice(None, None, max(1, len(frame) // SCALE_SAMPLE))
-        k, kfit = fit_ft_per_px(np.r_[take["carCenterX"][every], take["carCenterY"][every]],
-                                np.r_[take["carCenterXft"][every], take["carCenterYft"][every]])
-        report.ft_per_px, report.scale_fit = k, kfit
-    except ValueError as exc:
-        warnings.append(Problem(source, f"pixel scale not fitted: {exc}", column="carCenterX"))
-
     # positions and box in the site frame
     # (conversions overwrite the gathered arrays: they are ours, and 10⁶ rows of fresh memory cost)
-    x, y = Georeference.ft_to_site(take["carCenterXft"], take["carCenterYft"], inplace=True)
+    x, y = take["carCenterXft"], take["carCenterYft"]  # converted by the gather
     corners = {}
     for i in range(1, 5):
-        cx, cy = Georeference.ft_to_site(take[f"boundingBox{i}Xft"], take[f"boundingBox{i}Yft"],
-                                         inplace=True)
-        corners[f"c{i}x"], corners[f"c{i}y"] = cx, cy
+        corners[f"c{i}x"], corners[f"c{i}y"] = take[f"boundingBox{i}Xft"], take[f"boundingBox{i}Yft"]
     seg_len = _distance(corners["c1x"], corners["c1y"], corners["c2x"], corners["c2y"])
     seg_wid = _distance(corners["c1x"], corners["c1y"], corners["c4x"], corners["c4y"])
     starts = np.r_[0, np.flatnonzero(~same) + 1]
@@ -572,7 +586,7 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
         "x": x,
         "y": y,
         "heading": course_to_heading(take["course"], inplace=True),
-        "speed": np.multiply(take["speed"], MPH_TO_MS, out=take["speed"]),
+        "speed": take["speed"],  # m/s: converted by the gather
         "length": length.astype(np.float32),
         "width": width.astype(np.float32),
         "lane_id": lane_file,
@@ -643,15 +657,21 @@ def _distance(ax, ay, bx, by) -> np.ndarray:
     return np.hypot(dx, dy, out=dx)
 
 
-def _gather(arrays: dict[str, np.ndarray], rows: np.ndarray, *, reuse: bool = False
-            ) -> dict[str, np.ndarray]:
-    """``{name: a[rows]}``, on all cores when the accelerator is available (``reuse``: the
-    inputs' buffers may be recycled, see :func:`.fastcsv.gather`)."""
+def _gather(arrays: dict[str, np.ndarray], rows: np.ndarray, *, reuse: bool = False,
+            scale: dict[str, float] | None = None) -> dict[str, np.ndarray]:
+    """``{name: a[rows] · scale[name]}`` (factor 1 when not given), on all cores when the
+    accelerator is available (``reuse``: the inputs' buffers may be recycled, see
+    :func:`.fastcsv.gather`)."""
     names = list(arrays)
-    native = fastcsv.gather([arrays[n] for n in names], rows, reuse=reuse)
+    factors = [float((scale or {}).get(n, 1.0)) for n in names]
+    native = fastcsv.gather([arrays[n] for n in names], rows, reuse=reuse, scale=factors)
     if native is not None:
         return dict(zip(names, native))
-    return {n: arrays[n][rows] for n in names}
+    out = {n: arrays[n][rows] for n in names}
+    for n, k in zip(names, factors, strict=True):
+        if k != 1.0:
+            np.multiply(out[n], k, out=out[n])
+    return out
 
 
 def _per_track_median(values: np.ndarray, starts: np.ndarray, *, consume: bool = False

@@ -83,7 +83,8 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.fcsv_parse.argtypes = [ctypes.c_void_p, i64p, i64p, ctypes.c_int64, ctypes.c_int32,
                                i32p, vpp, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, i64p]
     lib.fcsv_parse.restype = ctypes.c_int32
-    lib.fcsv_gather.argtypes = [vpp, vpp, ctypes.c_int32, i64p, ctypes.c_int64, ctypes.c_int32]
+    lib.fcsv_gather.argtypes = [vpp, vpp, ctypes.c_int32, i64p, ctypes.c_int64, ctypes.c_int32,
+                                ctypes.c_void_p]
     lib.fcsv_gather.restype = None
     lib.fcsv_run_median.argtypes = [ctypes.c_void_p, i64p, ctypes.c_int64, ctypes.c_void_p,
                                     ctypes.c_void_p]
@@ -195,9 +196,10 @@ def read_columns(path: Path, header: list[str], wanted: list[str],
     return dict(zip(wanted, out))
 
 
-def gather(arrays: list[np.ndarray], index: np.ndarray, *, reuse: bool = False
-           ) -> list[np.ndarray] | None:
-    """``[a[index] for a in arrays]`` on all cores (float64 arrays, int64 index in range).
+def gather(arrays: list[np.ndarray], index: np.ndarray, *, reuse: bool = False,
+           scale: list[float] | None = None) -> list[np.ndarray] | None:
+    """``[a[index] * k for a, k in zip(arrays, scale)]`` on all cores (float64 arrays, int64
+    index in range; ``scale`` default 1: a plain gather; the products are numpy's, bit for bit).
 
     ``reuse=True`` (``index`` a permutation, arrays writable and of its length) recycles the
     inputs' memory: each result lands in the buffer freed by the previous column, so the whole
@@ -207,16 +209,20 @@ def gather(arrays: list[np.ndarray], index: np.ndarray, *, reuse: bool = False
     if lib is None or any(a.dtype != np.float64 or not a.flags.c_contiguous for a in arrays):
         return None
     index = np.ascontiguousarray(index, np.int64)
+    factors = np.asarray(scale if scale is not None else [1.0] * len(arrays), np.float64)
     n = len(index)
     if reuse and all(a.flags.writeable and len(a) == n for a in arrays):
         out, spare = [], np.empty(n, np.float64)
-        for a in arrays:
-            lib.fcsv_gather(_pointers([a]), _pointers([spare]), 1, _ptr(index), n, _threads())
+        for a, k in zip(arrays, factors, strict=True):
+            one = np.array([k])
+            lib.fcsv_gather(_pointers([a]), _pointers([spare]), 1, _ptr(index), n, _threads(),
+                            one.ctypes.data)
             out.append(spare)
             spare = a
         return out
     out = [np.empty(n, np.float64) for _ in arrays]
-    lib.fcsv_gather(_pointers(arrays), _pointers(out), len(arrays), _ptr(index), n, _threads())
+    lib.fcsv_gather(_pointers(arrays), _pointers(out), len(arrays), _ptr(index), n, _threads(),
+                    factors.ctypes.data)
     return out
 
 
