@@ -7,6 +7,7 @@ messages naming rows and columns are checked through the fallback path too.)"""
 from __future__ import annotations
 
 import logging
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -20,8 +21,15 @@ from citysim_twin.scenario import load_scenario
 
 SITE = "intersection_a"
 
-pytestmark = pytest.mark.skipif(not fastcsv.available(),
+HAS_COMPILER = shutil.which(fastcsv._compiler()[0]) is not None
+pytestmark = pytest.mark.skipif(not HAS_COMPILER and not fastcsv.available(),
                                 reason="no C compiler: the accelerator is optional")
+
+
+def test_the_accelerator_builds_where_a_compiler_exists():
+    """Where a C compiler exists (CI), the accelerator must compile and load: a broken C source
+    would otherwise only show as a silently slower reader."""
+    assert fastcsv.available()
 
 
 @pytest.fixture
@@ -191,3 +199,16 @@ def test_validation_passes_match_numpy():
     assert not fastcsv.all_integers_within(a, 0, 7)  # −1 outside the range
     assert fastcsv.distinct_small_integers(np.r_[a, a, np.nan]) == [0, 2, 3, 7]
     assert fastcsv.distinct_small_integers(np.r_[a, 70_000.0], 65535) is None
+
+
+def test_sampled_columns_keep_every_kth_row_and_still_check_every_cell(tmp_path):
+    n = 150_000
+    text = "a,b\n" + "\n".join(f"{i},{i * 0.5}" for i in range(n)) + "\n"
+    path = _write(tmp_path, text)
+    got = fastcsv.read_columns(path, ["a", "b"], ["a", "b"], sampled={"b": 1000})
+    stride = fastcsv.sample_stride(n, 1000)
+    np.testing.assert_array_equal(got["a"], np.arange(n))
+    np.testing.assert_array_equal(got["b"], np.arange(0, n, stride) * 0.5)
+    bad = text.replace("\n7,3.5\n", "\n7,x\n")  # row 7 is not a sampled row
+    assert fastcsv.read_columns(_write(tmp_path, bad, "bad.csv"), ["a", "b"], ["a", "b"],
+                                sampled={"b": 1000}) is None

@@ -210,6 +210,7 @@ typedef struct {
     double *const *out;
     const uint8_t *integral; /* per output column: values must be integers in [lo, hi] */
     const double *lo, *hi;
+    const int64_t *stride; /* per output column: keep rows 0, s, 2s, ... (every cell is checked) */
     int64_t err_row;
     int32_t err_field, err_code;
 } ParseJob;
@@ -219,7 +220,11 @@ static inline int store(ParseJob *j, int k, const char *s, const char *e, int64_
     double v;
     if (!parse_cell(s, e, &v)) return BAD_NUMBER;
     if (j->integral[k] && (v != floor(v) || v < j->lo[k] || v > j->hi[k])) return BAD_INTEGER;
-    j->out[k][row] = v;
+    const int64_t every = j->stride[k];
+    if (every == 1)
+        j->out[k][row] = v;
+    else if (row % every == 0)
+        j->out[k][row / every] = v;
     return OK;
 }
 
@@ -304,12 +309,14 @@ fail:
 }
 
 /* Parse the chunks found by fcsv_split. slot[f] is the output column of field f (-1: skip);
- * out[k] has room for every row; where integral[k], values must be integers in [lo[k], hi[k]].
+ * out[k] has room for every stride[k]-th row; where integral[k], values must be integers in
+ * [lo[k], hi[k]].
  * Returns 0, or an error code with err[0] = 0-based row and err[1] = 0-based field of the
  * first problem found. */
 int32_t fcsv_parse(const char *data, const int64_t *bounds, const int64_t *rows, int64_t nchunks,
                    int32_t ncols, const int32_t *slot, double *const *out,
-                   const uint8_t *integral, const double *lo, const double *hi, int64_t *err) {
+                   const uint8_t *integral, const double *lo, const double *hi,
+                   const int64_t *stride, int64_t *err) {
     ParseJob jobs[MAX_THREADS];
     int64_t first = 0;
     if (nchunks > MAX_THREADS) return -1;
@@ -323,6 +330,7 @@ int32_t fcsv_parse(const char *data, const int64_t *bounds, const int64_t *rows,
         jobs[t].integral = integral;
         jobs[t].lo = lo;
         jobs[t].hi = hi;
+        jobs[t].stride = stride;
         jobs[t].err_row = -1;
         jobs[t].err_field = 0;
         jobs[t].err_code = OK;

@@ -367,7 +367,8 @@ def _read_csv_columns(path: Path, mapping: dict[str, str], source: str,
     files (:mod:`.fastcsv`), else polars, else pyarrow (which locates every bad cell)."""
     if header is not None and not path.name.endswith(".gz"):
         integers = {mapping[c]: INTEGER_RANGES[c] for c in INTEGER_COLUMNS if c in mapping}
-        native = fastcsv.read_columns(path, header, list(mapping.values()), integers)
+        sampled = {mapping[c]: FIT_SAMPLE for c in FIT_LATLON_COLUMNS if c in mapping}
+        native = fastcsv.read_columns(path, header, list(mapping.values()), integers, sampled)
         if native is not None:
             arrays = {official: native[name] for official, name in mapping.items()}
             return _Checked(arrays), []
@@ -517,6 +518,8 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     except ValueError as exc:
         warnings.append(Problem(source, f"pixel scale not fitted: {exc}", column="carCenterX"))
 
+    latlon = _latlon_sample(arrays, keep, n, warnings, source) if fit_georef else None
+
     # order: stable by car keeps file order within a vehicle (frame order, in CitySim files)
     car_f = arrays["carId"] if all_kept else arrays["carId"][rows]
     by_car = fastcsv.stable_order(car_f)
@@ -613,28 +616,48 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     report.lanes_seen = seen if seen is not None else _lanes_seen(lane_file)
 
     # WGS84 fit when the centre Lat/Lon are present and usable
-    if fit_georef and all(c in arrays for c in FIT_LATLON_COLUMNS):
-        sample = np.arange(0, len(rows), max(1, len(rows) // FIT_SAMPLE))
-        lat = arrays["carCenterLat"][rows[sample]]
-        lon = arrays["carCenterLon"][rows[sample]]
-        ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180)
-        ok &= (lat != 0) | (lon != 0)
-        if ok.sum() >= 2:
-            lat, lon, pick = lat[ok], lon[ok], sample[ok]
-            report.fit_sample = np.c_[x[pick], y[pick], lon, lat]
-            try:
-                report.wgs84_fit = scenario.georef.fitted_to_wgs84(x[pick], y[pick], lon, lat).fit
-            except ValueError as exc:
-                warnings.append(Problem(source, f"georeference not fitted: {exc}",
-                                        column="carCenterLat"))
-        else:
-            warnings.append(Problem(source, "Lat/Lon present but unusable; approximate "
-                                    "georeference kept", column="carCenterLat"))
+    if latlon is not None:
+        xs, ys, lon, lat = latlon
+        report.fit_sample = np.c_[xs, ys, lon, lat]
+        try:
+            report.wgs84_fit = scenario.georef.fitted_to_wgs84(xs, ys, lon, lat).fit
+        except ValueError as exc:
+            warnings.append(Problem(source, f"georeference not fitted: {exc}",
+                                    column="carCenterLat"))
 
     report.rows_kept = len(df)
     report.vehicles = len(starts)
     report.first_frame, report.last_frame = int(frame.min()), int(frame.max())
     return df, report
+
+
+def _latlon_sample(arrays: dict[str, np.ndarray], keep: np.ndarray | None, n: int,
+                   warnings: list[Problem], source: str):
+    """Site x, y [m] and lon, lat [deg] of the kept, usable rows among file rows 0, s, 2s, …
+    (``s = fastcsv.sample_stride(n, FIT_SAMPLE)``), for the WGS84 fit; None without Lat/Lon.
+
+    The native parser keeps only those rows of the Lat/Lon columns; full columns are sampled
+    here the same way, so both paths fit the same points.
+    """
+    if not all(c in arrays for c in FIT_LATLON_COLUMNS):
+        return None
+    every = fastcsv.sample_stride(n, FIT_SAMPLE)
+    lat, lon = arrays["carCenterLat"], arrays["carCenterLon"]
+    if len(lat) == n:
+        lat, lon = lat[::every], lon[::every]
+    rows = np.arange(0, n, every)
+    ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180)
+    ok &= (lat != 0) | (lon != 0)
+    if keep is not None:
+        ok &= keep[rows]
+    if ok.sum() < 2:
+        warnings.append(Problem(source, "Lat/Lon present but unusable; approximate "
+                                "georeference kept", column="carCenterLat"))
+        return None
+    rows = rows[ok]
+    kx, ky = FT_TO_SITE  # the same products as the gathered site coordinates
+    return (arrays["carCenterXft"][rows] * kx, arrays["carCenterYft"][rows] * ky,
+            lon[ok], lat[ok])
 
 
 def _lanes_seen(lane_id: np.ndarray) -> list[int]:

@@ -81,7 +81,8 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.fcsv_split.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int, i64p, i64p]
     lib.fcsv_split.restype = ctypes.c_int64
     lib.fcsv_parse.argtypes = [ctypes.c_void_p, i64p, i64p, ctypes.c_int64, ctypes.c_int32,
-                               i32p, vpp, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, i64p]
+                               i32p, vpp, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                               i64p, i64p]
     lib.fcsv_parse.restype = ctypes.c_int32
     lib.fcsv_gather.argtypes = [vpp, vpp, ctypes.c_int32, i64p, ctypes.c_int64, ctypes.c_int32,
                                 ctypes.c_void_p]
@@ -142,15 +143,22 @@ def _pointers(arrays) -> ctypes.Array:
     return (ctypes.c_void_p * max(1, len(arrays)))(*[a.ctypes.data for a in arrays])
 
 
+def sample_stride(rows: int, target: int) -> int:
+    """Row stride that samples about ``target`` of ``rows`` rows (rows 0, s, 2s, ...)."""
+    return max(1, rows // max(1, target))
+
+
 def read_columns(path: Path, header: list[str], wanted: list[str],
-                 integers: dict[str, tuple[float, float]] | None = None
-                 ) -> dict[str, np.ndarray] | None:
+                 integers: dict[str, tuple[float, float]] | None = None,
+                 sampled: dict[str, int] | None = None) -> dict[str, np.ndarray] | None:
     """Columns ``wanted`` (header names) of an uncompressed CSV as float64 arrays.
 
     ``header`` is the file's first line split on commas; ``integers`` maps wanted names whose
-    values must be integers to their allowed range ``(lo, hi)``. Every returned value is finite
-    and every integer column valid. Returns None (the caller falls back to a reader that reports
-    each problem) when the accelerator is unavailable or any row or wanted cell does not pass.
+    values must be integers to their allowed range ``(lo, hi)``; ``sampled`` maps names to a
+    target count: only rows 0, s, 2s, ... are kept (``s = sample_stride(rows, target)``), every
+    cell is still checked. Every returned value is finite and every integer column valid.
+    Returns None (the caller falls back to a reader that reports each problem) when the
+    accelerator is unavailable or any row or wanted cell does not pass.
     """
     lib = library()
     if lib is None:
@@ -181,12 +189,16 @@ def read_columns(path: Path, header: list[str], wanted: list[str],
                 address = base.ctypes.data if len(base) else view.ctypes.data
                 n_chunks = lib.fcsv_split(address, len(base), _threads(), _ptr(bounds), _ptr(counts))
                 rows = int(counts[:n_chunks].sum())
-                out = [np.empty(rows, np.float64) for _ in wanted]
+                stride = np.ones(len(integral), np.int64)
+                for k, name in enumerate(wanted):
+                    if sampled and name in sampled:
+                        stride[k] = sample_stride(rows, sampled[name])
+                out = [np.empty(-(-rows // int(stride[k])), np.float64) for k in range(len(wanted))]
                 err = np.zeros(2, np.int64)
                 code = lib.fcsv_parse(address, _ptr(bounds), _ptr(counts), n_chunks, len(header),
                                       _ptr(slot, ctypes.c_int32), _pointers(out),
                                       integral.ctypes.data, lo.ctypes.data, hi.ctypes.data,
-                                      _ptr(err))
+                                      _ptr(stride), _ptr(err))
             finally:
                 del view, base  # the map can only close once no array points into it
     if code != 0:
