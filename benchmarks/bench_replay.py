@@ -35,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from citysim_twin.sim.replay_metrics import FIDELITY_TARGET_M
+
 
 def _plain_copy(source: Path, dest: Path) -> Path:
     """``source`` (file or folder) copied to ``dest`` with every ``*.gz`` decompressed."""
@@ -115,6 +117,7 @@ def _native_fidelity(out_fcd: Path, plan, georef, lane_ids) -> dict:
             continue
         err = np.hypot(m["x"] - m["x_n"], m["y"] - m["y_n"])
         by_lag[lag] = {"rows": int(len(m)), "coverage": float(len(m) / len(obs)),
+                       "within_target_share": float((err <= FIDELITY_TARGET_M).sum() / len(obs)),
                        "position_error_p99_m": float(np.percentile(err, 99)),
                        "position_error_p50_m": float(np.percentile(err, 50)),
                        "lane_agreement": float((m["hint"] == m["lane"]).mean())}
@@ -249,6 +252,14 @@ def main(argv=None) -> int:
         "throughput_ratio_warm_cache": ratios(w, n),
         "throughput_ratio_gzip_input": ratios(g, n),
         "throughput_ratio_both_from_recording": ratios(o, nc),
+        # what no input handling can beat: the native run against our replay loop alone
+        "throughput_ceiling_loop_only": n["wall_s"] / min(r["report"]["timings_s"]["replay_loop_s"]
+                                                          for r in runs["ours"]),
+        # vehicle-steps reproduced within the 0.05 m fidelity target, per second of wall time
+        "within_target_throughput_ratio": (
+            (rep["within_target_share"] / o["wall_s"])
+            / (native_fid["within_target_share"] / n["wall_s"])
+        ) if native_fid.get("within_target_share") else None,
         "realtime_factor": {"wall": sim_s / o["wall_s"], "cpu": sim_s / o["cpu_s"]},
         "targets": {"throughput_ratio": 1.5, "realtime_factor": 20.0},
         "load_average": list(os.getloadavg()),

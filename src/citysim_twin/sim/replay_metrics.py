@@ -88,6 +88,10 @@ def _vehicle_attrs(plan) -> dict[str, np.ndarray]:
     }
 
 
+FIDELITY_TARGET_M = 0.05
+"""Exact replay's box-centre error target [m] (p99); ``within_target_share`` counts rows under it."""
+
+
 def exact_fidelity(res: ReplayResult) -> dict:
     """Position error [m] and lane agreement of the exactly replayed rows; vehicles lost."""
     plan = res.plan
@@ -107,6 +111,8 @@ def exact_fidelity(res: ReplayResult) -> dict:
             position_error_p99_m=float(np.percentile(err, 99)),
             position_error_mean_m=float(err.mean()),
             position_error_max_m=float(err.max()),
+            # share of all exact rows (present or not) reproduced within the 0.05 m target
+            within_target_share=float((err <= FIDELITY_TARGET_M).sum() / len(ok)),
             lane_agreement=float(agree.mean()),
             off_lane_rows=int((sim_lane == "").sum()),
             lane_agreement_normal_edges=float(agree[~internal].mean()) if (~internal).any() else None,

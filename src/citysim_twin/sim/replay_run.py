@@ -32,7 +32,7 @@ from citysim_twin.sim.replay_plan import build_plan, resample_tracks, step_lengt
 
 log = logging.getLogger(__name__)
 
-EXACT_TARGETS = {"position_error_p99_m": 0.05, "lane_agreement": 0.995}
+EXACT_TARGETS = {"position_error_p99_m": replay_metrics.FIDELITY_TARGET_M, "lane_agreement": 0.995}
 """Fidelity targets of exact replay (plus zero vehicles lost and zero teleports)."""
 
 
@@ -182,6 +182,9 @@ def _report(results, mreport: MatchReport, options: ReplayOptions, observed: int
         w = np.array([e["exact_rows"] - e["exact_rows_missing"] for e in rows], float)
         report["position_error_p99_m"] = float(max(e["position_error_p99_m"] for e in rows))
         report["position_error_max_m"] = float(max(e["position_error_max_m"] for e in rows))
+        report["within_target_share"] = float(
+            sum(e["within_target_share"] * e["exact_rows"] for e in rows)
+            / sum(e["exact_rows"] for e in rows))
         report["lane_agreement"] = float(np.average([e["lane_agreement"] for e in rows], weights=w))
         for key in ("lane_agreement_normal_edges", "lane_agreement_junctions"):
             vals = [(e[key], wi) for e, wi in zip(rows, w) if e.get(key) is not None]
