@@ -1,9 +1,9 @@
-"""Optional native accelerator of the CitySim reader: column parsing, row gathers, run medians.
+"""Optional native accelerator of the CitySim reader: parsing, ordering, gathering, medians, lanes.
 
 ``_fastcsv.c`` (plain C, no Python headers) is compiled on first use with the system C compiler
 (``$CC``, else Python's configured compiler, else ``cc``) into the user cache
 (``<cache>/native/``, keyed on the source hash and the platform) and loaded through ctypes,
-which releases the GIL around each call; the work runs on ``os.cpu_count()`` threads.
+which releases the GIL around each call; parsing and gathers run on one thread per usable core.
 
 Everything here is an accelerator, never a requirement: when no compiler is available, the
 compile fails, ``CITYSIM_TWIN_NATIVE=0`` is set, or a file holds anything but plain numbers,
@@ -42,7 +42,12 @@ _state: dict[str, object] = {}
 
 
 def _threads() -> int:
-    return max(1, min(MAX_THREADS, os.cpu_count() or 1))
+    """Worker threads: the cores this process may run on (affinity), at most MAX_THREADS."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, min(MAX_THREADS, cores))
 
 
 def _compiler() -> list[str]:
