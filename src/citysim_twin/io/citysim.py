@@ -526,9 +526,8 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
     if by_car is None:
         by_car = np.argsort(car_f, kind="stable")
     rows = by_car if all_kept else rows[by_car]
-    # the used columns in this order (their parsed arrays are recycled: ours, and 10⁶ rows of
-    # fresh memory cost); Lat/Lon are only sampled below
-    # and in site units: feet → metres with y flipped, mph → m/s (one pass with the gather)
+    # the used columns in this order and in site units (feet → metres with y flipped, mph →
+    # m/s: one pass); their parsed arrays are recycled: ours, and 10⁶ rows of fresh memory cost
     take = _gather({col: arrays.pop(col) for col in USED_COLUMNS}, rows, reuse=all_kept,
                    scale=GATHER_SCALE)
     car_s, frame_s = take["carId"], take["frameNum"]
@@ -566,9 +565,8 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
             for i in first
         )
 
-    # positions and box in the site frame
-    # (conversions overwrite the gathered arrays: they are ours, and 10⁶ rows of fresh memory cost)
-    x, y = take["carCenterXft"], take["carCenterYft"]  # converted by the gather
+    # positions and box in the site frame [m] (converted by the gather)
+    x, y = take["carCenterXft"], take["carCenterYft"]
     corners = {}
     for i in range(1, 5):
         corners[f"c{i}x"], corners[f"c{i}y"] = take[f"boundingBox{i}Xft"], take[f"boundingBox{i}Yft"]
