@@ -154,7 +154,7 @@ def test_reader_gives_identical_tables_with_and_without_the_accelerator(tmp_path
     fast, fast_rep = read_tracks(path, scenario, use_cache=False)
     monkeypatch.setenv(fastcsv.ENV_SWITCH, "0")
     slow, slow_rep = read_tracks(path, scenario, use_cache=False)
-    pd.testing.assert_frame_equal(fast, slow)
+    pd.testing.assert_frame_equal(fast, slow, check_exact=True)
     assert fast_rep.describe() == slow_rep.describe()
 
 
@@ -180,7 +180,7 @@ def test_switch_off(native_off):
 def test_distance_and_in_place_median_match_numpy():
     rng = np.random.default_rng(8)
     a, b, c, d = (rng.normal(0, 300, 100_000) for _ in range(4))
-    np.testing.assert_array_equal(fastcsv.distance(a, b, c, d), np.hypot(a - c, b - d))
+    np.testing.assert_array_equal(fastcsv.distance(a, b, c, d), np.sqrt((a - c) ** 2 + (b - d) ** 2))
     sizes = rng.integers(1, 30, 2000)
     starts = np.r_[0, np.cumsum(sizes)[:-1]]
     values = rng.normal(size=int(sizes.sum()))
@@ -212,3 +212,16 @@ def test_sampled_columns_keep_every_kth_row_and_still_check_every_cell(tmp_path)
     bad = text.replace("\n7,3.5\n", "\n7,x\n")  # row 7 is not a sampled row
     assert fastcsv.read_columns(_write(tmp_path, bad, "bad.csv"), ["a", "b"], ["a", "b"],
                                 sampled={"b": 1000}) is None
+
+
+def test_heading_is_bit_identical_to_geo():
+    from citysim_twin.geo import course_to_heading
+
+    rng = np.random.default_rng(12)
+    course = np.r_[rng.uniform(-720, 720, 200_000), 0.0, 180.0, -180.0, 360.0, 90.0, 270.0,
+                   1e-12, -1e-12, 179.99999999999997]
+    want = course_to_heading(course.copy())
+    got = course.copy()
+    assert fastcsv.course_to_heading_inplace(got)
+    np.testing.assert_array_equal(got, want)
+    assert np.array_equal(np.signbit(got), np.signbit(want))

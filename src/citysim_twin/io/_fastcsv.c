@@ -474,11 +474,32 @@ void fcsv_raster_lookup(const double *X, const double *Y, int64_t n, const int16
 }
 
 /* ---- box dimensions ------------------------------------------------------------------------ */
-/* out[i] = distance between corners (ax, ay) and (bx, by) [same unit]; C's hypot, as numpy's. */
+/* out[i] = distance between corners (ax, ay) and (bx, by) [same unit]: sqrt(dx² + dy²), the
+ * same operations in the same order as the numpy fallback (no overflow at vehicle sizes). */
 void fcsv_distance(const double *ax, const double *ay, const double *bx, const double *by,
                    int64_t n, double *out) {
     for (int64_t i = 0; i < n; i++) {
-        out[i] = hypot(ax[i] - bx[i], ay[i] - by[i]);
+        const double dx = ax[i] - bx[i], dy = ay[i] - by[i];
+        out[i] = sqrt(dx * dx + dy * dy);
+    }
+}
+
+/* ---- course -> heading ---------------------------------------------------------------------- */
+/* In place: CitySim course [deg, clockwise on screen] -> site heading [rad] in (-pi, pi]:
+ * h = pi - mod(pi - (-(c * pi/180)), 2 pi), each operation as numpy's (radians, negative,
+ * subtract, Python-style floating mod, subtract), so results are bit-identical to geo's. */
+void fcsv_course_to_heading(double *a, int64_t n) {
+    const double deg = 3.141592653589793238462643383279502884 / 180.0;
+    const double pi = 3.141592653589793238462643383279502884, two_pi = 2.0 * pi;
+    for (int64_t i = 0; i < n; i++) {
+        double v = pi - (-(a[i] * deg));
+        double m = fmod(v, two_pi);
+        if (m != 0.0) {
+            if ((two_pi < 0) != (m < 0)) m += two_pi;
+        } else {
+            m = copysign(0.0, two_pi);
+        }
+        a[i] = pi - m;
     }
 }
 

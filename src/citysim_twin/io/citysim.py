@@ -586,7 +586,7 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
         "car_id": car,
         "x": x,
         "y": y,
-        "heading": course_to_heading(take["course"], inplace=True),
+        "heading": _heading(take["course"]),
         "speed": take["speed"],  # m/s: converted by the gather
         "length": length.astype(np.float32),
         "width": width.astype(np.float32),
@@ -668,14 +668,23 @@ def _lanes_seen(lane_id: np.ndarray) -> list[int]:
     return np.flatnonzero(np.bincount(valid)).tolist()
 
 
+def _heading(course: np.ndarray) -> np.ndarray:
+    """Site heading [rad] from CitySim course [deg], overwriting ``course`` (ours)."""
+    if fastcsv.course_to_heading_inplace(course):
+        return course
+    return course_to_heading(course, inplace=True)
+
+
 def _distance(ax, ay, bx, by) -> np.ndarray:
-    """Point-to-point distance [same unit], with one temporary array instead of three."""
+    """Point-to-point distance sqrt(dx² + dy²) [same unit], with two temporaries at most."""
     native = fastcsv.distance(ax, ay, bx, by)
     if native is not None:
         return native
     dx = np.subtract(ax, bx)
     dy = np.subtract(ay, by)
-    return np.hypot(dx, dy, out=dx)
+    np.multiply(dx, dx, out=dx)
+    np.multiply(dy, dy, out=dy)
+    return np.sqrt(np.add(dx, dy, out=dx), out=dx)
 
 
 def _gather(arrays: dict[str, np.ndarray], rows: np.ndarray, *, reuse: bool = False,

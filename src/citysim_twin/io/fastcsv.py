@@ -105,6 +105,8 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.fcsv_mark_values.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
                                      ctypes.c_void_p]
     lib.fcsv_mark_values.restype = None
+    lib.fcsv_course_to_heading.argtypes = [ctypes.c_void_p, ctypes.c_int64]
+    lib.fcsv_course_to_heading.restype = None
     lib.fcsv_stable_order.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
                                       ctypes.c_int64, i64p, i64p]
     lib.fcsv_stable_order.restype = None
@@ -268,7 +270,8 @@ def run_median(values: np.ndarray, starts: np.ndarray, *, consume: bool = False
 
 def distance(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray
              ) -> np.ndarray | None:
-    """Point-to-point distance of float64 arrays [same unit], without temporaries."""
+    """Point-to-point distance ``sqrt(dx² + dy²)`` of float64 arrays [same unit], without
+    temporaries."""
     lib = library()
     arrays = (ax, ay, bx, by)
     if lib is None or any(a.dtype != np.float64 or not a.flags.c_contiguous for a in arrays):
@@ -341,3 +344,12 @@ def distinct_small_integers(a: np.ndarray, high: int = 1 << 20) -> list[int] | N
     seen = np.zeros(high + 1, np.uint8)
     lib.fcsv_mark_values(a.ctypes.data, len(a), high, seen.ctypes.data)
     return np.flatnonzero(seen).tolist()
+
+
+def course_to_heading_inplace(a: np.ndarray) -> bool:
+    """:func:`citysim_twin.geo.course_to_heading` in place, in one pass; False: not done."""
+    lib = library()
+    if lib is None or not _float64(a) or not a.flags.writeable:
+        return False
+    lib.fcsv_course_to_heading(a.ctypes.data, len(a))
+    return True
