@@ -422,9 +422,14 @@ def header_problems(path: str | Path) -> list[Problem]:
             return [Problem(source, f"cannot read Parquet: {exc}")]
     else:
         names = _header_columns(path)
+    return _check_header(source, names)[1]
+
+
+def _check_header(source: str, names: list[str]) -> tuple[dict[str, str], list[Problem], list[Problem]]:
+    """:func:`_map_columns` of a header, with an empty header as its one error."""
     if not any(n.strip() for n in names):
-        return [Problem(source, "empty file: no header line")]
-    return _map_columns(source, names)[1]
+        return {}, [Problem(source, "empty file: no header line")], []
+    return _map_columns(source, names)
 
 
 def _read_raw(path: Path, source: str):
@@ -438,9 +443,7 @@ def _read_raw(path: Path, source: str):
     else:
         table = None
         names = _header_columns(path)
-    if not any(n.strip() for n in names):
-        raise DataValidationError([Problem(source, "empty file: no header line")])
-    mapping, errors, warnings = _map_columns(source, names)
+    mapping, errors, warnings = _check_header(source, names)
     if errors:
         raise DataValidationError(errors)
     mapping = {k: v for k, v in mapping.items() if k in USED_COLUMNS or k in FIT_LATLON_COLUMNS}
@@ -486,10 +489,10 @@ def _convert(arrays: dict[str, np.ndarray], source: str, scenario, polygons, fit
         low, high = INTEGER_RANGES[col]
         if fastcsv.all_integers_within(a, low, high):
             continue
-        bad = np.flatnonzero(np.isfinite(a) & ((a < 0) | (a > high)))
+        bad = np.flatnonzero(np.isfinite(a) & ((a < low) | (a > high)))
         if len(bad):
             errors += _row_problems(source, bad + 1, col,
-                                    f"{a[bad[0]]:g} is outside the valid range 0..{high:.0f}")
+                                    f"{a[bad[0]]:g} is outside the valid range {low:.0f}..{high:.0f}")
     # rows with missing values are dropped
     keep = None  # mask of kept rows, made only when a value is missing
     for col in () if checked else USED_COLUMNS:
