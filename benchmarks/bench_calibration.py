@@ -41,13 +41,14 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="bench-calibration-"))
     os.environ.setdefault("CITYSIM_TWIN_CACHE", str(tmp / "cache"))
 
+    from citysim_twin.calibration import pair_sim
     from citysim_twin.calibration.fit import evaluate
     from citysim_twin.calibration.models import get_model
     from citysim_twin.calibration.objective import Objective
     from citysim_twin.calibration.run import CalibrationConfig, calibrate
     from citysim_twin.calibration.synthetic import as_truth, make_platoons
     from citysim_twin.scenario import load_scenario
-    from citysim_twin.sim import pair_sim, session
+    from citysim_twin.sumo import session
 
     followers = 10
     platoons = int(np.ceil(args.pairs / followers))

@@ -44,15 +44,13 @@ def site_network(work: Path):
 
     scenario = load_scenario(SITE)
     try:
-        from citysim_twin.sim.cosim_run import resolve_network
+        from citysim_twin.cosim.run import resolve_network
 
         net = resolve_network(scenario)
         return net.net_file, list(net.additional), net.georef, "intersection_a (built)"
     except Exception as exc:  # noqa: BLE001 - build part missing or failing: say so and use the test cross
-        sys.path.insert(0, str(ROOT / "tests"))
-        from cosim_testnet import build_cross_net
-
         from citysim_twin.network.netxml import read_location
+        from citysim_twin.testing.cosim_testnet import build_cross_net
 
         net_file = build_cross_net(work, scenario.georef, lanes=3)
         print(f"note: site network unavailable ({exc}); using the synthetic cross", file=sys.stderr)
@@ -134,14 +132,14 @@ def bridged(net_file: Path, out: Path, rate: float, steps: int, vehicles: int, m
 
 def in_process(net_file, additional, georef, flows, poses, warm, steps, bare, queue):
     """The same run without the bridge (runs in a spawned process)."""
-    from citysim_twin.cosim.frame import CosimFrame
-    from citysim_twin.cosim.protocol import parse_step
-    from citysim_twin.cosim.server import ego_commands
-    from citysim_twin.sim.cosim_engine import (
+    from citysim_twin.cosim.engine import (
         CosimEngine,
         EngineConfig,
         RouteFileBackground,
     )
+    from citysim_twin.cosim.frame import CosimFrame
+    from citysim_twin.cosim.protocol import parse_step
+    from citysim_twin.cosim.server import ego_commands
 
     frame = CosimFrame(georef)
     engine = CosimEngine(EngineConfig(Path(net_file), additional,

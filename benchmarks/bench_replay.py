@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from citysim_twin.sim.replay_metrics import FIDELITY_TARGET_M
+from citysim_twin.replay.metrics import FIDELITY_TARGET_M
 
 
 def _plain_copy(source: Path, dest: Path) -> Path:
@@ -135,13 +135,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from citysim_twin.io.citysim import read_tracks
-    from citysim_twin.mapmatch import LaneIndex, match_tracks
     from citysim_twin.network import ensure_network
     from citysim_twin.recordings import resolve_recording
+    from citysim_twin.replay.mapmatch import LaneIndex, match_tracks
+    from citysim_twin.replay.plan import build_plan, resample_tracks
+    from citysim_twin.replay.run import ReplayOptions, replay_tracks, write_outputs
     from citysim_twin.scenario import load_scenario
-    from citysim_twin.sim.replay_plan import build_plan, resample_tracks
-    from citysim_twin.sim.replay_run import ReplayOptions, replay_tracks, write_outputs
-    from citysim_twin.sim.session import sumo_binary
+    from citysim_twin.sumo.session import sumo_binary
 
     scenario = load_scenario(args.site)
     built = ensure_network(scenario)

@@ -26,9 +26,9 @@ from pathlib import Path
 def _bare_sumo(site: str, minutes: float) -> dict:
     from citysim_twin.network import ensure_network
     from citysim_twin.scenario import load_scenario
-    from citysim_twin.sim import session
-    from citysim_twin.sim.synth_config import load_synth_config
-    from citysim_twin.sim.synth_demand import draw_vehicles, find_routes, routes_xml
+    from citysim_twin.sumo import session
+    from citysim_twin.synth.config import load_synth_config
+    from citysim_twin.synth.demand import draw_vehicles, find_routes, routes_xml
 
     sc = load_scenario(site)
     cfg = load_synth_config(sc).with_options(minutes=minutes)
@@ -55,7 +55,7 @@ def _bare_sumo(site: str, minutes: float) -> dict:
 def _synth(site: str, minutes: float) -> dict:
     from citysim_twin.network import ensure_network
     from citysim_twin.scenario import load_scenario
-    from citysim_twin.sim.synthesize import synthesize
+    from citysim_twin.synth.synthesize import synthesize
 
     sc = load_scenario(site)
     ensure_network(sc)  # build (or reuse) outside the timed part

@@ -14,8 +14,8 @@ import pytest
 from citysim_twin.cli import main
 from citysim_twin.errors import DataValidationError, UserInputError
 from citysim_twin.network import build_osm_extract, build_site, ensure_network
+from citysim_twin.network.tls_check import check_in_subprocess
 from citysim_twin.scenario import load_scenario
-from citysim_twin.sim.tls_check import check_in_subprocess
 
 OSM_DIR = Path(__file__).parent / "data" / "osm"
 REPORT_KEYS = {"edges", "junctions", "tls", "lanes_matched_fraction", "lane_offset_mean_m",

@@ -9,11 +9,11 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from citysim_twin.calibration.fit import DESettings
+from citysim_twin.calibration.pair_sim import pair_network
 from citysim_twin.calibration.run import CalibrationConfig, calibrate
 from citysim_twin.calibration.synthetic import as_truth, make_platoons
 from citysim_twin.scenario import load_scenario
-from citysim_twin.sim.pair_sim import pair_network
-from citysim_twin.sim.session import sumo_binary
+from citysim_twin.sumo.session import sumo_binary
 
 SETTINGS = DESettings(popsize=6, maxiter=25)
 N_PAIRS = 15

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from citysim_twin.calibration.models import get_model
+from citysim_twin.calibration.pair_sim import PairRun, get_pair_simulator
 from citysim_twin.calibration.simulate import base_types, replay_speeds
 from citysim_twin.calibration.surrogate import idm_iterations, simulate_idm
 from citysim_twin.calibration.synthetic import leader_profile
-from citysim_twin.sim.pair_sim import PairRun, get_pair_simulator
 
 IDM = get_model("idm")
 
@@ -75,15 +75,15 @@ def test_leader_replay_speeds_reproduce_positions():
 
 
 def test_pair_simulator_refuses_steps_sumo_cannot_represent():
-    from citysim_twin.sim.pair_sim import PairSimulator
+    from citysim_twin.calibration.pair_sim import PairSimulator
 
     with pytest.raises(ValueError, match="whole number of milliseconds"):
         PairSimulator(base_types(IDM), dt=1.0 / 30.0, n_slots=2)
 
 
 def test_pair_simulator_survives_another_simulation_in_the_process():
-    from citysim_twin.sim import session
-    from citysim_twin.sim.pair_sim import pair_network
+    from citysim_twin.calibration.pair_sim import pair_network
+    from citysim_twin.sumo import session
 
     runs = _runs(0.1, 2, seed=3)
     first = get_pair_simulator(base_types(IDM), dt=0.1).run(runs)

@@ -7,7 +7,12 @@ import pytest
 import shapely
 
 from citysim_twin.safety.measures import (
-    Boxes, box_ttc, boxes_overlap, centre_ttc, drac, heading_difference_deg,
+    Boxes,
+    box_ttc,
+    boxes_overlap,
+    centre_ttc,
+    drac,
+    heading_difference_deg,
 )
 from citysim_twin.safety.pruning import overlapping_pairs
 from citysim_twin.tracks import corners_from_pose

@@ -9,19 +9,15 @@ CARLA's bridge (Co-Simulation/Sumo, ``BridgeHelper``) maps a SUMO pose to CARLA 
 from __future__ import annotations
 
 import math
-import sys
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import pytest
 import sumolib
 
-sys.path.insert(0, str(Path(__file__).parent))
-from cosim_testnet import build_cross_net
-
 from citysim_twin.cosim.frame import CosimFrame
 from citysim_twin.network.netxml import read_location
 from citysim_twin.scenario import load_scenario
+from citysim_twin.testing.cosim_testnet import build_cross_net
 
 
 def carla_bridge_pose(front_x, front_y, angle_deg, length, offset):

@@ -9,8 +9,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).parent))
 from test_cosim_server import SITE, Server
 
 from citysim_twin.cosim import Client, vehicles_by_id

@@ -21,14 +21,12 @@ import pandas as pd
 import pytest
 import sumolib
 from pyproj import Transformer
-
-sys.path.insert(0, str(Path(__file__).parent))
-from cosim_testnet import build_cross_net
 from test_cosim_carla import carla_bridge_pose
 
 from citysim_twin.cosim import Client, ServerError, vehicles_by_id
 from citysim_twin.cosim import protocol as P
 from citysim_twin.scenario import load_scenario
+from citysim_twin.testing.cosim_testnet import build_cross_net
 
 SITE = "intersection_a"
 

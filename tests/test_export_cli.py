@@ -6,12 +6,17 @@ import json
 
 import pandas as pd
 import pytest
+from export_helpers import (
+    PASADENA_CENTRE,
+    PASADENA_OSM,
+    netconvert_osm,
+    netgenerate_grid,
+)
 
 from citysim_twin.cli import main
 from citysim_twin.errors import UserInputError
 from citysim_twin.export.pipeline import export_network
 from citysim_twin.scenario import load_scenario
-from export_helpers import PASADENA_CENTRE, PASADENA_OSM, netconvert_osm, netgenerate_grid
 
 
 def _err(capsys) -> str:

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from export_helpers import netgenerate_grid
 from pxr import Usd, UsdGeom
 
 from citysim_twin.export.pipeline import export_network
@@ -17,7 +18,6 @@ from citysim_twin.export.validate import usd_validation_errors
 from citysim_twin.geo import Georeference
 from citysim_twin.scenario import load_scenario
 from citysim_twin.tracks import conform
-from export_helpers import netgenerate_grid
 
 FPS = 30.0
 

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 import sumolib
+from export_helpers import PASADENA_CENTRE, PASADENA_OSM, netconvert_osm
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdSemantics
 from pyproj import Geod, Transformer
 
@@ -23,7 +24,6 @@ from citysim_twin.export.validate import (
     stage_triangles,
     usd_validation_errors,
 )
-from export_helpers import PASADENA_CENTRE, PASADENA_OSM, netconvert_osm
 
 REPORT_KEYS = {"prims", "meshes", "triangles", "bytes", "seconds", "validation_errors"}
 

@@ -8,7 +8,13 @@ import subprocess
 import sys
 
 import pytest
-from citysim_factory import citysim_frame, make_tracks, write_csv, write_recording
+
+from citysim_twin.testing.citysim_factory import (
+    citysim_frame,
+    make_tracks,
+    write_csv,
+    write_recording,
+)
 
 ENTRY_POINTS = {
     "console-script": [shutil.which("citysim-twin") or "citysim-twin"],

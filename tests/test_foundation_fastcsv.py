@@ -13,11 +13,11 @@ import numpy as np
 import pandas as pd
 import polars as pl
 import pytest
-from citysim_factory import citysim_frame, make_tracks, write_csv
 
 from citysim_twin.io import fastcsv, lanes
 from citysim_twin.io.citysim import read_tracks
 from citysim_twin.scenario import load_scenario
+from citysim_twin.testing.citysim_factory import citysim_frame, make_tracks, write_csv
 
 SITE = "intersection_a"
 

@@ -8,13 +8,18 @@ import shutil
 import numpy as np
 import pandas as pd
 import pytest
-from citysim_factory import citysim_frame, make_tracks, write_csv, write_recording
 
 from citysim_twin import tracks as tr
 from citysim_twin.errors import DataValidationError, UserInputError
 from citysim_twin.io.citysim import find_recording, read_tracks
 from citysim_twin.io.schema import CITYSIM_COLUMNS, LATLON_COLUMNS
 from citysim_twin.scenario import load_scenario
+from citysim_twin.testing.citysim_factory import (
+    citysim_frame,
+    make_tracks,
+    write_csv,
+    write_recording,
+)
 from citysim_twin.units import FT_TO_M, MPH_TO_MS
 
 SITE = "intersection_a"

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from replay_fixtures import GEOREF, grid_network
 
-from citysim_twin.mapmatch import LaneIndex, match_tracks
-from citysim_twin.sim.replay import ReplayEngine
-from citysim_twin.sim.replay_groundtruth import record_free_run
-from citysim_twin.sim.replay_plan import build_plan
-from citysim_twin.sim.replay_run import ReplayOptions, replay_tracks, write_outputs
+from citysim_twin.replay.engine import ReplayEngine
+from citysim_twin.replay.groundtruth import record_free_run
+from citysim_twin.replay.mapmatch import LaneIndex, match_tracks
+from citysim_twin.replay.plan import build_plan
+from citysim_twin.replay.run import ReplayOptions, replay_tracks, write_outputs
+from citysim_twin.testing.replay_fixtures import GEOREF, grid_network
 
 
 @pytest.fixture(scope="module")

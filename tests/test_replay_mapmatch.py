@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from replay_fixtures import GEOREF, grid_network
 
 from citysim_twin.errors import UserInputError
-from citysim_twin.mapmatch import LaneIndex, _drop_short_runs, match_tracks
-from citysim_twin.sim.replay_groundtruth import record_free_run
-from citysim_twin.sim.replay_plan import step_length_s
+from citysim_twin.replay.groundtruth import record_free_run
+from citysim_twin.replay.mapmatch import LaneIndex, _drop_short_runs, match_tracks
+from citysim_twin.replay.plan import step_length_s
+from citysim_twin.testing.replay_fixtures import GEOREF, grid_network
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +71,7 @@ def test_step_must_be_whole_milliseconds():
 
 
 def test_resampling_fills_gaps_on_the_grid_only(world):
-    from citysim_twin.sim.replay_plan import resample_tracks
+    from citysim_twin.replay.plan import resample_tracks
 
     _, truth, _ = world
     one = truth.tracks[truth.tracks["track_id"] == truth.tracks["track_id"].iloc[0]].copy()

@@ -7,12 +7,12 @@ models must reproduce travel times closely; this is the replay's closed-form che
 from __future__ import annotations
 
 import pytest
-from replay_fixtures import GEOREF, grid_network
 
 from citysim_twin.errors import UserInputError
-from citysim_twin.sim.replay_groundtruth import record_free_run
-from citysim_twin.sim.replay_run import ReplayOptions, replay_tracks
-from citysim_twin.sim.replay_select import select_vehicles
+from citysim_twin.replay.groundtruth import record_free_run
+from citysim_twin.replay.run import ReplayOptions, replay_tracks
+from citysim_twin.replay.select import select_vehicles
+from citysim_twin.testing.replay_fixtures import GEOREF, grid_network
 
 
 @pytest.fixture(scope="module")

@@ -20,8 +20,8 @@ import sumolib
 from citysim_twin.io.citysim import read_tracks
 from citysim_twin.io.lanes import lane_id_at, load_lane_polygons
 from citysim_twin.scenario import load_scenario
-from citysim_twin.sim.synth_config import NoiseModel
-from citysim_twin.sim.synthesize import synthesize
+from citysim_twin.synth.config import NoiseModel
+from citysim_twin.synth.synthesize import synthesize
 
 SECONDS = 20.0
 
@@ -231,7 +231,7 @@ def test_segments_split_the_same_run_into_files(recordings, tmp_path):
     """10 s segments of the 20 s run: same truth as one file, frames and carIds per file."""
     from dataclasses import replace
 
-    from citysim_twin.sim.synth_config import load_synth_config
+    from citysim_twin.synth.config import load_synth_config
 
     sc = load_scenario("intersection_a")
     cfg = replace(load_synth_config(sc), segment_minutes=10 / 60)
@@ -255,7 +255,7 @@ def test_segments_split_the_same_run_into_files(recordings, tmp_path):
 def test_rerun_keeps_other_outputs_and_leaves_no_stale_segments(tmp_path):
     from dataclasses import replace
 
-    from citysim_twin.sim.synth_config import load_synth_config
+    from citysim_twin.synth.config import load_synth_config
 
     sc = load_scenario("expressway_a")
     net = small_network("expressway_a", tmp_path)

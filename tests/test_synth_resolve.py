@@ -7,7 +7,11 @@ import re
 import pytest
 
 from citysim_twin.errors import UserInputError
-from citysim_twin.recordings import is_standard_sample, resolve_recording, standard_sample_dir
+from citysim_twin.recordings import (
+    is_standard_sample,
+    resolve_recording,
+    standard_sample_dir,
+)
 from citysim_twin.scenario import load_scenario
 
 

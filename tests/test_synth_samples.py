@@ -72,7 +72,7 @@ def test_expressway_sample_has_weaving():
 @pytest.mark.slow
 def test_site_network_recording_with_signals(tmp_path):
     """synthesize on the build's intersection_a network: signals, lanes, read-back."""
-    from citysim_twin.sim.synthesize import synthesize
+    from citysim_twin.synth.synthesize import synthesize
 
     sc = load_scenario("intersection_a")
     meta = synthesize(sc, tmp_path / "rec", minutes=0.4, demand_scale=0.5)

@@ -13,9 +13,13 @@ from citysim_twin.io.citysim_writer import citysim_table, write_citysim_csv
 from citysim_twin.io.schema import CITYSIM_COLUMNS
 from citysim_twin.io.signals import read_signal_log, write_signal_log
 from citysim_twin.scenario import SignalFormat, load_scenario
-from citysim_twin.sim.synth_config import NoiseModel, load_synth_config, parse_noise
-from citysim_twin.sim.synth_demand import _draw, _turn_destination
-from citysim_twin.sim.synthesize import boxes_from_front, resample_to_frames, signal_log_from_states
+from citysim_twin.synth.config import NoiseModel, load_synth_config, parse_noise
+from citysim_twin.synth.demand import _draw, _turn_destination
+from citysim_twin.synth.synthesize import (
+    boxes_from_front,
+    resample_to_frames,
+    signal_log_from_states,
+)
 
 
 def test_resampling_33ms_steps_onto_the_30fps_clock_is_exact_for_linear_motion():

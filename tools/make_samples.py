@@ -13,8 +13,8 @@ from pathlib import Path
 
 from citysim_twin.console import setup_logging
 from citysim_twin.scenario import load_scenario
-from citysim_twin.sim.synth_config import load_synth_config
-from citysim_twin.sim.synthesize import synthesize
+from citysim_twin.synth.config import load_synth_config
+from citysim_twin.synth.synthesize import synthesize
 
 SITES = ("intersection_a", "expressway_a")
 BUDGET_BYTES = 15_000_000

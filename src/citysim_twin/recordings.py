@@ -27,8 +27,8 @@ def standard_sample_dir(scenario: Scenario) -> Path:
 
 def standard_options(scenario: Scenario) -> dict:
     """What makes a sample the standard one: site config minutes/seed/noise, demand scale 1."""
-    from citysim_twin.sim.synth_config import load_synth_config
-    from citysim_twin.sim.synthesize import FORMAT_VERSION
+    from citysim_twin.synth.config import load_synth_config
+    from citysim_twin.synth.synthesize import FORMAT_VERSION
 
     cfg = load_synth_config(scenario)
     return {"format_version": FORMAT_VERSION, "minutes": cfg.minutes, "seed": cfg.seed,
@@ -91,7 +91,7 @@ def resolve_recording(scenario: Scenario, data_dir: str | Path | None = None) ->
     bundled = scenario.sample_dir
     has_config = bool(scenario.section("synthesize"))
     if has_config:
-        from citysim_twin.sim.synthesize import synthesize
+        from citysim_twin.synth.synthesize import synthesize
 
         log.info("No recording given (--data): generating the 10-minute SYNTHETIC sample of %s "
                  "into %s (first use only).", scenario.name, cached)

@@ -2,7 +2,7 @@
 
 ``backend="surrogate"`` uses :func:`citysim_twin.calibration.surrogate.simulate_idm` (IDM only,
 exact); ``backend="sumo"`` runs the pair in the process's persistent libsumo
-(:mod:`citysim_twin.sim.pair_sim`), one parameter vector per edge. ``"auto"`` picks the surrogate
+(:mod:`citysim_twin.calibration.pair_sim`), one parameter vector per edge. ``"auto"`` picks the surrogate
 where it exists.
 """
 
@@ -60,7 +60,7 @@ def simulate_sumo_batch(
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """SUMO-in-the-loop runs of many (pair, parameter rows) items, sharing simulation steps:
     every (pair, candidate) gets its own edge of the process's persistent pair simulator."""
-    from citysim_twin.sim.pair_sim import PairRun, get_pair_simulator
+    from citysim_twin.calibration.pair_sim import PairRun, get_pair_simulator
 
     dts = {p.dt for p, _ in items}
     if len(dts) != 1:

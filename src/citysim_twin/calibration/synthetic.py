@@ -54,7 +54,7 @@ def make_platoons(
     fps: float = 30.0,
 ) -> tuple[pd.DataFrame, dict[int, dict]]:
     """Canonical tracks of SYNTHETIC platoons and their ground truth ``{track_id: {...}}``."""
-    from citysim_twin.sim.pair_sim import PairRun, get_pair_simulator
+    from citysim_twin.calibration.pair_sim import PairRun, get_pair_simulator
 
     model = get_model("idm")
     rng = np.random.default_rng(seed)

@@ -55,10 +55,10 @@ def run(args) -> int:
     import logging
 
     from citysim_twin.console import echo
+    from citysim_twin.cosim.run import CosimSettings, run_cosim
     from citysim_twin.cosim.server import ServerOptions
     from citysim_twin.errors import UserInputError
     from citysim_twin.scenario import load_scenario
-    from citysim_twin.sim.cosim_run import CosimSettings, run_cosim
 
     log = logging.getLogger("citysim_twin.cosim")
     try:

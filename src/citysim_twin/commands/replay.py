@@ -51,10 +51,10 @@ def run(args) -> int:
 
     from citysim_twin.console import echo, progress_task
     from citysim_twin.errors import UserInputError
-    from citysim_twin.mapmatch import MatchOptions
+    from citysim_twin.replay.mapmatch import MatchOptions
+    from citysim_twin.replay.run import ReplayOptions, replay_tracks, write_outputs
+    from citysim_twin.replay.select import select_vehicles
     from citysim_twin.scenario import load_scenario
-    from citysim_twin.sim.replay_run import ReplayOptions, replay_tracks, write_outputs
-    from citysim_twin.sim.replay_select import select_vehicles
 
     if args.gui and not os.environ.get("DISPLAY"):
         raise UserInputError("--gui needs a display, but DISPLAY is not set")
@@ -63,7 +63,7 @@ def run(args) -> int:
     if args.vtypes and not Path(args.vtypes).is_file():
         raise UserInputError(f"{args.vtypes}: vType file not found (--vtypes)")
     scenario = load_scenario(args.site)
-    from citysim_twin.sim.replay_plan import step_length_s
+    from citysim_twin.replay.plan import step_length_s
 
     step_length_s(args.step_frames, scenario.fps)  # fail early on an impossible step
     from citysim_twin.io.citysim import read_tracks
@@ -138,7 +138,7 @@ def run(args) -> int:
 
 def _signal_programmes(source, scenario, built, folder):
     """Per-segment tlLogic from the recording's own signal logs (else the network's programme)."""
-    from citysim_twin.sim.replay_signals import segment_signal_logs, write_tls_for_log
+    from citysim_twin.replay.signals import segment_signal_logs, write_tls_for_log
 
     logs = segment_signal_logs(source, scenario) if built.tls_file else []
     segment_tls, facts = {}, []
@@ -177,7 +177,7 @@ def _compare(observed, outcome, scenario, step_frames: int) -> dict:
         from citysim_twin.safety import compare
     except (ImportError, AttributeError):
         return {"available": False, "note": "citysim_twin.safety offers no compare()"}
-    from citysim_twin.sim.replay_plan import resample_tracks
+    from citysim_twin.replay.plan import resample_tracks
 
     report = compare(resample_tracks(observed, step_frames), outcome.tracks, scenario, n_boot=200)
     return {"available": True, "report": report}

@@ -36,8 +36,8 @@ def run(args) -> int:
     from citysim_twin.console import echo
     from citysim_twin.recordings import standard_sample_dir
     from citysim_twin.scenario import load_scenario
-    from citysim_twin.sim.synth_config import load_synth_config, parse_noise
-    from citysim_twin.sim.synthesize import synthesize
+    from citysim_twin.synth.config import load_synth_config, parse_noise
+    from citysim_twin.synth.synthesize import synthesize
 
     scenario = load_scenario(args.site)
     cfg = load_synth_config(scenario)

@@ -2,7 +2,7 @@
 
 ``protocol`` (wire format, versioned), ``frame`` (export-frame conversions), ``server`` (socket
 and state machine), ``recorder`` (outputs), ``client`` (:class:`Client`, for users). This package
-never imports libsumo: the SUMO side is :mod:`citysim_twin.sim.cosim_engine`. Spec:
+never imports libsumo: the SUMO side is :mod:`citysim_twin.cosim.engine`. Spec:
 ``docs/cosim_protocol.md``.
 """
 

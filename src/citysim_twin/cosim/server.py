@@ -1,7 +1,7 @@
 """The co-simulation server: one client, lockstep, over a loopback TCP socket.
 
 :class:`CosimServer` owns the socket and the protocol state machine (hello → step* → bye). It
-drives an *engine* (duck-typed; :class:`citysim_twin.sim.cosim_engine.CosimEngine` in practice)
+drives an *engine* (duck-typed; :class:`citysim_twin.cosim.engine.CosimEngine` in practice)
 that speaks SUMO net coordinates, and converts poses to and from the client's frame with
 :class:`~citysim_twin.cosim.frame.CosimFrame`. A bad message gets an ``error`` reply and changes
 nothing (the step counter only advances on a successful step), so the client can retry. The run
@@ -207,7 +207,7 @@ class CosimServer:
         }
 
     def _step(self, seq: int, poses: list[P.EgoPose], hello: dict) -> dict:
-        from citysim_twin.sim.cosim_engine import EngineError
+        from citysim_twin.cosim.engine import EngineError
 
         frame_name = hello["frame"]
         commands = ego_commands(self.frame, poses, frame_name, self._ego_sizes)
@@ -259,7 +259,7 @@ def ego_commands(frame: CosimFrame, poses: list[P.EgoPose], frame_name: str, siz
 
     ``sizes`` maps ego id → (length, width) fixed at first appearance [m].
     """
-    from citysim_twin.sim.cosim_engine import EgoCommand
+    from citysim_twin.cosim.engine import EgoCommand
 
     commands = []
     for pose in poses:

@@ -18,7 +18,7 @@ import pandas as pd
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.export.names import escape_prim_name
-from citysim_twin.export.usd_stage import set_stage_metadata, StageWriter
+from citysim_twin.export.usd_stage import StageWriter, set_stage_metadata
 from citysim_twin.geo import Georeference
 
 log = logging.getLogger(__name__)

@@ -178,7 +178,7 @@ def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: 
         site_link_mapping,
         tls_additional_xml,
     )
-    from citysim_twin.sim.tls_check import check_in_subprocess
+    from citysim_twin.network.tls_check import check_in_subprocess
 
     if inputs.signal_log is None:
         return None, None

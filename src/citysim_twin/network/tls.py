@@ -8,7 +8,7 @@ permissive ``g`` unless the scenario says ``rights = "with_through"``. ``[build.
 in the scenario overrides the computed links of any movement (``NBL = [0, 1]``).
 
 The static program has one phase per logged event, its durations the logged intervals on SUMO's
-millisecond clock, so it is the log at any step length (see :mod:`citysim_twin.sim.tls_check`).
+millisecond clock, so it is the log at any step length (see :mod:`citysim_twin.network.tls_check`).
 """
 
 from __future__ import annotations

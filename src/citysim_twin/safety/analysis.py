@@ -22,7 +22,11 @@ from citysim_twin import tracks as tr
 from citysim_twin.console import progress_task
 from citysim_twin.fileio import atomic_write_bytes, atomic_write_text, write_json
 from citysim_twin.safety.events import (
-    FREEWAY_TYPES, INTERSECTION_TYPES, EventParams, freeway_events, intersection_events,
+    FREEWAY_TYPES,
+    INTERSECTION_TYPES,
+    EventParams,
+    freeway_events,
+    intersection_events,
     pair_summary,
 )
 from citysim_twin.safety.lanes import lane_roles

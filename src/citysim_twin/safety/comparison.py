@@ -25,9 +25,18 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from citysim_twin.fileio import atomic_dir, atomic_write_bytes, atomic_write_text, write_json
+from citysim_twin.fileio import (
+    atomic_dir,
+    atomic_write_bytes,
+    atomic_write_text,
+    write_json,
+)
 from citysim_twin.safety.analysis import (
-    EVENTS_PARQUET, ConflictAnalysis, ConflictParams, analyse_conflicts, heat_grid,
+    EVENTS_PARQUET,
+    ConflictAnalysis,
+    ConflictParams,
+    analyse_conflicts,
+    heat_grid,
     load_conflict_outputs,
 )
 from citysim_twin.safety.events import FREEWAY_TYPES, INTERSECTION_TYPES

@@ -13,7 +13,6 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-
 log = logging.getLogger(__name__)
 
 

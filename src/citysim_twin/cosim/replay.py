@@ -4,7 +4,7 @@
 inserted at its observed entry and driven by SUMO's car-following model (calibrated vTypes when the
 network carries them); ``hybrid``: exact vehicles with their observed speed so model-driven ones
 react (``--simulate-ids`` picks the model-driven ones; ``--vtypes`` loads calibrated vTypes).
-The replay engine (:class:`citysim_twin.sim.replay.ReplayEngine`) is *attached* to the
+The replay engine (:class:`citysim_twin.replay.engine.ReplayEngine`) is *attached* to the
 co-simulation's SUMO and does one data step per simulation step (its step includes
 ``simulationStep``), so egos and replayed vehicles share one clock. When the recording ends,
 SUMO keeps running (model-driven vehicles finish their trips; no new replayed vehicles).
@@ -28,7 +28,7 @@ STEP_FRAMES = 3
 class ReplayBackground:
     """Adapter: a :class:`ReplayEngine` as a co-simulation :class:`Background`."""
 
-    replay: object  # citysim_twin.sim.replay.ReplayEngine
+    replay: object  # citysim_twin.replay.engine.ReplayEngine
     name: str = "exact"
     additional: tuple = ()  # extra SUMO additional files (calibrated vTypes)
     synthetic: bool = False  # the recording is synthetic (labelled so in outputs)
@@ -63,10 +63,10 @@ class ReplayBackground:
         """Plan the site's recording (first segment) on ``network`` for ``settings.mode``."""
         try:
             from citysim_twin.io.citysim import read_tracks
-            from citysim_twin.mapmatch import LaneIndex, match_tracks
             from citysim_twin.recordings import resolve_recording
-            from citysim_twin.sim.replay import ReplayEngine
-            from citysim_twin.sim.replay_plan import build_plan
+            from citysim_twin.replay.engine import ReplayEngine
+            from citysim_twin.replay.mapmatch import LaneIndex, match_tracks
+            from citysim_twin.replay.plan import build_plan
         except ImportError as exc:
             raise UserInputError(
                 f"replayed background traffic needs the replay part ({exc}); use --mode flows"
@@ -77,7 +77,7 @@ class ReplayBackground:
         first = tracks["segment"].min()
         tracks = tracks[tracks["segment"] == first].reset_index(drop=True)
         try:  # newer replay plans want the tracks on the step grid first
-            from citysim_twin.sim.replay_plan import resample_tracks
+            from citysim_twin.replay.plan import resample_tracks
 
             tracks = resample_tracks(tracks, STEP_FRAMES)
         except ImportError:
@@ -105,7 +105,7 @@ def hybrid_selection(tracks, spec: str | None) -> set[int]:
     """Model-driven track ids of a hybrid run: ``spec`` as ``citysim-twin replay --simulate-ids``
     (e.g. ``first:20``, ``random:50:1``), default every second vehicle by track id."""
     if spec:
-        from citysim_twin.sim.replay_select import select_vehicles
+        from citysim_twin.replay.select import select_vehicles
 
         return select_vehicles(tracks, spec)
     return set(sorted(int(t) for t in tracks["track_id"].unique())[1::2])

@@ -1,5 +1,5 @@
 """Signal replay check: step SUMO (libsumo) at the data rate and compare every link's state
-with the signal log at every step. Run in its own process (``python -m citysim_twin.sim.tls_check``),
+with the signal log at every step. Run in its own process (``python -m citysim_twin.network.tls_check``),
 because libsumo holds one simulation per process; :func:`check_in_subprocess` does that for the
 build.
 
@@ -35,7 +35,7 @@ def run_check(net_file: str, tls_file: str, log_states: list[str], bounds_ms: li
               tls_id: str, step_s: float) -> dict:
     """Step SUMO over the whole log and count the steps where the signal's state differs from
     the logged state (one SUMO state string per event, ``bounds_ms`` the event boundaries)."""
-    from citysim_twin.sim import session
+    from citysim_twin.sumo import session
 
     bounds = np.asarray(bounds_ms, np.int64)
     args = session.sumo_args(net_file, additional=[tls_file], step_length=step_s,
@@ -66,7 +66,7 @@ def check_in_subprocess(net_file, tls_file, log_states, bounds_ms, tls_id, step_
     payload = json.dumps({"net_file": str(net_file), "tls_file": str(tls_file),
                           "log_states": list(log_states), "bounds_ms": [int(b) for b in bounds_ms],
                           "tls_id": tls_id, "step_s": step_s})
-    proc = subprocess.run([sys.executable, "-m", "citysim_twin.sim.tls_check", "--stdin"],
+    proc = subprocess.run([sys.executable, "-m", "citysim_twin.network.tls_check", "--stdin"],
                           input=payload, check=False, capture_output=True, text=True, timeout=timeout_s)
     if proc.returncode != 0:
         raise ExternalToolError(f"signal replay check failed:\n{proc.stderr[-2000:]}")

@@ -13,14 +13,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from citysim_twin.cosim.demand import fringe_flows
+from citysim_twin.cosim.engine import CosimEngine, EngineConfig, RouteFileBackground
 from citysim_twin.cosim.frame import CosimFrame
 from citysim_twin.cosim.recorder import CosimRecorder
 from citysim_twin.cosim.server import CosimServer, ServerOptions
 from citysim_twin.errors import UserInputError
 from citysim_twin.network.netxml import read_location
 from citysim_twin.scenario import Scenario
-from citysim_twin.sim.cosim_demand import fringe_flows
-from citysim_twin.sim.cosim_engine import CosimEngine, EngineConfig, RouteFileBackground
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +95,7 @@ def make_background(scenario: Scenario, network: SiteNetwork, settings: CosimSet
         )
         return RouteFileBackground([flows])
     if settings.mode in REPLAY_MODES:
-        from citysim_twin.sim.cosim_replay import ReplayBackground
+        from citysim_twin.cosim.replay import ReplayBackground
 
         return ReplayBackground.for_site(scenario, network, settings)
     raise UserInputError(f"unknown co-simulation mode {settings.mode!r}; choose from {MODES}")

@@ -2,7 +2,7 @@
 
 Library API (also used by the co-simulation to drive background traffic)::
 
-    from citysim_twin.sim.replay import ReplayEngine
+    from citysim_twin.replay.engine import ReplayEngine
     engine = ReplayEngine(plan, net_file, additional=[tls_file])   # plan: replay_plan.build_plan
     sumo = engine.start()          # starts libsumo (or engine.attach(sumo) to a running one)
     while not engine.done:
@@ -42,8 +42,8 @@ import numpy as np
 import pandas as pd
 
 from citysim_twin.geo import Georeference
-from citysim_twin.sim import session
-from citysim_twin.sim.replay_plan import EXACT, MODEL, ReplayPlan
+from citysim_twin.replay.plan import EXACT, MODEL, ReplayPlan
+from citysim_twin.sumo import session
 
 log = logging.getLogger(__name__)
 
@@ -225,7 +225,7 @@ class ReplayEngine:
 
     def _vtype_for(self, vclass: str) -> str:
         """vType of a model-driven vehicle: by class name (``car``…), else by SUMO vClass."""
-        from citysim_twin.sim.synth_config import SUMO_VCLASS
+        from citysim_twin.synth.config import SUMO_VCLASS
 
         if vclass in self._types:
             return vclass

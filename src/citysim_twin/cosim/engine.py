@@ -1,6 +1,6 @@
 """libsumo side of the co-simulation bridge: one SUMO run stepped in lockstep with a client.
 
-:class:`CosimEngine` starts SUMO (through :mod:`citysim_twin.sim.session`), lets a background
+:class:`CosimEngine` starts SUMO (through :mod:`citysim_twin.sumo.session`), lets a background
 traffic source (flows, or the replay engine's exact / model / hybrid traffic) act before each
 step, inserts and moves the external egos with ``moveToXY`` (keepRoute 2: exact position, mapped
 onto the nearest lane, so they are real SUMO vehicles that others react to), advances one step and
@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from citysim_twin.errors import CitySimTwinError
-from citysim_twin.sim import session
+from citysim_twin.sumo import session
 
 log = logging.getLogger(__name__)
 

@@ -34,13 +34,23 @@ import pandas as pd
 from citysim_twin import __version__
 from citysim_twin.console import progress_task
 from citysim_twin.errors import UserInputError
-from citysim_twin.fileio import atomic_write_text, sha256_file, staged_outputs, write_json
+from citysim_twin.fileio import (
+    atomic_write_text,
+    sha256_file,
+    staged_outputs,
+    write_json,
+)
 from citysim_twin.geo import Georeference, wrap_angle
 from citysim_twin.scenario import Scenario
-from citysim_twin.sim import session
-from citysim_twin.sim.synth_config import NoiseModel, SynthConfig, load_synth_config
-from citysim_twin.sim.synth_demand import draw_vehicles, find_routes, routes_xml
-from citysim_twin.tracks import CORNER_COLUMNS, centre_from_front, conform, corners_from_pose
+from citysim_twin.sumo import session
+from citysim_twin.synth.config import NoiseModel, SynthConfig, load_synth_config
+from citysim_twin.synth.demand import draw_vehicles, find_routes, routes_xml
+from citysim_twin.tracks import (
+    CORNER_COLUMNS,
+    centre_from_front,
+    conform,
+    corners_from_pose,
+)
 from citysim_twin.units import CITYSIM_FPS
 
 log = logging.getLogger(__name__)

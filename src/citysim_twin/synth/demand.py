@@ -23,7 +23,7 @@ import numpy as np
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.geo import Georeference
-from citysim_twin.sim.synth_config import (
+from citysim_twin.synth.config import (
     APPROACHES,
     IDM_PARAMS,
     SUMO_VCLASS,

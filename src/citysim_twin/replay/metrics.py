@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from citysim_twin.sim.replay import DISTANCE_TOLERANCE_M, ReplayResult
-from citysim_twin.sim.replay_plan import EXACT, MODEL
+from citysim_twin.replay.engine import DISTANCE_TOLERANCE_M, ReplayResult
+from citysim_twin.replay.plan import EXACT, MODEL
 from citysim_twin.tracks import conform
 
 MIN_HEADWAY_SPEED = 1.0

@@ -25,10 +25,15 @@ import pandas as pd
 from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import write_json
 from citysim_twin.geo import Georeference
-from citysim_twin.mapmatch import LaneIndex, MatchOptions, MatchReport, match_tracks
-from citysim_twin.sim import replay_metrics
-from citysim_twin.sim.replay import ReplayEngine
-from citysim_twin.sim.replay_plan import build_plan, resample_tracks, step_length_s
+from citysim_twin.replay import metrics as replay_metrics
+from citysim_twin.replay.engine import ReplayEngine
+from citysim_twin.replay.mapmatch import (
+    LaneIndex,
+    MatchOptions,
+    MatchReport,
+    match_tracks,
+)
+from citysim_twin.replay.plan import build_plan, resample_tracks, step_length_s
 
 log = logging.getLogger(__name__)
 

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from citysim_twin.geo import Georeference
-from citysim_twin.sim import session
+from citysim_twin.sumo import session
 from citysim_twin.tracks import conform
 
 log = logging.getLogger(__name__)

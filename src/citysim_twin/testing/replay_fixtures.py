@@ -1,7 +1,7 @@
 """Shared inputs of the replay tests: a netgenerate grid with signals and SYNTHETIC ground truth.
 
 The ground truth is SUMO driving random routes freely, recorded as canonical tracks (see
-``citysim_twin.sim.replay_groundtruth``), so routes, lanes and signal states are known exactly.
+``citysim_twin.replay.groundtruth``), so routes, lanes and signal states are known exactly.
 """
 
 from __future__ import annotations

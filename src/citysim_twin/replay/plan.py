@@ -23,7 +23,7 @@ import pandas as pd
 from citysim_twin import tracks as tr
 from citysim_twin.errors import UserInputError
 from citysim_twin.geo import Georeference, wrap_angle
-from citysim_twin.mapmatch import LaneIndex, VehicleMatch
+from citysim_twin.replay.mapmatch import LaneIndex, VehicleMatch
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """SUMO-in-the-loop simulation of leader–follower pairs (for car-following calibration).
 
-One persistent libsumo simulation per process (see :mod:`citysim_twin.sim.session`) runs on a
+One persistent libsumo simulation per process (see :mod:`citysim_twin.sumo.session`) runs on a
 small generated network of ``n_slots`` parallel, unconnected, straight one-lane edges (built once
 with netconvert into the cache). Every pair runs on its own edge, so pairs never interact and many
 pairs (or many parameter candidates of one pair) advance together in one ``simulationStep``.
@@ -36,7 +36,7 @@ from citysim_twin.errors import ExternalToolError
 from citysim_twin.fileio import atomic_write_text
 from citysim_twin.network.netconvert import run_netconvert
 from citysim_twin.paths import cache_dir
-from citysim_twin.sim import session
+from citysim_twin.sumo import session
 
 log = logging.getLogger(__name__)
 

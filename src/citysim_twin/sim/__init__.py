@@ -1,1 +1,0 @@
-"""Everything that runs SUMO in-process through libsumo (the only package that imports it)."""
