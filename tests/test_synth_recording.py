@@ -179,7 +179,7 @@ def test_files_columns_and_conventions(recordings, site):
     assert np.abs(d[moving]).max() < 0.05
     assert df["course"].between(0, 360, inclusive="left").all()
     # heading is the compass bearing: image +X is north at this site (scenario), so equal course
-    assert np.abs(((df["heading"] - df["course"] + 180) % 360 - 180)).max() < 0.01
+    assert np.abs((df["heading"] - df["course"] + 180) % 360 - 180).max() < 0.01
     # feet = pixel * k, constant k
     k = df["carCenterXft"] / df["carCenterX"].where(df["carCenterX"] > 10)
     assert np.nanstd(k) < 1e-5 and np.nanmean(k) == pytest.approx(sc.georef.ft_per_px, rel=1e-6)

@@ -82,7 +82,7 @@ class Georeference:
         image_x_bearing_deg: float,
         anchor_px: tuple[float, float],
         approximate: bool = True,
-    ) -> "Georeference":
+    ) -> Georeference:
         """Georeference from an anchor pixel that sits at (origin_lat, origin_lon).
 
         ``px_per_m`` [px/m]; ``image_x_bearing_deg`` = compass bearing of image +X [deg].
@@ -102,11 +102,11 @@ class Georeference:
             approximate=approximate,
         )
 
-    def with_net_offset(self, net_offset: tuple[float, float]) -> "Georeference":
+    def with_net_offset(self, net_offset: tuple[float, float]) -> Georeference:
         """Same georeference, with SUMO net coordinates = local + ``net_offset``."""
         return replace(self, net_offset=(float(net_offset[0]), float(net_offset[1])))
 
-    def with_ft_per_px(self, ft_per_px: float, fit: GeorefFit | None = None) -> "Georeference":
+    def with_ft_per_px(self, ft_per_px: float, fit: GeorefFit | None = None) -> Georeference:
         """Same georeference with a (fitted) pixel scale [ft/px]."""
         return replace(self, ft_per_px=float(ft_per_px), scale_fit=fit)
 
@@ -221,7 +221,7 @@ class Georeference:
     # ---- fitting ------------------------------------------------------------------------
     def fitted_to_wgs84(
         self, x: np.ndarray, y: np.ndarray, lon: np.ndarray, lat: np.ndarray
-    ) -> "Georeference":
+    ) -> Georeference:
         """A copy whose similarity transform site → local is least-squares fitted to points.
 
         ``x, y`` site metres of points whose WGS84 position is ``lon, lat`` [deg]. The tmerc origin

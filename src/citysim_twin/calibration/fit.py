@@ -63,7 +63,7 @@ class PairFit:
         return asdict(self)
 
     @classmethod
-    def from_json(cls, d: dict) -> "PairFit":
+    def from_json(cls, d: dict) -> PairFit:
         return cls(**d)
 
 

@@ -51,7 +51,7 @@ class PairOptions:
     smooth_s: float = 1.0
     step_frames: int = 3
 
-    def validate(self) -> "PairOptions":
+    def validate(self) -> PairOptions:
         problems = []
         if not self.min_duration_s > 0:
             problems.append(f"--min-duration must be positive, got {self.min_duration_s}")

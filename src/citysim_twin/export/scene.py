@@ -95,7 +95,7 @@ class Scene:
     def triangles(self) -> int:
         return int(sum(p.mesh.n_faces for p in self.parts))
 
-    def untiled(self) -> "Scene":
+    def untiled(self) -> Scene:
         """The same scene with the per-tile pieces of merged parts joined into one part each."""
         merged: dict[tuple[str, str], list[Part]] = {}
         for p in self.parts:

@@ -28,7 +28,7 @@ class Polylines:
         return len(self.starts) - 1
 
     @classmethod
-    def from_list(cls, shapes: list) -> "Polylines":
+    def from_list(cls, shapes: list) -> Polylines:
         """Pack a list of (n_i, 2|3) sequences (z = 0 when 2D)."""
         arrays = [np.asarray(s, np.float64).reshape(-1, np.shape(s)[-1] if len(s) else 2) for s in shapes]
         lengths = np.array([len(a) for a in arrays], np.int64)
@@ -43,7 +43,7 @@ class Polylines:
         """Polyline index of every point."""
         return np.repeat(np.arange(self.count), np.diff(self.starts))
 
-    def cleaned(self, eps: float = 1e-4) -> tuple["Polylines", np.ndarray]:
+    def cleaned(self, eps: float = 1e-4) -> tuple[Polylines, np.ndarray]:
         """Drop consecutive duplicate points and polylines left with < 2 points.
 
         Returns the cleaned polylines and the indices (into ``self``) of the polylines kept.
@@ -74,7 +74,7 @@ class Polylines:
         s = self.arc_length()
         return s[self.starts[1:] - 1]
 
-    def refined(self, breaks: np.ndarray, break_owner: np.ndarray) -> "Polylines":
+    def refined(self, breaks: np.ndarray, break_owner: np.ndarray) -> Polylines:
         """Insert points at arc lengths ``breaks`` [m] of polylines ``break_owner``."""
         s = self.arc_length()
         own = self.owner()
@@ -93,7 +93,7 @@ class Polylines:
         np.cumsum(np.bincount(owners, minlength=self.count), out=starts[1:])
         return Polylines(pts, starts)
 
-    def sub_range(self, s0: np.ndarray, s1: np.ndarray) -> "Polylines":
+    def sub_range(self, s0: np.ndarray, s1: np.ndarray) -> Polylines:
         """The piece between arc lengths s0 and s1 [m] of each polyline (clipped to it)."""
         length = self.lengths()
         s0 = np.clip(s0, 0.0, length)
@@ -120,25 +120,25 @@ class TriMesh:
     face_owner: np.ndarray
 
     @classmethod
-    def empty(cls) -> "TriMesh":
+    def empty(cls) -> TriMesh:
         return cls(np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 2)), np.zeros(0, np.int64))
 
     @property
     def n_faces(self) -> int:
         return len(self.tris)
 
-    def compacted(self) -> "TriMesh":
+    def compacted(self) -> TriMesh:
         """Drop unreferenced points (renumbering the triangles)."""
         used = np.zeros(len(self.points), bool)
         used[self.tris.ravel()] = True
         remap = np.cumsum(used) - 1
         return TriMesh(self.points[used], remap[self.tris], self.st[used], self.face_owner)
 
-    def select_owner(self, owner: int) -> "TriMesh":
+    def select_owner(self, owner: int) -> TriMesh:
         """The faces of one owner as a self-contained mesh."""
         return self.select_faces(self.face_owner == owner)
 
-    def select_faces(self, mask: np.ndarray) -> "TriMesh":
+    def select_faces(self, mask: np.ndarray) -> TriMesh:
         return TriMesh(self.points, self.tris[mask], self.st, self.face_owner[mask]).compacted()
 
     def _face_cross(self) -> np.ndarray:
@@ -161,14 +161,14 @@ class TriMesh:
         n = self._face_cross()
         return 0.5 * np.sqrt(np.einsum("ij,ij->i", n, n))
 
-    def without_degenerate(self, min_area: float = 1e-6) -> "TriMesh":
+    def without_degenerate(self, min_area: float = 1e-6) -> TriMesh:
         """Drop faces with an area below ``min_area`` [m²] or a repeated vertex."""
         t = self.tris
         ok = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])
         ok &= self.face_areas() >= min_area
         return self.select_faces(ok) if not ok.all() else self
 
-    def lifted(self, dz: float) -> "TriMesh":
+    def lifted(self, dz: float) -> TriMesh:
         pts = self.points.copy()
         pts[:, 2] += dz
         return TriMesh(pts, self.tris, self.st, self.face_owner)

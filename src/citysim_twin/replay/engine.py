@@ -363,7 +363,7 @@ class ReplayEngine:
             if dist >= self.plan.vehicles[i].observed_distance_m - DISTANCE_TOLERANCE_M:
                 self._model_reached.add(i)
 
-    def run(self, advance: Callable[[int], None] | None = None) -> "ReplayResult":
+    def run(self, advance: Callable[[int], None] | None = None) -> ReplayResult:
         """Run to the end (``advance(n)`` is called per step, e.g. a progress bar) and finish."""
         while not self.done:
             self.step()

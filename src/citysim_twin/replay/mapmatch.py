@@ -72,7 +72,7 @@ class LaneIndex:
     _seg_bearing: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
-    def from_net(cls, net_file: str | Path, vclass: str = "passenger") -> "LaneIndex":
+    def from_net(cls, net_file: str | Path, vclass: str = "passenger") -> LaneIndex:
         """Index the lanes of ``net_file`` that allow ``vclass``."""
         import sumolib
 

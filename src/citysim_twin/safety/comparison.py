@@ -60,7 +60,7 @@ class Side:
     extent: tuple | None = None  # observed tracks' bounds (xmin, xmax, ymin, ymax) [m]
 
     @classmethod
-    def from_analyses(cls, label: str, analyses: list[ConflictAnalysis]) -> "Side":
+    def from_analyses(cls, label: str, analyses: list[ConflictAnalysis]) -> Side:
         parts = []
         for run, a in enumerate(analyses):
             parts.append(a.events.assign(run=run))
@@ -70,7 +70,7 @@ class Side:
                    any(a.report.get("synthetic") for a in analyses), len(analyses), durations)
 
     @classmethod
-    def from_outputs(cls, label: str, folder: Path) -> "Side":
+    def from_outputs(cls, label: str, folder: Path) -> Side:
         events, report = load_conflict_outputs(folder)
         dur = float(report.get("tracks", {}).get("duration_s", 0.0))
         extent = report.get("extent_m")

@@ -40,7 +40,7 @@ class Boxes:
     sin: np.ndarray
 
     @classmethod
-    def from_pose(cls, x, y, heading, speed, length, width, vx=None, vy=None) -> "Boxes":
+    def from_pose(cls, x, y, heading, speed, length, width, vx=None, vy=None) -> Boxes:
         x, y, heading, speed = (np.asarray(a, np.float64) for a in (x, y, heading, speed))
         if vx is None:
             vx, vy = speed * np.cos(heading), speed * np.sin(heading)
@@ -52,7 +52,7 @@ class Boxes:
             cos=np.cos(heading), sin=np.sin(heading),
         )
 
-    def take(self, idx: np.ndarray) -> "Boxes":
+    def take(self, idx: np.ndarray) -> Boxes:
         """The boxes at positions ``idx`` (fancy indexing)."""
         return Boxes(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
 

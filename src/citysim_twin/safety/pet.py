@@ -364,7 +364,7 @@ class _Jobs:
     pair_b: np.ndarray
 
     @classmethod
-    def of(cls, p: Pieces, cell_m: float, horizon: float) -> "_Jobs | None":
+    def of(cls, p: Pieces, cell_m: float, horizon: float) -> _Jobs | None:
         occ, occ_piece = _cell_occupancy(p, cell_m)
         e, f, gap = _cell_pairs(occ, horizon)
         if len(e) == 0:
@@ -443,7 +443,7 @@ class _Jobs:
             work(ia[own], ib[own], self.pair_id[sel][j][own])
 
 
-def _centre_chunk(p: Pieces, ia, ib, pid, best: "_Best") -> None:
+def _centre_chunk(p: Pieces, ia, ib, pid, best: _Best) -> None:
     keep = pid >= 0
     ia, ib, pid = ia[keep], ib[keep], pid[keep]
     found, cta, ctb, _, _ = centre_crossings(p, ia, ib)

@@ -68,7 +68,7 @@ class NoiseModel:
     dropped_row_rate: float = 0.002
 
     @classmethod
-    def off(cls) -> "NoiseModel":
+    def off(cls) -> NoiseModel:
         return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     @property
@@ -102,7 +102,7 @@ class SynthConfig:
     def with_options(
         self, *, minutes: float | None = None, seed: int | None = None,
         noise: NoiseModel | None = None, demand_scale: float | None = None,
-    ) -> "SynthConfig":
+    ) -> SynthConfig:
         """A copy with command-line overrides applied (``None`` keeps the scenario's value)."""
         changes: dict[str, Any] = {}
         if minutes is not None:

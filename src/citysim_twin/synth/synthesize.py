@@ -286,7 +286,7 @@ def synthesize(
     return meta
 
 
-def _run(writer: "_SegmentWriter", args, cfg: SynthConfig, n_frames: int, seg_frames: int
+def _run(writer: _SegmentWriter, args, cfg: SynthConfig, n_frames: int, seg_frames: int
          ) -> tuple[list[dict], dict, str]:
     """Run SUMO; each segment is written as soon as its last frame is bracketed by steps."""
     sim = session.start(args)
