@@ -12,11 +12,22 @@ import numpy as np
 
 from citysim_twin.cosim import Client
 
+
+def heading(a: list[float], b: list[float]) -> float:
+    """Direction from point a to point b [rad, counter-clockwise from +x]."""
+    return math.atan2(b[1] - a[1], b[0] - a[0])
+
+
+def turn_angle(link: dict) -> float:
+    """How far a signal link turns: its exit lane's heading minus its approach's [rad, 0..pi]."""
+    exit_heading = heading(*link["to_shape"][:2])
+    approach_heading = heading(*link["from_shape"][-2:])
+    return abs(math.remainder(exit_heading - approach_heading, math.tau))
+
+
 with Client(port=int(sys.argv[1]) if len(sys.argv) > 1 else 8815, name="example ego") as sim:
     tls = sim.welcome["traffic_lights"][0]
-    heading = lambda a, b: math.atan2(b[1] - a[1], b[0] - a[0])
-    turn = lambda l: abs(math.remainder(heading(*l["to_shape"][:2]) - heading(*l["from_shape"][-2:]), math.tau))
-    link = min((l for l in tls["links"] if l["from_lane"]), key=turn)  # a through movement
+    link = min((lk for lk in tls["links"] if lk["from_lane"]), key=turn_angle)  # a through movement
     path = np.array(link["from_shape"] + link["to_shape"])  # approach, then the exit lane
     seg = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
     stop_s = seg[len(link["from_shape"]) - 1] - 3.0  # stop 3 m before the line (box centre)

@@ -17,7 +17,7 @@ IDM = get_model("idm")
 def _runs(dt: float, n: int, seed: int) -> list[PairRun]:
     rng = np.random.default_rng(seed)
     runs = []
-    for i in range(n):
+    for _ in range(n):
         v = leader_profile(rng, int(40 / dt) + 1, dt)
         front = 50.0 + np.r_[0.0, np.cumsum(v[1:] * dt)]
         attrs = {

@@ -70,7 +70,7 @@ def drive(client: Client, steps: int, *, turn: bool = True):
     """A fixed ego path: eastbound on W_in, then a left turn through the junction."""
     states = []
     x, y, yaw = -150.0, -4.8, 0.0
-    for k in range(steps):
+    for _ in range(steps):
         if turn and x > -10 and yaw < math.pi / 2:
             yaw = min(math.pi / 2, yaw + 0.05)
         x += 1.2 * math.cos(yaw)
@@ -315,7 +315,7 @@ def test_fuzzed_messages_never_crash_or_desynchronise(net, tmp_path):
         sock = client.sock
         good = {"id": "ego", "x": -100.0, "y": -4.8, "yaw": 0.0}
         advanced = 0
-        for i in range(300):
+        for _ in range(300):
             pick = rng.random()
             if pick < 0.3:
                 payload = rng.randbytes(rng.randint(0, 40))

@@ -98,9 +98,12 @@ def test_same_input_same_output_and_no_partial_files(world, tmp_path):
     target = tmp_path / "interrupted"
     target.mkdir()
 
-    def interrupt(n, count=[0]):
-        count[0] += 1
-        if count[0] > 50:
+    calls = 0
+
+    def interrupt(n):
+        nonlocal calls
+        calls += 1
+        if calls > 50:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
