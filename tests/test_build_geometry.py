@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from citysim_twin.errors import UserInputError
-from citysim_twin.network.refine import nearest_on_polyline, strip_directions
+from citysim_twin.network.geometry import nearest_on_polyline
+from citysim_twin.network.refine import strip_directions
 from citysim_twin.network.strips import (
     check_inside_frame,
     group_carriageways,

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from pxr import Tf
 
 from citysim_twin.export import polygons, strips
+from citysim_twin.export.mesh import split_by_owner
 from citysim_twin.export.names import escape_prim_name, unescape_prim_name
 from citysim_twin.export.strips import Polylines
 
@@ -18,7 +19,7 @@ from citysim_twin.export.strips import Polylines
 def test_straight_strip_area_and_uvs():
     lines = Polylines.from_list([[(0, 0), (10, 0), (25, 0)], [(0, 5), (0, 25)]])
     m = strips.strip_mesh(lines, np.array([1.6, 1.75]))
-    areas = {k: v.face_areas().sum() for k, v in strips.split_by_owner(m).items()}
+    areas = {k: v.face_areas().sum() for k, v in split_by_owner(m).items()}
     assert areas[0] == pytest.approx(25 * 3.2)
     assert areas[1] == pytest.approx(20 * 3.5)
     assert (m.face_normals()[:, 2] > 0.999).all()

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
-from citysim_twin.export.strips import TriMesh, concat
+from citysim_twin.export.mesh import TriMesh, concat
 
 
 def valid_polygons(rings: list, min_area: float = 0.05) -> tuple[np.ndarray, np.ndarray]:

@@ -16,8 +16,9 @@ import numpy as np
 
 from citysim_twin.export import polygons as poly
 from citysim_twin.export import strips
+from citysim_twin.export.mesh import TriMesh, concat, split_by_owner
 from citysim_twin.export.netgeom import NetGeometry
-from citysim_twin.export.strips import Polylines, TriMesh
+from citysim_twin.export.strips import Polylines
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +104,7 @@ class Scene:
         parts = []
         for pieces in merged.values():
             first = pieces[0]
-            mesh = first.mesh if len(pieces) == 1 else strips.concat([p.mesh for p in pieces])
+            mesh = first.mesh if len(pieces) == 1 else concat([p.mesh for p in pieces])
             parts.append(Part(first.group, first.sid, mesh, first.material, first.semantic,
                               first.attrs, (0, 0)))
         return Scene(parts, self.props, self.bounds, self.stats)
@@ -135,7 +136,7 @@ def build_scene(
     lifted = Polylines(lanes.points.copy(), lanes.starts)
     lifted.points[:, 2] += z_lift[lanes.owner()]
     surf = strips.strip_mesh(lifted, width / 2.0)
-    for i, m in strips.split_by_owner(surf).items():
+    for i, m in split_by_owner(surf).items():
         k = int(kept[i])
         parts.append(Part(
             "Lanes", geom.lane_ids[k], m, LANE_MATERIAL[kinds[i]], LANE_SEMANTIC[kinds[i]],
@@ -158,7 +159,7 @@ def build_scene(
     jpoly, jown = poly.valid_polygons(geom.junction_rings)
     jmesh = poly.triangulate(jpoly, jown, geom.junction_z)
     j_tile = tile_of(np.array([r.mean(axis=0) for r in geom.junction_rings])) if geom.junction_rings else []
-    for j, m in strips.split_by_owner(jmesh).items():
+    for j, m in split_by_owner(jmesh).items():
         parts.append(Part(
             "Junctions", geom.junction_ids[j], m, "junction_asphalt", "junction",
             {"sumo:id": geom.junction_ids[j], "sumo:type": geom.junction_type[j]}, tuple(j_tile[j]),
@@ -230,7 +231,7 @@ def _merged_by_tile(mesh, kept, lane_tile, group, name, material, semantic) -> l
 
 def _split_by_tile(mesh, face_tile, group, name, material, semantic, attrs) -> list[Part]:
     keys, key_of_face = np.unique(face_tile, axis=0, return_inverse=True)
-    pieces = strips.split_by_owner(
+    pieces = split_by_owner(
         TriMesh(mesh.points, mesh.tris, mesh.st, key_of_face.ravel().astype(np.int64))
     ) if len(keys) > 1 else {0: mesh}
     return [
@@ -312,14 +313,14 @@ def _building_parts(buildings_local, tile_of) -> list[Part]:
     ok = (shapely.get_type_id(parts_g) == 3) & (shapely.area(parts_g) > 0.5)
     parts_g, owner = parts_g[ok], owner[ok]
     roofs, walls = poly.prisms(parts_g, owner, np.asarray(bases), np.asarray(heights))
-    roof_parts = strips.split_by_owner(roofs)
-    wall_parts = strips.split_by_owner(walls)
+    roof_parts = split_by_owner(roofs)
+    wall_parts = split_by_owner(walls)
     centre = tile_of(np.array([np.mean(np.asarray(o), axis=0) for o in rings]))
     out = []
     for b in sorted(set(roof_parts) | set(wall_parts)):
         osm_id, _, _, h, base, kind = buildings_local[b]
         pieces = [m for m in (wall_parts.get(b), roof_parts.get(b)) if m is not None]
-        mesh = strips.concat(pieces)
+        mesh = concat(pieces)
         out.append(Part("Buildings", osm_id, mesh, "building", "building",
                         {"osm:id": osm_id, "osm:building": kind, "height_m": float(h)}, tuple(centre[b])))
     return out

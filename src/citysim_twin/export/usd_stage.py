@@ -29,7 +29,7 @@ import numpy as np
 
 from citysim_twin.export.names import escape_prim_name
 from citysim_twin.export.scene import MATERIALS, Part, Props, Scene
-from citysim_twin.export.strips import concat
+from citysim_twin.export.mesh import concat
 
 log = logging.getLogger(__name__)
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from citysim_twin.export.strips import TriMesh
+from citysim_twin.export.mesh import TriMesh
 
 log = logging.getLogger(__name__)
 

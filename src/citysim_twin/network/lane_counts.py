@@ -24,6 +24,7 @@ from lxml import etree
 
 from citysim_twin.geo import Georeference
 from citysim_twin.network import netconvert as nc
+from citysim_twin.network.geometry import DIRECTION_TOL_DEG, nearest_on_polyline, strip_in_net
 from citysim_twin.network.netxml import NetSummary
 
 COUNT_RADIUS_M = 5.0
@@ -63,12 +64,6 @@ def _keep_nearest(candidates: np.ndarray, targets: np.ndarray) -> list[int]:
 def lane_count_changes(strips, directions, net: NetSummary, georef: Georeference
                        ) -> list[LaneCountChange]:
     """Edges whose lane count differs from the number of polygons running along them."""
-    from citysim_twin.network.refine import (
-        DIRECTION_TOL_DEG,
-        nearest_on_polyline,
-        strip_in_net,
-    )
-
     cos_tol = math.cos(math.radians(DIRECTION_TOL_DEG))
     per_edge: dict[str, dict[int, np.ndarray]] = {}
     for s in strips:

@@ -30,6 +30,7 @@ import numpy as np
 
 from citysim_twin.geo import Georeference
 from citysim_twin.network import netconvert as nc
+from citysim_twin.network.geometry import DIRECTION_TOL_DEG, nearest_on_polyline, strip_in_net
 from citysim_twin.network.lane_counts import apply_lane_counts, lane_count_changes
 from citysim_twin.network.netxml import NetLane, NetSummary, read_net
 from citysim_twin.network.strips import (
@@ -46,7 +47,6 @@ MATCH_RADIUS_M = 2.5
 """A centre-line sample matches a lane closer than this [m]."""
 MATCH_FRACTION = 0.6
 """A polygon is matched when at least this fraction of its samples match a lane [-]."""
-DIRECTION_TOL_DEG = 30.0
 LANE_COUNT_ROUNDS = 3
 """Lane-count patch rounds at most (each may bring more polygons within reach) [-]."""
 TAPER_SPREAD_M = 0.6
@@ -58,36 +58,6 @@ TAPER_MIN_FRACTION = 0.6
 width (a merge or diverge taper) [-]."""
 TAPER_MAX_PIECES = 12
 """Most pieces over one taper [-] (long freeway tapers get longer pieces)."""
-
-
-@dataclass
-class PolylineHit:
-    """Nearest point of a polyline to each query point."""
-
-    distance: np.ndarray   # (M,) [m]
-    station: np.ndarray    # (M,) arc length along the polyline [m]
-    tangent: np.ndarray    # (M,2) unit direction of the nearest segment
-    interior: np.ndarray   # (M,) bool: the foot is not clamped to an end of the polyline
-    foot: np.ndarray       # (M,2)
-
-
-def nearest_on_polyline(points: np.ndarray, line: np.ndarray) -> PolylineHit:
-    """Vectorised point-to-polyline projection."""
-    a, b = line[:-1], line[1:]
-    ab = b - a
-    seg_len = np.linalg.norm(ab, axis=1)
-    seg_len = np.where(seg_len > 1e-12, seg_len, 1e-12)
-    rel = points[:, None, :] - a[None, :, :]
-    t = np.einsum("mkd,kd->mk", rel, ab) / seg_len[None, :] ** 2
-    tc = np.clip(t, 0.0, 1.0)
-    foot = a[None] + tc[..., None] * ab[None]
-    dist = np.linalg.norm(points[:, None, :] - foot, axis=2)
-    k = np.argmin(dist, axis=1)
-    m = np.arange(len(points))
-    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-    station = cum[k] + tc[m, k] * seg_len[k]
-    interior = ~(((k == 0) & (t[m, k] < 0)) | ((k == len(ab) - 1) & (t[m, k] > 1)))
-    return PolylineHit(dist[m, k], station, ab[k] / seg_len[k, None], interior, foot[m, k])
 
 
 def strip_directions(strips: list[LaneStrip], *, gap_m: float = 1.5) -> dict[int, np.ndarray]:
@@ -146,17 +116,6 @@ class LaneMatch:
 
 def _r(v):
     return None if v is None else round(float(v), 4)
-
-
-def strip_in_net(strip: LaneStrip, georef: Georeference, thinned: bool = False
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """(centre points (M,2), axis direction) of a strip in net coordinates: the measured
-    cross-section midpoints, or (``thinned``) the thinned centre-line used for patching."""
-    pts = strip.patch_centre() if thinned else strip.centre
-    x, y = georef.site_to_sumo(pts[:, 0], pts[:, 1])
-    c = np.c_[x, y]
-    d = c[-1] - c[0]
-    return c, d / np.linalg.norm(d)
 
 
 def match_strip(strip: LaneStrip, direction: np.ndarray | None, net: NetSummary,

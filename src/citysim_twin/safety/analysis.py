@@ -10,6 +10,7 @@ the grids the plots need); :func:`write_conflict_outputs` writes the files of
 from __future__ import annotations
 
 import io
+import json
 import logging
 import time
 from dataclasses import asdict, dataclass, field
@@ -20,17 +21,19 @@ import pandas as pd
 
 from citysim_twin import tracks as tr
 from citysim_twin.console import progress_task
+from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import atomic_write_bytes, atomic_write_text, write_json
 from citysim_twin.safety.events import (
-    FREEWAY_TYPES,
-    INTERSECTION_TYPES,
     EventParams,
+    event_types,
     freeway_events,
     intersection_events,
     pair_summary,
 )
+from citysim_twin.safety.grid import heat_grid
 from citysim_twin.safety.lanes import lane_roles
 from citysim_twin.safety.pet import PetParams, pair_pet
+from citysim_twin.safety.plots import write_plots
 from citysim_twin.safety.ttc_scan import frame_stride, infer_fps, scan_ttc
 
 log = logging.getLogger(__name__)
@@ -83,32 +86,13 @@ class ConflictAnalysis:
 
     @property
     def event_types(self) -> tuple[str, ...]:
-        return FREEWAY_TYPES if self.kind == "freeway" else INTERSECTION_TYPES
-
-
-def heat_edges(extent, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Bin edges [m] of the heat grid covering ``extent``."""
-    xmin, xmax, ymin, ymax = extent
-    nx = max(1, int(np.ceil((xmax - xmin) / cell_m)))
-    ny = max(1, int(np.ceil((ymax - ymin) / cell_m)))
-    return xmin + cell_m * np.arange(nx + 1), ymin + cell_m * np.arange(ny + 1)
-
-
-def heat_grid(x, y, extent, cell_m: float) -> np.ndarray:
-    """Counts per cell (shape ny, nx) of points x, y [m] on the grid of :func:`heat_edges`."""
-    ex, ey = heat_edges(extent, cell_m)
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    ok = np.isfinite(x) & np.isfinite(y)
-    counts, _, _ = np.histogram2d(y[ok], x[ok], bins=[ey, ex])
-    return counts
+        return event_types(self.kind)
 
 
 def analyse_conflicts(tracks: pd.DataFrame, scenario, params: ConflictParams = ConflictParams(),
                       *, label: str | None = None) -> ConflictAnalysis:
     """Events and counts of a canonical track table (any source) at ``scenario``'s site."""
     if tracks.empty:
-        from citysim_twin.errors import UserInputError
-
         raise UserInputError(f"{label or 'tracks'}: the track table has no rows")
     fps = infer_fps(tracks)
     step = frame_stride(fps, params.step_s) / fps
@@ -149,8 +133,7 @@ def analyse_conflicts(tracks: pd.DataFrame, scenario, params: ConflictParams = C
     sample = tracks.iloc[:: max(1, frame_stride(fps, 1.0))]
     density = heat_grid(sample["x"], sample["y"], extent, params.heat_cell_m)
     kind = scenario.kind
-    types = FREEWAY_TYPES if kind == "freeway" else INTERSECTION_TYPES
-    report = conflict_report(events, params, types)
+    report = conflict_report(events, params, event_types(kind))
     report.update({
         "report_version": REPORT_VERSION,
         "site": scenario.name,
@@ -221,8 +204,6 @@ def events_parquet_bytes(events: pd.DataFrame) -> bytes:
 
 def write_conflict_outputs(analysis: ConflictAnalysis, out_dir: str | Path) -> dict[str, Path]:
     """Events (Parquet, CSV), report JSON and PNG plots into ``out_dir``, each atomically."""
-    from citysim_twin.safety.plots import write_plots
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {
@@ -240,10 +221,6 @@ def write_conflict_outputs(analysis: ConflictAnalysis, out_dir: str | Path) -> d
 
 def load_conflict_outputs(folder: str | Path) -> tuple[pd.DataFrame, dict]:
     """Events table and report of a folder written by :func:`write_conflict_outputs`."""
-    import json
-
-    from citysim_twin.errors import UserInputError
-
     folder = Path(folder)
     ev, rep = folder / EVENTS_PARQUET, folder / REPORT_JSON
     for p in (ev, rep):

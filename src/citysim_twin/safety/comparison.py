@@ -36,10 +36,10 @@ from citysim_twin.safety.analysis import (
     ConflictAnalysis,
     ConflictParams,
     analyse_conflicts,
-    heat_grid,
     load_conflict_outputs,
 )
-from citysim_twin.safety.events import FREEWAY_TYPES, INTERSECTION_TYPES
+from citysim_twin.safety.events import event_types
+from citysim_twin.safety.grid import heat_grid
 
 log = logging.getLogger(__name__)
 
@@ -172,7 +172,7 @@ def compare_events(observed: Side, simulated: Side, *, site: str, kind: str,
 
     ``block_s``: bootstrap block length [s]; default: 1/20 of the shorter side, within 5–60 s.
     """
-    types = FREEWAY_TYPES if kind == "freeway" else INTERSECTION_TYPES
+    types = event_types(kind)
     if block_s is None:
         shorter = min(observed.duration_s, simulated.duration_s)
         block_s = float(np.clip(shorter / 20.0, 5.0, 60.0))
@@ -292,7 +292,7 @@ def _distribution_png(observed: Side, simulated: Side, col: str, types, cap: flo
 
 def _write_plots(folder: Path, observed: Side, simulated: Side, site: str, kind: str,
                  params: ConflictParams, report_extent=None) -> dict[str, str]:
-    types = FREEWAY_TYPES if kind == "freeway" else INTERSECTION_TYPES
+    types = event_types(kind)
     extent = tuple(report_extent) if report_extent else _extent(observed.events,
                                                                    simulated.events)
     cell = params.heat_cell_m * 2

@@ -27,6 +27,12 @@ from citysim_twin.safety.measures import heading_difference_deg
 INTERSECTION_TYPES = ("rear_end", "merging", "crossing")
 FREEWAY_TYPES = ("cut_in", "merge", "diverge", "following")
 
+
+def event_types(kind: str) -> tuple[str, ...]:
+    """The conflict types reported for a site of ``kind`` ("freeway" or "intersection")."""
+    return FREEWAY_TYPES if kind == "freeway" else INTERSECTION_TYPES
+
+
 EVENT_COLUMNS = (
     "segment", "event_type", "track_a", "track_b",
     "min_ttc_box", "t_min_ttc_box", "min_ttc_centre", "t_min_ttc_centre",

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from citysim_twin.fileio import atomic_write_bytes
+from citysim_twin.safety.grid import heat_grid
 
 HEATMAP_TTC = "heatmap_ttc.png"
 HEATMAP_PET = "heatmap_pet.png"
@@ -44,8 +45,6 @@ def _background(ax, density: np.ndarray, extent) -> None:
 def heatmap_panels(panels: list[tuple[str, np.ndarray, np.ndarray]], density, extent,
                    cell_m: float, title: str, *, cmap="hot_r"):
     """One panel per (label, x, y): conflict counts per cell over the trajectory density."""
-    from citysim_twin.safety.analysis import heat_grid
-
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 5.0), squeeze=False)
     grids = [heat_grid(x, y, extent, cell_m) for _, x, y in panels]
