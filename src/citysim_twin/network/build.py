@@ -15,7 +15,7 @@ import json
 import logging
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +27,7 @@ from citysim_twin.geo import Georeference, tmerc_proj4
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.netxml import read_net
 from citysim_twin.paths import cache_dir
-from citysim_twin.scenario import Scenario
+from citysim_twin.scenario import Scenario, load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -214,10 +214,32 @@ def _refine(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: B
     return refine_network(net_path, work, site, scenario, inputs.settings, georef, report)
 
 
+def with_georeference(scenario: Scenario, georef: Georeference | None) -> Scenario:
+    """``scenario`` whose georeference is ``georef`` (e.g. one fitted to a recording), net offset
+    cleared (the net sets it); ``scenario`` itself when ``georef`` is None."""
+    if georef is None:
+        return scenario
+    return replace(scenario, georef=georef.with_net_offset((0.0, 0.0)))
+
+
+def georef_key(georef: Georeference) -> str:
+    """Hash of a georeference's transform (without its net offset, which the net decides)."""
+    blob = json.dumps(georef.with_net_offset((0.0, 0.0)).describe(), sort_keys=True, default=str)
+    return sha256_bytes(blob.encode())
+
+
 def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | None = None,
-               signal_log: str | Path | None = None) -> BuiltNetwork:
-    """Build ``scenario``'s network into ``out_dir`` (the folder that receives the files)."""
+               signal_log: str | Path | None = None,
+               georef: Georeference | None = None) -> BuiltNetwork:
+    """Build ``scenario``'s network into ``out_dir`` (the folder that receives the files).
+
+    ``georef`` overrides the scenario's georeference (lane polygons px → metres, site → local)
+    with the one fitted to a recording: ``build_report.json`` then says ``"source": "fitted"``
+    under ``georeference`` (else ``"scenario estimate"``), and the build key includes it.
+    """
     t0 = time.perf_counter()
+    override = georef
+    scenario = with_georeference(scenario, georef)
     inputs = site_inputs(scenario, osm, signal_log)
     out_dir = Path(out_dir)
     site = scenario.name
@@ -255,10 +277,11 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         write_sumocfg(sumocfg, net_path, [tls_file] if tls_file else [])
         report.update(edges=net.edges, junctions=net.junctions, tls=len(net.tls_ids))
         report.setdefault("signal_mismatch_steps", None)
-        report["georeference"] = georef.describe()
+        report["georeference"] = georef.describe() | {
+            "source": "fitted" if override is not None else "scenario estimate"}
         report["seconds"] = round(time.perf_counter() - t0, 3)
         write_json(work / "build_report.json", report)
-        write_json(work / "provenance.json", _provenance(scenario, inputs, options) | {
+        write_json(work / "provenance.json", _provenance(scenario, inputs, options, override) | {
             "intermediate_files": {p.name: sha256_file(p) for p in sorted(stage.iterdir())}})
     final_dir = out_dir
     return BuiltNetwork(
@@ -271,10 +294,11 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
     )
 
 
-def _provenance(scenario: Scenario, inputs: BuildInputs, options: list[str]) -> dict:
+def _provenance(scenario: Scenario, inputs: BuildInputs, options: list[str],
+                georef: Georeference | None = None) -> dict:
     return {
         "site": scenario.name,
-        "build_key": build_key(scenario, inputs),
+        "build_key": build_key(scenario, inputs, georef),
         "inputs": {k: {"path": str(p), "sha256": sha256_file(p)}
                    for k, p in inputs.files(scenario.path).items()},
         "versions": {"citysim_twin": __version__, "netconvert": nc.sumo_version(),
@@ -306,11 +330,15 @@ def _library_versions() -> dict[str, str]:
     return out
 
 
-def build_key(scenario: Scenario, inputs: BuildInputs) -> str:
-    """Hash of everything a build depends on (input bytes, code, versions, settings)."""
-    blob = json.dumps({"hashes": inputs.hashes(scenario.path), "version": __version__,
-                       "format": BUILD_FORMAT, "code": code_hash(), "sumo": nc.sumo_version(),
-                       "settings": inputs.settings}, sort_keys=True, default=str)
+def build_key(scenario: Scenario, inputs: BuildInputs, georef: Georeference | None = None) -> str:
+    """Hash of everything a build depends on (input bytes, code, versions, settings and, when
+    the scenario's is overridden, the georeference)."""
+    parts = {"hashes": inputs.hashes(scenario.path), "version": __version__,
+             "format": BUILD_FORMAT, "code": code_hash(), "sumo": nc.sumo_version(),
+             "settings": inputs.settings}
+    if georef is not None:
+        parts["georeference"] = georef_key(georef)
+    blob = json.dumps(parts, sort_keys=True, default=str)
     return sha256_bytes(blob.encode())
 
 
@@ -325,24 +353,31 @@ def load_built(folder: Path, scenario: Scenario) -> BuiltNetwork:
                         report, georef, fixed if fixed.is_file() else None)
 
 
-def ensure_network(scenario: Scenario | str, out_dir: str | Path | None = None) -> BuiltNetwork:
+def ensure_network(scenario: Scenario | str, out_dir: str | Path | None = None, *,
+                   georef: Georeference | None = None) -> BuiltNetwork:
     """The site's built network: reuse an up-to-date build in the cache, else build it.
 
-    ``out_dir`` None → ``<cache>/networks/<site>/``; otherwise that folder (rebuilt unless its
-    provenance shows the same inputs).
+    ``out_dir`` None → ``<cache>/networks/<site>/`` (with ``georef``:
+    ``<cache>/networks/<site>@<georef hash>/``); otherwise that folder (rebuilt unless its
+    provenance shows the same inputs). ``georef`` overrides the scenario's georeference (see
+    :func:`build_site`) and is part of the build key.
     """
     if isinstance(scenario, str):
-        from citysim_twin.scenario import load_scenario
-
         scenario = load_scenario(scenario)
-    folder = Path(out_dir) if out_dir is not None else cache_dir() / "networks" / scenario.name
-    key = build_key(scenario, site_inputs(scenario))
+    if out_dir is not None:
+        folder = Path(out_dir)
+    elif georef is None:
+        folder = cache_dir() / "networks" / scenario.name
+    else:
+        folder = cache_dir() / "networks" / f"{scenario.name}@{georef_key(georef)[:12]}"
+    key = build_key(scenario, site_inputs(scenario), georef)
+    scenario = with_georeference(scenario, georef)
     if _is_current(folder, key):
         log.debug("reusing the network build in %s", folder)
         return load_built(folder, scenario)
     log.info("building the %s network into %s", scenario.name, folder)
     try:
-        return build_site(scenario, folder)
+        return build_site(scenario, folder, georef=georef)
     except OSError:
         # another process may have put the same build in place while this one was building
         if _is_current(folder, key):
