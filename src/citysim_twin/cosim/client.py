@@ -13,6 +13,7 @@ export's local metres, or ``"wgs84"``: lon/lat degrees), yaw [rad] counter-clock
 from __future__ import annotations
 
 import socket
+from collections.abc import Sequence
 from typing import Any
 
 from citysim_twin.cosim import protocol as P
@@ -30,7 +31,10 @@ class ServerError(Exception):
 
 class Client:
     """One lockstep connection. ``frame``: "local" or "wgs84"; ``layout``: "records" (a map per
-    vehicle) or "columns" (a map of arrays, faster for many vehicles); ``timeout`` [s] per reply."""
+    vehicle) or "columns" (a map of arrays, faster for many vehicles); ``encoding``: "plain" or,
+    with ``columns``, "packed" (numeric columns arrive as numpy arrays, decoded from one binary
+    blob each — the fastest; an older server answers with plain lists); ``timeout`` [s] per
+    reply."""
 
     spin_s: float = 0.003
     """How long [s] :meth:`receive` polls the socket without sleeping before it blocks: a
@@ -44,6 +48,7 @@ class Client:
         *,
         frame: str = "local",
         layout: str = "records",
+        encoding: str = "plain",
         name: str = "citysim-twin client",
         timeout: float = 30.0,
         max_message_bytes: int = 64 * P.DEFAULT_MAX_MESSAGE_BYTES,
@@ -61,10 +66,14 @@ class Client:
         self.seq = 0
         self.closed = False
         self.ended = False  # the server sent its final state (--max-steps reached)
-        self.welcome = self.request(
-            {"type": "hello", "protocol": P.PROTOCOL_VERSION, "client": name, "frame": frame,
-             "layout": layout}
-        )
+        hello: dict[str, Any] = {"type": "hello", "protocol": P.PROTOCOL_VERSION, "client": name,
+                                 "frame": frame, "layout": layout}
+        if encoding != "plain":  # a revision-1 addition: old clients' hello stays as it was
+            hello["encoding"] = encoding
+        self._packed_dtypes: dict[str, str] | None = None
+        self.welcome = self.request(hello)
+        if self.welcome.get("encoding") == "packed":
+            self._packed_dtypes = dict(self.welcome.get("packed_dtypes") or P.PACKED_DTYPES)
 
     # ---- raw messaging -------------------------------------------------------------------
     def send(self, message: dict[str, Any]) -> None:
@@ -75,6 +84,8 @@ class Client:
                                spin_s=self.spin_s)
         if reply["type"] == "error":
             raise ServerError(reply.get("code", "?"), reply.get("message", ""), reply.get("seq"))
+        if self._packed_dtypes is not None and reply["type"] == "state":
+            reply["vehicles"] = P.unpack_columns(reply["vehicles"], self._packed_dtypes)
         return reply
 
     def request(self, message: dict[str, Any]) -> dict[str, Any]:
@@ -88,7 +99,7 @@ class Client:
         """The agreed simulation step [s]."""
         return float(self.welcome["step_length"])
 
-    def step(self, egos: list[dict[str, Any]] | dict[str, Any] = ()) -> dict[str, Any]:
+    def step(self, egos: Sequence[dict[str, Any]] | dict[str, Any] = ()) -> dict[str, Any]:
         """Send the egos' poses for the next step; returns the ``state`` after SUMO advanced.
 
         Each ego: ``id``, ``x``, ``y``, ``yaw`` (required), optional ``z``, ``speed``,

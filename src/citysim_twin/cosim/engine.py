@@ -13,10 +13,13 @@ Everything here is in **SUMO net coordinates** with SUMO's conventions (front-bu
 from __future__ import annotations
 
 import logging
+from bisect import bisect_left
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
+
+import numpy as np
 
 from citysim_twin.errors import CitySimTwinError
 from citysim_twin.sumo import session
@@ -101,17 +104,60 @@ VEHICLE_FIELDS = ("id", "type", "vclass", "length", "width", "height", "x", "y",
 
 
 @dataclass
+class VehicleColumns:
+    """Every vehicle after one step as columns, sorted by id (SUMO conventions, see module doc).
+
+    ``ids``, ``types``, ``vclasses``: lists of str; ``length, width, height`` [m], ``x, y, z``
+    front bumper [m, net], ``angle`` [deg, bearing], ``speed`` [m/s]: float64 arrays;
+    ``signals``: int64 bit sets; ``ego``: bool (driven by the client).
+    """
+
+    ids: list[str]
+    types: list[str]
+    vclasses: list[str]
+    length: np.ndarray
+    width: np.ndarray
+    height: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    angle: np.ndarray
+    speed: np.ndarray
+    signals: np.ndarray
+    ego: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @classmethod
+    def empty(cls) -> VehicleColumns:
+        f = np.zeros(0)
+        return cls([], [], [], f, f, f, f, f, f, f, f, np.zeros(0, np.int64), np.zeros(0, bool))
+
+    def rows(self) -> list[tuple]:
+        """One tuple per vehicle in :data:`VEHICLE_FIELDS` order (Python scalars)."""
+        return list(zip(self.ids, self.types, self.vclasses, *(
+            getattr(self, name).tolist() for name in VEHICLE_FIELDS[3:])))
+
+
+@dataclass
 class StepState:
     """Every vehicle and traffic light after one step.
 
-    ``vehicles``: one tuple per vehicle in :data:`VEHICLE_FIELDS` order, sorted by id — front
-    bumper ``x, y, z`` [m, net], ``angle`` [deg, bearing], ``speed`` [m/s], ``signals`` (bits),
-    ``length/width/height`` [m], ``ego`` (driven by the client). ``tls_states``: (id, state).
+    ``columns``: :class:`VehicleColumns` (sorted by id); :attr:`vehicles` gives the same as one
+    tuple per vehicle in :data:`VEHICLE_FIELDS` order — front bumper ``x, y, z`` [m, net],
+    ``angle`` [deg, bearing], ``speed`` [m/s], ``signals`` (bits), ``length/width/height`` [m],
+    ``ego`` (driven by the client). ``tls_states``: (id, state).
     """
 
     time: float
-    vehicles: list[tuple]
+    columns: VehicleColumns
     tls_states: list[tuple[str, str]] = field(default_factory=list)
+
+    @property
+    def vehicles(self) -> list[tuple]:
+        """The vehicles as rows (built on demand; the server reads :attr:`columns`)."""
+        return self.columns.rows()
 
 
 class CosimEngine:
@@ -119,7 +165,7 @@ class CosimEngine:
 
     def __init__(self, config: EngineConfig):
         self.config = config
-        self.sumo = None
+        self.sumo: Any = None  # the libsumo module while running
         self.egos: dict[str, EgoCommand] = {}
         self._static: dict[str, tuple[str, str, float, float, float]] = {}
         self._tls_ids: list[str] = []
@@ -223,8 +269,9 @@ class CosimEngine:
         background = self.config.background
         if background is not None:
             background.before_step(sumo, self.time)
-        if hasattr(background, "advance"):
-            background.advance(sumo)
+        advance = getattr(background, "advance", None)
+        if advance is not None:
+            advance(sumo)
         else:
             sumo.simulationStep()
         self.steps += 1
@@ -270,29 +317,52 @@ class CosimEngine:
         return known
 
     def _read_state(self) -> StepState:
+        """Every subscribed vehicle's state as columns (no per-vehicle objects built here)."""
         sumo = self.sumo
         tc = sumo.constants
         pos3d, ang, spd, sig = tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS
         results = sumo.vehicle.getAllSubscriptionResults()
         static = self._static
-        egos = self.egos
-        rows = []
-        for vid in sorted(results):
-            r = results[vid]
-            if vid not in static:  # subscribed by the replay engine: adopt it (or skip it when
-                if not self._subscribe_new([vid]):  # the replay already removed it)
-                    continue
-                r = sumo.vehicle.getSubscriptionResults(vid) or r
-            if pos3d not in r or sig not in r:
-                continue  # subscribed by the replay engine only, this very step
-            p = r[pos3d]
-            if len(p) < 3:  # hybrid replay re-subscribes some vehicles with 2D positions only
-                p = (p[0], p[1], 0.0)
-            if vid in egos:  # setLength made a private type copy: report the ego's own type/size
-                e = egos[vid]
-                head = (vid, EGO_TYPE, static[vid][1], e.length, e.width, static[vid][4])
-                rows.append((*head, p[0], p[1], p[2], r[ang], r[spd], r[sig], True))
-            else:
-                rows.append((vid, *static[vid], p[0], p[1], p[2], r[ang], r[spd], r[sig], False))
+        ids = sorted(results)
+        if any(vid not in static for vid in ids):
+            ids = self._adopt(ids, results)
+        records = [results[vid] for vid in ids]
+        if not all(pos3d in r and sig in r for r in records):
+            # subscribed by the replay engine only, this very step
+            keep = [k for k, r in enumerate(records) if pos3d in r and sig in r]
+            ids, records = [ids[k] for k in keep], [records[k] for k in keep]
         get_state = sumo.trafficlight.getRedYellowGreenState
-        return StepState(self.time, rows, [(tls, get_state(tls)) for tls in self._tls_ids])
+        tls_states = [(tls, get_state(tls)) for tls in self._tls_ids]
+        if not ids:
+            return StepState(self.time, VehicleColumns.empty(), tls_states)
+        positions = [r[pos3d] for r in records]
+        try:
+            xyz = np.array(positions, dtype=float).reshape(len(ids), 3)
+        except ValueError:  # hybrid replay re-subscribes some vehicles with 2D positions only
+            xyz = np.array([(*p[:2], p[2] if len(p) > 2 else 0.0) for p in positions], float)
+        types, vclasses, length, width, height = map(list, zip(*[static[vid] for vid in ids]))
+        ego = np.zeros(len(ids), bool)
+        for vid, e in self.egos.items():  # setLength made a private type copy: report the
+            k = bisect_left(ids, vid)     # ego's own type and size
+            if k < len(ids) and ids[k] == vid:
+                ego[k] = True
+                types[k], length[k], width[k] = EGO_TYPE, e.length, e.width
+        columns = VehicleColumns(
+            ids, types, vclasses, np.array(length, float), np.array(width, float),
+            np.array(height, float), xyz[:, 0], xyz[:, 1], xyz[:, 2],
+            np.array([r[ang] for r in records], float), np.array([r[spd] for r in records], float),
+            np.array([r[sig] for r in records], np.int64), ego,
+        )
+        return StepState(self.time, columns, tls_states)
+
+    def _adopt(self, ids: list[str], results: dict) -> list[str]:
+        """Subscribe vehicles the replay engine subscribed (or drop those it already removed);
+        ``results`` is updated in place. Returns the ids that remain."""
+        kept = []
+        for vid in ids:
+            if vid not in self._static:
+                if not self._subscribe_new([vid]):
+                    continue
+                results[vid] = self.sumo.vehicle.getSubscriptionResults(vid) or results[vid]
+            kept.append(vid)
+        return kept

@@ -1,4 +1,4 @@
-"""Co-simulation wire protocol (version 1): framing, encoding, message validation. No SUMO here.
+"""Co-simulation wire protocol (version 1, revision 1): framing, encoding, message validation. No SUMO here.
 
 Every message is a 4-byte unsigned big-endian payload length followed by that many bytes of one
 MessagePack map (``msgpack``, UTF-8 strings, no extension types). Each map has a ``"type"`` key.
@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import msgpack
+import numpy as np
 
 PROTOCOL_NAME = "citysim-twin-cosim"
 PROTOCOL_VERSION = 1
@@ -28,6 +29,19 @@ HARD_MAX_DISCARD_BYTES = 1 << 28
 FRAMES = ("local", "wgs84")
 LAYOUTS = ("records", "columns")
 """``state.vehicles`` as a list of maps (default) or as one map of equal-length arrays."""
+ENCODINGS = ("plain", "packed")
+"""How the ``columns`` layout's numeric arrays travel: MessagePack arrays (``plain``, default) or
+one MessagePack ``bin`` of little-endian values per column (``packed``, revision 1)."""
+PROTOCOL_REVISION = 1
+"""Backward-compatible additions to version 1: revision 1 adds the ``packed`` encoding. A server
+reports its revision in ``welcome`` only to a client that asked for an addition, so the
+messages of every other client are byte for byte those of revision 0."""
+PACKED_DTYPES = {
+    "length": "<f8", "width": "<f8", "height": "<f8", "x": "<f8", "y": "<f8", "z": "<f8",
+    "yaw": "<f8", "speed": "<f8", "signals": "<i4", "ego": "|u1",
+}
+"""numpy dtype strings of the packed columns (the others — ``id``, ``type``, ``vclass`` — stay
+MessagePack arrays of strings). float64 keeps the values identical to the plain layouts'."""
 
 # error codes (the ``code`` of an ``error`` message)
 E_MALFORMED = "malformed"  # payload is not a MessagePack map with a string "type"
@@ -91,9 +105,19 @@ def set_buffers(sock: socket.socket, size: int = SOCKET_BUFFER_BYTES) -> None:
 
 
 # ---- framing ----------------------------------------------------------------------------------
+def _pack_array(obj: Any) -> Any:
+    """msgpack hook: a numpy array travels as one ``bin`` of its bytes (dtype fixed by the
+    sender, see :data:`PACKED_DTYPES`); called only for types msgpack cannot pack itself."""
+    if isinstance(obj, np.ndarray):
+        return obj.tobytes()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode {type(obj).__name__} in a message")
+
+
 def encode(message: dict[str, Any]) -> bytes:
-    """One framed message: length header + MessagePack payload."""
-    payload = msgpack.packb(message, use_bin_type=True)
+    """One framed message: length header + MessagePack payload (numpy arrays as ``bin``)."""
+    payload = msgpack.packb(message, use_bin_type=True, default=_pack_array)
     return HEADER.pack(len(payload)) + payload
 
 
@@ -195,6 +219,27 @@ def error_message(code: str, message: str, seq: int | None = None) -> dict[str, 
 
 
 # ---- state helpers (both layouts) --------------------------------------------------------------
+def pack_columns(columns: dict[str, Any]) -> dict[str, Any]:
+    """Columns layout → packed encoding: numeric columns as contiguous arrays of
+    :data:`PACKED_DTYPES` (``encode`` sends each as one ``bin``); string columns unchanged."""
+    return {key: np.ascontiguousarray(value, dtype=PACKED_DTYPES[key]) if key in PACKED_DTYPES
+            else value for key, value in columns.items()}
+
+
+def unpack_columns(columns: dict[str, Any], dtypes: dict[str, str] | None = None) -> dict[str, Any]:
+    """Packed columns as received → numpy arrays (read-only views on the message's bytes);
+    ``ego`` becomes bool. ``dtypes``: the ``welcome``'s ``packed_dtypes``."""
+    dtypes = dtypes or PACKED_DTYPES
+    out = dict(columns)
+    for key, dtype in dtypes.items():
+        value = out.get(key)
+        if isinstance(value, (bytes, bytearray, memoryview)):
+            out[key] = np.frombuffer(value, dtype=dtype)
+    if isinstance(out.get("ego"), np.ndarray):
+        out["ego"] = out["ego"].astype(bool)
+    return out
+
+
 def vehicle_count(vehicles) -> int:
     """Number of vehicles in ``state["vehicles"]`` (records or columns layout)."""
     return len(vehicles["id"]) if isinstance(vehicles, dict) else len(vehicles)
@@ -255,7 +300,7 @@ def _number(obj: dict, key: str, where: str, *, default: Any = ..., lo=None, hi=
 
 
 def parse_hello(message: dict[str, Any]) -> dict[str, Any]:
-    """Validate a ``hello``; returns ``{"client", "frame", "protocol", "layout"}``."""
+    """Validate a ``hello``; returns ``{"client", "frame", "protocol", "layout", "encoding"}``."""
     version = message.get("protocol")
     if version != PROTOCOL_VERSION:
         raise ProtocolError(
@@ -270,7 +315,15 @@ def parse_hello(message: dict[str, Any]) -> dict[str, Any]:
     layout = message.get("layout", "records")
     if layout not in LAYOUTS:
         raise ProtocolError(E_INVALID, f"hello: 'layout' must be one of {LAYOUTS}, got {layout!r}")
-    return {"client": client, "frame": frame, "protocol": version, "layout": layout}
+    encoding = message.get("encoding", "plain")
+    if encoding not in ENCODINGS:
+        raise ProtocolError(
+            E_INVALID, f"hello: 'encoding' must be one of {ENCODINGS}, got {encoding!r}"
+        )
+    if encoding == "packed" and layout != "columns":
+        raise ProtocolError(E_INVALID, "hello: 'encoding' 'packed' needs 'layout' 'columns'")
+    return {"client": client, "frame": frame, "protocol": version, "layout": layout,
+            "encoding": encoding}
 
 
 def parse_step(message: dict[str, Any], expected_seq: int, frame: str) -> list[EgoPose]:

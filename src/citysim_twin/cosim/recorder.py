@@ -24,6 +24,7 @@ import pandas as pd
 from citysim_twin.cosim.frame import CosimFrame
 from citysim_twin.cosim.protocol import vehicle_count, vehicle_records
 from citysim_twin.fileio import atomic_write_bytes, write_json
+from citysim_twin.tracks import conform
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +68,7 @@ class CosimRecorder:
         self.step_cpu_seconds: list[float] = []
         self.vehicle_counts: list[int] = []
         self.steps = 0
-        self.end_time = None
+        self.end_time: float | None = None
         self._ego_index: dict[str, int] = {}
         self._summary: dict[str, Any] | None = None
 
@@ -99,8 +100,6 @@ class CosimRecorder:
 
     def ego_tracks(self) -> pd.DataFrame:
         """The egos as a canonical track table (site frame) with export-frame extras."""
-        from citysim_twin.tracks import conform
-
         cols = ["t", "frame", "car_id", "vehicle_id", "sent_x", "sent_y", "rx", "ry", "yaw",
                 "speed", "length", "width"]
         df = pd.DataFrame(self.rows, columns=cols)

@@ -15,11 +15,13 @@ import logging
 import socket
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from citysim_twin import __version__
 from citysim_twin.cosim import protocol as P
+from citysim_twin.cosim.engine import EgoCommand, EngineError, StepState
 from citysim_twin.cosim.frame import CosimFrame
 from citysim_twin.cosim.recorder import CosimRecorder
 
@@ -190,6 +192,10 @@ class CosimServer:
                         link[key] = xy[0] if key == "stop_line_xy" else xy
                 links.append(link)
             lights.append({"id": tls["id"], "links": links})
+        additions: dict[str, Any] = {}
+        if hello.get("encoding", "plain") != "plain":  # asked for a revision-1 addition
+            additions = {"protocol_revision": P.PROTOCOL_REVISION, "encoding": hello["encoding"],
+                         "packed_dtypes": dict(P.PACKED_DTYPES)}
         return {
             "type": "welcome",
             "protocol": P.PROTOCOL_VERSION,
@@ -204,11 +210,10 @@ class CosimServer:
             "signal_bits": P.SIGNAL_BITS,
             "traffic_lights": lights,
             **self.info,
+            **additions,
         }
 
     def _step(self, seq: int, poses: list[P.EgoPose], hello: dict) -> dict:
-        from citysim_twin.cosim.engine import EngineError
-
         frame_name = hello["frame"]
         commands = ego_commands(self.frame, poses, frame_name, self._ego_sizes)
         try:
@@ -217,34 +222,52 @@ class CosimServer:
             raise P.ProtocolError(P.E_SIMULATION, str(exc)) from None
         for pose in poses:
             self._ego_sizes.setdefault(pose.id, (pose.length, pose.width))
-        reply = self._state_message(seq, state, frame_name, hello["layout"])
+        reply = self._state_message(seq, state, frame_name, hello["layout"],
+                                    hello.get("encoding", "plain"))
         self.recorder.step(seq, state.time, poses, reply)
         return reply
 
-    def _state_message(self, seq: int, st, frame_name: str, layout: str = "records") -> dict:
+    def _state_message(self, seq: int, st: StepState, frame_name: str, layout: str = "records",
+                       encoding: str = "plain") -> dict:
+        """The ``state`` reply: every vehicle in the client's frame (box centre, yaw) and layout.
+
+        ``packed`` (columns layout only) leaves the numeric columns as numpy arrays of
+        :data:`~citysim_twin.cosim.protocol.PACKED_DTYPES`; :func:`protocol.encode` sends each
+        as one ``bin``. The other layouts carry Python scalars (their bytes are unchanged)."""
         frame = self.frame
-        if st.vehicles:
-            ids, types, vcls, lengths, widths, heights, x, y, z, angle, speed, signals, ego = zip(
-                *st.vehicles
-            )
-            yaw = frame.angle_to_yaw(angle)
-            cx, cy = frame.front_to_centre(np.asarray(x), np.asarray(y), yaw, lengths)
+        vehicles: list[dict[str, Any]] | dict[str, Any]
+        cols = st.columns
+        if len(cols):
+            yaw = frame.angle_to_yaw(cols.angle)
+            cx, cy = frame.front_to_centre(cols.x, cols.y, yaw, cols.length)
             fx, fy = frame.sumo_to_frame(cx, cy, frame_name)
-            fx, fy, yaw = fx.tolist(), fy.tolist(), yaw.tolist()
-            if layout == "columns":
-                vehicles = dict(zip(STATE_FIELDS, map(list, (
-                    ids, types, vcls, lengths, widths, heights, fx, fy, z, yaw, speed, signals, ego
-                ))))
-            else:  # a dict literal per vehicle (twice as fast as dict(zip(...))), STATE_FIELDS order
-                vehicles = [
-                    {"id": i, "type": t, "vclass": c, "length": ln, "width": w, "height": h,
-                     "x": xx, "y": yy, "z": zz, "yaw": a, "speed": v, "signals": sg, "ego": e}
-                    for i, t, c, ln, w, h, xx, yy, zz, a, v, sg, e in zip(
+            numeric = (cols.length, cols.width, cols.height, fx, fy, cols.z, yaw, cols.speed,
+                       cols.signals, cols.ego)
+            if encoding == "packed":
+                vehicles = P.pack_columns(dict(zip(STATE_FIELDS, (
+                    cols.ids, cols.types, cols.vclasses, *numeric))))
+            else:
+                lengths, widths, heights, fx, fy, z, yaw, speed, signals, ego = (
+                    np.asarray(a).tolist() for a in numeric)
+                ids, types, vcls = cols.ids, cols.types, cols.vclasses
+                if layout == "columns":
+                    vehicles = dict(zip(STATE_FIELDS, (
                         ids, types, vcls, lengths, widths, heights, fx, fy, z, yaw, speed, signals,
-                        ego)
-                ]
+                        ego)))
+                else:  # a dict literal per vehicle (twice as fast as dict(zip(...)))
+                    vehicles = [
+                        {"id": i, "type": t, "vclass": c, "length": ln, "width": w, "height": h,
+                         "x": xx, "y": yy, "z": zz, "yaw": a, "speed": v, "signals": sg, "ego": e}
+                        for i, t, c, ln, w, h, xx, yy, zz, a, v, sg, e in zip(
+                            ids, types, vcls, lengths, widths, heights, fx, fy, z, yaw, speed,
+                            signals, ego)
+                    ]
+        elif layout == "columns":
+            vehicles = {k: [] for k in STATE_FIELDS}
+            if encoding == "packed":
+                vehicles = P.pack_columns(vehicles)
         else:
-            vehicles = {k: [] for k in STATE_FIELDS} if layout == "columns" else []
+            vehicles = []
         return {
             "type": "state",
             "seq": seq,
@@ -259,8 +282,6 @@ def ego_commands(frame: CosimFrame, poses: list[P.EgoPose], frame_name: str, siz
 
     ``sizes`` maps ego id → (length, width) fixed at first appearance [m].
     """
-    from citysim_twin.cosim.engine import EgoCommand
-
     commands = []
     for pose in poses:
         length, width = sizes.get(pose.id, (pose.length, pose.width))
