@@ -25,9 +25,6 @@ import numpy as np
 from numpy.lib import format as npy_format
 
 from citysim_twin.errors import UserInputError, display_path
-from citysim_twin.fileio import atomic_write_bytes
-from citysim_twin.io import fastcsv
-from citysim_twin.paths import cache_dir
 
 log = logging.getLogger(__name__)
 
@@ -216,7 +213,7 @@ def _scanline_mask(poly: np.ndarray) -> tuple[int, int, np.ndarray]:
     v = poly.astype(np.int64)
     x0, y0 = int(v[:, 0].min()), int(v[:, 1].min())
     w, h = int(v[:, 0].max()) - x0 + 1, int(v[:, 1].max()) - y0 + 1
-    diff = np.zeros((h, w + 1), np.int32)
+    diff = np.zeros((h, w + 1), np.int8)  # spans of a row are disjoint: running sum is 0 or 1
     x1, y1 = v[:, 0], v[:, 1]
     x2, y2 = np.roll(x1, -1), np.roll(y1, -1)
     rows = np.arange(y0, y0 + h)[:, None]
@@ -236,7 +233,7 @@ def _scanline_mask(poly: np.ndarray) -> tuple[int, int, np.ndarray]:
     ok = hi >= lo
     np.add.at(diff, (rr[ok], lo[ok]), 1)
     np.add.at(diff, (rr[ok], hi[ok] + 1), -1)
-    mask = np.cumsum(diff, axis=1)[:, :w] > 0
+    mask = np.cumsum(diff, axis=1, dtype=np.int8)[:, :w].view(bool)
     mask[v[:, 1] - y0, v[:, 0] - x0] = False  # vertices
     for a, b, yy in zip(x1[dy == 0], x2[dy == 0], y1[dy == 0], strict=True):  # horizontal edges
         mask[yy - y0, min(a, b) - x0 : max(a, b) - x0 + 1] = False
@@ -270,34 +267,41 @@ class LaneRaster:
         out[ok] = self.labels[r[ok], c[ok]]
         return out
 
+    def label_at(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """laneId (int32) of the truncated pixel positions (X, Y) [px, float]; −1 outside the
+        raster or for non-finite positions (NaN and ±inf compare false with every bound)."""
+        c = np.trunc(X)
+        c -= self.x0
+        r = np.trunc(Y)
+        r -= self.y0
+        h, w = self.labels.shape
+        ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+        r *= w
+        r += c  # flat pixel index, exact in float64
+        index = np.where(ok, r, 0.0).astype(np.intp)
+        out = self.labels.ravel()[index].astype(np.int32)
+        out[~ok] = -1
+        return out
+
 
 _RASTERS: dict[str, LaneRaster] = {}
-
-
-RASTER_VERSION = 2
-"""Bump when :meth:`LaneRaster.build` changes: raster files in the cache are keyed on it."""
+"""Rasters built in this process, keyed on a hash of their polygons."""
 
 
 def lane_raster(polygons: list[np.ndarray]) -> LaneRaster | None:
     """The :class:`LaneRaster` of integer polygons (None when a vertex is fractional).
 
-    Memoised in the process and stored in the user cache (``<cache>/lanes/``): building one
-    takes ~0.2 s, loading it a few milliseconds.
+    Built in the process (tens of milliseconds for a real lane file) and memoised there.
     """
     if not all(np.all(p == np.round(p)) for p in polygons) or len(polygons) > 32767:
         return None
-    h = hashlib.sha256(f"raster-v{RASTER_VERSION}|".encode())
+    h = hashlib.sha256()
     for p in polygons:
         h.update(np.ascontiguousarray(p, np.float64).tobytes() + b"|")
     key = h.hexdigest()
     if key not in _RASTERS:
-        _RASTERS[key] = (_load_raster(key, polygons)
-                         or _store_raster(key, LaneRaster.build(polygons)))
+        _RASTERS[key] = LaneRaster.build(polygons)
     return _RASTERS[key]
-
-
-def _raster_file(key: str) -> Path:
-    return cache_dir() / "lanes" / f"raster-{key[:32]}.npy"
 
 
 def _raster_frame(polygons: list[np.ndarray]) -> tuple[int, int, tuple[int, int]]:
@@ -305,30 +309,6 @@ def _raster_frame(polygons: list[np.ndarray]) -> tuple[int, int, tuple[int, int]
     allv = np.concatenate(polygons).astype(np.int64)
     x0, y0 = int(allv[:, 0].min()), int(allv[:, 1].min())
     return x0, y0, (int(allv[:, 1].max()) - y0 + 1, int(allv[:, 0].max()) - x0 + 1)
-
-
-def _load_raster(key: str, polygons: list[np.ndarray]) -> LaneRaster | None:
-    """The cached raster of ``key`` (memory-mapped: only the pixels looked up are read), or None
-    when missing or not of the polygons' frame."""
-    x0, y0, shape = _raster_frame(polygons)
-    try:
-        labels = np.load(_raster_file(key), mmap_mode="r", allow_pickle=False)
-    except (OSError, ValueError):
-        return None
-    if labels.shape != shape or labels.dtype != np.int16:
-        return None
-    return LaneRaster(x0, y0, labels)
-
-
-def _store_raster(key: str, raster: LaneRaster) -> LaneRaster:
-    """Write ``raster`` to the cache (best effort: an unwritable cache only costs the rebuild)."""
-    buf = io.BytesIO()
-    np.save(buf, np.ascontiguousarray(raster.labels), allow_pickle=False)
-    try:
-        atomic_write_bytes(_raster_file(key), buf.getvalue())
-    except OSError as exc:
-        log.debug("lane raster not cached: %s", exc)
-    return raster
 
 
 def lane_id_at(polygons: list[np.ndarray], X_px, Y_px) -> np.ndarray:
@@ -340,20 +320,14 @@ def lane_id_at(polygons: list[np.ndarray], X_px, Y_px) -> np.ndarray:
     """
     X = np.asarray(X_px, np.float64)
     Y = np.asarray(Y_px, np.float64)
-    raster = lane_raster(polygons) if polygons else None
+    if not polygons:
+        return np.full(X.shape, -1, dtype=np.int32)
+    raster = lane_raster(polygons)
     if raster is not None:
-        native = fastcsv.raster_lookup(X, Y, raster.labels, raster.x0, raster.y0)
-        if native is not None:
-            return native
+        return raster.label_at(X, Y)
     ok = np.isfinite(X) & np.isfinite(Y) & (np.abs(X) < 2**31) & (np.abs(Y) < 2**31)
     Xi = np.where(ok, np.trunc(np.where(ok, X, 0.0)), 0).astype(np.int64)
     Yi = np.where(ok, np.trunc(np.where(ok, Y, 0.0)), 0).astype(np.int64)
-    if not polygons:
-        return np.full(X.shape, -1, dtype=np.int32)
-    if raster is not None:
-        out = raster.lookup(Xi, Yi)
-        out[~ok] = -1
-        return out
     out = np.full(X.shape, -1, dtype=np.int32)
     for lane, poly in enumerate(polygons):
         hit = points_strictly_inside(poly, Xi, Yi) & ok

@@ -1,0 +1,160 @@
+"""One parsed CitySim file → the canonical track table of one segment, and its report.
+
+Rows are sorted by (carId, frameNum) in one polars sort that gathers every used column; then
+numpy converts (:mod:`citysim_twin.units`, :mod:`citysim_twin.geo`): feet → site metres with y
+flipped and mph → m/s (:data:`~.columns.SITE_SCALE`), ``course`` [deg] → heading [rad], length
+and width [m] = per-track medians of the box's side lengths. The file's laneId is kept and
+compared with the official polygon test (:func:`citysim_twin.io.lanes.lane_id_at`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import polars as pl
+
+from citysim_twin.errors import DataValidationError, Problem
+from citysim_twin.geo import course_to_heading
+from citysim_twin.io.citysim.columns import SITE_SCALE, USED_COLUMNS
+from citysim_twin.io.citysim.fits import fit_pixel_scale, fit_wgs84, latlon_sample
+from citysim_twin.io.citysim.report import FileReport
+from citysim_twin.io.citysim.validate import check_order, check_values
+from citysim_twin.io.lanes import lane_id_at
+
+ROW = "__row"
+"""Column of 0-based file rows carried through the sort (rows in messages are this + 1)."""
+LANE_EXAMPLES = 5
+"""laneId disagreements listed with their row after the summary line."""
+FRAME_BITS = 31
+"""frameNum < 2³¹ (checked), so carId·2³¹ + frameNum is a unique int64 sort key."""
+
+
+def convert(frame: pl.DataFrame, source: str, scenario: Any, polygons: list[np.ndarray] | None
+            ) -> tuple[pd.DataFrame, FileReport]:
+    """Parsed float columns of one file → (canonical table for segment 0, FileReport).
+
+    Raises :class:`DataValidationError` on errors; warnings go to ``report.warnings``.
+    """
+    report = FileReport(path=source, segment=0, rows=frame.height)
+    warnings = report.warnings
+    keep = check_values(frame, source, warnings)
+    kept = frame if keep is None else frame.filter(keep)
+    if kept.height == 0:
+        raise DataValidationError([Problem(source, "no usable trajectory row")])
+    fit_pixel_scale(kept, report, warnings, source)
+    fit_sample = latlon_sample(frame, keep, warnings, source)
+
+    cols = _sorted_columns(frame, keep)
+    rows = cols.pop(ROW)
+    car_s, frame_s = cols["carId"], cols["frameNum"]
+    same = check_order(car_s, frame_s, rows, source, warnings, report)
+    starts = np.r_[0, np.flatnonzero(~same) + 1]
+    site = {c: np.multiply(cols[c], k) for c, k in SITE_SCALE.items()}  # new, writable arrays
+    corners = {f"c{i}{a}": site[f"boundingBox{i}{a.upper()}ft"] for i in range(1, 5) for a in "xy"}
+    length, width = _per_track_medians(
+        car_s, starts,
+        _distance(corners["c1x"], corners["c1y"], corners["c2x"], corners["c2y"]),
+        _distance(corners["c1x"], corners["c1y"], corners["c4x"], corners["c4y"]),
+    )
+    frame_i, car_i = frame_s.astype(np.int32), car_s.astype(np.int64)  # ranges checked
+    lane_file = cols["laneId"].astype(np.int32)
+    df = pd.DataFrame({
+        "t": frame_s / float(scenario.fps),
+        "frame": frame_i,
+        "segment": np.zeros(len(frame_i), np.int16),
+        "track_id": car_i,
+        "car_id": car_i,
+        "x": site["carCenterXft"],
+        "y": site["carCenterYft"],
+        "heading": course_to_heading(cols["course"]),
+        "speed": site["speed"],
+        "length": length.astype(np.float32),
+        "width": width.astype(np.float32),
+        "lane_id": lane_file,
+        **corners,
+    }, copy=False)
+
+    if polygons is not None:
+        _check_lanes(polygons, cols["carCenterX"], cols["carCenterY"], lane_file, rows,
+                     scenario.lanes_path.name, report)
+    report.lanes_seen = _lanes_seen(lane_file)
+    if fit_sample is not None:
+        fit_wgs84(fit_sample, scenario, report, warnings, source)
+    report.rows_kept = len(df)
+    report.vehicles = len(starts)
+    report.first_frame, report.last_frame = int(frame_i.min()), int(frame_i.max())
+    return df, report
+
+
+def _sorted_columns(frame: pl.DataFrame, keep: pl.Expr | None) -> dict[str, np.ndarray]:
+    """The kept rows' used columns and 0-based file rows (:data:`ROW`), ordered by carId then
+    frameNum: one multi-threaded sort and gather (the key is unique unless (carId, frameNum)
+    repeats, an error that :func:`.validate.check_order` reports in file order)."""
+    lf = frame.lazy().select(USED_COLUMNS).with_row_index(ROW)
+    if keep is not None:
+        lf = lf.filter(keep)
+    key = pl.col("carId").cast(pl.Int64) * (1 << FRAME_BITS) + pl.col("frameNum").cast(pl.Int64)
+    table = lf.sort(key).collect()
+    out = {c: table.get_column(c).to_numpy() for c in USED_COLUMNS}
+    out[ROW] = table.get_column(ROW).to_numpy().astype(np.int64)
+    return out
+
+
+def _distance(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
+    """Point-to-point distance sqrt(dx² + dy²) [same unit], with two temporaries at most."""
+    dx = np.subtract(ax, bx)
+    dy = np.subtract(ay, by)
+    np.multiply(dx, dx, out=dx)
+    np.multiply(dy, dy, out=dy)
+    return np.sqrt(np.add(dx, dy, out=dx), out=dx)
+
+
+def _per_track_medians(car: np.ndarray, starts: np.ndarray, *values: np.ndarray
+                       ) -> list[np.ndarray]:
+    """Median of each of ``values`` over each vehicle's run of rows, broadcast back per row.
+
+    The median of an even count is the mean of the two middle values, (a + b) / 2, as pandas'.
+    """
+    names = [f"v{i}" for i in range(len(values))]
+    runs = pl.DataFrame({"car": car, **dict(zip(names, values, strict=True))})
+    middle = [
+        ((pl.col(n).quantile(0.5, "lower") + pl.col(n).quantile(0.5, "higher")) / 2).alias(n)
+        for n in names
+    ]
+    med = runs.group_by("car", maintain_order=True).agg(middle)
+    counts = np.diff(np.r_[starts, len(car)])
+    return [np.repeat(med.get_column(n).to_numpy(), counts) for n in names]
+
+
+def _check_lanes(polygons: list[np.ndarray], x_px: np.ndarray, y_px: np.ndarray,
+                 lane_file: np.ndarray, rows: np.ndarray, lanes_name: str,
+                 report: FileReport) -> None:
+    """Compare the file's laneId with the official polygon test; warn about disagreements."""
+    source = report.path
+    expected = lane_id_at(polygons, x_px, y_px)
+    agree = expected == lane_file
+    report.lane_agreement = float(agree.mean())
+    if agree.all():
+        return
+    bad = np.flatnonzero(~agree)
+    report.warnings.append(Problem(
+        source, f"laneId differs from the official polygon test ({len(polygons)} polygons of "
+        f"{lanes_name}) in {len(bad)} of {len(agree)} rows ({report.lane_agreement:.1%} agree)",
+        None, "laneId"))
+    report.warnings.extend(
+        Problem(source, f"laneId {lane_file[i]} but the polygon test gives {expected[i]}",
+                int(rows[i]) + 1, "laneId")
+        for i in bad[:LANE_EXAMPLES]
+    )
+
+
+def _lanes_seen(lane_id: np.ndarray) -> list[int]:
+    """Sorted distinct laneIds ≥ 0 (a bincount: laneIds are small integers)."""
+    valid = lane_id[lane_id >= 0]
+    if len(valid) == 0:
+        return []
+    if valid.max() > 1_000_000:
+        return sorted(int(v) for v in np.unique(valid))
+    return np.flatnonzero(np.bincount(valid)).tolist()
