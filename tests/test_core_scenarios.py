@@ -76,7 +76,7 @@ def test_bad_scenario_file_lists_every_problem(tmp_path):
     with pytest.raises(ScenarioError) as err:
         load_scenario(bad)
     text = str(err.value)
-    assert "paper_name is required" in text and "kind" in text and "width_px" in text
+    assert "[site] paper_name: required key missing" in text and "kind" in text and "width_px" in text
 
 
 @pytest.mark.parametrize("entry", [["citysim-twin"], [sys.executable, "-m", "citysim_twin"]])

@@ -10,11 +10,19 @@ A distribution is written ``[mean, sd, min, max]`` (truncated normal) or a singl
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 from citysim_twin.errors import ScenarioError
 from citysim_twin.scenario import Scenario
+from citysim_twin.scenario.schema import (
+    NON_NEGATIVE,
+    POSITIVE,
+    Check,
+    Problems,
+    read_table,
+    setting,
+)
 
 APPROACHES = ("N", "E", "S", "W")
 """Intersection legs, named by the side vehicles arrive FROM (compass)."""
@@ -26,6 +34,7 @@ WEAVE_FLOWS = ("main_main", "main_off", "on_main", "on_off")
 VEHICLE_CLASSES = ("car", "suv", "truck", "bus")
 SUMO_VCLASS = {"car": "passenger", "suv": "passenger", "truck": "truck", "bus": "bus"}
 IDM_PARAMS = ("accel", "decel", "tau", "minGap", "delta", "speedFactor")
+SECTION = "synthesize"
 
 # Known distributions (ground truth). [mean, sd, min, max]
 DEFAULT_DIMENSIONS: dict[str, dict[str, list[float]]] = {
@@ -50,6 +59,12 @@ DEFAULT_IDM: dict[str, dict[str, list[float] | float]] = {
 }
 
 
+RATE = Check(">= 0 and < 0.5", lambda v: 0 <= v < 0.5)
+DISTRIBUTION = Check("a number or [mean, sd, min, max] with sd >= 0 and min <= mean <= max",
+                     lambda d: _is_distribution(d))
+DEFAULT_MIX = {"car": 0.7, "suv": 0.22, "truck": 0.05, "bus": 0.03}
+
+
 @dataclass(frozen=True)
 class NoiseModel:
     """Measurement realism added to the written CSV (the ground truth stays noise-free).
@@ -60,16 +75,21 @@ class NoiseModel:
     ``dropped_row_rate`` probability that one vehicle is missed in one frame.
     """
 
-    position_sigma_m: float = 0.10
-    heading_sigma_deg: float = 0.5
-    size_sigma_m: float = 0.03
-    speed_sigma_mps: float = 0.05
-    dropped_frame_rate: float = 0.002
-    dropped_row_rate: float = 0.002
+    position_sigma_m: float = setting(0.10, doc="per-axis σ of the box-centre jitter", unit="m",
+                                      check=NON_NEGATIVE)
+    heading_sigma_deg: float = setting(0.5, doc="σ of the heading", unit="deg", check=NON_NEGATIVE)
+    size_sigma_m: float = setting(0.03, doc="σ of the measured box length and width", unit="m",
+                                  check=NON_NEGATIVE)
+    speed_sigma_mps: float = setting(0.05, doc="σ of the speed", unit="m/s", check=NON_NEGATIVE)
+    dropped_frame_rate: float = setting(0.002, doc="probability that a whole frame is missing",
+                                        check=RATE)
+    dropped_row_rate: float = setting(0.002, doc="probability that one vehicle is missed in one "
+                                      "frame", check=RATE)
 
     @classmethod
     def off(cls) -> NoiseModel:
-        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        return cls(position_sigma_m=0.0, heading_sigma_deg=0.0, size_sigma_m=0.0,
+                   speed_sigma_mps=0.0, dropped_frame_rate=0.0, dropped_row_rate=0.0)
 
     @property
     def is_off(self) -> bool:
@@ -81,23 +101,42 @@ class NoiseModel:
 
 @dataclass(frozen=True)
 class SynthConfig:
-    """Everything that decides a synthetic recording (with the seed, it fixes the bytes)."""
+    """Everything that decides a synthetic recording (with the seed, it fixes the bytes).
 
-    kind: str  # "intersection" | "freeway"
-    seed: int = 20240611
-    minutes: float = 10.0
-    warmup_s: float = 120.0
-    segment_minutes: float = 10.0
-    demand_scale: float = 1.0
-    volumes: dict[str, dict[str, float]] = field(default_factory=dict)
-    flows: dict[str, dict[str, float]] = field(default_factory=dict)
-    mix: dict[str, float] = field(default_factory=dict)
-    dimensions: dict[str, dict[str, Any]] = field(default_factory=dict)
-    idm: dict[str, dict[str, Any]] = field(default_factory=dict)
-    lane_change: dict[str, float] = field(default_factory=dict)
-    noise: NoiseModel = NoiseModel()
-    sample_seconds: float = 60.0
-    sample_demand_scale: float = 1.0
+    Read from the scenario's ``[synthesize]`` section; intersections need ``volumes``, freeways
+    ``flows``. A distribution is ``[mean, sd, min, max]`` (truncated normal) or one number.
+    """
+
+    kind: str = setting(doc="the site's kind (from [site])", toml=False)  # "intersection" | "freeway"
+    seed: int = setting(20240611, doc="seed of every random draw")
+    minutes: float = setting(10.0, doc="length of the recording", unit="min", check=POSITIVE)
+    warmup_s: float = setting(120.0, doc="simulated before frame 0 so the site is loaded", unit="s",
+                              check=NON_NEGATIVE)
+    segment_minutes: float = setting(10.0, doc="length of one <Name>-NN.csv file", unit="min",
+                                     check=POSITIVE)
+    demand_scale: float = setting(1.0, doc="factor on every volume and flow", check=POSITIVE)
+    volumes: dict[str, dict[str, float]] = setting(
+        {}, doc="intersection: turning-movement volumes per approach (the side vehicles arrive "
+        "FROM) and movement", unit="veh/h", check=NON_NEGATIVE, keys=(APPROACHES, MOVEMENTS))
+    flows: dict[str, dict[str, float]] = setting(
+        {}, doc="freeway: origin-destination flows per carriageway (travel direction)",
+        unit="veh/h", check=NON_NEGATIVE, keys=(CARRIAGEWAYS, WEAVE_FLOWS))
+    mix: dict[str, float] = setting(DEFAULT_MIX, doc="vehicle class shares, summing to 1",
+                                    check=NON_NEGATIVE, keys=(VEHICLE_CLASSES,))
+    dimensions: dict[str, dict[str, Any]] = setting(
+        {}, doc="per class, override of the built-in length/width distributions", unit="m",
+        check=DISTRIBUTION, keys=(VEHICLE_CLASSES, ("length", "width")),
+        default_text="built-in per class")
+    idm: dict[str, dict[str, Any]] = setting(
+        {}, doc="per class, override of the built-in IDM parameter distributions",
+        check=DISTRIBUTION, keys=(VEHICLE_CLASSES, IDM_PARAMS), default_text="built-in per class")
+    lane_change: dict[str, float] = setting({}, doc="LC2013 lane-change parameters (lcSigma is "
+                                            "always 0)", check=NON_NEGATIVE)
+    noise: NoiseModel = setting(NoiseModel(), doc="measurement noise of the written CSV")
+    sample_seconds: float = setting(60.0, doc="length of the bundled short sample", unit="s",
+                                    check=POSITIVE)
+    sample_demand_scale: float = setting(1.0, doc="demand factor of the bundled short sample",
+                                         check=POSITIVE)
 
     def with_options(
         self, *, minutes: float | None = None, seed: int | None = None,
@@ -147,124 +186,38 @@ def parse_noise(text: str, base: NoiseModel | None = None) -> NoiseModel:
 def load_synth_config(scenario: Scenario) -> SynthConfig:
     """The scenario's ``[synthesize]`` section, validated (all problems reported at once)."""
     sec = scenario.section("synthesize")
-    where = f"{scenario.path}, section synthesize"
     if not sec:
         raise ScenarioError(
             f"{scenario.path}: site '{scenario.name}' has no synthesize section, so no synthetic "
             "recording can be generated for it"
         )
-    problems: list[str] = []
-
-    def number(d: dict, key: str, default: float, *, positive: bool = False, ctx: str = "") -> float:
-        v = d.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            problems.append(f"{ctx}{key} = {v!r} must be a number")
-            return default
-        if v < 0 or (positive and v == 0):
-            problems.append(f"{ctx}{key} = {v!r} must be {'positive' if positive else '>= 0'}")
-            return default
-        return float(v)
-
-    kind = scenario.kind
-    volumes: dict[str, dict[str, float]] = {}
-    flows: dict[str, dict[str, float]] = {}
-    if kind == "intersection":
-        volumes = _rate_table(sec, "volumes", APPROACHES, MOVEMENTS, number, problems)
-        if not volumes:
-            problems.append("volumes: turning-movement volumes [veh/h] per approach are required")
-    else:
-        flows = _rate_table(sec, "flows", CARRIAGEWAYS, WEAVE_FLOWS, number, problems)
-        if not flows:
-            problems.append("flows: mainline/ramp flows [veh/h] per carriageway are required")
-
-    mix_raw = sec.get("mix", {"car": 0.7, "suv": 0.22, "truck": 0.05, "bus": 0.03})
-    mix = {}
-    for cls_, share in mix_raw.items():
-        if cls_ not in VEHICLE_CLASSES:
-            problems.append(f"mix.{cls_}: vehicle class must be one of {VEHICLE_CLASSES}")
-            continue
-        mix[cls_] = number(mix_raw, cls_, 0.0, ctx="mix.")
-    if mix and abs(sum(mix.values()) - 1.0) > 1e-6:
-        problems.append(f"mix shares must sum to 1, got {sum(mix.values()):.4f}")
-
-    dims = {c: dict(DEFAULT_DIMENSIONS[c]) for c in VEHICLE_CLASSES}
-    idm = {c: dict(DEFAULT_IDM[c]) for c in VEHICLE_CLASSES}
-    for table, name, allowed in ((dims, "dimensions", ("length", "width")), (idm, "idm", IDM_PARAMS)):
-        for cls_, params in sec.get(name, {}).items():
-            if cls_ not in VEHICLE_CLASSES:
-                problems.append(f"{name}.{cls_}: vehicle class must be one of {VEHICLE_CLASSES}")
-                continue
-            for key, dist in params.items():
-                if key not in allowed:
-                    problems.append(f"{name}.{cls_}.{key}: must be one of {allowed}")
-                    continue
-                err = _check_distribution(dist)
-                if err:
-                    problems.append(f"{name}.{cls_}.{key} = {dist!r}: {err}")
-                else:
-                    table[cls_][key] = dist
-
-    noise_raw = sec.get("noise", {})
-    noise_kw = {}
-    for key, default in asdict(NoiseModel()).items():
-        noise_kw[key] = number(noise_raw, key, default, ctx="noise.")
-    for key in noise_raw:
-        if key not in noise_kw:
-            problems.append(f"noise.{key}: unknown (known: {', '.join(noise_kw)})")
-    for key in ("dropped_frame_rate", "dropped_row_rate"):
-        if noise_kw[key] >= 0.5:
-            problems.append(f"noise.{key} = {noise_kw[key]} must be < 0.5")
-
-    lane_change = {}
-    for key, v in sec.get("lane_change", {}).items():
-        lane_change[str(key)] = number(sec["lane_change"], key, 0.0, ctx="lane_change.")
-
-    cfg = SynthConfig(
-        kind=kind,
-        seed=int(number(sec, "seed", 20240611)),
-        minutes=number(sec, "minutes", 10.0, positive=True),
-        warmup_s=number(sec, "warmup_s", 120.0),
-        segment_minutes=number(sec, "segment_minutes", 10.0, positive=True),
-        demand_scale=number(sec, "demand_scale", 1.0, positive=True),
-        volumes=volumes,
-        flows=flows,
-        mix=mix,
-        dimensions=dims,
-        idm=idm,
-        lane_change=lane_change,
-        noise=NoiseModel(**noise_kw),
-        sample_seconds=number(sec, "sample_seconds", 60.0, positive=True),
-        sample_demand_scale=number(sec, "sample_demand_scale", 1.0, positive=True),
-    )
-    if problems:
-        raise ScenarioError(f"{where}: invalid settings:\n  " + "\n  ".join(problems))
-    return cfg
+    problems = Problems(scenario.path, "synthesize section")
+    cfg = read_table(SynthConfig, sec, SECTION, problems, given={"kind": scenario.kind})
+    if cfg is not None:
+        if scenario.kind == "intersection" and not sec.get("volumes"):
+            problems.add(SECTION, "volumes", "turning-movement volumes [veh/h] per approach are required")
+        if scenario.kind != "intersection" and not sec.get("flows"):
+            problems.add(SECTION, "flows", "mainline/ramp flows [veh/h] per carriageway are required")
+        if cfg.mix and abs(sum(cfg.mix.values()) - 1.0) > 1e-6:
+            problems.add(SECTION, "mix", f"the mix shares must sum to 1, got {sum(cfg.mix.values()):.4f}")
+    problems.raise_if_any()
+    assert cfg is not None
+    return replace(cfg, dimensions=_with_defaults(DEFAULT_DIMENSIONS, cfg.dimensions),
+                   idm=_with_defaults(DEFAULT_IDM, cfg.idm))
 
 
-def _rate_table(sec: dict, name: str, outer: tuple, inner: tuple, number, problems: list) -> dict:
-    """A two-level table of rates [veh/h], e.g. ``volumes.N.left``; unknown keys are problems."""
-    table: dict[str, dict[str, float]] = {}
-    for group, rates in sec.get(name, {}).items():
-        if group not in outer or not isinstance(rates, dict):
-            problems.append(f"{name}.{group}: must be a table named one of {', '.join(outer)}")
-            continue
-        table[group] = {}
-        for key in rates:
-            if key not in inner:
-                problems.append(f"{name}.{group}.{key}: must be one of {', '.join(inner)}")
-                continue
-            table[group][key] = number(rates, key, 0.0, ctx=f"{name}.{group}.")
-    return table
+def _with_defaults(defaults: dict[str, dict[str, Any]], given: dict[str, dict[str, Any]]
+                   ) -> dict[str, dict[str, Any]]:
+    """Every vehicle class's built-in table with the scenario's overrides applied."""
+    return {c: dict(defaults[c]) | given.get(c, {}) for c in VEHICLE_CLASSES}
 
 
-def _check_distribution(dist: Any) -> str | None:
-    """None when ``dist`` is a number or [mean, sd, min, max] with min <= mean <= max, sd >= 0."""
+def _is_distribution(dist: Any) -> bool:
+    """A number, or [mean, sd, min, max] with min <= mean <= max and sd >= 0."""
     if isinstance(dist, (int, float)) and not isinstance(dist, bool):
-        return None
+        return True
     if not (isinstance(dist, list) and len(dist) == 4
             and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in dist)):
-        return "must be a number or [mean, sd, min, max]"
+        return False
     mean, sd, lo, hi = dist
-    if sd < 0 or not lo <= mean <= hi:
-        return "needs sd >= 0 and min <= mean <= max"
-    return None
+    return bool(sd >= 0 and lo <= mean <= hi)
