@@ -61,6 +61,12 @@ def _copy_on_write() -> bool:
     return bool(pd.options.mode.copy_on_write)
 
 
+VEHICLE_CLASSES: tuple[str, ...] = ("car", "suv", "truck", "bus")
+"""The canonical vehicle classes (``vclass`` column); also the vType ids of calibrated and
+synthetic vehicles."""
+SUMO_VCLASS: dict[str, str] = {"car": "passenger", "suv": "passenger", "truck": "truck", "bus": "bus"}
+"""SUMO ``vClass`` of each canonical vehicle class."""
+
 # Length classes used only when a recording carries no vehicle class (real CitySim data):
 # an approximation by box length [m]; synthetic recordings carry the true class. The names are
 # the vType ids of calibrated and synthetic vehicles.

@@ -71,7 +71,7 @@ def open_executor(
 
 def _dask(address: str, needs_sumo: bool):
     try:
-        from distributed import Client
+        from distributed import Client  # noqa: PLC0415 (distributed: ~0.3 s, Dask runs only: CLI start-up)
     except ImportError as exc:  # pragma: no cover - dask[distributed] is a dependency
         raise UserInputError(f"--scheduler needs dask[distributed]: {exc}") from None
     try:

@@ -23,11 +23,12 @@ import numpy as np
 from citysim_twin.calibration.fit import PairFit
 from citysim_twin.calibration.models import ModelSpec
 from citysim_twin.fileio import atomic_dir, atomic_write_text
+from citysim_twin.tracks import SUMO_VCLASS, VEHICLE_CLASSES
 
 log = logging.getLogger(__name__)
 
-CLASSES = ("car", "suv", "truck", "bus")
-SUMO_VCLASS = {"car": "passenger", "suv": "passenger", "truck": "truck", "bus": "bus"}
+CLASSES = VEHICLE_CLASSES
+"""Classes that always get a vType, observed or not."""
 
 
 def vtypes_xml(
@@ -66,10 +67,10 @@ def vtypes_xml(
 
 def write_plots(folder: Path, panels: list[dict]) -> list[str]:
     """One PNG per panel (keys ``pair``, ``t``, ``observed``, ``curves`` {label: gap}); atomic."""
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 (matplotlib: ~0.3 s with pyplot: CLI start-up)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415 (matplotlib: ~0.3 s with pyplot: CLI start-up)
 
     names = []
     with atomic_dir(folder) as tmp:

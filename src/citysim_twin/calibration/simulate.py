@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from citysim_twin.calibration.models import ModelSpec
+from citysim_twin.calibration.pair_sim import PairRun, get_pair_simulator
 from citysim_twin.calibration.pairs import Pair
 from citysim_twin.calibration.surrogate import simulate_idm
 
@@ -60,8 +61,6 @@ def simulate_sumo_batch(
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """SUMO-in-the-loop runs of many (pair, parameter rows) items, sharing simulation steps:
     every (pair, candidate) gets its own edge of the process's persistent pair simulator."""
-    from citysim_twin.calibration.pair_sim import PairRun, get_pair_simulator
-
     dts = {p.dt for p, _ in items}
     if len(dts) != 1:
         raise ValueError(f"pairs of one SUMO batch must share the step, got {sorted(dts)}")

@@ -14,7 +14,9 @@ import numpy as np
 import pandas as pd
 
 from citysim_twin.calibration.models import get_model
+from citysim_twin.calibration.pair_sim import PairRun, get_pair_simulator
 from citysim_twin.calibration.simulate import base_types
+from citysim_twin.calibration.truth import Truth
 from citysim_twin.tracks import conform
 
 CLASS_PARAMS = {
@@ -54,8 +56,6 @@ def make_platoons(
     fps: float = 30.0,
 ) -> tuple[pd.DataFrame, dict[int, dict]]:
     """Canonical tracks of SYNTHETIC platoons and their ground truth ``{track_id: {...}}``."""
-    from citysim_twin.calibration.pair_sim import PairRun, get_pair_simulator
-
     model = get_model("idm")
     rng = np.random.default_rng(seed)
     n = int(round(duration_s / dt)) + 1
@@ -127,8 +127,6 @@ def _to_tracks(fronts, speeds, lengths, ids, dt, fps, noise_m, rng) -> pd.DataFr
 
 def as_truth(truth: dict[int, dict]):
     """The platoons' ground truth as a :class:`citysim_twin.calibration.truth.Truth`."""
-    from citysim_twin.calibration.truth import Truth
-
     classes = {tid: t["class"] for tid, t in truth.items()}
     idm = {tid: t["params"] for tid, t in truth.items() if "params" in t}
     means = {c: {k: v for k, v in p.items() if k != "length"} for c, p in CLASS_PARAMS.items()}

@@ -10,10 +10,10 @@ coordinates − netOffset``; WGS84 through the proj string stored on the stage (
 ``citysimTwin:georeference`` and the ``/World/CesiumGeoreference`` prim). glTF is the same frame
 turned Y-up. :func:`usd_frame` gives the Georeference of a built network's export.
 
-Modules: ``netgeom`` (read the net), ``strips``/``polygons`` (vectorised meshing), ``scene``
-(what goes in the map), ``usd_stage``/``traffic``/``formats`` (writers), ``validate`` (checks),
-``pipeline`` (the recipe, :func:`export_network`), ``names`` (reversible prim names),
-``osm_buildings`` (footprints).
+Modules: ``netgeom`` (read the net), ``mesh`` (the triangle mesh), ``strips``/``polygons``
+(vectorised meshing), ``scene`` (what goes in the map), ``usd_stage``/``traffic``/``formats``
+(writers), ``validate`` (checks), ``pipeline`` (the recipe, :func:`export_network`), ``names``
+(reversible prim names), ``osm_buildings`` (footprints).
 """
 
 from citysim_twin.export.frame import FRAME_DESCRIPTION, usd_frame

@@ -11,6 +11,8 @@ import numpy as np
 
 from citysim_twin.errors import ExternalToolError
 from citysim_twin.export.scene import MATERIALS, Scene
+from citysim_twin.fileio import sha256_file
+from citysim_twin.network.netconvert import run_netconvert
 
 log = logging.getLogger(__name__)
 
@@ -26,9 +28,6 @@ def write_opendrive(net_file: Path, out: Path, net_offset: tuple[float, float]) 
     the USD). The generated-on comment and header date are replaced by a fixed provenance line,
     so the same net gives the same bytes.
     """
-    from citysim_twin.fileio import sha256_file
-    from citysim_twin.network.netconvert import run_netconvert
-
     raw = out.with_name(out.name + ".raw")
     run_netconvert(
         ["--sumo-net-file", str(Path(net_file).resolve()), "--opendrive-output", str(raw.resolve()),
@@ -49,8 +48,8 @@ def write_opendrive(net_file: Path, out: Path, net_offset: tuple[float, float]) 
 
 def write_gltf(scene: Scene, out: Path) -> Path:
     """Binary glTF of the scene: one mesh per material (Y up)."""
-    import trimesh
-    from trimesh.visual.material import PBRMaterial
+    import trimesh  # noqa: PLC0415 (trimesh: ~0.7 s: CLI start-up)
+    from trimesh.visual.material import PBRMaterial  # noqa: PLC0415 (trimesh: ~0.7 s: CLI start-up)
 
     by_mat: dict[str, list] = {}
     for part in scene.parts:

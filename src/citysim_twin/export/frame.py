@@ -20,6 +20,7 @@ import re
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.geo import Georeference
+from citysim_twin.network.netxml import read_location
 from citysim_twin.units import FT_TO_M
 
 log = logging.getLogger(__name__)
@@ -77,8 +78,6 @@ def usd_frame(built_network) -> tuple[Georeference, str]:
     ``built_network`` is a :class:`citysim_twin.network.BuiltNetwork` (anything with ``georef``
     and ``net_file``); the georeference carries the net's netOffset.
     """
-    from citysim_twin.network.netxml import read_location
-
     location = read_location(built_network.net_file)
     georef = georeference_for_net(location.proj, location.net_offset, getattr(built_network, "georef", None))
     return georef, FRAME_DESCRIPTION

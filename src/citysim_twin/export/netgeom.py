@@ -7,12 +7,15 @@ mesh is built in the frame the USD stage is georeferenced in.
 
 from __future__ import annotations
 
+import gzip
 import io
 import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import sumolib
+from lxml import etree
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.export.strips import Polylines
@@ -82,8 +85,6 @@ def lane_kind(permissions: set[str]) -> str:
 
 def read_net_geometry(net_file: str | Path) -> NetGeometry:
     """Read ``net_file`` (.net.xml / .net.xml.gz) with sumolib."""
-    import sumolib
-
     net_file = Path(net_file)
     if not net_file.is_file():
         raise UserInputError(f"{net_file}: SUMO network file not found")
@@ -167,15 +168,11 @@ def _read_change_restrictions(net_file: Path) -> dict[str, tuple[bool, bool]]:
     """Lane-change permissions for passenger cars per lane id, from ``changeLeft``/``changeRight``
     lane attributes (sumolib does not keep them). Only lanes that have either are returned; the
     file is only parsed when it mentions them at all."""
-    import gzip
-
     opener = gzip.open if net_file.suffix == ".gz" else open
     with opener(net_file, "rb") as fh:
         data = fh.read()
     if b"changeLeft" not in data and b"changeRight" not in data:
         return {}
-    from lxml import etree
-
     out = {}
     for _, el in etree.iterparse(io.BytesIO(data), tag="lane"):
         left, right = el.get("changeLeft"), el.get("changeRight")
@@ -198,8 +195,6 @@ def _read_crossings(net_file: Path, net) -> tuple[list[str], list[float], list]:
     internal edges: one streaming pass over the file, only when the net has any."""
     if not getattr(net, "_crossings_and_walkingAreas", None):
         return [], [], []
-    import sumolib
-
     ids, widths, shapes = [], [], []
     for edge in sumolib.xml.parse(str(net_file), "edge"):
         if edge.getAttributeSecure("function", "") != "crossing":

@@ -15,6 +15,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from lxml import etree
+
 from citysim_twin.errors import UserInputError
 
 log = logging.getLogger(__name__)
@@ -71,8 +73,6 @@ def _open(path: Path):
 
 def read_buildings(osm_file: str | Path) -> list[Building]:
     """All building footprints of ``osm_file`` (sorted by OSM id for deterministic output)."""
-    from lxml import etree
-
     path = Path(osm_file)
     if not path.is_file():
         raise UserInputError(f"{path}: OSM file not found")

@@ -13,6 +13,7 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 
 from citysim_twin.export import polygons as poly
 from citysim_twin.export import strips
@@ -299,8 +300,6 @@ def _signal_props(geom, lanes, kept, at_tls, width) -> Props:
 
 
 def _building_parts(buildings_local, tile_of) -> list[Part]:
-    import shapely
-
     rings, holes, heights, bases = [], [], [], []
     for _, outer, hs, h, b, _kind in buildings_local:
         rings.append(outer)

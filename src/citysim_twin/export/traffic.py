@@ -50,7 +50,7 @@ def write_traffic_stage(
 ) -> dict:
     """Write the animated traffic layer to ``path`` (sublayering ``base_map`` unless empty);
     returns counts (vehicles, samples, fps)."""
-    from pxr import Gf, Sdf, Vt
+    from pxr import Gf, Sdf, Vt  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
     for col in ("frame", "segment", "track_id", "x", "y", "heading", "length", "width"):
         if col not in tracks.columns:

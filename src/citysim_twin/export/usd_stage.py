@@ -44,7 +44,7 @@ class StageWriter:
     """Thin helpers over Sdf specs of one layer (prims, attributes, relationships)."""
 
     def __init__(self, layer):
-        from pxr import Sdf
+        from pxr import Sdf  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
         self.Sdf = Sdf
         self.layer = layer
@@ -83,14 +83,14 @@ def set_stage_metadata(layer, georef_info: dict | None) -> None:
     layer.pseudoRoot.SetInfo("metersPerUnit", 1.0)
     layer.pseudoRoot.SetInfo("kilogramsPerUnit", 1.0)
     if georef_info is not None:
-        from pxr import Vt
+        from pxr import Vt  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
         data = {k: Vt.DoubleArray(v) if isinstance(v, list) else v for k, v in georef_info.items()}
         layer.customLayerData = {GEOREF_KEY: data}
 
 
 def _write_materials(w: StageWriter, root: str) -> None:
-    from pxr import Gf
+    from pxr import Gf  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
     w.prim(f"{root}/Looks", "Scope")
     for name, (rgb, rough) in MATERIALS.items():
@@ -107,7 +107,7 @@ def _write_materials(w: StageWriter, root: str) -> None:
 
 
 def _write_mesh(w: StageWriter, path: str, part: Part, looks: str, normals=None) -> None:
-    from pxr import Gf, Vt
+    from pxr import Gf, Vt  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
     mesh = part.mesh
     spec = w.prim(path, "Mesh", api=["MaterialBindingAPI", "SemanticsLabelsAPI:class"])
@@ -129,7 +129,7 @@ def _write_mesh(w: StageWriter, path: str, part: Part, looks: str, normals=None)
 
 
 def _custom_attrs(w: StageWriter, spec, attrs: dict) -> None:
-    from pxr import Vt
+    from pxr import Vt  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
     for key, value in attrs.items():
         if isinstance(value, bool):
@@ -208,7 +208,7 @@ def props_extent(props: Props) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _write_props(w: StageWriter, path: str, props: Props, looks: str) -> None:
-    from pxr import Gf, Vt
+    from pxr import Gf, Vt  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
     spec = w.prim(path, "PointInstancer", api=["SemanticsLabelsAPI:class"])
     w.attr(spec, "semantics:labels:class", "TokenArray", Vt.TokenArray(["traffic_light"]))
@@ -258,7 +258,7 @@ def write_stage(
 
     Files are written in place (the caller writes into a temporary folder and renames it).
     """
-    from pxr import Gf, Sdf, Vt
+    from pxr import Gf, Sdf, Vt  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
     path = Path(path)
     layer = Sdf.Layer.CreateNew(str(path))
@@ -307,7 +307,7 @@ def write_stage(
 
 def _write_tile(path: Path, parts: list[Part], georef_info: dict) -> None:
     """One payload layer: /Tile with its own copy of the materials (self-contained)."""
-    from pxr import Sdf
+    from pxr import Sdf  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
     layer = Sdf.Layer.CreateNew(str(path))
     with Sdf.ChangeBlock():

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import shapely
+from PIL import Image, ImageDraw
 
 from citysim_twin.export.mesh import TriMesh
 
@@ -36,14 +38,14 @@ class StageCheck:
 
 
 def open_stage(path: str | Path):
-    from pxr import Usd
+    from pxr import Usd  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
     return Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
 
 
 def usd_validation_errors(stage) -> list[str]:
     """Messages of every error-level result of all registered UsdValidation validators."""
-    from pxr import UsdValidation
+    from pxr import UsdValidation  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
     registry = UsdValidation.ValidationRegistry()
     ctx = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
@@ -66,7 +68,7 @@ def check_meshes(stage) -> StageCheck:
     """Topology, degenerate faces, face orientation of ground surfaces and extents of every Mesh
     (in world space: the base map's meshes carry no transforms). Per-mesh reads, then one
     vectorised pass over all triangles."""
-    from pxr import UsdGeom, UsdSemantics
+    from pxr import UsdGeom, UsdSemantics  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
     res = StageCheck()
     paths, all_pts, all_tris, surface = [], [], [], []
@@ -142,7 +144,7 @@ ROAD_CLASSES = ("road", "junction", "bike_lane", "rail_track", "sidewalk")
 
 def stage_triangles(stage, classes: tuple[str, ...] = ROAD_CLASSES) -> np.ndarray:
     """All triangles (n, 3, 3) [m] of the meshes whose semantic class is in ``classes``."""
-    from pxr import UsdGeom, UsdSemantics
+    from pxr import UsdGeom, UsdSemantics  # noqa: PLC0415 (pxr: usd-core, ~0.2 s: CLI start-up)
 
     out = []
     for prim in stage.Traverse():
@@ -158,8 +160,6 @@ def stage_triangles(stage, classes: tuple[str, ...] = ROAD_CLASSES) -> np.ndarra
 
 def raster_iou(polys_a: list[np.ndarray], polys_b: list[np.ndarray], cell: float = 0.25) -> float:
     """Intersection over union of two top-down rasters [cell m] of filled 2D polygons."""
-    from PIL import Image, ImageDraw
-
     allp = np.concatenate([np.asarray(p)[:, :2] for p in list(polys_a) + list(polys_b)])
     lo = allp.min(axis=0) - 2 * cell
     hi = allp.max(axis=0) + 2 * cell
@@ -181,8 +181,6 @@ def raster_iou(polys_a: list[np.ndarray], polys_b: list[np.ndarray], cell: float
 def reference_road_polygons(geom) -> list[np.ndarray]:
     """Lane polygons (shapely buffer of each centre-line, flat caps, mitred) and junction
     outlines of a :class:`~citysim_twin.export.netgeom.NetGeometry`: the road area of the net."""
-    import shapely
-
     out = []
     lines, kept = geom.lanes.cleaned()
     for i, k in enumerate(kept):

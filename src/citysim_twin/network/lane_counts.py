@@ -54,7 +54,7 @@ class LaneCountChange:
 
 def _keep_nearest(candidates: np.ndarray, targets: np.ndarray) -> list[int]:
     """Indices into ``candidates`` (lateral positions) nearest to each target, unique, sorted."""
-    from scipy.optimize import linear_sum_assignment
+    from scipy.optimize import linear_sum_assignment  # noqa: PLC0415 (scipy: ~0.4-0.7 s: CLI start-up)
 
     cost = np.abs(candidates[:, None] - targets[None, :])
     rows, _ = linear_sum_assignment(cost)

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 from lxml import etree
 
+from citysim_twin.errors import UserInputError
+
 
 @dataclass(frozen=True)
 class NetLane:
@@ -80,8 +82,6 @@ class NetLocation:
 
 def read_location(path: str | Path) -> NetLocation:
     """The ``<location>`` element near the top of a net, without parsing the rest."""
-    from citysim_twin.errors import UserInputError
-
     try:
         for _event, elem in etree.iterparse(str(path), events=("start",), tag="location"):
             attrib = dict(elem.attrib)

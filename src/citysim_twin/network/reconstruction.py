@@ -14,6 +14,7 @@ Used by ``tools/make_reconstruction_osm.py``; the build reads the committed ``.o
 from __future__ import annotations
 
 import math
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -21,7 +22,10 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from citysim_twin.errors import UserInputError
+from citysim_twin.fileio import atomic_write_text
 from citysim_twin.geo import Georeference
+from citysim_twin.io.lanes import load_lane_polygons
+from citysim_twin.network.refine import strip_directions
 from citysim_twin.network.strips import (
     Carriageway,
     LaneStrip,
@@ -29,6 +33,8 @@ from citysim_twin.network.strips import (
     orient_right_hand,
     strips_from_pixels,
 )
+from citysim_twin.paths import networks_dir
+from citysim_twin.scenario import load_scenario
 
 RECONSTRUCTION_NOTE = (
     "RECONSTRUCTION, not OpenStreetMap data: drawn by citysim-twin from the CitySim lane polygons "
@@ -263,10 +269,6 @@ def _node_xy(doc: OsmDocument, nid: int) -> np.ndarray:
 
 def load_spec(site: str) -> tuple[dict, Path]:
     """The reconstruction spec of a bundled site and its folder."""
-    import tomllib
-
-    from citysim_twin.paths import networks_dir
-
     folder = networks_dir() / site
     path = folder / "reconstruction.toml"
     if not path.is_file():
@@ -276,9 +278,6 @@ def load_spec(site: str) -> tuple[dict, Path]:
 
 def reconstruction_xml(site: str) -> tuple[str, Path]:
     """(OSM XML text, output path) of a site's reconstruction."""
-    from citysim_twin.io.lanes import load_lane_polygons
-    from citysim_twin.scenario import load_scenario
-
     scenario = load_scenario(site)
     spec, folder = load_spec(site)
     polygons = load_lane_polygons(scenario.lanes_path)
@@ -297,8 +296,6 @@ def reconstruction_xml(site: str) -> tuple[str, Path]:
 
 def write_reconstruction(site: str) -> Path:
     """Write a site's reconstruction .osm (atomically) and return its path."""
-    from citysim_twin.fileio import atomic_write_text
-
     text, path = reconstruction_xml(site)
     return atomic_write_text(path, text)
 
@@ -311,8 +308,6 @@ def weaving_osm(polygons_px, georef: Georeference, frame_size_px, spec: dict) ->
     ``ramp`` tag tables (name, highway, maxspeed), ``mainline_lanes`` [ids], ``auxiliary`` [ids],
     ``ramps`` [ids].
     """
-    from citysim_twin.network.refine import strip_directions
-
     main_ids = [int(i) for i in spec["mainline_lanes"]]
     aux_ids = [int(i) for i in spec["auxiliary"]]
     ramp_ids = [int(i) for i in spec["ramps"]]

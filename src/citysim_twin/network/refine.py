@@ -27,8 +27,10 @@ from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
+from shapely.geometry import MultiPoint
 
 from citysim_twin.geo import Georeference
+from citysim_twin.io.lanes import load_lane_polygons
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.geometry import DIRECTION_TOL_DEG, nearest_on_polyline, strip_in_net
 from citysim_twin.network.lane_counts import apply_lane_counts, lane_count_changes
@@ -338,8 +340,6 @@ def junction_shapes(strips: list[LaneStrip], directions: dict, evaluation: dict,
     """Plain-XML node patch: each junction that at least three matched edges enter gets the
     convex hull of its polygons' inner ends (stop lines of the approaches, starts of the
     departures) as its shape, so SUMO's stop lines sit where the polygons end."""
-    from shapely.geometry import MultiPoint
-
     ends: dict[str, list[np.ndarray]] = {}
     entering: dict[str, set[str]] = {}
     by_strip = {s.index: s for s in strips}
@@ -393,8 +393,6 @@ def _apply_patch(net_path: Path, patch_text: str, patch: Path, out: Path,
 def refine_strips(scenario, settings) -> list[LaneStrip]:
     """The polygons to refine: ``[build] refine_lanes`` (list) or ``approach_lanes`` [lo, hi]
     (inclusive), default all; checked to lie inside the drone frame."""
-    from citysim_twin.io.lanes import load_lane_polygons
-
     polygons = load_lane_polygons(scenario.lanes_path)
     check_inside_frame(polygons, scenario.frame_size_px, str(scenario.lanes_path))
     if "refine_lanes" in settings:

@@ -18,6 +18,7 @@ import sys
 import numpy as np
 
 from citysim_twin.errors import ExternalToolError
+from citysim_twin.sumo import session
 
 
 def expected_event(bounds_ms: np.ndarray, step_start_ms: np.ndarray, step_ms: int) -> np.ndarray:
@@ -35,8 +36,6 @@ def run_check(net_file: str, tls_file: str, log_states: list[str], bounds_ms: li
               tls_id: str, step_s: float) -> dict:
     """Step SUMO over the whole log and count the steps where the signal's state differs from
     the logged state (one SUMO state string per event, ``bounds_ms`` the event boundaries)."""
-    from citysim_twin.sumo import session
-
     bounds = np.asarray(bounds_ms, np.int64)
     args = session.sumo_args(net_file, additional=[tls_file], step_length=step_s,
                              begin=0.0, extra=["--no-internal-links", "false"])

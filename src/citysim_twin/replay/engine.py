@@ -44,6 +44,7 @@ import pandas as pd
 from citysim_twin.geo import Georeference
 from citysim_twin.replay.plan import EXACT, MODEL, ReplayPlan
 from citysim_twin.sumo import session
+from citysim_twin.tracks import SUMO_VCLASS
 
 log = logging.getLogger(__name__)
 
@@ -225,8 +226,6 @@ class ReplayEngine:
 
     def _vtype_for(self, vclass: str) -> str:
         """vType of a model-driven vehicle: by class name (``car``…), else by SUMO vClass."""
-        from citysim_twin.synth.config import SUMO_VCLASS
-
         if vclass in self._types:
             return vclass
         return self._type_of_class.get(SUMO_VCLASS.get(vclass, vclass), "DEFAULT_VEHTYPE")

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import sumolib
 
 from citysim_twin.geo import Georeference
 from citysim_twin.sumo import session
@@ -34,8 +35,6 @@ class GroundTruth:
 
 def random_routes(net_file: str | Path, n: int, seed: int, min_edges: int = 3, max_edges: int = 6):
     """``n`` random connected routes (lists of normal edge ids) on the net, reproducible by seed."""
-    import sumolib
-
     net = sumolib.net.readNet(str(net_file))
     rng = np.random.default_rng(seed)
     edges = sorted((e for e in net.getEdges() if e.allows("passenger")), key=lambda e: e.getID())

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import sumolib
 from scipy.spatial import cKDTree
 
 from citysim_twin.tracks import front_from_centre
@@ -74,8 +75,6 @@ class LaneIndex:
     @classmethod
     def from_net(cls, net_file: str | Path, vclass: str = "passenger") -> LaneIndex:
         """Index the lanes of ``net_file`` that allow ``vclass``."""
-        import sumolib
-
         net = sumolib.net.readNet(str(net_file), withInternal=True)
         lane_ids: list[str] = []
         edge_ids: list[str] = []

@@ -13,13 +13,16 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from citysim_twin.io.citysim import find_recording
+from citysim_twin.io.signals import read_signal_log
+from citysim_twin.network.netxml import read_net
+from citysim_twin.network.tls import site_link_mapping, tls_additional_xml
+
 log = logging.getLogger(__name__)
 
 
 def segment_signal_logs(source: str | Path, scenario) -> list[Path | None]:
     """Signal file of every segment of a CitySim recording (``None`` where there is none)."""
-    from citysim_twin.io.citysim import find_recording
-
     source = Path(source)
     if not source.is_dir() or scenario.signal_format is None:
         return []
@@ -30,10 +33,6 @@ def segment_signal_logs(source: str | Path, scenario) -> list[Path | None]:
 def write_tls_for_log(net_file: str | Path, georef, scenario, log_path: str | Path,
                       out_file: str | Path) -> dict:
     """Write the static tlLogic replaying ``log_path`` on ``net_file``; returns its facts."""
-    from citysim_twin.io.signals import read_signal_log
-    from citysim_twin.network.netxml import read_net
-    from citysim_twin.network.tls import site_link_mapping, tls_additional_xml
-
     slog = read_signal_log(log_path, scenario.signal_format, fps=scenario.fps)
     mapping = site_link_mapping(read_net(net_file), slog.movements, scenario, georef)
     text, facts = tls_additional_xml(slog, mapping, f"{scenario.name} recording log {Path(log_path).name}")

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import (
     atomic_dir,
     atomic_write_bytes,
@@ -40,6 +41,9 @@ from citysim_twin.safety.analysis import (
 )
 from citysim_twin.safety.events import event_types
 from citysim_twin.safety.grid import heat_grid
+from citysim_twin.safety.plots import _pyplot, distribution_figure, figure_png
+from citysim_twin.safety.sources import load_tracks
+from citysim_twin.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +156,7 @@ def _bootstrap(blocks: np.ndarray, hours: float, n_boot: int, rng) -> np.ndarray
 
 
 def _distance_stats(a: np.ndarray, b: np.ndarray, cap: float) -> dict:
-    from scipy.stats import ks_2samp, wasserstein_distance
+    from scipy.stats import ks_2samp, wasserstein_distance  # noqa: PLC0415 (scipy: ~0.4-0.7 s: CLI start-up)
 
     a = a[np.isfinite(a) & (a <= cap)]
     b = b[np.isfinite(b) & (b <= cap)]
@@ -249,8 +253,6 @@ def _extent(*frames: pd.DataFrame) -> tuple[float, float, float, float]:
 
 def _heat_difference_png(observed: Side, simulated: Side, measure: str, thr: float, extent,
                          cell_m: float, site: str) -> bytes:
-    from citysim_twin.safety.plots import _pyplot, figure_png
-
     plt = _pyplot()
     xcol, ycol = ("x", "y") if measure == "ttc" else ("x_pet", "y_pet")
     grids = []
@@ -280,8 +282,6 @@ def _heat_difference_png(observed: Side, simulated: Side, measure: str, thr: flo
 
 def _distribution_png(observed: Side, simulated: Side, col: str, types, cap: float, thresholds,
                       title: str) -> bytes:
-    from citysim_twin.safety.plots import distribution_figure, figure_png
-
     groups = {}
     for t in types:
         o = observed.events.loc[observed.events["event_type"] == t, col].to_numpy(np.float64)
@@ -473,9 +473,6 @@ def _finish(obs: Side, sim: Side, scenario, params, out_dir, n_boot, seed,
 def _side(source: str | Path, label: str, scenario, params: ConflictParams,
           extent=None) -> tuple[Side, tuple | None]:
     """A comparison side from a conflicts output folder or from tracks (cropped to ``extent``)."""
-    from citysim_twin.errors import UserInputError
-    from citysim_twin.safety.sources import load_tracks
-
     path = Path(source)
     if path.is_dir() and (path / EVENTS_PARQUET).is_file():
         side = Side.from_outputs(label, path)
@@ -510,9 +507,6 @@ def compare(observed_tracks: pd.DataFrame, simulated_tracks, scenario=None, *,
     ``scenario`` defaults to the observed table's site (``attrs['site']``, set by the readers).
     """
     if scenario is None:
-        from citysim_twin.errors import UserInputError
-        from citysim_twin.scenario import load_scenario
-
         site = observed_tracks.attrs.get("site")
         if not site:
             raise UserInputError("compare: the observed tracks do not name their site "

@@ -20,10 +20,10 @@ DIST_PET = "dist_min_pet.png"
 
 
 def _pyplot():
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 (matplotlib: ~0.3 s with pyplot: CLI start-up)
 
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415 (matplotlib: ~0.3 s with pyplot: CLI start-up)
 
     return plt
 

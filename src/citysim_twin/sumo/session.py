@@ -60,9 +60,9 @@ def sumo_args(
 def start(args: Sequence[str], *, gui: bool = False):
     """Start the process's simulation; returns the ``libsumo`` module (or ``traci`` for GUI)."""
     if gui:
-        import traci as backend
+        import traci as backend  # noqa: PLC0415 (traci: loads SUMO's client)
     else:
-        import libsumo as backend
+        import libsumo as backend  # noqa: PLC0415 (libsumo: loads SUMO itself)
     if _active["running"]:
         backend.close()
     try:
@@ -79,7 +79,7 @@ def close(backend=None) -> None:
     if not _active["running"]:
         return
     if backend is None:
-        import libsumo as backend
+        import libsumo as backend  # noqa: PLC0415 (libsumo: loads SUMO itself)
     try:
         backend.close()
     finally:

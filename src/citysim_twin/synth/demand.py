@@ -20,6 +20,7 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
+import sumolib
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.geo import Georeference
@@ -213,8 +214,6 @@ def freeway_routes(net, georef: Georeference, cfg: SynthConfig) -> list[RouteSpe
 
 def find_routes(net_file: str | Path, georef: Georeference, cfg: SynthConfig) -> list[RouteSpec]:
     """Demand streams of ``cfg`` on the network ``net_file``."""
-    import sumolib
-
     net = sumolib.net.readNet(str(net_file), withInternal=False)
     if cfg.kind == "intersection":
         return intersection_routes(net, georef, cfg)

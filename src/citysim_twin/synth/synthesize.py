@@ -41,6 +41,14 @@ from citysim_twin.fileio import (
     write_json,
 )
 from citysim_twin.geo import Georeference, wrap_angle
+from citysim_twin.io.citysim_writer import (
+    citysim_columns,
+    lane_ids_as_written,
+    write_citysim_csv,
+)
+from citysim_twin.io.lanes import lane_polygons_cached
+from citysim_twin.io.signals import SignalLog, write_signal_log
+from citysim_twin.network import ensure_network
 from citysim_twin.scenario import Scenario
 from citysim_twin.sumo import session
 from citysim_twin.synth.config import NoiseModel, SynthConfig, load_synth_config
@@ -211,8 +219,6 @@ def observe(
 def _network(scenario: Scenario, network):
     if network is not None:
         return network
-    from citysim_twin.network import ensure_network
-
     return ensure_network(scenario)
 
 
@@ -243,8 +249,6 @@ def synthesize(
     georef: Georeference = built.georef
     polygons = None
     if scenario.lanes_path is not None:
-        from citysim_twin.io.lanes import lane_polygons_cached
-
         polygons = lane_polygons_cached(scenario.lanes_path)
 
     duration_s = cfg.minutes * 60.0
@@ -383,12 +387,6 @@ class _SegmentWriter:
 
     def write(self, seg: int, f_lo: int, f_hi: int, samples, tls_states: list[str]) -> dict:
         """Files of frames [f_lo, f_hi) from ``samples`` = (step, vid, values) sorted by vid."""
-        from citysim_twin.io.citysim_writer import (
-            citysim_columns,
-            lane_ids_as_written,
-            write_citysim_csv,
-        )
-
         sc, georef = self.scenario, self.georef
         name = recording_name(sc)
         frame, vid, vals = resample_to_frames(
@@ -425,8 +423,6 @@ class _SegmentWriter:
             "signal_file": None,
         }
         if self.signals is not None:
-            from citysim_twin.io.signals import write_signal_log
-
             slog = signal_log_from_states(
                 tls_states, self.first_step, self.signals[1], sc.signal_format.movements,
                 step_ms=self.step_ms, start_ms=self.start_ms, frame_lo=f_lo, frame_hi=f_hi,
@@ -467,8 +463,6 @@ def signal_log_from_states(
     ``step_states[i]`` is the junction's state string after step ``first_step + i`` (valid from
     that step's time on). Frames are re-based to 0; one event per change of any movement.
     """
-    from citysim_twin.io.signals import SignalLog
-
     frames = np.arange(frame_lo, frame_hi)
     k = (3 * start_ms + round(3000 / fps) * frames) // (3 * step_ms)
     lo, hi = int(k.min()) - first_step, int(k.max()) - first_step + 1
