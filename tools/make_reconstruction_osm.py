@@ -9,6 +9,7 @@ files are committed; the build never runs this script.
 
 from __future__ import annotations
 
+import argparse
 import sys
 
 from citysim_twin.network.reconstruction import write_reconstruction
@@ -17,7 +18,14 @@ DEFAULT_SITES = ("intersection_a", "expressway_a")
 
 
 def main(argv: list[str]) -> int:
-    for site in argv or DEFAULT_SITES:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sites", nargs="*", metavar="SITE",
+                        help=f"sites to regenerate (default: {' '.join(DEFAULT_SITES)})")
+    sites = parser.parse_args(argv).sites or list(DEFAULT_SITES)
+    unknown = sorted(set(sites) - set(DEFAULT_SITES))
+    if unknown:
+        parser.error(f"no reconstruction for {', '.join(unknown)} (sites: {', '.join(DEFAULT_SITES)})")
+    for site in sites:
         path = write_reconstruction(site)
         sys.stdout.write(f"{site}: wrote {path}\n")
     return 0

@@ -8,6 +8,7 @@ Usage: python tools/make_samples.py [intersection_a expressway_a]
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -25,8 +26,15 @@ def folder_bytes(folder: Path) -> int:
 
 
 def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sites", nargs="*", metavar="SITE",
+                        help=f"sites to regenerate (default: {' '.join(SITES)})")
+    args = parser.parse_args(argv)
+    unknown = sorted(set(args.sites) - set(SITES))
+    if unknown:
+        parser.error(f"no bundled sample for {', '.join(unknown)} (sites: {', '.join(SITES)})")
     setup_logging(0)
-    for site in argv or SITES:
+    for site in args.sites or SITES:
         sc = load_scenario(site)
         cfg = load_synth_config(sc)
         if cfg.sample_seconds < 60:
