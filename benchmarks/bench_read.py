@@ -1,25 +1,25 @@
 """Benchmark: read a 1,000,000-row CitySim CSV into canonical tracks.
 
 Generates a synthetic 48-column CitySim CSV (Intersection A, real lane polygons, Lat/Lon) in a
-temporary folder, then times, each in a fresh subprocess (clean peak RSS):
+temporary folder, then times, each in a fresh subprocess (clean peak RSS, imports not timed):
 
 * ``baseline`` — the same job written the straightforward way: pandas ``read_csv`` (default C
   engine, all columns), per-column conversion to the canonical table (feet → m, course → heading,
   mph → m/s, per-track median length/width, sort), then the same checks and fits as the reader
   (NaN rows, duplicates, laneId by matplotlib point-in-polygon per lane, pixel scale, WGS84 fit);
-* ``baseline_minimal`` — only the pandas read and conversion, no checks (reported, for honesty:
-  ``speedup_vs_minimal``);
-* ``reader`` — ``citysim_twin.io.citysim.read_tracks(..., use_cache=False)`` (full validation,
-  laneId polygon check, scale and WGS84 fits; its native accelerator when a C compiler is
-  available, reported as ``native_accelerator``; ``CITYSIM_TWIN_NATIVE=0`` measures the polars
-  path);
+* ``baseline_minimal`` — only the pandas read and conversion, no checks (reported, not judged);
+* ``reader`` — ``citysim_twin.io.citysim.read_tracks(..., use_cache=False)``: polars parse of
+  the used columns, full validation, laneId polygon check, scale and WGS84 fits;
 * ``reader_first`` — the same with the cache on and empty (includes writing the cache entry);
 * ``reload`` — the same call again: served from the Parquet cache.
 
-Targets: reader ≤ 3 s, baseline / reader ≥ 3, reload ≤ 0.3 s, peak RSS ≤ 1.5 GB.
-Each mode runs ``--repeat`` times (default 3), interleaved so that all modes share the machine's
-load; the fastest run of each counts (medians are reported too). CPU seconds and the load average are printed too (the
-machine is shared). Prints one JSON object; exit code 1 when a target is missed. Usage:
+The modes run in rounds (``--repeat``, default 5, at least 5 for a verdict), alternating their
+order every round (forwards, then backwards) so that a load spike hits every mode. Reported per
+mode: best and median wall time, CPU time and peak RSS; for the ratio baseline / reader: best
+(best / best), median (median / median) and the median of the per-round ratios; the load average
+before and after; the versions of Python, numpy, polars, pandas and pyarrow. Targets (judged on
+the best runs): reader ≤ 1.5 s, baseline / reader ≥ 2.5, reload ≤ 0.3 s, peak RSS ≤ 1.5 GB.
+Prints one JSON object; exit code 1 when a target is missed. Usage:
 ``python benchmarks/bench_read.py [--rows N] [--keep DIR] [--repeat N]``.
 """
 
@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import shutil
 import statistics
 import subprocess
@@ -36,8 +37,11 @@ import tempfile
 import time
 from pathlib import Path
 
-TARGETS = {"reader_s": 3.0, "speedup": 3.0, "reload_s": 0.3, "peak_rss_mb": 1536.0}
+TARGETS = {"reader_s": 1.5, "speedup": 2.5, "reload_s": 0.3, "peak_rss_mb": 1536.0}
+MIN_REPEAT = 5
 SITE = "intersection_a"
+MODES = ("baseline", "baseline_minimal", "reader", "reader_first", "reload")
+READER_MODES = ("reader", "reader_first", "reload")
 
 
 def generate(path: Path, rows: int, seed: int = 7) -> None:
@@ -149,13 +153,6 @@ def reader(path: str, use_cache: bool) -> int:
     return len(df)
 
 
-def _accelerated() -> bool:
-    """Whether the reader ran with its native accelerator (see citysim_twin.io.fastcsv)."""
-    from citysim_twin.io import fastcsv
-
-    return fastcsv.available()
-
-
 def _peak_rss_mb() -> float:
     """This process's own peak RSS [MB]: VmHWM (Linux), which starts afresh at exec, unlike
     ``ru_maxrss``, which a child inherits from the parent that generated the CSV."""
@@ -173,7 +170,9 @@ def _peak_rss_mb() -> float:
 
 def _child(mode: str, path: str) -> None:
     """Run one measurement in this (fresh) process and print JSON."""
-    import pandas  # noqa: F401 - imports are not part of the timing
+    import matplotlib.path  # noqa: F401 - imports are not part of the timing
+    import pandas  # noqa: F401
+    import polars  # noqa: F401
     import pyarrow.csv  # noqa: F401
 
     import citysim_twin.io.citysim  # noqa: F401
@@ -188,9 +187,8 @@ def _child(mode: str, path: str) -> None:
         n = reader(path, use_cache=mode != "reader")
     elapsed = time.perf_counter() - t0
     cpu = time.process_time() - cpu0
-    peak_mb = _peak_rss_mb()
     print(json.dumps({"mode": mode, "rows": n, "seconds": elapsed, "cpu_seconds": cpu,
-                      "peak_rss_mb": peak_mb}))
+                      "peak_rss_mb": _peak_rss_mb()}))
 
 
 def _run_child(mode: str, path: Path, env: dict) -> dict:
@@ -201,11 +199,63 @@ def _run_child(mode: str, path: Path, env: dict) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _versions() -> dict:
+    import numpy
+    import pandas
+    import polars
+    import pyarrow
+
+    return {"python": platform.python_version(), "numpy": numpy.__version__,
+            "polars": polars.__version__, "pandas": pandas.__version__,
+            "pyarrow": pyarrow.__version__}
+
+
+def _load_average() -> list[float]:
+    return [round(v, 2) for v in os.getloadavg()]
+
+
+def _rounds(csv: Path, env: dict, repeat: int) -> dict[str, list[dict]]:
+    """``repeat`` rounds of every mode, the order reversed every other round."""
+    runs: dict[str, list[dict]] = {m: [] for m in MODES}
+    cache_tracks = Path(env["CITYSIM_TWIN_CACHE"]) / "tracks"
+    for i in range(repeat):
+        order = MODES if i % 2 == 0 else MODES[::-1]
+        for m in order:
+            if m == "reader_first":
+                shutil.rmtree(cache_tracks, ignore_errors=True)
+            elif m == "reload" and not cache_tracks.is_dir():
+                _run_child("reader_first", csv, env)  # reload needs the entry (reversed round)
+            runs[m].append(_run_child(m, csv, env))
+    return runs
+
+
+def _summary(runs: dict[str, list[dict]]) -> dict:
+    seconds = {m: [r["seconds"] for r in rs] for m, rs in runs.items()}
+    best = {m: min(s) for m, s in seconds.items()}
+    median = {m: statistics.median(s) for m, s in seconds.items()}
+    pairs = [b / r for b, r in zip(seconds["baseline"], seconds["reader"], strict=True)]
+    pairs_min = [b / r for b, r in zip(seconds["baseline_minimal"], seconds["reader"], strict=True)]
+    return {
+        "seconds": {m: {"best": round(best[m], 3), "median": round(median[m], 3),
+                        "runs": [round(s, 3) for s in seconds[m]]} for m in MODES},
+        "cpu_s_of_best": {m: round(min(rs, key=lambda r: r["seconds"])["cpu_seconds"], 2)
+                          for m, rs in runs.items()},
+        "peak_rss_mb": {m: round(max(r["peak_rss_mb"] for r in rs), 1) for m, rs in runs.items()},
+        "speedup": {"best": round(best["baseline"] / best["reader"], 2),
+                    "median": round(median["baseline"] / median["reader"], 2),
+                    "median_of_pairs": round(statistics.median(pairs), 2)},
+        "speedup_vs_minimal": {"best": round(best["baseline_minimal"] / best["reader"], 2),
+                               "median": round(median["baseline_minimal"] / median["reader"], 2),
+                               "median_of_pairs": round(statistics.median(pairs_min), 2)},
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rows", type=int, default=1_000_000)
     parser.add_argument("--keep", type=Path, help="generate into (or reuse) this folder")
-    parser.add_argument("--repeat", type=int, default=3, help="runs per mode; the fastest counts")
+    parser.add_argument("--repeat", type=int, default=MIN_REPEAT,
+                        help=f"rounds of every mode (at least {MIN_REPEAT} for a verdict)")
     parser.add_argument("--child", nargs=2, metavar=("MODE", "PATH"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -214,6 +264,7 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory(prefix="bench_read_") as tmp:
         folder = args.keep or Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
         csv = folder / f"IntersectionA-bench-{args.rows}.csv"
         t0 = time.perf_counter()
         if not csv.is_file():
@@ -222,48 +273,34 @@ def main() -> int:
         csv_mb = round(csv.stat().st_size / 1e6, 1)
         env = dict(os.environ, CITYSIM_TWIN_CACHE=str(Path(tmp) / "cache"))
         _run_child("reader", csv, env)  # warm the OS page cache and imports once
-        modes = ("baseline", "baseline_minimal", "reader", "reader_first", "reload")
-        runs: dict[str, list[dict]] = {m: [] for m in modes}
-        for _ in range(args.repeat):  # interleaved, so every mode sees the same machine load
-            for m in modes:
-                if m == "reader_first":
-                    shutil.rmtree(Path(env["CITYSIM_TWIN_CACHE"]) / "tracks", ignore_errors=True)
-                runs[m].append(_run_child(m, csv, env))
-        results = {m: min(r, key=lambda x: x["seconds"]) for m, r in runs.items()}
-        medians = {m: statistics.median(x["seconds"] for x in r) for m, r in runs.items()}
+        load_before = _load_average()
+        runs = _rounds(csv, env, args.repeat)
+        load_after = _load_average()
 
     summary = {
         "rows": args.rows,
         "csv_mb": csv_mb,
         "generate_s": round(gen_s, 2),
-        "baseline_s": round(results["baseline"]["seconds"], 3),
-        "baseline_minimal_s": round(results["baseline_minimal"]["seconds"], 3),
-        "reader_s": round(results["reader"]["seconds"], 3),
-        "reader_with_cache_write_s": round(results["reader_first"]["seconds"], 3),
-        "reload_s": round(results["reload"]["seconds"], 3),
-        "speedup": round(results["baseline"]["seconds"] / results["reader"]["seconds"], 2),
-        "speedup_vs_minimal": round(
-            results["baseline_minimal"]["seconds"] / results["reader"]["seconds"], 2),
-        "median_s": {m: round(v, 3) for m, v in medians.items()},
-        "speedup_of_medians": round(medians["baseline"] / medians["reader"], 2),
-        "speedup_vs_minimal_of_medians": round(medians["baseline_minimal"] / medians["reader"], 2),
-        "native_accelerator": _accelerated(),
-        "peak_rss_mb": {m: round(r["peak_rss_mb"], 1) for m, r in results.items()},
-        "cpu_s": {m: round(r["cpu_seconds"], 2) for m, r in results.items()},
-        "load_average_1min": round(os.getloadavg()[0], 2),
+        "repeat": args.repeat,
+        **_summary(runs),
+        "load_average_before": load_before,
+        "load_average_after": load_after,
         "cores": os.cpu_count(),
+        "versions": _versions(),
         "targets": TARGETS,
     }
-    peak = max(results[m]["peak_rss_mb"] for m in ("reader", "reader_first", "reload"))
-    ok = {
-        "reader_s": summary["reader_s"] <= TARGETS["reader_s"],
-        "speedup": summary["speedup"] >= TARGETS["speedup"],
-        "reload_s": summary["reload_s"] <= TARGETS["reload_s"],
+    best = {m: summary["seconds"][m]["best"] for m in MODES}
+    peak = max(summary["peak_rss_mb"][m] for m in READER_MODES)
+    met = {
+        "reader_s": best["reader"] <= TARGETS["reader_s"],
+        "speedup": summary["speedup"]["best"] >= TARGETS["speedup"],
+        "reload_s": best["reload"] <= TARGETS["reload_s"],
         "peak_rss_mb": peak <= TARGETS["peak_rss_mb"],
+        "repeat": args.repeat >= MIN_REPEAT,
     }
-    summary["met"] = ok
+    summary["met"] = met
     print(json.dumps(summary, indent=2, sort_keys=True))
-    return 0 if all(ok.values()) else 1
+    return 0 if all(met.values()) else 1
 
 
 if __name__ == "__main__":

@@ -153,3 +153,24 @@ def test_not_npy_and_bad_shapes(tmp_path):
     missing = tmp_path / "missing.npy"
     with pytest.raises(UserInputError, match="missing.npy"):
         load_lane_polygons(missing)
+
+
+
+@pytest.mark.parametrize("name", sorted(LANE_FILES))
+def test_raster_lookup_equals_the_point_by_point_rule(name):
+    """lane_id_at (through the precomputed raster) = polygon by polygon, last match wins, on
+    random pixels of each real lane file plus non-finite and far-away positions."""
+    polygons = load_lane_polygons(networks_dir() / "citysim_lanes" / name)
+    rng = np.random.default_rng(9)
+    X = np.r_[rng.uniform(-50, 5200, 20_000), np.nan, np.inf, -np.inf, 3e9, -0.5, 5.0]
+    Y = np.r_[rng.uniform(-50, 2300, 20_000), 10.0, 10.0, 10.0, 10.0, 10.0, np.nan]
+    ok = np.isfinite(X) & np.isfinite(Y) & (np.abs(X) < 2**31)
+    Xi = np.trunc(np.where(ok, X, 0)).astype(np.int64)
+    Yi = np.trunc(np.where(ok, Y, 0)).astype(np.int64)
+    want = np.full(len(X), -1, np.int32)
+    for lane, poly in enumerate(polygons):
+        want[points_strictly_inside(poly, Xi, Yi) & ok] = lane
+    got = lane_id_at(polygons, X, Y)
+    assert got.dtype == np.int32
+    np.testing.assert_array_equal(got, want)
+    assert (got >= 0).sum() > 100

@@ -11,7 +11,13 @@ import pytest
 
 from citysim_twin import tracks as tr
 from citysim_twin.errors import DataValidationError, UserInputError
-from citysim_twin.io.citysim import find_recording, read_tracks
+from citysim_twin.io.citysim import (
+    GEOREF_ESTIMATE,
+    GEOREF_FITTED,
+    find_recording,
+    header_problems,
+    read_tracks,
+)
 from citysim_twin.io.schema import CITYSIM_COLUMNS, LATLON_COLUMNS
 from citysim_twin.scenario import load_scenario
 from citysim_twin.testing.citysim_factory import (
@@ -315,3 +321,80 @@ def test_missing_source_and_empty_file(tmp_path, scenario):
     empty.write_bytes(b"")
     with pytest.raises(DataValidationError, match="empty file: no header line"):
         _read(empty, scenario)
+
+
+# ---- layouts of plain CSV text and where the georeference comes from ---------------------------
+@pytest.mark.parametrize("newline,final", [("\r\n", True), ("\n", False), ("\r\n", False)])
+def test_line_ends_and_no_final_newline_read_the_same(tmp_path, scenario, frame, newline, final):
+    lf = write_csv(tmp_path / "IntersectionA-01.csv", frame)
+    want, want_rep = _read(lf, scenario)
+    lines = lf.read_text().splitlines()
+    other = tmp_path / "IntersectionA-02.csv"
+    other.write_bytes((newline.join(lines) + (newline if final else "")).encode())
+    got, got_rep = _read(other, scenario)
+    pd.testing.assert_frame_equal(got, want, check_exact=True)
+    assert [p.message for p in got_rep.problems] == [p.message for p in want_rep.problems]
+
+
+def test_missing_cells_and_text_cells_are_found_deep_in_a_multi_block_file(tmp_path, scenario):
+    """A file of several MiB (several parser blocks): the row numbers stay file rows."""
+    big = citysim_frame(make_tracks(SITE, n_vehicles=40, n_frames=500, seed=2), SITE)
+    text = write_csv(tmp_path / "big.csv", big).read_text().splitlines()
+    header = text[0].split(",")
+    cells = [line.split(",") for line in text[1:]]
+    cells[15_000][header.index("speed")] = ""  # data row 15001: dropped with a warning
+    path = tmp_path / "holes.csv"
+    path.write_text("\n".join([text[0]] + [",".join(c) for c in cells]) + "\n")
+    assert path.stat().st_size > 4 * 2**20
+    df, report = _read(path, scenario)
+    assert len(df) == len(big) - 1 and _problem_at(report.problems, 15_001, "speed")
+    cells[18_000][header.index("course")] = "oops"  # data row 18001: an error
+    path.write_text("\n".join([text[0]] + [",".join(c) for c in cells]) + "\n")
+    with pytest.raises(DataValidationError) as err:
+        _read(path, scenario)
+    assert [(p.row, p.column) for p in err.value.problems] == [(18_001, "course")]
+
+
+def test_duplicates_name_the_later_file_row_wherever_they_are(tmp_path, scenario, frame):
+    """Duplicate (carId, frameNum) rows are reported at the later file row, also when the
+    duplicate comes first in frame order."""
+    later = frame.iloc[[10]].copy()
+    dup = pd.concat([frame.iloc[:3], later, frame.iloc[3:]], ignore_index=True)  # row 4 = row 11
+    path = write_csv(tmp_path / "dup_early.csv", dup)
+    with pytest.raises(DataValidationError) as err:
+        _read(path, scenario)
+    assert [(p.row, p.column) for p in err.value.problems] == [(12, "frameNum")]
+
+
+def test_georef_source_says_fitted_or_scenario_estimate(tmp_path, scenario, frame):
+    fitted = write_csv(tmp_path / "IntersectionA-01.csv", frame)
+    _, report = _read(fitted, scenario)
+    assert report.georef_source == GEOREF_FITTED == "fitted"
+    assert report.describe()["georef_source"] == "fitted" == report.to_dict()["georef_source"]
+    canon = tmp_path / "canonical.parquet"
+    _read(fitted, scenario)[0].to_parquet(canon)
+    _, report = _read(canon, scenario)  # nothing fitted from a canonical table
+    assert report.georef_source == GEOREF_ESTIMATE == "scenario estimate"
+    assert report.georef is scenario.georef
+
+
+def test_header_problems_without_a_site(tmp_path, frame):
+    ok = write_csv(tmp_path / "IntersectionA-01.csv", frame)
+    assert header_problems(ok) == []
+    bad = write_csv(tmp_path / "bad.csv", frame.drop(columns=["speed"]))
+    assert [(p.column, p.message) for p in header_problems(bad)] == [
+        ("speed", "missing required column")]
+
+
+def test_both_parsers_give_the_same_doubles(tmp_path, scenario, frame):
+    """A missing cell sends a file to the checking parser (pyarrow); its table is the fast
+    parser's (polars) table of the clean file, bit for bit, minus the dropped row."""
+    clean = write_csv(tmp_path / "IntersectionA-01.csv", frame)
+    want, _ = _read(clean, scenario)
+    extra = frame.iloc[[0]].copy()
+    extra["carId"] = frame["carId"].max() + 1
+    extra["speed"] = np.nan
+    holes = write_csv(tmp_path / "IntersectionA-02.csv", pd.concat([frame, extra]))
+    got, report = _read(holes, scenario)
+    assert [(p.row, p.column) for p in report.problems] == [(len(frame) + 1, "speed")]
+    pd.testing.assert_frame_equal(got, want, check_exact=True)
