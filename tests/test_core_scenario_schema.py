@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from citysim_twin.cli import main
 from citysim_twin.errors import ScenarioError, UserInputError
 from citysim_twin.scenario import (
     SCENARIO_SECTIONS,
@@ -207,8 +208,6 @@ def test_synthesize_section_typos_are_errors_naming_the_key(tmp_path):
 
 
 def test_the_cli_exits_2_naming_file_section_and_key(tmp_path, capsys):
-    from citysim_twin.cli import main
-
     path = write(tmp_path, MINIMAL.replace("height_px = 2160", "height_px = 2160\nfps = 0"))
     assert main(["info", str(path)]) == 2
     err = " ".join(capsys.readouterr().err.split())

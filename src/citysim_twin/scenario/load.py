@@ -16,7 +16,7 @@ from typing import Any
 from citysim_twin.errors import ScenarioError
 from citysim_twin.geo import Georeference
 from citysim_twin.paths import scenarios_dir
-from citysim_twin.scenario.schema import Problems, known_sections_problem, read_table
+from citysim_twin.scenario.schema import Problems, SectionT, read_table, record_unknown_sections, toml_literal
 from citysim_twin.scenario.sections import (
     FIT_FROM_DATA,
     SCENARIO_SECTIONS,
@@ -126,21 +126,22 @@ def load_scenario(site_or_path: str | Path) -> Scenario:
 def parse_scenario(path: Path, raw: dict[str, Any]) -> Scenario:
     """The :class:`Scenario` of the parsed TOML ``raw`` read from ``path`` (all problems at once)."""
     problems = Problems(path)
-    known_sections_problem(raw, SCENARIO_SECTIONS, problems)
+    record_unknown_sections(raw, SCENARIO_SECTIONS, problems)
     if "synthesize" in raw and not isinstance(raw["synthesize"], dict):
-        problems.add("synthesize", "", f"expected a table, got {raw['synthesize']!r}")
+        problems.add("synthesize", "", f"expected a table, got {toml_literal(raw['synthesize'])}")
 
-    def read(cls: type, name: str) -> Any:
+    def read(cls: type[SectionT], name: str) -> SectionT | None:
+        """Section ``name`` (an absent section reads as an empty table: defaults only)."""
         return read_table(cls, raw.get(name, {}), name, problems)
 
-    site: SiteSection | None = read(SiteSection, "site")
-    data: DataSection | None = read(DataSection, "data")
-    frame: FrameSection | None = read(FrameSection, "frame")
-    scale: ScaleSection | None = read(ScaleSection, "scale")
-    lanes: LanesSection | None = read(LanesSection, "lanes")
-    signals: SignalFormat | None = read(SignalFormat, "signals") if "signals" in raw else None
-    geo: GeoreferenceSection | None = read(GeoreferenceSection, "georeference")
-    build: BuildSection | None = read(BuildSection, "build")
+    site = read(SiteSection, "site")
+    data = read(DataSection, "data")
+    frame = read(FrameSection, "frame")
+    scale = read(ScaleSection, "scale")
+    lanes = read(LanesSection, "lanes")
+    signals = read(SignalFormat, "signals") if "signals" in raw else None
+    geo = read(GeoreferenceSection, "georeference")
+    build = read(BuildSection, "build")
 
     lanes_file = lanes.file if lanes is not None else None
     lanes_path = (path.resolve().parent / lanes_file).resolve() if lanes_file else None
@@ -154,6 +155,7 @@ def parse_scenario(path: Path, raw: dict[str, Any]) -> Scenario:
                      "a number px_per_m or an estimate_px_per_m is needed for the georeference")
 
     problems.raise_if_any()
+    # no problem recorded: every section was read, and a scale was found
     assert site and data and frame and scale and lanes and geo and build and estimate
     width, height = frame.width_px, frame.height_px
     anchor = geo.anchor_px or (width / 2, height / 2)

@@ -19,6 +19,7 @@ dataclass, and ``Any`` (left to the field's :class:`Check`). A section class may
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import math
 import types
@@ -26,11 +27,15 @@ import typing
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, TypeVar, Union, get_args, get_origin
+from typing import TYPE_CHECKING, Any, Literal, TypeVar, Union, get_args, get_origin
 
 from citysim_twin.errors import ScenarioError, display_path
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+SectionT = TypeVar("SectionT", bound="DataclassInstance")
+"""A section dataclass type."""
 REQUIRED: Any = dataclasses.MISSING
 """Default of a key that must be given."""
 
@@ -141,18 +146,17 @@ class _Failed:
 FAILED = _Failed()
 
 
-def read_table(cls: type[T], table: Any, section: str, problems: Problems, *, prefix: str = "",
-               given: dict[str, Any] | None = None) -> T | None:
+def read_table(cls: type[SectionT], table: Any, section: str, problems: Problems, *, prefix: str = "",
+               given: dict[str, Any] | None = None) -> SectionT | None:
     """``table`` as a ``cls`` instance, or None when a required key is missing or wrong.
 
     Every problem goes to ``problems`` (a wrong optional key keeps its default so that later
     checks can still run). ``given`` sets the fields marked ``toml=False``.
     """
-    where = prefix or ""
     if not isinstance(table, dict):
-        problems.add(section, where, f"expected a table, got {table!r}")
+        problems.add(section, prefix, f"expected a table, got {toml_literal(table)}")
         return None
-    fields = [f for f in dataclasses.fields(cls) if f.metadata.get("toml", True)]  # type: ignore[arg-type]
+    fields = [f for f in dataclasses.fields(cls) if f.metadata.get("toml", True)]
     names = [f.name for f in fields]
     for key in table:
         if key not in names:
@@ -189,7 +193,7 @@ def read_table(cls: type[T], table: Any, section: str, problems: Problems, *, pr
     return instance
 
 
-def _default_of(cls: type, name: str) -> Any:
+def _default_of(cls: type[DataclassInstance], name: str) -> Any:
     return _field_default(next(f for f in dataclasses.fields(cls) if f.name == name))
 
 
@@ -204,7 +208,9 @@ def _join(prefix: str, key: str) -> str:
     return f"{prefix}.{key}" if prefix else key
 
 
+@functools.cache
 def _hints(cls: type) -> dict[str, Any]:
+    """The resolved field types of a section class (annotations are strings here)."""
     return typing.get_type_hints(cls)
 
 
@@ -401,7 +407,7 @@ def _doc_row(f: dataclasses.Field, tp: Any, section: str) -> list[str]:
             meta.get("doc", "")]
 
 
-def known_sections_problem(raw: dict[str, Any], known: Iterable[str], problems: Problems) -> None:
+def record_unknown_sections(raw: dict[str, Any], known: Iterable[str], problems: Problems) -> None:
     """Record every top-level table of ``raw`` whose name is not in ``known``."""
     names = list(known)
     for name in raw:
