@@ -236,3 +236,14 @@ def test_the_reference_doc_is_current():
     tool = runpy.run_path(str(ROOT / "tools" / "make_scenario_doc.py"))
     assert (ROOT / "docs" / "scenario.md").read_text(encoding="utf-8") == tool["render"](), (
         "docs/scenario.md is out of date: run python tools/make_scenario_doc.py")
+
+
+def test_the_minimal_scenario_of_the_doc_loads(tmp_path):
+    doc = (ROOT / "docs" / "scenario.md").read_text(encoding="utf-8")
+    example = doc.split("```toml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "lanes").mkdir()
+    lanes = load_scenario("intersection_b").lanes_path
+    assert lanes is not None
+    shutil.copy(lanes, tmp_path / "lanes" / "MyCrossingLanes.npy")
+    s = load_scenario(write(tmp_path, example, "my_crossing.toml"))
+    assert s.kind == "intersection" and s.lanes_path == (tmp_path / "lanes" / "MyCrossingLanes.npy")

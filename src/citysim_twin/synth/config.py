@@ -59,9 +59,20 @@ DEFAULT_IDM: dict[str, dict[str, list[float] | float]] = {
 }
 
 
+def _is_distribution(dist: Any) -> bool:
+    """A number, or [mean, sd, min, max] with min <= mean <= max and sd >= 0."""
+    if isinstance(dist, (int, float)) and not isinstance(dist, bool):
+        return True
+    if not (isinstance(dist, list) and len(dist) == 4
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in dist)):
+        return False
+    mean, sd, lo, hi = dist
+    return bool(sd >= 0 and lo <= mean <= hi)
+
+
 RATE = Check(">= 0 and < 0.5", lambda v: 0 <= v < 0.5)
 DISTRIBUTION = Check("a number or [mean, sd, min, max] with sd >= 0 and min <= mean <= max",
-                     lambda d: _is_distribution(d))
+                     _is_distribution)
 DEFAULT_MIX = {"car": 0.7, "suv": 0.22, "truck": 0.05, "bus": 0.03}
 
 
@@ -210,14 +221,3 @@ def _with_defaults(defaults: dict[str, dict[str, Any]], given: dict[str, dict[st
                    ) -> dict[str, dict[str, Any]]:
     """Every vehicle class's built-in table with the scenario's overrides applied."""
     return {c: dict(defaults[c]) | given.get(c, {}) for c in VEHICLE_CLASSES}
-
-
-def _is_distribution(dist: Any) -> bool:
-    """A number, or [mean, sd, min, max] with min <= mean <= max and sd >= 0."""
-    if isinstance(dist, (int, float)) and not isinstance(dist, bool):
-        return True
-    if not (isinstance(dist, list) and len(dist) == 4
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in dist)):
-        return False
-    mean, sd, lo, hi = dist
-    return bool(sd >= 0 and lo <= mean <= hi)
