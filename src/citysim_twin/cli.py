@@ -2,35 +2,37 @@
 
 Exit codes: 0 success, 1 a check failed (a target was missed), 2 bad user input (message, no
 traceback), 3 an external tool (SUMO) failed, 130 interrupted.
-Each subcommand lives in ``citysim_twin.commands.<name>`` and provides ``register(subparsers)``.
+Each subcommand lives in ``citysim_twin.commands.<name>`` and provides ``register(subparsers)``;
+options they share are defined once in :mod:`citysim_twin.commands.options`.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import sys
 
 from rich.markup import escape
 
 from citysim_twin import __version__
+from citysim_twin.commands import (
+    build,
+    calibrate,
+    conflicts,
+    cosim,
+    export,
+    info,
+    replay,
+    sites,
+    synthesize,
+)
+from citysim_twin.commands.options import add_verbosity
 from citysim_twin.console import setup_logging, stderr
 from citysim_twin.errors import CitySimTwinError
 
 log = logging.getLogger("citysim_twin")
 
-COMMANDS = (
-    "sites",
-    "info",
-    "build",
-    "synthesize",
-    "replay",
-    "conflicts",
-    "calibrate",
-    "export",
-    "cosim",
-)
+COMMANDS = (sites, info, build, synthesize, replay, conflicts, calibrate, export, cosim)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,18 +41,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="SUMO digital twins from the CitySim drone trajectory dataset.",
     )
     parser.add_argument("--version", action="version", version=f"citysim-twin {__version__}")
-    verbosity = parser.add_mutually_exclusive_group()
-    verbosity.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
-    verbosity.add_argument("-q", "--quiet", action="store_true", help="warnings only, no progress")
+    add_verbosity(parser, top_level=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMANDS:
-        try:
-            module = importlib.import_module(f"citysim_twin.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"citysim_twin.commands.{name}":
-                continue  # command not part of this build
-            raise
+    for module in COMMANDS:
         module.register(sub)
     return parser
 
@@ -67,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
         stderr.print(f"[bold red]error:[/] {escape(str(exc))}", markup=True, highlight=False)
         return code
     except KeyboardInterrupt:
-        stderr.print("interrupted: outputs completed so far are kept; none is left half-written", highlight=False)
+        stderr.print("interrupted: outputs completed so far are kept; none is left half-written",
+                     highlight=False)
         return 130
 
 

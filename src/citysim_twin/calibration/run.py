@@ -1,6 +1,7 @@
 """``calibrate``: recording → pairs → per-pair fits (pool or Dask) → class fits → outputs.
 
-:func:`calibrate` is what the CLI, tests and benchmarks call. The per-pair fits are the only
+:func:`calibrate` is what the pipeline's calibrate job, tests and benchmarks call (with the
+tracks already read). The per-pair fits are the only
 heavy step: they run as fixed chunks on the chosen executor, each finished chunk is appended to
 the checkpoint, and a rerun with the same inputs and settings resumes from it. Everything after
 that is cheap and runs in this process: the train/validation split, per-class and global
@@ -20,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from citysim_twin.calibration import aggregate
 from citysim_twin.calibration.executors import (
@@ -29,6 +31,7 @@ from citysim_twin.calibration.executors import (
     run_chunk,
 )
 from citysim_twin.calibration.fit import DESettings, PairFit, evaluate_batch
+from citysim_twin.calibration.joint import fit_jointly, mean_cost
 from citysim_twin.calibration.models import ModelSpec, get_model
 from citysim_twin.calibration.objective import Objective
 from citysim_twin.calibration.outputs import (
@@ -40,8 +43,8 @@ from citysim_twin.calibration.outputs import (
     write_text,
 )
 from citysim_twin.calibration.pairs import Pair, PairOptions, PairReport, extract_pairs
-from citysim_twin.calibration.simulate import resolve_backend
-from citysim_twin.calibration.truth import COMPARED, Truth, load_truth
+from citysim_twin.calibration.simulate import resolve_backend, simulate_pair
+from citysim_twin.calibration.truth import COMPARED, Truth
 from citysim_twin.console import progress_task
 from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import write_json
@@ -188,18 +191,22 @@ def calibrate(
     scenario: Scenario,
     config: CalibrationConfig = CalibrationConfig(),
     *,
-    data_dir: str | Path | None = None,
+    tracks: pd.DataFrame,
+    truth: Truth | None = None,
     out_dir: str | Path = "out",
     scheduler: str | None = None,
     workers: int = 2,
-    tracks=None,
-    truth: Truth | None = None,
+    recording: str | Path | None = None,
+    report_extra: dict | None = None,
     on_chunk: Callable[[int], None] | None = None,
 ) -> dict:
-    """Calibrate ``config.model`` on a site's recording; write outputs; return the report.
+    """Calibrate ``config.model`` on a site's canonical ``tracks``; write outputs; return the
+    report.
 
-    ``tracks`` (canonical) and ``truth`` may be given directly (tests, benchmarks); otherwise the
-    recording is resolved (``--data`` or the synthetic sample) and read.
+    ``truth``: the recording's ground truth (synthetic recordings), compared with the fit;
+    ``recording``: where the tracks came from (default ``tracks.attrs['source']``);
+    ``report_extra``: further report keys (e.g. the georeference). Which recording to read is
+    the caller's choice (:func:`citysim_twin.pipeline.calibrate`).
     """
     t0 = time.perf_counter()
     model = get_model(config.model)
@@ -208,14 +215,6 @@ def calibrate(
     config.pairs.validate()
     if not 0.0 <= config.val_fraction < 1.0:
         raise UserInputError(f"validation fraction must be in [0, 1), got {config.val_fraction}")
-    recording = None
-    if tracks is None:
-        from citysim_twin.io.citysim import read_tracks
-        from citysim_twin.recordings import resolve_recording
-
-        recording = resolve_recording(scenario, data_dir)
-        tracks, read_report = read_tracks(recording, scenario)
-        truth = load_truth(recording, {f.segment: f.path for f in read_report.files})
     pairs, pair_report = extract_pairs(
         tracks, config.pairs, vehicle_class=truth.vehicle_class if truth else None
     )
@@ -233,6 +232,7 @@ def calibrate(
     report = summarise(scenario, config, model, backend, pairs, pair_report, run, truth, site_dir)
     report["recording"] = str(recording) if recording else tracks.attrs.get("source")
     report["synthetic"] = bool(tracks.attrs.get("synthetic", False))
+    report.update(report_extra or {})
     report["seconds"] = time.perf_counter() - t0
     write_json(site_dir / "calibration_report.json", report)
     checkpoint.remove()
@@ -347,8 +347,6 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
 
 def _joint_fits(estimates, train, val, model, objective, seed) -> dict:
     """Per class (and global) one parameter set fitted to all its training pairs at once."""
-    from citysim_twin.calibration.joint import fit_jointly, mean_cost
-
     out = {}
     for k, cls in enumerate(sorted(estimates)):
         mine = [p for p in train if aggregate.belongs(p.follower_class, cls)]
@@ -383,8 +381,6 @@ def _confirm_in_sumo(pairs, fits, model, objective, backend) -> dict | None:
 
 
 def _plots(folder, pairs, fits, class_params, model, backend) -> list[str]:
-    from citysim_twin.calibration.simulate import simulate_pair
-
     panels = []
     for p in pairs:
         X = np.array([[fits[p.pair_id].params[n] for n in model.names],

@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from citysim_twin import pipeline
+from citysim_twin.commands import options as opt
+from citysim_twin.console import echo
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -11,9 +17,9 @@ def register(sub) -> None:
         "differential evolution (local spawn pool or Dask), aggregate per vehicle class with "
         "bootstrap uncertainty, validate on held-out pairs and write <site>.vtypes.add.xml.",
     )
-    p.add_argument("site", help="site name (see `citysim-twin sites`) or a scenario .toml")
-    p.add_argument("--data", metavar="DIR", help="CitySim recording folder or file "
-                   "(default: the site's synthetic sample)")
+    opt.add_site(p)
+    opt.add_data(p, help="CitySim recording folder or file (default: the site's synthetic sample)",
+                 metavar="DIR")
     p.add_argument("--model", default="idm", choices=("idm", "eidm", "krauss"),
                    help="car-following model (default idm; eidm/krauss run SUMO-in-the-loop)")
     p.add_argument("--scheduler", metavar="ADDR",
@@ -23,44 +29,29 @@ def register(sub) -> None:
                    help="local pool processes (default 2; ignored with --scheduler)")
     p.add_argument("--min-duration", type=float, default=15.0, metavar="S",
                    help="shortest leader-follower episode [s] (default 15)")
-    p.add_argument("--out", default="out", help="output folder (files go to <out>/<site>/)")
+    opt.add_out(p)
     p.add_argument("--max-pairs", type=int, metavar="N",
                    help="calibrate a seeded random subset of N pairs")
-    p.add_argument("--seed", type=int, default=0, help="optimiser/split/bootstrap seed (default 0)")
+    opt.add_seed(p, 0, "optimiser/split/bootstrap seed (default 0)")
     p.add_argument("--backend", default="auto", choices=("auto", "surrogate", "sumo"),
                    help="auto: exact numpy surrogate for IDM, SUMO-in-the-loop otherwise")
     p.add_argument("--speed-weight", type=float, default=1.0, metavar="W",
                    help="objective = NRMSE(spacing) + W * NRMSE(speed) (default 1; 0 = spacing)")
     p.add_argument("--val-fraction", type=float, default=0.3, metavar="F",
                    help="share of follower vehicles held out for validation (default 0.3)")
+    opt.add_verbosity(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from dataclasses import replace
-
-    from citysim_twin.calibration.objective import Objective
-    from citysim_twin.calibration.pairs import PairOptions
-    from citysim_twin.calibration.run import CalibrationConfig, calibrate
-    from citysim_twin.console import echo
-    from citysim_twin.errors import UserInputError
-    from citysim_twin.scenario import load_scenario
-
-    if args.speed_weight < 0:
-        raise UserInputError(f"--speed-weight must be >= 0, got {args.speed_weight}")
-    scenario = load_scenario(args.site)
-    config = CalibrationConfig(
-        model=args.model,
-        pairs=replace(PairOptions(), min_duration_s=args.min_duration).validate(),
-        objective=Objective(speed_weight=args.speed_weight),
-        backend=args.backend,
-        seed=args.seed,
-        max_pairs=args.max_pairs,
-        val_fraction=args.val_fraction,
+    job = pipeline.CalibrateJob(
+        site=args.site, out=Path(args.out), data=args.data, model=args.model,
+        scheduler=args.scheduler, workers=args.workers, min_duration=args.min_duration,
+        max_pairs=args.max_pairs, seed=args.seed, backend=args.backend,
+        speed_weight=args.speed_weight, val_fraction=args.val_fraction,
     )
-    report = calibrate(scenario, config, data_dir=args.data, out_dir=args.out,
-                       scheduler=args.scheduler, workers=args.workers)
-    site_dir = f"{args.out}/{scenario.name}"
+    report = pipeline.calibrate(job).report
+    site_dir = f"{args.out}/{report['site']}"
     label = "SYNTHETIC recording" if report.get("synthetic") else "recording"
     echo(f"calibrated {report['model']} on {label} {report['recording']}")
     ext = report["pair_extraction"]

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import ipaddress
-import socket
+import sys
 from pathlib import Path
 
-DEFAULT_PORT = 8815
-"""Not SUMO's TraCI default (8813), so CARLA's own bridge can run next to it."""
+from citysim_twin import pipeline
+from citysim_twin.commands import options as opt
+from citysim_twin.console import echo
+from citysim_twin.pipeline.cosim import DEFAULT_PORT
 
 
 def register(sub) -> None:
@@ -18,7 +19,7 @@ def register(sub) -> None:
         "co-simulation protocol (docs/cosim_protocol.md). Poses are in the local frame of the "
         "exported USD/OpenDRIVE base map (or WGS84). Outputs: <out>/<site>/cosim/.",
     )
-    p.add_argument("site", help="site name (see `citysim-twin sites`) or scenario .toml")
+    opt.add_site(p, help="site name (see `citysim-twin sites`) or scenario .toml")
     p.add_argument(
         "--mode",
         choices=("exact", "model", "hybrid", "flows"),
@@ -29,12 +30,14 @@ def register(sub) -> None:
     p.add_argument("--port", type=int, default=DEFAULT_PORT,
                    help=f"TCP port (default {DEFAULT_PORT}; 0 = any free port)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
-    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default ./out)")
-    p.add_argument("--data", type=Path, default=None, help="CitySim recording folder")
-    p.add_argument("--net", type=Path, default=None, help="use this SUMO .net.xml instead")
-    p.add_argument("--step-length", type=float, default=None, help="step [s] (default: the replay clock, 0.1 s)")
+    opt.add_out(p, help="output folder (default ./out)")
+    opt.add_data(p, help="CitySim recording folder", type=Path, default=None)
+    opt.add_network(p, help="use this SUMO .net.xml instead", type=Path, default=None,
+                    metavar="NET")
+    p.add_argument("--step-length", type=float, default=None,
+                   help="step [s] (default: the replay clock, 0.1 s)")
     p.add_argument("--begin", type=float, default=0.0, help="simulation start time [s]")
-    p.add_argument("--seed", type=int, default=42, help="SUMO random seed")
+    opt.add_seed(p, 42, "SUMO random seed")
     p.add_argument("--flow-rate", type=float, default=2400.0, help="--mode flows demand [veh/h]")
     p.add_argument("--step-timeout", type=float, default=30.0,
                    help="end the run when the client is silent this long [s]")
@@ -48,65 +51,24 @@ def register(sub) -> None:
     p.add_argument("--vtypes", type=Path, default=None,
                    help="calibrated vType additional file for model/hybrid traffic")
     p.add_argument("--fcd", action="store_true", help="also write SUMO's fcd.xml of every vehicle")
+    opt.add_verbosity(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    import logging
-
-    from citysim_twin.console import echo
-    from citysim_twin.cosim.run import CosimSettings, run_cosim
-    from citysim_twin.cosim.server import ServerOptions
-    from citysim_twin.errors import UserInputError
-    from citysim_twin.scenario import load_scenario
-
-    log = logging.getLogger("citysim_twin.cosim")
-    try:
-        address = ipaddress.ip_address(socket.gethostbyname(args.host))
-    except (OSError, ValueError):
-        raise UserInputError(f"--host {args.host!r} is not an IP address or known host") from None
-    if not address.is_loopback:
-        log.warning("binding %s: the co-simulation port is reachable from other hosts", args.host)
-    if not 0 <= args.port <= 65535:
-        raise UserInputError(f"--port {args.port} must be in 0..65535")
-    for name in ("step_timeout", "accept_timeout"):
-        if getattr(args, name) <= 0:
-            raise UserInputError(f"--{name.replace('_', '-')} must be positive")
-    if args.step_length is not None and not 0.001 <= args.step_length <= 10:
-        raise UserInputError("--step-length must be in [0.001, 10] s")
-    if not 1024 <= args.max_message_bytes <= 1 << 26:
-        raise UserInputError("--max-message-bytes must be in [1024, 64 MiB]")
-    if args.vtypes is not None and not args.vtypes.is_file():
-        raise UserInputError(f"{args.vtypes}: vType file not found (--vtypes)")
-    scenario = load_scenario(args.site)
-    out_dir = args.out / scenario.name / "cosim"
-    settings = CosimSettings(
-        mode=args.mode,
-        step_length=args.step_length,
-        begin=args.begin,
-        seed=args.seed,
-        flow_veh_per_hour=args.flow_rate,
-        net_file=args.net,
-        data_dir=args.data,
-        fcd=args.fcd,
-        simulate_ids=args.simulate_ids,
-        vtypes_file=args.vtypes,
-    )
-    options = ServerOptions(
-        host=args.host,
-        port=args.port,
-        max_message_bytes=args.max_message_bytes,
-        step_timeout_s=args.step_timeout,
-        accept_timeout_s=args.accept_timeout,
+    job = pipeline.CosimJob(
+        site=args.site, out=Path(args.out), data=args.data, network=args.network,
+        mode=args.mode, step_length=args.step_length, begin=args.begin, seed=args.seed,
+        flow_rate=args.flow_rate, simulate_ids=args.simulate_ids, vtypes=args.vtypes,
+        fcd=args.fcd, host=args.host, port=args.port, step_timeout=args.step_timeout,
+        accept_timeout=args.accept_timeout, max_message_bytes=args.max_message_bytes,
         max_steps=args.max_steps,
     )
 
-    def listening(host: str, port: int) -> None:
-        echo(f"cosim: listening on {host}:{port} (site {scenario.name}, mode {args.mode})")
-        import sys
-
+    def listening(host: str, port: int, site: str) -> None:
+        echo(f"cosim: listening on {host}:{port} (site {site}, mode {args.mode})")
         sys.stdout.flush()
 
-    reason = run_cosim(scenario, out_dir, settings, options, on_listening=listening)
-    echo(f"cosim: run ended ({reason}); outputs in {out_dir}")
-    return 1 if reason == "server_error" else 0
+    result = pipeline.cosim(job, on_listening=listening)
+    echo(f"cosim: run ended ({result.end_reason}); outputs in {result.folder}")
+    return 1 if result.end_reason == "server_error" else 0

@@ -1,145 +1,39 @@
 """``citysim-twin info SITE|PATH``: summarise a site and any recording found.
 
 SITE is a bundled site name (or a scenario .toml); its recording is ``--data DIR`` or the default
-data (:func:`citysim_twin.recordings.resolve_recording`, else the bundled sample). PATH is a
-CitySim folder or trajectory file; its site comes from ``--site`` or is inferred from the names
-(``IntersectionA-01.csv``, ``University@Alafaya/Trajectories/...``).
+data (:func:`citysim_twin.pipeline.recordings.resolve_recording`). PATH is a CitySim folder or
+trajectory file; its site comes from ``--site`` or is inferred from the names
+(``IntersectionA-01.csv``, ``University@Alafaya/Trajectories/...``). The job:
+:func:`citysim_twin.pipeline.info`.
 """
 
 from __future__ import annotations
 
 import json
-import logging
-import re
 from pathlib import Path
 
-log = logging.getLogger(__name__)
+from citysim_twin import pipeline
+from citysim_twin.commands import options as opt
+from citysim_twin.console import echo
+from citysim_twin.fileio import to_jsonable
 
 
 def register(sub) -> None:
     p = sub.add_parser("info", help="summarise a site and its recording (files, frames, scale, problems)")
     p.add_argument("target", metavar="SITE|PATH", help="site name, scenario .toml, CitySim folder or file")
-    p.add_argument("--data", metavar="DIR", help="recording folder or file (default: the site's default data)")
+    opt.add_data(p, help="recording folder or file (default: the site's default data)",
+                 metavar="DIR")
     p.add_argument("--site", help="site of PATH when it cannot be inferred from the file names")
-    p.add_argument("--json", action="store_true", help="machine-readable output (JSON)")
-    p.add_argument("--strict", action="store_true", help="treat data warnings as errors")
+    opt.add_json(p, help="machine-readable output (JSON)")
+    opt.add_strict(p)
+    opt.add_verbosity(p)
     p.set_defaults(func=run)
 
 
-def _squash(text: str) -> str:
-    return re.sub(r"[^a-z0-9@]", "", text.lower())
-
-
-def infer_site(path: Path):
-    """The scenario whose folder/repo/paper names appear in ``path`` (file stem or parents)."""
-    from citysim_twin.errors import UserInputError
-    from citysim_twin.scenario import list_sites, load_scenario
-
-    parts = [_squash(re.sub(r"-\d\d.*$", "", path.name))] + [_squash(p.name) for p in path.parents]
-    scenarios = [load_scenario(name) for name in list_sites()]
-    for part in parts:
-        for s in scenarios:
-            names = {s.name, s.repo_name, s.paper_name, *s.folder_names}
-            if part and part in {_squash(n) for n in names if n}:
-                return s
-    raise UserInputError(
-        f"{path}: cannot tell which site this recording is from its name; give --site "
-        f"(one of {', '.join(list_sites())})"
-    )
-
-
-def _site_of_file(path: Path):
-    """The site of a recording path; when its name does not tell, a trajectory file's header
-    errors (which need no site) are reported before asking for ``--site``."""
-    from citysim_twin.errors import DataValidationError, UserInputError
-    from citysim_twin.io.citysim import header_problems
-
-    try:
-        return infer_site(path.resolve())
-    except UserInputError:
-        if path.is_file():
-            problems = header_problems(path)
-            if problems:
-                raise DataValidationError(problems) from None
-        raise
-
-
-def collect(scenario, data: Path | None, *, strict: bool = False) -> dict:
-    """The info summary of a site and (when given) its recording, as a JSON-able dict."""
-    from citysim_twin import tracks as tr
-    from citysim_twin.errors import DataValidationError
-    from citysim_twin.io.citysim import find_recording, read_tracks
-    from citysim_twin.io.lanes import lane_polygons_cached
-    from citysim_twin.io.signals import read_signal_log
-
-    out: dict = {"site": scenario.describe()}
-    out["site"]["lane_polygons"] = (
-        len(lane_polygons_cached(scenario.lanes_path)) if scenario.lanes_path else 0
-    )
-    if data is None:
-        out["recording"] = None
-        return out
-    signal_files: list[Path] = []
-    if data.is_dir():
-        recording = find_recording(data, scenario)
-        signal_files = list(recording.signal_files)
-    df, report = read_tracks(data, scenario, strict=strict)
-    summary = tr.summary(df)
-    rec = {
-        "path": str(data),
-        "synthetic": report.synthetic,
-        "files": [f.describe() for f in report.files],
-        **summary,
-        "lanes_seen": sorted(int(v) for v in df["lane_id"].unique() if v >= 0),
-        "fitted_ft_per_px": report.ft_per_px,
-        "fitted_px_per_m": report.describe()["px_per_m"],
-        "georeference": report.georef.describe(),
-        "problems": [str(p) for p in report.problems],
-        "signals": [],
-    }
-    problems = []
-    for path in signal_files:
-        try:
-            sig = read_signal_log(path, scenario.signal_format, fps=scenario.fps)
-            rec["signals"].append(sig.describe())
-        except DataValidationError as exc:
-            problems.extend(exc.problems)
-    if problems:
-        raise DataValidationError(problems)
-    rec["signal_events"] = sum(s["events"] for s in rec["signals"])
-    out["recording"] = rec
-    return out
-
-
-def _default_data(scenario) -> Path | None:
-    try:
-        from citysim_twin.recordings import resolve_recording
-    except ImportError:
-        sample = scenario.sample_dir
-        return sample if sample is not None and sample.exists() else None
-    return resolve_recording(scenario, None)
-
-
 def run(args) -> int:
-    from citysim_twin.console import echo
-    from citysim_twin.errors import UserInputError
-    from citysim_twin.scenario import load_scenario
-
-    target = Path(args.target)
-    if target.exists() and target.suffix != ".toml":
-        scenario = load_scenario(args.site) if args.site else _site_of_file(target)
-        data = target
-        if args.data:
-            raise UserInputError("give either a PATH or --data, not both")
-    else:
-        scenario = load_scenario(args.target)
-        data = Path(args.data) if args.data else _default_data(scenario)
-        if data is not None and not data.exists():
-            raise UserInputError(f"{data}: recording folder or file not found (--data)")
-    info = collect(scenario, data, strict=args.strict)
+    job = pipeline.InfoJob(target=args.target, data=args.data, site=args.site, strict=args.strict)
+    info = pipeline.info(job).report
     if args.json:
-        from citysim_twin.fileio import to_jsonable
-
         echo(json.dumps(to_jsonable(info), indent=2, sort_keys=True))
         return 0
     for line in format_info(info):

@@ -4,23 +4,25 @@ from __future__ import annotations
 
 import json
 
+from citysim_twin import pipeline
+from citysim_twin.commands import options as opt
+from citysim_twin.console import echo
+
 
 def register(sub) -> None:
     p = sub.add_parser("sites", help="list the bundled CitySim sites")
-    p.add_argument("--json", action="store_true", help="machine-readable output")
+    opt.add_json(p, help="machine-readable output")
+    opt.add_verbosity(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from citysim_twin.console import echo
-    from citysim_twin.scenario import list_sites, load_scenario
-
-    scenarios = [load_scenario(name) for name in list_sites()]
+    result = pipeline.sites()
     if args.json:
-        echo(json.dumps([s.describe() for s in scenarios], indent=2))
+        echo(json.dumps(result.report["sites"], indent=2))
         return 0
     echo(f"{'site':<16}{'paper name':<16}{'CitySim folder':<22}{'kind':<14}{'px/m':<16}signals")
-    for s in scenarios:
+    for s in result.scenarios:
         scale = f"{s.px_per_m:g}" if s.px_per_m else f"fit (~{s.georef.px_per_m:.3g})"
         echo(
             f"{s.name:<16}{s.paper_name:<16}{s.repo_name:<22}{s.kind:<14}{scale:<16}"

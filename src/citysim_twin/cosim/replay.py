@@ -16,7 +16,12 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-from citysim_twin.errors import UserInputError
+import pandas as pd
+
+from citysim_twin.replay.engine import ReplayEngine
+from citysim_twin.replay.mapmatch import LaneIndex, match_tracks
+from citysim_twin.replay.plan import build_plan, resample_tracks
+from citysim_twin.replay.select import select_vehicles
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +33,7 @@ STEP_FRAMES = 3
 class ReplayBackground:
     """Adapter: a :class:`ReplayEngine` as a co-simulation :class:`Background`."""
 
-    replay: object  # citysim_twin.replay.engine.ReplayEngine
+    replay: ReplayEngine
     name: str = "exact"
     additional: tuple = ()  # extra SUMO additional files (calibrated vTypes)
     synthetic: bool = False  # the recording is synthetic (labelled so in outputs)
@@ -59,29 +64,14 @@ class ReplayBackground:
             self.replay.step()
 
     @classmethod
-    def for_site(cls, scenario, network, settings) -> ReplayBackground:
-        """Plan the site's recording (first segment) on ``network`` for ``settings.mode``."""
-        try:
-            from citysim_twin.io.citysim import read_tracks
-            from citysim_twin.recordings import resolve_recording
-            from citysim_twin.replay.engine import ReplayEngine
-            from citysim_twin.replay.mapmatch import LaneIndex, match_tracks
-            from citysim_twin.replay.plan import build_plan
-        except ImportError as exc:
-            raise UserInputError(
-                f"replayed background traffic needs the replay part ({exc}); use --mode flows"
-            ) from None
-        source = resolve_recording(scenario, settings.data_dir)
-        tracks, _report = read_tracks(source, scenario)
+    def for_tracks(cls, tracks: pd.DataFrame, network, settings, *, fps: float,
+                   source: str = "") -> ReplayBackground:
+        """Plan the first segment of a recording's canonical ``tracks`` on ``network`` (a
+        :class:`citysim_twin.cosim.run.SiteNetwork`) for ``settings.mode``."""
         synthetic = bool(tracks.attrs.get("synthetic", False))
         first = tracks["segment"].min()
         tracks = tracks[tracks["segment"] == first].reset_index(drop=True)
-        try:  # newer replay plans want the tracks on the step grid first
-            from citysim_twin.replay.plan import resample_tracks
-
-            tracks = resample_tracks(tracks, STEP_FRAMES)
-        except ImportError:
-            pass
+        tracks = resample_tracks(tracks, STEP_FRAMES)
         index = LaneIndex.from_net(network.net_file)
         matches, _match_report = match_tracks(tracks, network.georef, index)
         mode = settings.mode
@@ -89,7 +79,7 @@ class ReplayBackground:
         if mode == "hybrid":
             model_ids = hybrid_selection(tracks, settings.simulate_ids)
         plan = build_plan(
-            tracks, matches, index, network.georef, fps=scenario.fps, step_frames=STEP_FRAMES,
+            tracks, matches, index, network.georef, fps=fps, step_frames=STEP_FRAMES,
             model_ids=model_ids, all_model=(mode == "model"),
         )
         vtypes = (Path(settings.vtypes_file),) if settings.vtypes_file else ()
@@ -98,14 +88,12 @@ class ReplayBackground:
         log.info("replay background: %d vehicles (%s, %d model-driven) from %s",
                  len(plan.vehicles), mode, len(model_ids) if mode == "hybrid" else
                  (len(plan.vehicles) if mode == "model" else 0), source)
-        return cls(replay, name=mode, additional=vtypes, synthetic=synthetic, source=str(source))
+        return cls(replay, name=mode, additional=vtypes, synthetic=synthetic, source=source)
 
 
 def hybrid_selection(tracks, spec: str | None) -> set[int]:
     """Model-driven track ids of a hybrid run: ``spec`` as ``citysim-twin replay --simulate-ids``
     (e.g. ``first:20``, ``random:50:1``), default every second vehicle by track id."""
     if spec:
-        from citysim_twin.replay.select import select_vehicles
-
         return select_vehicles(tracks, spec)
     return set(sorted(int(t) for t in tracks["track_id"].unique())[1::2])

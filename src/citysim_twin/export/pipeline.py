@@ -1,9 +1,11 @@
 """Export a SUMO network (plus OSM buildings, plus optional traffic) as a 3D base map.
 
-:func:`export_network` is the recipe: read the net → build the scene → write USD (tiled into
-payloads above a triangle threshold) → optional OpenDRIVE / glTF / animated traffic → validate →
-``export_report.json``. Everything is written into a temporary folder first and then moved into
-``out_dir``, so an interrupted export never leaves half-written files.
+:func:`export_network` is the recipe (the export *job* — which network, which tracks, which
+georeference — is :func:`citysim_twin.pipeline.export`): read the net → build the scene →
+write USD (tiled into payloads above a triangle threshold) → optional OpenDRIVE / glTF /
+animated traffic → validate → ``export_report.json``. Everything is written into a temporary
+folder first and then moved into ``out_dir``, so an interrupted export never leaves
+half-written files.
 """
 
 from __future__ import annotations
@@ -18,8 +20,17 @@ from pathlib import Path
 
 import numpy as np
 
+from citysim_twin.console import progress_task
 from citysim_twin.errors import UserInputError
+from citysim_twin.export import formats as fmt
 from citysim_twin.export.frame import FRAME_DESCRIPTION, georeference_for_net
+from citysim_twin.export.netgeom import read_net_geometry
+from citysim_twin.export.osm_buildings import read_buildings
+from citysim_twin.export.scene import build_scene
+from citysim_twin.export.traffic import write_traffic_stage
+from citysim_twin.export.usd_stage import write_stage
+from citysim_twin.export.validate import validate_stage
+from citysim_twin.fileio import write_json
 from citysim_twin.geo import Georeference
 
 log = logging.getLogger(__name__)
@@ -53,8 +64,6 @@ def georef_info(georef: Georeference) -> dict:
 
 def buildings_in_local(osm_file: Path, georef: Georeference) -> list:
     """OSM footprints projected to local metres: [(osm_id, outer, holes, height, base, kind)]."""
-    from citysim_twin.export.osm_buildings import read_buildings
-
     def to_local(ring):
         lon, lat = np.asarray(ring, float).T
         e, n = georef.wgs84_to_local(lon, lat)
@@ -79,24 +88,18 @@ def export_network(
     tile_size: float = DEFAULT_TILE_SIZE_M,
     tile_threshold: int = DEFAULT_TILE_THRESHOLD,
     validate: bool = True,
+    report_extra: dict | None = None,
 ) -> ExportResult:
     """Export ``net_file`` into ``out_dir`` as ``<name>.usdc`` (``.usda`` with ``usda``; the USD is
-    always written) plus the other ``formats`` (``xodr`` → ``<name>.xodr``, ``gltf`` → ``<name>.glb``) and, with ``tracks``
-    (canonical track table, site frame), ``<name>_traffic.usdc``.
+    always written) plus the other ``formats`` (``xodr`` → ``<name>.xodr``, ``gltf`` →
+    ``<name>.glb``) and, with ``tracks`` (canonical track table, site frame),
+    ``<name>_traffic.usdc``.
 
     ``georef``: the site's georeference (its net offset is replaced by the net's); without it the
     net's own tmerc projection is used. Report: prims, meshes, triangles (of the base map with
     payloads loaded), bytes (USD base map incl. tiles), seconds (wall time), validation_errors
-    (count; each is logged).
+    (count; each is logged), plus ``report_extra`` (e.g. the georeference entry).
     """
-    from citysim_twin.console import progress_task
-    from citysim_twin.export import formats as fmt
-    from citysim_twin.export.netgeom import read_net_geometry
-    from citysim_twin.export.scene import build_scene
-    from citysim_twin.export.usd_stage import write_stage
-    from citysim_twin.export.validate import validate_stage
-    from citysim_twin.fileio import write_json
-
     t0 = time.perf_counter()
     unknown = set(formats) - set(FORMATS)
     if unknown:
@@ -134,8 +137,6 @@ def export_network(
                 files["gltf"] = [fmt.write_gltf(scene, tmp / f"{name}.glb")]
                 advance()
             if tracks is not None:
-                from citysim_twin.export.traffic import write_traffic_stage
-
                 tpath = tmp / f"{name}_traffic.usdc"
                 counts = write_traffic_stage(tracks, georef, tpath, f"./{usd_name}", info)
                 log.info("%s: %d vehicles, %d samples at %g Hz", tpath.name, counts["vehicles"],
@@ -160,7 +161,7 @@ def export_network(
                 "bytes": usd_bytes,
                 "seconds": round(time.perf_counter() - t0, 3),
                 "validation_errors": len(errors) if validate else None,
-            }
+            } | (report_extra or {})
             write_json(tmp / REPORT_NAME, report)
             files["report"] = [tmp / REPORT_NAME]
             final = _move_into_place(tmp, out_dir, files)

@@ -14,8 +14,12 @@ import logging
 from pathlib import Path
 
 from citysim_twin.errors import CitySimTwinError, UserInputError, display_path
+from citysim_twin.fileio import sha256_file
+from citysim_twin.network import ensure_network
 from citysim_twin.paths import cache_dir
 from citysim_twin.scenario import Scenario
+from citysim_twin.synth.config import load_synth_config
+from citysim_twin.synth.synthesize import FORMAT_VERSION, synthesize
 
 log = logging.getLogger(__name__)
 
@@ -27,9 +31,6 @@ def standard_sample_dir(scenario: Scenario) -> Path:
 
 def standard_options(scenario: Scenario) -> dict:
     """What makes a sample the standard one: site config minutes/seed/noise, demand scale 1."""
-    from citysim_twin.synth.config import load_synth_config
-    from citysim_twin.synth.synthesize import FORMAT_VERSION
-
     cfg = load_synth_config(scenario)
     return {"format_version": FORMAT_VERSION, "minutes": cfg.minutes, "seed": cfg.seed,
             "noise": cfg.noise.describe(), "demand_scale": 1.0}
@@ -58,11 +59,7 @@ def _made_on_current_network(folder: Path, scenario: Scenario) -> bool:
 
     When the network cannot be built now, the existing sample is kept (with a warning).
     """
-    from citysim_twin.fileio import sha256_file
-
     try:
-        from citysim_twin.network import ensure_network
-
         built = ensure_network(scenario)
     except CitySimTwinError as exc:
         log.warning("cannot check the %s network (%s); using the cached sample", scenario.name, exc)
@@ -91,8 +88,6 @@ def resolve_recording(scenario: Scenario, data_dir: str | Path | None = None) ->
     bundled = scenario.sample_dir
     has_config = bool(scenario.section("synthesize"))
     if has_config:
-        from citysim_twin.synth.synthesize import synthesize
-
         log.info("No recording given (--data): generating the 10-minute SYNTHETIC sample of %s "
                  "into %s (first use only).", scenario.name, cached)
         try:

@@ -1,0 +1,74 @@
+"""CLI options shared by the subcommands, defined once so they are spelled the same everywhere.
+
+``site``, ``--out``, ``--json``, ``--data``, ``--network`` (alias ``--net``), ``--strict``,
+``--seed`` and ``-v``/``-q`` (accepted before or after the subcommand).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+Options = argparse._ActionsContainer
+"""A parser, argument group or mutually exclusive group (anything with ``add_argument``)."""
+
+SITE_HELP = "site name (see `citysim-twin sites`) or a scenario .toml"
+
+
+def add_site(p: Options, help: str = SITE_HELP, **kwargs: Any) -> None:
+    """The positional SITE."""
+    p.add_argument("site", help=help, **kwargs)
+
+
+def add_out(p: Options, default: str | None = "out",
+            help: str = "output folder (files go to <out>/<site>/)") -> None:
+    """``--out DIR``: output root."""
+    p.add_argument("--out", default=default, help=help)
+
+
+def add_json(p: Options, help: str = "print the report as JSON") -> None:
+    """``--json``: the job's report on stdout instead of the summary."""
+    p.add_argument("--json", action="store_true", help=help)
+
+
+def add_data(p: Options, help: str = "CitySim recording folder or trajectory "
+             "file (default: the site's synthetic sample)", **kwargs: Any) -> None:
+    """``--data PATH``: the recording."""
+    kwargs.setdefault("metavar", "PATH")
+    p.add_argument("--data", help=help, **kwargs)
+
+
+def add_network(p: Options, help: str, **kwargs: Any) -> None:
+    """``--network`` (canonical) or ``--net`` (kept: the README and users use it)."""
+    p.add_argument("--network", "--net", dest="network", help=help, **kwargs)
+
+
+def add_strict(p: Options) -> None:
+    """``--strict``: data warnings are errors."""
+    p.add_argument("--strict", action="store_true", help="treat data warnings as errors")
+
+
+def add_seed(p: Options, default: int, help: str) -> None:
+    """``--seed N``."""
+    p.add_argument("--seed", type=int, default=default, help=help)
+
+
+def add_verbosity(p: Options, *, top_level: bool = False) -> None:
+    """``-v``/``--verbose`` (repeatable) and ``-q``/``--quiet``.
+
+    On subcommands their defaults are suppressed, so that ``citysim-twin -v replay ...`` is not
+    reset by the subcommand's own (absent) flag.
+    """
+    count_default: Any = 0 if top_level else argparse.SUPPRESS
+    quiet_default: Any = False if top_level else argparse.SUPPRESS
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("-v", "--verbose", action="count", default=count_default,
+                       help="more logging")
+    group.add_argument("-q", "--quiet", action="store_true", default=quiet_default,
+                       help="warnings only, no progress")
+
+
+def path_or_none(value: str | None) -> Path | None:
+    """An optional path option as a Path."""
+    return None if value is None else Path(value)

@@ -1,0 +1,137 @@
+"""The ``info`` and ``sites`` jobs: what a site is and what a recording holds (no SUMO run).
+
+``info`` takes a SITE (name or .toml) with its recording (``data`` or the site's default data,
+:func:`citysim_twin.pipeline.recordings.resolve_recording`), or a PATH (CitySim folder or
+trajectory file) whose site is given or inferred from the names (``IntersectionA-01.csv``,
+``University@Alafaya/Trajectories/...``).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from citysim_twin import tracks as tr
+from citysim_twin.errors import DataValidationError, UserInputError
+from citysim_twin.io.citysim import find_recording, header_problems, read_tracks
+from citysim_twin.io.lanes import lane_polygons_cached
+from citysim_twin.io.signals import read_signal_log
+from citysim_twin.pipeline.common import JobResult
+from citysim_twin.pipeline.georef import georef_source
+from citysim_twin.pipeline.recordings import resolve_recording
+from citysim_twin.scenario import Scenario, list_sites, load_scenario
+
+
+@dataclass(frozen=True)
+class InfoJob:
+    """``target``: site name, scenario .toml, CitySim folder or file; ``data``: the recording of
+    a site target; ``site``: the site of a PATH target; ``strict``: data warnings are errors."""
+
+    target: str
+    data: str | Path | None = None
+    site: str | None = None
+    strict: bool = False
+
+
+def info(job: InfoJob) -> JobResult:
+    """The summary of a site and its recording (``report``; see :func:`collect`)."""
+    target = Path(job.target)
+    data: Path | None
+    if target.exists() and target.suffix != ".toml":
+        scenario = load_scenario(job.site) if job.site else site_of_file(target)
+        data = target
+        if job.data:
+            raise UserInputError("give either a PATH or --data, not both")
+    else:
+        scenario = load_scenario(job.target)
+        data = Path(job.data) if job.data else resolve_recording(scenario, None)
+        if data is not None and not data.exists():
+            raise UserInputError(f"{data}: recording folder or file not found (--data)")
+    return JobResult(collect(scenario, data, strict=job.strict))
+
+
+@dataclass
+class SitesResult(JobResult):
+    """``report = {"sites": [Scenario.describe(), ...]}``; ``scenarios`` the loaded sites."""
+
+    scenarios: list[Scenario] = field(default_factory=list)
+
+
+def sites() -> SitesResult:
+    """The bundled sites."""
+    scenarios = [load_scenario(name) for name in list_sites()]
+    return SitesResult({"sites": [s.describe() for s in scenarios]}, scenarios=scenarios)
+
+
+def _squash(text: str) -> str:
+    return re.sub(r"[^a-z0-9@]", "", text.lower())
+
+
+def infer_site(path: Path) -> Scenario:
+    """The scenario whose folder/repo/paper names appear in ``path`` (file stem or parents)."""
+    parts = [_squash(re.sub(r"-\d\d.*$", "", path.name))] + [_squash(p.name) for p in path.parents]
+    scenarios = [load_scenario(name) for name in list_sites()]
+    for part in parts:
+        for s in scenarios:
+            names = {s.name, s.repo_name, s.paper_name, *s.folder_names}
+            if part and part in {_squash(n) for n in names if n}:
+                return s
+    raise UserInputError(
+        f"{path}: cannot tell which site this recording is from its name; give --site "
+        f"(one of {', '.join(list_sites())})"
+    )
+
+
+def site_of_file(path: Path) -> Scenario:
+    """The site of a recording path; when its name does not tell, a trajectory file's header
+    errors (which need no site) are reported before asking for ``--site``."""
+    try:
+        return infer_site(path.resolve())
+    except UserInputError:
+        if path.is_file():
+            problems = header_problems(path)
+            if problems:
+                raise DataValidationError(problems) from None
+        raise
+
+
+def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> dict:
+    """The info summary of a site and (when given) its recording, as a JSON-able dict."""
+    out: dict = {"site": scenario.describe()}
+    out["site"]["lane_polygons"] = (
+        len(lane_polygons_cached(scenario.lanes_path)) if scenario.lanes_path else 0
+    )
+    if data is None:
+        out["recording"] = None
+        return out
+    signal_files: list[Path] = []
+    if data.is_dir():
+        recording = find_recording(data, scenario)
+        signal_files = list(recording.signal_files)
+    df, report = read_tracks(data, scenario, strict=strict)
+    summary = tr.summary(df)
+    rec = {
+        "path": str(data),
+        "synthetic": report.synthetic,
+        "files": [f.describe() for f in report.files],
+        **summary,
+        "lanes_seen": sorted(int(v) for v in df["lane_id"].unique() if v >= 0),
+        "fitted_ft_per_px": report.ft_per_px,
+        "fitted_px_per_m": report.describe()["px_per_m"],
+        "georeference": report.georef.describe() | {"source": georef_source(report)},
+        "problems": [str(p) for p in report.problems],
+        "signals": [],
+    }
+    problems = []
+    for path in signal_files:
+        try:
+            sig = read_signal_log(path, scenario.signal_format, fps=scenario.fps)
+            rec["signals"].append(sig.describe())
+        except DataValidationError as exc:
+            problems.extend(exc.problems)
+    if problems:
+        raise DataValidationError(problems)
+    rec["signal_events"] = sum(s["events"] for s in rec["signals"])
+    out["recording"] = rec
+    return out

@@ -1,0 +1,178 @@
+"""The ``replay`` job: a recording's vehicles in SUMO (exact, model-driven or hybrid).
+
+Recipe: resolve and read the recording → network in its fitted frame
+(:func:`citysim_twin.pipeline.georef.network_for`) → per-segment signal programmes from the
+recording's own logs → :func:`citysim_twin.replay.run.replay_tracks` → CitySim lane ids of the
+simulated boxes → optional observed-vs-simulated conflict comparison → outputs (staged, renamed
+into ``<out>/<site>/`` at the end).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from citysim_twin.errors import UserInputError
+from citysim_twin.geo import Georeference
+from citysim_twin.io.lanes import lane_id_at, lane_polygons_cached
+from citysim_twin.network import BuiltNetwork
+from citysim_twin.pipeline.common import JobResult, Progress, no_progress
+from citysim_twin.pipeline.georef import network_for, read_recording
+from citysim_twin.replay.mapmatch import MatchOptions
+from citysim_twin.replay.plan import resample_tracks, step_length_s
+from citysim_twin.replay.run import ReplayOptions, ReplayOutcome, replay_tracks, write_outputs
+from citysim_twin.replay.select import select_vehicles
+from citysim_twin.replay.signals import segment_signal_logs, write_tls_for_log
+from citysim_twin.safety.comparison import compare
+from citysim_twin.scenario import Scenario, load_scenario
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ReplayJob:
+    """What ``citysim-twin replay`` takes (see its ``--help``).
+
+    ``mode``: ``exact`` (moveToXY every step) or ``model`` (SUMO drives the observed demand);
+    ``simulate_ids``: hybrid selector (ids, ``first:N``, ``random:N[:SEED]``, ``lane:K``);
+    ``step_frames``: data frames per SUMO step; ``duration`` [s] per segment; ``network``: build
+    folder instead of the cache; ``compare``: observed vs simulated conflicts (model-driven).
+    """
+
+    site: str
+    out: Path = Path("out")
+    data: str | Path | None = None
+    network: str | Path | None = None
+    mode: str = "exact"
+    simulate_ids: str | None = None
+    vtypes: Path | None = None
+    step_frames: int = 3
+    duration: float | None = None
+    max_match_distance: float = 5.0
+    fcd: bool = False
+    gui: bool = False
+    compare: bool = False
+    seed: int = 42
+
+
+@dataclass
+class ReplayResult(JobResult):
+    """``report`` = ``replay_report.json``; ``outcome`` holds the simulated tracks and vehicles;
+    ``network`` the network replayed on (its ``georef`` is the frame used)."""
+
+    outcome: ReplayOutcome | None = None
+    network: BuiltNetwork | None = None
+
+    @property
+    def targets_missed(self) -> bool:
+        """Exact replay missed its fidelity targets (the CLI exits 1)."""
+        return "targets" in self.report and not self.report["targets"]["met"]
+
+
+def check_replay_job(job: ReplayJob) -> None:
+    """Refuse impossible options before any work (messages name the option)."""
+    if job.gui and not os.environ.get("DISPLAY"):
+        raise UserInputError("--gui needs a display, but DISPLAY is not set")
+    if job.compare and job.mode != "model" and not job.simulate_ids:
+        raise UserInputError("--compare compares model-driven with observed behaviour: use --mode model")
+    if job.vtypes and not Path(job.vtypes).is_file():
+        raise UserInputError(f"{job.vtypes}: vType file not found (--vtypes)")
+
+
+def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
+    """Replay a recording of ``job.site`` in SUMO and write the outputs; see :class:`ReplayJob`."""
+    check_replay_job(job)
+    scenario = load_scenario(job.site)
+    step_length_s(job.step_frames, scenario.fps)  # fail early on an impossible step
+    recording = read_recording(scenario, job.data)
+    framed = network_for(scenario, recording, job.network)
+    built = framed.built
+    tracks = recording.tracks
+    if job.duration is not None:
+        t0 = tracks.groupby("segment")["t"].transform("min")
+        tracks = tracks[tracks["t"] - t0 <= job.duration].reset_index(drop=True)
+    simulate = select_vehicles(tracks, job.simulate_ids) if job.simulate_ids else set()
+    out_dir = Path(job.out) / scenario.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    staged = Path(tempfile.mkdtemp(prefix=".replay.", suffix=".tmp", dir=out_dir))
+    try:
+        signals, segment_tls = signal_programmes(recording.path, scenario, built, staged)
+        options = ReplayOptions(
+            mode=job.mode,
+            simulate_ids=simulate,
+            step_frames=job.step_frames,
+            vtypes_file=Path(job.vtypes) if job.vtypes else None,
+            additional=[] if segment_tls else ([built.tls_file] if built.tls_file else []),
+            segment_additional=segment_tls,
+            fcd_file=staged / "replay_fcd.xml" if job.fcd else None,
+            gui=job.gui,
+            seed=job.seed,
+            match=MatchOptions(max_distance_m=job.max_match_distance),
+        )
+        span = tracks.groupby("segment")["frame"].agg(lambda f: f.max() - f.min())
+        total = int((span // job.step_frames + 1).sum()) if len(tracks) else None
+        with progress(f"replay {scenario.name} ({job.mode})", total) as advance:
+            outcome = replay_tracks(tracks, built.net_file, built.georef, options,
+                                    fps=scenario.fps, advance=advance)
+        outcome.report["site"] = scenario.name
+        outcome.report["recording"] = str(recording.path)
+        outcome.report["network"] = str(built.net_file)
+        outcome.report["signals"] = signals
+        outcome.report["georeference"] = framed.entry
+        if job.compare:
+            outcome.report["compare"] = compare_conflicts_of(tracks, outcome, scenario,
+                                                             job.step_frames)
+        add_lane_ids(outcome.tracks, scenario, built.georef)
+        written = write_outputs(out_dir, outcome, staged=staged)
+    finally:
+        shutil.rmtree(staged, ignore_errors=True)
+    return ReplayResult(outcome.report, {p.name: p for p in written}, outcome=outcome,
+                        network=built)
+
+
+def signal_programmes(source: Path, scenario: Scenario, built: BuiltNetwork,
+                      folder: Path) -> tuple[dict, dict[int, Sequence[Path]]]:
+    """Per-segment tlLogic from the recording's own signal logs (else the network's programme):
+    (report entry, {segment: [additional file]})."""
+    logs = segment_signal_logs(source, scenario) if built.tls_file else []
+    segment_tls: dict[int, Sequence[Path]] = {}
+    facts = []
+    for seg, log_path in enumerate(logs):
+        if log_path is None:
+            continue
+        out = folder / f".segment{seg}.tls.add.xml"
+        facts.append(write_tls_for_log(built.net_file, built.georef, scenario, log_path, out)
+                     | {"segment": seg})
+        segment_tls[seg] = [out]
+    if segment_tls:
+        return {"source": "recording signal logs", "programmes": facts}, segment_tls
+    if built.tls_file:
+        return {"source": "network programme (not this recording's log)",
+                "file": str(built.tls_file)}, {}
+    return {"source": "none"}, {}
+
+
+def add_lane_ids(tracks: pd.DataFrame, scenario: Scenario, georef: Georeference) -> None:
+    """CitySim lane polygon index (official rule) of every box centre, in place (site → px by
+    ``georef``: the recording's frame)."""
+    if scenario.lanes_path is None or tracks.empty:
+        return
+    polygons = lane_polygons_cached(scenario.lanes_path)
+    X, Y = georef.site_to_px(tracks["x"].to_numpy(), tracks["y"].to_numpy())
+    tracks["lane_id"] = lane_id_at(polygons, X, Y).astype("int32")
+
+
+def compare_conflicts_of(observed: pd.DataFrame, outcome: ReplayOutcome, scenario: Scenario,
+                         step_frames: int) -> dict:
+    """Observed vs simulated conflicts (:func:`citysim_twin.safety.compare`), both on the
+    replay's step grid."""
+    report = compare(resample_tracks(observed, step_frames), outcome.tracks, scenario, n_boot=200)
+    return {"available": True, "report": report}
+
