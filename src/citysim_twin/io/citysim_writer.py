@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.csv as pacsv
 
 from citysim_twin.fileio import atomic_write_bytes
 from citysim_twin.geo import Georeference
@@ -110,9 +112,6 @@ def _angle_0_360(deg: np.ndarray) -> np.ndarray:
 
 def citysim_csv_bytes(table: pd.DataFrame | dict[str, np.ndarray]) -> bytes:
     """CSV text of a CitySim table or column dict (header, no index, no quoting), deterministic."""
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
-
     if isinstance(table, pd.DataFrame):
         arrow = pa.Table.from_pandas(table, preserve_index=False)
     else:

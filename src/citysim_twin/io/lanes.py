@@ -24,6 +24,11 @@ from pathlib import Path
 import numpy as np
 from numpy.lib import format as npy_format
 
+try:  # numpy >= 2
+    from numpy._core.multiarray import _reconstruct
+except ImportError:  # pragma: no cover - numpy 1.x
+    from numpy.core.multiarray import _reconstruct  # type: ignore[no-redef]
+
 from citysim_twin.errors import UserInputError, display_path
 
 log = logging.getLogger(__name__)
@@ -31,11 +36,7 @@ log = logging.getLogger(__name__)
 
 def _allowed_globals() -> dict[tuple[str, str], object]:
     """The only globals a lane file may reference: what rebuilds an ndarray and its dtype."""
-    try:  # numpy >= 2
-        from numpy._core.multiarray import _reconstruct
-    except ImportError:  # pragma: no cover - numpy 1.x
-        from numpy.core.multiarray import _reconstruct  # type: ignore[no-redef]
-    allowed = {
+    allowed: dict[tuple[str, str], object] = {
         ("numpy", "ndarray"): np.ndarray,
         ("numpy", "dtype"): np.dtype,
     }

@@ -9,8 +9,6 @@ compared with the official polygon test (:func:`citysim_twin.io.lanes.lane_id_at
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import pandas as pd
 import polars as pl
@@ -22,6 +20,7 @@ from citysim_twin.io.citysim.fits import fit_pixel_scale, fit_wgs84, latlon_samp
 from citysim_twin.io.citysim.report import FileReport
 from citysim_twin.io.citysim.validate import check_order, check_values
 from citysim_twin.io.lanes import lane_id_at
+from citysim_twin.scenario import Scenario
 
 ROW = "__row"
 """Column of 0-based file rows carried through the sort (rows in messages are this + 1)."""
@@ -31,7 +30,7 @@ FRAME_BITS = 31
 """frameNum < 2³¹ (checked), so carId·2³¹ + frameNum is a unique int64 sort key."""
 
 
-def convert(frame: pl.DataFrame, source: str, scenario: Any, polygons: list[np.ndarray] | None
+def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list[np.ndarray] | None
             ) -> tuple[pd.DataFrame, FileReport]:
     """Parsed float columns of one file → (canonical table for segment 0, FileReport).
 
@@ -76,7 +75,7 @@ def convert(frame: pl.DataFrame, source: str, scenario: Any, polygons: list[np.n
         **corners,
     }, copy=False)
 
-    if polygons is not None:
+    if polygons is not None and scenario.lanes_path is not None:
         _check_lanes(polygons, cols["carCenterX"], cols["carCenterY"], lane_file, rows,
                      scenario.lanes_path.name, report)
     report.lanes_seen = _lanes_seen(lane_file)

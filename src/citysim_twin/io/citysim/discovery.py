@@ -12,9 +12,9 @@ import fnmatch
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from citysim_twin.errors import UserInputError, display_path
+from citysim_twin.scenario import Scenario
 
 SKIP_NAMES: tuple[str, ...] = ("._*", "*_located.csv", "metadata.csv")
 """Files in a trajectory folder that are never trajectories."""
@@ -71,7 +71,7 @@ def _matching(folder: Path, patterns: Iterable[str], *, recursive: bool = False)
     )
 
 
-def _is_signal(path: Path, scenario: Any) -> bool:
+def _is_signal(path: Path, scenario: Scenario) -> bool:
     return any(fnmatch.fnmatch(path.name, pat) for pat in scenario.signal_patterns)
 
 
@@ -85,7 +85,7 @@ def _dedupe_segments(files: list[Path]) -> list[Path]:
     return sorted(best.values())
 
 
-def find_recording(root: str | Path, scenario: Any) -> Recording:
+def find_recording(root: str | Path, scenario: Scenario) -> Recording:
     """Trajectory and signal files of a CitySim folder (``root``, ``root/<folder name>`` or the
     folder of trajectories itself), matched by the scenario's file patterns.
 

@@ -8,8 +8,6 @@ with the median pixel scale of the files and one WGS84 fit on all files' samples
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import polars as pl
 
@@ -17,6 +15,7 @@ from citysim_twin.errors import Problem
 from citysim_twin.geo import FT_TO_SITE, Georeference, GeorefFit, fit_ft_per_px
 from citysim_twin.io.citysim.columns import FIT_LATLON_COLUMNS
 from citysim_twin.io.citysim.report import GEOREF_ESTIMATE, GEOREF_FITTED, FileReport
+from citysim_twin.scenario import Scenario
 
 FIT_SAMPLE = 20_000
 """Points (evenly strided) used for the WGS84 fit of one file."""
@@ -69,7 +68,7 @@ def latlon_sample(frame: pl.DataFrame, keep: pl.Expr | None, warnings: list[Prob
     return np.c_[x, y, lon[ok], lat[ok]]
 
 
-def fit_wgs84(sample: np.ndarray, scenario: Any, report: FileReport, warnings: list[Problem],
+def fit_wgs84(sample: np.ndarray, scenario: Scenario, report: FileReport, warnings: list[Problem],
               source: str) -> None:
     """Fit one file's WGS84 transform on its sample (kept in ``report.fit_sample`` for the
     pooled fit); a warning when the points do not determine one."""
@@ -80,7 +79,7 @@ def fit_wgs84(sample: np.ndarray, scenario: Any, report: FileReport, warnings: l
         warnings.append(Problem(source, f"georeference not fitted: {exc}", column="carCenterLat"))
 
 
-def combined_georef(scenario: Any, reports: list[FileReport]
+def combined_georef(scenario: Scenario, reports: list[FileReport]
                     ) -> tuple[Georeference, float | None, str]:
     """Scenario georeference with the pooled pixel scale and (when Lat/Lon) WGS84 fit, the
     pooled scale [ft/px] (None: none fitted) and the georeference's source."""

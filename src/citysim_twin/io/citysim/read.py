@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -27,11 +26,12 @@ from citysim_twin.io.citysim.fits import combined_georef
 from citysim_twin.io.citysim.parse import read_raw
 from citysim_twin.io.citysim.report import FileReport, ReadReport
 from citysim_twin.io.lanes import lane_polygons_cached
+from citysim_twin.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
 
-def _lane_polygons(scenario: Any) -> tuple[list[np.ndarray] | None, str | None]:
+def _lane_polygons(scenario: Scenario) -> tuple[list[np.ndarray] | None, str | None]:
     if scenario.lanes_path is None:
         return None, None
     return lane_polygons_cached(scenario.lanes_path), cache.file_fingerprint(scenario.lanes_path)
@@ -59,7 +59,7 @@ def _with_segment(df: pd.DataFrame, segment: int) -> pd.DataFrame:
     return df
 
 
-def read_file(path: str | Path, scenario: Any, *, segment: int = 0, use_cache: bool = True
+def read_file(path: str | Path, scenario: Scenario, *, segment: int = 0, use_cache: bool = True
               ) -> tuple[pd.DataFrame, FileReport]:
     """One trajectory file → (canonical table, FileReport). Raises on errors, never on warnings."""
     path = Path(path)
@@ -92,7 +92,7 @@ def read_file(path: str | Path, scenario: Any, *, segment: int = 0, use_cache: b
     return _with_segment(df, segment), rep
 
 
-def read_tracks(source: str | Path, scenario: Any, *, strict: bool = False,
+def read_tracks(source: str | Path, scenario: Scenario, *, strict: bool = False,
                 use_cache: bool = True) -> tuple[pd.DataFrame, ReadReport]:
     """Canonical tracks of a CitySim file or folder → ``(tracks, ReadReport)``.
 
