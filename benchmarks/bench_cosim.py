@@ -1,60 +1,64 @@
-"""Co-simulation bridge: round-trip step latency with ~150 background vehicles, and throughput.
+"""Co-simulation bridge against what a user would write instead: TraCI clients, same work.
 
-Runs on the intersection_a network (``ensure_network``; falls back to the synthetic test cross)
-with SYNTHETIC fringe-to-fringe flows, an ego driven along a through movement:
+Every side runs the same SUMO scenario — the built intersection_a network **with its signal
+program** (``<site>.tls.add.xml``), the same SYNTHETIC fringe-to-fringe flows file, seed 42, step
+0.1 s — and drives the same ego (``moveToXY`` keepRoute 2 along a through movement, inserted the
+way the bridge inserts it). Each step the client process must end up holding every vehicle's
+position, angle, speed and signals, its type, class and size, and every light's state:
 
-* **bridged**: a real ``citysim-twin cosim`` server process, this process as the TCP client;
-  per-step round trip (send poses → state of every vehicle and light received and decoded);
-* **baseline** (same run without the bridge): the same engine, network, flows, seed, ego path and
-  warm-up stepped in-process (spawned process; libsumo allows one simulation per process);
-* **bare SUMO**: moveToXY + simulationStep only, no state read (the floor).
+* ``bridge_packed``: a ``citysim-twin cosim --mode flows`` server process (libsumo) and this
+  process as its :class:`~citysim_twin.cosim.Client`, ``layout="columns", encoding="packed"``;
+* ``bridge_records``: the same with the default ``records`` layout (a map per vehicle);
+* ``traci_lean``: ``sumo`` + a lean TraCI client in this process — ``moveToXY`` of the ego,
+  ``simulationStep``, subscriptions of 4 dynamic variables (3D position, angle, speed, signals)
+  and of the lights' states, the static ones (type, class, length, width, height) read once per
+  vehicle; it does not convert to box centres or to the export frame (the bridge does);
+* ``traci_carla_style``: as CARLA's SUMO bridge does it — 9 variables subscribed per vehicle
+  (type, class, length, width, height, 3D position, angle, speed, signals).
 
-The round trip is measured with the default ``records`` layout and with ``columns``: two servers
-stepped alternately, so both layouts see the same machine load.
-
-Target: median round trip ≤ 2 ms with 150 background vehicles, judged on the default ``records``
-layout; ``columns`` is reported next to it. Prints a JSON summary.
-Usage: ``python benchmarks/bench_cosim.py [--steps 1500] [--vehicles 150]``.
+All four stay alive and step in lockstep: warm-up until ~``--vehicles`` background vehicles, then
+the **state of every side is checked equal** (same vehicle ids, positions within 1 µm, same light
+states) before anything is timed, and again after. Timing: blocks of ``--block`` steps, sides
+alternated by :mod:`harness` (≥ 5 rounds); a block's figure is its median step time (round trip:
+ego pose out → whole state in, decoded). Target: ``traci_lean / bridge_packed`` ≥ 1.3.
+Prints JSON. Usage: ``python benchmarks/bench_cosim.py [--vehicles 150] [--repeats 7]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
-import multiprocessing as mp
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import traci  # the baselines are TraCI clients, as a user writes them
+import traci.constants as tc
+from harness import Bench
 
-ROOT = Path(__file__).resolve().parents[1]
+from citysim_twin.cosim import Client
+from citysim_twin.cosim.frame import CosimFrame
+from citysim_twin.cosim.protocol import parse_step, vehicle_count, vehicle_records
+from citysim_twin.cosim.run import FLOWS_FILE, resolve_network
+from citysim_twin.cosim.server import ego_commands
+from citysim_twin.scenario import load_scenario
+from citysim_twin.sumo.session import sumo_args, sumo_binary
+
 SITE = "intersection_a"
-TARGET_MEDIAN_MS = 2.0
-
-
-def site_network(work: Path):
-    """(net_file, additional, georef): the built site, or the synthetic cross as a fallback."""
-    from citysim_twin.scenario import load_scenario
-
-    scenario = load_scenario(SITE)
-    try:
-        from citysim_twin.cosim.run import resolve_network
-
-        net = resolve_network(scenario)
-        return net.net_file, list(net.additional), net.georef, "intersection_a (built)"
-    except Exception as exc:  # noqa: BLE001 - build part missing or failing: say so and use the test cross
-        from citysim_twin.network.netxml import read_location
-        from citysim_twin.testing.cosim_testnet import build_cross_net
-
-        net_file = build_cross_net(work, scenario.georef, lanes=3)
-        print(f"note: site network unavailable ({exc}); using the synthetic cross", file=sys.stderr)
-        return net_file, [], scenario.georef.with_net_offset(read_location(net_file).net_offset), "synthetic cross"
+TARGET = 1.3
+EGO_TYPE = "cosim_ego"  # as the bridge names it (cosim.engine.EGO_TYPE)
+DYNAMIC = [tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS]
+CARLA_STYLE = [tc.VAR_TYPE, tc.VAR_VEHICLECLASS, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_HEIGHT,
+               tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS]
 
 
 def ego_path(welcome: dict) -> np.ndarray:
@@ -62,14 +66,14 @@ def ego_path(welcome: dict) -> np.ndarray:
     def heading(a, b):
         return math.atan2(b[1] - a[1], b[0] - a[0])
 
-    links = [l for t in welcome["traffic_lights"] for l in t["links"] if l["from_lane"]]
-    link = min(links, key=lambda l: abs(math.remainder(
-        heading(*l["to_shape"][:2]) - heading(*l["from_shape"][-2:]), math.tau)))
+    links = [lk for t in welcome["traffic_lights"] for lk in t["links"] if lk["from_lane"]]
+    link = min(links, key=lambda lk: abs(math.remainder(
+        heading(*lk["to_shape"][:2]) - heading(*lk["from_shape"][-2:]), math.tau)))
     return np.array(link["from_shape"] + link["to_shape"])
 
 
 def ego_poses(path: np.ndarray, n: int, speed: float, dt: float) -> list[dict]:
-    """``n`` poses going back and forth along ``path`` at ``speed`` [m/s]."""
+    """``n`` poses (box centre, local frame) going back and forth along ``path`` at ``speed``."""
     seg = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
     out = []
     for k in range(n):
@@ -80,161 +84,227 @@ def ego_poses(path: np.ndarray, n: int, speed: float, dt: float) -> list[dict]:
     return out
 
 
-def bridged(net_file: Path, out: Path, rate: float, steps: int, vehicles: int, max_warm: int):
-    """Two servers (records and columns layout), stepped alternately so both see the same load."""
-    from citysim_twin.cosim import Client
-    from citysim_twin.cosim.protocol import vehicle_count
+class BridgeSide:
+    """A ``citysim-twin cosim`` server process and this process as its client."""
 
-    layouts = ("records", "columns")
-    procs, clients = [], []
-    try:
-        for layout in layouts:
-            cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, "--mode", "flows",
-                   "--net", str(net_file), "--port", "0", "--out", str(out / layout),
-                   "--flow-rate", str(rate)]
-            procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True,
-                                          env=dict(os.environ, PYTHONUNBUFFERED="1")))
-            port = int(re.search(r":(\d+) ", procs[-1].stdout.readline()).group(1))
-            clients.append(Client(port=port, name=f"bench {layout}", layout=layout))
-        welcome = clients[0].welcome
-        poses = ego_poses(ego_path(welcome), max_warm + steps, 10.0, clients[0].step_length)
-        warm = 0
-        while warm < max_warm:  # until the background reaches the target (same in both runs)
-            states = [c.step(poses[warm]) for c in clients]
-            warm += 1
-            if vehicle_count(states[0]["vehicles"]) - 1 >= vehicles:
-                break
-        rtt = {layout: [] for layout in layouts}
-        cpu = {layout: [] for layout in layouts}
-        counts = []
-        for k in range(warm, warm + steps):
-            for layout, client in zip(layouts, clients):
-                t0, c0 = time.perf_counter(), time.thread_time()
-                state = client.step(poses[k])
-                rtt[layout].append(time.perf_counter() - t0)
-                cpu[layout].append(time.thread_time() - c0)
-            counts.append(vehicle_count(state["vehicles"]) - 1)
-        for client in clients:
-            client.close()
-        for proc in procs:
-            proc.wait(30)
-    finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.kill()
-    cpu_summary = {}
-    for layout in layouts:
-        timing = json.loads((out / layout / SITE / "cosim" / "cosim_timing.json").read_text())
-        cpu_summary[layout] = {"client_median_ms": dist(cpu[layout])["median_ms"],
-                               "server_median_ms": timing["server_step_cpu_time"]["median_ms"]}
-    return welcome, poses, warm, rtt, counts, cpu_summary
+    def __init__(self, out: Path, rate: float, layout: str, encoding: str = "plain",
+                 spin_s: float | None = None):
+        cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, "--mode", "flows",
+               "--port", "0", "--out", str(out), "--flow-rate", str(rate)]
+        self.out = out / SITE / "cosim"
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True,
+                                     env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        line = self.proc.stdout.readline() if self.proc.stdout else ""
+        match = re.search(r":(\d+) ", line)
+        if not match:
+            self.proc.kill()
+            raise RuntimeError(f"cosim server did not start: {line!r}")
+        self.client = Client(port=int(match.group(1)), name=f"bench {layout}/{encoding}",
+                             layout=layout, encoding=encoding)
+        if spin_s is not None:
+            self.client.spin_s = spin_s
+        self.state: dict = {}
+
+    def step(self, pose: dict) -> None:
+        self.state = self.client.step(pose)
+
+    def snapshot(self, net_offset) -> dict:
+        """id → (centre x, y [local m], light states) of the last state."""
+        return {v["id"]: (float(v["x"]), float(v["y"]))
+                for v in vehicle_records(self.state["vehicles"])}
+
+    def lights(self) -> dict:
+        return {t["id"]: t["state"] for t in self.state["traffic_lights"]}
+
+    def close(self) -> dict:
+        self.client.close()
+        self.proc.wait(60)
+        return json.loads((self.out / "cosim_timing.json").read_text())
 
 
-def in_process(net_file, additional, georef, flows, poses, warm, steps, bare, queue):
-    """The same run without the bridge (runs in a spawned process)."""
-    from citysim_twin.cosim.engine import (
-        CosimEngine,
-        EngineConfig,
-        RouteFileBackground,
-    )
-    from citysim_twin.cosim.frame import CosimFrame
-    from citysim_twin.cosim.protocol import parse_step
-    from citysim_twin.cosim.server import ego_commands
+class TraciSide:
+    """``sumo`` + a TraCI client in this process; ``variables``: subscribed per vehicle,
+    ``static``: read once per vehicle (the lean client) or not at all (CARLA style)."""
 
-    frame = CosimFrame(georef)
-    engine = CosimEngine(EngineConfig(Path(net_file), additional,
-                                      RouteFileBackground([Path(flows)]), seed=42))
-    engine.start()
-    sizes = {}
-    commands = [ego_commands(frame, parse_step({"seq": 1, "egos": [p]}, 1, "local"), "local", sizes)
-                for p in poses[: warm + steps]]
-    sumo = engine.sumo
-    times = []
-    for k in range(warm + steps):
-        t0 = time.perf_counter()
-        if bare and k >= warm:
-            c = commands[k][0]
-            sumo.vehicle.moveToXY(c.id, "", -1, c.x, c.y, c.angle, 2)
-            sumo.simulationStep()
-        else:
-            engine.step(commands[k])
-        if k >= warm:
-            times.append(time.perf_counter() - t0)
-    engine.close()
-    queue.put(times)
+    def __init__(self, label: str, args: list[str], variables: list[int], static: bool):
+        with contextlib.redirect_stdout(sys.stderr):  # traci prints its connection retries
+            traci.start([sumo_binary(), *args], label=label, stdout=subprocess.DEVNULL)
+        self.conn = traci.getConnection(label)
+        self.variables, self.read_static = variables, static
+        self.static: dict[str, tuple] = {}
+        self.results: dict = {}
+        self.tls: dict = {}
+        conn = self.conn
+        conn.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE)
+        conn.vehicletype.setColor(EGO_TYPE, (255, 40, 40, 255))
+        conn.simulation.subscribe([tc.VAR_DEPARTED_VEHICLES_IDS, tc.VAR_ARRIVED_VEHICLES_IDS])
+        for tls in conn.trafficlight.getIDList():
+            conn.trafficlight.subscribe(tls, [tc.TL_RED_YELLOW_GREEN_STATE])
+        self.ego_added = False
+
+    def add_ego(self, command) -> None:
+        """The ego inserted as the bridge inserts it (nearest edge, own size, no own will)."""
+        conn = self.conn
+        edge = conn.simulation.convertRoad(command.x, command.y, False, command.vclass)[0]
+        conn.route.add(f"{EGO_TYPE}_route_{command.id}", [edge])
+        conn.vehicle.add(command.id, f"{EGO_TYPE}_route_{command.id}", typeID=EGO_TYPE,
+                         depart="now", departLane="best")
+        conn.vehicle.setVehicleClass(command.id, command.vclass)
+        conn.vehicle.setLength(command.id, command.length)
+        conn.vehicle.setWidth(command.id, command.width)
+        conn.vehicle.setSpeedMode(command.id, 0)
+        conn.vehicle.setLaneChangeMode(command.id, 0)
+        self.ego_added = True
+
+    def step(self, command) -> None:
+        conn = self.conn
+        if not self.ego_added:
+            self.add_ego(command)
+        conn.vehicle.moveToXY(command.id, "", -1, command.x, command.y, command.angle, 2)
+        conn.simulationStep()
+        sim = conn.simulation.getSubscriptionResults()
+        veh = conn.vehicle
+        for vid in sim[tc.VAR_DEPARTED_VEHICLES_IDS]:
+            veh.subscribe(vid, self.variables)
+            if self.read_static:
+                self.static[vid] = (veh.getTypeID(vid), veh.getVehicleClass(vid),
+                                    veh.getLength(vid), veh.getWidth(vid), veh.getHeight(vid))
+        for vid in sim[tc.VAR_ARRIVED_VEHICLES_IDS]:
+            self.static.pop(vid, None)
+        self.results = veh.getAllSubscriptionResults()
+        self.tls = conn.trafficlight.getAllSubscriptionResults()
+
+    def snapshot(self, net_offset) -> dict:
+        """id → box centre (x, y) [local m] (front bumper moved back by length / 2)."""
+        out = {}
+        for vid, r in self.results.items():
+            x, y, _z = r[tc.VAR_POSITION3D]
+            a = math.radians(r[tc.VAR_ANGLE])
+            length = self.static[vid][2] if self.read_static else r[tc.VAR_LENGTH]
+            out[vid] = (x - 0.5 * length * math.sin(a) - net_offset[0],
+                        y - 0.5 * length * math.cos(a) - net_offset[1])
+        return out
+
+    def lights(self) -> dict:
+        return {tls: r[tc.TL_RED_YELLOW_GREEN_STATE] for tls, r in self.tls.items()}
+
+    def close(self) -> None:
+        self.conn.close()
 
 
-def spawn_run(*args):
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    proc = ctx.Process(target=in_process, args=(*args, queue))
-    proc.start()
-    times = queue.get(timeout=600)
-    proc.join(60)
-    return times
-
-
-def dist(seconds):
-    from citysim_twin.cosim.recorder import distribution_ms
-
-    return {k: round(v, 4) if isinstance(v, float) else v for k, v in distribution_ms(seconds).items()}
+def check_equal(sides: dict, net_offset, when: str) -> dict:
+    """Every side holds the same vehicles at the same positions and the same light states."""
+    ref_name = next(iter(sides))
+    ref = sides[ref_name].snapshot(net_offset)
+    ref_lights = sides[ref_name].lights()
+    worst = 0.0
+    for name, side in sides.items():
+        snap = side.snapshot(net_offset)
+        if set(snap) != set(ref):
+            raise AssertionError(f"{when}: {name} holds other vehicles than {ref_name}: "
+                                 f"{sorted(set(snap) ^ set(ref))[:5]}")
+        if side.lights() != ref_lights:
+            raise AssertionError(f"{when}: {name}'s light states differ from {ref_name}'s")
+        for vid, (x, y) in snap.items():
+            worst = max(worst, math.hypot(x - ref[vid][0], y - ref[vid][1]))
+    if worst > 1e-6:
+        raise AssertionError(f"{when}: positions differ by up to {worst} m between sides")
+    return {"vehicles": len(ref), "lights": len(ref_lights), "max_position_difference_m": worst}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=1500, help="measured steps")
     ap.add_argument("--vehicles", type=int, default=150, help="background vehicles to reach")
     ap.add_argument("--flow-rate", type=float, default=6500.0, help="synthetic demand [veh/h]")
     ap.add_argument("--max-warmup", type=int, default=4000, help="warm-up steps at most")
+    ap.add_argument("--block", type=int, default=200, help="steps per timed block")
+    ap.add_argument("--repeats", type=int, default=7, help="timed blocks per side (≥ 5)")
+    ap.add_argument("--spin-s", type=float, default=None,
+                    help="Client.spin_s of the bridge clients [s] (default: the Client's)")
     args = ap.parse_args()
+    bench = Bench("cosim", target={"traci_lean/bridge_packed": TARGET})
+    scenario = load_scenario(SITE)
+    network = resolve_network(scenario)
     with tempfile.TemporaryDirectory(prefix="bench_cosim_") as tmp:
-        tmp = Path(tmp)
-        net_file, additional, georef, net_name = site_network(tmp)
-        welcome, poses, warm, rtts, counts, cpu = bridged(
-            net_file, tmp / "out", args.flow_rate, args.steps, args.vehicles, args.max_warmup
-        )
-        rtt, rtt_columns = rtts["records"], rtts["columns"]
-        flows = tmp / "out" / "records" / SITE / "cosim" / "background_flows.rou.xml"
-        engine_t = spawn_run(str(net_file), additional, georef, str(flows), poses, warm, args.steps, False)
-        bare_t = spawn_run(str(net_file), additional, georef, str(flows), poses, warm, args.steps, True)
-    med = float(np.median(rtt) * 1e3)
-    summary = {
-        "benchmark": "cosim",
-        "network": net_name,
-        "background": "SYNTHETIC fringe-to-fringe flows",
+        work = Path(tmp)
+        bridges = {"bridge_packed": BridgeSide(work / "packed", args.flow_rate, "columns",
+                                               "packed", args.spin_s),
+                   "bridge_records": BridgeSide(work / "records", args.flow_rate, "records",
+                                                "plain", args.spin_s)}
+        welcome = bridges["bridge_packed"].client.welcome
+        flows = bridges["bridge_packed"].out / FLOWS_FILE
+        run_args = sumo_args(network.net_file, additional=network.additional,
+                             route_files=[flows], step_length=welcome["step_length"], seed=42)
+        traci_sides = {"traci_lean": TraciSide("lean", run_args, DYNAMIC, True),
+                       "traci_carla_style": TraciSide("carla", run_args, CARLA_STYLE, False)}
+        sides: dict = {**bridges, **traci_sides}
+        n_steps = args.max_warmup + args.block * (args.repeats + 1)
+        poses = ego_poses(ego_path(welcome), n_steps, 10.0, welcome["step_length"])
+        frame = CosimFrame(network.georef)
+        sizes: dict = {}
+        commands = [ego_commands(frame, parse_step({"seq": 1, "egos": [p]}, 1, "local"), "local",
+                             sizes)[0] for p in poses]
+        net_offset = welcome["frame"]["net_offset"]
+        k = 0
+
+        def advance(name: str, side, n: int, start: int, times: list[float]) -> None:
+            items = poses if name.startswith("bridge") else commands
+            for i in range(start, start + n):
+                t0 = time.perf_counter()
+                side.step(items[i])
+                times.append(time.perf_counter() - t0)
+
+        while k < args.max_warmup:  # all sides together until the background is dense enough
+            for name, side in sides.items():
+                advance(name, side, 1, k, [])
+            k += 1
+            if vehicle_count(bridges["bridge_packed"].state["vehicles"]) - 1 >= args.vehicles:
+                break
+        equal_before = check_equal(sides, net_offset, "before timing")
+        per_step: dict[str, list[float]] = {name: [] for name in sides}
+        means: dict[str, list[float]] = {name: [] for name in sides}
+        counts: list[int] = []
+        cursor = {name: k for name in sides}
+
+        def block(name: str) -> Callable[[], float]:
+            def run() -> float:
+                times: list[float] = []
+                advance(name, sides[name], args.block, cursor[name], times)
+                cursor[name] += args.block
+                per_step[name] += times
+                means[name].append(sum(times) / len(times))
+                if name == "bridge_packed":
+                    counts.append(vehicle_count(sides[name].state["vehicles"]) - 1)
+                return statistics.median(times)
+            return run
+
+        times = bench.alternate({name: block(name) for name in sides}, repeats=args.repeats)
+        equal_after = check_equal(sides, net_offset, "after timing")
+        server_timing = {name: side.close() for name, side in bridges.items()}
+        for side in traci_sides.values():
+            side.close()
+    results = {"median_step_per_block": bench.result(times),
+               "mean_step_per_block": bench.result(means)}
+    extra = {
+        "network": f"{SITE} (built, with its signal program {network.additional[0].name})",
+        "background": "SYNTHETIC fringe-to-fringe flows, same file and seed 42 on every side",
         "step_length_s": welcome["step_length"],
-        "warmup_steps": warm,
-        "measured_steps": args.steps,
-        "background_vehicles": {"min": int(min(counts)), "median": float(np.median(counts)),
-                                "max": int(max(counts))},
-        "round_trip": dist(rtt),
-        "round_trip_columns_layout": dist(rtt_columns),
-        "cpu_per_step": cpu | {
-            "note": "CPU time spent in the client and in the server per step: the round trip on an "
-                    "idle machine is about their sum plus the loopback hop",
-        },
-        "round_trip_share_within_target": float(np.mean(np.asarray(rtt) * 1e3 <= TARGET_MEDIAN_MS)),
-        "baseline_in_process_step": dist(engine_t),
-        "bare_sumo_step": dist(bare_t),
-        "throughput_steps_per_s": {"bridged": len(rtt) / sum(rtt),
-                                   "in_process": len(engine_t) / sum(engine_t),
-                                   "bare_sumo": len(bare_t) / sum(bare_t)},
-        "target_median_ms": TARGET_MEDIAN_MS,
-        "machine": {"cpus": os.cpu_count(), "load_average_1_5_15": list(os.getloadavg())},
-        "median_ms": med,
-        "median_ms_columns": float(np.median(rtt_columns) * 1e3),
+        "warmup_steps": k,
+        "steps_per_block": args.block,
+        "background_vehicles": {"min": min(counts), "median": statistics.median(counts),
+                                "max": max(counts)},
+        "state_check_before_timing": equal_before,
+        "state_check_after_timing": equal_after,
+        "round_trip_ms_all_steps": {name: {"median": 1e3 * statistics.median(t),
+                                           "p90": 1e3 * float(np.percentile(t, 90))}
+                                    for name, t in per_step.items()},
+        "bridge_server_step_ms": {name: {"wall_median": t["server_step_time"]["median_ms"],
+                                         "cpu_median": t["server_step_cpu_time"]["median_ms"]}
+                                  for name, t in server_timing.items()},
+        "note": ("ratio 'traci_lean/bridge_packed' > 1: the bridge is that many times faster "
+                 "per step than the lean TraCI client doing the same work"),
     }
-    enough = bool(np.median(counts) >= 0.95 * args.vehicles)
-    summary["target_met"] = {
-        "records": bool(enough and med <= TARGET_MEDIAN_MS),
-        "columns": bool(enough and summary["median_ms_columns"] <= TARGET_MEDIAN_MS),
-    }
-    summary["passed"] = summary["target_met"]["records"]  # the default layout
-    tp = summary["throughput_steps_per_s"]
-    summary["throughput_ratio_bridged_vs_in_process"] = tp["bridged"] / tp["in_process"]
-    summary["throughput_ratio_bridged_vs_bare_sumo"] = tp["bridged"] / tp["bare_sumo"]
-    print(json.dumps(summary, indent=2, sort_keys=True))
-    return 0 if summary["passed"] else 1
+    return bench.print(results, extra)
 
 
 if __name__ == "__main__":

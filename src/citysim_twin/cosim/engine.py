@@ -16,6 +16,8 @@ import logging
 from bisect import bisect_left
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import chain
+from operator import itemgetter
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -320,40 +322,62 @@ class CosimEngine:
         """Every subscribed vehicle's state as columns (no per-vehicle objects built here)."""
         sumo = self.sumo
         tc = sumo.constants
-        pos3d, ang, spd, sig = tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS
+        pos3d, sig = tc.VAR_POSITION3D, tc.VAR_SIGNALS
         results = sumo.vehicle.getAllSubscriptionResults()
         static = self._static
         ids = sorted(results)
-        if any(vid not in static for vid in ids):
+        if not results.keys() <= static.keys():
             ids = self._adopt(ids, results)
-        records = [results[vid] for vid in ids]
-        if not all(pos3d in r and sig in r for r in records):
-            # subscribed by the replay engine only, this very step
-            keep = [k for k, r in enumerate(records) if pos3d in r and sig in r]
-            ids, records = [ids[k] for k in keep], [records[k] for k in keep]
+        records = list(map(results.__getitem__, ids))
         get_state = sumo.trafficlight.getRedYellowGreenState
         tls_states = [(tls, get_state(tls)) for tls in self._tls_ids]
+        n = len(ids)
+        try:
+            positions = list(map(itemgetter(pos3d), records))
+            xyz = np.fromiter(chain.from_iterable(positions), float, 3 * n).reshape(n, 3)
+            angle, speed = (np.fromiter(map(itemgetter(var), records), float, n)
+                            for var in (tc.VAR_ANGLE, tc.VAR_SPEED))
+            signals = np.fromiter(map(itemgetter(sig), records), np.int64, n)
+        except (KeyError, ValueError):  # a vehicle the replay engine subscribed differently
+            return self._read_state_mixed(ids, records, tls_states)
+        return StepState(self.time, self._columns(ids, xyz, angle, speed, signals), tls_states)
+
+    def _read_state_mixed(self, ids: list[str], records: list[dict],
+                          tls_states: list[tuple[str, str]]) -> StepState:
+        """As :meth:`_read_state`, for steps where the hybrid replay subscribed some vehicles
+        itself: those without our variables yet are skipped, 2D positions get z = 0."""
+        tc = self.sumo.constants
+        pos3d, sig = tc.VAR_POSITION3D, tc.VAR_SIGNALS
+        keep = [k for k, r in enumerate(records) if pos3d in r and sig in r]
+        ids, records = [ids[k] for k in keep], [records[k] for k in keep]
         if not ids:
             return StepState(self.time, VehicleColumns.empty(), tls_states)
         positions = [r[pos3d] for r in records]
-        try:
-            xyz = np.array(positions, dtype=float).reshape(len(ids), 3)
-        except ValueError:  # hybrid replay re-subscribes some vehicles with 2D positions only
-            xyz = np.array([(*p[:2], p[2] if len(p) > 2 else 0.0) for p in positions], float)
-        types, vclasses, length, width, height = map(list, zip(*[static[vid] for vid in ids]))
-        ego = np.zeros(len(ids), bool)
+        xyz = np.array([(*p[:2], p[2] if len(p) > 2 else 0.0) for p in positions], float)
+        angle = np.array([r[tc.VAR_ANGLE] for r in records], float)
+        speed = np.array([r[tc.VAR_SPEED] for r in records], float)
+        signals = np.array([r[sig] for r in records], np.int64)
+        return StepState(self.time, self._columns(ids, xyz, angle, speed, signals), tls_states)
+
+    def _columns(self, ids: list[str], xyz: np.ndarray, angle: np.ndarray, speed: np.ndarray,
+                 signals: np.ndarray) -> VehicleColumns:
+        """Dynamic arrays + the cached static properties → :class:`VehicleColumns`."""
+        if not ids:
+            return VehicleColumns.empty()
+        n = len(ids)
+        static = list(map(self._static.__getitem__, ids))
+        types = list(map(itemgetter(0), static))
+        vclasses = list(map(itemgetter(1), static))
+        size = np.fromiter(chain.from_iterable(map(itemgetter(2, 3, 4), static)), float, 3 * n)
+        size = size.reshape(n, 3)
+        ego = np.zeros(n, bool)
         for vid, e in self.egos.items():  # setLength made a private type copy: report the
             k = bisect_left(ids, vid)     # ego's own type and size
-            if k < len(ids) and ids[k] == vid:
+            if k < n and ids[k] == vid:
                 ego[k] = True
-                types[k], length[k], width[k] = EGO_TYPE, e.length, e.width
-        columns = VehicleColumns(
-            ids, types, vclasses, np.array(length, float), np.array(width, float),
-            np.array(height, float), xyz[:, 0], xyz[:, 1], xyz[:, 2],
-            np.array([r[ang] for r in records], float), np.array([r[spd] for r in records], float),
-            np.array([r[sig] for r in records], np.int64), ego,
-        )
-        return StepState(self.time, columns, tls_states)
+                types[k], size[k, 0], size[k, 1] = EGO_TYPE, e.length, e.width
+        return VehicleColumns(ids, types, vclasses, size[:, 0], size[:, 1], size[:, 2],
+                              xyz[:, 0], xyz[:, 1], xyz[:, 2], angle, speed, signals, ego)
 
     def _adopt(self, ids: list[str], results: dict) -> list[str]:
         """Subscribe vehicles the replay engine subscribed (or drop those it already removed);

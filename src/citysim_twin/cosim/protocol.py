@@ -250,8 +250,10 @@ def vehicle_records(vehicles, *, egos_only: bool = False) -> list[dict[str, Any]
     if isinstance(vehicles, dict):
         keys = list(vehicles)
         if egos_only:  # build maps for the few egos only, not for every vehicle
-            return [{k: vehicles[k][i] for k in keys}
-                    for i, is_ego in enumerate(vehicles["ego"]) if is_ego]
+            egos = vehicles["ego"]
+            rows = (np.flatnonzero(egos).tolist() if isinstance(egos, np.ndarray)
+                    else [i for i, is_ego in enumerate(egos) if is_ego])
+            return [{k: vehicles[k][i] for k in keys} for i in rows]
         return [dict(zip(keys, row)) for row in zip(*(vehicles[k] for k in keys))]
     return [v for v in vehicles if v["ego"]] if egos_only else list(vehicles)
 

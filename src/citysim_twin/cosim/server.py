@@ -157,8 +157,12 @@ class CosimServer:
                     final = opts.max_steps is not None and expected >= opts.max_steps
                     reply["final"] = final
                     expected += 1
-                    P.send_message(conn, reply)
-                    self.recorder.timing(time.perf_counter() - wall0, time.thread_time() - cpu0)
+                    try:
+                        P.send_message(conn, reply)
+                        self.recorder.timing(time.perf_counter() - wall0,
+                                             time.thread_time() - cpu0)
+                    finally:  # recorded once the reply is out: the client need not wait for it
+                        self.recorder.step(reply["seq"], reply["time"], poses, reply)
                     if final:  # the client was told; no more steps are accepted
                         return END_SIMULATION
                 elif kind == "bye":
@@ -222,10 +226,8 @@ class CosimServer:
             raise P.ProtocolError(P.E_SIMULATION, str(exc)) from None
         for pose in poses:
             self._ego_sizes.setdefault(pose.id, (pose.length, pose.width))
-        reply = self._state_message(seq, state, frame_name, hello["layout"],
-                                    hello.get("encoding", "plain"))
-        self.recorder.step(seq, state.time, poses, reply)
-        return reply
+        return self._state_message(seq, state, frame_name, hello["layout"],
+                                   hello.get("encoding", "plain"))
 
     def _state_message(self, seq: int, st: StepState, frame_name: str, layout: str = "records",
                        encoding: str = "plain") -> dict:
