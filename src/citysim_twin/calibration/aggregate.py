@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,7 +51,7 @@ class ParamEstimate:
         }
 
 
-def estimate(values: np.ndarray, *, n_boot: int = 200, seed: int = 0) -> ParamEstimate:
+def estimate(values: Sequence[float] | np.ndarray, *, n_boot: int = 200, seed: int = 0) -> ParamEstimate:
     """Median of ``values`` with a seeded bootstrap of its uncertainty."""
     values = np.asarray(values, float)
     rng = np.random.default_rng(seed)

@@ -31,6 +31,9 @@ from citysim_twin.calibration.surrogate import simulate_idm
 
 log = logging.getLogger(__name__)
 
+DEFAULT_OBJECTIVE = Objective()
+"""The objective of a fit when none is given (frozen: safe to share)."""
+
 
 @dataclass(frozen=True)
 class DESettings:
@@ -136,12 +139,12 @@ class _Lockstep:
     has done so, the last one evaluates them all in one vectorised call and wakes the others.
     """
 
-    def __init__(self, pairs, model, objective, backend):
+    def __init__(self, pairs: list[Pair], model: ModelSpec, objective: Objective, backend: str) -> None:
         self.pairs, self.model, self.objective, self.backend = pairs, model, objective, backend
         self.cond = threading.Condition()
         self.active = len(pairs)
         self.waiting: dict[int, np.ndarray] = {}
-        self.results: dict[int, object] = {}
+        self.results: dict[int, np.ndarray | Exception] = {}
 
     def _run_waiting(self) -> None:
         slots = sorted(self.waiting)
@@ -180,7 +183,7 @@ class _Lockstep:
 def fit_pairs(
     pairs: list[Pair],
     model: ModelSpec,
-    objective: Objective = Objective(),
+    objective: Objective = DEFAULT_OBJECTIVE,
     *,
     seed: int = 0,
     settings: DESettings = DESettings(),
@@ -207,17 +210,21 @@ def fit_pairs(
         t.start()
     for t in threads:
         t.join()
+    fits: list[PairFit] = []
     for r in results:
         if isinstance(r, BaseException):
             raise r
-    best = [(p, np.array([list(r.params.values())])) for p, r in zip(pairs, results)]
+        if r is None:  # every thread stores a fit or an error before it ends
+            raise RuntimeError("fit_pairs: a solver thread ended without a result")
+        fits.append(r)
+    best = [(p, np.array([list(r.params.values())])) for p, r in zip(pairs, fits)]
     finals = evaluate_batch(best, model, objective, backend)
-    for r, parts in zip(results, finals):
+    for r, parts in zip(fits, finals):
         r.cost = float(parts["cost"][0])
         r.nrmse_spacing = float(parts["nrmse_spacing"][0])
         r.nrmse_speed = float(parts["nrmse_speed"][0])
         r.collision = bool(parts["collision_fraction"][0] > 0)
-    return results  # type: ignore[return-value]
+    return fits
 
 
 def _solve_one(pair, model, objective, seed, settings, backend, batch_cost) -> PairFit:
@@ -249,7 +256,7 @@ def _solve_one(pair, model, objective, seed, settings, backend, batch_cost) -> P
 def fit_pair(
     pair: Pair,
     model: ModelSpec,
-    objective: Objective = Objective(),
+    objective: Objective = DEFAULT_OBJECTIVE,
     *,
     seed: int = 0,
     settings: DESettings = DESettings(),

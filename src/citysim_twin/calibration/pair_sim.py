@@ -177,7 +177,7 @@ class PairSimulator:
 
     def _run_batch(self, runs: Sequence[PairRun]) -> list[tuple[np.ndarray, np.ndarray]]:
         sumo, dt = self.sumo, self.dt
-        vehicles = []
+        vehicles: list[tuple[str, str, float, int]] = []  # leader, follower, offset [m], steps
         for slot, r in enumerate(runs):
             offset = START_MARGIN_M + r.follower_length - float(r.follower_front0)
             if offset + float(np.max(r.leader_front)) + END_MARGIN_M > self.edge_length_m:
@@ -191,8 +191,8 @@ class PairSimulator:
                     f"vType attribute(s) {bad} cannot vary per run (fix them in the base type)"
                 )
             type_id = self._slot_type(slot, r.base_type)
-            for k, v in r.attrs.items():
-                getattr(sumo.vehicletype, SETTABLE[k])(type_id, float(v))
+            for attr, value in r.attrs.items():
+                getattr(sumo.vehicletype, SETTABLE[attr])(type_id, float(value))
             self._counter += 1
             lid, fid = f"L{self._counter}", f"F{self._counter}"
             sumo.vehicle.add(lid, f"r{slot}", typeID=LEADER_TYPE, depart="now",
@@ -206,7 +206,7 @@ class PairSimulator:
             vehicles.append((lid, fid, offset, len(r.leader_front)))
         sumo.simulationStep()  # inserts only
         self.steps += 1
-        results = []
+        results: list[tuple[np.ndarray, np.ndarray]] = []
         for slot, ((lid, fid, offset, n), r) in enumerate(zip(vehicles, runs)):
             if fid not in sumo.vehicle.getIDList() or lid not in sumo.vehicle.getIDList():
                 raise ExternalToolError(f"SUMO did not insert the pair vehicles on edge e{slot}")
@@ -226,7 +226,7 @@ class PairSimulator:
                     sumo.vehicle.remove(fid)
             sumo.simulationStep()
             self.steps += 1
-            for (lid, fid, offset, n), (x, v) in zip(vehicles, results):
+            for (_lid, fid, offset, n), (x, v) in zip(vehicles, results):
                 if k < n:
                     x[k] = sumo.vehicle.getLanePosition(fid) - offset
                     v[k] = sumo.vehicle.getSpeed(fid)

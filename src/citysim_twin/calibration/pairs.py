@@ -272,7 +272,7 @@ def extract_pairs(
             if not made:
                 report.dropped[reason] += 1
                 continue
-            for (a, b), arrays in made:
+            for (a, _b), arrays in made:
                 pairs.append(
                     Pair(
                         pair_id=f"{seg_id}:{lead}>{fol}@{frames[a]}",

@@ -30,7 +30,7 @@ def simulate_idm(
     leader_speed: np.ndarray,
     x0: np.ndarray,
     v0: np.ndarray,
-    params: dict[str, np.ndarray],
+    params: dict[str, np.ndarray | float],
     dt: float,
     n_steps: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:

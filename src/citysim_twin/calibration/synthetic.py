@@ -72,8 +72,10 @@ def make_platoons(
     for p in range(n_platoons):
         tid = p * 100
         truth[tid] = {"class": "car", "leader": True}
-        fronts.append(lead_front[p].copy()), speeds.append(lead_speed[p].copy())
-        lengths.append(4.6), ids.append(tid)
+        fronts.append(lead_front[p].copy())
+        speeds.append(lead_speed[p].copy())
+        lengths.append(4.6)
+        ids.append(tid)
     for i in range(1, followers + 1):
         runs = []
         for p in range(n_platoons):
@@ -94,7 +96,9 @@ def make_platoons(
                                   "length": length}
         out = sim.run(runs)
         for p, ((x, v), run) in enumerate(zip(out, runs)):
-            fronts.append(x), speeds.append(v), lengths.append(run.follower_length)
+            fronts.append(x)
+            speeds.append(v)
+            lengths.append(run.follower_length)
             ids.append(p * 100 + i)
             lead_front[p], lead_speed[p], lead_len[p] = x, v, run.follower_length
     return _to_tracks(fronts, speeds, lengths, ids, dt, fps, noise_m, rng), truth

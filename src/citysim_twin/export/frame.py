@@ -54,7 +54,8 @@ def georeference_for_net(
     """
     origin = proj_origin(proj)
     if site is not None:
-        if origin is None or (abs(origin[0] - site.origin_lat) < 1e-7 and abs(origin[1] - site.origin_lon) < 1e-7):
+        if origin is None or (abs(origin[0] - site.origin_lat) < 1e-7
+                              and abs(origin[1] - site.origin_lon) < 1e-7):
             return site.with_net_offset(net_offset)
         log.warning("the net's projection %r is not the site's; using the net's", proj)
     if origin is None:

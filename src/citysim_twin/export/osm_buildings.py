@@ -118,7 +118,8 @@ def read_buildings(osm_file: str | Path) -> list[Building]:
         holes = [r for r in (ring(w) for w, role in members if role == "inner") if r]
         h, b = building_height(tags)
         for k, outer in enumerate(outers):
-            out.append(Building(f"relation/{rid}/{k}", outer, holes if k == 0 else [], h, b, tags["building"]))
+            out.append(Building(f"relation/{rid}/{k}", outer, holes if k == 0 else [], h, b,
+                                tags["building"]))
     out.sort(key=lambda bld: bld.osm_id)
     log.debug("%s: %d buildings", path, len(out))
     return out

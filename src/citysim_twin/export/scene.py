@@ -159,7 +159,8 @@ def build_scene(
     # ---- junction areas: constrained Delaunay, no holes, no overlaps ----------------------
     jpoly, jown = poly.valid_polygons(geom.junction_rings)
     jmesh = poly.triangulate(jpoly, jown, geom.junction_z)
-    j_tile = tile_of(np.array([r.mean(axis=0) for r in geom.junction_rings])) if geom.junction_rings else []
+    j_tile = (tile_of(np.array([r.mean(axis=0) for r in geom.junction_rings])) if geom.junction_rings
+              else np.zeros((0, 2), np.int64))
     for j, m in split_by_owner(jmesh).items():
         parts.append(Part(
             "Junctions", geom.junction_ids[j], m, "junction_asphalt", "junction",
@@ -241,7 +242,8 @@ def _split_by_tile(mesh, face_tile, group, name, material, semantic, attrs) -> l
     ]
 
 
-def _marking_specs(geom: NetGeometry, kept: np.ndarray, kinds: np.ndarray):
+def _marking_specs(geom: NetGeometry, kept: np.ndarray, kinds: np.ndarray
+                   ) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """(solid white, solid yellow, dashed white) line specs as (cleaned lane index, lateral [m]).
 
     Per edge over its vehicle lanes (right to left): right edge line solid white; between two
@@ -253,19 +255,25 @@ def _marking_specs(geom: NetGeometry, kept: np.ndarray, kinds: np.ndarray):
     for i, k in enumerate(kept):
         if kinds[i] in ("road", "bike"):
             by_edge.setdefault(geom.lane_edge[k], []).append(i)
-    sw, sy, da = ([], []), ([], []), ([], [])
+    # (lane indices, lateral offsets [m]) of each line kind
+    sw: tuple[list[int], list[float]] = ([], [])
+    sy: tuple[list[int], list[float]] = ([], [])
+    da: tuple[list[int], list[float]] = ([], [])
     for lanes in by_edge.values():
         lanes.sort(key=lambda i: geom.lane_index[kept[i]])
         if all(kinds[i] == "bike" for i in lanes):
             continue
         w = [geom.lane_width[kept[i]] / 2 for i in lanes]
-        sw[0].append(lanes[0]); sw[1].append(-(w[0] - MARKING_INSET))
-        sy[0].append(lanes[-1]); sy[1].append(w[-1] - MARKING_INSET)
+        sw[0].append(lanes[0])
+        sw[1].append(-(w[0] - MARKING_INSET))
+        sy[0].append(lanes[-1])
+        sy[1].append(w[-1] - MARKING_INSET)
         for a, b, wa in zip(lanes[:-1], lanes[1:], w[:-1]):
             same = geom.lane_perm[kept[a]] == geom.lane_perm[kept[b]]
             may_change = geom.lane_change[kept[a], 0] and geom.lane_change[kept[b], 1]
             target = da if same and may_change else sw
-            target[0].append(a); target[1].append(wa)
+            target[0].append(a)
+            target[1].append(wa)
     return tuple((np.asarray(i, np.int64), np.asarray(lat, float)) for i, lat in (sw, sy, da))
 
 
@@ -328,7 +336,8 @@ def _building_parts(buildings_local, tile_of) -> list[Part]:
 def _scene_bounds(parts: list[Part], fallback) -> tuple[float, float, float, float]:
     pts = [p.mesh.points[:, :2] for p in parts if len(p.mesh.points)]
     if not pts:
-        return tuple(float(v) for v in fallback)
+        xmin, ymin, xmax, ymax = (float(v) for v in fallback)
+        return xmin, ymin, xmax, ymax
     allp = np.concatenate(pts)
     lo, hi = allp.min(axis=0), allp.max(axis=0)
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])

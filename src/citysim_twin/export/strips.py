@@ -139,7 +139,7 @@ def vertex_normals_2d(lines: Polylines) -> np.ndarray:
 
 def strip_mesh(
     lines: Polylines,
-    half_width: np.ndarray,
+    half_width: np.ndarray | float,
     lateral: np.ndarray | float = 0.0,
     *,
     keep_segment: np.ndarray | None = None,

@@ -39,7 +39,8 @@ def data_rate(tracks: pd.DataFrame, default: float = 30.0) -> float:
         return float(fps)
     sub = tracks[tracks["frame"] > tracks["frame"].min()]
     if len(sub):
-        est = np.median((sub["frame"] - tracks["frame"].min()) / np.maximum(sub["t"] - tracks["t"].min(), 1e-9))
+        est = np.median((sub["frame"] - tracks["frame"].min())
+                        / np.maximum(sub["t"] - tracks["t"].min(), 1e-9))
         if np.isfinite(est) and est > 0:
             return float(round(est, 6))
     return default

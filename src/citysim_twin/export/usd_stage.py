@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
+from citysim_twin.export.mesh import concat
 from citysim_twin.export.names import escape_prim_name
 from citysim_twin.export.scene import MATERIALS, Part, Props, Scene
-from citysim_twin.export.mesh import concat
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +122,8 @@ def _write_mesh(w: StageWriter, path: str, part: Part, looks: str, normals=None)
            interpolation="vertex")
     w.attr(spec, "subdivisionScheme", "Token", "none", uniform=True)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
-    w.attr(spec, "extent", "Float3Array", Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    w.attr(spec, "extent", "Float3Array",
+           Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
     w.rel(spec, "material:binding", f"{looks}/{part.material}")
     w.attr(spec, "semantics:labels:class", "TokenArray", Vt.TokenArray([part.semantic]))
     _custom_attrs(w, spec, part.attrs)
@@ -222,13 +223,16 @@ def _write_props(w: StageWriter, path: str, props: Props, looks: str) -> None:
             w.attr(p, "radius", "Double", 0.12)
             w.attr(p, "height", "Double", 6.0)
             w.attr(p, "axis", "Token", "Z", uniform=True)
-            w.attr(p, "extent", "Float3Array", Vt.Vec3fArray([Gf.Vec3f(-0.12, -0.12, -3), Gf.Vec3f(0.12, 0.12, 3)]))
+            w.attr(p, "extent", "Float3Array",
+                   Vt.Vec3fArray([Gf.Vec3f(-0.12, -0.12, -3), Gf.Vec3f(0.12, 0.12, 3)]))
         else:
             w.attr(p, "size", "Double", 1.0)
-            w.attr(p, "extent", "Float3Array", Vt.Vec3fArray([Gf.Vec3f(-0.5, -0.5, -0.5), Gf.Vec3f(0.5, 0.5, 0.5)]))
+            w.attr(p, "extent", "Float3Array",
+                   Vt.Vec3fArray([Gf.Vec3f(-0.5, -0.5, -0.5), Gf.Vec3f(0.5, 0.5, 0.5)]))
         w.attr(p, "xformOp:translate", "Double3", Gf.Vec3d(*tr))
         w.attr(p, "xformOp:scale", "Float3", Gf.Vec3f(*sc))
-        w.attr(p, "xformOpOrder", "TokenArray", Vt.TokenArray(["xformOp:translate", "xformOp:scale"]), uniform=True)
+        w.attr(p, "xformOpOrder", "TokenArray", Vt.TokenArray(["xformOp:translate", "xformOp:scale"]),
+               uniform=True)
         w.rel(p, "material:binding", f"{looks}/{mat}")
         w.attr(p, "semantics:labels:class", "TokenArray", Vt.TokenArray([label]))
         paths.append(w.Sdf.Path(ppath))
@@ -243,7 +247,8 @@ def _write_props(w: StageWriter, path: str, props: Props, looks: str) -> None:
     w.attr(spec, "sumo:junctions", "StringArray", Vt.StringArray(props.junction), custom=True)
     if props.count:
         lo, hi = props_extent(props)
-        w.attr(spec, "extent", "Float3Array", Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+        w.attr(spec, "extent", "Float3Array",
+               Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
 
 
 def write_stage(
@@ -268,8 +273,10 @@ def write_stage(
         set_stage_metadata(layer, georef_info)
         w.prim("/World", "Xform", kind="assembly")
         g = w.prim("/World/CesiumGeoreference", "CesiumGeoreferencePrim")
-        w.attr(g, "cesium:georeferenceOrigin:latitude", "Double", float(georef_info["origin_lat"]), custom=True)
-        w.attr(g, "cesium:georeferenceOrigin:longitude", "Double", float(georef_info["origin_lon"]), custom=True)
+        w.attr(g, "cesium:georeferenceOrigin:latitude", "Double", float(georef_info["origin_lat"]),
+               custom=True)
+        w.attr(g, "cesium:georeferenceOrigin:longitude", "Double", float(georef_info["origin_lon"]),
+               custom=True)
         w.attr(g, "cesium:georeferenceOrigin:height", "Double", 0.0, custom=True)
         w.attr(g, "citysim:proj4", "String", georef_info["proj4"], custom=True)
         w.attr(g, "citysim:netOffset", "Double2", Gf.Vec2d(*georef_info["net_offset"]), custom=True)

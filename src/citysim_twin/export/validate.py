@@ -96,7 +96,8 @@ def check_meshes(stage) -> StageCheck:
             res.errors.append(f"{path}: no extent")
         elif len(pts):
             ext = np.asarray(extent, float)
-            if max(np.abs(ext[0] - pts.min(axis=0)).max(), np.abs(ext[1] - pts.max(axis=0)).max()) > EXTENT_TOL_M:
+            off = max(np.abs(ext[0] - pts.min(axis=0)).max(), np.abs(ext[1] - pts.max(axis=0)).max())
+            if off > EXTENT_TOL_M:
                 res.errors.append(f"{path}: extent {ext.tolist()} does not match the points")
         if mesh.GetSubdivisionSchemeAttr().Get() != "none":
             res.errors.append(f"{path}: subdivisionScheme is not 'none'")
@@ -163,7 +164,8 @@ def raster_iou(polys_a: list[np.ndarray], polys_b: list[np.ndarray], cell: float
     allp = np.concatenate([np.asarray(p)[:, :2] for p in list(polys_a) + list(polys_b)])
     lo = allp.min(axis=0) - 2 * cell
     hi = allp.max(axis=0) + 2 * cell
-    size = tuple(int(v) for v in np.ceil((hi - lo) / cell) + 1)
+    nx, ny = (int(v) for v in np.ceil((hi - lo) / cell) + 1)
+    size = (nx, ny)
 
     def draw(polys) -> np.ndarray:
         img = Image.new("1", size, 0)

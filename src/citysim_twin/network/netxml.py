@@ -99,7 +99,9 @@ def read_net(path: str | Path) -> NetSummary:
     loc = root.find("location")
     off = tuple(float(v) for v in loc.get("netOffset", "0,0").split(",")) if loc is not None \
         else (0.0, 0.0)
-    lanes, internal, edge_nodes = [], [], {}
+    lanes: list[NetLane] = []
+    internal: list[NetLane] = []
+    edge_nodes: dict[str, tuple[str, str]] = {}
     n_edges = 0
     for edge in root.iter("edge"):
         is_internal = edge.get("function") == "internal"

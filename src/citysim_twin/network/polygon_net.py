@@ -26,6 +26,8 @@ from citysim_twin.network.reconstruction import (
     frame_rectangle_m,
 )
 from citysim_twin.network.refine import refine_strips, strip_directions
+from citysim_twin.network.strips import LaneStrip
+from citysim_twin.scenario import Scenario
 
 EXTEND_M = 300.0
 RAMP_JOIN_M = 60.0
@@ -42,14 +44,15 @@ PLAIN_OPTIONS: tuple[str, ...] = (
 )
 
 
-def _carriageways(scenario, settings):
+def _carriageways(scenario: Scenario, settings: dict) -> dict[str, tuple[list[LaneStrip], np.ndarray]]:
+    """Lane strips per carriageway (compass label), oriented along its travel direction."""
     strips = refine_strips(scenario, settings)
     directions = strip_directions(strips, gap_m=float(settings.get("carriageway_gap_m", 1.5)))
     missing = [s.index for s in strips if s.index not in directions]
     if missing:
         raise UserInputError(f"{scenario.lanes_path}: lanes {missing} have no opposite "
                              "carriageway, so their travel direction is unknown")
-    groups: dict[str, list] = {}
+    groups: dict[str, list[LaneStrip]] = {}
     for s in strips:
         label = compass(bearing_of(directions[s.index], scenario.georef))
         groups.setdefault(label, []).append(s.oriented(directions[s.index]))
@@ -85,7 +88,7 @@ def plain_xml(scenario, settings) -> tuple[str, str]:
         s0 = min(float(((s.outline - ref) @ u).min()) for s in through)
         s1 = max(float(((s.outline - ref) @ u).max()) for s in through)
         width = float(np.median([s.width for s in through]))
-        events = []  # (station, +1/-1 lanes, ramp kind or None)
+        events: list[tuple[float, int, str | None]] = []  # (station, +1/-1 lanes, ramp kind or None)
         for p in partial:
             st = (p.outline - ref) @ u
             a, b = float(st.min()), float(st.max())
@@ -120,10 +123,10 @@ def plain_xml(scenario, settings) -> tuple[str, str]:
             away = -1.0 if kind == "on" else 1.0
             far = ref + (station + away * RAMP_LENGTH_M) * u - (RAMP_OFFSET_M + inner) * left
             fid = node(far)
-            a, b = (fid, nid) if kind == "on" else (nid, fid)
+            from_id, to_id = (fid, nid) if kind == "on" else (nid, fid)
             pa, pb = (far, ref + station * u) if kind == "on" else (ref + station * u, far)
             edges.append(
-                f'    <edge id="{label}_{kind}ramp_{nid}" from="{a}" to="{b}" priority="5" '
+                f'    <edge id="{label}_{kind}ramp_{nid}" from="{from_id}" to="{to_id}" priority="5" '
                 f'numLanes="1" speed="16.67" width="{width:.2f}" shape="{shape_attr(pa, pb)}"/>')
     node_lines = ["<nodes>"]
     for nid, xy in nodes:

@@ -280,6 +280,9 @@ def reconstruction_xml(site: str) -> tuple[str, Path]:
     """(OSM XML text, output path) of a site's reconstruction."""
     scenario = load_scenario(site)
     spec, folder = load_spec(site)
+    if scenario.lanes_path is None:
+        raise UserInputError(f"{scenario.path}: site {site} has no lanes file; a reconstruction is "
+                             "drawn from its lane polygons")
     polygons = load_lane_polygons(scenario.lanes_path)
     if spec["kind"] == "intersection":
         lo, hi = spec["approach_lanes"]
@@ -331,7 +334,7 @@ def weaving_osm(polygons_px, georef: Georeference, frame_size_px, spec: dict) ->
             raise UserInputError(f"lane {i}: no opposite carriageway to infer its direction")
         by_dir.setdefault(compass(bearing_of(directions[i], georef)), []).append(
             strips[i].oriented(directions[i]))
-    for label, lanes in sorted(by_dir.items()):
+    for _label, lanes in sorted(by_dir.items()):
         u = directions[lanes[0].index]
         through = [s for s in lanes if s.index in main_ids]
         aux = [s for s in lanes if s.index in aux_ids]
@@ -389,7 +392,7 @@ def _ramps_of(aux: list[LaneStrip], ramps: list[LaneStrip], centre, u, left) -> 
             for r in ramps:
                 if float((r.midpoint - centre) @ left) > lat_aux:  # left of the aux lane
                     continue
-                d = min(np.linalg.norm(r.centre[0] - point), np.linalg.norm(r.centre[-1] - point))
+                d = float(min(np.linalg.norm(r.centre[0] - point), np.linalg.norm(r.centre[-1] - point)))
                 if d < best_d:
                     best, best_d = r, d
             if best is not None and best_d < 40.0:

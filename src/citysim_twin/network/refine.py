@@ -292,8 +292,8 @@ def taper_splits(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
             if not tapering or lane.edge in cuts:
                 continue
             length = float(np.sum(np.linalg.norm(np.diff(lane.shape, axis=0), axis=1)))
-            piece = max(TAPER_PIECE_M, float(st.max() - st.min()) / TAPER_MAX_PIECES)
-            edge_cuts = [float(c) for c in np.arange(st.min() + piece, st.max(), piece)
+            piece_m = max(TAPER_PIECE_M, float(st.max() - st.min()) / TAPER_MAX_PIECES)
+            edge_cuts = [float(c) for c in np.arange(st.min() + piece_m, st.max(), piece_m)
                          if 1.0 < c < length - 1.0]
             if edge_cuts:
                 cuts[lane.edge] = edge_cuts

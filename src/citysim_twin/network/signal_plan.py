@@ -45,9 +45,9 @@ class DualRingPlan:
     def validate(self) -> None:
         if len(self.ring1) != 4 or len(self.ring2) != 4:
             raise ValueError("a dual-ring plan has four phases per ring")
-        for k in (slice(0, 2), slice(2, 4)):
-            a = sum(p.split_s for p in self.ring1[k])
-            b = sum(p.split_s for p in self.ring2[k])
+        for lo, hi in ((0, 2), (2, 4)):  # the two barrier groups
+            a = sum(p.split_s for p in self.ring1[lo:hi])
+            b = sum(p.split_s for p in self.ring2[lo:hi])
             if abs(a - b) > 1e-9:
                 raise ValueError(f"barrier group lengths differ between rings: {a} vs {b} s")
         for p in self.ring1 + self.ring2:
@@ -89,7 +89,8 @@ def dual_ring_log(plan: DualRingPlan, cycles: int, *, fps: float = CITYSIM_FPS,
         _ring_timeline(plan.ring2, plan.yellow_s, plan.all_red_s)
     bounds = sorted({round(t * fps) for a, b, _, _ in intervals for t in (a, b)}
                     | {round(plan.cycle_s * fps)})
-    states, starts = [], []
+    states: list[list[str]] = []
+    starts: list[int] = []
     for c in range(cycles):
         base = round(c * plan.cycle_s * fps)
         for f0 in bounds[:-1]:

@@ -302,7 +302,7 @@ def orient_right_hand(group: list[LaneStrip], road_centre: np.ndarray) -> Carria
     right of ``road_centre`` (right-hand traffic); lanes ordered right (index 0) to left.
     The carriageway axis is the length-weighted mean of its strips' axes."""
     ref = max(group, key=lambda s: s.length).axis
-    axis = sum(s.length * (s.axis if float(s.axis @ ref) >= 0 else -s.axis) for s in group)
+    axis = sum((s.length * (s.axis if float(s.axis @ ref) >= 0 else -s.axis) for s in group), np.zeros(2))
     axis = axis / np.linalg.norm(axis)
     mid = np.mean([s.midpoint for s in group], axis=0)
     offset = mid - road_centre

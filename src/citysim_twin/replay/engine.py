@@ -37,6 +37,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pandas as pd
@@ -124,7 +125,7 @@ class ReplayEngine:
         self.record_signals = record_signals
         self.insertion_checks = insertion_checks
         self.sumo_extra = list(sumo_extra)
-        self.sumo = None
+        self.sumo: ModuleType | None = None
         self._k = 0
         self._own_sim = False
         rows = len(plan.row_step)
@@ -186,14 +187,22 @@ class ReplayEngine:
             extra=extra,
         )
 
-    def start(self):
+    def start(self) -> ModuleType:
         """Start SUMO (libsumo, or sumo-gui through traci when ``gui``); returns the module."""
-        self.sumo = session.start(self.sumo_args(), gui=self.gui)
+        sumo = session.start(self.sumo_args(), gui=self.gui)
+        self.sumo = sumo
         self._own_sim = True
         self._prepare()
+        return sumo
+
+    @property
+    def _sim(self) -> ModuleType:
+        """The simulation being driven (libsumo or traci); an error before start/attach."""
+        if self.sumo is None:
+            raise RuntimeError("ReplayEngine: no simulation; call start() or attach() first")
         return self.sumo
 
-    def attach(self, sumo, *, delay_signals: bool = True) -> None:
+    def attach(self, sumo: ModuleType, *, delay_signals: bool = True) -> None:
         """Drive an already running simulation (its step must equal the plan's step).
 
         Start it at :attr:`begin_time` with :meth:`required_sumo_options`; when that implies a
@@ -213,9 +222,9 @@ class ReplayEngine:
         return []
 
     def _prepare(self, delay_signals: bool = True) -> None:
-        sumo = self.sumo
+        sumo = self._sim
         self._types = set(sumo.vehicletype.getIDList())
-        self._type_of_class = {}
+        self._type_of_class: dict[str, str] = {}
         for t in sorted(self._types):
             self._type_of_class.setdefault(sumo.vehicletype.getVehicleClass(t), t)
         for v in self.plan.vehicles:
@@ -248,7 +257,7 @@ class ReplayEngine:
     def step(self) -> StepInfo:
         """Advance one data step (see the module docstring)."""
         t0 = time.perf_counter()
-        sumo = self.sumo
+        sumo = self._sim
         veh = sumo.vehicle
         plan = self.plan
         k = self._k
@@ -294,8 +303,8 @@ class ReplayEngine:
 
     def _insert(self, i: int) -> None:
         v = self.plan.vehicles[i]
-        veh = self.sumo.vehicle
-        c = self.sumo.constants
+        veh = self._sim.vehicle
+        c = self._sim.constants
         try:
             if v.mode == EXACT:  # pose-driven: the class must not restrict the lanes it may use
                 veh.add(v.vid, f"route_{v.vid}", typeID="DEFAULT_VEHTYPE", depart="now")
@@ -303,7 +312,7 @@ class ReplayEngine:
                 variables = [c.VAR_POSITION, c.VAR_ANGLE, c.VAR_LANE_ID, c.VAR_SPEED]
             else:
                 vtype = self._vtype_for(v.vclass)
-                speed = min(v.depart_speed, self.sumo.vehicletype.getMaxSpeed(vtype))
+                speed = min(v.depart_speed, self._sim.vehicletype.getMaxSpeed(vtype))
                 veh.add(
                     v.vid, f"route_{v.vid}", typeID=vtype, depart="now",
                     departLane=str(v.depart_lane), departPos=f"{v.depart_pos:.3f}",
@@ -314,7 +323,7 @@ class ReplayEngine:
             veh.setLength(v.vid, v.length * self.georef.scale)
             veh.setWidth(v.vid, v.width * self.georef.scale)
             veh.subscribe(v.vid, variables)
-        except self.sumo.TraCIException as exc:
+        except self._sim.TraCIException as exc:
             log.warning("vehicle %s could not be added to SUMO: %s", v.vid, exc)
             self.failed[v.vid] = str(exc)
             self._lost.add(i)
@@ -324,7 +333,7 @@ class ReplayEngine:
         (self._active_exact if v.mode == EXACT else self._active_model)[i] = v.vid
 
     def _record_exact(self, res: dict, a: int, b: int, step: int) -> None:
-        c = self.sumo.constants
+        c = self._sim.constants
         P, A, L, S = c.VAR_POSITION, c.VAR_ANGLE, c.VAR_LANE_ID, c.VAR_SPEED
         vid = self._row_vid
         vehicle = self.plan.row_vehicle
@@ -345,7 +354,7 @@ class ReplayEngine:
     def _record_model(self, res: dict, step: int) -> None:
         if not self._active_model:
             return
-        c = self.sumo.constants
+        c = self._sim.constants
         for i, vid in self._active_model.items():
             d = res.get(vid)
             if d is None or d[c.VAR_POSITION][0] < INVALID_BELOW:  # arrived, or not inserted yet

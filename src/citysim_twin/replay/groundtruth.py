@@ -38,7 +38,7 @@ def random_routes(net_file: str | Path, n: int, seed: int, min_edges: int = 3, m
     net = sumolib.net.readNet(str(net_file))
     rng = np.random.default_rng(seed)
     edges = sorted((e for e in net.getEdges() if e.allows("passenger")), key=lambda e: e.getID())
-    routes = []
+    routes: list[list[str]] = []
     while len(routes) < n:
         e = edges[rng.integers(len(edges))]
         route = [e.getID()]

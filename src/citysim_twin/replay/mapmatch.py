@@ -170,13 +170,12 @@ class LaneIndex:
 
     def segments_of(self, lanes) -> np.ndarray:
         """Indices of the segments of ``lanes`` (segments of a lane are contiguous)."""
-        if self._seg_start is None:
+        if self._seg_start is None or self._seg_end is None:
             change = np.flatnonzero(np.diff(self.seg_lane)) + 1
             self._seg_start = np.r_[0, change]
             self._seg_end = np.r_[change, len(self.seg_lane)]
-        return np.concatenate(
-            [np.arange(self._seg_start[k], self._seg_end[k]) for k in np.atleast_1d(lanes)]
-        )
+        seg_start, seg_end = self._seg_start, self._seg_end
+        return np.concatenate([np.arange(seg_start[k], seg_end[k]) for k in np.atleast_1d(lanes)])
 
     def lane_tree(self, k: int) -> tuple[cKDTree, np.ndarray]:
         """KD-tree over the segment midpoints of lane ``k`` and those segments' indices."""
@@ -273,7 +272,7 @@ class LaneIndex:
         """Shortest (fewest edges) connected path ``start … goal`` through junctions, or None."""
         if start == goal:
             return [start]
-        prev = {start: None}
+        prev: dict[str, str | None] = {start: None}
         queue = deque([(start, 0)])
         while queue:
             e, depth = queue.popleft()
@@ -285,8 +284,8 @@ class LaneIndex:
                 prev[nxt] = e
                 if nxt == goal:
                     path = [goal]
-                    while prev[path[-1]] is not None:
-                        path.append(prev[path[-1]])
+                    while (before := prev[path[-1]]) is not None:
+                        path.append(before)
                     return path[::-1]
                 queue.append((nxt, depth + 1))
         return None
@@ -314,7 +313,7 @@ def _split_polyline(shape: np.ndarray, max_len: float):
 
 def _follow_internal(first: int, successors: dict, internal: np.ndarray):
     """Internal lane chain from ``first`` to the next normal lane: (chain, normal lane or None)."""
-    chain = []
+    chain: list[int] = []
     k = first
     for _ in range(8):
         if not internal[k]:
@@ -508,7 +507,7 @@ def _enters_junction(index: LaneIndex, lane, off, samples, min_run: int) -> bool
 
 def _best_connection(index: LaneIndex, pts: np.ndarray, from_edge, to_edge):
     """The connection (from, to, chain) whose internal lanes fit ``pts`` best (mean distance)."""
-    best = None
+    best: tuple[str, str, tuple[int, ...]] | None = None
     best_cost = np.inf
     for (fe, te), conns in index.connections.items():
         if (from_edge is not None and fe != from_edge) or (to_edge is not None and te != to_edge):
@@ -528,7 +527,7 @@ def _best_connection(index: LaneIndex, pts: np.ndarray, from_edge, to_edge):
 
 def _runs(values: list, positions: np.ndarray) -> list[tuple]:
     """Runs of equal consecutive values: (value, first position, last position)."""
-    runs = []
+    runs: list[list] = []
     for v, p in zip(values, positions):
         if runs and runs[-1][0] == v:
             runs[-1][2] = int(p)

@@ -97,7 +97,7 @@ def exact_fidelity(res: ReplayResult) -> dict:
     plan = res.plan
     obs = plan.obs[plan.obs["mode"] == EXACT]
     ok = res.exact_present
-    out = {"exact_rows": int(len(ok)), "exact_rows_missing": int((~ok).sum())}
+    out: dict[str, float | None] = {"exact_rows": int(len(ok)), "exact_rows_missing": int((~ok).sum())}
     if ok.any():
         vi = plan.row_vehicle[ok]
         length = _vehicle_attrs(plan)["length"][vi]

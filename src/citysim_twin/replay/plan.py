@@ -87,11 +87,12 @@ class ReplayPlan:
     row_angle: np.ndarray  # [deg] navigational
     row_lane: np.ndarray  # lane idx (LaneIndex) of the hint
     obs: pd.DataFrame  # resampled observed rows of ALL planned vehicles (site frame + lane)
-    step_start: np.ndarray = field(default=None)  # row offsets per step (n_steps + 1)
+    step_start: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    """Row offsets per step (n_steps + 1 entries); computed from ``row_step`` when left empty."""
     lane_ids: list[str] = field(default_factory=list)
 
-    def __post_init__(self):
-        if self.step_start is None:
+    def __post_init__(self) -> None:
+        if len(self.step_start) == 0:
             rel = self.row_step - self.begin_step
             self.step_start = np.searchsorted(rel, np.arange(self.n_steps + 1))
 

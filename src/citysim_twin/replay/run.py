@@ -193,7 +193,8 @@ def _report(results, mreport: MatchReport, options: ReplayOptions, observed: int
         report["lane_agreement"] = float(np.average([e["lane_agreement"] for e in rows], weights=w))
         for key in ("lane_agreement_normal_edges", "lane_agreement_junctions"):
             vals = [(e[key], wi) for e, wi in zip(rows, w) if e.get(key) is not None]
-            report[key] = float(np.average([v for v, _ in vals], weights=[x for _, x in vals])) if vals else None
+            report[key] = (float(np.average([v for v, _ in vals], weights=[x for _, x in vals]))
+                           if vals else None)
     else:
         report["position_error_p99_m"] = None
         report["lane_agreement"] = None

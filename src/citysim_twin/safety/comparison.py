@@ -47,6 +47,9 @@ from citysim_twin.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
+DEFAULT_PARAMS = ConflictParams()
+"""Thresholds and grids of a comparison when none are given (frozen: safe to share)."""
+
 MEASURES = (("ttc", "box"), ("ttc", "centre"), ("pet", "box"), ("pet", "centre"))
 
 
@@ -170,7 +173,7 @@ def _distance_stats(a: np.ndarray, b: np.ndarray, cap: float) -> dict:
 
 
 def compare_events(observed: Side, simulated: Side, *, site: str, kind: str,
-                   params: ConflictParams = ConflictParams(), n_boot: int = 1000, seed: int = 0,
+                   params: ConflictParams = DEFAULT_PARAMS, n_boot: int = 1000, seed: int = 0,
                    block_s: float | None = None) -> dict:
     """The comparison report (a JSON-ready dict) of two sides' events.
 
@@ -446,7 +449,7 @@ def _analysed_side(label: str, tables: list[pd.DataFrame], scenario, params,
 
 
 def compare_conflicts(observed_tracks: pd.DataFrame, simulated_tracks, scenario,
-                      params: ConflictParams = ConflictParams(), *, out_dir=None,
+                      params: ConflictParams = DEFAULT_PARAMS, *, out_dir=None,
                       n_boot: int = 1000, seed: int = 0,
                       labels: tuple[str, str] = ("observed", "simulated")) -> ComparisonResult:
     """Analyse observed and simulated tracks with the same code and compare the conflicts.

@@ -49,7 +49,7 @@ def heatmap_panels(panels: list[tuple[str, np.ndarray, np.ndarray]], density, ex
     fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 5.0), squeeze=False)
     grids = [heat_grid(x, y, extent, cell_m) for _, x, y in panels]
     vmax = max([g.max() for g in grids] + [1.0])
-    for ax, (label, x, _), grid in zip(axes[0], panels, grids):
+    for ax, (label, _x, _y), grid in zip(axes[0], panels, grids):
         _background(ax, density, extent)
         shown = np.ma.masked_where(grid == 0, grid)
         im = ax.imshow(shown, origin="lower", extent=extent, cmap=cmap, vmin=0, vmax=vmax,

@@ -7,9 +7,10 @@ libsumo is not thread-safe and holds one simulation per process; parallel work u
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from types import ModuleType
 
 import sumolib
 
@@ -57,7 +58,7 @@ def sumo_args(
     return args + list(extra)
 
 
-def start(args: Sequence[str], *, gui: bool = False):
+def start(args: Sequence[str], *, gui: bool = False) -> ModuleType:
     """Start the process's simulation; returns the ``libsumo`` module (or ``traci`` for GUI)."""
     if gui:
         import traci as backend  # noqa: PLC0415 (traci: loads SUMO's client)
@@ -74,12 +75,14 @@ def start(args: Sequence[str], *, gui: bool = False):
     return backend
 
 
-def close(backend=None) -> None:
+def close(backend: ModuleType | None = None) -> None:
     """Close the process's simulation if one is running."""
     if not _active["running"]:
         return
     if backend is None:
-        import libsumo as backend  # noqa: PLC0415 (libsumo: loads SUMO itself)
+        import libsumo  # noqa: PLC0415 (libsumo: loads SUMO itself)
+
+        backend = libsumo
     try:
         backend.close()
     finally:
@@ -87,7 +90,7 @@ def close(backend=None) -> None:
 
 
 @contextmanager
-def simulation(args: Sequence[str], *, gui: bool = False):
+def simulation(args: Sequence[str], *, gui: bool = False) -> Iterator[ModuleType]:
     """Context manager: ``with simulation(sumo_args(net)) as sumo: sumo.simulationStep()``."""
     backend = start(args, gui=gui)
     try:

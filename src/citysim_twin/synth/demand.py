@@ -21,6 +21,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 import sumolib
+from sumolib.net.edge import Edge
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.geo import Georeference
@@ -105,8 +106,8 @@ def intersection_routes(net, georef: Georeference, cfg: SynthConfig) -> list[Rou
     """Routes for the turning-movement volumes: one main source and sink edge per leg."""
     centre = tuple(float(v) for v in georef.local_to_sumo(0.0, 0.0))
     sources, sinks = _fringe_edges(net)
-    best_src: dict[int, object] = {}
-    best_snk: dict[int, object] = {}
+    best_src: dict[int, Edge] = {}
+    best_snk: dict[int, Edge] = {}
     for e in sources:
         s = _side(e.getFromNode().getCoord(), centre)
         if s not in best_src or _rank(e) > _rank(best_src[s]):
@@ -242,10 +243,10 @@ def draw_vehicles(routes: list[RouteSpec], cfg: SynthConfig, until_s: float) -> 
         if rate <= 0:
             continue
         n_max = int(rate * until_s * 1.5 + 20)
-        t = np.cumsum(rng.exponential(1.0 / rate, n_max))
-        while t[-1] < until_s:
-            t = np.concatenate([t, t[-1] + np.cumsum(rng.exponential(1.0 / rate, n_max))])
-        arrivals += [(float(round(x, 2)), r_idx) for x in t[t < until_s]]
+        times = np.cumsum(rng.exponential(1.0 / rate, n_max))
+        while times[-1] < until_s:
+            times = np.concatenate([times, times[-1] + np.cumsum(rng.exponential(1.0 / rate, n_max))])
+        arrivals += [(float(round(x, 2)), r_idx) for x in times[times < until_s]]
     arrivals.sort()
     n = len(arrivals)
     classes = np.array(list(cfg.mix))

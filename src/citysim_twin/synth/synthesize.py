@@ -422,7 +422,7 @@ class _SegmentWriter:
             "car_ids": car_map,
             "signal_file": None,
         }
-        if self.signals is not None:
+        if self.signals is not None and sc.signal_format is not None:
             slog = signal_log_from_states(
                 tls_states, self.first_step, self.signals[1], sc.signal_format.movements,
                 step_ms=self.step_ms, start_ms=self.start_ms, frame_lo=f_lo, frame_hi=f_hi,
@@ -446,12 +446,13 @@ def signal_links(built, scenario: Scenario) -> tuple[str, list[int]] | None:
     mapping = (getattr(built, "report", None) or {}).get("signal_mapping") or {}
     by_movement = mapping.get("movements") or {}
     tls = mapping.get("tls")
-    links = [by_movement.get(m) for m in scenario.signal_format.movements]
-    if not tls or not all(links):
+    per_movement = [by_movement.get(m) for m in scenario.signal_format.movements]
+    first_links = [int(ls[0]) for ls in per_movement if ls]
+    if not tls or len(first_links) != len(per_movement):
         log.warning("%s: the build report maps no signal links to the %s movements; no "
                     "Signals/ written", scenario.name, "/".join(scenario.signal_format.movements))
         return None
-    return str(tls), [int(ls[0]) for ls in links]
+    return str(tls), first_links
 
 
 def signal_log_from_states(
