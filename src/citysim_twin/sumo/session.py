@@ -7,6 +7,7 @@ libsumo is not thread-safe and holds one simulation per process; parallel work u
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -58,9 +59,15 @@ def sumo_args(
     return args + list(extra)
 
 
+BACKEND_ENV = "CITYSIM_TWIN_SUMO_BACKEND"
+"""Set to ``traci`` to run the ``sumo`` binary through TraCI instead of libsumo (same results,
+slower; ``benchmarks/bench_replay.py`` times the pipeline this way). Unset: libsumo."""
+
+
 def start(args: Sequence[str], *, gui: bool = False) -> ModuleType:
-    """Start the process's simulation; returns the ``libsumo`` module (or ``traci`` for GUI)."""
-    if gui:
+    """Start the process's simulation; returns the ``libsumo`` module (or ``traci`` for GUI, or
+    when :data:`BACKEND_ENV` says ``traci``)."""
+    if gui or os.environ.get(BACKEND_ENV, "libsumo") == "traci":
         import traci as backend  # noqa: PLC0415 (traci: loads SUMO's client)
     else:
         import libsumo as backend  # noqa: PLC0415 (libsumo: loads SUMO itself)
