@@ -16,16 +16,30 @@ import logging
 import shutil
 import time
 from dataclasses import dataclass, replace
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
+from lxml import etree
 
 from citysim_twin import __version__
 from citysim_twin.errors import UserInputError, display_path
 from citysim_twin.fileio import sha256_bytes, sha256_file, staged_outputs, write_json
 from citysim_twin.geo import Georeference, tmerc_proj4
+from citysim_twin.io.signals import read_signal_log
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.netxml import read_net
+from citysim_twin.network.polygon_net import plain_from_polygons
+from citysim_twin.network.refine import refine_network
+from citysim_twin.network.signal_plan import representative_plan
+from citysim_twin.network.tls import (
+    event_bounds_ms,
+    fixed_time_additional_xml,
+    log_phases,
+    site_link_mapping,
+    tls_additional_xml,
+)
+from citysim_twin.network.tls_check import check_in_subprocess
 from citysim_twin.paths import cache_dir
 from citysim_twin.scenario import Scenario, load_scenario
 
@@ -117,8 +131,6 @@ def plain_osm_copy(path: Path, work: Path) -> Path:
 
 def osm_extent(path: Path) -> tuple[float, float, float, float]:
     """(min lon, min lat, max lon, max lat) of the nodes of a plain .osm file [deg]."""
-    from lxml import etree
-
     lons, lats = [], []
     try:
         for _, el in etree.iterparse(str(path), tag="node"):
@@ -169,17 +181,6 @@ def write_sumocfg(path: Path, net: Path, additional: list[Path]) -> None:
 def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: BuildInputs,
              georef: Georeference, report: dict) -> tuple[Path | None, Path | None]:
     """tlLogic from the signal log, fixed-time plan, replay check. Returns (tls, fixed) files."""
-    from citysim_twin.io.signals import read_signal_log
-    from citysim_twin.network.signal_plan import representative_plan
-    from citysim_twin.network.tls import (
-        event_bounds_ms,
-        fixed_time_additional_xml,
-        log_phases,
-        site_link_mapping,
-        tls_additional_xml,
-    )
-    from citysim_twin.network.tls_check import check_in_subprocess
-
     if inputs.signal_log is None:
         return None, None
     slog = read_signal_log(inputs.signal_log, scenario.signal_format, fps=scenario.fps)
@@ -209,8 +210,6 @@ def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: 
 def _refine(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: BuildInputs,
             georef: Georeference, report: dict) -> Path:
     """Lane refinement (match polygons, patch, re-run netconvert); returns the final net."""
-    from citysim_twin.network.refine import refine_network
-
     return refine_network(net_path, work, site, scenario, inputs.settings, georef, report)
 
 
@@ -263,8 +262,6 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
                 "build it from a real extract covering the site: citysim-twin build "
                 f"{site} --osm FILE.osm")
         else:
-            from citysim_twin.network.polygon_net import plain_from_polygons
-
             imported, options = plain_from_polygons(scenario, stage, extra)
         georef = georef.with_net_offset(read_net(imported).net_offset)
         net_path = work / f"{site}.net.xml"
@@ -319,8 +316,6 @@ def code_hash() -> str:
 
 
 def _library_versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
     out = {}
     for name in ("numpy", "shapely", "pyproj", "lxml", "sumolib", "libsumo"):
         try:
