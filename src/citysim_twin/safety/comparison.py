@@ -41,7 +41,7 @@ from citysim_twin.safety.analysis import (
 )
 from citysim_twin.safety.events import event_types
 from citysim_twin.safety.grid import heat_grid
-from citysim_twin.safety.plots import _pyplot, distribution_figure, figure_png
+from citysim_twin.safety.plots import distribution_figure, figure_png, pyplot
 from citysim_twin.safety.sources import load_tracks
 from citysim_twin.scenario import load_scenario
 
@@ -256,7 +256,7 @@ def _extent(*frames: pd.DataFrame) -> tuple[float, float, float, float]:
 
 def _heat_difference_png(observed: Side, simulated: Side, measure: str, thr: float, extent,
                          cell_m: float, site: str) -> bytes:
-    plt = _pyplot()
+    plt = pyplot()
     xcol, ycol = ("x", "y") if measure == "ttc" else ("x_pet", "y_pet")
     grids = []
     for side in (observed, simulated):

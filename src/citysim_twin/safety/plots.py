@@ -19,7 +19,8 @@ DIST_TTC = "dist_min_ttc.png"
 DIST_PET = "dist_min_pet.png"
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no display needed), imported on first use."""
     import matplotlib  # noqa: PLC0415 (matplotlib: ~0.3 s with pyplot: CLI start-up)
 
     matplotlib.use("Agg", force=False)
@@ -32,7 +33,7 @@ def figure_png(fig) -> bytes:
     """PNG bytes of a figure (no timestamps or version metadata, so bytes are reproducible)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return buf.getvalue()
 
 
@@ -45,7 +46,7 @@ def _background(ax, density: np.ndarray, extent) -> None:
 def heatmap_panels(panels: list[tuple[str, np.ndarray, np.ndarray]], density, extent,
                    cell_m: float, title: str, *, cmap="hot_r"):
     """One panel per (label, x, y): conflict counts per cell over the trajectory density."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 5.0), squeeze=False)
     grids = [heat_grid(x, y, extent, cell_m) for _, x, y in panels]
     vmax = max([g.max() for g in grids] + [1.0])
@@ -66,7 +67,7 @@ def heatmap_panels(panels: list[tuple[str, np.ndarray, np.ndarray]], density, ex
 def distribution_figure(groups: dict[str, dict[str, np.ndarray]], thresholds, xmax: float,
                         xlabel: str, title: str):
     """One subplot per group; overlaid step histograms of each named sample (finite values)."""
-    plt = _pyplot()
+    plt = pyplot()
     n = max(1, len(groups))
     fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False, sharey=False)
     bins = np.linspace(0.0, xmax, int(round(xmax / 0.25)) + 1)
