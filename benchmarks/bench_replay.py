@@ -26,7 +26,8 @@ per observation row.
 Sides alternate (harness, ≥ 5 rounds). Targets (median of per-round ratios): the whole pipeline
 at most 1.43× the device's replay of a ready FCD file (``native/ours`` ≥ 0.7), libsumo faster
 than TraCI (``ours_traci/ours`` ≥ 1.5). ``ratio_both_from_recording`` adds the (untimed above)
-recording → FCD conversion, which needs the same map matching, to the device's time. Prints JSON. Usage: ``python benchmarks/bench_replay.py [--data DIR] [--repeats N]``.
+recording → FCD conversion, which needs the same map matching, to the device's time.
+Prints JSON. Usage: ``python benchmarks/bench_replay.py [--data DIR] [--repeats N]``.
 """
 
 from __future__ import annotations
