@@ -120,7 +120,14 @@ def _literal_module(call: ast.Call) -> str | None:
     return None
 
 
+def is_ours(name: str) -> bool:
+    """True for ``citysim_twin`` and its modules."""
+    return name == PACKAGE or name.startswith(PACKAGE + ".")
+
+
 class _ImportVisitor(ast.NodeVisitor):
+    """Collects the imports of one module, noting those inside a function body."""
+
     def __init__(self, module: str, path: Path, modules: dict[str, Path]):
         self.module, self.path, self.modules = module, path, modules
         self.is_package = path.name == "__init__.py"
@@ -147,12 +154,11 @@ class _ImportVisitor(ast.NodeVisitor):
 
     def visit_Import(self, node: ast.Import) -> None:
         for alias in node.names:
-            ours = alias.name == PACKAGE or alias.name.startswith(PACKAGE + ".")
-            self._add(self._ours(alias.name) if ours else alias.name, node)
+            self._add(self._ours(alias.name) if is_ours(alias.name) else alias.name, node)
 
     def visit_ImportFrom(self, node: ast.ImportFrom) -> None:
         base = _absolute(self.module, self.is_package, node)
-        if base != PACKAGE and not base.startswith(PACKAGE + "."):
+        if not is_ours(base):
             self._add(base, node)
             return
         for alias in node.names:
@@ -161,7 +167,7 @@ class _ImportVisitor(ast.NodeVisitor):
 
     def visit_Call(self, node: ast.Call) -> None:
         name = _literal_module(node)
-        if name is not None and (name == PACKAGE or name.startswith(PACKAGE + ".")):
+        if name is not None and is_ours(name):
             self._add(self._ours(name), node, dynamic=True)
         self.generic_visit(node)
 
@@ -175,10 +181,6 @@ def read_imports(root: Path = SRC) -> tuple[dict[str, Path], list[Import]]:
         visitor.visit(ast.parse(path.read_text(encoding="utf-8"), filename=str(path)))
         found += visitor.found
     return modules, found
-
-
-def is_ours(name: str) -> bool:
-    return name == PACKAGE or name.startswith(PACKAGE + ".")
 
 
 def unit_of(module: str) -> str:
