@@ -1,35 +1,43 @@
-"""Benchmark of the conflict measures and of a full conflict analysis.
+"""Conflict measures: the numpy box-TTC kernel against what users write instead, and a full analysis.
 
-1. Box TTC throughput of the numpy separating-axis kernel (pairs/s), on pre-gathered pairs and
-   including the gather from per-row arrays (as the scan does); target ≥ 5 M pairs/s.
-2. Baseline in this script: a per-pair shapely reference (Minkowski difference as the convex hull
-   of the 16 corner differences, intersected with the relative-motion ray); target: numpy ≥ 20×.
-   Both are run on the same pairs, and their TTCs are compared (max disagreement in metres).
-3. Full analysis (scan + PET + events + report + plots) of a 60-minute intersection_a
-   recording; target ≤ 60 s. ``--recording DIR`` uses a recording made with
+1. **numpy vs pandas per-row** (the common alternative): a rotated-box TTC function written here
+   the way users script it by hand — corners with ``math``, separating axes in a Python loop,
+   applied with ``DataFrame.apply(axis=1)`` — on ``--pairs`` (≥ 100,000) random pairs, half of
+   them close; both sides timed alternately (:mod:`harness`, ≥ 5 rounds) and their TTCs compared
+   (overlap flags, contact / no contact, largest difference of finite TTCs in metres).
+2. **numpy vs shapely per pair**: the exact geometric reference (Minkowski difference as the
+   convex hull of the 16 corner differences, intersected with the relative-motion ray) on
+   ``--shapely-pairs`` pairs, alternating, values compared.
+3. The kernel alone on 2 M pairs, pre-gathered and with the gather from per-row arrays (as the
+   scan does); an absolute rate, machine-dependent.
+4. Full analysis (scan + PET + events + report + plots) of a 60-minute intersection_a
+   recording (not a comparison; target ≤ 60 s). ``--recording DIR`` uses a recording made with
    ``citysim-twin synthesize intersection_a --minutes 60 --out DIR`` (SUMO, SYNTHETIC); without
    it a numpy stand-in (:func:`citysim_twin.safety.scenes.crossing_traffic`, SYNTHETIC) is used,
    and the summary says so.
 
-Prints a JSON summary. Run: ``python benchmarks/bench_conflicts.py [--recording DIR]``.
+Targets (median of per-round ratios): numpy ≥ 20× the pandas per-row function and ≥ 20× shapely.
+Prints JSON. Run: ``python benchmarks/bench_conflicts.py [--recording DIR] [--skip-full]``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
+import math
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import shapely
+from harness import Bench
 
 from citysim_twin.safety.measures import Boxes, box_ttc
 from citysim_twin.tracks import corners_from_pose
 
 HORIZON = 5.0
+TARGETS = {"pandas_rowwise/numpy": 20.0, "shapely/numpy": 20.0}
 
 
 def random_rows(rng, n):
@@ -37,22 +45,65 @@ def random_rows(rng, n):
             rng.uniform(0, 20, n), rng.uniform(3.5, 12, n), rng.uniform(1.6, 2.6, n))
 
 
-def bench_numpy(n_pairs: int, repeats: int, rng) -> dict:
-    rows = Boxes.from_pose(*random_rows(rng, 20_000))
-    i = rng.integers(0, 20_000, n_pairs)
-    j = rng.integers(0, 20_000, n_pairs)
-    a, b = rows.take(i), rows.take(j)
-    box_ttc(a, b, HORIZON)  # warm-up
-    best = best_gather = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        box_ttc(a, b, HORIZON)
-        best = min(best, time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        box_ttc(rows.take(i), rows.take(j), HORIZON)
-        best_gather = min(best_gather, time.perf_counter() - t0)
-    return {"pairs": n_pairs, "seconds": best, "pairs_per_s": n_pairs / best,
-            "pairs_per_s_with_gather": n_pairs / best_gather}
+def pair_boxes(rng, n_pairs: int) -> tuple[Boxes, Boxes]:
+    """``n_pairs`` random box pairs, half of them put near each other (on a collision course
+    often enough that contact, no contact and overlap all occur)."""
+    a = Boxes.from_pose(*random_rows(rng, n_pairs))
+    b = Boxes.from_pose(*random_rows(rng, n_pairs))
+    half = n_pairs // 2
+    b.x[:half] = a.x[:half] + rng.uniform(-15, 15, half)
+    b.y[:half] = a.y[:half] + rng.uniform(-15, 15, half)
+    return a, b
+
+
+# ---- the common alternative: a per-row pandas function, as users script it by hand ------------
+def pairs_frame(a: Boxes, b: Boxes) -> pd.DataFrame:
+    """One row per pair: both boxes' centre, heading, length, width and velocity."""
+    cols = {}
+    for tag, box in (("a", a), ("b", b)):
+        cols |= {f"x_{tag}": box.x, f"y_{tag}": box.y, f"heading_{tag}": box.heading,
+                 f"length_{tag}": 2 * box.half_length, f"width_{tag}": 2 * box.half_width,
+                 f"vx_{tag}": box.vx, f"vy_{tag}": box.vy}
+    return pd.DataFrame(cols)
+
+
+def _corners(x, y, heading, length, width):
+    c, s = math.cos(heading), math.sin(heading)
+    hl, hw = length / 2, width / 2
+    return [(x + c * dl - s * dw, y + s * dl + c * dw)
+            for dl, dw in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw))]
+
+
+def row_ttc(row, horizon: float = HORIZON) -> float:
+    """Rotated-box TTC [s] of one pair (separating axes, constant velocities): NaN when the
+    boxes overlap now, inf when they do not touch within ``horizon``."""
+    ca = _corners(row["x_a"], row["y_a"], row["heading_a"], row["length_a"], row["width_a"])
+    cb = _corners(row["x_b"], row["y_b"], row["heading_b"], row["length_b"], row["width_b"])
+    wx, wy = row["vx_b"] - row["vx_a"], row["vy_b"] - row["vy_a"]  # B relative to A
+    t_enter, t_exit = -math.inf, math.inf
+    for heading in (row["heading_a"], row["heading_b"]):
+        for ux, uy in ((math.cos(heading), math.sin(heading)),
+                       (-math.sin(heading), math.cos(heading))):
+            pa = [px * ux + py * uy for px, py in ca]
+            pb = [px * ux + py * uy for px, py in cb]
+            rate = wx * ux + wy * uy
+            lo, hi = min(pa) - max(pb), max(pa) - min(pb)  # B's offset must lie in [lo, hi]
+            if rate == 0.0:
+                if lo > 0.0 or hi < 0.0:
+                    return math.inf  # separated on this axis forever
+                continue
+            t1, t2 = lo / rate, hi / rate
+            t_enter, t_exit = max(t_enter, min(t1, t2)), min(t_exit, max(t1, t2))
+    if t_enter > t_exit or t_exit < 0.0:
+        return math.inf
+    if t_enter < 0.0:
+        return math.nan
+    return t_enter if t_enter <= horizon else math.inf
+
+
+def pandas_ttc(frame: pd.DataFrame) -> np.ndarray:
+    """The per-row baseline over a whole frame (``DataFrame.apply``, axis=1)."""
+    return frame.apply(row_ttc, axis=1).to_numpy(float)
 
 
 def shapely_ttc_one(ca: np.ndarray, cb: np.ndarray, w: np.ndarray, horizon: float) -> float:
@@ -71,29 +122,61 @@ def shapely_ttc_one(ca: np.ndarray, cb: np.ndarray, w: np.ndarray, horizon: floa
     return origin.distance(inside) / float(np.hypot(w[0], w[1]))
 
 
-def bench_shapely(n_pairs: int, rng) -> tuple[dict, dict]:
-    a = Boxes.from_pose(*random_rows(rng, n_pairs))
-    b = Boxes.from_pose(*random_rows(rng, n_pairs))
-    # put half the pairs on a collision course so both code paths are exercised
-    b.x[: n_pairs // 2] = a.x[: n_pairs // 2] + rng.uniform(-15, 15, n_pairs // 2)
-    b.y[: n_pairs // 2] = a.y[: n_pairs // 2] + rng.uniform(-15, 15, n_pairs // 2)
+def shapely_ttc(a: Boxes, b: Boxes) -> np.ndarray:
+    """The shapely reference over all pairs (a Python loop, one geometry per pair)."""
     ca = corners_from_pose(a.x, a.y, a.heading, 2 * a.half_length, 2 * a.half_width)
     cb = corners_from_pose(b.x, b.y, b.heading, 2 * b.half_length, 2 * b.half_width)
     w = np.c_[b.vx - a.vx, b.vy - a.vy]
-    t0 = time.perf_counter()
-    ref = np.array([shapely_ttc_one(ca[k], cb[k], w[k], HORIZON) for k in range(n_pairs)])
-    seconds = time.perf_counter() - t0
-    ours, overlap = box_ttc(a, b, HORIZON)
+    return np.array([shapely_ttc_one(ca[k], cb[k], w[k], HORIZON) for k in range(len(a.x))])
+
+
+def agreement(a: Boxes, b: Boxes, ours: np.ndarray, overlap: np.ndarray, ref: np.ndarray) -> dict:
+    """How far a baseline's TTCs are from ours: overlap flags, contact/no-contact, and the
+    largest difference of finite TTCs expressed as a distance (× relative speed) [m]."""
     both = np.isfinite(ours) & np.isfinite(ref)
-    speed = np.hypot(w[:, 0], w[:, 1])
-    agreement = {
-        "pairs": n_pairs,
+    speed = np.hypot(b.vx - a.vx, b.vy - a.vy)
+    return {
+        "pairs": int(len(ours)),
         "finite_ttc_pairs": int(both.sum()),
+        "overlap_pairs": int(overlap.sum()),
         "overlap_flag_agreement": float(np.mean(overlap == np.isnan(ref))),
+        "contact_agreement": float(np.mean(np.isfinite(ours) == np.isfinite(ref))),
         "max_disagreement_m": float(np.max(np.abs(ours[both] - ref[both]) * speed[both]))
         if both.any() else 0.0,
     }
-    return {"pairs": n_pairs, "seconds": seconds, "pairs_per_s": n_pairs / seconds}, agreement
+
+
+def compare_kernels(bench: Bench, rng, n_pairs: int, n_shapely: int, repeats: int) -> dict:
+    """numpy vs pandas per-row on ``n_pairs``; numpy vs shapely on ``n_shapely`` (alternating)."""
+    a, b = pair_boxes(rng, n_pairs)
+    frame = pairs_frame(a, b)
+    box_ttc(a, b, HORIZON)  # warm-up
+    numpy_vs_pandas = bench.result(bench.alternate(
+        {"numpy": lambda: box_ttc(a, b, HORIZON), "pandas_rowwise": lambda: pandas_ttc(frame)},
+        repeats=repeats))
+    sa, sb = pair_boxes(rng, n_shapely)
+    numpy_vs_shapely = bench.result(bench.alternate(
+        {"numpy": lambda: box_ttc(sa, sb, HORIZON), "shapely": lambda: shapely_ttc(sa, sb)},
+        repeats=repeats))
+    ours, overlap = box_ttc(a, b, HORIZON)
+    s_ours, s_overlap = box_ttc(sa, sb, HORIZON)
+    # throughput of the kernel alone on many pairs (pre-gathered, and with the gather)
+    rows = Boxes.from_pose(*random_rows(rng, 20_000))
+    i, j = rng.integers(0, 20_000, 2_000_000), rng.integers(0, 20_000, 2_000_000)
+    ga, gb = rows.take(i), rows.take(j)
+    kernel = bench.result(bench.alternate(
+        {"pre_gathered": lambda: box_ttc(ga, gb, HORIZON),
+         "with_gather": lambda: box_ttc(rows.take(i), rows.take(j), HORIZON)}, repeats=repeats))
+    return {
+        "numpy_vs_pandas_rowwise": numpy_vs_pandas | {
+            "pairs": n_pairs, "agreement": agreement(a, b, ours, overlap, pandas_ttc(frame))},
+        "numpy_vs_shapely": numpy_vs_shapely | {
+            "pairs": n_shapely, "agreement": agreement(sa, sb, s_ours, s_overlap, shapely_ttc(sa, sb))},
+        "numpy_kernel_2M_pairs": kernel | {
+            "pairs": 2_000_000,
+            "pairs_per_s_median": 2_000_000 / kernel["sides"]["pre_gathered"]["median_s"],
+            "note": "absolute rate: machine-dependent, only the ratios travel"},
+    }
 
 
 def bench_full(recording: str | None) -> dict:
@@ -143,28 +226,18 @@ def bench_full(recording: str | None) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--recording", help="60-minute intersection_a recording folder")
-    ap.add_argument("--pairs", type=int, default=2_000_000)
-    ap.add_argument("--shapely-pairs", type=int, default=3000)
+    ap.add_argument("--pairs", type=int, default=100_000, help="pairs for numpy vs pandas")
+    ap.add_argument("--shapely-pairs", type=int, default=5_000, help="pairs for numpy vs shapely")
+    ap.add_argument("--repeats", type=int, default=5, help="alternating rounds (≥ 5)")
     ap.add_argument("--skip-full", action="store_true")
     args = ap.parse_args()
+    bench = Bench("conflicts", target=TARGETS)
     rng = np.random.default_rng(2024)
-    numpy_res = bench_numpy(args.pairs, 5, rng)
-    shapely_res, agreement = bench_shapely(args.shapely_pairs, rng)
-    summary = {
-        "machine_load_1min": os.getloadavg()[0],
-        "cpus": os.cpu_count(),
-        "ttc_numpy": numpy_res,
-        "ttc_shapely_per_pair_baseline": shapely_res,
-        "ttc_agreement": agreement,
-        "speedup_vs_shapely": numpy_res["pairs_per_s"] / shapely_res["pairs_per_s"],
-        "targets": {"numpy_pairs_per_s": 5e6, "speedup_vs_shapely": 20.0},
-    }
-    summary["meets_targets"] = (numpy_res["pairs_per_s"] >= 5e6
-                                and summary["speedup_vs_shapely"] >= 20.0)
+    results = compare_kernels(bench, rng, args.pairs, args.shapely_pairs, args.repeats)
+    extra = {"horizon_s": HORIZON}
     if not args.skip_full:
-        summary["full_analysis_60min"] = bench_full(args.recording)
-    print(json.dumps(summary, indent=2, sort_keys=True, default=float))
-    return 0
+        extra["full_analysis_60min"] = bench_full(args.recording)
+    return bench.print(results, extra)
 
 
 if __name__ == "__main__":

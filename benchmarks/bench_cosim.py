@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 import traci  # the baselines are TraCI clients, as a user writes them
 import traci.constants as tc
-from harness import Bench
+from harness import Bench, Seconds
 
 from citysim_twin.cosim import Client
 from citysim_twin.cosim.frame import CosimFrame
@@ -266,8 +266,8 @@ def main() -> int:
         counts: list[int] = []
         cursor = {name: k for name in sides}
 
-        def block(name: str) -> Callable[[], float]:
-            def run() -> float:
+        def block(name: str) -> Callable[[], Seconds]:
+            def run() -> Seconds:
                 times: list[float] = []
                 advance(name, sides[name], args.block, cursor[name], times)
                 cursor[name] += args.block
@@ -275,7 +275,7 @@ def main() -> int:
                 means[name].append(sum(times) / len(times))
                 if name == "bridge_packed":
                     counts.append(vehicle_count(sides[name].state["vehicles"]) - 1)
-                return statistics.median(times)
+                return Seconds(statistics.median(times))
             return run
 
         times = bench.alternate({name: block(name) for name in sides}, repeats=args.repeats)

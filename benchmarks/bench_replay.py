@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from harness import Bench
+from harness import Bench, Seconds
 
 from citysim_twin.io.citysim import read_tracks
 from citysim_twin.network import ensure_network
@@ -249,7 +249,7 @@ def main(argv=None) -> int:
     ]
     extra: dict = {}
 
-    def ours() -> float:
+    def ours() -> Seconds:
         w0 = time.perf_counter()
         loaded, _ = read_tracks(recording, scenario, use_cache=False)
         outcome = replay_tracks(loaded, built.net_file, built.georef,
@@ -257,9 +257,9 @@ def main(argv=None) -> int:
                                 fps=scenario.fps)
         write_outputs(work / "ours", outcome)
         extra["ours_report"] = outcome.report
-        return time.perf_counter() - w0
+        return Seconds(time.perf_counter() - w0)
 
-    def native() -> float:
+    def native() -> Seconds:
         r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         w0 = time.perf_counter()
         proc = subprocess.run(native_cmd, capture_output=True, text=True)
@@ -269,9 +269,9 @@ def main(argv=None) -> int:
         r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         extra.setdefault("native_cpu_s", []).append(
             (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime))
-        return wall
+        return Seconds(wall)
 
-    def ours_traci() -> float:
+    def ours_traci() -> Seconds:
         cmd = [sys.executable, __file__, "--site", args.site, "--child-traci", str(recording)]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
@@ -279,7 +279,7 @@ def main(argv=None) -> int:
         child = json.loads(proc.stdout.strip().splitlines()[-1])
         extra["ours_traci_fidelity"] = {k: child[k] for k in ("position_error_p99_m",
                                                               "lane_agreement")}
-        return float(child["wall_s"])
+        return Seconds(child["wall_s"])
 
     sides = {"ours": ours, "native": native}
     if not args.no_traci:

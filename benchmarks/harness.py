@@ -12,9 +12,10 @@ that travels between machines. This module does that once for all benchmarks:
     timings = bench.alternate({"numpy": run_numpy, "shapely": run_shapely}, repeats=5)
     bench.print(timings, extra={...})           # JSON on stdout, exit code from the verdict
 
-A *side* is a zero-argument callable. It either returns ``None`` (the harness times the call with
-``time.perf_counter``) or a float: the time in seconds it measured itself (e.g. a child process's
-wall time, or the median step time of a block of lock-stepped steps).
+A *side* is a zero-argument callable. The harness times each call with ``time.perf_counter``,
+unless the side returns :class:`Seconds` — the time it measured itself (e.g. a child process's
+wall time, or the median step time of a block of lock-stepped steps). Any other return value
+(the side's result) is ignored.
 
 Ratios are named ``"<other>/<reference>"`` = other's time / reference's time, so a ratio > 1
 means the reference (the first side, normally the package) is that many times **faster**. Three
@@ -39,7 +40,12 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
-Side = Callable[[], float | None]
+
+class Seconds(float):
+    """A duration [s] a side measured itself (return it from the side's callable)."""
+
+
+Side = Callable[[], object]
 
 
 def versions() -> dict[str, str | None]:
@@ -123,7 +129,7 @@ class Bench:
                 t0 = time.perf_counter()
                 measured = sides[name]()
                 elapsed = time.perf_counter() - t0
-                times[name].append(float(measured) if measured is not None else elapsed)
+                times[name].append(float(measured) if isinstance(measured, Seconds) else elapsed)
         return times
 
     def result(self, times: Mapping[str, list[float]], reference: str | None = None) -> dict:
