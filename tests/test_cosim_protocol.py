@@ -143,3 +143,39 @@ def test_cli_bad_input_exits_2_without_traceback(argv, capsys, tmp_path):
     err = capsys.readouterr().err
     assert "error" in err and "Traceback" not in err
     assert not any(tmp_path.iterdir()), "nothing written"
+
+
+def test_hello_encoding_negotiation():
+    assert P.parse_hello({"protocol": 1})["encoding"] == "plain"
+    hello = P.parse_hello({"protocol": 1, "layout": "columns", "encoding": "packed"})
+    assert (hello["layout"], hello["encoding"]) == ("columns", "packed")
+    for bad in ({"encoding": "packed"}, {"layout": "columns", "encoding": "zip"}):
+        with pytest.raises(P.ProtocolError) as err:  # packed needs columns; unknown encodings
+            P.parse_hello({"protocol": 1, **bad})
+        assert err.value.code == P.E_INVALID
+
+
+def test_packed_columns_travel_as_one_bin_each_and_decode_to_the_same_values():
+    columns = {"id": ["a", "b"], "type": ["t", "t"], "vclass": ["passenger", "bus"],
+               "length": [4.6, 12.0], "width": [1.9, 2.5], "height": [1.5, 3.4],
+               "x": [0.1, -1e3 / 3], "y": [2.0, 3.0], "z": [0.0, 0.0], "yaw": [math.pi, -0.5],
+               "speed": [0.0, 13.9], "signals": [8, 0], "ego": [True, False]}
+    message = {"type": "state", "seq": 1, "vehicles": P.pack_columns(columns)}
+    payload = P.encode(message)[4:]
+    raw = msgpack.unpackb(payload)
+    assert isinstance(raw["vehicles"]["x"], bytes) and len(raw["vehicles"]["x"]) == 16
+    assert raw["vehicles"]["id"] == ["a", "b"], "string columns stay MessagePack arrays"
+    decoded = P.unpack_columns(P.decode(payload)["vehicles"])
+    for key, values in columns.items():
+        assert list(decoded[key]) == values, key
+    assert decoded["ego"].dtype == bool
+    assert P.vehicle_records(decoded, egos_only=True)[0]["id"] == "a"
+    assert P.vehicle_count(decoded) == 2
+
+
+def test_plain_messages_keep_their_bytes():
+    """The numpy hook of ``encode`` only sees what msgpack cannot pack: plain messages (records,
+    plain columns) encode exactly as plain msgpack does."""
+    message = {"type": "state", "seq": 7, "time": 0.7,
+               "vehicles": [{"id": "v", "x": 1.25, "signals": 3, "ego": False}]}
+    assert P.encode(message)[4:] == msgpack.packb(message, use_bin_type=True)

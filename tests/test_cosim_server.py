@@ -204,6 +204,30 @@ def test_wgs84_frame_round_trip(net, tmp_path):
     assert server.wait() == 0
 
 
+def test_packed_columns_carry_the_values_of_the_records_layout(net, tmp_path):
+    """Three runs of the same drive: records, plain columns, packed columns — same values; only
+    a client that asked for ``packed`` sees the revision-1 keys in its welcome."""
+    runs = {}
+    for layout, encoding in (("records", "plain"), ("columns", "plain"), ("columns", "packed")):
+        server = Server(net, tmp_path / f"{layout}_{encoding}")
+        with Client(port=server.port, layout=layout, encoding=encoding) as client:
+            welcome = client.welcome
+            runs[layout, encoding] = [P.vehicle_records(s["vehicles"]) for _, s in drive(client, 80)]
+        assert server.wait() == 0
+        packed = encoding == "packed"
+        assert ("encoding" in welcome) is packed and ("packed_dtypes" in welcome) is packed
+        if packed:
+            assert welcome["protocol_revision"] == P.PROTOCOL_REVISION
+    records = runs["records", "plain"]
+    assert sum(len(step) for step in records) > 80, "background traffic is running"
+    for key in (("columns", "plain"), ("columns", "packed")):
+        other = runs[key]
+        for a, b in zip(records, other):
+            assert [v["id"] for v in a] == [v["id"] for v in b]
+            for va, vb in zip(a, b):
+                assert {k: (bool(x) if k == "ego" else x) for k, x in vb.items()} == va, key
+
+
 def raw_connect(port: int) -> socket.socket:
     sock = socket.create_connection(("127.0.0.1", port), timeout=10)
     return sock
