@@ -59,7 +59,7 @@ def pair_boxes(rng, n_pairs: int) -> tuple[Boxes, Boxes]:
 # ---- the common alternative: a per-row pandas function, as users script it by hand ------------
 def pairs_frame(a: Boxes, b: Boxes) -> pd.DataFrame:
     """One row per pair: both boxes' centre, heading, length, width and velocity."""
-    cols = {}
+    cols: dict[str, np.ndarray] = {}
     for tag, box in (("a", a), ("b", b)):
         cols |= {f"x_{tag}": box.x, f"y_{tag}": box.y, f"heading_{tag}": box.heading,
                  f"length_{tag}": 2 * box.half_length, f"width_{tag}": 2 * box.half_width,
@@ -234,7 +234,7 @@ def main() -> int:
     bench = Bench("conflicts", target=TARGETS)
     rng = np.random.default_rng(2024)
     results = compare_kernels(bench, rng, args.pairs, args.shapely_pairs, args.repeats)
-    extra = {"horizon_s": HORIZON}
+    extra: dict[str, object] = {"horizon_s": HORIZON}
     if not args.skip_full:
         extra["full_analysis_60min"] = bench_full(args.recording)
     return bench.print(results, extra)

@@ -180,7 +180,8 @@ def child_traci(args) -> int:
     c0, w0 = time.process_time(), time.perf_counter()
     tracks, _ = read_tracks(Path(args.child_traci), scenario, use_cache=False)
     outcome = replay_tracks(tracks, built.net_file, built.georef,
-                            ReplayOptions(mode="exact", additional=[built.tls_file]),
+                            ReplayOptions(mode="exact",
+                                          additional=[built.tls_file] if built.tls_file else []),
                             fps=scenario.fps)
     with tempfile.TemporaryDirectory() as tmp:
         write_outputs(Path(tmp), outcome)

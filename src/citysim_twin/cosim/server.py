@@ -90,6 +90,7 @@ class CosimServer:
         if self._listener is None:
             self.bind()
         listener = self._listener
+        assert listener is not None  # bind() set it
         listener.settimeout(self.options.accept_timeout_s)
         reason = END_NO_CLIENT
         try:
