@@ -77,11 +77,11 @@ def replayed(tmp_path_factory):
     write_csv(folder / "Trajectories" / "FreewayC-01.csv", true_frame)
     result = pipeline.replay(pipeline.ReplayJob(SITE, out=tmp / "out", data=folder,
                                                 network=tmp / "net"))
-    return scenario, truth_net, tracks, lanes, true_frame, result
+    return scenario, truth_net, tracks, lanes, true_frame, result, folder
 
 
 def test_report_says_fitted_and_the_network_is_built_in_the_fitted_frame(replayed):
-    scenario, truth_net, _tracks, _lanes, _frame, result = replayed
+    scenario, truth_net, _tracks, _lanes, _frame, result, _folder = replayed
     geo = result.report["georeference"]
     assert geo["source"] == "fitted" and geo["network_frame"] == "fitted"
     assert geo["px_per_m"] == pytest.approx(scenario.georef.px_per_m / SCALE_ERROR, rel=1e-6)
@@ -93,7 +93,7 @@ def test_report_says_fitted_and_the_network_is_built_in_the_fitted_frame(replaye
 
 
 def test_lane_ids_and_sumo_positions_match_the_truth(replayed):
-    _scenario, truth_net, tracks, lanes, true_frame, result = replayed
+    _scenario, truth_net, tracks, lanes, true_frame, result, _folder = replayed
     rep = result.report
     assert rep["vehicles_lost"] == 0 and rep["teleports"] == 0
     assert rep["position_error_p99_m"] < 0.05 and rep["lane_agreement"] == 1.0
@@ -114,3 +114,14 @@ def test_lane_ids_and_sumo_positions_match_the_truth(replayed):
     want = observed.reindex(pd.MultiIndex.from_arrays([merged["car_id"], merged["frame"]]))
     assert (merged["lane_id"].to_numpy() == want.to_numpy()).all()
     assert (merged["lane_id"] >= 0).all()
+
+
+def test_build_with_data_uses_the_same_fitted_frame(replayed, tmp_path):
+    scenario, _truth_net, _tracks, _lanes, _frame, result, folder = replayed
+    built = pipeline.build(pipeline.BuildJob(SITE, out=tmp_path, data=folder))
+    assert built.report["georeference"]["source"] == "fitted"
+    assert built.network is not None and set(built.outputs) >= {"freeway_c.net.xml",
+                                                                  "build_report.json"}
+    assert built.network.net_file.read_bytes() == result.network.net_file.read_bytes()
+    plain = pipeline.build(pipeline.BuildJob(SITE, out=tmp_path / "plain"))
+    assert plain.report["georeference"]["source"] == "scenario estimate"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -14,6 +15,8 @@ from citysim_twin.errors import UserInputError
 from citysim_twin.pipeline.common import JobResult
 from citysim_twin.pipeline.georef import read_recording, recording_entry
 from citysim_twin.scenario import load_scenario
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,7 @@ def calibrate(job: CalibrateJob) -> JobResult:
     config = job.config()
     scenario = load_scenario(job.site)
     recording = read_recording(scenario, job.data)
+    log.info("calibrate %s (%s): %s", scenario.name, config.model, recording.label)
     truth = load_truth(recording.path, {f.segment: f.path for f in recording.read.files})
     report = calibrate_tracks(
         scenario, config, tracks=recording.tracks, truth=truth, out_dir=job.out,

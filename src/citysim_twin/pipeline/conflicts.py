@@ -3,6 +3,7 @@ comparison of two (``compare``)."""
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +19,8 @@ from citysim_twin.safety.analysis import (
 )
 from citysim_twin.safety.comparison import ComparisonResult, compare_sources
 from citysim_twin.scenario import load_scenario
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,8 @@ def conflicts(job: ConflictsJob) -> ConflictsResult:
         recording = read_track_file(scenario, job.tracks)
     else:
         recording = read_recording(scenario, job.data)
+    log.info("conflicts %s: %s (%s georeference)", scenario.name, recording.label,
+             recording.georef_source)
     t0 = time.perf_counter()
     analysis = analyse_conflicts(recording.tracks, scenario, params, label=recording.label)
     analysis.report["georeference"] = recording_entry(recording)

@@ -117,6 +117,8 @@ def cosim(job: CosimJob,
     else:
         framed = network_for(scenario, recording)
         network, entry = built_site_network(framed.built), framed.entry
+    log.info("cosim %s (%s): %s (%s georeference)", scenario.name, job.mode, network.net_file,
+             entry["source"])
     reason = run_cosim(
         scenario, out_dir, settings, options, network=network,
         tracks=recording.tracks if recording else None,

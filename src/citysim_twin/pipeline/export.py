@@ -5,6 +5,7 @@ are animated, or a given ``.net.xml``), which buildings and tracks, then
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +26,8 @@ from citysim_twin.pipeline.georef import (
     recording_entry,
 )
 from citysim_twin.scenario import Scenario, load_scenario
+
+log = logging.getLogger(__name__)
 
 FORMAT_CHOICES = FORMATS + ("usda", "all")
 """``formats`` values: a format, ``usda`` (USD as text) or ``all`` (usd, xodr, gltf)."""
@@ -92,6 +95,8 @@ def export(job: ExportJob) -> ExportJobResult:
         net_file, georef, name = framed.built.net_file, framed.built.georef, scenario.name
         entry = framed.entry
     osm = job.osm or osm_of_build(net_file)
+    log.info("export %s: %s (%s georeference)%s", name, net_file, entry["source"],
+             f", tracks {recording.label}" if recording else "")
     result = export_network(
         net_file, Path(job.out) / name, name, georef=georef, osm_file=osm,
         formats=tuple(f for f in FORMATS if f in chosen), usda="usda" in formats,

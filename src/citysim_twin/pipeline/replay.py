@@ -84,6 +84,9 @@ def check_replay_job(job: ReplayJob) -> None:
         raise UserInputError("--compare compares model-driven with observed behaviour: use --mode model")
     if job.vtypes and not Path(job.vtypes).is_file():
         raise UserInputError(f"{job.vtypes}: vType file not found (--vtypes)")
+    if job.network is not None and Path(job.network).is_file():
+        raise UserInputError(f"{job.network}: --network of replay is the folder to build (or "
+                             "reuse) the site's network in, not a network file")
 
 
 def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
@@ -94,6 +97,9 @@ def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
     recording = read_recording(scenario, job.data)
     framed = network_for(scenario, recording, job.network)
     built = framed.built
+    log.info("replay %s (%s): %s on %s (%s georeference, %s frame)", scenario.name, job.mode,
+             recording.label, built.net_file, framed.entry["source"],
+             framed.entry["network_frame"])
     tracks = recording.tracks
     if job.duration is not None:
         t0 = tracks.groupby("segment")["t"].transform("min")
