@@ -50,7 +50,7 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
     car_s, frame_s = cols["carId"], cols["frameNum"]
     same = check_order(car_s, frame_s, rows, source, warnings, report)
     starts = np.r_[0, np.flatnonzero(~same) + 1]
-    site = {c: np.multiply(cols[c], k) for c, k in SITE_SCALE.items()}  # new, writable arrays
+    site = {c: np.multiply(cols[c], k, out=cols[c]) for c, k in SITE_SCALE.items()}
     corners = {f"c{i}{a}": site[f"boundingBox{i}{a.upper()}ft"] for i in range(1, 5) for a in "xy"}
     length, width = _per_track_medians(
         car_s, starts,
@@ -67,7 +67,7 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
         "car_id": car_i,
         "x": site["carCenterXft"],
         "y": site["carCenterYft"],
-        "heading": course_to_heading(cols["course"]),
+        "heading": course_to_heading(cols["course"], inplace=True),
         "speed": site["speed"],
         "length": length.astype(np.float32),
         "width": width.astype(np.float32),
@@ -88,16 +88,17 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
 
 
 def _sorted_columns(frame: pl.DataFrame, keep: pl.Expr | None) -> dict[str, np.ndarray]:
-    """The kept rows' used columns and 0-based file rows (:data:`ROW`), ordered by carId then
-    frameNum: one multi-threaded sort and gather (the key is unique unless (carId, frameNum)
-    repeats, an error that :func:`.validate.check_order` reports in file order)."""
-    lf = frame.lazy().select(USED_COLUMNS).with_row_index(ROW)
+    """The kept rows' used columns (new, writable arrays) and 0-based file rows (:data:`ROW`),
+    ordered by carId then frameNum, stable: polars computes the int64 key, numpy sorts it and
+    gathers each column (fewer CPU seconds than a polars sort of the chunked parse)."""
+    rows = None
     if keep is not None:
-        lf = lf.filter(keep)
+        rows = np.flatnonzero(frame.select(keep).to_series().to_numpy())
+        frame = frame.select(USED_COLUMNS)[rows]
     key = pl.col("carId").cast(pl.Int64) * (1 << FRAME_BITS) + pl.col("frameNum").cast(pl.Int64)
-    table = lf.sort(key).collect()
-    out = {c: table.get_column(c).to_numpy() for c in USED_COLUMNS}
-    out[ROW] = table.get_column(ROW).to_numpy().astype(np.int64)
+    order = np.argsort(frame.select(key).to_series().to_numpy(), kind="stable")
+    out = {c: frame.get_column(c).to_numpy()[order] for c in USED_COLUMNS}
+    out[ROW] = order if rows is None else rows[order]
     return out
 
 

@@ -1,10 +1,11 @@
 """Parsing one trajectory file into float64 columns (official names), nothing converted yet.
 
-CSV (plain or gzipped): a polars lazy scan of only the used columns as float64, on all cores.
-When polars cannot parse the file cleanly or finds empty cells (a short, ragged row looks like
-one to polars), pyarrow reads it again to name every bad row and cell: rows with the wrong
-field count, text in numeric columns (errors); empty cells become NaN (the validation drops
-those rows with a warning). A Parquet file in CitySim's schema is read with pyarrow.
+CSV (plain or gzipped): a polars lazy scan of only the used columns as float64, on all cores
+("nan" and "inf" cells parse as such; the validation drops those rows with a warning). When
+polars cannot parse a cell (text, "NA", "null", …) or finds an empty one (a short, ragged row
+looks like that to polars), pyarrow reads the file again to name every bad row and cell: rows
+with the wrong field count, text in numeric columns (errors); empty and null-like cells become
+NaN (dropped rows, warned). A Parquet file in CitySim's schema is read with pyarrow.
 """
 
 from __future__ import annotations
@@ -20,8 +21,6 @@ from citysim_twin.errors import DataValidationError, Problem, UserInputError
 from citysim_twin.io.citysim.columns import check_header, header_columns, read_columns
 from citysim_twin.io.citysim.report import row_problems
 
-NULL_VALUES: tuple[str, ...] = ("", "NaN", "nan", "NA", "null", "NULL")
-"""Cells polars reads as missing (the file then goes to the pyarrow path)."""
 BLANK_TEXT: tuple[str, ...] = ("nan", "null", "na")
 """Cell texts (lower case) that mean "no value" rather than "not a number"."""
 
@@ -57,12 +56,11 @@ def read_raw(path, source: str) -> tuple[pl.DataFrame, list[Problem]]:
 
 def _scan_csv(path, mapping: dict[str, str]) -> pl.DataFrame | None:
     """Fast path: the mapped columns as float64 under their official names, or None when the
-    file needs the checking reader (a parse failure or any missing cell)."""
+    file needs the checking reader (a parse failure or any empty cell)."""
     names = list(mapping.values())
     try:
         frame = (
-            pl.scan_csv(path, schema_overrides={n: pl.Float64 for n in names},
-                        null_values=list(NULL_VALUES))
+            pl.scan_csv(path, schema_overrides={n: pl.Float64 for n in names})
             .select([pl.col(name).alias(official) for official, name in mapping.items()])
             .collect()
         )
