@@ -1,17 +1,19 @@
-"""Calibration throughput: 1,000 leader–follower pairs with 2 workers (target ≤ 10 min), and
-evaluations per second of the numpy IDM surrogate vs SUMO-in-the-loop (persistent libsumo),
-with a restart-per-run libsumo baseline.
+"""Calibration: evaluations per second of the numpy IDM surrogate vs SUMO-in-the-loop, persistent
+libsumo vs a restart per run, and 1,000 leader–follower pairs with 2 workers (target ≤ 10 min).
 
 Data: SYNTHETIC platoons simulated in SUMO with known IDM parameters (0.1 m box noise), 60 s
-each (:mod:`citysim_twin.calibration.synthetic`). Run standalone:
-``python benchmarks/bench_calibration.py [--pairs 1000] [--workers 2]``. Prints JSON and a
-markdown table; exit code 1 when the 10-minute target is missed.
+each (:mod:`citysim_twin.calibration.synthetic`). The compared sides alternate (:mod:`harness`,
+≥ 5 rounds) on one pair: ``surrogate`` vs ``sumo_population`` (one 50-candidate DE population,
+IDM; Krauss reported beside it) and ``sumo_single_run`` (persistent libsumo) vs
+``sumo_restart_per_run`` (a fresh libsumo start per run — the baseline). Targets (median of
+per-round ratios): the surrogate ≥ 3× SUMO's population runs, persistent ≥ 3× restarting.
+Run standalone: ``python benchmarks/bench_calibration.py [--pairs 1000] [--workers 2]
+[--skip-full]``. Prints JSON (a markdown table on stderr); exit code 1 when a target is missed.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -19,17 +21,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from harness import Bench, Seconds
 
 TARGET_S = 600.0
-
-
-def _evals_per_s(fn, n_evals: int, repeat: int = 3) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return n_evals / best
+TARGETS = {"sumo_population/surrogate": 3.0, "sumo_restart_per_run/sumo_single_run": 3.0}
 
 
 def main(argv=None) -> int:
@@ -37,6 +32,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pairs", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--duration", type=float, default=60.0, help="pair length [s]")
+    ap.add_argument("--repeats", type=int, default=5, help="alternating rounds (≥ 5)")
+    ap.add_argument("--skip-full", action="store_true", help="only the evaluation rates")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="bench-calibration-"))
     os.environ.setdefault("CITYSIM_TWIN_CACHE", str(tmp / "cache"))
@@ -66,18 +63,36 @@ def main(argv=None) -> int:
     lo, hi = np.array(idm.bounds).T
     X = lo + rng.random((50, len(lo))) * (hi - lo)
     obj = Objective()
-    surrogate = _evals_per_s(lambda: evaluate(pair, idm, X, obj, "surrogate"), len(X))
-    sumo_pop = _evals_per_s(lambda: evaluate(pair, idm, X, obj, "sumo"), len(X))
-    sumo_one = _evals_per_s(lambda: evaluate(pair, idm, X[:1], obj, "sumo"), 1, repeat=5)
     krauss = get_model("krauss")
-    sumo_krauss = _evals_per_s(lambda: evaluate(pair, krauss, X, obj, "sumo"), len(X))
 
-    def restart_per_run():  # baseline: a fresh libsumo start for every single run
-        for _ in range(5):
-            pair_sim._process_sim.clear()
-            session.close()
-            evaluate(pair, idm, X[:1], obj, "sumo")
-    restart = _evals_per_s(restart_per_run, 5, repeat=1)
+    def restart_per_run() -> Seconds:  # baseline: a fresh libsumo start for the single run
+        pair_sim._process_sim.clear()
+        session.close()
+        t0 = time.perf_counter()
+        evaluate(pair, idm, X[:1], obj, "sumo")
+        seconds = time.perf_counter() - t0
+        evaluate(pair, idm, X[:1], obj, "sumo")  # untimed: the next side finds SUMO running
+        return Seconds(seconds)
+
+    bench = Bench("calibration", target=TARGETS)
+    per_eval = {"surrogate": len(X), "sumo_population": len(X), "sumo_population_krauss": len(X)}
+    population = bench.result(bench.alternate({
+        "surrogate": lambda: evaluate(pair, idm, X, obj, "surrogate"),
+        "sumo_population": lambda: evaluate(pair, idm, X, obj, "sumo"),
+        "sumo_population_krauss": lambda: evaluate(pair, krauss, X, obj, "sumo"),
+    }, repeats=args.repeats, warmup=1))
+    single = bench.result(bench.alternate({
+        "sumo_single_run": lambda: evaluate(pair, idm, X[:1], obj, "sumo"),
+        "sumo_restart_per_run": restart_per_run,
+    }, repeats=args.repeats, warmup=1))
+    evals_per_s = {name: per_eval[name] / side["median_s"]
+                   for name, side in population["sides"].items()}
+    evals_per_s |= {name: 1.0 / side["median_s"] for name, side in single["sides"].items()}
+    results = {"population_50": population, "single_run": single}
+    if args.skip_full:
+        code = bench.print(results, {"evaluations_per_s_median": evals_per_s})
+        _table(evals_per_s, results, None, args.workers)
+        return code
 
     # --- 1,000 pairs calibrated end to end with N workers ---
     load_before = os.getloadavg()
@@ -87,7 +102,7 @@ def main(argv=None) -> int:
                        workers=args.workers)
     wall = time.perf_counter() - t0
     gt = report["ground_truth"]["classes"]
-    result = {
+    full = {
         "pairs": report["pairs_fitted"],
         "pair_duration_s": args.duration,
         "workers": args.workers,
@@ -97,17 +112,6 @@ def main(argv=None) -> int:
         "fit_seconds": report["fit_seconds"],
         "evaluations": report["evaluations"],
         "evaluations_per_s_calibration": report["evaluations_per_s"],
-        "evaluations_per_s": {
-            "surrogate_population_50": surrogate,
-            "sumo_in_the_loop_population_50_idm": sumo_pop,
-            "sumo_in_the_loop_population_50_krauss": sumo_krauss,
-            "sumo_in_the_loop_single_run": sumo_one,
-            "baseline_sumo_restart_per_run": restart,
-        },
-        "ratios": {
-            "surrogate_vs_sumo_population": surrogate / sumo_pop,
-            "persistent_vs_restart_single_run": sumo_one / restart,
-        },
         "ground_truth_rel_error_vs_followers": {
             c: {k: v["rel_error_vs_followers"] for k, v in d["params"].items()}
             for c, d in gt.items()
@@ -115,19 +119,23 @@ def main(argv=None) -> int:
         "data_generation_s": gen_s,
         "load_average_before": list(load_before),
         "load_average_after": list(os.getloadavg()),
-        "cpu_count": os.cpu_count(),
     }
-    print(json.dumps(result, indent=2, sort_keys=True))
-    e = result["evaluations_per_s"]
-    print("\n| measure | value |\n|---|---|")
-    print(f"| {result['pairs']} pairs, {args.workers} workers | {wall:.1f} s "
-          f"(target ≤ {TARGET_S:.0f} s) |")
-    for k, v in e.items():
-        print(f"| evaluations/s, {k} | {v:,.0f} |")
-    for k, v in result["ratios"].items():
-        print(f"| ratio {k} | {v:.1f}× |")
-    return 0 if result["target_met"] else 1
+    code = bench.print(results, {"evaluations_per_s_median": evals_per_s, "full_calibration": full})
+    _table(evals_per_s, results, full, args.workers)
+    return code if full["target_met"] else 1
 
+
+def _table(evals_per_s: dict, results: dict, full: dict | None, workers: int) -> None:
+    """The figures as a markdown table, on stderr (stdout carries the JSON only)."""
+    lines = ["", "| measure | value |", "|---|---|"]
+    if full is not None:
+        lines.append(f"| {full['pairs']} pairs, {workers} workers | {full['calibration_wall_s']:.1f} s "
+                     f"(target ≤ {TARGET_S:.0f} s) |")
+    lines += [f"| evaluations/s (median), {k} | {v:,.0f} |" for k, v in evals_per_s.items()]
+    for r in results.values():
+        lines += [f"| ratio {k} (median of pairs) | {v['median_of_pairs']:.1f}× |"
+                  for k, v in r["ratios"].items()]
+    print("\n".join(lines), file=sys.stderr)
 
 if __name__ == "__main__":
     sys.exit(main())
