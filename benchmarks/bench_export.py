@@ -12,13 +12,13 @@ Measures, each export in a fresh subprocess (imports included, as a user runs it
   junction): ``meshing`` ratio (reported), and ``mesh_and_write`` — meshing plus USD authoring,
   vectorised + ``Sdf`` in one change block against the loop + the plain ``Usd`` API per prim
   (lanes and junctions only: less work). Both ratios are reported; the check is only ≥ 1
-  (on the 2-point lanes of a grid a plain loop is already cheap; measured ratios ~1.5-2).
-  Meshing times are the minimum of 3 runs.
+  (on the 2-point lanes of a grid a plain loop is already cheap).
+  Meshing sides alternate (harness, ≥ 5 rounds).
 
 Each export reports ``wall_s`` (checked against the targets) and ``cpu_s`` (CPU time of the
 export, which a machine shared with other jobs inflates less), and the 1-minute load average.
-Prints one JSON object and a markdown table; exit code 1 when a target is missed. Usage:
-``python benchmarks/bench_export.py [--grid N] [--keep DIR]``.
+Prints one JSON object (a markdown table on stderr); exit code 1 when a target is missed. Usage:
+``python benchmarks/bench_export.py [--grid N] [--keep DIR] [--repeats 5]``.
 """
 
 from __future__ import annotations
@@ -27,15 +27,20 @@ import argparse
 import json
 import math
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from harness import Bench, Seconds
+
 TARGETS = {"intersection_a_s": 5.0, "grid25_usd_s": 10.0, "mesh_and_write_speedup": 1.0}
 """Times are the issue's targets. The ratios are reported against the loop baseline; the only
 ratio checked is that the vectorised path is not slower (see the module docstring)."""
+BASELINE_MESHES: list = []
+"""(group, name, vertices, triangles) of the last baseline meshing, for the baseline writer."""
 
 EXPORT_SNIPPET = """
 import json, sys, time
@@ -138,7 +143,7 @@ def baseline_meshing(geom) -> tuple[int, float]:
     for i, la in zip(*dashed):
         faces += len(_loop_strip(shape[i], sc.MARKING_HALF_WIDTH, la, sc.DASH_M, sc.GAP_M)[1])
     props = 0
-    approaches = {}
+    approaches: dict[str, list[int]] = {}
     for i, k in enumerate(kept):
         if geom.lane_tls[k] and kinds[i] == "road":
             pts = shape[i]
@@ -157,9 +162,10 @@ def baseline_meshing(geom) -> tuple[int, float]:
             if part.geom_type == "Polygon" and part.area >= 0.05:
                 tri = shapely.constrained_delaunay_triangles(part).geoms
                 v = [(x, y, 0.0, 0.0) for t in tri for x, y in list(t.exterior.coords)[:3]]
-                meshes.append(("Junctions", f"j{len(meshes)}", v, [(3 * i, 3 * i + 1, 3 * i + 2) for i in range(len(tri))]))
+                faces_j = [(3 * i, 3 * i + 1, 3 * i + 2) for i in range(len(tri))]
+                meshes.append(("Junctions", f"j{len(meshes)}", v, faces_j))
                 faces += len(tri)
-    baseline_meshing.meshes = meshes
+    BASELINE_MESHES[:] = meshes
     return faces, time.perf_counter() - t0
 
 
@@ -201,77 +207,73 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--grid", type=int, default=25, help="junctions per side of the grid")
     ap.add_argument("--keep", type=Path, help="keep outputs in this folder")
+    ap.add_argument("--repeats", type=int, default=5, help="alternating meshing rounds (≥ 5)")
+    ap.add_argument("--export-repeats", type=int, default=1, help="runs of each export")
     args = ap.parse_args()
+    bench = Bench("export", target={"baseline/vectorised": TARGETS["mesh_and_write_speedup"]})
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_export_"))
     work.mkdir(parents=True, exist_ok=True)
-    results: dict = {"targets": TARGETS}
+    exports: dict = {}
+    results: dict = {}
     try:
         grid = work / f"grid{args.grid}.net.xml"
-        subprocess.run([shutil.which("netgenerate"), "--grid", "--grid.number", str(args.grid),
-                        "--grid.length", "100", "-L", "2", "--tls.guess", "--no-warnings",
-                        "-o", str(grid)], check=True, capture_output=True)
-        results["grid25_usd"] = run_export(str(grid), work / "grid_usd", "grid", "usd", "intersection_a")
-        results["grid25_all"] = run_export(str(grid), work / "grid_all", "grid", "usd,xodr,gltf",
-                                           "intersection_a")
-        results["intersection_a"] = run_export("-", work / "ia", "intersection_a", "usd,xodr,gltf",
-                                               "intersection_a")
+        subprocess.run([shutil.which("netgenerate") or "netgenerate", "--grid", "--grid.number",
+                        str(args.grid), "--grid.length", "100", "-L", "2", "--tls.guess",
+                        "--no-warnings", "-o", str(grid)], check=True, capture_output=True)
+        jobs = {"grid25_usd": (str(grid), "grid", "usd", "intersection_a"),
+                "grid25_all": (str(grid), "grid", "usd,xodr,gltf", "intersection_a"),
+                "intersection_a": ("-", "intersection_a", "usd,xodr,gltf", "intersection_a")}
+        for key, (net, name, formats, site) in jobs.items():
+            runs = [run_export(net, work / f"{key}_{k}", name, formats, site)
+                    for k in range(args.export_repeats)]
+            walls = [r["wall_s"] for r in runs if "wall_s" in r]
+            exports[key] = {**runs[-1], "wall_s_all": walls,
+                            "wall_s": statistics.median(walls) if walls else None}
 
         from citysim_twin.export.netgeom import read_net_geometry
-        from citysim_twin.export.scene import build_scene
-
-        geom = read_net_geometry(grid)
-        build_scene(geom)  # warm-up (imports, caches)
-        vec_s, base_s = float("inf"), float("inf")
-        for _ in range(3):
-            t0 = time.perf_counter()
-            scene = build_scene(geom)
-            vec_s = min(vec_s, time.perf_counter() - t0)
-            base_faces, dt = baseline_meshing(geom)
-            base_s = min(base_s, dt)
-        write_base_s = baseline_usd_write(baseline_meshing.meshes, work / "baseline.usdc")
         from citysim_twin.export.pipeline import georef_info
+        from citysim_twin.export.scene import build_scene
         from citysim_twin.export.usd_stage import write_stage
         from citysim_twin.scenario import load_scenario
 
+        geom = read_net_geometry(grid)
         info = georef_info(load_scenario("intersection_a").georef)
-        t0 = time.perf_counter()
-        write_stage(scene, work / "vectorised.usdc", info, tiled=False)
-        write_vec_s = time.perf_counter() - t0
-        results["mesh_and_write"] = {
-            "vectorised_s": round(vec_s + write_vec_s, 3), "baseline_s": round(base_s + write_base_s, 3),
-            "speedup": round((base_s + write_base_s) / (vec_s + write_vec_s), 2),
+        counts: dict = {}
+
+        def vectorised_mesh_and_write() -> None:
+            scene = build_scene(geom)
+            counts["vectorised_triangles"] = scene.triangles
+            write_stage(scene, work / "vectorised.usdc", info, tiled=False)
+
+        def baseline_mesh_and_write() -> Seconds:
+            faces, mesh_s = baseline_meshing(geom)
+            counts["baseline_triangles"] = faces
+            return Seconds(mesh_s + baseline_usd_write(BASELINE_MESHES, work / "b.usdc"))
+
+        results["meshing"] = bench.result(bench.alternate(
+            {"vectorised": lambda: build_scene(geom), "baseline": lambda: baseline_meshing(geom)},
+            repeats=args.repeats, warmup=1))
+        results["mesh_and_write"] = bench.result(bench.alternate(
+            {"vectorised": vectorised_mesh_and_write, "baseline": baseline_mesh_and_write},
+            repeats=args.repeats, warmup=1)) | {
             "note": "baseline writes only lanes and junctions (no markings, props, georeference)",
-        }
-        results["meshing"] = {
-            "vectorised_s": round(vec_s, 3), "vectorised_triangles": scene.triangles,
-            "baseline_s": round(base_s, 3), "baseline_triangles": base_faces,
-            "speedup": round(base_s / vec_s, 2),
-        }
+            **counts}
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
 
-    def secs(key, field="wall_s"):
-        return results.get(key, {}).get(field)
-
     checks = {
-        "intersection_a_s": secs("intersection_a"),
-        "grid25_usd_s": secs("grid25_usd"),
-        "mesh_and_write_speedup": results.get("mesh_and_write", {}).get("speedup"),
+        "intersection_a_s": exports.get("intersection_a", {}).get("wall_s"),
+        "grid25_usd_s": exports.get("grid25_usd", {}).get("wall_s"),
     }
-    ok = all(
-        v is not None and (v >= TARGETS[k] if k.endswith("speedup") else v <= TARGETS[k])
-        for k, v in checks.items()
-    )
-    results["checks"] = checks
-    results["load_average_1min"] = round(__import__("os").getloadavg()[0], 2)
-    results["ok"] = ok
-    print(json.dumps(results, indent=2, sort_keys=True))
-    print("\n| measure | value | target |\n|---|---|---|")
-    for k, v in checks.items():
-        op = "≥" if k.endswith("speedup") else "≤"
-        print(f"| {k} | {v if v is not None else 'n/a'} | {op} {TARGETS[k]} |")
-    return 0 if ok else 1
+    within = all(v is not None and v <= TARGETS[k] for k, v in checks.items())
+    code = bench.print({"mesh_and_write": results["mesh_and_write"], "meshing": results["meshing"]},
+                       {"exports": exports, "time_targets_s": checks, "time_targets_met": within,
+                        "targets": TARGETS})
+    table = ["", "| measure | value | target |", "|---|---|---|"]
+    table += [f"| {k} | {v if v is not None else 'n/a'} | ≤ {TARGETS[k]} |" for k, v in checks.items()]
+    print("\n".join(table), file=sys.stderr)
+    return code if within else 1
 
 
 if __name__ == "__main__":
