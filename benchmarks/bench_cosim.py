@@ -20,7 +20,11 @@ All four stay alive and step in lockstep: warm-up until ~``--vehicles`` backgrou
 the **state of every side is checked equal** (same vehicle ids, positions within 1 µm, same light
 states) before anything is timed, and again after. Timing: blocks of ``--block`` steps, sides
 alternated by :mod:`harness` (≥ 5 rounds); a block's figure is its median step time (round trip:
-ego pose out → whole state in, decoded). Target: ``traci_lean / bridge_packed`` ≥ 1.3.
+ego pose out → whole state in, decoded). Target: ``traci_lean / bridge_packed`` ≥ 1.3. Also
+reported: the blocks' mean step time, and the CPU time per step of the client thread plus the
+SUMO-side process (bridge server or ``sumo``) — the work, which a loaded machine inflates less
+than the wall time. The bridge clients block in ``recv`` as TraCI does (``Client.spin_s`` = 0,
+``--spin-s`` to change).
 Prints JSON. Usage: ``python benchmarks/bench_cosim.py [--vehicles 150] [--repeats 7]``.
 """
 
@@ -99,6 +103,7 @@ class BridgeSide:
         if not match:
             self.proc.kill()
             raise RuntimeError(f"cosim server did not start: {line!r}")
+        self.pid = self.proc.pid
         self.client = Client(port=int(match.group(1)), name=f"bench {layout}/{encoding}",
                              layout=layout, encoding=encoding)
         if spin_s is not None:
@@ -130,6 +135,7 @@ class TraciSide:
         with contextlib.redirect_stdout(sys.stderr):  # traci prints its connection retries
             traci.start([sumo_binary(), *args], label=label, stdout=subprocess.DEVNULL)
         self.conn = traci.getConnection(label)
+        self.pid = self.conn._process.pid  # the sumo process (its CPU time is counted)
         self.variables, self.read_static = variables, static
         self.static: dict[str, tuple] = {}
         self.results: dict = {}
@@ -192,6 +198,12 @@ class TraciSide:
         self.conn.close()
 
 
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU time [s] a process has used so far (``/proc/<pid>/stat``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def check_equal(sides: dict, net_offset, when: str) -> dict:
     """Every side holds the same vehicles at the same positions and the same light states."""
     ref_name = next(iter(sides))
@@ -217,10 +229,10 @@ def main() -> int:
     ap.add_argument("--vehicles", type=int, default=150, help="background vehicles to reach")
     ap.add_argument("--flow-rate", type=float, default=6500.0, help="synthetic demand [veh/h]")
     ap.add_argument("--max-warmup", type=int, default=4000, help="warm-up steps at most")
-    ap.add_argument("--block", type=int, default=200, help="steps per timed block")
+    ap.add_argument("--block", type=int, default=300, help="steps per timed block")
     ap.add_argument("--repeats", type=int, default=7, help="timed blocks per side (≥ 5)")
-    ap.add_argument("--spin-s", type=float, default=None,
-                    help="Client.spin_s of the bridge clients [s] (default: the Client's)")
+    ap.add_argument("--spin-s", type=float, default=0.0,
+                    help="Client.spin_s of the bridge clients [s] (0: sleep in recv, as TraCI)")
     args = ap.parse_args()
     bench = Bench("cosim", target={"traci_lean/bridge_packed": TARGET})
     scenario = load_scenario(SITE)
@@ -263,13 +275,17 @@ def main() -> int:
         equal_before = check_equal(sides, net_offset, "before timing")
         per_step: dict[str, list[float]] = {name: [] for name in sides}
         means: dict[str, list[float]] = {name: [] for name in sides}
+        cpu: dict[str, list[float]] = {name: [] for name in sides}
         counts: list[int] = []
         cursor = {name: k for name in sides}
 
         def block(name: str) -> Callable[[], Seconds]:
             def run() -> Seconds:
                 times: list[float] = []
+                cpu0, sim0 = time.thread_time(), process_cpu_s(sides[name].pid)
                 advance(name, sides[name], args.block, cursor[name], times)
+                cpu[name].append((time.thread_time() - cpu0
+                                  + process_cpu_s(sides[name].pid) - sim0) / args.block)
                 cursor[name] += args.block
                 per_step[name] += times
                 means[name].append(sum(times) / len(times))
@@ -284,7 +300,8 @@ def main() -> int:
         for side in traci_sides.values():
             side.close()
     results = {"median_step_per_block": bench.result(times),
-               "mean_step_per_block": bench.result(means)}
+               "mean_step_per_block": bench.result(means),
+               "cpu_per_step_client_plus_sumo_process": bench.result(cpu)}
     extra = {
         "network": f"{SITE} (built, with its signal program {network.additional[0].name})",
         "background": "SYNTHETIC fringe-to-fringe flows, same file and seed 42 on every side",

@@ -1,26 +1,29 @@
-"""Benchmark: generating the synthetic intersection_a sample (10 min and 60 min of video).
+"""Benchmark: generating the synthetic intersection_a sample vs a bare SUMO run of the same demand.
 
-Targets (issue 9): 10 minutes generated in <= 120 s, 60 minutes in <= 600 s on this machine.
-Baseline (same script, same machine, same demand and network): a bare libsumo run of the same
-route file for the same simulated time with no recording at all. The ratio synth / baseline is
-the cost of recording, resampling, noise and writing on top of SUMO itself.
+Sides (each call in its own spawned process: libsumo holds one simulation per process):
 
-Each measurement runs in its own spawned process (libsumo holds one simulation per process).
-Wall-clock seconds are what the targets are about; CPU seconds of the process are printed too,
-because the machine is shared (the load average is printed beside them).
-Usage: python benchmarks/bench_synth.py [--site intersection_a] [--skip-60]
-Prints a JSON summary.
+* ``synthesize``: ``citysim_twin.synth.synthesize`` of ``--minutes`` of video (SUMO run,
+  recording, resampling, noise, CitySim-format writing);
+* ``bare_sumo``: a bare libsumo run of the same route file (same network, demand, seed) for the
+  same simulated time, with no recording at all.
+
+They alternate (:mod:`harness`, ≥ 5 rounds); the ratio ``synthesize/bare_sumo`` is the cost of
+recording and writing on top of SUMO itself. ``--target-runs`` also times 10 and 60 minutes once
+each against the issue-9 targets (10 min ≤ 120 s, 60 min ≤ 600 s: absolute times, meaningful on
+a comparable, lightly loaded machine only). Prints JSON.
+Usage: ``python benchmarks/bench_synth.py [--site intersection_a] [--minutes 2] [--target-runs]``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing as mp
-import os
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+
+from harness import Bench, Seconds
 
 
 def _bare_sumo(site: str, minutes: float) -> dict:
@@ -78,22 +81,35 @@ def _in_process(fn, *args) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--site", default="intersection_a")
-    ap.add_argument("--skip-60", action="store_true", help="only the 10-minute measurement")
+    ap.add_argument("--minutes", type=float, default=2.0, help="video per alternating round")
+    ap.add_argument("--repeats", type=int, default=5, help="alternating rounds (≥ 5)")
+    ap.add_argument("--target-runs", action="store_true", help="also 10 and 60 minutes once")
+    ap.add_argument("--skip-60", action="store_true", help="with --target-runs: 10 minutes only")
     a = ap.parse_args()
+    bench = Bench("synth")  # a cost ratio, no target: the issue-9 targets are absolute times
     _in_process(_synth, a.site, 0.1)  # warm: network build, caches, imports
-    out: dict = {"site": a.site, "targets_s": {"10": 120, "60": 600},
-                 "load_average_at_start": os.getloadavg()[0], "cores": os.cpu_count()}
-    for minutes in (10,) if a.skip_60 else (10, 60):
-        base = _in_process(_bare_sumo, a.site, minutes)
-        synth = _in_process(_synth, a.site, minutes)
-        target = out["targets_s"][str(minutes)]
-        out[f"{minutes}_min"] = {
-            "baseline_bare_sumo": base, "synthesize": synth,
-            "ratio_synth_over_bare_sumo": synth["seconds"] / base["seconds"],
-            "target_s": target, "meets_target": synth["seconds"] <= target,
-        }
-    print(json.dumps(out, indent=2, sort_keys=True))
-    return 0 if all(v["meets_target"] for k, v in out.items() if k.endswith("_min")) else 1
+    last: dict = {}
+
+    def side(fn) -> Callable[[], Seconds]:
+        def run() -> Seconds:
+            last[fn.__name__] = _in_process(fn, a.site, a.minutes)
+            return Seconds(last[fn.__name__]["seconds"])
+        return run
+
+    result = bench.result(bench.alternate({"bare_sumo": side(_bare_sumo), "synthesize": side(_synth)},
+                                          repeats=a.repeats))
+    extra: dict = {"site": a.site, "minutes_per_round": a.minutes, "last_round": last}
+    ok = True
+    if a.target_runs:
+        targets = {"10": 120.0, "60": 600.0}
+        for minutes in (10,) if a.skip_60 else (10, 60):
+            synth = _in_process(_synth, a.site, minutes)
+            target = targets[str(minutes)]
+            extra[f"{minutes}_min"] = {"synthesize": synth, "target_s": target,
+                                       "meets_target": synth["seconds"] <= target}
+            ok = ok and synth["seconds"] <= target
+    code = bench.print({"synthesize_vs_bare_sumo": result}, extra)
+    return code if ok else 1
 
 
 if __name__ == "__main__":
