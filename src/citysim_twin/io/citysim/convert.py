@@ -1,10 +1,11 @@
 """One parsed CitySim file → the canonical track table of one segment, and its report.
 
-Rows are sorted by (carId, frameNum) in one polars sort that gathers every used column; then
-numpy converts (:mod:`citysim_twin.units`, :mod:`citysim_twin.geo`): feet → site metres with y
-flipped and mph → m/s (:data:`~.columns.SITE_SCALE`), ``course`` [deg] → heading [rad], length
-and width [m] = per-track medians of the box's side lengths. The file's laneId is kept and
-compared with the official polygon test (:func:`citysim_twin.io.lanes.lane_id_at`).
+Rows are put in (carId, frameNum) order by one stable sort (an int64 key computed by polars,
+sorted and gathered column by column by numpy); then numpy converts (:mod:`citysim_twin.units`,
+:mod:`citysim_twin.geo`): feet → site metres with y flipped and mph → m/s
+(:data:`~.columns.SITE_SCALE`), ``course`` [deg] → heading [rad], length and width [m] =
+per-track medians of the box's side lengths. The file's laneId is kept and compared with the
+official polygon test (:func:`citysim_twin.io.lanes.lane_id_at`).
 """
 
 from __future__ import annotations
@@ -22,8 +23,6 @@ from citysim_twin.io.citysim.validate import check_order, check_values
 from citysim_twin.io.lanes import lane_id_at
 from citysim_twin.scenario import Scenario
 
-ROW = "__row"
-"""Column of 0-based file rows carried through the sort (rows in messages are this + 1)."""
 LANE_EXAMPLES = 5
 """laneId disagreements listed with their row after the summary line."""
 FRAME_BITS = 31
@@ -39,14 +38,14 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
     report = FileReport(path=source, segment=0, rows=frame.height)
     warnings = report.warnings
     keep = check_values(frame, source, warnings)
-    kept = frame if keep is None else frame.filter(keep)
+    kept_rows = None if keep is None else np.flatnonzero(frame.select(keep).to_series().to_numpy())
+    kept = frame if kept_rows is None else frame[kept_rows]
     if kept.height == 0:
         raise DataValidationError([Problem(source, "no usable trajectory row")])
     fit_pixel_scale(kept, report, warnings, source)
     fit_sample = latlon_sample(frame, keep, warnings, source)
 
-    cols = _sorted_columns(frame, keep)
-    rows = cols.pop(ROW)
+    cols, rows = _sorted_columns(kept, kept_rows)
     car_s, frame_s = cols["carId"], cols["frameNum"]
     same = check_order(car_s, frame_s, rows, source, warnings, report)
     starts = np.r_[0, np.flatnonzero(~same) + 1]
@@ -87,19 +86,17 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
     return df, report
 
 
-def _sorted_columns(frame: pl.DataFrame, keep: pl.Expr | None) -> dict[str, np.ndarray]:
-    """The kept rows' used columns (new, writable arrays) and 0-based file rows (:data:`ROW`),
-    ordered by carId then frameNum, stable: polars computes the int64 key, numpy sorts it and
-    gathers each column (fewer CPU seconds than a polars sort of the chunked parse)."""
-    rows = None
-    if keep is not None:
-        rows = np.flatnonzero(frame.select(keep).to_series().to_numpy())
-        frame = frame.select(USED_COLUMNS)[rows]
+def _sorted_columns(kept: pl.DataFrame, kept_rows: np.ndarray | None
+                    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The used columns of the kept rows (new, writable arrays) ordered by carId then frameNum,
+    stable, and their 0-based file rows (``kept_rows``: the file rows of ``kept``; None: all).
+
+    polars computes the int64 key; numpy sorts it and gathers each column (fewer CPU seconds
+    than a polars sort of the chunked parse)."""
     key = pl.col("carId").cast(pl.Int64) * (1 << FRAME_BITS) + pl.col("frameNum").cast(pl.Int64)
-    order = np.argsort(frame.select(key).to_series().to_numpy(), kind="stable")
-    out = {c: frame.get_column(c).to_numpy()[order] for c in USED_COLUMNS}
-    out[ROW] = order if rows is None else rows[order]
-    return out
+    order = np.argsort(kept.select(key).to_series().to_numpy(), kind="stable")
+    cols = {c: kept.get_column(c).to_numpy()[order] for c in USED_COLUMNS}
+    return cols, order if kept_rows is None else kept_rows[order]
 
 
 def _distance(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
