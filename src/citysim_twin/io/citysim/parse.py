@@ -10,6 +10,8 @@ NaN (dropped rows, warned). A Parquet file in CitySim's schema is read with pyar
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import polars as pl
@@ -25,7 +27,7 @@ BLANK_TEXT: tuple[str, ...] = ("nan", "null", "na")
 """Cell texts (lower case) that mean "no value" rather than "not a number"."""
 
 
-def read_raw(path, source: str) -> tuple[pl.DataFrame, list[Problem]]:
+def read_raw(path: Path, source: str) -> tuple[pl.DataFrame, list[Problem]]:
     """The used (and Lat/Lon) columns of one CitySim file as a float64 frame under their
     official names, and the header warnings. Raises :class:`DataValidationError` on errors."""
     table = None
@@ -43,18 +45,17 @@ def read_raw(path, source: str) -> tuple[pl.DataFrame, list[Problem]]:
     mapping = read_columns(mapping)
     if table is not None:
         arrays, errors = _columns_from_table(table.select(list(mapping.values())), mapping, source)
-        frame = None
     else:
         frame = _scan_csv(path, mapping)
-        arrays, errors = ({}, []) if frame is not None else _read_csv_checked(path, mapping, source)
+        if frame is not None:
+            return frame, warnings
+        arrays, errors = _read_csv_checked(path, mapping, source)
     if errors:
         raise DataValidationError(errors)
-    if frame is None:
-        frame = pl.DataFrame({name: pl.Series(name, a, pl.Float64) for name, a in arrays.items()})
-    return frame, warnings
+    return pl.DataFrame([pl.Series(name, a, pl.Float64) for name, a in arrays.items()]), warnings
 
 
-def _scan_csv(path, mapping: dict[str, str]) -> pl.DataFrame | None:
+def _scan_csv(path: Path, mapping: dict[str, str]) -> pl.DataFrame | None:
     """Fast path: the mapped columns as float64 under their official names, or None when the
     file needs the checking reader (a parse failure or any empty cell)."""
     names = list(mapping.values())
@@ -95,7 +96,7 @@ def _columns_from_table(table: pa.Table, mapping: dict[str, str], source: str
     return arrays, errors
 
 
-def _read_csv_checked(path, mapping: dict[str, str], source: str
+def _read_csv_checked(path: Path, mapping: dict[str, str], source: str
                       ) -> tuple[dict[str, np.ndarray], list[Problem]]:
     """The pyarrow path: typed read first; when that fails, a read as text that names every
     ragged row and every cell that is not a number."""
@@ -110,7 +111,7 @@ def _read_csv_checked(path, mapping: dict[str, str], source: str
         pass  # locate every bad cell / row below
     errors: list[Problem] = []
 
-    def bad_row(row) -> str:
+    def bad_row(row: pacsv.InvalidRow) -> str:
         where = f"row {row.number - 1}" if row.number is not None else "a row"
         errors.append(Problem(source, f"{where} has {row.actual_columns} field(s), expected "
                               f"{row.expected_columns}: {row.text[:60]!r}",
