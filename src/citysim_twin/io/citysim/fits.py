@@ -23,6 +23,7 @@ SCALE_SAMPLE = 100_000
 """Rows (evenly strided) used for the pixel-scale fit of one file."""
 MAX_LATITUDE_DEG = 90.0
 MAX_LONGITUDE_DEG = 180.0
+_KEPT = "__kept"
 
 
 def sample_stride(rows: int, target: int) -> int:
@@ -50,14 +51,15 @@ def latlon_sample(frame: pl.DataFrame, keep: pl.Expr | None, warnings: list[Prob
     (with a warning) when fewer than two points are usable."""
     if not all(c in frame.columns for c in FIT_LATLON_COLUMNS):
         return None
-    sampled = frame.gather_every(sample_stride(frame.height, FIT_SAMPLE))
+    kept = pl.lit(True) if keep is None else keep
+    sampled = (frame.select("carCenterXft", "carCenterYft", *FIT_LATLON_COLUMNS, kept.alias(_KEPT))
+               .gather_every(sample_stride(frame.height, FIT_SAMPLE)))
     lat = sampled.get_column("carCenterLat").to_numpy()
     lon = sampled.get_column("carCenterLon").to_numpy()
     ok = (np.isfinite(lat) & np.isfinite(lon)
           & (np.abs(lat) <= MAX_LATITUDE_DEG) & (np.abs(lon) <= MAX_LONGITUDE_DEG))
     ok &= (lat != 0) | (lon != 0)  # 0, 0: no position
-    if keep is not None:
-        ok &= sampled.select(keep).to_series().to_numpy()
+    ok &= sampled.get_column(_KEPT).to_numpy()
     if ok.sum() < 2:
         warnings.append(Problem(source, "Lat/Lon present but unusable; approximate "
                                 "georeference kept", column="carCenterLat"))
