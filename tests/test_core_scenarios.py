@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 
+from citysim_twin.cli import main
 from citysim_twin.errors import ScenarioError
 from citysim_twin.geo import fit_similarity
 from citysim_twin.scenario import list_sites, load_scenario
@@ -86,8 +87,6 @@ def test_sites_command_lists_the_five_sites(entry):
 
 
 def test_user_errors_exit_2_with_the_message_verbatim(tmp_path, capsys):
-    from citysim_twin.cli import main
-
     bad = tmp_path / "bad.toml"
     bad.write_text('[site]\nkind = "river"\n')
     assert main(["info", str(bad)]) == 2
