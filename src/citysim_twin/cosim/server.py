@@ -11,6 +11,7 @@ breaks the framing beyond repair; in every case the recorder writes the outputs.
 
 from __future__ import annotations
 
+import gc
 import logging
 import socket
 import time
@@ -92,6 +93,10 @@ class CosimServer:
         listener = self._listener
         assert listener is not None  # bind() set it
         listener.settimeout(self.options.accept_timeout_s)
+        # Everything allocated so far (modules, network, SUMO start-up) lives for the whole run:
+        # keep it out of the cyclic garbage collector's scans, which would otherwise walk it
+        # again and again during the lockstep loop (≈ 5 % of the server's time per step).
+        gc.freeze()
         reason = END_NO_CLIENT
         try:
             try:
