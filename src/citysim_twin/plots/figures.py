@@ -54,6 +54,8 @@ MIN_ROWS_PER_SPEED_CELL = 3
 """A speed-heatmap cell needs this many rows to be drawn."""
 MAX_SEGMENTS_PER_LANE = 20_000
 """Line segments drawn per lane in a space-time diagram (rows are decimated above it)."""
+PANEL_TIME_SAMPLES = 800
+"""Rows kept per track are at least (time span / 800) apart: about one per pixel column."""
 LANES_PER_SPACETIME = 12
 """Panels (lanes) per space-time figure; an approach with more lanes gets more figures."""
 DETECTOR_SPACING_M = 50.0
@@ -212,15 +214,17 @@ def speed_heatmap(data: SiteData) -> Drawn:
 
 
 # ---- space-time ----------------------------------------------------------------------------
-def decimated_segments(st: SpaceTime, max_segments: int = MAX_SEGMENTS_PER_LANE
-                       ) -> tuple[np.ndarray, np.ndarray, int]:
+def decimated_segments(st: SpaceTime, max_segments: int = MAX_SEGMENTS_PER_LANE,
+                       min_step_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, int]:
     """((m, 2, 2) line segments in (t, station), (m,) speed [m/s] at each start, step k): every
     k-th row of each track (and its last), joined where consecutive kept rows are close in
-    time."""
+    time. k keeps the segments ≤ ``max_segments`` and the kept rows ≥ ``min_step_s`` apart."""
     n = len(st.t)
     if n < 2:
         return np.empty((0, 2, 2)), np.empty(0), 1
-    k = max(1, math.ceil(n / max_segments))
+    row_s = float(np.median(np.diff(st.t[: min(n, 1000)]))) if n > 1 else 0.0
+    by_time = round(min_step_s / row_s) if row_s > 0 else 1
+    k = max(1, math.ceil(n / max_segments), by_time)
     first = np.r_[True, st.track[1:] != st.track[:-1]]
     last = np.r_[st.track[1:] != st.track[:-1], True]
     starts = np.flatnonzero(first)
@@ -310,13 +314,17 @@ def _space_time_figure(data: SiteData, direction: str, lanes: list[int], t_all: 
     lanes_summary: dict[str, dict] = {}
     values: dict[int, SpaceTime] = {}
     with site_style() as plt:
-        fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 2.9 * nrows + 0.8),
-                                 squeeze=False, layout="constrained")
+        fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols + 1.2, 2.6 * nrows + 1.0),
+                                 squeeze=False, sharex=True)
+        # fixed margins: constrained layout's text measuring dominates big panel grids
+        fig.subplots_adjust(left=0.9 / (4.6 * ncols + 1.2), right=1.0 - 1.6 / (4.6 * ncols + 1.2),
+                            bottom=0.6 / (2.6 * nrows + 1.0), top=1.0 - 0.8 / (2.6 * nrows + 1.0),
+                            wspace=0.25, hspace=0.35)
         for ax, lane in zip(axes.flat, lanes, strict=False):
             axis = data.axes[lane]
             st = space_time(data.tracks, t_all, axis, data.lane_rows.get(lane))
             values[lane] = st
-            seg, speed, k = decimated_segments(st)
+            seg, speed, k = decimated_segments(st, min_step_s=(t1 - t0) / PANEL_TIME_SAMPLES)
             ax.add_collection(LineCollection(seg, array=speed * 3.6, cmap=SPEED_CMAP, norm=norm,
                                              linewidths=0.6))
             movement = lane_movement(data, lane) if data.is_intersection else None
@@ -330,9 +338,12 @@ def _space_time_figure(data: SiteData, direction: str, lanes: list[int], t_all: 
             ax.set_xlim(t0, t1)
             ax.set_ylim(min(0.0, st.station_range[0]), max(axis.length + bar, st.station_range[1]))
             label = f"lane {lane}" + (f" ({movement})" if movement else "")
-            ax.set_title(label)
-            ax.set_xlabel("time [s]")
-            ax.set_ylabel("distance along lane [m]")
+            ax.set_title(label, fontsize=9)
+            if ax.get_subplotspec().is_last_row() or ax is axes.flat[len(lanes) - 1]:
+                ax.set_xlabel("time [s]")
+                ax.tick_params(labelbottom=True)
+            if ax.get_subplotspec().is_first_col():
+                ax.set_ylabel("distance along lane [m]")
             lanes_summary[str(lane)] = {
                 "rows": len(st.t), "vehicles": int(np.unique(st.track).size),
                 "t_range_s": list(st.t_range), "station_range_m": list(st.station_range),
@@ -342,7 +353,9 @@ def _space_time_figure(data: SiteData, direction: str, lanes: list[int], t_all: 
         for ax in list(axes.flat)[len(lanes):]:
             ax.set_visible(False)
         sm = plt.cm.ScalarMappable(norm=norm, cmap=SPEED_CMAP)
-        fig.colorbar(sm, ax=axes, shrink=0.8, label="speed [km/h]")
+        cax = fig.add_axes((1.0 - 1.2 / (4.6 * ncols + 1.2), 0.15, 0.15 / (4.6 * ncols + 1.2),
+                            0.7))
+        fig.colorbar(sm, cax=cax, label="speed [km/h]")
         fig.suptitle(title + (" (stop-line bar: signal state)" if data.signals else ""))
         png = figure_png(fig)
     summary = {"what": f"time vs distance along each {direction} lane, colour = speed",
