@@ -23,8 +23,10 @@ from citysim_twin.pipeline.cosim import CosimJob, CosimResult, cosim
 from citysim_twin.pipeline.export import ExportJob, ExportJobResult, export
 from citysim_twin.pipeline.georef import RecordingRead, network_for, read_recording
 from citysim_twin.pipeline.info import InfoJob, SitesResult, info, sites
+from citysim_twin.pipeline.plot import PlotJob, PlotResult, plot
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.pipeline.replay import ReplayJob, ReplayResult, replay
+from citysim_twin.pipeline.report import ReportJob, ReportResult, report
 from citysim_twin.pipeline.synthesize import SynthesizeJob, SynthesizeResult, synthesize
 
 __all__ = [
@@ -34,4 +36,5 @@ __all__ = [
     "SynthesizeResult", "build", "calibrate", "conflicts", "cosim", "export", "info",
     "network_for", "no_progress", "read_recording", "replay", "resolve_recording", "sites",
     "synthesize",
+    "PlotJob", "PlotResult", "ReportJob", "ReportResult", "plot", "report",
 ]
