@@ -2,7 +2,8 @@
 
 Both are ``concurrent.futures`` executors: :func:`open_executor` yields one. The local pool uses
 the ``spawn`` start method (never fork a process that may hold libsumo). ``--scheduler
-tcp://HOST:PORT`` connects to a running Dask scheduler and uses ``Client.get_executor()``; its
+tcp://HOST:PORT`` connects to a running Dask scheduler (address checked first, connect timeout
+:data:`CONNECT_TIMEOUT_S`) and uses ``Client.get_executor()``; its
 workers must run one thread each (``dask worker --nthreads 1``) whenever SUMO-in-the-loop
 backends are used, because libsumo holds one simulation per process and is not thread-safe.
 
@@ -18,6 +19,7 @@ from collections.abc import Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
+from urllib.parse import urlsplit
 
 from citysim_twin.calibration.fit import DESettings, fit_pairs
 from citysim_twin.calibration.models import get_model
@@ -47,10 +49,42 @@ def run_chunk(task: ChunkTask) -> list[dict]:
     return [f.to_json() for f in fits]
 
 
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss")
+"""Dask transport schemes of ``--scheduler SCHEME://HOST:PORT`` (plus ``inproc://``)."""
+CONNECT_TIMEOUT_S = 10.0
+"""How long connecting to a ``--scheduler`` may take before calibrate gives up [s]."""
+
+
+def check_scheduler_address(address: str) -> str:
+    """``address`` when it is ``SCHEME://HOST:PORT`` (port 1–65535) or ``inproc://…``.
+
+    Checked without any network traffic, so a typo fails at once instead of after a connect
+    timeout (``UserInputError`` naming ``--scheduler``).
+    """
+    usage = f"--scheduler must look like tcp://HOST:PORT, got {address!r}"
+    scheme, sep, rest = address.partition("://")
+    if scheme == "inproc" and sep and rest:
+        return address
+    if scheme not in SCHEDULER_SCHEMES or not sep:
+        raise UserInputError(usage)
+    try:
+        parts = urlsplit(address)
+        port = parts.port
+    except ValueError:
+        raise UserInputError(f"{usage} (the port must be a number 1-65535)") from None
+    if not parts.hostname:
+        raise UserInputError(f"{usage} (no host)")
+    if port is None or not 1 <= port <= 65535:
+        raise UserInputError(f"{usage} (the port must be a number 1-65535)")
+    if parts.path not in ("", "/") or parts.query or parts.fragment or parts.username:
+        raise UserInputError(f"{usage} (nothing may follow the port)")
+    return address
+
+
 def check_executor_options(scheduler: str | None, workers: int) -> None:
     """Validate ``--scheduler`` / ``--workers`` before any work starts (``UserInputError``)."""
-    if scheduler and not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
-        raise UserInputError(f"--scheduler must look like tcp://HOST:PORT, got {scheduler!r}")
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
     if not scheduler and workers < 1:
         raise UserInputError(f"--workers must be >= 1, got {workers}")
 
@@ -75,7 +109,7 @@ def _dask(address: str, needs_sumo: bool):
     except ImportError as exc:  # pragma: no cover - dask[distributed] is a dependency
         raise UserInputError(f"--scheduler needs dask[distributed]: {exc}") from None
     try:
-        client = Client(address, timeout="10s")
+        client = Client(address, timeout=f"{CONNECT_TIMEOUT_S:g}s")
     except (OSError, TimeoutError) as exc:
         raise UserInputError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
     try:

@@ -199,6 +199,7 @@ def calibrate(
     recording: str | Path | None = None,
     report_extra: dict | None = None,
     on_chunk: Callable[[int], None] | None = None,
+    staging: str | Path | None = None,
 ) -> dict:
     """Calibrate ``config.model`` on a site's canonical ``tracks``; write outputs; return the
     report.
@@ -206,7 +207,9 @@ def calibrate(
     ``truth``: the recording's ground truth (synthetic recordings), compared with the fit;
     ``recording``: where the tracks came from (default ``tracks.attrs['source']``);
     ``report_extra``: further report keys (e.g. the georeference). Which recording to read is
-    the caller's choice (:func:`citysim_twin.pipeline.calibrate`).
+    the caller's choice (:func:`citysim_twin.pipeline.calibrate`). ``staging``: write the outputs
+    there instead of ``<out_dir>/<site>/`` (the caller swaps them in); the checkpoint always
+    lives in ``<out_dir>/<site>/.checkpoint``, so an interrupted run keeps its fits.
     """
     t0 = time.perf_counter()
     model = get_model(config.model)
@@ -229,19 +232,23 @@ def calibrate(
     checkpoint = Checkpoint(site_dir / ".checkpoint", config.key(pairs))
     run = fit_all(pairs, config, checkpoint, scheduler=scheduler, workers=workers,
                   on_chunk=on_chunk)
-    report = summarise(scenario, config, model, backend, pairs, pair_report, run, truth, site_dir)
+    write_dir = site_dir if staging is None else Path(staging)
+    report = summarise(scenario, config, model, backend, pairs, pair_report, run, truth, write_dir,
+                       checkpoint_dir=checkpoint.path.parent)
     report["recording"] = str(recording) if recording else tracks.attrs.get("source")
     report["synthetic"] = bool(tracks.attrs.get("synthetic", False))
     report.update(report_extra or {})
     report["seconds"] = time.perf_counter() - t0
-    write_json(site_dir / "calibration_report.json", report)
+    write_json(write_dir / "calibration_report.json", report)
     checkpoint.remove()
     return report
 
 
 def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, run: FitRun,
-              truth: Truth | None, site_dir: Path) -> dict:
-    """Split, class estimates, validation, truth comparison; writes vTypes, table, plots."""
+              truth: Truth | None, site_dir: Path, *, checkpoint_dir: Path | None = None) -> dict:
+    """Split, class estimates, validation, truth comparison; writes vTypes, table, plots (into
+    ``site_dir``; ``checkpoint_dir``, default ``site_dir/.checkpoint``, named when no fit is
+    usable)."""
     objective = config.objective
     fits = {f.pair_id: f for f in run.fits}
     is_val = {p.pair_id: aggregate.is_validation(config.seed, p.follower_id, config.val_fraction)
@@ -257,7 +264,8 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
     if aggregate.GLOBAL not in estimates:
         raise UserInputError(
             f"none of the {len(train)} training pair(s) has a usable fit (objective <= "
-            f"{config.max_pair_cost:g}, no collision); see {site_dir}/.checkpoint for the fits"
+            f"{config.max_pair_cost:g}, no collision); see "
+            f"{checkpoint_dir or site_dir / '.checkpoint'} for the fits"
         )
 
     def class_params(p: Pair) -> dict[str, float]:

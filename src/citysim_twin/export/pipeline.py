@@ -3,17 +3,14 @@
 :func:`export_network` is the recipe (the export *job* — which network, which tracks, which
 georeference — is :func:`citysim_twin.pipeline.export`): read the net → build the scene →
 write USD (tiled into payloads above a triangle threshold) → optional OpenDRIVE / glTF /
-animated traffic → validate → ``export_report.json``. Everything is written into a temporary
-folder first and then moved into ``out_dir``, so an interrupted export never leaves
-half-written files.
+animated traffic → validate → ``export_report.json``. Everything is written into a staging folder first and
+swapped into ``out_dir`` as one set, the report last (:class:`citysim_twin.fileio.OutputSet`),
+so an interrupted or disk-full export never leaves half-written files.
 """
 
 from __future__ import annotations
 
 import logging
-import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +27,7 @@ from citysim_twin.export.scene import build_scene
 from citysim_twin.export.traffic import write_traffic_stage
 from citysim_twin.export.usd_stage import write_stage
 from citysim_twin.export.validate import validate_stage
-from citysim_twin.fileio import write_json
+from citysim_twin.fileio import OutputSet, write_json
 from citysim_twin.geo import Georeference
 
 log = logging.getLogger(__name__)
@@ -106,7 +103,6 @@ def export_network(
         raise UserInputError(f"unknown export format(s) {sorted(unknown)}; choose from {FORMATS}")
     net_file = Path(net_file)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     # read, scene, USD (always written), other formats, traffic, checks
     steps = 4 + len(set(formats) - {"usd"}) + (tracks is not None)
     with progress_task(f"export {name}", steps) as advance:
@@ -122,8 +118,9 @@ def export_network(
         log.info("%s: %d parts, %d triangles%s", name, len(scene.parts), scene.triangles,
                  f", tiled at {tile_size:g} m" if tiled else "")
         advance()
-        tmp = Path(tempfile.mkdtemp(prefix=f".{name}.export.", dir=out_dir))
-        try:
+        with OutputSet(out_dir, "export", last=[REPORT_NAME],
+                       stale=[f"{name}_tiles"]) as outputs:  # an earlier tiled export's tiles
+            tmp = outputs.path
             files: dict[str, list[Path]] = {}
             usd_name = f"{name}.usda" if usda else f"{name}.usdc"
             written = write_stage(scene, tmp / usd_name, info, tiled=tiled)
@@ -164,32 +161,6 @@ def export_network(
             } | (report_extra or {})
             write_json(tmp / REPORT_NAME, report)
             files["report"] = [tmp / REPORT_NAME]
-            final = _move_into_place(tmp, out_dir, files)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+        final = {kind: [outputs.final(p) for p in paths] for kind, paths in files.items()}
     return ExportResult(final, report)
 
-
-def _move_into_place(tmp: Path, out_dir: Path, files: dict[str, list[Path]]) -> dict[str, list[Path]]:
-    """Rename the finished outputs from the temporary folder into ``out_dir``."""
-    final: dict[str, list[Path]] = {}
-    tile_dirs = {p.parent for p in files.get("tiles", [])}
-    stale = out_dir / f"{files['usd'][0].stem}_tiles"
-    if not tile_dirs and stale.is_dir():  # an earlier tiled export of the same map
-        shutil.rmtree(stale)
-    for d in sorted(tile_dirs):
-        target = out_dir / d.name
-        if target.exists():
-            shutil.rmtree(target)
-        os.replace(d, target)
-    for kind, paths in files.items():
-        moved = []
-        for p in paths:
-            if kind == "tiles":
-                moved.append(out_dir / p.parent.name / p.name)
-                continue
-            target = out_dir / p.name
-            os.replace(p, target)
-            moved.append(target)
-        final[kind] = moved
-    return final

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.network import BuiltNetwork, build_osm_extract, build_site
-from citysim_twin.pipeline.common import JobResult, Progress, no_progress
+from citysim_twin.pipeline.common import JobResult, Progress, check_name, no_progress, site_folder
 from citysim_twin.pipeline.georef import network_georef, read_recording
 from citysim_twin.scenario import load_scenario
 
@@ -41,18 +41,20 @@ def build(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
     """Build a network; see :class:`BuildJob`."""
     out = Path(job.out)
     if job.site is None:
+        if job.osm and job.name is not None:
+            check_name(job.name, "--name")
         if not (job.osm and job.name):
             raise UserInputError("give a SITE, or --osm FILE --name NAME for a plain network")
         if job.data is not None:
             raise UserInputError("--data needs a SITE (its recording's georeference)")
-        folder = out / job.name
+        folder = site_folder(out, job.name, "--name")
         with progress(f"building {job.name} from {job.osm}", None):
             report = build_osm_extract(job.osm, job.name, folder)
         return BuildResult(report, _outputs(folder, job.name), folder=folder)
     if job.name:
         raise UserInputError("--name is only for plain builds (--osm FILE --name NAME, no SITE)")
     scenario = load_scenario(job.site)
-    folder = out / scenario.name
+    folder = site_folder(out, scenario.name)
     georef = None
     if job.data is not None:
         georef, _difference = network_georef(scenario, read_recording(scenario, job.data))

@@ -6,13 +6,15 @@ import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from citysim_twin.calibration.executors import check_executor_options
 from citysim_twin.calibration.objective import Objective
 from citysim_twin.calibration.pairs import PairOptions
 from citysim_twin.calibration.run import CalibrationConfig
 from citysim_twin.calibration.run import calibrate as calibrate_tracks
 from citysim_twin.calibration.truth import load_truth
 from citysim_twin.errors import UserInputError
-from citysim_twin.pipeline.common import JobResult
+from citysim_twin.fileio import OutputSet
+from citysim_twin.pipeline.common import JobResult, site_folder
 from citysim_twin.pipeline.georef import read_recording, recording_entry
 from citysim_twin.scenario import load_scenario
 
@@ -41,8 +43,12 @@ class CalibrateJob:
 
     def config(self) -> CalibrationConfig:
         """The calibration settings (validated; messages name the CLI option)."""
-        if self.speed_weight < 0:
+        if not (0 <= self.speed_weight < float("inf")):
             raise UserInputError(f"--speed-weight must be >= 0, got {self.speed_weight}")
+        if not (0 <= self.val_fraction < 1):
+            raise UserInputError(f"--val-fraction must be in [0, 1), got {self.val_fraction}")
+        if self.max_pairs is not None and self.max_pairs < 1:
+            raise UserInputError(f"--max-pairs must be >= 1, got {self.max_pairs}")
         return CalibrationConfig(
             model=self.model,
             pairs=replace(PairOptions(), min_duration_s=self.min_duration).validate(),
@@ -57,19 +63,23 @@ class CalibrateJob:
 def calibrate(job: CalibrateJob) -> JobResult:
     """Read the recording (and its ground truth, when synthetic), calibrate, write outputs.
 
-    ``report`` = ``calibration_report.json``; ``outputs``: report, vTypes, pairs table, plots.
+    ``report`` = ``calibration_report.json``; ``outputs``: report, vTypes, pairs table, plots,
+    staged and swapped in as one set, the report last (the checkpoint of finished pair fits
+    stays in ``<out>/<site>/.checkpoint`` whatever happens).
     """
     config = job.config()
+    check_executor_options(job.scheduler, job.workers)
     scenario = load_scenario(job.site)
+    site_dir = site_folder(job.out, scenario.name)
     recording = read_recording(scenario, job.data)
     log.info("calibrate %s (%s): %s", scenario.name, config.model, recording.label)
     truth = load_truth(recording.path, {f.segment: f.path for f in recording.read.files})
-    report = calibrate_tracks(
-        scenario, config, tracks=recording.tracks, truth=truth, out_dir=job.out,
-        scheduler=job.scheduler, workers=job.workers, recording=recording.path,
-        report_extra={"georeference": recording_entry(recording)},
-    )
-    site_dir = Path(job.out) / scenario.name
+    with OutputSet(site_dir, "calibrate", last=["calibration_report.json"]) as staged:
+        report = calibrate_tracks(
+            scenario, config, tracks=recording.tracks, truth=truth, out_dir=job.out,
+            scheduler=job.scheduler, workers=job.workers, recording=recording.path,
+            report_extra={"georeference": recording_entry(recording)}, staging=staged.path,
+        )
     files = report["files"]
     outputs = {"calibration_report.json": site_dir / "calibration_report.json",
                files["vtypes"]: site_dir / files["vtypes"],

@@ -9,9 +9,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from citysim_twin.errors import UserInputError
-from citysim_twin.pipeline.common import JobResult
+from citysim_twin.fileio import OutputSet
+from citysim_twin.pipeline.common import JobResult, site_folder
 from citysim_twin.pipeline.georef import read_recording, read_track_file, recording_entry
 from citysim_twin.safety.analysis import (
+    REPORT_JSON,
     ConflictAnalysis,
     ConflictParams,
     analyse_conflicts,
@@ -28,7 +30,8 @@ class ConflictsJob:
     """``data`` (recording) or ``tracks`` (one file) or neither (the site's default recording);
     ``compare``: (A observed, B simulated), each a track file, recording or conflicts output
     folder. Thresholds ``ttc``/``pet`` [s], sampling ``step`` [s]; ``bootstrap`` resamples and
-    ``seed`` of a comparison. Outputs: ``out/<site>/`` (comparison: ``out/<site>/compare/``)."""
+    ``seed`` of a comparison. Outputs: ``out/<site>/`` (comparison: ``out/<site>/compare/``),
+    staged and swapped in as one set, the report last (:class:`citysim_twin.fileio.OutputSet`)."""
 
     site: str
     out: Path = Path("out")
@@ -66,9 +69,9 @@ class ConflictsResult(JobResult):
 
 def conflicts(job: ConflictsJob) -> ConflictsResult:
     """Analyse (or compare) conflicts and write the outputs; see :class:`ConflictsJob`."""
-    scenario = load_scenario(job.site)
     params = job.params()
-    out_dir = Path(job.out) / scenario.name
+    scenario = load_scenario(job.site)
+    out_dir = site_folder(job.out, scenario.name)
     if job.compare:
         folder = out_dir / "compare"
         comparison = compare_sources(job.compare[0], job.compare[1], scenario, params, folder,
@@ -84,7 +87,9 @@ def conflicts(job: ConflictsJob) -> ConflictsResult:
     t0 = time.perf_counter()
     analysis = analyse_conflicts(recording.tracks, scenario, params, label=recording.label)
     analysis.report["georeference"] = recording_entry(recording)
-    paths = write_conflict_outputs(analysis, out_dir)
+    with OutputSet(out_dir, "conflicts", last=[REPORT_JSON]) as outputs:
+        staged = write_conflict_outputs(analysis, outputs.path)
+    paths = {role: outputs.final(path) for role, path in staged.items()}
     seconds = time.perf_counter() - t0
     return ConflictsResult(analysis.report, paths, analysis=analysis, folder=out_dir,
                            seconds=seconds)

@@ -24,7 +24,7 @@ from citysim_twin.cosim.run import (
 )
 from citysim_twin.cosim.server import ServerOptions
 from citysim_twin.errors import UserInputError
-from citysim_twin.pipeline.common import JobResult
+from citysim_twin.pipeline.common import JobResult, site_folder
 from citysim_twin.pipeline.georef import network_for, read_recording, recording_entry
 from citysim_twin.scenario import load_scenario
 
@@ -97,7 +97,7 @@ def cosim(job: CosimJob,
     called once the server is bound (clients may connect from then on)."""
     job.check()
     scenario = load_scenario(job.site)
-    out_dir = Path(job.out) / scenario.name / "cosim"
+    out_dir = site_folder(job.out, scenario.name) / "cosim"
     settings = CosimSettings(
         mode=job.mode, step_length=job.step_length, begin=job.begin, seed=job.seed,
         flow_veh_per_hour=job.flow_rate, net_file=job.network, data_dir=job.data, fcd=job.fcd,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from citysim_twin.export.pipeline import (
 )
 from citysim_twin.geo import Georeference
 from citysim_twin.io.citysim import read_tracks
-from citysim_twin.pipeline.common import JobResult
+from citysim_twin.pipeline.common import JobResult, check_name, check_out_root, site_folder
 from citysim_twin.pipeline.georef import (
     SCENARIO_ESTIMATE,
     RecordingRead,
@@ -65,8 +66,23 @@ class ExportJobResult(JobResult):
         return bool(self.report.get("validation_errors"))
 
 
+def check_export_job(job: ExportJob) -> None:
+    """Refuse impossible options before any work (messages name the option)."""
+    if job.tile_size is not None and not (0 < job.tile_size < math.inf):
+        raise UserInputError(f"--tile-size {job.tile_size}: the tile edge must be a finite "
+                             "number of metres > 0")
+    if job.tile_threshold is not None and job.tile_threshold < 1:
+        raise UserInputError(f"--tile-threshold {job.tile_threshold}: the triangle count above "
+                             "which a map is tiled must be >= 1")
+    unknown = sorted(set(job.formats) - set(FORMAT_CHOICES))
+    if unknown:
+        raise UserInputError(f"--format {unknown[0]}: unknown; choose from {FORMAT_CHOICES}")
+    check_out_root(job.out)
+
+
 def export(job: ExportJob) -> ExportJobResult:
     """Export the site's (or the given) network as a 3D base map; see :class:`ExportJob`."""
+    check_export_job(job)
     formats = list(job.formats) or ["all"]
     chosen: set[str] = set()
     for f in formats:
@@ -79,7 +95,7 @@ def export(job: ExportJob) -> ExportJobResult:
             scenario = load_scenario(job.site)
         except UserInputError:
             scenario = None
-        name = scenario.name if scenario else Path(job.site).stem
+        name = scenario.name if scenario else Path(check_name(job.site, "SITE")).stem
         if job.tracks:
             recording = _read_tracks(job.tracks, scenario)
         georef: Georeference | None = (recording.georef if recording else
@@ -98,7 +114,7 @@ def export(job: ExportJob) -> ExportJobResult:
     log.info("export %s: %s (%s georeference)%s", name, net_file, entry["source"],
              f", tracks {recording.label}" if recording else "")
     result = export_network(
-        net_file, Path(job.out) / name, name, georef=georef, osm_file=osm,
+        net_file, site_folder(job.out, name), name, georef=georef, osm_file=osm,
         formats=tuple(f for f in FORMATS if f in chosen), usda="usda" in formats,
         tracks=recording.tracks if recording else None, validate=job.validate,
         tile_size=DEFAULT_TILE_SIZE_M if job.tile_size is None else job.tile_size,

@@ -3,16 +3,16 @@
 Recipe: resolve and read the recording → network in its fitted frame
 (:func:`citysim_twin.pipeline.georef.network_for`) → per-segment signal programmes from the
 recording's own logs → :func:`citysim_twin.replay.run.replay_tracks` → CitySim lane ids of the
-simulated boxes → optional observed-vs-simulated conflict comparison → outputs (staged, renamed
-into ``<out>/<site>/`` at the end).
+simulated boxes → optional observed-vs-simulated conflict comparison → outputs (one
+:class:`citysim_twin.fileio.OutputSet`: staged, swapped into ``<out>/<site>/`` at the end, the
+report last).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import os
-import shutil
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,10 +20,11 @@ from pathlib import Path
 import pandas as pd
 
 from citysim_twin.errors import UserInputError
+from citysim_twin.fileio import OutputSet
 from citysim_twin.geo import Georeference
 from citysim_twin.io.lanes import lane_id_at, lane_polygons_cached
 from citysim_twin.network import BuiltNetwork
-from citysim_twin.pipeline.common import JobResult, Progress, no_progress
+from citysim_twin.pipeline.common import JobResult, Progress, check_out_root, no_progress, site_folder
 from citysim_twin.pipeline.georef import network_for, read_recording
 from citysim_twin.replay.mapmatch import MatchOptions
 from citysim_twin.replay.plan import resample_tracks, step_length_s
@@ -87,12 +88,21 @@ def check_replay_job(job: ReplayJob) -> None:
     if job.network is not None and Path(job.network).is_file():
         raise UserInputError(f"{job.network}: --network of replay is the folder to build (or "
                              "reuse) the site's network in, not a network file")
+    if job.duration is not None and not (0 < job.duration < math.inf):
+        raise UserInputError(f"--duration: the replay duration must be > 0 s, got {job.duration}")
+    if job.step_frames < 1:
+        raise UserInputError(f"--step-frames must be >= 1, got {job.step_frames}")
+    if not (0 < job.max_match_distance < math.inf):
+        raise UserInputError(f"--max-match-distance must be > 0 m, got {job.max_match_distance}")
+    if job.network is not None:
+        check_out_root(job.network, "--network")
 
 
 def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
     """Replay a recording of ``job.site`` in SUMO and write the outputs; see :class:`ReplayJob`."""
     check_replay_job(job)
     scenario = load_scenario(job.site)
+    out_dir = site_folder(job.out, scenario.name)
     step_length_s(job.step_frames, scenario.fps)  # fail early on an impossible step
     recording = read_recording(scenario, job.data)
     framed = network_for(scenario, recording, job.network)
@@ -105,11 +115,11 @@ def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
         t0 = tracks.groupby("segment")["t"].transform("min")
         tracks = tracks[tracks["t"] - t0 <= job.duration].reset_index(drop=True)
     simulate = select_vehicles(tracks, job.simulate_ids) if job.simulate_ids else set()
-    out_dir = Path(job.out) / scenario.name
-    out_dir.mkdir(parents=True, exist_ok=True)
-    staged = Path(tempfile.mkdtemp(prefix=".replay.", suffix=".tmp", dir=out_dir))
-    try:
-        signals, segment_tls = signal_programmes(recording.path, scenario, built, staged)
+    stale = ["replay_vehicles.csv", "replay_fcd*.xml"]  # of an earlier run in another mode
+    with OutputSet(out_dir, "replay", last=["replay_report.json"], stale=stale) as outputs:
+        work = outputs.path / ".work"  # signal programmes and SUMO's FCD while it runs
+        work.mkdir()
+        signals, segment_tls = signal_programmes(recording.path, scenario, built, work)
         options = ReplayOptions(
             mode=job.mode,
             simulate_ids=simulate,
@@ -117,7 +127,7 @@ def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
             vtypes_file=Path(job.vtypes) if job.vtypes else None,
             additional=[] if segment_tls else ([built.tls_file] if built.tls_file else []),
             segment_additional=segment_tls,
-            fcd_file=staged / "replay_fcd.xml" if job.fcd else None,
+            fcd_file=work / "replay_fcd.xml" if job.fcd else None,
             gui=job.gui,
             seed=job.seed,
             match=MatchOptions(max_distance_m=job.max_match_distance),
@@ -136,9 +146,8 @@ def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
             outcome.report["compare"] = compare_conflicts_of(tracks, outcome, scenario,
                                                              job.step_frames)
         add_lane_ids(outcome.tracks, scenario, built.georef)
-        written = write_outputs(out_dir, outcome, staged=staged)
-    finally:
-        shutil.rmtree(staged, ignore_errors=True)
+        staged = write_outputs(outputs.path, outcome, staged=work)
+    written = [outputs.final(p) for p in staged]
     return ReplayResult(outcome.report, {p.name: p for p in written}, outcome=outcome,
                         network=built)
 

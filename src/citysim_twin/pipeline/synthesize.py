@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from citysim_twin.pipeline.common import JobResult
+from citysim_twin.errors import UserInputError
+from citysim_twin.pipeline.common import JobResult, site_folder
 from citysim_twin.pipeline.recordings import standard_sample_dir
 from citysim_twin.scenario import load_scenario
 from citysim_twin.synth.config import load_synth_config, parse_noise
@@ -27,6 +29,14 @@ class SynthesizeJob:
     demand_scale: float | None = None
     compress: bool = True
 
+    def check(self) -> None:
+        """Refuse impossible options before any work (messages name the option)."""
+        if self.minutes is not None and not (0 < self.minutes < math.inf):
+            raise UserInputError(f"--minutes {self.minutes}: the duration must be > 0 minutes")
+        if self.demand_scale is not None and not (0 < self.demand_scale < math.inf):
+            raise UserInputError(f"--demand-scale must be a finite number > 0, got "
+                                 f"{self.demand_scale}")
+
 
 @dataclass
 class SynthesizeResult(JobResult):
@@ -38,9 +48,10 @@ class SynthesizeResult(JobResult):
 
 def synthesize(job: SynthesizeJob) -> SynthesizeResult:
     """Simulate the site and write its recording, ground truth and metadata; see the job."""
+    job.check()
     scenario = load_scenario(job.site)
     noise = parse_noise(job.noise, load_synth_config(scenario).noise)
-    out = standard_sample_dir(scenario) if job.out is None else Path(job.out) / scenario.name
+    out = standard_sample_dir(scenario) if job.out is None else site_folder(job.out, scenario.name)
     t0 = time.perf_counter()
     meta = synthesize_recording(scenario, out, minutes=job.minutes, seed=job.seed, noise=noise,
                                 demand_scale=job.demand_scale, compress=job.compress)
