@@ -21,7 +21,8 @@ hallway refactor (issue 13):
    session in a subprocess.
 6. the features that work on a built net or a track table: ``synth`` (synthetic recordings),
    ``replay`` (tracks → SUMO), ``safety`` (conflicts), ``export`` (3D maps).
-7. ``calibration`` and ``cosim``: built from replay/pair simulations and exports.
+7. ``calibration`` and ``cosim``: built from replay/pair simulations and exports; ``plots`` (site
+   figures and the HTML landing page: draws track tables with safety's figure helpers).
 8. ``pipeline`` (one function per job, including which recording a job reads: resolving one may
    synthesise a sample and build a network), ``recordings`` (the former home of that, an alias of
    ``pipeline.recordings``) and ``testing`` (fixtures for tests and benchmarks: nothing in the
@@ -50,7 +51,7 @@ LAYERS: dict[str, int] = {
     "io": 4, "sumo": 4,
     "network": 5,
     "synth": 6, "replay": 6, "safety": 6, "export": 6,
-    "calibration": 7, "cosim": 7,
+    "calibration": 7, "cosim": 7, "plots": 7,
     "pipeline": 8, "recordings": 8, "testing": 8,
     "commands": 9, "cli": 9, "__main__": 9,
 }
