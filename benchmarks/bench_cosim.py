@@ -34,6 +34,7 @@ import argparse
 import contextlib
 import json
 import math
+import multiprocessing as mp
 import os
 import re
 import statistics
@@ -55,6 +56,7 @@ from citysim_twin.cosim.protocol import parse_step, vehicle_count, vehicle_recor
 from citysim_twin.cosim.run import FLOWS_FILE, resolve_network
 from citysim_twin.cosim.server import ego_commands
 from citysim_twin.scenario import load_scenario
+from citysim_twin.sumo import session
 from citysim_twin.sumo.session import sumo_args, sumo_binary
 
 SITE = "intersection_a"
@@ -204,6 +206,68 @@ def process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def sumo_read_costs(mode: str, args: list[str], vehicles: int, steps: int = 300) -> dict:
+    """Where a libsumo reader's time goes (run in a spawned process, one simulation each):
+    median ``simulationStep`` time and median time to read the 4 dynamic variables of every
+    vehicle [ms], ``mode``: ``getters`` (no subscription, per-vehicle getters after the step),
+    ``subscriptions`` (one per vehicle, as the bridge) or ``context`` (one context subscription
+    covering the whole net)."""
+    sumo = session.start(args)
+    tc = sumo.constants
+    variables = [tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS]
+    veh = sumo.vehicle
+
+    def subscribe_new() -> None:
+        if mode == "subscriptions":
+            for vid in sumo.simulation.getDepartedIDList():
+                veh.subscribe(vid, variables)
+
+    def read() -> object:
+        if mode == "subscriptions":
+            return veh.getAllSubscriptionResults()
+        if mode == "context":
+            return sumo.junction.getAllContextSubscriptionResults()
+        return [(veh.getPosition3D(v), veh.getAngle(v), veh.getSpeed(v), veh.getSignals(v))
+                for v in veh.getIDList()]
+
+    for _ in range(20000):
+        sumo.simulationStep()
+        subscribe_new()
+        if veh.getIDCount() >= vehicles:
+            break
+    if mode == "context":
+        sumo.junction.subscribeContext(sumo.junction.getIDList()[0], tc.CMD_GET_VEHICLE_VARIABLE,
+                                       1e6, variables)
+    step_t, read_t, counts = [], [], []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        sumo.simulationStep()
+        t1 = time.perf_counter()
+        subscribe_new()
+        t2 = time.perf_counter()
+        read()
+        step_t.append(t1 - t0)
+        read_t.append(time.perf_counter() - t2)
+        counts.append(veh.getIDCount())
+    session.close(sumo)
+    return {"step_ms": 1e3 * statistics.median(step_t), "read_ms": 1e3 * statistics.median(read_t),
+            "vehicles_median": statistics.median(counts)}
+
+
+def read_cost_breakdown(args: list[str], vehicles: int) -> dict:
+    """:func:`sumo_read_costs` for each way of reading, alternating rounds of fresh processes."""
+    ctx = mp.get_context("spawn")
+    out: dict[str, list[dict]] = {m: [] for m in ("getters", "subscriptions", "context")}
+    with ctx.Pool(1, maxtasksperchild=1) as pool:
+        for k in range(3):
+            for mode in (list(out) if k % 2 == 0 else list(out)[::-1]):
+                out[mode].append(pool.apply(sumo_read_costs, (mode, args, vehicles)))
+    return {mode: {key: statistics.median(r[key] for r in runs) for key in runs[0]}
+            for mode, runs in out.items()} | {
+        "note": "median of 3 fresh runs each; 'getters': the step has no subscription to "
+                "evaluate, the read is per-vehicle getters; the bridge uses 'subscriptions'"}
+
+
 def check_equal(sides: dict, net_offset, when: str) -> dict:
     """Every side holds the same vehicles at the same positions and the same light states."""
     ref_name = next(iter(sides))
@@ -231,6 +295,8 @@ def main() -> int:
     ap.add_argument("--max-warmup", type=int, default=4000, help="warm-up steps at most")
     ap.add_argument("--block", type=int, default=300, help="steps per timed block")
     ap.add_argument("--repeats", type=int, default=7, help="timed blocks per side (≥ 5)")
+    ap.add_argument("--no-breakdown", action="store_true",
+                    help="leave out where a libsumo reader's time goes (3 × 3 short SUMO runs)")
     ap.add_argument("--spin-s", type=float, default=0.0,
                     help="Client.spin_s of the bridge clients [s] (0: sleep in recv, as TraCI)")
     args = ap.parse_args()
@@ -299,6 +365,7 @@ def main() -> int:
         server_timing = {name: side.close() for name, side in bridges.items()}
         for side in traci_sides.values():
             side.close()
+        breakdown = None if args.no_breakdown else read_cost_breakdown(run_args, args.vehicles)
     results = {"median_step_per_block": bench.result(times),
                "mean_step_per_block": bench.result(means),
                "cpu_per_step_client_plus_sumo_process": bench.result(cpu)}
@@ -318,6 +385,7 @@ def main() -> int:
         "bridge_server_step_ms": {name: {"wall_median": t["server_step_time"]["median_ms"],
                                          "cpu_median": t["server_step_cpu_time"]["median_ms"]}
                                   for name, t in server_timing.items()},
+        "libsumo_read_costs": breakdown,
         "note": ("ratio 'traci_lean/bridge_packed' > 1: the bridge is that many times faster "
                  "per step than the lean TraCI client doing the same work"),
     }

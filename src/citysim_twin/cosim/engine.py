@@ -255,7 +255,8 @@ class CosimEngine:
                 del self.egos[vid]
                 self._static.pop(vid, None)
                 if vid in present:
-                    sumo.vehicle.unsubscribe(vid)  # else the next step fails on its subscription
+                    if self._subscribed:  # else the next step fails on its subscription
+                        sumo.vehicle.unsubscribe(vid)
                     sumo.vehicle.remove(vid)
             for ego, edge in zip(new, edges):
                 self._add_ego(ego, edge)
@@ -297,8 +298,17 @@ class CosimEngine:
         sumo.vehicle.setLaneChangeMode(ego.id, 0)
         log.info("ego %s added on edge %s", ego.id, edge)
 
+    @property
+    def _subscribed(self) -> bool:
+        """Whether vehicles are read through subscriptions: with a replay background, which
+        subscribes its own vehicles and re-subscribes some of them; otherwise the engine reads
+        every vehicle with libsumo's getters after the step — the same values, and cheaper than
+        having SUMO evaluate one subscription per vehicle inside every step."""
+        return hasattr(self.config.background, "advance")
+
     def _subscribe_new(self, ids: Sequence[str]) -> int:
-        """Subscribe vehicles and cache their static properties; returns how many exist."""
+        """Subscribe vehicles (see :attr:`_subscribed`) and cache their static properties;
+        returns how many exist."""
         sumo = self.sumo
         tc = sumo.constants
         variables = [tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SIGNALS]
@@ -306,10 +316,12 @@ class CosimEngine:
             # a superset of what the replay engine subscribes: re-subscribing never drops theirs
             variables += [tc.VAR_POSITION, tc.VAR_LANE_ID]
         veh = sumo.vehicle
+        subscribe = self._subscribed
         known = 0
         for vid in ids:
             try:
-                veh.subscribe(vid, variables)
+                if subscribe:
+                    veh.subscribe(vid, variables)
                 self._static[vid] = (veh.getTypeID(vid), veh.getVehicleClass(vid),
                                      float(veh.getLength(vid)), float(veh.getWidth(vid)),
                                      float(veh.getHeight(vid)))
@@ -319,7 +331,9 @@ class CosimEngine:
         return known
 
     def _read_state(self) -> StepState:
-        """Every subscribed vehicle's state as columns (no per-vehicle objects built here)."""
+        """Every vehicle's state as columns (no per-vehicle objects built here)."""
+        if not self._subscribed:
+            return self._read_state_getters()
         sumo = self.sumo
         tc = sumo.constants
         pos3d, sig = tc.VAR_POSITION3D, tc.VAR_SIGNALS
@@ -341,6 +355,25 @@ class CosimEngine:
         except (KeyError, ValueError):  # a vehicle the replay engine subscribed differently
             return self._read_state_mixed(ids, records, tls_states)
         return StepState(self.time, self._columns(ids, xyz, angle, speed, signals), tls_states)
+
+    def _read_state_getters(self) -> StepState:
+        """:meth:`_read_state` without subscriptions: libsumo's getters, straight into arrays."""
+        sumo = self.sumo
+        veh = sumo.vehicle
+        ids = sorted(veh.getIDList())
+        missing = [vid for vid in ids if vid not in self._static]
+        if missing:  # present at start, or inserted by a background we do not know: adopt
+            self._subscribe_new(missing)
+            ids = [vid for vid in ids if vid in self._static]
+        get_state = sumo.trafficlight.getRedYellowGreenState
+        tls_states = [(tls, get_state(tls)) for tls in self._tls_ids]
+        n = len(ids)
+        xyz = np.fromiter(chain.from_iterable(map(veh.getPosition3D, ids)), float, 3 * n)
+        columns = self._columns(
+            ids, xyz.reshape(n, 3), np.fromiter(map(veh.getAngle, ids), float, n),
+            np.fromiter(map(veh.getSpeed, ids), float, n),
+            np.fromiter(map(veh.getSignals, ids), np.int64, n))
+        return StepState(self.time, columns, tls_states)
 
     def _read_state_mixed(self, ids: list[str], records: list[dict],
                           tls_states: list[tuple[str, str]]) -> StepState:
