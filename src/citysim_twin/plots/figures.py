@@ -325,7 +325,7 @@ def _space_time_figure(data: SiteData, direction: str, lanes: list[int], t_all: 
             st = space_time(data.tracks, t_all, axis, data.lane_rows.get(lane))
             values[lane] = st
             seg, speed, k = decimated_segments(st, min_step_s=(t1 - t0) / PANEL_TIME_SAMPLES)
-            ax.add_collection(LineCollection(seg, array=speed * 3.6, cmap=SPEED_CMAP, norm=norm,
+            ax.add_collection(LineCollection(list(seg), array=speed * 3.6, cmap=SPEED_CMAP, norm=norm,
                                              linewidths=0.6))
             movement = lane_movement(data, lane) if data.is_intersection else None
             states = signal_intervals(data, movement) if inbound(data, axis) else []

@@ -174,18 +174,29 @@ def _lookup(report: dict, dotted: str) -> object:
     return value
 
 
-def _scalars(value: object, prefix: str, depth: int) -> Iterator[tuple[str, object]]:
-    if isinstance(value, dict) and depth < 2:
+def _scalars(value: object, prefix: str, depth: int, max_depth: int = 2
+             ) -> Iterator[tuple[str, object]]:
+    """Scalar leaves of ``value`` down to ``max_depth`` levels (a dict with a ``value`` key
+    counts as that value: fitted parameters with their uncertainty)."""
+    if isinstance(value, dict) and "value" in value and prefix:
+        yield prefix, value["value"]
+    elif isinstance(value, dict) and depth < max_depth:
         for k, v in value.items():
-            yield from _scalars(v, f"{prefix}.{k}" if prefix else str(k), depth + 1)
+            yield from _scalars(v, f"{prefix}.{k}" if prefix else str(k), depth + 1, max_depth)
     elif isinstance(value, (str, int, float, bool)) or value is None:
         yield prefix, value
 
 
 def key_figures(run: Run) -> list[tuple[str, object]]:
-    """(name, value) rows of the run's key figures (its kind's list, else its scalars)."""
-    rows = [(k, v) for k in KEY_FIGURES.get(run.kind, ()) if (v := _lookup(run.report, k))
-            is not None]
+    """(name, value) rows of the run's key figures (its kind's list — a table expanded into its
+    scalars —, else every scalar of the report)."""
+    rows: list[tuple[str, object]] = []
+    for key in KEY_FIGURES.get(run.kind, ()):
+        value = _lookup(run.report, key)
+        if isinstance(value, dict) and value:
+            rows += list(_scalars(value, key, 0, max_depth=3))
+        elif value is not None:
+            rows.append((key, value))
     if len(rows) < 3:
         rows += [(k, v) for k, v in _scalars(run.report, "", 0) if k not in dict(rows)]
     return rows[:MAX_KEY_FIGURES]

@@ -13,6 +13,7 @@ import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -40,8 +41,9 @@ NICE_LENGTHS_M = (5, 10, 20, 25, 50, 100, 200, 250, 500, 1000)
 
 
 @contextmanager
-def site_style() -> Iterator[object]:
-    """pyplot with :data:`RC` applied for the duration of the block."""
+def site_style() -> Iterator[Any]:
+    """pyplot (the module, untyped: matplotlib is imported lazily) with :data:`RC` applied for
+    the duration of the block."""
     plt = pyplot()
     with plt.rc_context(RC):
         yield plt
