@@ -1,14 +1,26 @@
-"""Atomic outputs: nothing half-written, ordinary permissions, deterministic JSON."""
+"""Atomic outputs: nothing half-written, ordinary permissions, deterministic JSON; output sets
+staged and swapped in at once (report last), killed runs' staging folders cleaned up."""
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from citysim_twin.fileio import atomic_dir, atomic_write_text, sha256_file, write_json
+from citysim_twin.fileio import (
+    OutputSet,
+    OutputWriteError,
+    atomic_dir,
+    atomic_write_text,
+    remove_stale_staging,
+    sha256_file,
+    write_json,
+)
 
 
 def test_atomic_write_gives_ordinary_permissions(tmp_path):
@@ -62,3 +74,67 @@ def test_staged_outputs_keep_other_commands_files(tmp_path):
     assert (final / "mine.json").read_text() == "new"
     assert (final / "sub" / "f").read_text() == "x"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["site"]
+
+
+def test_output_set_swaps_the_whole_set_in_report_last(tmp_path, monkeypatch):
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "other.json").write_text("another command's")
+    (site / "plots").mkdir()
+    (site / "plots" / "old.png").write_text("old plot")
+    (site / "old_extra.csv").write_text("of an earlier, larger set")
+    order = []
+    real_replace = os.replace
+    monkeypatch.setattr(os, "replace", lambda a, b: (order.append(Path(b).name), real_replace(a, b)))
+    with OutputSet(site, "demo", last=["demo_report.json"], stale=["old_extra*"]) as out:
+        assert out.path.parent.name.startswith(f".staging-demo-{os.getpid()}-")
+        assert out.path.parent.parent == site
+        (out.path / "demo_report.json").write_text("{}")
+        (out.path / "a.csv").write_text("a")
+        (out.path / "plots").mkdir()
+        (out.path / "plots" / "new.png").write_text("new plot")
+        staged = out.path / "plots" / "new.png"
+    assert out.final(staged) == site / "plots" / "new.png"
+    assert [n for n in order if not n.startswith(".")][-1] == "demo_report.json"
+    assert sorted(p.name for p in site.iterdir()) == ["a.csv", "demo_report.json", "other.json",
+                                                     "plots"]
+    assert [p.name for p in (site / "plots").iterdir()] == ["new.png"]  # folders replaced whole
+
+
+def test_output_set_failure_changes_nothing(tmp_path):
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "r_report.json").write_text("old")
+    before = sorted(site.iterdir())
+    for exc in (RuntimeError("bug"), KeyboardInterrupt()):
+        with pytest.raises(type(exc)):
+            with OutputSet(site, "demo") as out:
+                (out.path / "r_report.json").write_text("half")
+                raise exc
+        assert sorted(site.iterdir()) == before and (site / "r_report.json").read_text() == "old"
+
+
+def test_output_set_disk_full_is_a_user_error_naming_the_folder(tmp_path):
+    site = tmp_path / "site"
+    with pytest.raises(OutputWriteError, match=r"site: cannot write the demo outputs: No space"):
+        with OutputSet(site, "demo"):
+            raise OSError(errno.ENOSPC, "No space left on device")
+    with pytest.raises(OSError, match="elsewhere"):  # not a write into the set: left alone
+        with OutputSet(site, "demo"):
+            raise OSError(errno.EACCES, "Permission denied", "/elsewhere/input.csv")
+    assert list(site.iterdir()) == []
+
+
+def test_killed_runs_staging_folders_are_removed(tmp_path):
+    dead = tmp_path / ".staging-demo-999999999-x"
+    dead.mkdir()
+    live = tmp_path / f".staging-demo-{os.getppid()}-x"
+    live.mkdir()
+    stale = tmp_path / f".staging-demo-{os.getppid()}-y"
+    stale.mkdir()
+    os.utime(stale, (time.time() - 2 * 86400,) * 2)
+    unrelated = tmp_path / ".staging-notes"
+    unrelated.mkdir()
+    assert sorted(p.name for p in remove_stale_staging(tmp_path)) == sorted([dead.name,
+                                                                             stale.name])
+    assert live.exists() and unrelated.exists()

@@ -104,7 +104,8 @@ def _unexpected(args: argparse.Namespace, exc: BaseException) -> int:
     verbose = getattr(args, "verbose", 0) > 0
     if verbose:
         traceback.print_exception(exc, file=sys.stderr)
-    text = " ".join(str(exc).split()) or "(no message)"
+    text = " ".join(str(exc).split()) or (
+        "out of memory" if isinstance(exc, MemoryError) else "(no message)")
     hint = "" if verbose else " (run with -v for the traceback)"
     _error(f"unexpected error in `citysim-twin {args.command}`: {type(exc).__name__}: {text}"
            f"{hint}")

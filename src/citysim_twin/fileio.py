@@ -12,6 +12,7 @@ import hashlib
 import json
 import os
 import re
+import resource
 import shutil
 import signal
 import tempfile
@@ -196,10 +197,15 @@ class OutputSet:
             if exc is None:
                 self.commit()
                 return
+            reason = None
             if isinstance(exc, OSError) and self._is_write_error(exc):
+                reason = exc.strerror or str(exc)
+            elif isinstance(exc, Exception):  # a tool or library that failed to write
+                reason = out_of_space(self.root)
+            if reason:
                 raise OutputWriteError(
                     f"{display_path(self.folder)}: cannot write the {self.command} outputs: "
-                    f"{exc.strerror or exc}; the previous outputs are unchanged"
+                    f"{reason}; the previous outputs are unchanged"
                 ) from exc
         finally:
             shutil.rmtree(self.root, ignore_errors=True)
@@ -252,9 +258,35 @@ class OutputSet:
         os.replace(target, trash / target.name)
 
 
+LOW_SPACE_BYTES = 1 << 20
+"""Free space [bytes] below which a failed write is taken for a full disk."""
+
+
+def out_of_space(folder: Path) -> str | None:
+    """Why writing into ``folder`` may have failed for want of space, else None.
+
+    For errors that do not carry an errno (an external tool, a C++ library): the disk holding
+    ``folder`` is (nearly) full, or a file in it reached the process's file size limit
+    (``ulimit -f``).
+    """
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return None
+    free = (st.f_bfree if os.geteuid() == 0 else st.f_bavail) * st.f_frsize
+    if free < LOW_SPACE_BYTES:
+        return os.strerror(errno.ENOSPC)
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY:
+        sizes = (p.stat().st_size for p in folder.rglob("*") if p.is_file())
+        if any(size >= limit for size in sizes):
+            return f"{os.strerror(errno.EFBIG)} (the file size limit, ulimit -f, is {limit} bytes)"
+    return None
+
+
 def remove_stale_staging(parent: str | Path, *, max_age_s: float = STALE_STAGING_AGE_S) -> list[Path]:
     """Remove the staging folders of killed runs in ``parent`` (see :class:`OutputSet`)."""
-    removed = []
+    removed: list[Path] = []
     try:
         entries = list(Path(parent).iterdir())
     except OSError:
