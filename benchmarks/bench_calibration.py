@@ -38,6 +38,7 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="bench-calibration-"))
     os.environ.setdefault("CITYSIM_TWIN_CACHE", str(tmp / "cache"))
 
+    # imported after CITYSIM_TWIN_CACHE is set: the benchmark's cache is its own temporary one
     from citysim_twin.calibration import pair_sim
     from citysim_twin.calibration.fit import evaluate
     from citysim_twin.calibration.models import get_model

@@ -33,7 +33,11 @@ import pandas as pd
 import shapely
 from harness import Bench
 
+from citysim_twin.io.citysim import read_tracks
+from citysim_twin.safety.analysis import analyse_conflicts, write_conflict_outputs
 from citysim_twin.safety.measures import Boxes, box_ttc
+from citysim_twin.safety.scenes import crossing_traffic
+from citysim_twin.scenario import load_scenario
 from citysim_twin.tracks import corners_from_pose
 
 HORIZON = 5.0
@@ -180,19 +184,12 @@ def compare_kernels(bench: Bench, rng, n_pairs: int, n_shapely: int, repeats: in
 
 
 def bench_full(recording: str | None) -> dict:
-    from citysim_twin.safety.analysis import analyse_conflicts, write_conflict_outputs
-    from citysim_twin.scenario import load_scenario
-
     scenario = load_scenario("intersection_a")
     t0 = time.perf_counter()
     if recording:
-        from citysim_twin.io.citysim import read_tracks
-
         tracks, _ = read_tracks(recording, scenario, use_cache=False)
         kind = f"SUMO synthetic recording {recording}"
     else:
-        from citysim_twin.safety.scenes import crossing_traffic
-
         tracks = crossing_traffic(60.0, seed=1, vehicles_per_min=50)
         kind = "numpy stand-in (scenes.crossing_traffic, SYNTHETIC): no 60-min recording given"
     read_s = time.perf_counter() - t0

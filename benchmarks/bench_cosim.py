@@ -265,7 +265,8 @@ def read_cost_breakdown(args: list[str], vehicles: int) -> dict:
     return {mode: {key: statistics.median(r[key] for r in runs) for key in runs[0]}
             for mode, runs in out.items()} | {
         "note": "median of 3 fresh runs each; 'getters': the step has no subscription to "
-                "evaluate, the read is per-vehicle getters; the bridge uses 'subscriptions'"}
+                "evaluate, the read is per-vehicle getters — what the bridge does with flows "
+                "(with a replay background it uses 'subscriptions')"}
 
 
 def check_equal(sides: dict, net_offset, when: str) -> dict:

@@ -36,6 +36,13 @@ from pathlib import Path
 
 from harness import Bench, Seconds
 
+from citysim_twin.export import scene as sc
+from citysim_twin.export.netgeom import read_net_geometry
+from citysim_twin.export.pipeline import georef_info
+from citysim_twin.export.scene import build_scene
+from citysim_twin.export.usd_stage import write_stage
+from citysim_twin.scenario import load_scenario
+
 TARGETS = {"intersection_a_s": 5.0, "grid25_usd_s": 10.0, "mesh_and_write_speedup": 1.0}
 """Times are the issue's targets. The ratios are reported against the loop baseline; the only
 ratio checked is that the vectorised path is not slower (see the module docstring)."""
@@ -124,7 +131,6 @@ def baseline_meshing(geom) -> tuple[int, float]:
     (solid/dashed), stop lines, one shapely triangulation per junction, props per approach."""
     import shapely
 
-    from citysim_twin.export import scene as sc
 
     t0 = time.perf_counter()
     faces = 0
@@ -229,12 +235,6 @@ def main() -> int:
             walls = [r["wall_s"] for r in runs if "wall_s" in r]
             exports[key] = {**runs[-1], "wall_s_all": walls,
                             "wall_s": statistics.median(walls) if walls else None}
-
-        from citysim_twin.export.netgeom import read_net_geometry
-        from citysim_twin.export.pipeline import georef_info
-        from citysim_twin.export.scene import build_scene
-        from citysim_twin.export.usd_stage import write_stage
-        from citysim_twin.scenario import load_scenario
 
         geom = read_net_geometry(grid)
         info = georef_info(load_scenario("intersection_a").georef)

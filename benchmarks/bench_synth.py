@@ -25,14 +25,15 @@ from pathlib import Path
 
 from harness import Bench, Seconds
 
+from citysim_twin.network import ensure_network
+from citysim_twin.scenario import load_scenario
+from citysim_twin.sumo import session
+from citysim_twin.synth.config import load_synth_config
+from citysim_twin.synth.demand import draw_vehicles, find_routes, routes_xml
+from citysim_twin.synth.synthesize import synthesize
+
 
 def _bare_sumo(site: str, minutes: float) -> dict:
-    from citysim_twin.network import ensure_network
-    from citysim_twin.scenario import load_scenario
-    from citysim_twin.sumo import session
-    from citysim_twin.synth.config import load_synth_config
-    from citysim_twin.synth.demand import draw_vehicles, find_routes, routes_xml
-
     sc = load_scenario(site)
     cfg = load_synth_config(sc).with_options(minutes=minutes)
     built = ensure_network(sc)
@@ -56,10 +57,6 @@ def _bare_sumo(site: str, minutes: float) -> dict:
 
 
 def _synth(site: str, minutes: float) -> dict:
-    from citysim_twin.network import ensure_network
-    from citysim_twin.scenario import load_scenario
-    from citysim_twin.synth.synthesize import synthesize
-
     sc = load_scenario(site)
     ensure_network(sc)  # build (or reuse) outside the timed part
     with tempfile.TemporaryDirectory() as work:

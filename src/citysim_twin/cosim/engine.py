@@ -4,7 +4,8 @@
 traffic source (flows, or the replay engine's exact / model / hybrid traffic) act before each
 step, inserts and moves the external egos with ``moveToXY`` (keepRoute 2: exact position, mapped
 onto the nearest lane, so they are real SUMO vehicles that others react to), advances one step and
-reads every vehicle's and traffic light's state through libsumo subscriptions.
+reads every vehicle's and traffic light's state straight into numpy columns — with libsumo's
+getters, or through subscriptions when a replay background subscribes its own vehicles.
 
 Everything here is in **SUMO net coordinates** with SUMO's conventions (front-bumper centre, angle
 = compass bearing); frames, protocol and sockets live in :mod:`citysim_twin.cosim`.
