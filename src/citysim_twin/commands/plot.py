@@ -8,7 +8,7 @@ from pathlib import Path
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
 from citysim_twin.console import echo
-from citysim_twin.plots import FIGURES
+from citysim_twin.pipeline.plot import FIGURES
 
 
 def register(sub) -> None:

@@ -26,7 +26,14 @@ from citysim_twin.pipeline.georef import (
     read_track_file,
     recording_entry,
 )
-from citysim_twin.plots import FigureSource, PlotOutcome, SignalSegment, SiteData, write_plots
+from citysim_twin.plots import (
+    FIGURES,
+    FigureSource,
+    PlotOutcome,
+    SignalSegment,
+    SiteData,
+    write_plots,
+)
 from citysim_twin.plots.draw import check_what
 from citysim_twin.plots.measures import segment_offsets
 from citysim_twin.replay.signals import segment_signal_logs
@@ -36,6 +43,7 @@ from citysim_twin.scenario import Scenario, load_scenario
 log = logging.getLogger(__name__)
 
 REPLAY_TRACKS = "replay_tracks.parquet"
+__all__ = ["FIGURES", "PlotJob", "PlotResult", "plot"]
 
 
 @dataclass(frozen=True)
