@@ -319,7 +319,8 @@ def main(argv=None) -> int:
                   f"at about the same speed (device time / ours = {ratio:.2f}); the device calls "
                   "the same moveToXY inside SUMO's step"),
         "package_adds": PACKAGE_ADDS,
-        "native_command": " ".join(Path(c).name if os.sep in c else c for c in native_cmd),
+        "native_command": " ".join(",".join(Path(part).name if os.sep in part else part
+                                            for part in c.split(",")) for c in native_cmd),
     }
     shutil.rmtree(work, ignore_errors=True)
     return bench.print({"wall": result}, summary_extra)
