@@ -16,7 +16,6 @@ import zlib
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-from scipy.optimize import differential_evolution
 
 from citysim_twin.calibration.models import ModelSpec
 from citysim_twin.calibration.objective import Objective
@@ -236,6 +235,8 @@ def _solve_one(pair, model, objective, seed, settings, backend, batch_cost) -> P
         X = np.atleast_2d(Xt.T) if Xt.ndim == 2 else Xt[None, :]
         nfev += len(X)
         return batch_cost(np.ascontiguousarray(X))
+
+    from scipy.optimize import differential_evolution  # noqa: PLC0415 (scipy.optimize: ~0.5 s of CLI start-up)
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)

@@ -15,7 +15,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import differential_evolution
 
 from citysim_twin.calibration.fit import DESettings, evaluate_batch
 from citysim_twin.calibration.models import ModelSpec
@@ -55,6 +54,8 @@ def fit_jointly(
 
     def cost(Xt: np.ndarray) -> np.ndarray:  # scipy passes (D, S)
         return mean_cost(pairs, model, objective, np.ascontiguousarray(np.atleast_2d(Xt.T)))
+
+    from scipy.optimize import differential_evolution  # noqa: PLC0415 (scipy.optimize: ~0.5 s of CLI start-up)
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)

@@ -29,8 +29,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import isotonic_regression
-from scipy.signal import savgol_filter
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.tracks import class_from_length
@@ -217,6 +215,8 @@ def _resample(track: pd.DataFrame, frames: np.ndarray) -> dict[str, np.ndarray]:
 def _smooth(a: np.ndarray, window: int) -> np.ndarray:
     if window < 5 or len(a) <= window:
         return a
+    from scipy.signal import savgol_filter  # noqa: PLC0415 (scipy.signal: ~1 s of CLI start-up)
+
     return savgol_filter(a, window, 2, mode="interp")
 
 
@@ -316,6 +316,8 @@ def _episodes(fol_track, lead_track, frames, options, window, min_frames, fps):
     # arc length: forward-projected steps, not clipped (clipping would turn jitter into creep)
     step_ds = np.diff(fo["x"]) * ux[1:] + np.diff(fo["y"]) * uy[1:]
     s = np.r_[0.0, np.cumsum(step_ds)]
+    from scipy.optimize import isotonic_regression  # noqa: PLC0415 (scipy.optimize: CLI start-up)
+
     made = []
     reason = "follower_stationary"
     dt_frame = 1.0 / fps

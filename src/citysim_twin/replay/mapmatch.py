@@ -29,14 +29,25 @@ import logging
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sumolib
-from scipy.spatial import cKDTree
 
 from citysim_twin.tracks import front_from_centre
 
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
+
 log = logging.getLogger(__name__)
+
+
+def _kdtree(points: np.ndarray) -> cKDTree:
+    """A KD-tree over ``points`` [m] (scipy.spatial loaded on first use: ~0.3 s of CLI start-up)."""
+    from scipy.spatial import cKDTree  # noqa: PLC0415 (scipy.spatial: CLI start-up)
+
+    return cKDTree(points)
+
 
 SEGMENT_MAX_M = 2.0
 """Lane shapes are split into pieces no longer than this [m] before indexing."""
@@ -148,7 +159,7 @@ class LaneIndex:
             seg_len=seg_len,
             seg_off=np.concatenate(seg_off),
             seg_lane=np.concatenate(seg_lane),
-            tree=cKDTree(a + d / 2.0),
+            tree=_kdtree(a + d / 2.0),
             seg_reach=float(seg_len.max() / 2.0),
             lanes_of_edge=lanes_of_edge,
             edge_successors=edge_succ,
@@ -182,7 +193,7 @@ class LaneIndex:
         cached = self._lane_trees.get(k)
         if cached is None:
             segs = self.segments_of([k])
-            cached = (cKDTree(self.seg_a[segs] + self.seg_d[segs] / 2.0), segs)
+            cached = (_kdtree(self.seg_a[segs] + self.seg_d[segs] / 2.0), segs)
             self._lane_trees[k] = cached
         return cached
 
