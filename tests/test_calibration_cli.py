@@ -16,12 +16,18 @@ from citysim_twin.paths import scenarios_dir
     [
         (["--min-duration", "0"], "min-duration"),
         (["--scheduler", "localhost:8786"], "tcp://HOST:PORT"),
+        (["--scheduler", "tcp://"], "no host"),
+        (["--scheduler", "tcp://localhost:port"], "port must be a number"),
+        (["--val-fraction", "1"], "--val-fraction"),
+        (["--max-pairs", "0"], "--max-pairs"),
         (["--workers", "0"], "--workers"),
         (["--data", "/nonexistent/citysim"], "not found"),
         (["--speed-weight", "-1"], "speed-weight"),
     ],
 )
 def test_bad_options_exit_2_with_a_message(tmp_path, capsys, extra, message):
+    """Refused before the recording is read: the default one would be synthesised first
+    (a minute or more), so each case takes a fraction of a second."""
     code = main(["-q", "calibrate", "intersection_a", "--out", str(tmp_path)] + extra)
     assert code == 2
     assert message in capsys.readouterr().err

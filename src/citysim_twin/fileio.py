@@ -153,8 +153,10 @@ class OutputSet:
       ``stale`` that the new set does not have are removed (files of an earlier, larger set).
       Ctrl-C during the swap (a few renames) is deferred until it is done;
     * failure (any exception, Ctrl-C): the staging folder is removed, ``folder`` is untouched.
-      An ``OSError`` of writing (disk full, file too large, read-only) becomes
-      :class:`OutputWriteError` naming ``folder`` and the reason (CLI exit 2);
+      An ``OSError`` of writing (disk full, file too large, read-only), or any failure while
+      the disk is full or a staged file reached the file size limit (:func:`out_of_space`: an
+      external tool or a C++ library that reports no errno), becomes :class:`OutputWriteError`
+      naming ``folder`` and the reason (CLI exit 2);
     * clean-up: staging folders of killed runs (pid no longer alive, or older than
       :data:`STALE_STAGING_AGE_S`) found beside a new one are removed.
 

@@ -11,6 +11,8 @@ Faults a case may inject (all optional): ``file_size_limit`` (``RLIMIT_FSIZE`` w
 ignored, so a write past it fails with ``EFBIG`` as on a full disk), ``prelude`` (Python run in
 the child before the CLI, e.g. to make one writer fail) and ``interrupt_when`` (a glob under the
 working folder: SIGINT is sent to the child as soon as a path matches, as a user's Ctrl-C).
+With ``CITYSIM_TWIN_TEST_RECORD=FILE`` every run appends one JSON line (test, args, exit code,
+peak MB) to FILE: the table of cases of a closing note.
 """
 
 from __future__ import annotations
@@ -102,6 +104,12 @@ def run_cli(args: list[str], *, cwd: Path, timeout: float = 300.0,
     if rusage.exists():
         peak = json.loads(rusage.read_text())["maxrss_kib"] / 1024.0
         rusage.unlink()
+    record = os.environ.get("CITYSIM_TWIN_TEST_RECORD")  # a table of cases: one JSON line each
+    if record:
+        with open(record, "a", encoding="utf-8") as fh:
+            fh.write(json.dumps({"test": os.environ.get("PYTEST_CURRENT_TEST", ""),
+                                 "args": list(map(str, args)), "code": code,
+                                 "peak_mb": peak}) + "\n")
     return CliRun(code, out, err, peak)
 
 

@@ -230,17 +230,28 @@ def test_out_that_is_a_file_exits_2_naming_it(cli, tmp_path, command):
     assert (tmp_path / "taken").read_text() == "a file\n"
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
-def test_out_that_is_read_only_exits_2_naming_it(cli, tmp_path, bundled_sample):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o555)
-    try:
-        run = cli("conflicts", SITE, "--data", bundled_sample, "--out", "ro")
-        run.assert_user_error("--out", "ro", "read-only")
-        assert leftovers(ro) == []
-    finally:
+@pytest.fixture
+def read_only_folder(tmp_path):
+    """A folder this process may not write into: a mode 0555 folder, or (root writes into
+    those) the kernel's read-only /proc/sys."""
+    if os.geteuid() != 0:
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o555)
+        yield ro
         ro.chmod(0o755)
+        return
+    if os.access("/proc/sys", os.W_OK) or not os.path.isdir("/proc/sys"):
+        pytest.skip("root, and no read-only folder to try")
+    yield Path("/proc/sys")
+
+
+def test_out_in_a_read_only_folder_exits_2_naming_it(cli, read_only_folder, bundled_sample):
+    before = sorted(p.name for p in read_only_folder.iterdir())
+    out = read_only_folder / "citysim-out"
+    run = cli("conflicts", SITE, "--data", bundled_sample, "--out", out)
+    run.assert_user_error("--out", str(read_only_folder), "read-only")
+    assert sorted(p.name for p in read_only_folder.iterdir()) == before
 
 
 @pytest.mark.parametrize("address", ["tcp://", "tcp://:8786", "tcp://host:port",

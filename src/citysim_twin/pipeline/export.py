@@ -95,7 +95,8 @@ def export(job: ExportJob) -> ExportJobResult:
             scenario = load_scenario(job.site)
         except UserInputError:
             scenario = None
-        name = scenario.name if scenario else Path(check_name(job.site, "SITE")).stem
+        plain = Path(job.site).stem if job.site.endswith(".toml") else job.site
+        name = scenario.name if scenario else check_name(plain, "SITE")
         if job.tracks:
             recording = _read_tracks(job.tracks, scenario)
         georef: Georeference | None = (recording.georef if recording else
