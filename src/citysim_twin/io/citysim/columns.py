@@ -9,7 +9,7 @@ missing but not used.
 from __future__ import annotations
 
 import csv
-import gzip
+import io
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +19,7 @@ import pyarrow.parquet as pq
 from citysim_twin import tracks as tr
 from citysim_twin.errors import Problem, UserInputError, display_path
 from citysim_twin.geo import FT_TO_SITE
+from citysim_twin.io.compressed import open_bounded
 from citysim_twin.io.schema import ALIASES, CITYSIM_COLUMNS, LATLON_COLUMNS
 from citysim_twin.units import MPH_TO_MS
 
@@ -46,12 +47,16 @@ CANONICAL_MARKERS: frozenset[str] = frozenset({"x", "y", "heading", "frame"})
 """Columns that make a Parquet file a canonical track table rather than CitySim's schema."""
 
 
+MAX_HEADER_CHARS = 1 << 20
+"""Longest header line read [characters]: a line without end is not read whole."""
+
+
 def header_columns(path: Path) -> list[str]:
-    """The names of a CSV's (or gzipped CSV's) first line; raises when it cannot be read."""
-    opener = gzip.open if path.name.endswith(".gz") else open
+    """The names of a CSV's (or compressed CSV's, :mod:`citysim_twin.io.compressed`) first line;
+    raises when it cannot be read."""
     try:
-        with opener(path, "rt", encoding="utf-8-sig", newline="") as fh:
-            line = fh.readline()
+        with io.TextIOWrapper(open_bounded(path), encoding="utf-8-sig", newline="") as fh:
+            line = fh.readline(MAX_HEADER_CHARS)
     except (OSError, UnicodeDecodeError, EOFError) as exc:
         raise UserInputError(f"{display_path(path)}: cannot read: {exc}") from None
     return next(csv.reader([line.rstrip("\r\n")]), [])

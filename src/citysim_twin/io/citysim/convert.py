@@ -18,6 +18,7 @@ from citysim_twin.errors import DataValidationError, Problem
 from citysim_twin.geo import course_to_heading
 from citysim_twin.io.citysim.columns import SITE_SCALE, USED_COLUMNS
 from citysim_twin.io.citysim.fits import fit_pixel_scale, fit_wgs84, latlon_sample
+from citysim_twin.io.citysim.ranges import physical_ranges
 from citysim_twin.io.citysim.report import FileReport
 from citysim_twin.io.citysim.validate import check_order, check_values
 from citysim_twin.io.lanes import lane_id_at
@@ -37,7 +38,7 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
     """
     report = FileReport(path=source, segment=0, rows=frame.height)
     warnings = report.warnings
-    keep = check_values(frame, source, warnings)
+    keep = check_values(frame, source, warnings, physical_ranges(scenario, frame.columns))
     kept_rows = None if keep is None else np.flatnonzero(frame.select(keep).to_series().to_numpy())
     kept = frame if kept_rows is None else frame[kept_rows]
     if kept.height == 0:

@@ -1,6 +1,7 @@
 """Parsing one trajectory file into float64 columns (official names), nothing converted yet.
 
-CSV (plain or gzipped): a polars lazy scan of only the used columns as float64, on all cores
+CSV (plain, or compressed and then decompressed in memory within the limits of
+:mod:`citysim_twin.io.compressed`): a polars lazy scan of only the used columns as float64, on all cores
 ("nan" and "inf" cells parse as such; the validation drops those rows with a warning). When
 polars cannot parse a cell (text, "NA", "null", …) or finds an empty one (a short, ragged row
 looks like that to polars), pyarrow reads the file again to name every bad row and cell: rows
@@ -22,9 +23,22 @@ import pyarrow.parquet as pq
 from citysim_twin.errors import DataValidationError, Problem, UserInputError
 from citysim_twin.io.citysim.columns import check_header, header_columns, read_columns
 from citysim_twin.io.citysim.report import row_problems
+from citysim_twin.io.compressed import is_compressed, read_bounded
 
 BLANK_TEXT: tuple[str, ...] = ("nan", "null", "na")
 """Cell texts (lower case) that mean "no value" rather than "not a number"."""
+
+CsvSource = Path | bytes
+"""What the CSV parsers read: a plain file's path, or a compressed file's decompressed bytes."""
+
+
+def _csv_source(path: Path) -> CsvSource:
+    """``path`` itself, or its content decompressed within bounds (raises on a bomb or damage)."""
+    return read_bounded(path) if is_compressed(path) else path
+
+
+def _arrow_input(source: CsvSource) -> Path | pa.BufferReader:
+    return source if isinstance(source, Path) else pa.BufferReader(source)
 
 
 def read_raw(path: Path, source: str) -> tuple[pl.DataFrame, list[Problem]]:
@@ -46,22 +60,23 @@ def read_raw(path: Path, source: str) -> tuple[pl.DataFrame, list[Problem]]:
     if table is not None:
         arrays, errors = _columns_from_table(table.select(list(mapping.values())), mapping, source)
     else:
-        frame = _scan_csv(path, mapping)
+        data = _csv_source(path)
+        frame = _scan_csv(data, mapping)
         if frame is not None:
             return frame, warnings
-        arrays, errors = _read_csv_checked(path, mapping, source)
+        arrays, errors = _read_csv_checked(data, mapping, source)
     if errors:
         raise DataValidationError(errors)
     return pl.DataFrame([pl.Series(name, a, pl.Float64) for name, a in arrays.items()]), warnings
 
 
-def _scan_csv(path: Path, mapping: dict[str, str]) -> pl.DataFrame | None:
+def _scan_csv(data: CsvSource, mapping: dict[str, str]) -> pl.DataFrame | None:
     """Fast path: the mapped columns as float64 under their official names, or None when the
     file needs the checking reader (a parse failure or any empty cell)."""
     names = list(mapping.values())
     try:
         frame = (
-            pl.scan_csv(path, schema_overrides={n: pl.Float64 for n in names})
+            pl.scan_csv(data, schema_overrides={n: pl.Float64 for n in names})
             .select([pl.col(name).alias(official) for official, name in mapping.items()])
             .collect()
         )
@@ -96,7 +111,7 @@ def _columns_from_table(table: pa.Table, mapping: dict[str, str], source: str
     return arrays, errors
 
 
-def _read_csv_checked(path: Path, mapping: dict[str, str], source: str
+def _read_csv_checked(data: CsvSource, mapping: dict[str, str], source: str
                       ) -> tuple[dict[str, np.ndarray], list[Problem]]:
     """The pyarrow path: typed read first; when that fails, a read as text that names every
     ragged row and every cell that is not a number."""
@@ -105,7 +120,7 @@ def _read_csv_checked(path: Path, mapping: dict[str, str], source: str
     conv = pacsv.ConvertOptions(column_types=wanted, include_columns=list(wanted),
                                 strings_can_be_null=True)
     try:
-        table = pacsv.read_csv(path, read_options=read_opts, convert_options=conv)
+        table = pacsv.read_csv(_arrow_input(data), read_options=read_opts, convert_options=conv)
         return _columns_from_table(table, mapping, source)
     except pa.ArrowInvalid:
         pass  # locate every bad cell / row below
@@ -122,7 +137,7 @@ def _read_csv_checked(path: Path, mapping: dict[str, str], source: str
                                 include_columns=list(wanted), strings_can_be_null=True)
     try:
         table = pacsv.read_csv(
-            path, read_options=pacsv.ReadOptions(use_threads=False),
+            _arrow_input(data), read_options=pacsv.ReadOptions(use_threads=False),
             parse_options=pacsv.ParseOptions(invalid_row_handler=bad_row), convert_options=conv,
         )
     except pa.ArrowInvalid as exc:

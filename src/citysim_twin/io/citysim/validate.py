@@ -1,7 +1,8 @@
 """The bad-input policy on parsed values: what is an error, what a warning (rows 1-based).
 
 Values (:func:`check_values`): non-integral ids and out-of-range frameNum/carId are errors;
-rows with a missing (non-finite) used value are dropped with a warning. Order
+rows with a missing (non-finite) used value, and rows with a value outside its physical range
+(:mod:`.ranges`, when the table is given), are dropped with a warning. Order
 (:func:`check_order`, on rows sorted by vehicle and frame): a duplicate (carId, frameNum) is an
 error; frames going backwards within a vehicle in file order (the rows are sorted) and gaps in a
 vehicle's frames are warnings. The checks run as polars expressions, one pass over the columns;
@@ -10,12 +11,15 @@ numpy only locates the rows once a check has failed.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import polars as pl
 
 from citysim_twin.errors import DataValidationError, Problem
 from citysim_twin.io.citysim.columns import INTEGER_COLUMNS, INTEGER_RANGES, RANGE_CHECKED, USED_COLUMNS
-from citysim_twin.io.citysim.report import FileReport, row_problems
+from citysim_twin.io.citysim.ranges import PhysicalRange
+from citysim_twin.io.citysim.report import MAX_LISTED, FileReport, row_problems
 
 GAP_EXAMPLES = 5
 """Gaps listed with their row after the summary line."""
@@ -35,14 +39,17 @@ def _flag_expressions() -> list[pl.Expr]:
     return exprs
 
 
-def check_values(frame: pl.DataFrame, source: str, warnings: list[Problem]) -> pl.Expr | None:
-    """Check the used columns of a parsed file; errors are raised, warnings appended.
+def check_values(frame: pl.DataFrame, source: str, warnings: list[Problem],
+                 ranges: Sequence[PhysicalRange] = ()) -> pl.Expr | None:
+    """Check the used columns of a parsed file (and the physical ``ranges``); errors are
+    raised, warnings appended.
 
     Returns the filter of the rows kept (None: every row is kept).
     """
     if frame.height == 0:
         return None
-    flags = frame.select(_flag_expressions()).row(0, named=True)
+    outside = [r.outside().any().alias(f"physical:{i}") for i, r in enumerate(ranges)]
+    flags = frame.select(_flag_expressions() + outside).row(0, named=True)
     errors: list[Problem] = []
     for col in INTEGER_COLUMNS:
         if flags[f"integer:{col}"]:
@@ -63,9 +70,26 @@ def check_values(frame: pl.DataFrame, source: str, warnings: list[Problem]) -> p
                                      "missing value; row dropped"))
     if errors:
         raise DataValidationError(errors)
-    if not missing:
+    failed = [r for i, r in enumerate(ranges) if flags[f"physical:{i}"]]
+    for r in failed:
+        warnings.extend(_range_problems(frame, source, r))
+    if not missing and not failed:
         return None
-    return pl.all_horizontal([pl.col(col).is_finite() for col in missing])
+    return pl.all_horizontal([pl.col(col).is_finite() for col in missing]
+                             + [~r.outside() for r in failed])
+
+
+def _range_problems(frame: pl.DataFrame, source: str, check: PhysicalRange) -> list[Problem]:
+    """One warning per row outside ``check`` (with its value) up to MAX_LISTED, then a summary."""
+    out = frame.select(check.value.alias("v"), check.outside().alias("out"))
+    rows = np.flatnonzero(out.get_column("out").to_numpy())
+    values = out.get_column("v").to_numpy()[rows[:MAX_LISTED]]
+    problems = [Problem(source, check.describe(float(v)), int(r) + 1, check.column)
+                for r, v in zip(rows, values, strict=False)]
+    if len(rows) > MAX_LISTED:
+        problems.append(Problem(source, f"{len(rows) - MAX_LISTED} more row(s) outside the "
+                                "physical range; rows dropped", None, check.column))
+    return problems
 
 
 def check_order(car: np.ndarray, frame: np.ndarray, rows: np.ndarray, source: str,
