@@ -51,6 +51,7 @@ LAYERS: dict[str, int] = {
     "io": 4, "sumo": 4,
     "network": 5,
     "synth": 6, "replay": 6, "safety": 6, "export": 6,
+    "signal_inference": 6,  # signals inferred from trajectories (uses network's compass)
     "calibration": 7, "cosim": 7, "plots": 7,
     "pipeline": 8, "recordings": 8, "testing": 8,
     "commands": 9, "cli": 9, "__main__": 9,

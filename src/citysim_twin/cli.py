@@ -29,6 +29,7 @@ from citysim_twin.commands import (
     plot,
     replay,
     report,
+    signals,
     sites,
     synthesize,
 )
@@ -39,7 +40,7 @@ from citysim_twin.errors import CitySimTwinError
 log = logging.getLogger("citysim_twin")
 
 COMMANDS = (sites, info, build, synthesize, replay, conflicts, calibrate, export, cosim,
-            plot, report)
+            plot, report, signals)
 
 
 def build_parser() -> argparse.ArgumentParser:

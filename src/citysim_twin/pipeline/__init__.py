@@ -27,6 +27,7 @@ from citysim_twin.pipeline.plot import PlotJob, PlotResult, plot
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.pipeline.replay import ReplayJob, ReplayResult, replay
 from citysim_twin.pipeline.report import ReportJob, ReportResult, report
+from citysim_twin.pipeline.signals import SignalsInferJob, SignalsInferResult, infer_signals
 from citysim_twin.pipeline.synthesize import SynthesizeJob, SynthesizeResult, synthesize
 
 __all__ = [
@@ -37,4 +38,5 @@ __all__ = [
     "network_for", "no_progress", "read_recording", "replay", "resolve_recording", "sites",
     "synthesize",
     "PlotJob", "PlotResult", "ReportJob", "ReportResult", "plot", "report",
+    "SignalsInferJob", "SignalsInferResult", "infer_signals",
 ]

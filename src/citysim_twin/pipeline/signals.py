@@ -1,0 +1,197 @@
+"""The ``signals infer`` job: a site's signal states inferred from its observed trajectories.
+
+Reads the recording (``--data`` or the site's sample), finds the stop lines of the incoming
+approach lanes (lane polygons + ``[lanes]`` roles), infers each segment's eight-movement log
+(:mod:`citysim_twin.signal_inference`) and writes into ``<out>/<site>/``, as one output set:
+
+* ``<Name>-NN-signal-inferred.csv``: the CitySim interval CSV (official layout; ``build
+  --signal-log`` reads it), unknown states written as ``r``;
+* ``<Name>-NN-signal-inferred-confidence.csv``: the same rows, a confidence in [0, 1] per
+  movement (0 = unknown);
+* ``signals_report.json`` (last): ``intervals`` (every inferred green), ``seconds``, and, when
+  the recording carries its true log (the synthetic samples), ``onset_within_2s_fraction`` and
+  ``state_agreement`` (:mod:`citysim_twin.signal_inference.scoring`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from citysim_twin.errors import UserInputError
+from citysim_twin.fileio import OutputSet
+from citysim_twin.io.citysim import find_recording
+from citysim_twin.io.lanes import lane_polygons_cached
+from citysim_twin.io.signals import SignalLog, read_signal_log, write_signal_log
+from citysim_twin.pipeline.common import JobResult, site_folder
+from citysim_twin.pipeline.georef import RecordingRead, read_recording, recording_entry
+from citysim_twin.replay.signals import segment_signal_logs
+from citysim_twin.safety.lanes import lane_roles
+from citysim_twin.scenario import Scenario, SignalFormat, load_scenario
+from citysim_twin.signal_inference import (
+    InferenceSettings,
+    SegmentInference,
+    StopLine,
+    confidence_csv,
+    incoming_stop_lines,
+    infer_segment,
+    score,
+)
+from citysim_twin.signal_inference.scoring import ONSET_TOLERANCE_S
+
+log = logging.getLogger(__name__)
+
+REPORT_JSON = "signals_report.json"
+INFERRED_SUFFIX = "-signal-inferred.csv"
+CONFIDENCE_SUFFIX = "-signal-inferred-confidence.csv"
+
+
+@dataclass(frozen=True)
+class SignalsInferJob:
+    """``site``; ``data``: the recording (default: the site's sample); ``out``: output root;
+    ``settings``: the timing assumptions (yellow, all-red, drive-off lag …)."""
+
+    site: str
+    data: str | Path | None = None
+    out: Path = Path("out")
+    settings: InferenceSettings = field(default_factory=InferenceSettings)
+
+
+@dataclass
+class SignalsInferResult(JobResult):
+    """``report`` = ``signals_report.json``; ``segments`` the inference of each segment;
+    ``folder`` the site folder."""
+
+    segments: list[SegmentInference] = field(default_factory=list)
+    folder: Path = field(default_factory=Path)
+
+
+def check_site(scenario: Scenario) -> tuple[SignalFormat, Path]:
+    """(signal format, lane polygon file) of a site the inference can work on: signalised, with
+    a ``[signals]`` section and lane polygons; else ``UserInputError``."""
+    where = str(scenario.path)
+    if not scenario.signalized or scenario.signal_format is None:
+        raise UserInputError(f"{where}: site '{scenario.name}' has no traffic signals "
+                             "([site] signalized = true and a [signals] section are needed)")
+    if scenario.lanes_path is None or not Path(scenario.lanes_path).is_file():
+        raise UserInputError(f"{where}: site '{scenario.name}' has no lane polygon file "
+                             "([lanes] file): the stop lines come from the approach lanes")
+    return scenario.signal_format, Path(scenario.lanes_path)
+
+
+def site_stop_lines(scenario: Scenario, recording: RecordingRead,
+                    lanes_file: Path) -> dict[int, StopLine]:
+    """Stop lines of the incoming approach lanes in the recording's site frame."""
+    georef = recording.georef
+    polygons = {}
+    for i, poly in enumerate(lane_polygons_cached(lanes_file)):
+        x, y = georef.px_to_site(poly[:, 0], poly[:, 1])
+        polygons[i] = np.column_stack([x, y])
+    roles = lane_roles(scenario)
+    approach = [i for i in polygons if roles.role(i) == "approach"]
+    anchor = scenario.georeference.anchor_px if scenario.georeference is not None else None
+    if anchor is None:
+        w, h = scenario.frame_size_px
+        anchor = (w / 2.0, h / 2.0)
+    cx, cy = georef.px_to_site(anchor[0], anchor[1])
+    lines = incoming_stop_lines(recording.tracks, polygons, approach, (float(cx), float(cy)),
+                                georef)
+    if not lines:
+        raise UserInputError(f"{recording.label}: no vehicle drives towards the junction on an "
+                             f"approach lane of {lanes_file}; nothing to infer from")
+    return lines
+
+
+def segment_names(recording: RecordingRead, scenario: Scenario) -> list[str]:
+    """The trajectory file stem of each segment (``IntersectionA-01``)."""
+    if recording.path.is_dir():
+        files = list(find_recording(recording.path, scenario).trajectory_files)
+    else:
+        files = [recording.path]
+    return [f.name.split(".")[0] for f in files]
+
+
+def true_logs(recording: RecordingRead, scenario: Scenario) -> list[SignalLog | None]:
+    """The recording's own signal log per segment, when it has one (the synthetic samples)."""
+    paths = segment_signal_logs(recording.path, scenario)
+    return [None if p is None else read_signal_log(p, scenario.signal_format, fps=scenario.fps)
+            for p in paths]
+
+
+def infer_signals(job: SignalsInferJob) -> SignalsInferResult:
+    """Infer, score (when a true log is known) and write; see the module docstring."""
+    t0 = time.perf_counter()
+    scenario = load_scenario(job.site)
+    signal_format, lanes_file = check_site(scenario)
+    out_dir = site_folder(job.out, scenario.name)
+    recording = read_recording(scenario, job.data)
+    stop_lines = site_stop_lines(scenario, recording, lanes_file)
+    names = segment_names(recording, scenario)
+    truths = true_logs(recording, scenario)
+    movements = tuple(signal_format.movements)
+    segments: list[SegmentInference] = []
+    entries: list[dict] = []
+    errors: list[tuple[str, float, float]] = []
+    agree_cells = 0.0
+    cells = 0
+    for seg, tracks in recording.tracks.groupby("segment", sort=True):
+        name = names[int(seg)] if int(seg) < len(names) else f"segment-{int(seg):02d}"
+        inferred = infer_segment(tracks, stop_lines, recording.georef, movements, scenario.fps,
+                                 job.settings, source=f"{name} inferred from trajectories")
+        segments.append(inferred)
+        entry = {"segment": int(seg), "name": name, **inferred.describe()}
+        truth = truths[int(seg)] if int(seg) < len(truths) else None
+        if truth is not None:
+            s = score(inferred.log, truth, inferred.movements_with_traffic(), inferred.frame_span)
+            entry["score"] = s.describe() | {"true_log": truth.source}
+            errors += s.onset_errors_s
+            n = inferred.frame_span[1] - inferred.frame_span[0]
+            if np.isfinite(s.state_agreement):
+                agree_cells += s.state_agreement * n
+                cells += n
+        entries.append(entry)
+
+    report: dict = {
+        "site": scenario.name,
+        "source": recording.label,
+        "synthetic": bool(recording.tracks.attrs.get("synthetic", False)),
+        "method": "stop-line crossings and queue discharge of the observed vehicles; "
+                  "greens bounded by conflicting movements (signal_inference)",
+        "settings": job.settings.describe(),
+        "stop_lines": {str(k): {"approach": v.approach, "s0_m": round(v.s0, 3)}
+                       for k, v in sorted(stop_lines.items())},
+        "georeference": recording_entry(recording),
+        "intervals": [dict(g, segment=e["segment"]) for e in entries for g in e["greens"]],
+        "segments": entries,
+        "true_program_known": bool(errors) or cells > 0,
+    }
+    if report["true_program_known"]:
+        within = [e <= ONSET_TOLERANCE_S for _, _, e in errors]
+        report["onset_within_2s_fraction"] = float(np.mean(within)) if within else None
+        report["state_agreement"] = agree_cells / cells if cells else None
+
+    with OutputSet(out_dir, "signals", last=[REPORT_JSON]) as outputs:
+        staged: dict[str, Path] = {}
+        for entry, inferred in zip(entries, segments, strict=True):
+            name = entry["name"]
+            csv_path = write_signal_log(outputs.path / f"{name}{INFERRED_SUFFIX}", inferred.log)
+            conf_path = outputs.path / f"{name}{CONFIDENCE_SUFFIX}"
+            conf_path.write_text(confidence_csv(inferred.log, inferred.confidence),
+                                 encoding="utf-8")
+            entry["files"] = [csv_path.name, conf_path.name]
+            staged[f"{name}_signal"] = csv_path
+            staged[f"{name}_confidence"] = conf_path
+        report["seconds"] = time.perf_counter() - t0
+        report_path = outputs.path / REPORT_JSON
+        report_path.write_text(json.dumps(report, indent=2, sort_keys=True) + "\n",
+                               encoding="utf-8")
+        staged["report"] = report_path
+    paths = {role: outputs.final(p) for role, p in staged.items()}
+    log.info("signals infer %s: %d segment(s) in %.1f s", scenario.name, len(segments),
+             report["seconds"])
+    return SignalsInferResult(report, paths, segments=segments, folder=out_dir)
