@@ -33,9 +33,11 @@ DISK_FULL_BYTES = 20_000
 
 
 def snapshot(folder: Path) -> dict[str, str]:
-    """Relative path → SHA-256 of every file under ``folder`` (hidden ones included)."""
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    """Relative path → SHA-256 of every file under ``folder`` (hidden ones included; a folder
+    maps to ``<dir>``, so an empty staging folder left behind shows too)."""
+    return {str(p.relative_to(folder)):
+            hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "<dir>"
+            for p in sorted(folder.rglob("*"))}
 
 
 def assert_one_line_error(run: CliRun) -> str:
@@ -166,6 +168,7 @@ def test_conflicts_disk_full_keeps_the_previous_set(cli, tmp_path, bundled_sampl
               file_size_limit=DISK_FULL_BYTES)
     run.assert_user_error(f"out/{SITE}", "File too large", "unchanged")
     assert_one_line_error(run)
+    assert_bounded(run)
     assert snapshot(tmp_path / "out") == old_conflicts
 
 
@@ -287,6 +290,7 @@ def test_export_bad_tiling_exits_2(cli, tmp_path, option, value):
 def _assert_disk_full(run: CliRun, folder: Path, before: dict[str, str]) -> None:
     run.assert_user_error("File too large")
     assert_one_line_error(run)
+    assert_bounded(run)
     assert snapshot(folder) == before
 
 
