@@ -156,10 +156,10 @@ def segment_evidence(tracks: pd.DataFrame, stop_lines: dict[int, StopLine],
             counts[ev.movement] = counts.get(ev.movement, 0) + 1
     for ev in out:
         if ev.movement_from == "lane":
-            counts = by_lane.get(ev.lane) if ev.lane is not None else None
-            if counts:
-                best, n = max(counts.items(), key=lambda kv: (kv[1], kv[0]))
-                ev.movement = best if n >= 0.8 * sum(counts.values()) else ""
+            lane_counts = by_lane.get(ev.lane, {}) if ev.lane is not None else {}
+            if lane_counts:
+                best, n = max(lane_counts.items(), key=lambda kv: (kv[1], kv[0]))
+                ev.movement = best if n >= 0.8 * sum(lane_counts.values()) else ""
             else:
                 ev.movement = ""
     return [ev for ev in out if ev.movement]
