@@ -255,3 +255,15 @@ def test_lane_roles_pick_the_lanes_with_detectors(sample_site):
     data, _ = sample_site
     roles: LaneRoles = data.roles
     assert all(roles.role(lane) == "approach" for lane in data.flow_lanes())
+
+
+def test_same_data_same_png_bytes(tmp_path):
+    sample = load_scenario("intersection_a").sample_dir
+    for run in ("a", "b"):
+        pipeline.plot(pipeline.PlotJob("intersection_a", out=tmp_path / run, data=sample,
+                                       what=("map", "turning"), network=False))
+    a, b = (tmp_path / run / "intersection_a" / "plots" for run in ("a", "b"))
+    names = sorted(p.name for p in a.iterdir())
+    assert names == ["trajectory_map.png", "turning_counts.csv", "turning_counts.png"]
+    for name in names:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
