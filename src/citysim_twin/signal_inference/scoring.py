@@ -4,8 +4,8 @@
   whose onset lies inside the recording (not at its first frame): the distance [s] to the
   nearest inferred green onset of the same movement (∞ when none);
 * **state agreement**: the share of (frame, movement) cells, over the recording's frames and
-  the movements with traffic, where the inferred state equals the true one (unknown counts as
-  disagreement).
+  the movements with traffic, where the written log's state equals the true one (unknown
+  stretches are written as ``r``, so they count as red).
 """
 
 from __future__ import annotations
