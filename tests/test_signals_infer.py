@@ -17,8 +17,9 @@ from citysim_twin.pipeline.georef import RecordingRead, read_recording
 from citysim_twin.pipeline.signals import site_stop_lines, true_logs
 from citysim_twin.scenario import load_scenario
 from citysim_twin.signal_inference import InferenceSettings, infer_segment, score
+from citysim_twin.signal_inference.cycles import dominant_period, fill_cycles
 from citysim_twin.signal_inference.evidence import VehicleEvidence
-from citysim_twin.signal_inference.intervals import infer_greens
+from citysim_twin.signal_inference.intervals import gather, greens_of, infer_greens
 from citysim_twin.signal_inference.movements import conflicting, is_permissive
 
 SITE = "intersection_a"
@@ -153,3 +154,47 @@ def test_bad_input_exits_2(tmp_path, capsys, argv, message):
     assert code == 2
     assert message in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def fixed_time_evidence(cycles: int, skip: tuple[str, int] | None = None):
+    """Vehicles of a two-phase fixed-time signal (cycle 60 s: NBT green 0–25 s, EBT 31–54 s),
+    each green discharging a queue; ``skip`` = (movement, cycle) without any vehicle."""
+    evidence, vid = [], 0
+    for k in range(cycles):
+        for movement, onset in (("NBT", 60.0 * k), ("EBT", 60.0 * k + 31.0)):
+            if skip == (movement, k):
+                continue
+            for n in range(6):
+                crossing = onset + 1.5 + 2.2 * n
+                ev = VehicleEvidence(vid, movement, "path", 1, crossing_t=crossing)
+                if n == 0:
+                    ev.head_stops = [(onset - 8.0, onset + 0.4)]
+                    ev.discharge_t = onset + 0.5
+                evidence.append(ev)
+                vid += 1
+    return evidence
+
+
+def test_a_cycle_without_traffic_is_filled_from_the_cycle():
+    settings = InferenceSettings()
+    gathered = gather(fixed_time_evidence(6, skip=("NBT", 3)), ("NBT", "EBT"))
+    greens = greens_of(gathered, (0.0, 360.0), settings)
+    assert len(greens["NBT"]) == 5
+    period = fill_cycles(greens, gathered, (0.0, 360.0), settings.clearance_s, settings.yellow_s)
+    assert period == pytest.approx(60.0, abs=0.1)
+    filled = [g for g in greens["NBT"] if g.onset_how == "cycle"]
+    assert len(filled) == 1 and filled[0].start == pytest.approx(180.0 - 0.5, abs=1.0)
+    ebt_before = [g for g in greens["EBT"] if g.start < 180.0][-1]
+    assert ebt_before.end <= filled[0].start - settings.clearance_s + 1e-9
+
+
+def test_no_fill_without_a_fixed_cycle():
+    evidence = fixed_time_evidence(6)
+    shifts = np.cumsum(np.random.default_rng(3).uniform(-15.0, 15.0, 6))
+    for ev in evidence:  # an actuated-looking signal: every cycle shifted at random
+        shift = float(shifts[ev.track_id // 12])
+        ev.crossing_t = (ev.crossing_t or 0.0) + shift
+        ev.head_stops = [(a + shift, b + shift) for a, b in ev.head_stops]
+        ev.discharge_t = None if ev.discharge_t is None else ev.discharge_t + shift
+    gathered = gather(evidence, ("NBT", "EBT"))
+    assert dominant_period(greens_of(gathered, (-100.0, 460.0), InferenceSettings())) is None

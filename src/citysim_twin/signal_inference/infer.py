@@ -17,10 +17,12 @@ from citysim_twin.geo import Georeference
 from citysim_twin.io.signals import SignalLog
 from citysim_twin.signal_inference.evidence import VehicleEvidence, segment_evidence
 from citysim_twin.signal_inference.geometry import StopLine
+from citysim_twin.signal_inference.cycles import fill_cycles
 from citysim_twin.signal_inference.intervals import (
     Green,
     InferenceSettings,
-    infer_greens,
+    gather,
+    greens_of,
     movement_timeline,
 )
 from citysim_twin.signal_inference.movements import conflicting, is_permissive
@@ -32,13 +34,15 @@ log = logging.getLogger(__name__)
 @dataclass
 class SegmentInference:
     """The inferred log of one segment, its confidence (n, movements) in [0, 1], the greens per
-    movement, the vehicles' evidence and the frame span [first, end) inferred over."""
+    movement, the vehicles' evidence, the frame span [first, end) inferred over and the dominant
+    cycle length [s] (None: no fixed cycle found, no green filled)."""
 
     log: SignalLog
     confidence: np.ndarray
     greens: dict[str, list[Green]]
     evidence: list[VehicleEvidence]
     frame_span: tuple[int, int]
+    cycle_s: float | None = None
 
     def movements_with_traffic(self) -> tuple[str, ...]:
         """Protected movements with at least one observed stop-line crossing."""
@@ -61,6 +65,9 @@ class SegmentInference:
             "frames": list(self.frame_span),
             "events": len(self.log),
             "vehicles_with_evidence": len(self.evidence),
+            "cycle_s": self.cycle_s,
+            "greens_filled_from_cycle": sum(g.onset_how == "cycle" for gs in self.greens.values()
+                                            for g in gs),
             "crossings_per_movement": dict(sorted(counts.items())),
             "movement_states": states,
             "greens": [g.describe() for m in self.log.movements for g in self.greens.get(m, [])],
@@ -77,7 +84,10 @@ def infer_segment(tracks: pd.DataFrame, stop_lines: dict[int, StopLine], georef:
     frame_span = (int(frames.min()), int(frames.max()) + 1)
     span = (frame_span[0] / fps, frame_span[1] / fps)
     evidence = segment_evidence(tracks, stop_lines, georef)
-    greens = infer_greens(evidence, movements, span, settings)
+    gathered = gather(evidence, movements)
+    greens = greens_of(gathered, span, settings)
+    period = (fill_cycles(greens, gathered, span, settings.clearance_s, settings.yellow_s)
+              if settings.fill_cycles else None)
     timelines = {}
     for m in movements:
         if is_permissive(m):
@@ -87,4 +97,4 @@ def infer_segment(tracks: pd.DataFrame, stop_lines: dict[int, StopLine], georef:
     signal_log, confidence = assemble(timelines, movements, frame_span, fps, source)
     log.debug("%s: %d vehicles with evidence, %d inferred events", source, len(evidence),
               len(signal_log))
-    return SegmentInference(signal_log, confidence, greens, evidence, frame_span)
+    return SegmentInference(signal_log, confidence, greens, evidence, frame_span, period)

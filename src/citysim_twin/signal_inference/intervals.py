@@ -34,7 +34,7 @@ RED_STOP_S = 1.0
 """A queue head standing this long [s] shows a red."""
 CONFIDENCE = {
     "discharge": 0.9, "conflict": 0.7, "stop": 0.6, "censored": 0.5, "first_crossing": 0.3,
-    "last_crossing": 0.3, "recording_end": 0.4,
+    "last_crossing": 0.3, "recording_end": 0.4, "cycle": 0.4,
 }
 """Heuristic confidence of an onset / end by how it was found."""
 RED_BETWEEN = 0.7
@@ -47,13 +47,15 @@ class InferenceSettings:
     are not observable from trajectories), ``drive_off_lag_s`` (green onset → the queue head
     exceeds 1 m/s: reaction plus the first metres), ``approach_lead_s`` (green onset → the
     first crossing of a vehicle arriving at speed when nothing bounds it), ``max_gap_s`` (a
-    longer gap between crossings ends a green)."""
+    longer gap between crossings ends a green); ``fill_cycles``: add the greens of cycles
+    without traffic when a fixed cycle is found (:mod:`citysim_twin.signal_inference.cycles`)."""
 
     yellow_s: float = 4.0
     all_red_s: float = 2.0
     drive_off_lag_s: float = 1.0
     approach_lead_s: float = 2.0
     max_gap_s: float = 90.0
+    fill_cycles: bool = True
 
     @property
     def clearance_s(self) -> float:
@@ -62,7 +64,8 @@ class InferenceSettings:
     def describe(self) -> dict:
         return {"yellow_s": self.yellow_s, "all_red_s": self.all_red_s,
                 "drive_off_lag_s": self.drive_off_lag_s,
-                "approach_lead_s": self.approach_lead_s, "max_gap_s": self.max_gap_s}
+                "approach_lead_s": self.approach_lead_s, "max_gap_s": self.max_gap_s,
+                "fill_cycles": self.fill_cycles}
 
 
 @dataclass
@@ -203,7 +206,12 @@ def infer_greens(evidence: list[VehicleEvidence], movements: tuple[str, ...],
                  span: tuple[float, float], settings: InferenceSettings) -> dict[str, list[Green]]:
     """Green intervals per protected movement (steps 1–4 of the module docstring); ``span`` the
     recording's (first, end) time [s]."""
-    ev = gather(evidence, movements)
+    return greens_of(gather(evidence, movements), span, settings)
+
+
+def greens_of(ev: dict[str, MovementEvidence], span: tuple[float, float],
+              settings: InferenceSettings) -> dict[str, list[Green]]:
+    """:func:`infer_greens` on evidence already gathered per movement."""
     greens = {m: clusters(m, ev, settings) for m in ev}
     for gs in greens.values():  # provisional: onsets from discharges only
         for g in gs:
