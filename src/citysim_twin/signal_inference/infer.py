@@ -15,9 +15,9 @@ import pandas as pd
 
 from citysim_twin.geo import Georeference
 from citysim_twin.io.signals import SignalLog
+from citysim_twin.signal_inference.cycles import fill_cycles
 from citysim_twin.signal_inference.evidence import VehicleEvidence, segment_evidence
 from citysim_twin.signal_inference.geometry import StopLine
-from citysim_twin.signal_inference.cycles import fill_cycles
 from citysim_twin.signal_inference.intervals import (
     Green,
     InferenceSettings,
