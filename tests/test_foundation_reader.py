@@ -88,6 +88,9 @@ def test_round_trip_to_canonical_tracks(tmp_path, scenario, truth, frame):
 def test_unit_conversions_on_one_row(tmp_path, scenario, frame):
     """x = Xft·0.3048, y = −Yft·0.3048, heading = −course, speed = mph·0.44704."""
     frame = frame.copy()
+    for axis, value in (("X", 100.0), ("Y", 50.0)):  # move the box with its centre
+        corners = [f"boundingBox{i}{axis}ft" for i in range(1, 5)]
+        frame.loc[0, corners] += value - frame.loc[0, f"carCenter{axis}ft"]
     frame.loc[0, ["carCenterXft", "carCenterYft", "course", "speed"]] = [100.0, 50.0, 90.0, 10.0]
     path = write_csv(tmp_path / "IntersectionA-01.csv", frame)
     df, _ = _read(path, scenario)

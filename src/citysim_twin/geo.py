@@ -29,7 +29,19 @@ from citysim_twin.units import FT_TO_M
 FT_TO_SITE: tuple[float, float] = (FT_TO_M, -FT_TO_M)
 """Factors CitySim feet (X right, Y down) → site metres (x right, y up): x = kx·X, y = ky·Y."""
 
+FRAME_MARGIN = 1.0
+"""Positions and lane polygons may lie this fraction of the video frame's larger side outside
+the frame, on every side [-]; farther is not a physical position (the readers' range checks)."""
+
 ArrayLike = np.ndarray | float
+
+
+def frame_bounds_px(frame_size_px: tuple[int, int]) -> tuple[tuple[float, float], tuple[float, float]]:
+    """((x_min, x_max), (y_min, y_max)) [px] of a ``(width, height)`` frame plus
+    :data:`FRAME_MARGIN` times its larger side on every side."""
+    width, height = frame_size_px
+    margin = FRAME_MARGIN * max(width, height)
+    return (-margin, width + margin), (-margin, height + margin)
 
 
 def tmerc_proj4(lat0: float, lon0: float) -> str:

@@ -6,6 +6,12 @@ unpickling an untrusted file can run arbitrary code, so :func:`load_lane_polygon
 header itself and unpickles the payload with :class:`NumpyOnlyUnpickler`, which may build numpy
 arrays and dtypes and nothing else. Plain numeric .npy arrays need no pickle and are accepted too.
 
+A lane file may lie: :func:`check_lane_polygons` (run by :func:`load_lane_polygons` when given
+the scenario's frame and polygon count) refuses a vertex outside the video frame plus
+:data:`~citysim_twin.geo.FRAME_MARGIN` and a polygon count other than the scenario's
+``[lanes] count``, naming the file and the polygon, before anything is rasterised; and
+:func:`lane_raster` never builds a raster larger than :data:`MAX_RASTER_PIXELS`.
+
 :func:`lane_id_at` is the official labelling rule: the integer (truncated) centre pixel is tested
 *strictly* inside each polygon in index order and the **last** match wins; −1 when in none.
 Boundary pixels (on an edge or a vertex) are not inside, as with ``cv2.pointPolygonTest(...) > 0``.
@@ -30,8 +36,13 @@ except ImportError:  # pragma: no cover - numpy 1.x
     from numpy.core.multiarray import _reconstruct  # type: ignore[no-redef]
 
 from citysim_twin.errors import UserInputError, display_path
+from citysim_twin.geo import FRAME_MARGIN, frame_bounds_px
 
 log = logging.getLogger(__name__)
+
+MAX_RASTER_PIXELS = 1 << 26
+"""Largest :class:`LaneRaster` [pixels] (128 MiB of int16; 6x a 5120x2880 frame); polygons
+spanning more are tested point by point."""
 
 
 def _allowed_globals() -> dict[tuple[str, str], object]:
@@ -124,12 +135,41 @@ def _as_polygon(element, source: str, index: int) -> np.ndarray:
     return poly
 
 
-def load_lane_polygons(path: str | Path) -> list[np.ndarray]:
+def check_lane_polygons(polygons: list[np.ndarray], source: str, *,
+                        frame_size_px: tuple[int, int] | None = None,
+                        expected_count: int | None = None) -> None:
+    """Refuse lane polygons that cannot be the scenario's: a count other than
+    ``expected_count`` (the scenario's ``[lanes] count``), or a vertex outside the
+    ``(width, height)`` frame [px] plus :data:`~citysim_twin.geo.FRAME_MARGIN`.
+
+    Raises :class:`UserInputError` naming ``source`` and the polygon index.
+    """
+    if expected_count is not None and len(polygons) != expected_count:
+        raise UserInputError(
+            f"{source}: {len(polygons)} lane polygon(s), but the scenario's [lanes] count is "
+            f"{expected_count}: wrong lane file for this site?")
+    if frame_size_px is None:
+        return
+    (x_lo, x_hi), (y_lo, y_hi) = frame_bounds_px(frame_size_px)
+    for index, poly in enumerate(polygons):
+        outside = ((poly[:, 0] < x_lo) | (poly[:, 0] > x_hi)
+                   | (poly[:, 1] < y_lo) | (poly[:, 1] > y_hi))
+        if outside.any():
+            x, y = poly[int(np.argmax(outside))]
+            raise UserInputError(
+                f"{source}: lane {index} has a vertex at ({x:.6g}, {y:.6g}) px, outside the "
+                f"{frame_size_px[0]}x{frame_size_px[1]} px frame (plus {FRAME_MARGIN:g}x its "
+                "larger side on each side): not a lane polygon of this site")
+
+
+def load_lane_polygons(path: str | Path, *, frame_size_px: tuple[int, int] | None = None,
+                       expected_count: int | None = None) -> list[np.ndarray]:
     """Lane polygons of a CitySim ``…Lanes.npy`` file: list index = laneId.
 
     Each polygon is an (N, 2) float64 array of pixel (x, y), not closed. Accepts the official
     object array of contours, or a plain numeric array shaped (K, N, 2) / (K, N, 1, 2) (K lanes)
-    or (N, 2) (one lane). Raises :class:`UserInputError` on anything else.
+    or (N, 2) (one lane). With ``frame_size_px`` / ``expected_count`` the polygons are checked
+    (:func:`check_lane_polygons`). Raises :class:`UserInputError` on anything else.
     """
     source = display_path(path)
     arr = safe_load_npy(path)
@@ -144,19 +184,27 @@ def load_lane_polygons(path: str | Path) -> list[np.ndarray]:
     else:
         raise UserInputError(f"{source}: lane array has shape {arr.shape}; expected contours")
     polygons = [_as_polygon(e, source, i) for i, e in enumerate(elements)]
+    check_lane_polygons(polygons, source, frame_size_px=frame_size_px,
+                        expected_count=expected_count)
     log.debug("%s: %d lane polygons", source, len(polygons))
     return polygons
 
 
 @lru_cache(maxsize=16)
-def _cached_lane_polygons(path: str, mtime_ns: int, size: int) -> tuple[np.ndarray, ...]:
-    return tuple(load_lane_polygons(path))
+def _cached_lane_polygons(path: str, mtime_ns: int, size: int,
+                          frame_size_px: tuple[int, int] | None,
+                          expected_count: int | None) -> tuple[np.ndarray, ...]:
+    return tuple(load_lane_polygons(path, frame_size_px=frame_size_px,
+                                    expected_count=expected_count))
 
 
-def lane_polygons_cached(path: str | Path) -> list[np.ndarray]:
-    """:func:`load_lane_polygons` memoised per (path, mtime, size) within the process."""
+def lane_polygons_cached(path: str | Path, *, frame_size_px: tuple[int, int] | None = None,
+                         expected_count: int | None = None) -> list[np.ndarray]:
+    """:func:`load_lane_polygons` memoised per (path, mtime, size, checks) within the process."""
     st = Path(path).stat()
-    return list(_cached_lane_polygons(str(path), st.st_mtime_ns, st.st_size))
+    return list(_cached_lane_polygons(str(path), st.st_mtime_ns, st.st_size,
+                                      None if frame_size_px is None else tuple(frame_size_px),
+                                      expected_count))
 
 
 def points_strictly_inside(polygon: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -295,6 +343,10 @@ def lane_raster(polygons: list[np.ndarray]) -> LaneRaster | None:
     Built in the process (tens of milliseconds for a real lane file) and memoised there.
     """
     if not all(np.all(p == np.round(p)) for p in polygons) or len(polygons) > 32767:
+        return None
+    vertices = np.concatenate(polygons) if polygons else np.zeros((1, 2))
+    span = vertices.max(axis=0) - vertices.min(axis=0) + 1  # float: no int64 overflow
+    if float(span[0]) * float(span[1]) > MAX_RASTER_PIXELS:
         return None
     h = hashlib.sha256()
     for p in polygons:

@@ -8,6 +8,8 @@ with the median pixel scale of the files and one WGS84 fit on all files' samples
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import polars as pl
 
@@ -24,6 +26,8 @@ SCALE_SAMPLE = 100_000
 MAX_LATITUDE_DEG = 90.0
 MAX_LONGITUDE_DEG = 180.0
 _KEPT = "__kept"
+
+log = logging.getLogger(__name__)
 
 
 def sample_stride(rows: int, target: int) -> int:
@@ -89,7 +93,11 @@ def combined_georef(scenario: Scenario, reports: list[FileReport]
     samples = [r.fit_sample for r in reports if r.fit_sample is not None]
     if samples:  # fit on the scenario's georef first: it holds the cached pyproj transformer
         s = np.concatenate(samples)
-        georef = georef.fitted_to_wgs84(s[:, 0], s[:, 1], s[:, 2], s[:, 3])
+        try:
+            georef = georef.fitted_to_wgs84(s[:, 0], s[:, 1], s[:, 2], s[:, 3])
+        except ValueError as exc:  # e.g. one stationary car: each file warned already
+            log.debug("georeference not fitted from the data (%s); scenario estimate kept", exc)
+            samples = []
     scales: list[tuple[float, GeorefFit]] = [
         (r.ft_per_px, r.scale_fit) for r in reports if r.ft_per_px and r.scale_fit is not None
     ]

@@ -1,12 +1,14 @@
 """Parsing one trajectory file into float64 columns (official names), nothing converted yet.
 
-CSV (plain, or compressed and then decompressed in memory within the limits of
-:mod:`citysim_twin.io.compressed`): a polars lazy scan of only the used columns as float64, on all cores
-("nan" and "inf" cells parse as such; the validation drops those rows with a warning). When
-polars cannot parse a cell (text, "NA", "null", …) or finds an empty one (a short, ragged row
-looks like that to polars), pyarrow reads the file again to name every bad row and cell: rows
-with the wrong field count, text in numeric columns (errors); empty and null-like cells become
-NaN (dropped rows, warned). A Parquet file in CitySim's schema is read with pyarrow.
+CSV (plain, or compressed and decompressed in memory within the limits of
+:mod:`citysim_twin.io.compressed`): a polars lazy scan of only the used columns as float64, on
+all cores ("nan" and "inf" cells parse as such; the validation drops those rows with a warning).
+When polars cannot parse a cell (text, "NA", "null", …), finds an empty one (a short, ragged row
+looks like that to polars) or the file's comma count is not (fields − 1) × (rows + 1) (a row with
+more fields than the header: polars ignores the extra ones), pyarrow reads the file again to
+name every bad row and cell: rows with the wrong field count, text in numeric columns (errors);
+empty and null-like cells become NaN (dropped rows, warned). A Parquet file in CitySim's schema
+is read with pyarrow.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ from citysim_twin.io.compressed import is_compressed, read_bounded
 BLANK_TEXT: tuple[str, ...] = ("nan", "null", "na")
 """Cell texts (lower case) that mean "no value" rather than "not a number"."""
 
+COUNT_CHUNK_BYTES = 16 << 20
+"""Read size of the comma count [bytes]."""
 CsvSource = Path | bytes
 """What the CSV parsers read: a plain file's path, or a compressed file's decompressed bytes."""
 
@@ -62,7 +66,7 @@ def read_raw(path: Path, source: str) -> tuple[pl.DataFrame, list[Problem]]:
     else:
         data = _csv_source(path)
         frame = _scan_csv(data, mapping)
-        if frame is not None:
+        if frame is not None and _comma_count(data) == (len(names) - 1) * (frame.height + 1):
             return frame, warnings
         arrays, errors = _read_csv_checked(data, mapping, source)
     if errors:
@@ -85,6 +89,18 @@ def _scan_csv(data: CsvSource, mapping: dict[str, str]) -> pl.DataFrame | None:
     if frame.width != len(names) or any(frame.null_count().row(0)):
         return None
     return frame
+
+
+def _comma_count(data: CsvSource) -> int:
+    """Commas in a CSV (header included), read in chunks: a blank line has none, so a file
+    whose every row has the header's field count has (fields − 1) × (rows + 1) of them."""
+    if isinstance(data, bytes):
+        return data.count(b",")
+    total = 0
+    with open(data, "rb") as fh:
+        while chunk := fh.read(COUNT_CHUNK_BYTES):
+            total += chunk.count(b",")
+    return total
 
 
 def _columns_from_table(table: pa.Table, mapping: dict[str, str], source: str

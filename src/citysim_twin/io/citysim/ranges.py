@@ -7,13 +7,14 @@ every warning) refuses it. Non-finite values are "missing" and dropped by
 :func:`~.validate.check_values` already.
 
 With the scenario's frame ``W × H`` [px] and its scale ``k`` [ft/px] (the published
-``px_per_m`` or its estimate), :data:`FRAME_MARGIN` ``m = 0.5`` and :data:`SCALE_SLACK`
-``s = 2`` (a recording's fitted scale may differ from the estimate up to that factor):
+``px_per_m`` or its estimate), the margin ``M = m·max(W, H)`` with
+:data:`~citysim_twin.geo.FRAME_MARGIN` ``m = 1`` and :data:`SCALE_SLACK` ``s = 2`` (a
+recording's fitted scale may differ from the estimate up to that factor):
 
 ==============================  =================================================  ======
 column(s)                       valid range                                        unit
 ==============================  =================================================  ======
-carCenterX / carCenterY         −m·W … (1+m)·W  /  −m·H … (1+m)·H                  px
+carCenterX / carCenterY         −M … W+M  /  −M … H+M                              px
 carCenterXft / carCenterYft     the same × k·s                                     ft
 boundingBox{1-4}{X,Y}ft         within :data:`MAX_BOX_SIDE_M` of the centre        ft
 box length (corners 1→2),       :data:`MIN_BOX_SIDE_M` … :data:`MAX_BOX_SIDE_M`    m
@@ -31,12 +32,11 @@ from dataclasses import dataclass
 
 import polars as pl
 
+from citysim_twin.geo import frame_bounds_px
 from citysim_twin.io.citysim.columns import CORNER_FT_COLUMNS, FIT_LATLON_COLUMNS
 from citysim_twin.scenario import Scenario
 from citysim_twin.units import FT_TO_M, MPH_TO_MS
 
-FRAME_MARGIN = 0.5
-"""Positions may lie this fraction of the frame's width/height outside the frame."""
 SCALE_SLACK = 2.0
 """Feet positions are bounded with the scenario's ft/px scale times this factor."""
 MIN_BOX_SIDE_M = 0.3
@@ -90,11 +90,9 @@ def _side(a: int, b: int, name: str) -> PhysicalRange:
 
 def physical_ranges(scenario: Scenario, columns: list[str]) -> list[PhysicalRange]:
     """The table of the module docstring for ``scenario``, restricted to ``columns`` present."""
-    width, height = scenario.frame_size_px
     ft_per_px = scenario.georef.ft_per_px * SCALE_SLACK
     table = []
-    for axis, size in (("X", width), ("Y", height)):
-        low, high = -FRAME_MARGIN * size, (1 + FRAME_MARGIN) * size
+    for axis, (low, high) in zip("XY", frame_bounds_px(scenario.frame_size_px), strict=True):
         table.append(_plain(f"carCenter{axis}", low, high, "px"))
         table.append(_plain(f"carCenter{axis}ft", low * ft_per_px, high * ft_per_px, "ft"))
     reach_ft = MAX_BOX_SIDE_M / FT_TO_M

@@ -32,9 +32,13 @@ log = logging.getLogger(__name__)
 
 
 def _lane_polygons(scenario: Scenario) -> tuple[list[np.ndarray] | None, str | None]:
+    """The scenario's lane polygons, checked against its frame and ``[lanes] count``, and the
+    lane file's fingerprint (None, None without a lane file)."""
     if scenario.lanes_path is None:
         return None, None
-    return lane_polygons_cached(scenario.lanes_path), cache.file_fingerprint(scenario.lanes_path)
+    polygons = lane_polygons_cached(scenario.lanes_path, frame_size_px=scenario.frame_size_px,
+                                    expected_count=scenario.lanes.count)
+    return polygons, cache.file_fingerprint(scenario.lanes_path)
 
 
 def _read_canonical_parquet(path: Path, source: str) -> tuple[pd.DataFrame, FileReport]:
