@@ -55,7 +55,9 @@ def test_representative_plan_recovers_cycle_and_splits():
     # green + yellow = split - all-red
     assert splits["NBL"] == pytest.approx(24.0 - 1.5)
     assert splits["EBT"] == pytest.approx(53.0 - 1.5)
-    assert plan.cycles_used == 4
+    # every cycle of the log is whole (the piece before the first barrier crossing repeats a
+    # complete cycle exactly), so all five count
+    assert plan.cycles_used == 5
 
 
 def test_sumo_step_is_whole_milliseconds():

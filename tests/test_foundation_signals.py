@@ -103,6 +103,7 @@ def test_write_read_round_trip(tmp_path):
     durations = rng.uniform(1.0, 40.0, 50).round(4)
     starts = np.concatenate([[120], 120 + np.cumsum(np.round(durations[:-1] * 30))]).astype(int)
     states = rng.choice(list("ryg"), size=(50, 8))
+    states[:, [2, 3, 6, 7]] = rng.choice(list("ry"), size=(50, 4))  # E/W never green with N/S
     log = SignalLog(starts, durations, states=states)
     path = write_signal_log(tmp_path / "out" / "x-signal.csv", log)
     assert path.read_text().splitlines()[0] == HEADER.strip()

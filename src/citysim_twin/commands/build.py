@@ -9,6 +9,7 @@ from pathlib import Path
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
 from citysim_twin.console import echo, progress_task
+from citysim_twin.pipeline.build import SIGNAL_FORMAT_NAMES
 
 SUMMARY_KEYS = ("edges", "junctions", "tls", "lanes_matched_fraction", "lane_offset_mean_m_before",
                 "lane_offset_mean_m", "lane_offset_p95_m", "width_error_mean_m",
@@ -26,7 +27,12 @@ def register(sub) -> None:
     p.add_argument("--osm", metavar="FILE",
                    help="use this OSM extract (.osm, .osm.gz, .osm.bz2) instead of the bundled one")
     p.add_argument("--name", help="network name for a plain build of --osm without a site")
-    p.add_argument("--signal-log", metavar="CSV", help="signal timing CSV (default: the bundled one)")
+    p.add_argument("--signal-log", metavar="CSV",
+                   help="signal timing file (default: the bundled one): CitySim CSV, ATSPM event "
+                   "log (.csv/.parquet), state-change log, SUMO tlLogic .xml or UTDF plan")
+    p.add_argument("--signal-format", metavar="NAME", choices=SIGNAL_FORMAT_NAMES,
+                   help=f"format of --signal-log ({', '.join(SIGNAL_FORMAT_NAMES)}; default: "
+                   "recognised from the file)")
     opt.add_data(p, help="build in the georeference fitted to this CitySim recording (when it "
                  "differs from the scenario's estimate)")
     opt.add_out(p)
@@ -37,7 +43,8 @@ def register(sub) -> None:
 
 def run(args) -> int:
     job = pipeline.BuildJob(site=args.site, out=Path(args.out), osm=args.osm, name=args.name,
-                            signal_log=args.signal_log, data=args.data)
+                            signal_log=args.signal_log, data=args.data,
+                            signal_format=args.signal_format)
     result = pipeline.build(job, progress_task)
     report = result.report
     if args.json:

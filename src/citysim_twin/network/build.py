@@ -26,13 +26,17 @@ from citysim_twin import __version__
 from citysim_twin.errors import UserInputError, display_path
 from citysim_twin.fileio import sha256_bytes, sha256_file, staged_outputs, write_json
 from citysim_twin.geo import Georeference, tmerc_proj4
-from citysim_twin.io.signals import read_signal_log
+from citysim_twin.io.signals import read_signals
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.netxml import read_net
 from citysim_twin.network.polygon_net import plain_from_polygons
 from citysim_twin.network.refine import refine_network
-from citysim_twin.network.signal_plan import representative_plan
+from citysim_twin.network.signal_plan import find_cycles, log_figures, representative_plan
 from citysim_twin.network.tls import (
+    FIXED_PROGRAM_ID,
+    LOG_PROGRAM_ID,
+    actuated_additional_xml,
+    approach_lanes,
     event_bounds_ms,
     fixed_time_additional_xml,
     log_phases,
@@ -41,7 +45,7 @@ from citysim_twin.network.tls import (
 )
 from citysim_twin.network.tls_check import check_in_subprocess
 from citysim_twin.paths import cache_dir
-from citysim_twin.scenario import Scenario, load_scenario
+from citysim_twin.scenario import Scenario, SignalFormat, load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -179,19 +183,28 @@ def write_sumocfg(path: Path, net: Path, additional: list[Path]) -> None:
 
 
 def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: BuildInputs,
-             georef: Georeference, report: dict) -> tuple[Path | None, Path | None]:
-    """tlLogic from the signal log, fixed-time plan, replay check. Returns (tls, fixed) files."""
+             georef: Georeference, report: dict,
+             signal_format: str | None = None) -> tuple[Path | None, Path | None]:
+    """tlLogic from the signal log (any format, ``signal_format`` or recognised), fixed-time and
+    actuated programs, replay check, quality figures. Returns (tls, fixed) files."""
     if inputs.signal_log is None:
         return None, None
-    slog = read_signal_log(inputs.signal_log, scenario.signal_format, fps=scenario.fps)
-    mapping = site_link_mapping(read_net(net_path), slog.movements, scenario, georef,
-                                inputs.settings)
+    fmt = scenario.signal_format or SignalFormat()
+    net = read_net(net_path)
+    mapping = site_link_mapping(net, tuple(fmt.movements), scenario, georef, inputs.settings)
+    source = read_signals(inputs.signal_log, fmt, fps=scenario.fps, format_name=signal_format,
+                          movement_of_link=mapping.movement_of_link, tls_id=mapping.tls_id)
+    slog = source.log
     text, facts = tls_additional_xml(slog, mapping, f"{site} signal log {inputs.signal_log.name}")
     tls_file = work / f"{site}.tls.add.xml"
     tls_file.write_text(text, encoding="utf-8")
     plan = representative_plan(slog)
     fixed_file = work / f"{site}.fixed_time.add.xml"
     fixed_file.write_text(fixed_time_additional_xml(plan, mapping, site), encoding="utf-8")
+    actuated_text, actuated = actuated_additional_xml(plan, mapping, site,
+                                                      approach_lanes(net, mapping.tls_id))
+    actuated_file = work / f"{site}.actuated.add.xml"
+    actuated_file.write_text(actuated_text, encoding="utf-8")
     states = [s for s, _ in log_phases(slog, mapping)]
     bounds = event_bounds_ms(slog)
     check = check_in_subprocess(net_path, tls_file, states, bounds, mapping.tls_id,
@@ -204,6 +217,22 @@ def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: 
     report["signal_mapping"] = mapping.describe()
     report["signal_program"] = facts | {"log": slog.describe()}
     report["fixed_time_plan"] = plan.describe()
+    report["signal_source"] = source.signal_source
+    report["signal_input"] = source.describe()
+    timing = f"{source.signal_source} {'plan' if source.is_plan else 'log'} {inputs.signal_log.name}"
+    report["signal_programs"] = {
+        "replay": {"program_id": LOG_PROGRAM_ID, "file": tls_file.name, "timing_from": timing,
+                   "used_by": "the sumocfg and replays (a recording's own log per segment)"},
+        "fixed_time": {"program_id": FIXED_PROGRAM_ID, "file": fixed_file.name,
+                       "timing_from": f"median of {plan.cycles_used} cycles of the {timing}",
+                       "used_by": "model runs that load it"},
+        "actuated": actuated | {"file": actuated_file.name,
+                                "timing_from": f"observed distributions in the {timing}",
+                                "used_by": "model-driven what-if runs that load it"}}
+    report["signal_quality"] = {
+        "log": log_figures(slog, find_cycles(slog)), "fixed_time": plan.figures(),
+        "actuated": {"cycle_s": {"min": actuated["min_cycle_s"], "max": actuated["max_cycle_s"]},
+                     "green_s": actuated["green_s"], "lost_time_s": plan.lost_time_s()}}
     return tls_file, fixed_file
 
 
@@ -229,12 +258,14 @@ def georef_key(georef: Georeference) -> str:
 
 def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | None = None,
                signal_log: str | Path | None = None,
-               georef: Georeference | None = None) -> BuiltNetwork:
+               georef: Georeference | None = None,
+               signal_format: str | None = None) -> BuiltNetwork:
     """Build ``scenario``'s network into ``out_dir`` (the folder that receives the files).
 
     ``georef`` overrides the scenario's georeference (lane polygons px → metres, site → local)
     with the one fitted to a recording: ``build_report.json`` then says ``"source": "fitted"``
     under ``georeference`` (else ``"scenario estimate"``), and the build key includes it.
+    ``signal_format`` names the signal file's format (else it is recognised from the file).
     """
     t0 = time.perf_counter()
     override = georef
@@ -269,7 +300,8 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         shutil.copyfile(final, net_path)
         net = read_net(net_path)
         georef = georef.with_net_offset(net.net_offset)
-        tls_file, fixed_file = _signals(net_path, work, site, scenario, inputs, georef, report)
+        tls_file, fixed_file = _signals(net_path, work, site, scenario, inputs, georef, report,
+                                        signal_format)
         sumocfg = work / f"{site}.sumocfg"
         write_sumocfg(sumocfg, net_path, [tls_file] if tls_file else [])
         report.update(edges=net.edges, junctions=net.junctions, tls=len(net.tls_ids))

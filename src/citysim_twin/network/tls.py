@@ -9,6 +9,11 @@ in the scenario overrides the computed links of any movement (``NBL = [0, 1]``).
 
 The static program has one phase per logged event, its durations the logged intervals on SUMO's
 millisecond clock, so it is the log at any step length (see :mod:`citysim_twin.network.tls_check`).
+Two model programs derive from the log: the representative fixed-time plan, and an actuated
+program (``type="actuated"``: each green interval of the plan gets ``minDur``/``maxDur`` from
+the durations observed over the log's cycles, ``max-gap`` the passage time estimated from the
+green extensions; SUMO places an induction loop on every approach lane, ``detector-gap`` seconds
+of travel upstream of the stop line).
 """
 
 from __future__ import annotations
@@ -27,6 +32,13 @@ from citysim_twin.network.signal_plan import FixedTimePlan
 
 LOG_PROGRAM_ID = "citysim_log"
 FIXED_PROGRAM_ID = "fixed_time"
+ACTUATED_PROGRAM_ID = "actuated"
+DEFAULT_PASSAGE_S = 3.0
+"""Passage time (SUMO ``max-gap``) [s] when the log has too few green extensions to estimate it."""
+DETECTOR_GAP_S = 2.0
+"""Travel time [s] from SUMO's induction loop to the stop line (``detector-gap``)."""
+PASSING_TIME_S = 1.9
+"""SUMO ``passing-time`` [s]: time a vehicle needs to pass the junction (SUMO's default)."""
 TURN_OF_DIR = {"s": "T", "l": "L", "L": "L", "t": "L", "r": "R", "R": "R"}
 GREEN_OF = {"g": "G", "y": "y", "r": "r"}
 
@@ -217,3 +229,64 @@ def fixed_time_additional_xml(plan: FixedTimePlan, mapping: LinkMapping, label: 
                        f"{label}: representative fixed-time plan, cycle {plan.cycle_s:g} s "
                        f"(median of {plan.cycles_used} logged cycles)")
     return "<additional>\n" + "\n".join(body) + "\n</additional>\n"
+
+
+def approach_lanes(net: NetSummary, tls_id: str) -> list[str]:
+    """Incoming lanes of the signal's links (where SUMO's actuated program puts its detectors)."""
+    return sorted({f"{ln.from_edge}_{ln.from_lane}" for ln in net.links if ln.tls == tls_id})
+
+
+def passage_time_s(plan: FixedTimePlan) -> tuple[float, str]:
+    """Passage time [s] and how it was found: the 10th percentile of the positive green
+    extensions (an interval's duration above its shortest observed duration) of green
+    intervals, within 1–5 s; :data:`DEFAULT_PASSAGE_S` with fewer than 5 extensions."""
+    extensions = [d - min(col) for (s, _), col in zip(plan.intervals, plan.members, strict=False)
+                  if "g" in s and "y" not in s for d in col if d - min(col) > 0.5]
+    if len(extensions) < 5:
+        return DEFAULT_PASSAGE_S, "default (fewer than 5 green extensions in the log)"
+    return float(np.clip(np.percentile(extensions, 10), 1.0, 5.0)), \
+        f"10th percentile of {len(extensions)} green extensions"
+
+
+def actuated_phases(plan: FixedTimePlan) -> list[tuple[str, float, float, float]]:
+    """(movement states, duration, minDur, maxDur) [s] per plan interval: green intervals span
+    their observed durations (min .. max over the cycles), clearances are fixed."""
+    out = []
+    for k, (state, duration) in enumerate(plan.intervals):
+        seen = plan.members[k] if k < len(plan.members) else (duration,)
+        if "g" in state and "y" not in state:
+            lo, hi = max(1.0, float(min(seen))), float(max(seen))
+            out.append((state, min(max(duration, lo), hi), lo, max(hi, lo)))
+        else:
+            out.append((state, duration, duration, duration))
+    return out
+
+
+def actuated_additional_xml(plan: FixedTimePlan, mapping: LinkMapping, label: str,
+                            lanes: list[str]) -> tuple[str, dict]:
+    """``<additional>`` with the SUMO actuated program derived from ``plan``; and its facts."""
+    passage, how = passage_time_s(plan)
+    phases = actuated_phases(plan)
+    lines = [f"    <!-- {label}: actuated program from {plan.cycles_used} logged cycles; minDur/"
+             f"maxDur = observed green durations, max-gap = passage time ({how}); SUMO places "
+             f"an induction loop on each of the {len(lanes)} approach lanes -->",
+             f"    <tlLogic id={quoteattr(mapping.tls_id)} type=\"actuated\" programID="
+             f"{quoteattr(ACTUATED_PROGRAM_ID)} offset=\"0.000\">",
+             f'        <param key="max-gap" value="{passage:.3f}"/>',
+             f'        <param key="detector-gap" value="{DETECTOR_GAP_S:.3f}"/>',
+             f'        <param key="passing-time" value="{PASSING_TIME_S:.3f}"/>',
+             '        <param key="show-detectors" value="false"/>']
+    for state, duration, lo, hi in phases:
+        links = link_states(mapping, plan.movements, np.array(list(state)))
+        lines.append(f'        <phase duration="{duration:.3f}" minDur="{lo:.3f}" '
+                     f'maxDur="{hi:.3f}" state="{links}"/>')
+    lines.append("    </tlLogic>")
+    facts = {"program_id": ACTUATED_PROGRAM_ID, "phases": len(phases),
+             "passage_time_s": passage, "passage_time_from": how,
+             "detector_gap_s": DETECTOR_GAP_S, "detector_lanes": lanes,
+             "min_cycle_s": float(sum(p[2] for p in phases)),
+             "max_cycle_s": float(sum(p[3] for p in phases)),
+             "green_s": {m: {"min": float(sum(lo for st, _, lo, _ in phases if st[i] == "g")),
+                             "max": float(sum(hi for st, _, _, hi in phases if st[i] == "g"))}
+                         for i, m in enumerate(plan.movements)}}
+    return "<additional>\n" + "\n".join(lines) + "\n</additional>\n", facts

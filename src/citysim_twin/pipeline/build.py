@@ -7,10 +7,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from citysim_twin.errors import UserInputError
+from citysim_twin.io.signals import SIGNAL_FORMATS, normalise_format
 from citysim_twin.network import BuiltNetwork, build_osm_extract, build_site
 from citysim_twin.pipeline.common import JobResult, Progress, check_name, no_progress, site_folder
 from citysim_twin.pipeline.georef import network_georef, read_recording
 from citysim_twin.scenario import load_scenario
+
+SIGNAL_FORMAT_NAMES = (*SIGNAL_FORMATS, "sind")
+"""Values of ``--signal-format`` (``sind``: the SinD layout of state-change logs)."""
 
 
 @dataclass(frozen=True)
@@ -19,6 +23,8 @@ class BuildJob:
 
     ``osm``/``signal_log`` override the site's inputs; ``data``: build in the georeference
     fitted to this recording (when it differs from the scenario's); files go to ``out/<name>/``.
+    ``signal_format``: the signal file's format (one of ``io.signals.SIGNAL_FORMATS``; default:
+    recognised from the file).
     """
 
     site: str | None = None
@@ -27,6 +33,7 @@ class BuildJob:
     name: str | None = None
     signal_log: str | Path | None = None
     data: str | Path | None = None
+    signal_format: str | None = None
 
 
 @dataclass
@@ -53,6 +60,7 @@ def build(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
         return BuildResult(report, _outputs(folder, job.name), folder=folder)
     if job.name:
         raise UserInputError("--name is only for plain builds (--osm FILE --name NAME, no SITE)")
+    signal_format = normalise_format(job.signal_format)
     scenario = load_scenario(job.site)
     folder = site_folder(out, scenario.name)
     georef = None
@@ -60,7 +68,7 @@ def build(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
         georef, _difference = network_georef(scenario, read_recording(scenario, job.data))
     with progress(f"building {scenario.name}", None):
         built = build_site(scenario, folder, osm=job.osm, signal_log=job.signal_log,
-                           georef=georef)
+                           georef=georef, signal_format=signal_format)
     return BuildResult(built.report, _outputs(folder, scenario.name), folder=folder,
                        network=built)
 
@@ -68,5 +76,5 @@ def build(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
 def _outputs(folder: Path, name: str) -> dict[str, Path]:
     """The files a build wrote, by name (those present)."""
     names = [f"{name}.net.xml", f"{name}.tls.add.xml", f"{name}.fixed_time.add.xml",
-             f"{name}.sumocfg", "build_report.json", "provenance.json"]
+             f"{name}.actuated.add.xml", f"{name}.sumocfg", "build_report.json", "provenance.json"]
     return {n: folder / n for n in names if (folder / n).is_file()}

@@ -107,6 +107,28 @@ class LanesSection:
         return _range_problems(self, ("approach", "right_turn_channels", "junction_regions"))
 
 
+NEMA_DEFAULT_PHASES = {"1": "NBL", "2": "SBT", "3": "EBL", "4": "WBT",
+                       "5": "SBL", "6": "NBT", "7": "WBL", "8": "EBT"}
+"""NEMA dual-ring defaults (major street north/south): 2/6 major throughs, 1/5 major lefts (each
+the left opposite its ring partner's through), 4/8 minor throughs, 3/7 minor lefts."""
+NEMA_NUMBER = Check("a phase or overlap number (1 .. 16)", lambda k: str(k).isdigit()
+                    and 1 <= int(k) <= 16)
+
+
+@dataclass(frozen=True, kw_only=True)
+class NemaMapping:
+    """Controller phases and overlaps -> movements, for ATSPM event logs and UTDF plans."""
+
+    phases: dict[str, str] = setting(
+        NEMA_DEFAULT_PHASES, doc="NEMA phase number -> movement, e.g. { 2 = \"SBT\" }",
+        keys=(NEMA_NUMBER,), default_text="1 NBL, 2 SBT, 3 EBL, 4 WBT, 5 SBL, 6 NBT, 7 WBL, 8 EBT")
+    overlaps: dict[str, str] = setting(
+        {}, doc="overlap number (A = 1, B = 2 ...) -> movement; wins over a phase of the same "
+        "movement", keys=(NEMA_NUMBER,))
+    device: str | None = setting(None, doc="controller (ATSPM SignalID) to read from a log of "
+                                 "several", default_text="the only one in the log")
+
+
 @dataclass(frozen=True)
 class SignalFormat:
     """How a site's signal CSV encodes the eight movements.
@@ -125,12 +147,21 @@ class SignalFormat:
     states: dict[str, str] = setting(
         {"r": "r", "y": "y", "g": "g"}, doc="file code -> SUMO state",
         check=Check("one of 'r', 'y', 'g'", lambda v: v in SIGNAL_CODES))
+    lights: dict[str, str] = setting(
+        {}, doc="state-change logs: light column -> movement, e.g. { \"Traffic light 1\" = "
+        "\"SBL\" }", default_text="the `columns`")
+    nema: NemaMapping = setting(NemaMapping(), doc="ATSPM / UTDF phase mapping")
 
     def validate(self) -> list[tuple[str, str]]:
         if len(self.columns) != len(self.movements):
             return [("columns", f"expected as many columns as movements ({len(self.movements)}), "
                                 f"got {len(self.columns)}")]
-        return []
+        out = []
+        for key, table in (("lights", self.lights), ("nema.phases", self.nema.phases),
+                           ("nema.overlaps", self.nema.overlaps)):
+            out += [(f"{key}.{k}", f"{m!r} is not one of the movements ({', '.join(self.movements)})")
+                    for k, m in table.items() if m not in self.movements]
+        return out
 
 
 @dataclass(frozen=True, kw_only=True)
