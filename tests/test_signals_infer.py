@@ -198,3 +198,18 @@ def test_no_fill_without_a_fixed_cycle():
         ev.discharge_t = None if ev.discharge_t is None else ev.discharge_t + shift
     gathered = gather(evidence, ("NBT", "EBT"))
     assert dominant_period(greens_of(gathered, (-100.0, 460.0), InferenceSettings())) is None
+
+
+def test_a_site_without_lane_polygons_exits_2(tmp_path, scenario, capsys):
+    text = Path(scenario.path).read_text(encoding="utf-8")
+    root = Path(scenario.path).resolve().parent
+    lines = [line.replace('"../networks/', f'"{root.parent}/networks/')
+             for line in text.splitlines() if not line.startswith('file = "../networks/citysim')]
+    toml = tmp_path / "no_lanes.toml"
+    toml.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    out = tmp_path / "out"
+    code = main(["signals", "infer", str(toml), "--data", str(scenario.sample_dir),
+                 "--out", str(out)])
+    assert code == 2
+    assert "no lane polygon file" in capsys.readouterr().err
+    assert not out.exists() or not any(out.rglob("*.csv"))
