@@ -267,3 +267,18 @@ def test_same_data_same_png_bytes(tmp_path):
     assert names == ["trajectory_map.png", "turning_counts.csv", "turning_counts.png"]
     for name in names:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_default_simulated_tracks_come_from_the_replay_output(tmp_path, caplog):
+    sample = load_scenario("intersection_a").sample_dir
+    assert sample is not None
+    folder = tmp_path / "intersection_a"
+    folder.mkdir()
+    (folder / "replay_tracks.parquet").write_bytes(
+        next((sample / "ground_truth").glob("*.parquet")).read_bytes())
+    (folder / "replay_report.json").write_text(json.dumps({"recording": "/elsewhere"}))
+    result = pipeline.plot(pipeline.PlotJob("intersection_a", out=tmp_path, data=sample,
+                                            what=("compare",), network=False))
+    assert [f["name"] for f in result.report["figures"]] == ["observed_vs_simulated"]
+    assert result.report["inputs"]["simulated_from_recording"] == "/elsewhere"
+    assert "compares two recordings" in caplog.text

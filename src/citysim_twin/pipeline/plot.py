@@ -8,6 +8,7 @@ segment's signal log, the simulated tracks (``--tracks`` or the site folder's
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +44,7 @@ from citysim_twin.scenario import Scenario, load_scenario
 log = logging.getLogger(__name__)
 
 REPLAY_TRACKS = "replay_tracks.parquet"
+REPLAY_REPORT = "replay_report.json"
 __all__ = ["FIGURES", "PlotJob", "PlotResult", "plot"]
 
 
@@ -135,6 +137,23 @@ def simulated_tracks(scenario: Scenario, job: PlotJob) -> RecordingRead | None:
     return read_track_file(scenario, default) if default.is_file() else None
 
 
+def replayed_recording(simulated: RecordingRead) -> str | None:
+    """The recording a replay output was made from (its ``replay_report.json``), if known."""
+    report_path = simulated.path.parent / REPLAY_REPORT
+    if simulated.path.name != REPLAY_TRACKS or not report_path.is_file():
+        return None
+    try:
+        value = json.loads(report_path.read_text(encoding="utf-8")).get("recording")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return value if isinstance(value, str) else None
+
+
+def same_path(a: str | Path, b: str | Path) -> bool:
+    """True when both name the same file or folder."""
+    return Path(a).expanduser().resolve() == Path(b).expanduser().resolve()
+
+
 def plot(job: PlotJob) -> PlotResult:
     """Draw the site figures of a recording; see :class:`PlotJob`."""
     what = check_what(job.what)
@@ -156,10 +175,17 @@ def plot(job: PlotJob) -> PlotResult:
         simulated_label="" if simulated is None else simulated.label,
         rights=str(scenario.section("build").get("rights", "permissive")),
     )
+    replayed = None
+    if simulated is not None:
+        replayed = replayed_recording(simulated)
+        if replayed is not None and not same_path(replayed, recording.path):
+            log.warning("%s replays %s, not %s: the observed-vs-simulated figure compares two "
+                        "recordings", simulated.label, replayed, recording.label)
     extra = {
         "georeference": recording_entry(recording),
         "inputs": {"recording": recording.label, "network": net_file,
                    "simulated_tracks": None if simulated is None else simulated.label,
+                   "simulated_from_recording": replayed,
                    "signal_logs": [s.log.source for s in data.signals]},
         "what": list(what),
     }
