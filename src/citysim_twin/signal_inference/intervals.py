@@ -3,8 +3,9 @@
 Per protected movement (permissive right turns are never inferred):
 
 1. **clusters**: its stop-line crossings, split wherever the movement must have been red in
-   between — one of its vehicles stood at the head of the queue (≥ :data:`RED_STOP_S`), two or
-   more crossings of conflicting movements, or a gap longer than ``max_gap_s``;
+   between — one of its vehicles stood at the head of the queue (≥ :data:`RED_STOP_S`, while
+   none of its vehicles crossed: a head standing through crossings is blocked or misread, no
+   red), two or more crossings of conflicting movements, or a gap longer than ``max_gap_s``;
 2. **onset** of each cluster: the first drive-off of a queue head among its vehicles minus
    ``drive_off_lag_s`` (confident); without a queue, the end of the conflicting greens before it
    plus the clearance (yellow + all-red), else ``approach_lead_s`` before its first crossing; a
@@ -125,7 +126,9 @@ def gather(evidence: list[VehicleEvidence], movements: tuple[str, ...]) -> dict[
         me.stops += [(a, b) for a, b in ev.head_stops if b - a >= RED_STOP_S]
     for me in out.values():
         me.crossings.sort()
-        me.stops.sort()
+        times = np.array(me.crossings, float)
+        # a head standing while its movement's vehicles cross is no red (blocked, misread)
+        me.stops = sorted((a, b) for a, b in me.stops if _count_between(times, a, b) == 0)
     return out
 
 
