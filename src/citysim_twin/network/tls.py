@@ -255,7 +255,7 @@ def actuated_phases(plan: FixedTimePlan) -> list[tuple[str, float, float, float]
     for k, (state, duration) in enumerate(plan.intervals):
         seen = plan.members[k] if k < len(plan.members) else (duration,)
         if "g" in state and "y" not in state:
-            lo, hi = max(1.0, float(min(seen))), float(max(seen))
+            lo, hi = float(min(seen)), float(max(seen))
             out.append((state, min(max(duration, lo), hi), lo, max(hi, lo)))
         else:
             out.append((state, duration, duration, duration))

@@ -191,9 +191,9 @@ def read_atspm(path: str | Path, signal_format: SignalFormat | None = None) -> t
     used = set(driver.values())
     phase_events = np.isin(codes, list(PHASE_STATE))
     overlap_events = np.isin(codes, list(OVERLAP_STATE))
-    notes["unmapped_phases"] = sorted({int(p) for p in params[phase_events]}
+    notes["unused_phases"] = sorted({int(p) for p in params[phase_events]}
                                       - {n for k, n in used if k == "phase"})
-    notes["unmapped_overlaps"] = sorted({int(p) for p in params[overlap_events]}
+    notes["unused_overlaps"] = sorted({int(p) for p in params[overlap_events]}
                                         - {n for k, n in used if k == "overlap"})
     notes["events"] = int(len(codes))
     notes["ignored_codes"] = {str(c): n for c, n in sorted(Counter(
