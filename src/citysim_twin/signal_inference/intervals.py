@@ -33,6 +33,12 @@ from citysim_twin.signal_inference.movements import conflicting, is_permissive
 
 RED_STOP_S = 1.0
 """A queue head standing this long [s] shows a red."""
+CONFLICT_BOUND_S = 30.0
+"""A green without a queue starts at most this long [s] before its first crossing, however early
+the conflicting greens ended (nobody may have arrived at its start)."""
+CENSOR_WINDOW_S = 12.0
+"""A first green whose first crossing comes within this long [s] of the recording's start, with
+nothing seen before it, is taken as green from the start (its onset unseen)."""
 CONFIDENCE = {
     "discharge": 0.9, "conflict": 0.7, "stop": 0.6, "censored": 0.5, "first_crossing": 0.3,
     "last_crossing": 0.3, "recording_end": 0.4, "cycle": 0.4,
@@ -195,8 +201,8 @@ def _set_onsets(greens: dict[str, list[Green]], ev: dict[str, MovementEvidence],
                 stops = [b for _, b in ev[movement].stops if previous_end < b <= g.first]
                 seen_before = bounds or stops or previous_end > span[0]
                 if bounds:
-                    g.start, g.onset_how = max(max(bounds), g.first - 30.0), "conflict"
-                elif not seen_before and g.first - span[0] <= settings.approach_lead_s + 10.0:
+                    g.start, g.onset_how = max(max(bounds), g.first - CONFLICT_BOUND_S), "conflict"
+                elif not seen_before and g.first - span[0] <= CENSOR_WINDOW_S:
                     g.start, g.onset_how = span[0], "censored"
                 else:
                     lower = max([previous_end, *stops])
