@@ -26,7 +26,12 @@ from citysim_twin import __version__
 from citysim_twin.errors import UserInputError, display_path
 from citysim_twin.fileio import sha256_bytes, sha256_file, staged_outputs, write_json
 from citysim_twin.geo import Georeference, tmerc_proj4
-from citysim_twin.io.signals import read_signals
+from citysim_twin.io.signals import (
+    SignalSource,
+    detect_signal_format,
+    normalise_format,
+    read_signals,
+)
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.netxml import read_net
 from citysim_twin.network.polygon_net import plain_from_polygons
@@ -35,6 +40,7 @@ from citysim_twin.network.signal_plan import find_cycles, log_figures, represent
 from citysim_twin.network.tls import (
     FIXED_PROGRAM_ID,
     LOG_PROGRAM_ID,
+    LinkMapping,
     actuated_additional_xml,
     approach_lanes,
     event_bounds_ms,
@@ -182,18 +188,34 @@ def write_sumocfg(path: Path, net: Path, additional: list[Path]) -> None:
     path.write_text("\n".join(lines), encoding="utf-8")
 
 
+def read_signal_source(scenario: Scenario, inputs: BuildInputs, signal_format: str | None,
+                       mapping: LinkMapping | None = None) -> SignalSource | None:
+    """The build's signal input read and checked; ``None`` when there is none, or when it is a
+    SUMO tlLogic and no link ``mapping`` is known yet (it is read against the net's links)."""
+    if inputs.signal_log is None:
+        return None
+    fmt = scenario.signal_format or SignalFormat()
+    kind = normalise_format(signal_format) or detect_signal_format(inputs.signal_log)
+    if kind == "sumo" and mapping is None:
+        return None
+    return read_signals(inputs.signal_log, fmt, fps=scenario.fps, format_name=kind,
+                        movement_of_link=mapping.movement_of_link if mapping else None,
+                        tls_id=mapping.tls_id if mapping else None)
+
+
 def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: BuildInputs,
-             georef: Georeference, report: dict,
-             signal_format: str | None = None) -> tuple[Path | None, Path | None]:
-    """tlLogic from the signal log (any format, ``signal_format`` or recognised), fixed-time and
-    actuated programs, replay check, quality figures. Returns (tls, fixed) files."""
+             georef: Georeference, report: dict, signal_format: str | None = None,
+             source: SignalSource | None = None) -> tuple[Path | None, Path | None]:
+    """tlLogic from the signal log (any format, ``signal_format`` or recognised; ``source`` when
+    already read), fixed-time and actuated programs, replay check, quality figures. Returns
+    (tls, fixed) files."""
     if inputs.signal_log is None:
         return None, None
     fmt = scenario.signal_format or SignalFormat()
     net = read_net(net_path)
     mapping = site_link_mapping(net, tuple(fmt.movements), scenario, georef, inputs.settings)
-    source = read_signals(inputs.signal_log, fmt, fps=scenario.fps, format_name=signal_format,
-                          movement_of_link=mapping.movement_of_link, tls_id=mapping.tls_id)
+    source = source or read_signal_source(scenario, inputs, signal_format, mapping)
+    assert source is not None  # there is a signal log and a mapping
     slog = source.log
     text, facts = tls_additional_xml(slog, mapping, f"{site} signal log {inputs.signal_log.name}")
     tls_file = work / f"{site}.tls.add.xml"
@@ -271,6 +293,7 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
     override = georef
     scenario = with_georeference(scenario, georef)
     inputs = site_inputs(scenario, osm, signal_log)
+    signals = read_signal_source(scenario, inputs, signal_format)  # bad input fails before work
     out_dir = Path(out_dir)
     site = scenario.name
     report: dict = {"site": site, "reconstruction": bool(inputs.settings.get("reconstruction"))
@@ -301,7 +324,7 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         net = read_net(net_path)
         georef = georef.with_net_offset(net.net_offset)
         tls_file, fixed_file = _signals(net_path, work, site, scenario, inputs, georef, report,
-                                        signal_format)
+                                        signal_format, signals)
         sumocfg = work / f"{site}.sumocfg"
         write_sumocfg(sumocfg, net_path, [tls_file] if tls_file else [])
         report.update(edges=net.edges, junctions=net.junctions, tls=len(net.tls_ids))

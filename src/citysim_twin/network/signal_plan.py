@@ -225,7 +225,8 @@ def _period_starts(log: SignalLog, period_s: float) -> list[int]:
     for i in range(1, len(strings)):
         if strings[i] != strings[i - 1]:
             onsets.setdefault(strings[i], []).append(i)
-    best, best_err = [], np.inf
+    best: list[int] = []
+    best_err = np.inf
     for _state, idx in onsets.items():
         if len(idx) < 2:
             continue
@@ -245,12 +246,12 @@ def _with_complete_ends(log: SignalLog, starts: list[int]) -> list[int]:
     """``starts`` plus the log's first event / its end when the piece before the first cut (after
     the last) is a whole cycle: same states as a complete cycle, same length."""
     strings = log.state_strings()
-    known = {}
+    known: dict[tuple[str, ...], list[float]] = {}
     for a, b in pairwise(starts):
         known.setdefault(tuple(strings[a:b]), []).append(float(log.duration_s[a:b].sum()))
 
     def whole(a: int, b: int) -> bool:
-        lengths = known.get(tuple(strings[a:b]))
+        lengths = known.get(tuple(strings[a:b]), [])
         return bool(lengths) and abs(float(log.duration_s[a:b].sum()) - float(
             np.median(lengths))) <= END_CYCLE_TOLERANCE_S
 
