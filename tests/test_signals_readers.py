@@ -216,6 +216,9 @@ def test_confidence_column_round_trip_is_an_inferred_source(tmp_path):
     np.testing.assert_allclose(back.log.confidence, [0.9, 0.4])
     assert back.signal_source == "inferred"
     assert read_signals(DATA / "actuated-citysim-signal.csv").signal_source == "citysim"
+    named = tmp_path / "IntersectionA-01-signal-inferred.csv"  # as `signals infer` names it
+    named.write_text((DATA / "actuated-citysim-signal.csv").read_text())
+    assert read_signals(named).signal_source == "inferred"
     path.write_text(path.read_text().replace(",0.4", ",1.7"))
     with pytest.raises(DataValidationError, match="not a confidence") as err:
         read_signals(path)

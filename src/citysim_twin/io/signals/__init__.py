@@ -7,7 +7,14 @@ plans); :mod:`.timeline` is the one timeline type they build and check; :mod:`.l
 interval table; :mod:`.read` picks the reader (:func:`read_signals`). See ``docs/signals.md``.
 """
 
-from citysim_twin.io.signals.citysim import format_signal_csv, read_signal_log, write_signal_log
+from citysim_twin.io.signals.citysim import (
+    INFERRED_CONFIDENCE_SUFFIX,
+    INFERRED_SUFFIX,
+    format_signal_csv,
+    is_inferred_log,
+    read_signal_log,
+    write_signal_log,
+)
 from citysim_twin.io.signals.log import (
     CONFIDENCE_COLUMN,
     CONTINUITY_TOLERANCE_FRAMES,
@@ -31,6 +38,8 @@ __all__ = [
     "CONFIDENCE_COLUMN",
     "CONTINUITY_TOLERANCE_FRAMES",
     "DURATION_COLUMN",
+    "INFERRED_CONFIDENCE_SUFFIX",
+    "INFERRED_SUFFIX",
     "MAX_EVENT_S",
     "SIGNAL_FORMATS",
     "SIGNAL_STATES",
@@ -41,6 +50,7 @@ __all__ = [
     "Timeline",
     "detect_signal_format",
     "format_signal_csv",
+    "is_inferred_log",
     "normalise_format",
     "read_signal_log",
     "read_signals",

@@ -43,6 +43,22 @@ from citysim_twin.units import CITYSIM_FPS
 
 logger = logging.getLogger(__name__)
 
+INFERRED_SUFFIX = "-signal-inferred.csv"
+"""Name ending of a log inferred from trajectories (``citysim-twin signals infer``)."""
+INFERRED_CONFIDENCE_SUFFIX = "-signal-inferred-confidence.csv"
+"""Name ending of the confidence table written beside an inferred log."""
+
+
+def is_inferred_log(path: str | Path, log: SignalLog | None = None) -> bool:
+    """Whether a CitySim CSV was inferred from trajectories: it has a confidence column, or its
+    name (or a confidence table beside it) says so."""
+    path = Path(path)
+    if log is not None and log.confidence is not None:
+        return True
+    if path.name.endswith(INFERRED_SUFFIX):
+        return True
+    return path.with_name(path.name.removesuffix(".csv") + "-confidence.csv").is_file()
+
 
 def _parse_int(text: str) -> int | None:
     try:
@@ -174,9 +190,9 @@ def read_signal_log(
         raise DataValidationError(problems)
     log = SignalLog(starts, durations, tuple(fmt.movements), states, fps, source, confidence)
     conflicts = Timeline.from_log(log).conflict_problems()
-    if conflicts and confidence is None:
+    if conflicts and not is_inferred_log(path, log):
         raise DataValidationError(conflicts)
-    if conflicts:  # an inferred log (with confidence) may overlap at its uncertain edges
+    if conflicts:  # an inferred log may overlap at its uncertain edges
         logger.warning("%s: %d overlap(s) of conflicting greens, e.g. %s", source, len(conflicts),
                        conflicts[0])
     logger.debug("%s: %d signal events", source, len(starts))

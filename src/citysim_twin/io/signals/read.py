@@ -15,7 +15,7 @@ from pathlib import Path
 
 from citysim_twin.errors import UserInputError, display_path
 from citysim_twin.io.signals.atspm import looks_like_atspm, read_atspm
-from citysim_twin.io.signals.citysim import CONFIDENCE_COLUMN, read_signal_log
+from citysim_twin.io.signals.citysim import CONFIDENCE_COLUMN, is_inferred_log, read_signal_log
 from citysim_twin.io.signals.log import START_COLUMN, SignalLog
 from citysim_twin.io.signals.state_changes import is_state_change_log, read_state_changes
 from citysim_twin.io.signals.sumo_tls import read_sumo_tls
@@ -33,7 +33,8 @@ PLAN_FORMATS = ("sumo", "utdf")
 @dataclass(frozen=True)
 class SignalSource:
     """What a signal file gave: the log, its format (= ``signal_source`` in reports, or
-    ``inferred`` for a CitySim CSV with a confidence column), whether it is a plan, and notes."""
+    ``inferred`` for a CitySim CSV inferred from trajectories: see
+    :func:`~citysim_twin.io.signals.citysim.is_inferred_log`), whether it is a plan, and notes."""
 
     log: SignalLog
     format: str
@@ -46,7 +47,7 @@ class SignalSource:
     @property
     def signal_source(self) -> str:
         """``citysim`` | ``atspm`` | ``state_changes`` | ``sumo`` | ``utdf`` | ``inferred``."""
-        return "inferred" if self.notes.get("confidence") else self.format
+        return "inferred" if self.notes.get("inferred") else self.format
 
     def describe(self) -> dict:
         return {"signal_source": self.signal_source, "format": self.format,
@@ -107,9 +108,12 @@ def read_signals(path: str | Path, signal_format: SignalFormat | None = None, *,
     kind = normalise_format(format_name) or detect_signal_format(path)
     if kind == "citysim":
         log = read_signal_log(path, fmt, fps=fps)
-        notes = {} if log.confidence is None else {
-            "confidence": True, "confidence_column": CONFIDENCE_COLUMN,
-            "confidence_mean": float(log.confidence.mean()) if len(log) else None}
+        notes: dict = {}
+        if is_inferred_log(path, log):
+            notes["inferred"] = True
+        if log.confidence is not None:
+            notes |= {"confidence_column": CONFIDENCE_COLUMN,
+                      "confidence_mean": float(log.confidence.mean()) if len(log) else None}
         return SignalSource(log, kind, notes)
     if kind == "atspm":
         timeline, notes = read_atspm(path, fmt)
