@@ -111,15 +111,22 @@ def test_build_name_is_one_safe_path_component(cli, tmp_path, name):
     assert not Path("/tmp/citysim-abs").exists()
 
 
-def test_site_name_from_a_scenario_file_is_checked(cli, tmp_path, bundled_sample):
+@pytest.mark.parametrize("command", [
+    ["conflicts", "evil.toml", "--data", "SAMPLE", "--out", "out"],
+    ["info", "evil.toml"],  # its default recording would be synthesised into the cache
+    ["synthesize", "evil.toml", "--minutes", "0.2"],  # default output: the cache
+    ["export", "evil.toml", "--out", "out"],
+])
+def test_site_name_from_a_scenario_file_is_checked(cli, tmp_path, bundled_sample, command):
     text = (scenarios_dir() / f"{SITE}.toml").read_text()
     text = text.replace(f'name = "{SITE}"', 'name = "../evil"', 1)
     lanes = (scenarios_dir() / "../networks/citysim_lanes").resolve()
     text = text.replace('file = "../networks/citysim_lanes/', f'file = "{lanes}/')
     (tmp_path / "evil.toml").write_text(text)
-    run = cli("conflicts", "evil.toml", "--data", bundled_sample, "--out", "out")
+    before = snapshot(tmp_path)
+    run = cli(*[bundled_sample if a == "SAMPLE" else a for a in command])
     run.assert_user_error("site name", "../evil")
-    assert not (tmp_path / "evil").exists() and leftovers(tmp_path / "out") == []
+    assert snapshot(tmp_path) == before
 
 
 def test_export_name_of_a_plain_network_is_checked(cli, tmp_path):

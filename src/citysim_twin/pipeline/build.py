@@ -9,9 +9,8 @@ from pathlib import Path
 from citysim_twin.errors import UserInputError
 from citysim_twin.io.signals import SIGNAL_FORMATS, normalise_format
 from citysim_twin.network import BuiltNetwork, build_osm_extract, build_site
-from citysim_twin.pipeline.common import JobResult, Progress, check_name, no_progress, site_folder
+from citysim_twin.pipeline.common import JobResult, Progress, check_name, load_site, no_progress, site_folder
 from citysim_twin.pipeline.georef import network_georef, read_recording
-from citysim_twin.scenario import load_scenario
 
 SIGNAL_FORMAT_NAMES = (*SIGNAL_FORMATS, "sind")
 """Values of ``--signal-format`` (``sind``: the SinD layout of state-change logs)."""
@@ -61,7 +60,7 @@ def build(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
     if job.name:
         raise UserInputError("--name is only for plain builds (--osm FILE --name NAME, no SITE)")
     signal_format = normalise_format(job.signal_format)
-    scenario = load_scenario(job.site)
+    scenario = load_site(job.site)
     folder = site_folder(out, scenario.name)
     georef = None
     if job.data is not None:

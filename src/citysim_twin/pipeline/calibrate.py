@@ -14,9 +14,8 @@ from citysim_twin.calibration.run import calibrate as calibrate_tracks
 from citysim_twin.calibration.truth import load_truth
 from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import OutputSet
-from citysim_twin.pipeline.common import JobResult, site_folder
+from citysim_twin.pipeline.common import JobResult, load_site, site_folder
 from citysim_twin.pipeline.georef import read_recording, recording_entry
-from citysim_twin.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +68,7 @@ def calibrate(job: CalibrateJob) -> JobResult:
     """
     config = job.config()
     check_executor_options(job.scheduler, job.workers)
-    scenario = load_scenario(job.site)
+    scenario = load_site(job.site)
     site_dir = site_folder(job.out, scenario.name)
     recording = read_recording(scenario, job.data)
     log.info("calibrate %s (%s): %s", scenario.name, config.model, recording.label)

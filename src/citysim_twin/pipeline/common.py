@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from citysim_twin.errors import UserInputError, display_path
+from citysim_twin.scenario import Scenario, load_scenario
 
 Advance = Callable[[int], None]
 """Called with the number of work units just finished."""
@@ -80,3 +81,11 @@ def check_out_root(out: str | Path, option: str = "--out") -> Path:
 def site_folder(out: str | Path, name: str, what: str = "site name") -> Path:
     """``<out>/<name>``: the output folder of a job, after checking ``out`` and ``name``."""
     return check_out_root(out) / check_name(name, what)
+
+
+def load_site(site: str | Path) -> Scenario:
+    """The scenario of a site name or ``.toml``, its name checked as a path component (it names
+    ``<out>/<site>/`` and the cache's ``samples/<site>/``, ``networks/<site>/``)."""
+    scenario = load_scenario(site)
+    check_name(scenario.name, f"site name (of {site})")
+    return scenario

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import OutputSet
-from citysim_twin.pipeline.common import JobResult, site_folder
+from citysim_twin.pipeline.common import JobResult, load_site, site_folder
 from citysim_twin.pipeline.georef import read_recording, read_track_file, recording_entry
 from citysim_twin.safety.analysis import (
     REPORT_JSON,
@@ -20,7 +20,6 @@ from citysim_twin.safety.analysis import (
     write_conflict_outputs,
 )
 from citysim_twin.safety.comparison import ComparisonResult, compare_sources
-from citysim_twin.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +69,7 @@ class ConflictsResult(JobResult):
 def conflicts(job: ConflictsJob) -> ConflictsResult:
     """Analyse (or compare) conflicts and write the outputs; see :class:`ConflictsJob`."""
     params = job.params()
-    scenario = load_scenario(job.site)
+    scenario = load_site(job.site)
     out_dir = site_folder(job.out, scenario.name)
     if job.compare:
         folder = out_dir / "compare"

@@ -24,9 +24,8 @@ from citysim_twin.cosim.run import (
 )
 from citysim_twin.cosim.server import ServerOptions
 from citysim_twin.errors import UserInputError
-from citysim_twin.pipeline.common import JobResult, site_folder
+from citysim_twin.pipeline.common import JobResult, load_site, site_folder
 from citysim_twin.pipeline.georef import network_for, read_recording, recording_entry
-from citysim_twin.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -96,7 +95,7 @@ def cosim(job: CosimJob,
     """Run the co-simulation until its client leaves; ``on_listening(host, port, site name)`` is
     called once the server is bound (clients may connect from then on)."""
     job.check()
-    scenario = load_scenario(job.site)
+    scenario = load_site(job.site)
     out_dir = site_folder(job.out, scenario.name) / "cosim"
     settings = CosimSettings(
         mode=job.mode, step_length=job.step_length, begin=job.begin, seed=job.seed,

@@ -19,7 +19,7 @@ from citysim_twin.export.pipeline import (
 )
 from citysim_twin.geo import Georeference
 from citysim_twin.io.citysim import read_tracks
-from citysim_twin.pipeline.common import JobResult, check_name, check_out_root, site_folder
+from citysim_twin.pipeline.common import JobResult, check_name, check_out_root, load_site, site_folder
 from citysim_twin.pipeline.georef import (
     SCENARIO_ESTIMATE,
     RecordingRead,
@@ -93,8 +93,10 @@ def export(job: ExportJob) -> ExportJobResult:
         net_file = Path(job.network)
         try:
             scenario = load_scenario(job.site)
-        except UserInputError:
+        except UserInputError:  # any name: a plain network without a site
             scenario = None
+        if scenario is not None:
+            check_name(scenario.name, f"site name (of {job.site})")
         plain = Path(job.site).stem if job.site.endswith(".toml") else job.site
         name = scenario.name if scenario else check_name(plain, "SITE")
         if job.tracks:
@@ -105,7 +107,7 @@ def export(job: ExportJob) -> ExportJobResult:
                  georef.describe() | {"source": SCENARIO_ESTIMATE} if georef else
                  {"source": "network projection"})
     else:
-        scenario = load_scenario(job.site)
+        scenario = load_site(job.site)
         if job.tracks:
             recording = _read_tracks(job.tracks, scenario)
         framed = network_for(scenario, recording)

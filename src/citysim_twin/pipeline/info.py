@@ -17,7 +17,7 @@ from citysim_twin.errors import DataValidationError, UserInputError
 from citysim_twin.io.citysim import find_recording, header_problems, read_tracks
 from citysim_twin.io.lanes import lane_polygons_cached
 from citysim_twin.io.signals import read_signal_log
-from citysim_twin.pipeline.common import JobResult
+from citysim_twin.pipeline.common import JobResult, load_site
 from citysim_twin.pipeline.georef import georef_source
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.scenario import Scenario, list_sites, load_scenario
@@ -39,12 +39,12 @@ def info(job: InfoJob) -> JobResult:
     target = Path(job.target)
     data: Path | None
     if target.exists() and target.suffix != ".toml":
-        scenario = load_scenario(job.site) if job.site else site_of_file(target)
+        scenario = load_site(job.site) if job.site else site_of_file(target)
         data = target
         if job.data:
             raise UserInputError("give either a PATH or --data, not both")
     else:
-        scenario = load_scenario(job.target)
+        scenario = load_site(job.target)
         data = Path(job.data) if job.data else resolve_recording(scenario, None)
         if data is not None and not data.exists():
             raise UserInputError(f"{data}: recording folder or file not found (--data)")

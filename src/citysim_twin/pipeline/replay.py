@@ -24,7 +24,14 @@ from citysim_twin.fileio import OutputSet
 from citysim_twin.geo import Georeference
 from citysim_twin.io.lanes import lane_id_at, lane_polygons_cached
 from citysim_twin.network import BuiltNetwork
-from citysim_twin.pipeline.common import JobResult, Progress, check_out_root, no_progress, site_folder
+from citysim_twin.pipeline.common import (
+    JobResult,
+    Progress,
+    check_out_root,
+    load_site,
+    no_progress,
+    site_folder,
+)
 from citysim_twin.pipeline.georef import network_for, read_recording
 from citysim_twin.replay.mapmatch import MatchOptions
 from citysim_twin.replay.plan import resample_tracks, step_length_s
@@ -32,7 +39,7 @@ from citysim_twin.replay.run import ReplayOptions, ReplayOutcome, replay_tracks,
 from citysim_twin.replay.select import select_vehicles
 from citysim_twin.replay.signals import segment_signal_logs, write_tls_for_log
 from citysim_twin.safety.comparison import compare
-from citysim_twin.scenario import Scenario, load_scenario
+from citysim_twin.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +108,7 @@ def check_replay_job(job: ReplayJob) -> None:
 def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
     """Replay a recording of ``job.site`` in SUMO and write the outputs; see :class:`ReplayJob`."""
     check_replay_job(job)
-    scenario = load_scenario(job.site)
+    scenario = load_site(job.site)
     out_dir = site_folder(job.out, scenario.name)
     step_length_s(job.step_frames, scenario.fps)  # fail early on an impossible step
     recording = read_recording(scenario, job.data)

@@ -8,9 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from citysim_twin.errors import UserInputError
-from citysim_twin.pipeline.common import JobResult, site_folder
+from citysim_twin.pipeline.common import JobResult, load_site, site_folder
 from citysim_twin.pipeline.recordings import standard_sample_dir
-from citysim_twin.scenario import load_scenario
 from citysim_twin.synth.config import load_synth_config, parse_noise
 from citysim_twin.synth.synthesize import synthesize as synthesize_recording
 
@@ -49,7 +48,7 @@ class SynthesizeResult(JobResult):
 def synthesize(job: SynthesizeJob) -> SynthesizeResult:
     """Simulate the site and write its recording, ground truth and metadata; see the job."""
     job.check()
-    scenario = load_scenario(job.site)
+    scenario = load_site(job.site)
     noise = parse_noise(job.noise, load_synth_config(scenario).noise)
     out = standard_sample_dir(scenario) if job.out is None else site_folder(job.out, scenario.name)
     t0 = time.perf_counter()
