@@ -63,14 +63,23 @@ def looks_like_atspm(header: list[str]) -> bool:
 
 
 def _read_table(path: Path, source: str) -> pd.DataFrame:
+    """The log as a table: timestamps and devices as text, codes and parameters as the parser
+    finds them (numbers when they all are)."""
+    options = {"keep_default_na": False, "skipinitialspace": True, "encoding": "utf-8-sig"}
     try:
         if path.suffix.lower() in (".parquet", ".pq"):
             table = pd.read_parquet(path)
-            return table.astype(str).where(table.notna(), "")
-        return pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True,
-                           encoding="utf-8-sig")
+        else:
+            header = pd.read_csv(path, nrows=0, **options).columns
+            text = {c: str for c in header if _key(c) in COLUMN_NAMES["timestamp"]
+                    + COLUMN_NAMES["device"]}
+            table = pd.read_csv(path, dtype=text, **options)
     except (OSError, UnicodeDecodeError, ValueError, pd.errors.ParserError) as exc:
         raise UserInputError(f"{source}: cannot read ATSPM event log: {exc}") from None
+    for col in table.columns:
+        if _key(col) in COLUMN_NAMES["timestamp"] + COLUMN_NAMES["device"]:
+            table[col] = table[col].astype(str).str.strip()
+    return table
 
 
 def _columns(table: pd.DataFrame, source: str) -> dict[str, str]:
@@ -90,11 +99,14 @@ def _columns(table: pd.DataFrame, source: str) -> dict[str, str]:
 def _seconds(text: pd.Series, file_rows: np.ndarray, source: str, column: str,
              problems: list[Problem]) -> np.ndarray:
     """Timestamps as seconds from the first record (numbers are seconds, else date-times)."""
-    numbers = pd.to_numeric(text, errors="coerce")
-    if numbers.notna().all():
+    numbers = pd.to_numeric(text, errors="coerce") if len(text) and _numeric(text.iloc[0]) \
+        else None
+    if numbers is not None and numbers.notna().all():
         values = numbers.to_numpy(float)
     else:
-        stamps = pd.to_datetime(text, errors="coerce", format="mixed")
+        stamps = pd.to_datetime(text, errors="coerce")  # one format, inferred: fast
+        if stamps.isna().any():
+            stamps = pd.to_datetime(text, errors="coerce", format="mixed")
         values = ((stamps - stamps.min()).dt.total_seconds()).to_numpy(float)
     bad = np.flatnonzero(~np.isfinite(values))
     problems += [Problem(source, f"{text.iloc[i]!r} is not a timestamp", int(file_rows[i]), column)
@@ -109,9 +121,18 @@ def _seconds(text: pd.Series, file_rows: np.ndarray, source: str, column: str,
     return values
 
 
+def _numeric(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _integers(text: pd.Series, file_rows: np.ndarray, lo: int, hi: int, what: str, source: str,
               column: str, problems: list[Problem]) -> np.ndarray:
-    numbers = pd.to_numeric(text, errors="coerce").to_numpy(float)
+    numbers = (text if pd.api.types.is_numeric_dtype(text)
+               else pd.to_numeric(text, errors="coerce")).to_numpy(float)
     ok = np.isfinite(numbers) & (numbers == np.round(numbers)) & (numbers >= lo) & (numbers <= hi)
     problems += [Problem(source, f"{text.iloc[i]!r} is not {what} ({lo}-{hi})", int(file_rows[i]),
                          column)
@@ -131,7 +152,7 @@ def read_atspm(path: str | Path, signal_format: SignalFormat | None = None) -> t
     nema = fmt.nema
     notes: dict = {}
     if "device" in cols:
-        devices = sorted(set(table[cols["device"]].astype(str).str.strip()))
+        devices = sorted(str(d) for d in pd.unique(table[cols["device"]]))
         want = nema.device
         if want is None and len(devices) > 1:
             raise DataValidationError([Problem(
@@ -142,15 +163,14 @@ def read_atspm(path: str | Path, signal_format: SignalFormat | None = None) -> t
             raise DataValidationError([Problem(
                 source, f"[signals.nema] device = {want!r} is not in the log (has "
                 f"{', '.join(devices[:10])})", column=cols["device"])])
-        rows = np.flatnonzero(table[cols["device"]].astype(str).str.strip().to_numpy() == want)
+        rows = np.flatnonzero(table[cols["device"]].to_numpy() == want)
         notes["device"] = want
     else:
         rows = np.arange(len(table))
     part = table.iloc[rows]
     file_rows = rows + 1
     problems: list[Problem] = []
-    times = _seconds(part[cols["timestamp"]].astype(str).str.strip(), file_rows, source,
-                     cols["timestamp"], problems)
+    times = _seconds(part[cols["timestamp"]], file_rows, source, cols["timestamp"], problems)
     codes = _integers(part[cols["code"]], file_rows, 0, 255, "an event code", source, cols["code"],
                       problems)
     params = _integers(part[cols["param"]], file_rows, 0, 255, "an event parameter", source,
