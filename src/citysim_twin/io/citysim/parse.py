@@ -32,6 +32,7 @@ BLANK_TEXT: tuple[str, ...] = ("nan", "null", "na")
 
 COUNT_CHUNK_BYTES = 16 << 20
 """Read size of the comma count [bytes]."""
+COMMA = ord(",")
 CsvSource = Path | bytes
 """What the CSV parsers read: a plain file's path, or a compressed file's decompressed bytes."""
 
@@ -92,14 +93,17 @@ def _scan_csv(data: CsvSource, mapping: dict[str, str]) -> pl.DataFrame | None:
 
 
 def _comma_count(data: CsvSource) -> int:
-    """Commas in a CSV (header included), read in chunks: a blank line has none, so a file
-    whose every row has the header's field count has (fields − 1) × (rows + 1) of them."""
+    """Commas in a CSV (header included), counted by numpy in chunks: a blank line has none, so
+    a file whose every row has the header's field count has (fields − 1) × (rows + 1)."""
     if isinstance(data, bytes):
-        return data.count(b",")
+        whole = np.frombuffer(data, np.uint8)
+        return sum(int(np.count_nonzero(whole[i:i + COUNT_CHUNK_BYTES] == COMMA))
+                   for i in range(0, len(whole), COUNT_CHUNK_BYTES))
     total = 0
-    with open(data, "rb") as fh:
-        while chunk := fh.read(COUNT_CHUNK_BYTES):
-            total += chunk.count(b",")
+    buffer = bytearray(COUNT_CHUNK_BYTES)
+    with open(data, "rb", buffering=0) as fh:
+        while n := fh.readinto(buffer):
+            total += int(np.count_nonzero(np.frombuffer(buffer, np.uint8, n) == COMMA))
     return total
 
 

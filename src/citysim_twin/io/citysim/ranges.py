@@ -68,6 +68,15 @@ class PhysicalRange:
         v = self.value
         return finite & ~(v.is_finite() & (v >= self.low) & (v <= self.high))
 
+    def extremes(self, index: int) -> list[pl.Expr]:
+        """Minimum and maximum of ``value`` (NaN ignored, ±inf kept), named by ``index``: one
+        cheap reduction each; only a range they pass needs the row-wise :meth:`outside`."""
+        return [self.value.min().alias(f"min:{index}"), self.value.max().alias(f"max:{index}")]
+
+    def passed_by(self, low: float | None, high: float | None) -> bool:
+        """Whether extremes ``low``, ``high`` (None: no value) lie inside the range."""
+        return not ((low is not None and low < self.low) or (high is not None and high > self.high))
+
     def describe(self, value: float) -> str:
         """The warning for one row whose value is ``value``."""
         what = f"{self.quantity} " if self.quantity else ""

@@ -48,8 +48,8 @@ def check_values(frame: pl.DataFrame, source: str, warnings: list[Problem],
     """
     if frame.height == 0:
         return None
-    outside = [r.outside().any().alias(f"physical:{i}") for i, r in enumerate(ranges)]
-    flags = frame.select(_flag_expressions() + outside).row(0, named=True)
+    extremes = [e for i, r in enumerate(ranges) for e in r.extremes(i)]
+    flags = frame.select(_flag_expressions() + extremes).row(0, named=True)
     errors: list[Problem] = []
     for col in INTEGER_COLUMNS:
         if flags[f"integer:{col}"]:
@@ -70,9 +70,13 @@ def check_values(frame: pl.DataFrame, source: str, warnings: list[Problem],
                                      "missing value; row dropped"))
     if errors:
         raise DataValidationError(errors)
-    failed = [r for i, r in enumerate(ranges) if flags[f"physical:{i}"]]
-    for r in failed:
-        warnings.extend(_range_problems(frame, source, r))
+    failed = []
+    for i, r in enumerate(ranges):
+        if not r.passed_by(flags[f"min:{i}"], flags[f"max:{i}"]):
+            problems = _range_problems(frame, source, r)  # none when only ±inf (missing) failed
+            if problems:
+                failed.append(r)
+                warnings.extend(problems)
     if not missing and not failed:
         return None
     return pl.all_horizontal([pl.col(col).is_finite() for col in missing]
