@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from citysim_twin.errors import UserInputError
-from citysim_twin.io.lanes import lane_id_at, load_lane_polygons, points_strictly_inside
+from citysim_twin.io.lanes import (
+    MAX_RASTER_PIXELS,
+    lane_id_at,
+    lane_raster,
+    load_lane_polygons,
+    points_strictly_inside,
+)
 from citysim_twin.paths import networks_dir
 
 LANE_FILES = {
@@ -174,3 +180,38 @@ def test_raster_lookup_equals_the_point_by_point_rule(name):
     assert got.dtype == np.int32
     np.testing.assert_array_equal(got, want)
     assert (got >= 0).sum() > 100
+
+
+def _save_contours(path, polygons):
+    arr = np.empty(len(polygons), dtype=object)
+    for i, poly in enumerate(polygons):
+        arr[i] = np.asarray(poly, np.int64).reshape(-1, 1, 2)
+    with open(path, "wb") as fh:
+        np.save(fh, arr, allow_pickle=True)
+    return path
+
+
+def test_lane_polygons_are_checked_against_the_frame_and_the_count(tmp_path):
+    """Issue 14: a lane file that lies is refused (file and polygon named) before any raster."""
+    real = load_lane_polygons(networks_dir() / "citysim_lanes" / "McCulloch@SeminoleLanes.npy")
+    frame = (3840, 2160)
+    ok = _save_contours(tmp_path / "ok.npy", real)
+    assert len(load_lane_polygons(ok, frame_size_px=frame, expected_count=10)) == 10
+    with pytest.raises(UserInputError, match=r"few\.npy: 4 lane polygon\(s\), but the "
+                                             r"scenario's \[lanes\] count is 10"):
+        load_lane_polygons(_save_contours(tmp_path / "few.npy", real[:4]), expected_count=10)
+    huge = [*real[:3], np.array([[0, 0], [40_000, 0], [0, 40_000]]), *real[4:]]
+    with pytest.raises(UserInputError, match=r"huge\.npy: lane 3 has a vertex at \(40000, 0\)"):
+        load_lane_polygons(_save_contours(tmp_path / "huge.npy", huge), frame_size_px=frame)
+    far = _save_contours(tmp_path / "far.npy", [p * 10**15 for p in real])
+    with pytest.raises(UserInputError, match=r"far\.npy: lane 0 has a vertex"):
+        load_lane_polygons(far, frame_size_px=frame)
+    assert len(load_lane_polygons(far)) == 10  # unchecked without a frame, as before
+
+
+def test_lane_raster_is_never_larger_than_the_bound():
+    """Polygons spanning more than MAX_RASTER_PIXELS are tested point by point instead."""
+    big = [np.array([[0.0, 0.0], [40_000.0, 0.0], [0.0, 40_000.0]])]
+    assert lane_raster(big) is None
+    assert lane_id_at(big, np.array([10.0, 39_999.0]), np.array([10.0, 39_999.0])).tolist() == [0, -1]
+    assert MAX_RASTER_PIXELS >= 2 * 5120 * 2880  # every real site still gets its raster

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bz2
 import gzip
 import shutil
 
@@ -11,6 +12,7 @@ import pytest
 
 from citysim_twin import tracks as tr
 from citysim_twin.errors import DataValidationError, UserInputError
+from citysim_twin.io import compressed
 from citysim_twin.io.citysim import (
     GEOREF_ESTIMATE,
     GEOREF_FITTED,
@@ -401,3 +403,102 @@ def test_both_parsers_give_the_same_doubles(tmp_path, scenario, frame):
     got, report = _read(holes, scenario)
     assert [(p.row, p.column) for p in report.problems] == [(len(frame) + 1, "speed")]
     pd.testing.assert_frame_equal(got, want, check_exact=True)
+
+
+# --- hostile values and compressed files (issue 14) --------------------------------------------
+@pytest.mark.parametrize("column, value", [
+    ("carCenterXft", 1e9), ("carCenterY", -1e308), ("speed", 500.0), ("course", 1e20),
+    ("laneId", 1e20), ("boundingBox3Yft", 1e6), ("carCenterLat", 95.0),
+])
+def test_a_value_outside_its_physical_range_is_reported_and_dropped(tmp_path, scenario, frame,
+                                                                      column, value):
+    bad = frame.copy()
+    bad[column] = bad[column].astype(float)  # laneId 1e20 is no int64
+    bad.loc[7, column] = value
+    path = write_csv(tmp_path / "IntersectionA-01.csv", bad)
+    df, report = _read(path, scenario)
+    assert len(df) == len(frame) - 1
+    hits = _problem_at(report.problems, 8, column)
+    assert hits and hits[0].message.startswith(f"{value:.6g}"), hits  # the value as written
+    assert "is outside the physical range" in hits[0].message
+    with pytest.raises(DataValidationError) as err:
+        _read(path, scenario, strict=True)
+    assert _problem_at(err.value.problems, 8, column)
+
+
+def test_box_sides_are_range_checked(tmp_path, scenario, frame):
+    bad = frame.copy()
+    bad.loc[3, ["boundingBox2Xft", "boundingBox2Yft"]] = bad.loc[3, ["boundingBox1Xft",
+                                                                     "boundingBox1Yft"]].to_numpy()
+    df, report = _read(write_csv(tmp_path / "IntersectionA-01.csv", bad), scenario)
+    assert len(df) == len(frame) - 1
+    corner = f"{bad.loc[3, 'boundingBox2Xft']:.6g}"
+    assert [p.message for p in _problem_at(report.problems, 4, "boundingBox2Xft")] == [
+        f"{corner}: box length (corner 1 to 2) 0 is outside the physical range 0.3 .. 30 m; "
+        "row dropped"]
+
+
+def test_valid_data_is_inside_every_physical_range(tmp_path, scenario, frame):
+    df, report = _read(write_csv(tmp_path / "IntersectionA-01.csv", frame), scenario)
+    assert len(df) == len(frame) and not report.problems
+
+
+def test_more_fields_than_the_header_is_an_error_on_the_fast_path(tmp_path, scenario, frame):
+    lines = write_csv(tmp_path / "ok.csv", frame).read_text().splitlines()
+    lines[5] += ",1"
+    path = tmp_path / "IntersectionA-01.csv"
+    path.write_text("\n".join(lines) + "\n\n")  # a blank line at the end stays fine
+    with pytest.raises(DataValidationError) as err:
+        _read(path, scenario)
+    assert [p.row for p in err.value.problems] == [5]
+    assert "49 field(s), expected 48" in err.value.problems[0].message
+
+
+def test_stationary_car_keeps_the_scenario_georeference(tmp_path, scenario, frame):
+    still = frame.iloc[[0, 0]].copy()
+    still["frameNum"] = [0, 1]
+    df, report = _read(write_csv(tmp_path / "IntersectionA-01.csv", still), scenario)
+    assert len(df) == 2 and report.georef.approximate
+    assert any("georeference not fitted" in p.message for p in report.problems)
+
+
+def test_gzip_is_read_in_bounds_and_damage_is_named(tmp_path, scenario, frame):
+    plain = write_csv(tmp_path / "IntersectionA-01.csv", frame)
+    gz = tmp_path / "IntersectionA-02.csv.gz"
+    gz.write_bytes(gzip.compress(plain.read_bytes()))
+    pd.testing.assert_frame_equal(_read(plain, scenario)[0], _read(gz, scenario)[0])
+    cut = tmp_path / "IntersectionA-03.csv.gz"
+    cut.write_bytes(gz.read_bytes()[:-20])
+    with pytest.raises(UserInputError, match=r"IntersectionA-03\.csv\.gz: damaged \.gz data"):
+        _read(cut, scenario)
+
+
+def test_bounded_decompression_api(tmp_path, monkeypatch):
+    plain = b"a,b\n" + b"1,2\n" * 50_000
+    gz = tmp_path / "x.csv.gz"
+    gz.write_bytes(gzip.compress(plain))
+    assert compressed.read_bounded(gz) == plain
+    assert compressed.copy_bounded(gz, tmp_path / "x.csv") == len(plain)
+    assert (tmp_path / "x.csv").read_bytes() == plain
+    with compressed.open_bounded(tmp_path / "x.csv") as fh:  # plain files as they are
+        assert fh.read(4) == b"a,b\n"
+    tight = compressed.DecompressionLimits(max_bytes=1000)
+    with pytest.raises(compressed.DecompressionLimitError, match="expands past 1000 bytes"):
+        compressed.read_bounded(gz, tight)
+    ratio = compressed.DecompressionLimits(max_ratio=2.0, floor_bytes=0)
+    assert ratio.allowed_bytes(gz.stat().st_size) == 2 * gz.stat().st_size
+    with pytest.raises(compressed.DecompressionLimitError):
+        compressed.read_bounded(gz, ratio)
+    monkeypatch.setenv(compressed.MAX_BYTES_ENV, "5000")
+    monkeypatch.setenv(compressed.MAX_RATIO_ENV, "7.5")
+    assert compressed.DecompressionLimits.from_env() == compressed.DecompressionLimits(
+        max_bytes=5000, max_ratio=7.5)
+    monkeypatch.setenv(compressed.MAX_BYTES_ENV, "lots")
+    with pytest.raises(UserInputError, match=compressed.MAX_BYTES_ENV):
+        compressed.DecompressionLimits.from_env()
+    bz = tmp_path / "x.osm.bz2"
+    bz.write_bytes(bz2.compress(plain))
+    assert compressed.read_bounded(bz, compressed.DecompressionLimits()) == plain
+    bz.write_bytes(b"not bzip2 at all")
+    with pytest.raises(UserInputError, match=r"x\.osm\.bz2: damaged \.bz2 data"):
+        compressed.read_bounded(bz, compressed.DecompressionLimits())

@@ -77,12 +77,13 @@ class PhysicalRange:
         """Whether extremes ``low``, ``high`` (None: no value) lie inside the range."""
         return not ((low is not None and low < self.low) or (high is not None and high > self.high))
 
-    def describe(self, value: float) -> str:
-        """The warning for one row whose value is ``value``."""
-        what = f"{self.quantity} " if self.quantity else ""
+    def describe(self, written: float, value: float) -> str:
+        """The warning for one row: ``written`` is the column's value, ``value`` the checked one
+        (the same unless :attr:`quantity` says what is derived)."""
+        what = f"{written:.6g}: {self.quantity} {value:.6g}" if self.quantity else f"{value:.6g}"
         unit = f" {self.unit}" if self.unit else ""
-        return (f"{what}{value:.6g} is outside the physical range {self.low:.6g} .. "
-                f"{self.high:.6g}{unit}; row dropped")
+        return (f"{what} is outside the physical range {self.low:.6g} .. {self.high:.6g}{unit}; "
+                "row dropped")
 
 
 def _plain(column: str, low: float, high: float, unit: str) -> PhysicalRange:

@@ -85,11 +85,13 @@ def check_values(frame: pl.DataFrame, source: str, warnings: list[Problem],
 
 def _range_problems(frame: pl.DataFrame, source: str, check: PhysicalRange) -> list[Problem]:
     """One warning per row outside ``check`` (with its value) up to MAX_LISTED, then a summary."""
-    out = frame.select(check.value.alias("v"), check.outside().alias("out"))
+    out = frame.select(pl.col(check.column).alias("w"), check.value.alias("v"),
+                       check.outside().alias("out"))
     rows = np.flatnonzero(out.get_column("out").to_numpy())
-    values = out.get_column("v").to_numpy()[rows[:MAX_LISTED]]
-    problems = [Problem(source, check.describe(float(v)), int(r) + 1, check.column)
-                for r, v in zip(rows, values, strict=False)]
+    shown = rows[:MAX_LISTED]
+    written, values = (out.get_column(c).to_numpy()[shown] for c in ("w", "v"))
+    problems = [Problem(source, check.describe(float(w), float(v)), int(r) + 1, check.column)
+                for r, w, v in zip(shown, written, values, strict=True)]
     if len(rows) > MAX_LISTED:
         problems.append(Problem(source, f"{len(rows) - MAX_LISTED} more row(s) outside the "
                                 "physical range; rows dropped", None, check.column))
