@@ -44,7 +44,7 @@ DEFAULT_FLOOR_BYTES = 64 * 1024**2
 CHUNK_BYTES = 1 << 20
 """Decompressed bytes produced per step."""
 
-_OPENERS: dict[str, Callable[[str], BinaryIO]] = {
+_OPENERS: dict[str, Callable[[str], io.BufferedIOBase]] = {
     ".gz": lambda p: gzip.GzipFile(p, "rb"),
     ".bz2": lambda p: bz2.BZ2File(p, "rb"),
     ".xz": lambda p: lzma.LZMAFile(p, "rb"),
@@ -123,7 +123,7 @@ class BoundedReader(io.RawIOBase):
     def readable(self) -> bool:
         return True
 
-    def readinto(self, buffer) -> int:  # type: ignore[override]  # RawIOBase's buffer protocol
+    def readinto(self, buffer) -> int:  # buffer: any writable bytes-like object
         view = memoryview(buffer).cast("B")
         want = min(len(view), CHUNK_BYTES, self.allowed + 1 - self.produced)
         try:
@@ -157,7 +157,7 @@ def open_bounded(path: str | Path, limits: DecompressionLimits | None = None) ->
         except OSError as exc:
             raise UserInputError(f"{display_path(path)}: cannot read: {exc.strerror or exc}") from None
     raw = BoundedReader(path, limits or DecompressionLimits.from_env())
-    return io.BufferedReader(raw, CHUNK_BYTES)  # type: ignore[return-value]  # a BinaryIO
+    return io.BufferedReader(raw, CHUNK_BYTES)
 
 
 def read_bounded(path: str | Path, limits: DecompressionLimits | None = None) -> bytes:
