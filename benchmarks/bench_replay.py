@@ -51,7 +51,7 @@ from harness import Bench, Seconds
 
 from citysim_twin.io.citysim import read_tracks
 from citysim_twin.network import ensure_network
-from citysim_twin.recordings import resolve_recording
+from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.replay.engine import ReplayEngine, ReplayResult
 from citysim_twin.replay.mapmatch import LaneIndex, match_tracks
 from citysim_twin.replay.metrics import exact_fidelity

@@ -24,9 +24,8 @@ hallway refactor (issue 13):
 7. ``calibration`` and ``cosim``: built from replay/pair simulations and exports; ``plots`` (site
    figures and the HTML landing page: draws track tables with safety's figure helpers).
 8. ``pipeline`` (one function per job, including which recording a job reads: resolving one may
-   synthesise a sample and build a network), ``recordings`` (the former home of that, an alias of
-   ``pipeline.recordings``) and ``testing`` (fixtures for tests and benchmarks: nothing in the
-   library may import them, so they sit above it).
+   synthesise a sample and build a network) and ``testing`` (fixtures for tests and benchmarks:
+   nothing in the library may import them, so they sit above it).
 9. ``commands``, ``cli``, ``__main__``: the command line on top.
 
 A new unit fails :func:`test_every_unit_has_a_rank` until it is given a rank here.
@@ -53,11 +52,10 @@ LAYERS: dict[str, int] = {
     "synth": 6, "replay": 6, "safety": 6, "export": 6,
     "signal_inference": 6,  # signals inferred from trajectories (uses network's compass)
     "calibration": 7, "cosim": 7, "plots": 7,
-    "pipeline": 8, "recordings": 8, "testing": 8,
+    "pipeline": 8, "testing": 8,
     "commands": 9, "cli": 9, "__main__": 9,
 }
 SAME_RANK_ALLOWED: set[tuple[str, str]] = {
-    ("recordings", "pipeline"),  # the old module name of pipeline.recordings, kept importable
     ("__main__", "cli"),   # ``python -m citysim_twin`` runs the CLI
     ("cli", "commands"),   # the CLI dispatches to its sub-commands
 }

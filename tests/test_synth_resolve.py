@@ -7,7 +7,7 @@ import re
 import pytest
 
 from citysim_twin.errors import UserInputError
-from citysim_twin.recordings import (
+from citysim_twin.pipeline.recordings import (
     is_standard_sample,
     resolve_recording,
     standard_sample_dir,
