@@ -502,3 +502,16 @@ def test_bounded_decompression_api(tmp_path, monkeypatch):
     bz.write_bytes(b"not bzip2 at all")
     with pytest.raises(UserInputError, match=r"x\.osm\.bz2: damaged \.bz2 data"):
         compressed.read_bounded(bz, compressed.DecompressionLimits())
+
+
+def test_canonical_table_rows_outside_the_physical_ranges_are_dropped(tmp_path, scenario, frame):
+    tracks, _ = _read(write_csv(tmp_path / "IntersectionA-01.csv", frame), scenario)
+    bad = tracks.copy()
+    bad.loc[4, "y"] = -1e12
+    bad.loc[9, "c2x"] = bad.loc[9, "x"] + 500.0
+    bad.to_parquet(tmp_path / "canonical.parquet")
+    df, report = _read(tmp_path / "canonical.parquet", scenario)
+    assert len(df) == len(tracks) - 2
+    found = [(p.row, p.column) for p in report.problems]
+    assert found == [(5, "y"), *((5, f"c{i}y") for i in range(1, 5)), (10, "c2x")]  # file rows
+    pd.testing.assert_frame_equal(df, tracks.drop(index=[4, 9]).reset_index(drop=True))

@@ -5,8 +5,9 @@ the corpus's memory limit (:func:`conftest.run_cli`) and checks the exit code, t
 names the file / row / column / polygon at fault, that no traceback was printed, the peak
 memory, and that nothing was left behind:
 
-* one absurd coordinate (10⁹ ft, 10³⁰⁸ ft) or a laneId of 10²⁰: reported with its row and value
-  and dropped; refused under ``--strict``; ``conflicts`` and ``replay`` stay bounded;
+* one absurd coordinate (10⁹ ft, 10³⁰⁸ ft, also 10⁹ m in a canonical track table) or a laneId
+  of 10²⁰: reported with its row and value and dropped; refused under ``--strict``;
+  ``conflicts`` and ``replay`` stay bounded;
 * decompression bombs, truncated and bad-CRC ``.csv.gz`` (also through ``cosim --data``);
 * a stationary car (every WGS84 fit point identical) in info, conflicts, export and cosim;
 * a row with more fields than the header;
@@ -25,6 +26,7 @@ import numpy as np
 import pytest
 from conftest import MEMORY_LIMIT_BYTES, CliRun, leftovers
 
+from citysim_twin.io.citysim import read_tracks
 from citysim_twin.io.lanes import load_lane_polygons
 from citysim_twin.paths import networks_dir, scenarios_dir
 from citysim_twin.scenario import load_scenario
@@ -109,6 +111,15 @@ def test_absurd_coordinate_replays(cli, tmp_path, sample_lines, network_cache):
                        with_cell(sample_lines, BAD_ROW, "carCenterXft", "1e308"))
     run = cli("replay", SITE, "--data", data, "--out", tmp_path / "out", env=network_cache)
     assert_ok(run, "carCenterXft")
+
+
+def test_absurd_coordinate_in_a_canonical_track_table(cli, tmp_path, sample_lines):
+    csv = write_lines(tmp_path / "small.csv", sample_lines)
+    tracks, _ = read_tracks(csv, load_scenario(SITE), use_cache=False)
+    tracks.loc[BAD_ROW - 1, "x"] = 1e9
+    tracks.to_parquet(tmp_path / "tracks.parquet")
+    run = cli("conflicts", SITE, "--tracks", tmp_path / "tracks.parquet", "--out", tmp_path / "out")
+    assert_ok(run, f"tracks.parquet, row {BAD_ROW}, column 'x': 1e+09 is outside")
 
 
 def test_lane_id_beyond_int32_is_reported_as_written(cli, tmp_path, sample_lines):

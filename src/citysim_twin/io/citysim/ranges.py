@@ -24,10 +24,14 @@ course                          −360 … 720                                  
 laneId                          −2³¹ … 2³¹−1 (int32)                               —
 carCenterLat / carCenterLon     −90 … 90 / −180 … 180 (when present)               deg
 ==============================  =================================================  ======
+
+A canonical track table read as such (e.g. replay output given to ``conflicts --tracks``) is
+checked with the same table in its own units (:func:`canonical_ranges`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import polars as pl
@@ -35,6 +39,7 @@ import polars as pl
 from citysim_twin.geo import frame_bounds_px
 from citysim_twin.io.citysim.columns import CORNER_FT_COLUMNS, FIT_LATLON_COLUMNS
 from citysim_twin.scenario import Scenario
+from citysim_twin.tracks import CORNER_COLUMNS as CANONICAL_CORNERS
 from citysim_twin.units import FT_TO_M, MPH_TO_MS
 
 SCALE_SLACK = 2.0
@@ -116,5 +121,30 @@ def physical_ranges(scenario: Scenario, columns: list[str]) -> list[PhysicalRang
               _plain("laneId", *INT32_RANGE, "")]
     lat, lon = FIT_LATLON_COLUMNS
     table += [_plain(lat, -90.0, 90.0, "deg"), _plain(lon, -180.0, 180.0, "deg")]
+    return _present(table, columns)
+
+
+def canonical_ranges(scenario: Scenario, columns: list[str]) -> list[PhysicalRange]:
+    """The same table for a canonical track table (site metres, m/s, rad; see
+    :mod:`citysim_twin.tracks`): x, y, speed, heading, length, width and the corners."""
+    m_per_px = scenario.georef.ft_per_px * SCALE_SLACK * FT_TO_M
+    (x_lo, x_hi), (y_lo, y_hi) = frame_bounds_px(scenario.frame_size_px)
+    table = [_plain("x", x_lo * m_per_px, x_hi * m_per_px, "m"),
+             _plain("y", -y_hi * m_per_px, -y_lo * m_per_px, "m"),  # site y = −image Y
+             _plain("speed", 0.0, MAX_SPEED_MS, "m/s"),
+             _plain("heading", math.radians(COURSE_RANGE_DEG[0]), math.radians(COURSE_RANGE_DEG[1]),
+                    "rad"),
+             _plain("length", MIN_BOX_SIDE_M, MAX_BOX_SIDE_M, "m"),
+             _plain("width", MIN_BOX_SIDE_M, MAX_BOX_SIDE_M, "m")]
+    for corner in CANONICAL_CORNERS:
+        centre = corner[-1]
+        table.append(PhysicalRange(corner, f"offset from {centre}", -MAX_BOX_SIDE_M,
+                                   MAX_BOX_SIDE_M, "m", (corner, centre),
+                                   pl.col(corner) - pl.col(centre)))
+    return _present(table, columns)
+
+
+def _present(table: list[PhysicalRange], columns: list[str]) -> list[PhysicalRange]:
+    """The rows of ``table`` whose inputs are all among ``columns``."""
     present = set(columns)
     return [r for r in table if set(r.inputs) <= present]

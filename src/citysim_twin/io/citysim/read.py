@@ -13,18 +13,21 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import polars as pl
 import pyarrow as pa
 
 from citysim_twin import tracks as tr
 from citysim_twin.console import progress
-from citysim_twin.errors import DataValidationError, UserInputError, display_path
+from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
 from citysim_twin.io import cache
 from citysim_twin.io.citysim.columns import is_canonical_parquet
 from citysim_twin.io.citysim.convert import convert
 from citysim_twin.io.citysim.discovery import find_recording, is_synthetic
 from citysim_twin.io.citysim.fits import combined_georef
 from citysim_twin.io.citysim.parse import read_raw
+from citysim_twin.io.citysim.ranges import canonical_ranges
 from citysim_twin.io.citysim.report import FileReport, ReadReport
+from citysim_twin.io.citysim.validate import check_ranges
 from citysim_twin.io.lanes import lane_polygons_cached
 from citysim_twin.scenario import Scenario
 
@@ -41,9 +44,18 @@ def _lane_polygons(scenario: Scenario) -> tuple[list[np.ndarray] | None, str | N
     return polygons, cache.file_fingerprint(scenario.lanes_path)
 
 
-def _read_canonical_parquet(path: Path, source: str) -> tuple[pd.DataFrame, FileReport]:
+def _read_canonical_parquet(path: Path, source: str, scenario: Scenario
+                            ) -> tuple[pd.DataFrame, FileReport]:
+    """A canonical track table, rows outside :func:`~.ranges.canonical_ranges` dropped (with a
+    warning naming the file row)."""
+    warnings: list[Problem] = []
     try:
-        df = tr.conform(pd.read_parquet(path))
+        df = pd.read_parquet(path)
+        frame = pl.from_pandas(df[[c for c in df.columns if df[c].dtype.kind == "f"]])
+        keep = check_ranges(frame, source, warnings, canonical_ranges(scenario, frame.columns))
+        if keep is not None:
+            df = df[frame.select(keep).to_series().to_numpy()]
+        df = tr.conform(df)
     except (ValueError, OSError, pa.ArrowException) as exc:
         raise UserInputError(f"{source}: not a canonical track table: {exc}") from None
     df["segment"] = np.int16(0)
@@ -52,7 +64,8 @@ def _read_canonical_parquet(path: Path, source: str) -> tuple[pd.DataFrame, File
                      vehicles=int(df["car_id"].nunique()),
                      first_frame=int(df["frame"].min()) if len(df) else None,
                      last_frame=int(df["frame"].max()) if len(df) else None,
-                     lanes_seen=sorted(int(v) for v in df["lane_id"].unique() if v >= 0))
+                     lanes_seen=sorted(int(v) for v in df["lane_id"].unique() if v >= 0),
+                     warnings=warnings)
     return df, rep
 
 
@@ -83,7 +96,7 @@ def read_file(path: str | Path, scenario: Scenario, *, segment: int = 0, use_cac
             df, meta = hit
             return _with_segment(df, segment), FileReport.from_meta(meta["report"], source, segment)
     if is_canonical_parquet(path):
-        df, rep = _read_canonical_parquet(path, source)
+        df, rep = _read_canonical_parquet(path, source, scenario)
     else:
         frame, header_warnings = read_raw(path, source)
         df, rep = convert(frame, source, scenario, polygons)

@@ -50,6 +50,7 @@ def check_values(frame: pl.DataFrame, source: str, warnings: list[Problem],
         return None
     extremes = [e for i, r in enumerate(ranges) for e in r.extremes(i)]
     flags = frame.select(_flag_expressions() + extremes).row(0, named=True)
+    out_of_range = _failed_ranges(frame, source, warnings, ranges, flags)
     errors: list[Problem] = []
     for col in INTEGER_COLUMNS:
         if flags[f"integer:{col}"]:
@@ -70,6 +71,27 @@ def check_values(frame: pl.DataFrame, source: str, warnings: list[Problem],
                                      "missing value; row dropped"))
     if errors:
         raise DataValidationError(errors)
+    if not missing and not out_of_range:
+        return None
+    return pl.all_horizontal([pl.col(col).is_finite() for col in missing]
+                             + [~r.outside() for r in out_of_range])
+
+
+def check_ranges(frame: pl.DataFrame, source: str, warnings: list[Problem],
+                 ranges: Sequence[PhysicalRange]) -> pl.Expr | None:
+    """Only the physical ``ranges`` of :func:`check_values`: warnings appended, the filter of the
+    rows kept returned (None: every row is kept)."""
+    if frame.height == 0 or not ranges:
+        return None
+    flags = frame.select([e for i, r in enumerate(ranges) for e in r.extremes(i)]).row(0, named=True)
+    failed = _failed_ranges(frame, source, warnings, ranges, flags)
+    return pl.all_horizontal([~r.outside() for r in failed]) if failed else None
+
+
+def _failed_ranges(frame: pl.DataFrame, source: str, warnings: list[Problem],
+                   ranges: Sequence[PhysicalRange], flags: dict) -> list[PhysicalRange]:
+    """The ranges some row is outside of (by their extremes in ``flags``, then row by row),
+    with their warnings appended."""
     failed = []
     for i, r in enumerate(ranges):
         if not r.passed_by(flags[f"min:{i}"], flags[f"max:{i}"]):
@@ -77,10 +99,7 @@ def check_values(frame: pl.DataFrame, source: str, warnings: list[Problem],
             if problems:
                 failed.append(r)
                 warnings.extend(problems)
-    if not missing and not failed:
-        return None
-    return pl.all_horizontal([pl.col(col).is_finite() for col in missing]
-                             + [~r.outside() for r in failed])
+    return failed
 
 
 def _range_problems(frame: pl.DataFrame, source: str, check: PhysicalRange) -> list[Problem]:
