@@ -512,6 +512,6 @@ def test_canonical_table_rows_outside_the_physical_ranges_are_dropped(tmp_path, 
     bad.to_parquet(tmp_path / "canonical.parquet")
     df, report = _read(tmp_path / "canonical.parquet", scenario)
     assert len(df) == len(tracks) - 2
-    found = [(p.row, p.column) for p in report.problems]
-    assert found == [(5, "y"), *((5, f"c{i}y") for i in range(1, 5)), (10, "c2x")]  # file rows
+    found = sorted((p.row, p.column) for p in report.problems)
+    assert found == [*((5, f"c{i}y") for i in range(1, 5)), (5, "y"), (10, "c2x")]  # file rows
     pd.testing.assert_frame_equal(df, tracks.drop(index=[4, 9]).reset_index(drop=True))
