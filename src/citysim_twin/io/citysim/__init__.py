@@ -7,6 +7,7 @@ Reads one ``.csv`` / ``.csv.gz`` / ``.parquet`` file or a CitySim folder
 * :mod:`.columns` — the columns used and the header check (aliases, duplicates, missing);
 * :mod:`.parse` — polars lazy scan of the used columns; pyarrow names bad rows and cells;
 * :mod:`.validate` — the bad-input policy on values and on the order of rows;
+* :mod:`.ranges` — the physical range of every float column (one table);
 * :mod:`.convert` — units and frames (feet → site metres with y flipped, mph → m/s, ``course``
   → heading), per-track length/width medians, the laneId polygon check;
 * :mod:`.fits` — pixel scale [ft/px] per file and the WGS84 similarity fit (when Lat/Lon);
@@ -19,10 +20,16 @@ Default policy for bad input (every problem is collected per file with file, row
   duplicate column names, non-numeric or non-integral values, rows with the wrong number of
   fields, out-of-range ids, duplicate (carId, frameNum) rows, no usable row at all;
 * **warning** (rows kept or dropped as said, listed in ``report.problems``): rows with missing
-  values (dropped), unknown or unused-but-missing columns (ignored), frames going backwards
-  within a vehicle in file order (sorted), gaps in a vehicle's frames, laneId disagreeing with the
-  official polygon test, unusable Lat/Lon;
+  values (dropped), rows with a value outside its physical range (:mod:`.ranges`; dropped),
+  unknown or unused-but-missing columns (ignored), frames going backwards within a vehicle in
+  file order (sorted), gaps in a vehicle's frames, laneId disagreeing with the official polygon
+  test, unusable Lat/Lon;
 * ``strict=True`` turns every warning into an error.
+
+A compressed file is decompressed within the bounds of :mod:`citysim_twin.io.compressed`
+(a decompression bomb, a truncated stream or a bad CRC is a ``UserInputError`` naming the
+file); the lane polygons are checked against the scenario's frame and ``[lanes] count``
+(:func:`citysim_twin.io.lanes.check_lane_polygons`) before anything is rasterised.
 
 Rows are data rows counted from 1 after the header (blank lines are not counted). The inverse
 (canonical tracks → CitySim CSV) is :mod:`citysim_twin.io.citysim_writer`.
