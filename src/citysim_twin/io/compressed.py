@@ -109,6 +109,7 @@ class BoundedReader(io.RawIOBase):
         super().__init__()
         self.path = path
         self.source = display_path(path)
+        self._inner: io.BufferedIOBase | None = None
         try:
             compressed = path.stat().st_size
             self._inner = _OPENERS[path.suffix](str(path))
@@ -126,6 +127,7 @@ class BoundedReader(io.RawIOBase):
     def readinto(self, buffer) -> int:  # buffer: any writable bytes-like object
         view = memoryview(buffer).cast("B")
         want = min(len(view), CHUNK_BYTES, self.allowed + 1 - self.produced)
+        assert self._inner is not None  # set by __init__ or raised there
         try:
             data = self._inner.read(want)  # want >= 1: produced <= allowed here
         except _DAMAGED as exc:
@@ -142,7 +144,7 @@ class BoundedReader(io.RawIOBase):
         return n
 
     def close(self) -> None:
-        if not self.closed:
+        if not self.closed and self._inner is not None:
             self._inner.close()
         super().close()
 
@@ -164,7 +166,7 @@ def read_bounded(path: str | Path, limits: DecompressionLimits | None = None) ->
     """The whole decompressed content of ``path``, read in chunks within ``limits``."""
     out = io.BytesIO()
     copy_bounded(path, out, limits)
-    return out.getvalue()  # shares BytesIO's buffer: no second copy
+    return out.getvalue()  # CPython hands over BytesIO's buffer rather than copying it
 
 
 def copy_bounded(path: str | Path, dest: str | Path | BinaryIO,

@@ -19,7 +19,7 @@ carCenterXft / carCenterYft     the same × k·s                                
 boundingBox{1-4}{X,Y}ft         within :data:`MAX_BOX_SIDE_M` of the centre        ft
 box length (corners 1→2),       :data:`MIN_BOX_SIDE_M` … :data:`MAX_BOX_SIDE_M`    m
 box width (corners 1→4)
-speed                           0 … :data:`MAX_SPEED_MS` (100 m/s)                 mph
+speed                           ±:data:`MAX_SPEED_MS` (100 m/s)                    mph
 course                          −360 … 720                                         deg
 laneId                          −2³¹ … 2³¹−1 (int32)                               —
 carCenterLat / carCenterLon     −90 … 90 / −180 … 180 (when present)               deg
@@ -116,7 +116,7 @@ def physical_ranges(scenario: Scenario, columns: list[str]) -> list[PhysicalRang
         table.append(PhysicalRange(corner, f"offset from {centre}", -reach_ft, reach_ft, "ft",
                                    (corner, centre), pl.col(corner) - pl.col(centre)))
     table += [_side(1, 2, "box length"), _side(1, 4, "box width"),
-              _plain("speed", 0.0, MAX_SPEED_MS / MPH_TO_MS, "mph"),
+              _plain("speed", -MAX_SPEED_MS / MPH_TO_MS, MAX_SPEED_MS / MPH_TO_MS, "mph"),
               _plain("course", *COURSE_RANGE_DEG, "deg"),
               _plain("laneId", *INT32_RANGE, "")]
     lat, lon = FIT_LATLON_COLUMNS
@@ -131,7 +131,7 @@ def canonical_ranges(scenario: Scenario, columns: list[str]) -> list[PhysicalRan
     (x_lo, x_hi), (y_lo, y_hi) = frame_bounds_px(scenario.frame_size_px)
     table = [_plain("x", x_lo * m_per_px, x_hi * m_per_px, "m"),
              _plain("y", -y_hi * m_per_px, -y_lo * m_per_px, "m"),  # site y = −image Y
-             _plain("speed", 0.0, MAX_SPEED_MS, "m/s"),
+             _plain("speed", -MAX_SPEED_MS, MAX_SPEED_MS, "m/s"),
              _plain("heading", math.radians(COURSE_RANGE_DEG[0]), math.radians(COURSE_RANGE_DEG[1]),
                     "rad"),
              _plain("length", MIN_BOX_SIDE_M, MAX_BOX_SIDE_M, "m"),
