@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from citysim_twin.errors import DataValidationError, UserInputError
+from citysim_twin.errors import DataValidationError, ScenarioError, UserInputError
 from citysim_twin.io.signals import (
     SignalLog,
     detect_signal_format,
@@ -19,7 +19,9 @@ from citysim_twin.io.signals import (
 )
 from citysim_twin.io.signals.timeline import Interval, Timeline
 from citysim_twin.network.signal_plan import INTERSECTION_A_PLAN, dual_ring_log
-from citysim_twin.scenario import SignalFormat
+from citysim_twin.paths import scenarios_dir
+from citysim_twin.scenario import SignalFormat, load_scenario
+from citysim_twin.scenario.load import parse_scenario
 from citysim_twin.scenario.sections import NemaMapping
 
 DATA = Path(__file__).parent / "data" / "signals"
@@ -230,3 +232,17 @@ def test_timeline_checks_continuity():
     problems = tl.problems()
     assert [(p.row, p.column) for p in problems] == [(2, "NBT")]
     assert "starts at 12.000 s but the previous one ends at 10.000 s" in problems[0].message
+
+
+def test_scenario_mapping_is_checked_against_the_movements():
+    raw = dict(load_scenario("intersection_a").raw)
+    raw["signals"] = dict(raw["signals"], lights={"Traffic light 1": "XXL"},
+                          nema={"phases": {"2": "NBX"}, "overlaps": {"17": "EBL"}})
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(scenarios_dir() / "intersection_a.toml", raw)
+    text = str(err.value)
+    assert "[signals] lights.Traffic light 1" in text and "'XXL'" in text
+    assert "nema.phases.2" in text and "nema.overlaps.17" in text
+    # custom movement names keep the (unused) NEMA defaults valid
+    raw["signals"] = {"movements": list("abcdefgh"), "columns": list("abcdefgh")}
+    assert parse_scenario(scenarios_dir() / "intersection_a.toml", raw).signal_format

@@ -157,7 +157,8 @@ class SignalFormat:
             return [("columns", f"expected as many columns as movements ({len(self.movements)}), "
                                 f"got {len(self.columns)}")]
         out = []
-        for key, table in (("lights", self.lights), ("nema.phases", self.nema.phases),
+        phases = {} if self.nema.phases == NEMA_DEFAULT_PHASES else self.nema.phases
+        for key, table in (("lights", self.lights), ("nema.phases", phases),
                            ("nema.overlaps", self.nema.overlaps)):
             out += [(f"{key}.{k}", f"{m!r} is not one of the movements ({', '.join(self.movements)})")
                     for k, m in table.items() if m not in self.movements]
