@@ -30,6 +30,9 @@ CASES = {
     "lights.csv": ("time,SBL,SBT,WBL,WBT,NBL,NBT,EBL,EBT\n0,r,g,r,r,r,g,r,r\n"
                    "5,r,g,r,blue,r,g,r,r\n9,r,r,r,r,r,r,r,r\n",
                    ("lights.csv", "row 2", "column 'WBT'", "unknown signal state 'blue'")),
+    "gap.csv": ("time,SBL,SBT,WBL,WBT,NBL,NBT,EBL,EBT\n0,r,g,r,r,r,g,r,r\n"
+                "999999999,r,r,r,r,r,r,r,r\n1000000000,r,r,r,r,r,r,r,r\n",
+                ("gap.csv", "row 1", "column 'SBT'", "longer than the longest")),
     "utdf.csv": (UTDF.replace("Cycle Length,1,160", "Cycle Length,1,99999999"),
                  ("utdf.csv", "column 'DATA'", "Cycle Length")),
 }

@@ -4,7 +4,8 @@ A :class:`Timeline` holds, for each movement (``SBL`` … ``EBT``), its states a
 ``(start_s, end_s, state)`` intervals [s, on the trajectories' clock] plus, per interval, the
 input row that started it (so that problems name the row of the file). Checks:
 
-- **continuity**: a movement's intervals follow each other without gap or overlap;
+- **continuity**: a movement's intervals follow each other without gap or overlap, none
+  longer than a day (:data:`~citysim_twin.io.signals.log.MAX_EVENT_S`);
 - **conflicts**: two crossing movements (a north/south one against an east/west one, lefts and
   throughs) green at the same time. Opposing left/through pairs are not flagged (permissive
   lefts show green with the opposing through).
@@ -21,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from citysim_twin.errors import DataValidationError, Problem
-from citysim_twin.io.signals.log import SIGNAL_STATES, SignalLog
+from citysim_twin.io.signals.log import MAX_EVENT_S, SIGNAL_STATES, SignalLog
 
 AXIS_OF_APPROACH = {"NB": "NS", "SB": "NS", "EB": "EW", "WB": "EW"}
 
@@ -80,6 +81,11 @@ class Timeline:
             out += [Problem(self.source, f"movement {m}: interval of non-positive length at "
                             f"{iv.start_s:.3f} s", iv.row or None, self.column_of(m))
                     for iv in ivs if not iv.end_s > iv.start_s]
+            out += [Problem(self.source, f"movement {m}: state {iv.state!r} lasts "
+                            f"{iv.end_s - iv.start_s:.0f} s from {iv.start_s:.3f} s, longer than "
+                            f"the longest accepted signal event ({MAX_EVENT_S:g} s = one day)",
+                            iv.row or None, self.column_of(m))
+                    for iv in ivs if iv.end_s - iv.start_s > MAX_EVENT_S][:25]
         if not out:
             start, end = self.known_span_s()
             if not end > start:
