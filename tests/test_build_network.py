@@ -3,6 +3,7 @@ coverage of real OSM extracts, bad input (clear errors, nothing half-written).""
 
 from __future__ import annotations
 
+import gzip
 import json
 import shutil
 import subprocess
@@ -13,6 +14,7 @@ import pytest
 
 from citysim_twin.cli import main
 from citysim_twin.errors import DataValidationError, UserInputError
+from citysim_twin.export.osm_buildings import read_buildings
 from citysim_twin.network import build_osm_extract, build_site, ensure_network
 from citysim_twin.network.tls_check import check_in_subprocess
 from citysim_twin.scenario import load_scenario
@@ -388,3 +390,22 @@ def test_movements_come_from_the_leg_their_name_says(built_a):
             # northbound traffic arrives from the south (below the centre in net y), etc.
             assert sign * offset[axis] > 5.0, (movement, i, offset)
             assert abs(offset[axis]) > abs(offset[1 - axis]), (movement, i, offset)
+
+
+def test_building_footprints_reader_checks_coordinates_and_bombs(tmp_path, monkeypatch):
+    """The buildings reader (export --osm-buildings) streams through the bounded decompression
+    and refuses a node outside WGS84, naming the file (exit 2, not a ValueError)."""
+    ring = "".join(f'<nd ref="{i}"/>' for i in (1, 2, 3, 1))
+    osm = ('<osm version="0.6"><node id="1" lat="28.0" lon="-81.0"/>'
+           '<node id="2" lat="28.0001" lon="-81.0"/><node id="3" lat="28.0" lon="-81.0001"/>'
+           f'<way id="9">{ring}<tag k="building" v="yes"/></way></osm>')
+    good = tmp_path / "b.osm.gz"
+    good.write_bytes(gzip.compress(osm.encode()))
+    assert [b.osm_id for b in read_buildings(good)] == ["way/9"]
+    bad = tmp_path / "bad.osm"
+    bad.write_text(osm.replace('lat="28.0001"', 'lat="1e308"'))
+    with pytest.raises(UserInputError, match=r"bad\.osm.*node 2.*lat"):
+        read_buildings(bad)
+    monkeypatch.setenv("CITYSIM_TWIN_MAX_DECOMPRESSED_BYTES", "100")
+    with pytest.raises(UserInputError, match=r"b\.osm\.gz.*decompression bomb"):
+        read_buildings(good)

@@ -8,8 +8,6 @@ member ways) become footprints in WGS84. Height [m]: the ``height`` tag (metres,
 
 from __future__ import annotations
 
-import bz2
-import gzip
 import logging
 import re
 from dataclasses import dataclass
@@ -18,6 +16,8 @@ from pathlib import Path
 from lxml import etree
 
 from citysim_twin.errors import UserInputError
+from citysim_twin.io.compressed import open_bounded
+from citysim_twin.network.osm_input import node_coordinate
 
 log = logging.getLogger(__name__)
 
@@ -63,14 +63,6 @@ def building_height(tags: dict[str, str]) -> tuple[float, float]:
     return height, min(base, height - 0.5) if height > 0.5 else 0.0
 
 
-def _open(path: Path):
-    if path.suffix == ".gz":
-        return gzip.open(path, "rb")
-    if path.suffix == ".bz2":
-        return bz2.open(path, "rb")
-    return open(path, "rb")
-
-
 def read_buildings(osm_file: str | Path) -> list[Building]:
     """All building footprints of ``osm_file`` (sorted by OSM id for deterministic output)."""
     path = Path(osm_file)
@@ -81,11 +73,14 @@ def read_buildings(osm_file: str | Path) -> list[Building]:
     building_ways: dict[str, dict[str, str]] = {}
     relations: list[tuple[str, dict[str, str], list[tuple[str, str]]]] = []
     try:
-        with _open(path) as fh:
-            for _, el in etree.iterparse(fh, events=("end",), tag=("node", "way", "relation")):
+        with open_bounded(path) as fh:  # a decompression bomb is refused (exit 2)
+            for _, el in etree.iterparse(fh, events=("end",), tag=("node", "way", "relation"),
+                                         resolve_entities=False, no_network=True,
+                                         load_dtd=False):
                 tags = {t.get("k"): t.get("v") for t in el.iterfind("tag")}
                 if el.tag == "node":
-                    nodes[el.get("id")] = (float(el.get("lon")), float(el.get("lat")))
+                    nodes[el.get("id")] = (node_coordinate(el, "lon", 180.0, str(path)),
+                                           node_coordinate(el, "lat", 90.0, str(path)))
                 elif el.tag == "way":
                     ways[el.get("id")] = [nd.get("ref") for nd in el.iterfind("nd")]
                     if "building" in tags:

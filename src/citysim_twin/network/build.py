@@ -9,8 +9,6 @@ whole build succeeded (nothing half-written).
 
 from __future__ import annotations
 
-import bz2
-import gzip
 import json
 import logging
 import shutil
@@ -20,7 +18,6 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
-from lxml import etree
 
 from citysim_twin import __version__
 from citysim_twin.errors import UserInputError, display_path
@@ -34,6 +31,11 @@ from citysim_twin.io.signals import (
 )
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.netxml import read_net
+from citysim_twin.network.osm_input import (
+    OsmScan,
+    check_drivable,
+    scan_osm,
+)
 from citysim_twin.network.polygon_net import plain_from_polygons
 from citysim_twin.network.refine import refine_network
 from citysim_twin.network.signal_plan import find_cycles, log_figures, representative_plan
@@ -127,31 +129,25 @@ def check_osm_path(path: Path) -> None:
 
 
 def plain_osm_copy(path: Path, work: Path) -> Path:
-    """The extract as plain .osm XML in ``work`` (decompressing .gz/.bz2)."""
-    name = path.name.lower()
+    """The extract as plain .osm XML in ``work`` (decompressing .gz/.bz2, bounded and checked
+    by :func:`scan_osm`)."""
     target = work / "input.osm"
-    opener = gzip.open if name.endswith(".gz") else bz2.open if name.endswith(".bz2") else open
-    try:
-        with opener(path, "rb") as src, open(target, "wb") as dst:
-            shutil.copyfileobj(src, dst)
-    except (OSError, EOFError) as exc:
-        raise UserInputError(f"{display_path(path)}: cannot read ({exc})") from None
+    scan_osm(path, target)
     return target
 
 
+def read_osm_extract(path: Path, work: Path) -> tuple[Path, OsmScan]:
+    """The extract checked (:func:`scan_osm`, :func:`check_drivable`) and copied as plain XML
+    into ``work``: (the copy, what the scan found)."""
+    target = work / "input.osm"
+    scan = scan_osm(path, target)
+    check_drivable(scan, display_path(path))
+    return target, scan
+
+
 def osm_extent(path: Path) -> tuple[float, float, float, float]:
-    """(min lon, min lat, max lon, max lat) of the nodes of a plain .osm file [deg]."""
-    lons, lats = [], []
-    try:
-        for _, el in etree.iterparse(str(path), tag="node"):
-            lons.append(float(el.get("lon")))
-            lats.append(float(el.get("lat")))
-            el.clear()
-    except (etree.XMLSyntaxError, TypeError, ValueError) as exc:
-        raise UserInputError(f"{display_path(path)}: not a readable OSM XML file ({exc})") from None
-    if not lons:
-        raise UserInputError(f"{display_path(path)}: the OSM file has no nodes")
-    return min(lons), min(lats), max(lons), max(lats)
+    """(min lon, min lat, max lon, max lat) of the nodes of an .osm file [deg]."""
+    return scan_osm(path).extent
 
 
 def check_covers_site(extent, scenario: Scenario, source: str) -> None:
@@ -170,11 +166,13 @@ def check_covers_site(extent, scenario: Scenario, source: str) -> None:
 
 
 # ---- steps ---------------------------------------------------------------------------------
-def import_osm(osm_plain: Path, proj4: str, out_net: Path, extra: list[str]) -> list[str]:
-    """netconvert OSM import with the project's options; returns the full option list."""
+def import_osm(osm_plain: Path, proj4: str, out_net: Path, extra: list[str], *,
+               source: str | None = None) -> list[str]:
+    """netconvert OSM import with the project's options; returns the full option list.
+    ``source`` names the user's file in errors (default the plain copy's path)."""
     options = ["--osm-files", osm_plain.name, "--proj", proj4, *nc.OSM_IMPORT_OPTIONS, *extra,
                "--output-file", out_net.name]
-    nc.run_netconvert(options, cwd=out_net.parent, what=display_path(osm_plain))
+    nc.run_netconvert(options, cwd=out_net.parent, what=source or display_path(osm_plain))
     nc.make_deterministic(out_net)
     return options
 
@@ -305,10 +303,11 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         options: list[str] = []
         extra = [str(o) for o in inputs.settings.get("netconvert_options", [])]
         if inputs.osm is not None:
-            plain = plain_osm_copy(inputs.osm, stage)
-            check_covers_site(osm_extent(plain), scenario, display_path(inputs.osm))
+            plain, scan = read_osm_extract(inputs.osm, stage)
+            check_covers_site(scan.extent, scenario, display_path(inputs.osm))
             imported = stage / f"{site}.imported.net.xml"
-            options = import_osm(plain, georef.proj4, imported, extra)
+            options = import_osm(plain, georef.proj4, imported, extra,
+                                 source=display_path(inputs.osm))
             plain.unlink()
         elif scenario.kind != "freeway":
             raise UserInputError(
@@ -452,11 +451,11 @@ def build_osm_extract(osm: str | Path, name: str, out_dir: str | Path) -> dict:
     osm = Path(osm)
     check_osm_path(osm)
     with staged_outputs(out_dir) as work:
-        plain = plain_osm_copy(osm, work)
-        lon0, lat0, lon1, lat1 = osm_extent(plain)
+        plain, scan = read_osm_extract(osm, work)
+        lon0, lat0, lon1, lat1 = scan.extent
         proj4 = tmerc_proj4(0.5 * (lat0 + lat1), 0.5 * (lon0 + lon1))
         net_path = work / f"{name}.net.xml"
-        options = import_osm(plain, proj4, net_path, [])
+        options = import_osm(plain, proj4, net_path, [], source=display_path(osm))
         plain.unlink()
         net = read_net(net_path)
         write_sumocfg(work / f"{name}.sumocfg", net_path, [])

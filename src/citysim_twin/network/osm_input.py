@@ -1,0 +1,123 @@
+"""Reading a user's OSM extract: streamed, bounded, checked before netconvert sees it.
+
+:func:`scan_osm` reads an ``.osm`` / ``.osm.gz`` / ``.osm.bz2`` once in chunks through the bounded
+decompression of :mod:`citysim_twin.io.compressed` (a decompression bomb is refused, never
+written out), parses it incrementally with entities, DTDs and the network off, checks every
+node's WGS84 coordinates, counts the ways per ``highway`` value and optionally writes the plain
+XML copy netconvert reads. :func:`check_drivable` refuses an extract without a road a car may
+use. Every error is a :class:`~citysim_twin.errors.UserInputError` naming the user's file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from lxml import etree
+
+from citysim_twin.errors import UserInputError, display_path
+from citysim_twin.io.compressed import CHUNK_BYTES, open_bounded
+
+DRIVABLE_HIGHWAYS = frozenset({
+    "motorway", "trunk", "primary", "secondary", "tertiary", "unclassified", "residential",
+    "living_street", "service", "road", "motorway_link", "trunk_link", "primary_link",
+    "secondary_link", "tertiary_link"})
+"""OSM ``highway`` values of ways a passenger car may use (what the import keeps)."""
+
+
+@dataclass(frozen=True)
+class OsmScan:
+    """What one streaming pass over an extract found: node extent [deg] and highway counts."""
+
+    extent: tuple[float, float, float, float]
+    """(min lon, min lat, max lon, max lat) of the nodes [deg]."""
+    highways: dict[str, int]
+    """Ways per ``highway`` value."""
+
+    @property
+    def drivable(self) -> int:
+        """Ways with a :data:`DRIVABLE_HIGHWAYS` value."""
+        return sum(n for kind, n in self.highways.items() if kind in DRIVABLE_HIGHWAYS)
+
+
+def node_coordinate(el, key: str, bound: float, source: str) -> float:
+    """Attribute ``key`` of the OSM element ``el`` as degrees in [-bound, bound], else raise
+    :class:`UserInputError` naming ``source``, the line and the node."""
+    text = el.get(key)
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not -bound <= value <= bound:  # also NaN and a missing attribute
+        raise UserInputError(
+            f"{source}: line {el.sourceline}: node {el.get('id')} has {key}={text!r}, "
+            f"outside [-{bound:g}, {bound:g}] degrees")
+    return value
+
+
+def scan_osm(path: Path, copy_to: Path | None = None) -> OsmScan:
+    """Stream the extract ``path`` (``.osm``, ``.osm.gz``, ``.osm.bz2``) once, within the bounded
+    decompression limits (:mod:`citysim_twin.io.compressed`): check it is OSM XML with WGS84 node
+    coordinates, count its highways and, with ``copy_to``, write the plain XML there.
+
+    Raises :class:`UserInputError` naming ``path`` (never the copy)."""
+    source = display_path(path)
+    parser = etree.XMLPullParser(events=("end",), tag=("node", "way", "relation"),
+                                 resolve_entities=False, no_network=True, load_dtd=False,
+                                 remove_comments=True, remove_pis=True)
+    extent = [np.inf, np.inf, -np.inf, -np.inf]  # running min lon, min lat, max lon, max lat
+    highways: dict[str, int] = {}
+    root_tag = None
+
+    def consume() -> None:
+        nonlocal root_tag
+        for _, el in parser.read_events():
+            if root_tag is None:
+                root_tag = el.getroottree().getroot().tag
+            if el.tag == "node":
+                lon = node_coordinate(el, "lon", 180.0, source)
+                lat = node_coordinate(el, "lat", 90.0, source)
+                extent[:] = (min(extent[0], lon), min(extent[1], lat),
+                             max(extent[2], lon), max(extent[3], lat))
+            elif el.tag == "way":
+                kind = next((t.get("v") for t in el.iterfind("tag") if t.get("k") == "highway"),
+                            None)
+                if kind is not None:
+                    highways[kind] = highways.get(kind, 0) + 1
+            el.clear()
+            while el.getprevious() is not None:  # keep the tree flat: memory stays bounded
+                del el.getparent()[0]
+
+    out = open(copy_to, "wb") if copy_to is not None else None  # noqa: SIM115 - closed below
+    try:
+        with open_bounded(path) as src:
+            while chunk := src.read(CHUNK_BYTES):
+                if out is not None:
+                    out.write(chunk)
+                parser.feed(chunk)
+                consume()
+        root = parser.close()
+        consume()
+        root_tag = root.tag
+    except etree.XMLSyntaxError as exc:
+        raise UserInputError(f"{source}: not a readable OSM XML file ({exc})") from None
+    finally:
+        if out is not None:
+            out.close()
+    if root_tag != "osm":
+        raise UserInputError(f"{source}: not an OSM XML file (root element <{root_tag}>, "
+                             "expected <osm>)")
+    if extent[0] > extent[2]:
+        raise UserInputError(f"{source}: the OSM file has no nodes")
+    lon0, lat0, lon1, lat1 = map(float, extent)
+    return OsmScan((lon0, lat0, lon1, lat1), highways)
+
+
+def check_drivable(scan: OsmScan, source: str) -> None:
+    """Raise unless the extract has a way a car may drive on (else netconvert loads no edge)."""
+    if scan.drivable:
+        return
+    found = ", ".join(f"{kind} ×{n}" for kind, n in
+                      sorted(scan.highways.items(), key=lambda kv: (-kv[1], kv[0])))
+    raise UserInputError(f"no drivable roads in {source} (found: {found or 'no highway ways'})")
