@@ -31,9 +31,10 @@ class SynthesizeJob:
     def check(self) -> None:
         """Refuse impossible options before any work (messages name the option)."""
         if self.minutes is not None and not (0 < self.minutes < math.inf):
-            raise UserInputError(f"--minutes {self.minutes}: the duration must be > 0 minutes")
+            raise UserInputError(f"--minutes must be positive (the duration must be > 0 "
+                                 f"minutes), got {self.minutes}")
         if self.demand_scale is not None and not (0 < self.demand_scale < math.inf):
-            raise UserInputError(f"--demand-scale must be a finite number > 0, got "
+            raise UserInputError(f"--demand-scale must be positive (a finite factor > 0), got "
                                  f"{self.demand_scale}")
 
 
