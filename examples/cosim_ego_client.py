@@ -1,12 +1,16 @@
 """Headless co-simulation client: drive one ego straight through the junction, stopping for red.
 
 Start the server first (`citysim-twin cosim intersection_a --port 8815`), then run
-`python examples/cosim_ego_client.py [PORT]`. Controller: follow a through movement's lanes at
+`python examples/cosim_ego_client.py [PORT [TOKEN]]`: the token is the run's shared secret (the
+server logs it and writes it to out/intersection_a/cosim/token; default: the environment
+variable CITYSIM_TWIN_COSIM_TOKEN, else that file). Controller: follow a through movement's lanes at
 12 m/s, brake for a red/yellow light at the stop line and keep a 2 s gap to the vehicle ahead.
 """
 
 import math
+import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -25,7 +29,18 @@ def turn_angle(link: dict) -> float:
     return abs(math.remainder(exit_heading - approach_heading, math.tau))
 
 
-with Client(port=int(sys.argv[1]) if len(sys.argv) > 1 else 8815, name="example ego") as sim:
+def run_token() -> str | None:
+    """The token: the second argument, else $CITYSIM_TWIN_COSIM_TOKEN, else the default run's file."""
+    if len(sys.argv) > 2:
+        return sys.argv[2]
+    token_file = Path("out/intersection_a/cosim/token")
+    if os.environ.get("CITYSIM_TWIN_COSIM_TOKEN") or not token_file.is_file():
+        return None  # the client reads the environment variable
+    return token_file.read_text().strip()
+
+
+port = int(sys.argv[1]) if len(sys.argv) > 1 else 8815
+with Client(port=port, token=run_token(), name="example ego") as sim:
     tls = sim.welcome["traffic_lights"][0]
     link = min((lk for lk in tls["links"] if lk["from_lane"]), key=turn_angle)  # a through movement
     path = np.array(link["from_shape"] + link["to_shape"])  # approach, then the exit lane

@@ -21,7 +21,7 @@ SAMPLE = Path(__file__).resolve().parents[1] / "scenarios" / "samples" / SITE
 @pytest.mark.parametrize("mode", ["exact", "model", "hybrid"])
 def test_ego_among_replayed_traffic(tmp_path, mode):
     server = Server(None, tmp_path, "--mode", mode, "--data", str(SAMPLE), "--max-steps", "120")
-    with Client(port=server.port) as client:
+    with Client(port=server.port, token=server.token) as client:
         assert client.welcome["background"] == mode
         assert client.welcome["background_synthetic"] is True  # the bundled sample is synthetic
         frame = client.welcome["frame"]
@@ -46,6 +46,7 @@ def test_ego_among_replayed_traffic(tmp_path, mode):
 def test_example_client_runs(tmp_path, monkeypatch):
     server = Server(None, tmp_path, "--mode", "exact", "--data", str(SAMPLE), "--max-steps", "300")
     monkeypatch.setattr(sys, "argv", ["cosim_ego_client.py", str(server.port)])
+    monkeypatch.setenv("CITYSIM_TWIN_COSIM_TOKEN", server.token)  # the example reads it
     runpy.run_path(str(SAMPLE.parents[2] / "examples" / "cosim_ego_client.py"), run_name="__main__")
     assert server.wait() == 0
     assert server.report()["ego_samples"] > 100

@@ -29,6 +29,8 @@ from citysim_twin.scenario import load_scenario
 from citysim_twin.testing.cosim_testnet import build_cross_net
 
 SITE = "intersection_a"
+TOKEN = "test-cosim-token-0123456789"
+"""The shared secret the test servers are started with (``--token``)."""
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +45,7 @@ class Server:
     def __init__(self, net: Path | None, out: Path, *extra: str):
         where = ["--mode", "flows", "--net", str(net), "--flow-rate", "3000"] if net else []
         cmd = [sys.executable, "-m", "citysim_twin", "-q", "cosim", SITE, *where, "--port", "0",
-               "--out", str(out), "--accept-timeout", "60", *extra]
+               "--out", str(out), "--accept-timeout", "60", "--token", TOKEN, *extra]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, env=env)
@@ -53,6 +55,7 @@ class Server:
             self.proc.kill()
             raise AssertionError(f"server did not start: {line!r} {self.proc.stderr.read()}")
         self.port = int(match.group(1))
+        self.token = TOKEN
         self.out = out / SITE / "cosim"
 
     def wait(self, timeout: float = 30) -> int:
@@ -84,7 +87,7 @@ def test_lockstep_determinism_and_outputs(net, tmp_path):
     runs = []
     for i in range(2):
         server = Server(net, tmp_path / f"run{i}")
-        with Client(port=server.port, name="determinism") as client:
+        with Client(port=server.port, token=server.token, name="determinism") as client:
             assert client.welcome["protocol"] == P.PROTOCOL_VERSION
             assert client.step_length == pytest.approx(0.1)
             states = [msgpack.packb(s) for _, s in drive(client, 200)]
@@ -106,7 +109,7 @@ def test_lockstep_determinism_and_outputs(net, tmp_path):
 
 def test_ego_pose_in_sumo_and_in_states_within_1cm(net, tmp_path):
     server = Server(net, tmp_path, "--fcd")
-    with Client(port=server.port) as client:
+    with Client(port=server.port, token=server.token) as client:
         offset = client.welcome["frame"]["net_offset"]
         sent = drive(client, 150)
     assert server.wait() == 0
@@ -147,7 +150,7 @@ def test_frame_matches_usd_georeference_and_sumo_projection(net, tmp_path):
     from citysim_twin.export.pipeline import export_network
 
     server = Server(net, tmp_path, "--max-steps", "50")
-    with Client(port=server.port, frame="local") as client:
+    with Client(port=server.port, token=server.token, frame="local") as client:
         frame = client.welcome["frame"]
         for _ in range(50):
             state = client.step([])
@@ -185,7 +188,7 @@ def test_frame_matches_usd_georeference_and_sumo_projection(net, tmp_path):
 def test_wgs84_frame_round_trip(net, tmp_path):
     server = Server(net, tmp_path)
     georef = load_scenario(SITE).georef
-    with Client(port=server.port, frame="wgs84", layout="columns") as client:
+    with Client(port=server.port, token=server.token, frame="wgs84", layout="columns") as client:
         lon, lat = georef.local_to_wgs84(-120.0, -4.8)
         for _ in range(30):
             state = client.step({"id": "ego", "x": float(lon), "y": float(lat), "yaw": 0.0})
@@ -210,7 +213,7 @@ def test_packed_columns_carry_the_values_of_the_records_layout(net, tmp_path):
     runs = {}
     for layout, encoding in (("records", "plain"), ("columns", "plain"), ("columns", "packed")):
         server = Server(net, tmp_path / f"{layout}_{encoding}")
-        with Client(port=server.port, layout=layout, encoding=encoding) as client:
+        with Client(port=server.port, token=server.token, layout=layout, encoding=encoding) as client:
             welcome = client.welcome
             runs[layout, encoding] = [P.vehicle_records(s["vehicles"]) for _, s in drive(client, 80)]
         assert server.wait() == 0
@@ -247,7 +250,7 @@ def test_malformed_and_out_of_order_input_never_desynchronise(net, tmp_path):
     expect_error(sock, P.E_NOT_READY)
     P.send_message(sock, {"type": "hello", "protocol": 7})
     expect_error(sock, P.E_VERSION)
-    P.send_message(sock, {"type": "hello", "protocol": 1, "client": "raw"})
+    P.send_message(sock, {"type": "hello", "protocol": 1, "client": "raw", "token": TOKEN})
     assert P.recv_message(sock, timeout=10)["type"] == "welcome"
     sock.sendall(b"\x00\x00\x00\x03\xc1\xc1\xc1")  # not MessagePack
     expect_error(sock, P.E_MALFORMED)
@@ -259,7 +262,7 @@ def test_malformed_and_out_of_order_input_never_desynchronise(net, tmp_path):
     expect_error(sock, P.E_INVALID)
     P.send_message(sock, {"type": "teleport"})
     expect_error(sock, P.E_UNKNOWN_TYPE)
-    P.send_message(sock, {"type": "hello", "protocol": 1})
+    P.send_message(sock, {"type": "hello", "protocol": 1, "token": TOKEN})
     expect_error(sock, P.E_NOT_READY)
     # after all that the server is still at step 1, time 0
     P.send_message(sock, {"type": "step", "seq": 1, "egos": [ego]})
@@ -277,7 +280,7 @@ def test_malformed_and_out_of_order_input_never_desynchronise(net, tmp_path):
 
 def test_step_timeout_and_fatal_framing(net, tmp_path):
     server = Server(net, tmp_path / "timeout", "--step-timeout", "1")
-    with pytest.raises(ServerError) as err, Client(port=server.port, timeout=10) as client:
+    with pytest.raises(ServerError) as err, Client(port=server.port, token=server.token, timeout=10) as client:
         client.step([])
         client.receive()  # silence: the server gives up after 1 s and says so
     assert err.value.code == "timeout"
@@ -285,7 +288,9 @@ def test_step_timeout_and_fatal_framing(net, tmp_path):
 
     server = Server(net, tmp_path / "fatal")
     sock = raw_connect(server.port)
-    sock.sendall((2**31).to_bytes(4, "big"))
+    P.send_message(sock, {"type": "hello", "protocol": 1, "token": TOKEN})
+    assert P.recv_message(sock, timeout=10)["type"] == "welcome"
+    sock.sendall((2**31).to_bytes(4, "big"))  # the client itself breaks the framing
     expect_error(sock, P.E_TOO_LARGE)
     assert server.wait() == 0 and server.report()["end_reason"] == "protocol_error"
     with pytest.raises(OSError):  # one client per run: the port is closed
@@ -297,7 +302,7 @@ def test_background_traffic_reacts_to_the_ego(tmp_path):
     net = build_cross_net(tmp_path / "net1", load_scenario(SITE).georef, lanes=1)
     server = Server(net, tmp_path / "out")
     ego = {"id": "ego", "x": -60.0, "y": -1.6, "yaw": 0.0}
-    with Client(port=server.port) as client:
+    with Client(port=server.port, token=server.token) as client:
         for _ in range(600):
             state = client.step(ego)
     assert server.wait() == 0
@@ -335,7 +340,7 @@ def test_fuzzed_messages_never_crash_or_desynchronise(net, tmp_path):
 
     rng = random.Random(1234)
     server = Server(net, tmp_path, "--max-message-bytes", "2048")
-    with Client(port=server.port, name="fuzz") as client:
+    with Client(port=server.port, token=server.token, name="fuzz") as client:
         sock = client.sock
         good = {"id": "ego", "x": -100.0, "y": -4.8, "yaw": 0.0}
         advanced = 0
@@ -360,9 +365,10 @@ def test_fuzzed_messages_never_crash_or_desynchronise(net, tmp_path):
                 codes = {P.E_MALFORMED, P.E_TOO_LARGE, P.E_INVALID, P.E_UNKNOWN_TYPE,
                          P.E_NOT_READY, P.E_OUT_OF_ORDER}
                 assert reply["type"] == "error" and reply["code"] in codes, reply
+        client.step([])  # drop the ego wherever the fuzz left it: a jump back would be refused
         state = client.step(good)  # still in lockstep
         assert state["seq"] == client.seq
     assert server.wait() == 0
     report = server.report()
-    assert report["end_reason"] == "client_bye" and report["steps"] == advanced + 1
+    assert report["end_reason"] == "client_bye" and report["steps"] == advanced + 2
     assert sum(report["errors"].values()) == 300 - advanced

@@ -29,7 +29,12 @@ def register(sub) -> None:
     )
     p.add_argument("--port", type=int, default=DEFAULT_PORT,
                    help=f"TCP port (default {DEFAULT_PORT}; 0 = any free port)")
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to bind, IPv4 or IPv6 (default loopback only)")
+    p.add_argument("--token", default=None,
+                   help="shared secret a client must send in hello (default: "
+                   "$CITYSIM_TWIN_COSIM_TOKEN, else a random one, logged and written to "
+                   "<out>/<site>/cosim/token)")
     opt.add_out(p, help="output folder (default ./out)")
     opt.add_data(p, help="CitySim recording folder", type=Path, default=None)
     opt.add_network(p, help="use this SUMO .net.xml instead", type=Path, default=None,
@@ -62,11 +67,12 @@ def run(args) -> int:
         flow_rate=args.flow_rate, simulate_ids=args.simulate_ids, vtypes=args.vtypes,
         fcd=args.fcd, host=args.host, port=args.port, step_timeout=args.step_timeout,
         accept_timeout=args.accept_timeout, max_message_bytes=args.max_message_bytes,
-        max_steps=args.max_steps,
+        max_steps=args.max_steps, token=args.token,
     )
 
     def listening(host: str, port: int, site: str) -> None:
-        echo(f"cosim: listening on {host}:{port} (site {site}, mode {args.mode})")
+        where = f"[{host}]" if ":" in host else host
+        echo(f"cosim: listening on {where}:{port} (site {site}, mode {args.mode})")
         sys.stdout.flush()
 
     result = pipeline.cosim(job, on_listening=listening)

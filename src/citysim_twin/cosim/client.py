@@ -1,10 +1,14 @@
 """Client library for the co-simulation server (pure Python + msgpack; no SUMO needed).
 
     from citysim_twin.cosim import Client
-    with Client(port=8815) as sim:                      # hello / welcome
+    with Client(port=8815, token=TOKEN) as sim:         # hello / welcome
         state = sim.step([{"id": "ego", "x": 0.0, "y": -20.0, "yaw": 1.57}])
         for v in state["vehicles"]: ...                 # every SUMO vehicle, export frame
     # leaving the block sends bye: the server writes its outputs and ends the run
+
+``TOKEN`` is the run's shared secret: the server logs it at start and writes it to
+``<out>/<site>/cosim/token``; without a ``token`` argument the client reads the environment
+variable ``CITYSIM_TWIN_COSIM_TOKEN``. ``host`` may be an IPv6 address (``"::1"``).
 
 Poses are box centres in the frame chosen at connect time (``"local"``: the USD/OpenDRIVE
 export's local metres, or ``"wgs84"``: lon/lat degrees), yaw [rad] counter-clockwise from east.
@@ -12,11 +16,13 @@ export's local metres, or ``"wgs84"``: lon/lat degrees), yaw [rad] counter-clock
 
 from __future__ import annotations
 
+import os
 import socket
 from collections.abc import Sequence
 from typing import Any
 
 from citysim_twin.cosim import protocol as P
+from citysim_twin.cosim.access import TOKEN_ENV
 
 
 class ServerError(Exception):
@@ -34,7 +40,8 @@ class Client:
     vehicle) or "columns" (a map of arrays, faster for many vehicles); ``encoding``: "plain" or,
     with ``columns``, "packed" (numeric columns arrive as numpy arrays, decoded from one binary
     blob each — the fastest; an older server answers with plain lists); ``timeout`` [s] per
-    reply."""
+    reply; ``token`` the run's shared secret (default ``$CITYSIM_TWIN_COSIM_TOKEN``; a wrong one
+    raises :class:`ServerError` ``unauthorized``, a server busy with another client ``busy``)."""
 
     spin_s: float = 0.003
     """How long [s] :meth:`receive` polls the socket without sleeping before it blocks: a
@@ -52,14 +59,16 @@ class Client:
         name: str = "citysim-twin client",
         timeout: float = 30.0,
         max_message_bytes: int = 64 * P.DEFAULT_MAX_MESSAGE_BYTES,
+        token: str | None = None,
     ):
         self.timeout = timeout
         self.max_message_bytes = max_message_bytes
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        family, _, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+        self.sock = socket.socket(family, socket.SOCK_STREAM)
         P.set_buffers(self.sock)
         self.sock.settimeout(timeout)
         try:
-            self.sock.connect((host, port))
+            self.sock.connect(address)
         except OSError:
             self.sock.close()
             raise
@@ -70,8 +79,16 @@ class Client:
                                  "frame": frame, "layout": layout}
         if encoding != "plain":  # a revision-1 addition: old clients' hello stays as it was
             hello["encoding"] = encoding
+        token = token if token is not None else os.environ.get(TOKEN_ENV)
+        if token:
+            hello["token"] = token
         self._packed_dtypes: dict[str, str] | None = None
-        self.welcome = self.request(hello)
+        try:
+            self.welcome = self.request(hello)
+        except BaseException:  # refused (unauthorized, busy, version...): nothing to say bye to
+            self.closed = True
+            self.sock.close()
+            raise
         if self.welcome.get("encoding") == "packed":
             self._packed_dtypes = dict(self.welcome.get("packed_dtypes") or P.PACKED_DTYPES)
 

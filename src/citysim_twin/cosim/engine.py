@@ -209,6 +209,11 @@ class CosimEngine:
     def time(self) -> float:
         return float(self.sumo.simulation.getTime())
 
+    def net_bounds(self) -> tuple[float, float, float, float]:
+        """(x min, y min, x max, y max) of the network [m, SUMO net coordinates]."""
+        (x0, y0), (x1, y1) = self.sumo.simulation.getNetBoundary()
+        return float(x0), float(y0), float(x1), float(y1)
+
     def traffic_lights(self) -> list[dict[str, Any]]:
         """Static description of each traffic light: its links by index, with stop-line points."""
         sumo = self.sumo

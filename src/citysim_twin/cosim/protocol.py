@@ -54,6 +54,8 @@ E_OUT_OF_ORDER = "out_of_order"  # step seq is not the expected one
 E_SIMULATION = "simulation"  # SUMO refused the command; nothing was advanced
 E_TIMEOUT = "timeout"  # the client was silent longer than the step timeout; the run ended
 E_INTERNAL = "internal"  # a server-side failure; the run ended with its outputs written
+E_UNAUTHORIZED = "unauthorized"  # hello without the run's token; the connection is closed
+E_BUSY = "busy"  # another client is connected; this connection is closed, that run goes on
 
 # SUMO's vehicle signal bits (TraCI VAR_SIGNALS), named for clients
 SIGNAL_BITS = {

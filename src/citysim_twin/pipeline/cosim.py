@@ -6,14 +6,13 @@ Recipe: check the options → read the recording (replay modes) → network in i
 
 from __future__ import annotations
 
-import ipaddress
 import json
 import logging
-import socket
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from citysim_twin.cosim.access import is_loopback, resolve_token, write_token_file
 from citysim_twin.cosim.recorder import EGO_TRACKS_FILE, REPORT_FILE, TIMING_FILE
 from citysim_twin.cosim.run import (
     REPLAY_MODES,
@@ -39,7 +38,8 @@ class CosimJob:
     hybrid, flows), the recording ``data``, a ``network`` (.net.xml) override, the clock
     (``step_length`` [s], ``begin`` [s]), ``seed``, ``flow_rate`` [veh/h], hybrid
     ``simulate_ids``, ``vtypes``, ``fcd``; the server (``host``, ``port``, timeouts [s],
-    ``max_message_bytes``, ``max_steps``). Outputs: ``out/<site>/cosim/``."""
+    ``max_message_bytes``, ``max_steps``, the client ``token``: None = ``CITYSIM_TWIN_COSIM_TOKEN``
+    or a new random one). Outputs: ``out/<site>/cosim/`` (also the ``token`` file, mode 0600)."""
 
     site: str
     out: Path = Path("out")
@@ -59,14 +59,11 @@ class CosimJob:
     accept_timeout: float = 3600.0
     max_message_bytes: int = 1 << 20
     max_steps: int | None = None
+    token: str | None = None
 
     def check(self) -> None:
         """Refuse bad options (messages name the CLI option); warn on a non-loopback bind."""
-        try:
-            address = ipaddress.ip_address(socket.gethostbyname(self.host))
-        except (OSError, ValueError):
-            raise UserInputError(f"--host {self.host!r} is not an IP address or known host") from None
-        if not address.is_loopback:
+        if not is_loopback(self.host):  # IPv4, IPv6 (``::1``) or a host name
             log.warning("binding %s: the co-simulation port is reachable from other hosts", self.host)
         if not 0 <= self.port <= 65535:
             raise UserInputError(f"--port {self.port} must be in 0..65535")
@@ -102,10 +99,11 @@ def cosim(job: CosimJob,
         flow_veh_per_hour=job.flow_rate, net_file=job.network, data_dir=job.data, fcd=job.fcd,
         simulate_ids=job.simulate_ids, vtypes_file=job.vtypes,
     )
+    token, origin = resolve_token(job.token)
     options = ServerOptions(
         host=job.host, port=job.port, max_message_bytes=job.max_message_bytes,
         step_timeout_s=job.step_timeout, accept_timeout_s=job.accept_timeout,
-        max_steps=job.max_steps,
+        max_steps=job.max_steps, token=token,
     )
     recording = read_recording(scenario, job.data) if job.mode in REPLAY_MODES else None
     if job.network is not None:
@@ -118,6 +116,12 @@ def cosim(job: CosimJob,
         network, entry = built_site_network(framed.built), framed.entry
     log.info("cosim %s (%s): %s (%s georeference)", scenario.name, job.mode, network.net_file,
              entry["source"])
+    token_file = write_token_file(out_dir, token)
+    if origin == "generated":  # printed once; a token the user chose is not echoed
+        log.info("cosim client token: %s (also in %s; clients send it in hello)", token,
+                 token_file)
+    else:
+        log.info("cosim client token from %s (also in %s)", origin, token_file)
     reason = run_cosim(
         scenario, out_dir, settings, options, network=network,
         tracks=recording.tracks if recording else None,
