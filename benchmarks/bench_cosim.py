@@ -107,7 +107,8 @@ class BridgeSide:
             raise RuntimeError(f"cosim server did not start: {line!r}")
         self.pid = self.proc.pid
         self.client = Client(port=int(match.group(1)), name=f"bench {layout}/{encoding}",
-                             layout=layout, encoding=encoding)
+                             layout=layout, encoding=encoding,
+                             token=(self.out / "token").read_text().strip())  # the run's secret
         if spin_s is not None:
             self.client.spin_s = spin_s
         self.state: dict = {}
