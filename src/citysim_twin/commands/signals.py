@@ -9,7 +9,7 @@ from pathlib import Path
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
 from citysim_twin.console import echo
-from citysim_twin.signal_inference import InferenceSettings
+from citysim_twin.pipeline.signals import InferenceSettings
 
 
 def register(sub) -> None:

@@ -46,6 +46,8 @@ from citysim_twin.signal_inference.scoring import ONSET_TOLERANCE_S
 
 log = logging.getLogger(__name__)
 
+__all__ = ["InferenceSettings", "SignalsInferJob", "SignalsInferResult", "infer_signals"]
+
 REPORT_JSON = "signals_report.json"
 INFERRED_SUFFIX = "-signal-inferred.csv"
 CONFIDENCE_SUFFIX = "-signal-inferred-confidence.csv"
