@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import math
 import socket
+import stat
 
 import msgpack
 import pytest
 
+from citysim_twin.cosim import access
 from citysim_twin.cosim import protocol as P
 from citysim_twin.cosim.frame import CosimFrame
 from citysim_twin.scenario import load_scenario
@@ -134,6 +136,8 @@ def test_frame_centre_front_and_angles_roundtrip():
         ["--max-message-bytes", "10"],
         ["--mode", "flows", "--net", "missing.net.xml"],
         ["--vtypes", "missing.add.xml"],
+        ["--token", "short"],
+        ["--token", " spaces around the token "],
     ],
 )
 def test_cli_bad_input_exits_2_without_traceback(argv, capsys, tmp_path):
@@ -179,3 +183,25 @@ def test_plain_messages_keep_their_bytes():
     message = {"type": "state", "seq": 7, "time": 0.7,
                "vehicles": [{"id": "v", "x": 1.25, "signals": 3, "ego": False}]}
     assert P.encode(message)[4:] == msgpack.packb(message, use_bin_type=True)
+
+
+def test_access_token_and_bind_address(tmp_path, monkeypatch):
+    monkeypatch.delenv(access.TOKEN_ENV, raising=False)
+    token, origin = access.resolve_token(None)
+    assert origin == "generated" and len(token) >= 32 and token != access.resolve_token(None)[0]
+    assert access.resolve_token("a-chosen-secret") == ("a-chosen-secret", "--token")
+    monkeypatch.setenv(access.TOKEN_ENV, "from-the-environment")
+    assert access.resolve_token(None) == ("from-the-environment", "environment")
+    path = tmp_path / "cosim" / access.TOKEN_FILE
+    path.parent.mkdir()
+    path.write_text("old\n")
+    path.chmod(0o644)
+    assert access.write_token_file(path.parent, token) == path
+    assert path.read_text() == token + "\n" and stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert access.token_matches(token, token)
+    for offered in (None, 123, token + "x", token[:-1], "", b"bytes", "x" * 10_000):
+        assert not access.token_matches(offered, token)
+    assert access.bind_address("::1", 5)[0] == socket.AF_INET6
+    assert access.bind_address("127.0.0.1", 5) == (socket.AF_INET, ("127.0.0.1", 5))
+    assert access.is_loopback("::1") and access.is_loopback("localhost")
+    assert not access.is_loopback("0.0.0.0")

@@ -40,12 +40,13 @@ def new_token() -> str:
 def resolve_token(given: str | None = None) -> tuple[str, str]:
     """(token, where it came from): ``given`` ("--token"), :data:`TOKEN_ENV` ("environment") or
     a new one ("generated"). A given token must be 8..256 printable characters."""
-    for origin, token in (("--token", given), ("environment", os.environ.get(TOKEN_ENV))):
+    for origin, name, token in (("--token", "--token", given),
+                                ("environment", TOKEN_ENV, os.environ.get(TOKEN_ENV))):
         if token:
-            if not 8 <= len(token) <= MAX_TOKEN_CHARS or not token.isprintable() or token.strip() != token:
-                raise UserInputError(
-                    f"{origin} {'' if origin == '--token' else TOKEN_ENV + ' '}token: expected 8 "
-                    f"to {MAX_TOKEN_CHARS} printable characters without surrounding spaces")
+            if (not 8 <= len(token) <= MAX_TOKEN_CHARS or not token.isprintable()
+                    or token.strip() != token):
+                raise UserInputError(f"{name}: expected a token of 8 to {MAX_TOKEN_CHARS} "
+                                     "printable characters without surrounding spaces")
             return token, origin
     return new_token(), "generated"
 
