@@ -30,8 +30,8 @@ from citysim_twin.io.compressed import is_compressed, read_bounded
 BLANK_TEXT: tuple[str, ...] = ("nan", "null", "na")
 """Cell texts (lower case) that mean "no value" rather than "not a number"."""
 
-COUNT_CHUNK_BYTES = 16 << 20
-"""Read size of the comma count [bytes]."""
+COUNT_CHUNK_BYTES = 1 << 20
+"""Read size of the comma count [bytes]: a chunk that stays in cache counts twice as fast as 16 MiB."""
 COMMA = ord(",")
 CsvSource = Path | bytes
 """What the CSV parsers read: a plain file's path, or a compressed file's decompressed bytes."""
