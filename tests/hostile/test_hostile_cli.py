@@ -120,8 +120,9 @@ def test_build_name_is_one_safe_path_component(cli, tmp_path, name):
 def test_site_name_from_a_scenario_file_is_checked(cli, tmp_path, bundled_sample, command):
     text = (scenarios_dir() / f"{SITE}.toml").read_text()
     text = text.replace(f'name = "{SITE}"', 'name = "../evil"', 1)
-    lanes = (scenarios_dir() / "../networks/citysim_lanes").resolve()
-    text = text.replace('file = "../networks/citysim_lanes/', f'file = "{lanes}/')
+    networks = (scenarios_dir() / "../networks").resolve()  # the copy's paths stay valid
+    text = text.replace('"../networks/', f'"{networks}/')
+    text = text.replace('sample = "samples/', f'sample = "{scenarios_dir()}/samples/')
     (tmp_path / "evil.toml").write_text(text)
     before = snapshot(tmp_path)
     run = cli(*[bundled_sample if a == "SAMPLE" else a for a in command])
