@@ -135,7 +135,8 @@ def test_box_and_speed_out_of_range_are_named(cli, tmp_path, sample_lines):
         lines = with_cell(lines, 20, f"boundingBox2{axis}ft", cell(lines, 20, f"boundingBox1{axis}ft"))
     run = cli("info", SITE, "--data", write_lines(tmp_path / "odd.csv", lines), "--strict")
     run.assert_user_error("odd.csv, row 10, column 'speed': 5000 is outside",
-                          "odd.csv, row 20, column 'boundingBox2Xft': box length")
+                          "odd.csv, row 20, column 'boundingBox2Xft'",
+                          "box length (corner 1 to 2) 0 is outside the physical range 0.3 .. 30 m")
     assert_bounded(run)
 
 
