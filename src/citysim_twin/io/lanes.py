@@ -37,6 +37,7 @@ except ImportError:  # pragma: no cover - numpy 1.x
 
 from citysim_twin.errors import UserInputError, display_path
 from citysim_twin.geo import FRAME_MARGIN, frame_bounds_px
+from citysim_twin.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -205,6 +206,15 @@ def lane_polygons_cached(path: str | Path, *, frame_size_px: tuple[int, int] | N
     return list(_cached_lane_polygons(str(path), st.st_mtime_ns, st.st_size,
                                       None if frame_size_px is None else tuple(frame_size_px),
                                       expected_count))
+
+
+def site_lane_polygons(scenario: Scenario) -> list[np.ndarray]:
+    """The scenario's lane polygons (memoised), checked against its frame and ``[lanes] count``
+    (:func:`check_lane_polygons`); every reader of a site's lane file goes through here."""
+    if scenario.lanes_path is None:
+        raise UserInputError(f"{scenario.name}: the scenario names no lane polygon file ([lanes] file)")
+    return lane_polygons_cached(scenario.lanes_path, frame_size_px=scenario.frame_size_px,
+                                expected_count=scenario.lanes.count)
 
 
 def points_strictly_inside(polygon: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:

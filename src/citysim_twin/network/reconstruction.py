@@ -24,7 +24,7 @@ import numpy as np
 from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import atomic_write_text
 from citysim_twin.geo import Georeference
-from citysim_twin.io.lanes import load_lane_polygons
+from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.network.refine import strip_directions
 from citysim_twin.network.strips import (
     Carriageway,
@@ -283,7 +283,7 @@ def reconstruction_xml(site: str) -> tuple[str, Path]:
     if scenario.lanes_path is None:
         raise UserInputError(f"{scenario.path}: site {site} has no lanes file; a reconstruction is "
                              "drawn from its lane polygons")
-    polygons = load_lane_polygons(scenario.lanes_path)
+    polygons = site_lane_polygons(scenario)
     if spec["kind"] == "intersection":
         lo, hi = spec["approach_lanes"]
         spec = dict(spec)

@@ -30,7 +30,7 @@ import numpy as np
 from shapely.geometry import MultiPoint
 
 from citysim_twin.geo import Georeference
-from citysim_twin.io.lanes import load_lane_polygons
+from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.geometry import DIRECTION_TOL_DEG, nearest_on_polyline, strip_in_net
 from citysim_twin.network.lane_counts import apply_lane_counts, lane_count_changes
@@ -393,7 +393,7 @@ def _apply_patch(net_path: Path, patch_text: str, patch: Path, out: Path,
 def refine_strips(scenario, settings) -> list[LaneStrip]:
     """The polygons to refine: ``[build] refine_lanes`` (list) or ``approach_lanes`` [lo, hi]
     (inclusive), default all; checked to lie inside the drone frame."""
-    polygons = load_lane_polygons(scenario.lanes_path)
+    polygons = site_lane_polygons(scenario)
     check_inside_frame(polygons, scenario.frame_size_px, str(scenario.lanes_path))
     if "refine_lanes" in settings:
         indices = [int(i) for i in settings["refine_lanes"]]

@@ -15,7 +15,7 @@ from pathlib import Path
 from citysim_twin import tracks as tr
 from citysim_twin.errors import DataValidationError, UserInputError
 from citysim_twin.io.citysim import find_recording, header_problems, read_tracks
-from citysim_twin.io.lanes import lane_polygons_cached
+from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.io.signals import read_signal_log
 from citysim_twin.pipeline.common import JobResult, load_site
 from citysim_twin.pipeline.georef import georef_source
@@ -100,7 +100,7 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
     """The info summary of a site and (when given) its recording, as a JSON-able dict."""
     out: dict = {"site": scenario.describe()}
     out["site"]["lane_polygons"] = (
-        len(lane_polygons_cached(scenario.lanes_path)) if scenario.lanes_path else 0
+        len(site_lane_polygons(scenario)) if scenario.lanes_path else 0
     )
     if data is None:
         out["recording"] = None

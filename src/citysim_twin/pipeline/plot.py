@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from citysim_twin.errors import display_path
-from citysim_twin.io.lanes import lane_polygons_cached
+from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.io.signals import read_signal_log
 from citysim_twin.network.netxml import read_net
-from citysim_twin.pipeline.common import JobResult
+from citysim_twin.pipeline.common import JobResult, load_site, site_folder
 from citysim_twin.pipeline.georef import (
     RecordingRead,
     network_for,
@@ -39,7 +39,7 @@ from citysim_twin.plots.draw import check_what
 from citysim_twin.plots.measures import segment_offsets
 from citysim_twin.replay.signals import segment_signal_logs
 from citysim_twin.safety.lanes import lane_roles
-from citysim_twin.scenario import Scenario, load_scenario
+from citysim_twin.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +97,7 @@ def lane_outlines(scenario: Scenario, recording: RecordingRead) -> dict[int, np.
         return {}
     georef = recording.georef
     out: dict[int, np.ndarray] = {}
-    for i, poly in enumerate(lane_polygons_cached(scenario.lanes_path)):
+    for i, poly in enumerate(site_lane_polygons(scenario)):
         x, y = georef.px_to_site(poly[:, 0], poly[:, 1])
         out[i] = np.column_stack([x, y])
     return out
@@ -157,7 +157,7 @@ def same_path(a: str | Path, b: str | Path) -> bool:
 def plot(job: PlotJob) -> PlotResult:
     """Draw the site figures of a recording; see :class:`PlotJob`."""
     what = check_what(job.what)
-    scenario = load_scenario(job.site)
+    scenario = load_site(job.site)
     recording = read_recording(scenario, job.data)
     log.info("plot %s: %s (%s georeference)", scenario.name, recording.label,
              recording.georef_source)
@@ -189,6 +189,6 @@ def plot(job: PlotJob) -> PlotResult:
                    "signal_logs": [s.log.source for s in data.signals]},
         "what": list(what),
     }
-    folder = Path(job.out) / scenario.name
+    folder = site_folder(job.out, scenario.name)
     outcome = write_plots(data, folder, what, extra)
     return PlotResult(outcome.report, outcome.paths, outcome=outcome, folder=folder)

@@ -22,7 +22,7 @@ import pandas as pd
 from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import OutputSet
 from citysim_twin.geo import Georeference
-from citysim_twin.io.lanes import lane_id_at, lane_polygons_cached
+from citysim_twin.io.lanes import lane_id_at, site_lane_polygons
 from citysim_twin.network import BuiltNetwork
 from citysim_twin.pipeline.common import (
     JobResult,
@@ -186,7 +186,7 @@ def add_lane_ids(tracks: pd.DataFrame, scenario: Scenario, georef: Georeference)
     ``georef``: the recording's frame)."""
     if scenario.lanes_path is None or tracks.empty:
         return
-    polygons = lane_polygons_cached(scenario.lanes_path)
+    polygons = site_lane_polygons(scenario)
     X, Y = georef.site_to_px(tracks["x"].to_numpy(), tracks["y"].to_numpy())
     tracks["lane_id"] = lane_id_at(polygons, X, Y).astype("int32")
 

@@ -7,9 +7,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from citysim_twin.errors import display_path
-from citysim_twin.pipeline.common import JobResult
+from citysim_twin.pipeline.common import JobResult, load_site, site_folder
 from citysim_twin.plots.site_report import REPORT_HTML, Run, write_site_report
-from citysim_twin.scenario import load_scenario
 
 
 @dataclass(frozen=True)
@@ -33,8 +32,8 @@ class ReportResult(JobResult):
 
 def report(job: ReportJob) -> ReportResult:
     """Write ``<out>/<site>/report.html``; see :class:`ReportJob`."""
-    scenario = load_scenario(job.site)
-    folder = Path(job.out) / scenario.name
+    scenario = load_site(job.site)
+    folder = site_folder(job.out, scenario.name)
     page, runs = write_site_report(scenario.name, folder, embed=job.embed)
     summary = {
         "site": scenario.name, "folder": display_path(folder), "page": REPORT_HTML,

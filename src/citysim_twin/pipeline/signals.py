@@ -28,11 +28,11 @@ from citysim_twin.fileio import OutputSet
 from citysim_twin.io.citysim import find_recording
 from citysim_twin.io.lanes import lane_polygons_cached
 from citysim_twin.io.signals import SignalLog, read_signal_log, write_signal_log
-from citysim_twin.pipeline.common import JobResult, site_folder
+from citysim_twin.pipeline.common import JobResult, load_site, site_folder
 from citysim_twin.pipeline.georef import RecordingRead, read_recording, recording_entry
 from citysim_twin.replay.signals import segment_signal_logs
 from citysim_twin.safety.lanes import lane_roles
-from citysim_twin.scenario import Scenario, SignalFormat, load_scenario
+from citysim_twin.scenario import Scenario, SignalFormat
 from citysim_twin.signal_inference import (
     InferenceSettings,
     SegmentInference,
@@ -128,7 +128,7 @@ def true_logs(recording: RecordingRead, scenario: Scenario) -> list[SignalLog | 
 def infer_signals(job: SignalsInferJob) -> SignalsInferResult:
     """Infer, score (when a true log is known) and write; see the module docstring."""
     t0 = time.perf_counter()
-    scenario = load_scenario(job.site)
+    scenario = load_site(job.site)
     signal_format, lanes_file = check_site(scenario)
     out_dir = site_folder(job.out, scenario.name)
     recording = read_recording(scenario, job.data)

@@ -46,7 +46,7 @@ from citysim_twin.io.citysim_writer import (
     lane_ids_as_written,
     write_citysim_csv,
 )
-from citysim_twin.io.lanes import lane_polygons_cached
+from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.io.signals import SignalLog, write_signal_log
 from citysim_twin.network import ensure_network
 from citysim_twin.scenario import Scenario
@@ -249,7 +249,7 @@ def synthesize(
     georef: Georeference = built.georef
     polygons = None
     if scenario.lanes_path is not None:
-        polygons = lane_polygons_cached(scenario.lanes_path)
+        polygons = site_lane_polygons(scenario)
 
     duration_s = cfg.minutes * 60.0
     n_frames = int(round(duration_s * CITYSIM_FPS))

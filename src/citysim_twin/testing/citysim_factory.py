@@ -15,7 +15,7 @@ import pandas as pd
 
 from citysim_twin import tracks as tr
 from citysim_twin.io.citysim_writer import citysim_table, write_citysim_csv
-from citysim_twin.io.lanes import load_lane_polygons
+from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.scenario import load_scenario
 
 
@@ -53,7 +53,7 @@ def citysim_frame(tracks: pd.DataFrame, site: str = "intersection_a", *,
                   latlon: bool = True) -> pd.DataFrame:
     """The 48-column CitySim frame of ``tracks``, frame-major (laneId by the real polygons)."""
     scenario = load_scenario(site)
-    polygons = load_lane_polygons(scenario.lanes_path) if scenario.lanes_path else None
+    polygons = site_lane_polygons(scenario) if scenario.lanes_path else None
     return citysim_table(tracks, scenario.georef, polygons, with_latlon=latlon).reset_index(
         drop=True)
 

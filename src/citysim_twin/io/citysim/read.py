@@ -28,7 +28,7 @@ from citysim_twin.io.citysim.parse import read_raw
 from citysim_twin.io.citysim.ranges import canonical_ranges
 from citysim_twin.io.citysim.report import FileReport, ReadReport
 from citysim_twin.io.citysim.validate import check_ranges
-from citysim_twin.io.lanes import lane_polygons_cached
+from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -39,9 +39,7 @@ def _lane_polygons(scenario: Scenario) -> tuple[list[np.ndarray] | None, str | N
     lane file's fingerprint (None, None without a lane file)."""
     if scenario.lanes_path is None:
         return None, None
-    polygons = lane_polygons_cached(scenario.lanes_path, frame_size_px=scenario.frame_size_px,
-                                    expected_count=scenario.lanes.count)
-    return polygons, cache.file_fingerprint(scenario.lanes_path)
+    return site_lane_polygons(scenario), cache.file_fingerprint(scenario.lanes_path)
 
 
 def _read_canonical_parquet(path: Path, source: str, scenario: Scenario
