@@ -89,8 +89,9 @@ class LanesSection:
 
     file: str | None = setting(
         None, doc="CitySim lane polygon file (.npy), path relative to the scenario file; must exist")
-    count: int | None = setting(None, doc="number of polygons in the file; a lane file with another count is refused",
-                                check=POSITIVE)
+    count: int | None = setting(
+        None, doc="number of polygons in the file; a lane file with another count is refused",
+        check=POSITIVE)
     mainline: tuple[int, ...] = setting((), doc="freeway: mainline polygons", check=NON_NEGATIVE)
     auxiliary: tuple[int, ...] = setting((), doc="freeway: auxiliary (weaving) lane polygons",
                                          check=NON_NEGATIVE)
