@@ -17,7 +17,7 @@ from lxml import etree
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.io.compressed import open_bounded
-from citysim_twin.network.osm_input import node_coordinate
+from citysim_twin.network.osm_input import node_coordinate, osm_limits
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +73,7 @@ def read_buildings(osm_file: str | Path) -> list[Building]:
     building_ways: dict[str, dict[str, str]] = {}
     relations: list[tuple[str, dict[str, str], list[tuple[str, str]]]] = []
     try:
-        with open_bounded(path) as fh:  # a decompression bomb is refused (exit 2)
+        with open_bounded(path, osm_limits()) as fh:  # a decompression bomb is refused (exit 2)
             for _, el in etree.iterparse(fh, events=("end",), tag=("node", "way", "relation"),
                                          resolve_entities=False, no_network=True,
                                          load_dtd=False):

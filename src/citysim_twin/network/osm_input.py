@@ -10,6 +10,8 @@ use. Every error is a :class:`~citysim_twin.errors.UserInputError` naming the us
 
 from __future__ import annotations
 
+import dataclasses
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,13 +19,32 @@ import numpy as np
 from lxml import etree
 
 from citysim_twin.errors import UserInputError, display_path
-from citysim_twin.io.compressed import CHUNK_BYTES, open_bounded
+from citysim_twin.io.compressed import (
+    CHUNK_BYTES,
+    MAX_RATIO_ENV,
+    DecompressionLimits,
+    open_bounded,
+)
 
 DRIVABLE_HIGHWAYS = frozenset({
     "motorway", "trunk", "primary", "secondary", "tertiary", "unclassified", "residential",
     "living_street", "service", "road", "motorway_link", "trunk_link", "primary_link",
     "secondary_link", "tertiary_link"})
 """OSM ``highway`` values of ways a passenger car may use (what the import keeps)."""
+
+OSM_MAX_RATIO = 50.0
+"""Default expansion ratio allowed for a compressed OSM extract: OSM XML is repetitive (bzip2'd
+extracts reach 15-30:1, gzip 8-12:1), and an extract is streamed, never held in memory, so only
+the staging copy grows; the absolute cap and :data:`MAX_RATIO_ENV` still apply."""
+
+
+def osm_limits() -> DecompressionLimits:
+    """Decompression limits for an OSM extract: the reader's, with :data:`OSM_MAX_RATIO` unless
+    the user set :data:`~citysim_twin.io.compressed.MAX_RATIO_ENV`."""
+    limits = DecompressionLimits.from_env()
+    if MAX_RATIO_ENV in os.environ:
+        return limits
+    return dataclasses.replace(limits, max_ratio=OSM_MAX_RATIO)
 
 
 @dataclass(frozen=True)
@@ -91,7 +112,7 @@ def scan_osm(path: Path, copy_to: Path | None = None) -> OsmScan:
 
     out = open(copy_to, "wb") if copy_to is not None else None  # noqa: SIM115 - closed below
     try:
-        with open_bounded(path) as src:
+        with open_bounded(path, osm_limits()) as src:
             while chunk := src.read(CHUNK_BYTES):
                 if out is not None:
                     out.write(chunk)
