@@ -23,7 +23,7 @@ import pandas as pd
 
 from citysim_twin.cosim.frame import CosimFrame
 from citysim_twin.cosim.protocol import vehicle_count, vehicle_records
-from citysim_twin.fileio import atomic_write_bytes, write_json
+from citysim_twin.fileio import OutputSet, atomic_write_bytes, write_json
 from citysim_twin.tracks import conform
 
 log = logging.getLogger(__name__)
@@ -125,9 +125,6 @@ class CosimRecorder:
         if self._summary is not None:
             return self._summary
         tracks = self.ego_tracks()
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        tracks_path = self.out_dir / EGO_TRACKS_FILE
-        atomic_write_bytes(tracks_path, tracks.to_parquet(index=False))
         err = tracks["pose_error_m"].to_numpy(float) if len(tracks) else np.zeros(0)
         counts = np.asarray(self.vehicle_counts or [0])
         report = {
@@ -144,13 +141,17 @@ class CosimRecorder:
             "vehicles_per_step": {"max": int(counts.max()), "mean": float(counts.mean())},
             "outputs": [EGO_TRACKS_FILE, REPORT_FILE, TIMING_FILE],
         }
-        write_json(self.out_dir / REPORT_FILE, report)
-        write_json(
-            self.out_dir / TIMING_FILE,
-            {"server_step_time": distribution_ms(self.step_seconds),
-             "server_step_cpu_time": distribution_ms(self.step_cpu_seconds),
-             "steps": self.steps},
-        )
+        # the whole set is staged and swapped in at once, the report last (an interrupted or
+        # failed write leaves the previous run's set as it was)
+        with OutputSet(self.out_dir, "cosim", last=[REPORT_FILE]) as outputs:
+            atomic_write_bytes(outputs.path / EGO_TRACKS_FILE, tracks.to_parquet(index=False))
+            write_json(
+                outputs.path / TIMING_FILE,
+                {"server_step_time": distribution_ms(self.step_seconds),
+                 "server_step_cpu_time": distribution_ms(self.step_cpu_seconds),
+                 "steps": self.steps},
+            )
+            write_json(outputs.path / REPORT_FILE, report)
         log.info("co-simulation ended (%s) after %d steps; outputs in %s", reason, self.steps,
                  self.out_dir)
         self._summary = {"end_reason": reason, "out_dir": str(self.out_dir)}
