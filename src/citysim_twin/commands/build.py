@@ -3,11 +3,11 @@ signal program), or a plain network for any OSM extract (``--osm FILE --name NAM
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
+from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo, progress_task
 from citysim_twin.pipeline.build import SIGNAL_FORMAT_NAMES
 
@@ -48,7 +48,7 @@ def run(args) -> int:
     result = pipeline.build(job, progress_task)
     report = result.report
     if args.json:
-        echo(json.dumps(report, indent=2, sort_keys=True))
+        echo_json(report)
         return 0
     echo(f"built {result.folder}")
     for key in SUMMARY_KEYS:

@@ -3,11 +3,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
+from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo
 
 
@@ -55,14 +55,14 @@ def run(args) -> int:
     rep = result.report
     if result.comparison is not None:
         if args.json:
-            echo(json.dumps(rep, indent=2, sort_keys=True, default=str))
+            echo_json(rep)
         else:
             echo(result.comparison.summary_text())
             paths = result.comparison.paths
             echo(f"comparison report: {paths['markdown']} and {paths['html']}")
         return 0
     if args.json:
-        echo(json.dumps(rep, indent=2, sort_keys=True))
+        echo_json(rep)
         return 0
     tag = " (SYNTHETIC data)" if rep["synthetic"] else ""
     echo(f"{rep['site']}: {rep['events']} conflict events in {rep['tracks']['vehicles']} "

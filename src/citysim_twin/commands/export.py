@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
+from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo
 from citysim_twin.pipeline.export import FORMAT_CHOICES
 
@@ -52,7 +52,7 @@ def run(args) -> int:
     )
     result = pipeline.export(job)
     if args.json:
-        echo(json.dumps(result.report, indent=2, sort_keys=True))
+        echo_json(result.report)
     else:
         for kind, paths in (result.files or {}).items():
             if kind == "tiles":

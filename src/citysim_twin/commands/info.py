@@ -9,13 +9,12 @@ trajectory file; its site comes from ``--site`` or is inferred from the names
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
+from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo
-from citysim_twin.fileio import to_jsonable
 
 
 def register(sub) -> None:
@@ -34,7 +33,7 @@ def run(args) -> int:
     job = pipeline.InfoJob(target=args.target, data=args.data, site=args.site, strict=args.strict)
     info = pipeline.info(job).report
     if args.json:
-        echo(json.dumps(to_jsonable(info), indent=2, sort_keys=True))
+        echo_json(info)
         return 0
     for line in format_info(info):
         echo(line)

@@ -7,8 +7,12 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 from typing import Any
+
+from citysim_twin.console import echo
+from citysim_twin.fileio import to_jsonable
 
 Options = argparse._ActionsContainer
 """A parser, argument group or mutually exclusive group (anything with ``add_argument``)."""
@@ -30,6 +34,11 @@ def add_out(p: Options, default: str | None = "out",
 def add_json(p: Options, help: str = "print the report as JSON") -> None:
     """``--json``: the job's report on stdout instead of the summary."""
     p.add_argument("--json", action="store_true", help=help)
+
+
+def echo_json(obj: Any, *, sort_keys: bool = True) -> None:
+    """What ``--json`` prints: the report as indented JSON on stdout (numpy values, paths)."""
+    echo(json.dumps(to_jsonable(obj), indent=2, sort_keys=sort_keys, default=str))
 
 
 def add_data(p: Options, help: str = "CitySim recording folder or trajectory "

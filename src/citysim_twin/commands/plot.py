@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
+from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo
 from citysim_twin.pipeline.plot import FIGURES
 
@@ -44,7 +44,7 @@ def run(args) -> int:
     result = pipeline.plot(job)
     rep = result.report
     if args.json:
-        echo(json.dumps(rep, indent=2, sort_keys=True))
+        echo_json(rep)
         return 0
     tag = " (SYNTHETIC data)" if rep["synthetic"] else ""
     echo(f"{rep['site']}: {len(rep['figures'])} figure(s) of {rep['source']}{tag}, "

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
+from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo, progress_task, stderr
 
 
@@ -62,7 +62,7 @@ def run(args) -> int:
     result = pipeline.replay(job, progress_task)
     rep = result.report
     if args.json:
-        echo(json.dumps(rep, indent=2, sort_keys=True, default=str))
+        echo_json(rep)
     else:
         echo(f"replay {rep['site']} ({rep['mode']}): {rep['vehicles_replayed']} of "
              f"{rep['vehicles_observed']} vehicles, {rep['vehicles_lost']} lost, "

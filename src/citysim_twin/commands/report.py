@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
+from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo
 
 
@@ -31,7 +31,7 @@ def run(args) -> int:
     result = pipeline.report(pipeline.ReportJob(site=args.site, out=Path(args.out),
                                                 embed=args.embed))
     if args.json:
-        echo(json.dumps(result.report, indent=2, sort_keys=True))
+        echo_json(result.report)
         return 0
     runs = result.report["runs"]
     echo(f"{result.report['site']}: {len(runs)} run(s): "

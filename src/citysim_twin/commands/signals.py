@@ -3,11 +3,11 @@ its observed trajectories (for sites without a signal log)."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
+from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo
 from citysim_twin.pipeline.signals import InferenceSettings
 
@@ -52,7 +52,7 @@ def run_infer(args) -> int:
     result = pipeline.infer_signals(job)
     rep = result.report
     if args.json:
-        echo(json.dumps(rep, indent=2, sort_keys=True))
+        echo_json(rep)
         return 0
     tag = " (SYNTHETIC data)" if rep["synthetic"] else ""
     echo(f"{rep['site']}: {len(rep['intervals'])} green interval(s) inferred from "

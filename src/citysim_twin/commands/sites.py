@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
+from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo
 
 
@@ -19,7 +18,7 @@ def register(sub) -> None:
 def run(args) -> int:
     result = pipeline.sites()
     if args.json:
-        echo(json.dumps(result.report["sites"], indent=2))
+        echo_json(result.report["sites"], sort_keys=False)
         return 0
     echo(f"{'site':<16}{'paper name':<16}{'CitySim folder':<22}{'kind':<14}{'px/m':<16}signals")
     for s in result.scenarios:

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
+from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo
 
 
@@ -44,7 +44,7 @@ def run(args) -> int:
     result = pipeline.synthesize(job)
     meta = result.report
     if args.json:
-        echo(json.dumps(meta, indent=2, sort_keys=True))
+        echo_json(meta)
         return 0
     rows = sum(s["rows"] for s in meta["segments"])
     vehicles = sum(s["vehicles"] for s in meta["segments"])
