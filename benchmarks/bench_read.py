@@ -13,12 +13,13 @@ temporary folder, then times, each in a fresh subprocess (clean peak RSS, import
 * ``reader_first`` — the same with the cache on and empty (includes writing the cache entry);
 * ``reload`` — the same call again: served from the Parquet cache.
 
-The modes run in rounds (``--repeat``, default 5, at least 5 for a verdict), alternating their
-order every round (forwards, then backwards) so that a load spike hits every mode. Reported per
-mode: best and median wall time, CPU time and peak RSS; for the ratio baseline / reader: best
-(best / best), median (median / median) and the median of the per-round ratios; the load average
-before and after; the versions of Python, numpy, polars, pandas and pyarrow. Targets (judged on
-the best runs): reader ≤ 1.5 s, baseline / reader ≥ 2.5, reload ≤ 0.3 s, peak RSS ≤ 1.5 GB.
+The modes run through the shared harness (:mod:`harness`): ``--repeat`` rounds (default 5, at
+least 5 for a verdict), the order reversed every other round so that a load spike hits every
+mode. Reported per mode: best and median wall time, CPU time and peak RSS; for every ratio
+``<mode>/reader``: best / best, median / median and the median of the per-round ratios; the load
+average before and after; the versions. Targets: baseline / reader ≥ 2.5 (median of the
+per-round ratios, the harness's verdict); reader ≤ 1.5 s, reload ≤ 0.3 s and peak RSS ≤ 1.5 GB
+on the best runs (``absolute_targets_met``: absolute times only hold on an unloaded machine).
 Prints one JSON object; exit code 1 when a target is missed. Usage:
 ``python benchmarks/bench_read.py [--rows N] [--keep DIR] [--repeat N]``.
 """
@@ -28,14 +29,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+
+from harness import Bench, Seconds
 
 TARGETS = {"reader_s": 1.5, "speedup": 2.5, "reload_s": 0.3, "peak_rss_mb": 1536.0}
 MIN_REPEAT = 5
@@ -199,55 +201,24 @@ def _run_child(mode: str, path: Path, env: dict) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _versions() -> dict:
-    import numpy
-    import pandas
-    import polars
-    import pyarrow
-
-    return {"python": platform.python_version(), "numpy": numpy.__version__,
-            "polars": polars.__version__, "pandas": pandas.__version__,
-            "pyarrow": pyarrow.__version__}
-
-
-def _load_average() -> list[float]:
-    return [round(v, 2) for v in os.getloadavg()]
-
-
-def _rounds(csv: Path, env: dict, repeat: int) -> dict[str, list[dict]]:
-    """``repeat`` rounds of every mode, the order reversed every other round."""
-    runs: dict[str, list[dict]] = {m: [] for m in MODES}
+def _sides(csv: Path, env: dict, runs: dict[str, list[dict]]) -> dict[str, Callable[[], Seconds]]:
+    """One harness side per mode: a fresh child process, its own wall time as the sample."""
     cache_tracks = Path(env["CITYSIM_TWIN_CACHE"]) / "tracks"
-    for i in range(repeat):
-        order = MODES if i % 2 == 0 else MODES[::-1]
-        for m in order:
-            if m == "reader_first":
+
+    def side(mode: str) -> Callable[[], Seconds]:
+        def run() -> Seconds:
+            if mode == "reader_first":
                 shutil.rmtree(cache_tracks, ignore_errors=True)
-            elif m == "reload" and not cache_tracks.is_dir():
+            elif mode == "reload" and not cache_tracks.is_dir():
                 _run_child("reader_first", csv, env)  # reload needs the entry (reversed round)
-            runs[m].append(_run_child(m, csv, env))
-    return runs
+            child = _run_child(mode, csv, env)
+            runs[mode].append(child)
+            return Seconds(child["seconds"])
+        return run
 
-
-def _summary(runs: dict[str, list[dict]]) -> dict:
-    seconds = {m: [r["seconds"] for r in rs] for m, rs in runs.items()}
-    best = {m: min(s) for m, s in seconds.items()}
-    median = {m: statistics.median(s) for m, s in seconds.items()}
-    pairs = [b / r for b, r in zip(seconds["baseline"], seconds["reader"], strict=True)]
-    pairs_min = [b / r for b, r in zip(seconds["baseline_minimal"], seconds["reader"], strict=True)]
-    return {
-        "seconds": {m: {"best": round(best[m], 3), "median": round(median[m], 3),
-                        "runs": [round(s, 3) for s in seconds[m]]} for m in MODES},
-        "cpu_s_of_best": {m: round(min(rs, key=lambda r: r["seconds"])["cpu_seconds"], 2)
-                          for m, rs in runs.items()},
-        "peak_rss_mb": {m: round(max(r["peak_rss_mb"] for r in rs), 1) for m, rs in runs.items()},
-        "speedup": {"best": round(best["baseline"] / best["reader"], 2),
-                    "median": round(median["baseline"] / median["reader"], 2),
-                    "median_of_pairs": round(statistics.median(pairs), 2)},
-        "speedup_vs_minimal": {"best": round(best["baseline_minimal"] / best["reader"], 2),
-                               "median": round(median["baseline_minimal"] / median["reader"], 2),
-                               "median_of_pairs": round(statistics.median(pairs_min), 2)},
-    }
+    # the reader is the harness's reference: ratios are "<mode>/reader" = mode's time / reader's
+    order = ("reader",) + tuple(m for m in MODES if m != "reader")
+    return {m: side(m) for m in order}
 
 
 def main() -> int:
@@ -273,34 +244,28 @@ def main() -> int:
         csv_mb = round(csv.stat().st_size / 1e6, 1)
         env = dict(os.environ, CITYSIM_TWIN_CACHE=str(Path(tmp) / "cache"))
         _run_child("reader", csv, env)  # warm the OS page cache and imports once
-        load_before = _load_average()
-        runs = _rounds(csv, env, args.repeat)
-        load_after = _load_average()
+        bench = Bench("read", target={"baseline/reader": TARGETS["speedup"]})
+        runs: dict[str, list[dict]] = {m: [] for m in MODES}
+        times = bench.alternate(_sides(csv, env, runs), repeats=args.repeat)
 
-    summary = {
-        "rows": args.rows,
-        "csv_mb": csv_mb,
-        "generate_s": round(gen_s, 2),
-        "repeat": args.repeat,
-        **_summary(runs),
-        "load_average_before": load_before,
-        "load_average_after": load_after,
-        "cores": os.cpu_count(),
-        "versions": _versions(),
-        "targets": TARGETS,
-    }
-    best = {m: summary["seconds"][m]["best"] for m in MODES}
-    peak = max(summary["peak_rss_mb"][m] for m in READER_MODES)
+    result = bench.result(times, reference="reader")
+    best = {m: result["sides"][m]["best_s"] for m in MODES}
+    peak = max(max(r["peak_rss_mb"] for r in runs[m]) for m in READER_MODES)
     met = {
         "reader_s": best["reader"] <= TARGETS["reader_s"],
-        "speedup": summary["speedup"]["best"] >= TARGETS["speedup"],
         "reload_s": best["reload"] <= TARGETS["reload_s"],
         "peak_rss_mb": peak <= TARGETS["peak_rss_mb"],
         "repeat": args.repeat >= MIN_REPEAT,
     }
-    summary["met"] = met
-    print(json.dumps(summary, indent=2, sort_keys=True))
-    return 0 if all(met.values()) else 1
+    extra = {
+        "rows": args.rows, "csv_mb": csv_mb, "generate_s": round(gen_s, 2),
+        "cpu_s_of_best": {m: round(min(rs, key=lambda r: r["seconds"])["cpu_seconds"], 2)
+                          for m, rs in runs.items()},
+        "peak_rss_mb": {m: round(max(r["peak_rss_mb"] for r in rs), 1) for m, rs in runs.items()},
+        "targets": TARGETS, "absolute_targets_met": met,
+    }
+    code = bench.print({"read": result}, extra=extra)
+    return code if all(met.values()) else 1
 
 
 if __name__ == "__main__":
