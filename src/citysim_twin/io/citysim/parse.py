@@ -13,6 +13,7 @@ is read with pyarrow.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -66,8 +67,12 @@ def read_raw(path: Path, source: str) -> tuple[pl.DataFrame, list[Problem]]:
         arrays, errors = _columns_from_table(table.select(list(mapping.values())), mapping, source)
     else:
         data = _csv_source(path)
-        frame = _scan_csv(data, mapping)
-        if frame is not None and _comma_count(data) == (len(names) - 1) * (frame.height + 1):
+        # the comma count (numpy releases the GIL) runs beside polars' parse of the columns
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            commas = pool.submit(_comma_count, data)
+            frame = _scan_csv(data, mapping)
+            n_commas = commas.result()
+        if frame is not None and n_commas == (len(names) - 1) * (frame.height + 1):
             return frame, warnings
         arrays, errors = _read_csv_checked(data, mapping, source)
     if errors:
