@@ -82,10 +82,14 @@ def ego_poses(path: np.ndarray, n: int, speed: float, dt: float) -> list[dict]:
     """``n`` poses (box centre, local frame) going back and forth along ``path`` at ``speed``."""
     seg = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
     out = []
+    span = seg[-1] - 2.0
     for k in range(n):
-        s = (k * speed * dt) % (seg[-1] - 2.0) + 1.0
+        u = (k * speed * dt) % (2.0 * span)  # a triangle wave: no jump at the ends (the bridge
+        forward = u < span                     # refuses implausible moves of an existing ego)
+        s = 1.0 + (u if forward else 2.0 * span - u)
+        ahead = s + 1.0 if forward else s - 1.0
         x, y = np.interp(s, seg, path[:, 0]), np.interp(s, seg, path[:, 1])
-        x2, y2 = np.interp(s + 1, seg, path[:, 0]), np.interp(s + 1, seg, path[:, 1])
+        x2, y2 = np.interp(ahead, seg, path[:, 0]), np.interp(ahead, seg, path[:, 1])
         out.append({"id": "ego", "x": float(x), "y": float(y), "yaw": math.atan2(y2 - y, x2 - x)})
     return out
 
