@@ -278,11 +278,11 @@ def _by_place(problem: str) -> tuple[str, int, str]:
     return (path, int(line), message) if line.isdigit() else (place, 0, message)
 
 
-def _fail(problems: list[str], what: str, hint: str = "") -> None:
-    if problems:
-        unique = sorted(set(problems), key=_by_place)
-        listed = "\n".join(unique)
-        pytest.fail(f"{len(unique)} {what}{hint}:\n{listed}", pytrace=False)
+def _listing(problems: list[str], what: str, hint: str = "") -> str:
+    """The failure message: how many ``what`` and each problem, sorted by place."""
+    unique = sorted(set(problems), key=_by_place)
+    listed = "\n".join(unique)
+    return f"{len(unique)} {what}{hint}:\n{listed}"
 
 
 def test_no_import_cycles(graph):
@@ -292,7 +292,7 @@ def test_no_import_cycles(graph):
         chain = " -> ".join([circle[0].importer] + [imp.target for imp in circle])
         steps = "; ".join(f"{imp.where} imports {imp.target}" for imp in circle)
         problems.append(f"{chain}  ({steps})")
-    _fail(problems, "import circle(s)")
+    assert not problems, _listing(problems, "import circle(s)")
 
 
 def test_every_unit_has_a_rank(graph):
@@ -303,36 +303,38 @@ def test_every_unit_has_a_rank(graph):
 
 def test_imports_run_down_the_layers(graph):
     _, imports = graph
-    _fail(upward_imports(imports), "import(s) up the layers",
-          " (arrows run down only: move the shared piece down, or the caller up)")
+    problems = upward_imports(imports)
+    assert not problems, _listing(problems, "import(s) up the layers",
+                                  " (arrows run down only: move the shared piece down, or the "
+                                  "caller up)")
 
 
 def test_libsumo_and_traci_only_in_the_sumo_session(graph):
     _, imports = graph
-    _fail([f"{imp.where}: {imp.importer} imports {imp.target}; only {SUMO_SESSION} may"
-           for imp in imports
-           if imp.target.split(".")[0] in ("libsumo", "traci") and imp.importer != SUMO_SESSION],
-          "import(s) of libsumo/traci outside the SUMO session")
+    problems = [f"{imp.where}: {imp.importer} imports {imp.target}; only {SUMO_SESSION} may"
+                for imp in imports
+                if imp.target.split(".")[0] in ("libsumo", "traci") and imp.importer != SUMO_SESSION]
+    assert not problems, _listing(problems, "import(s) of libsumo/traci outside the SUMO session")
 
 
 def test_sumo_free_floors_import_no_sumo(graph):
     _, imports = graph
-    _fail([f"{imp.where}: {imp.importer} imports {imp.target}; {unit_of(imp.importer)} stays "
-           f"SUMO-free" for imp in imports
-           if unit_of(imp.importer) in SUMO_FREE
-           and (imp.target.split(".")[0] in ("sumolib", "libsumo", "traci")
-                or (is_ours(imp.target) and unit_of(imp.target) == "sumo"))],
-          "SUMO import(s) in io/, geo, tracks or safety/")
+    problems = [f"{imp.where}: {imp.importer} imports {imp.target}; {unit_of(imp.importer)} "
+                f"stays SUMO-free" for imp in imports
+                if unit_of(imp.importer) in SUMO_FREE
+                and (imp.target.split(".")[0] in ("sumolib", "libsumo", "traci")
+                     or (is_ours(imp.target) and unit_of(imp.target) == "sumo"))]
+    assert not problems, _listing(problems, "SUMO import(s) in io/, geo, tracks or safety/")
 
 
 def test_own_modules_are_imported_at_module_top(graph):
     _, imports = graph
-    _fail([f"{imp.where}: {imp.importer} imports {imp.target} "
-           f"{'dynamically' if imp.dynamic else 'inside a function'}"
-           for imp in imports if is_ours(imp.target) and (imp.in_function or imp.dynamic)],
-          "hidden import(s) of citysim_twin modules",
-          " (import them at the module top; a circle that makes is a layering problem: move the "
-          "shared piece down)")
+    problems = [f"{imp.where}: {imp.importer} imports {imp.target} "
+                f"{'dynamically' if imp.dynamic else 'inside a function'}"
+                for imp in imports if is_ours(imp.target) and (imp.in_function or imp.dynamic)]
+    assert not problems, _listing(problems, "hidden import(s) of citysim_twin modules",
+                                  " (import them at the module top; a circle that makes is a "
+                                  "layering problem: move the shared piece down)")
 
 
 # The checker itself, on a small package written here.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import runpy
 import shutil
+import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -88,7 +89,8 @@ def test_an_unknown_key_in_any_section_is_an_error_naming_file_section_and_key(t
 
 def test_the_valid_section_bodies_load(tmp_path):
     for section in SECTION_BODY:
-        load_scenario(write(tmp_path, with_section(section, "")))
+        scenario = load_scenario(write(tmp_path, with_section(section, "")))
+        assert scenario.section(section) == tomllib.loads(SECTION_BODY[section]), section
 
 
 def test_an_unknown_section_is_an_error(tmp_path):
