@@ -77,7 +77,8 @@ def format_info(info: dict) -> list[str]:
         lines.append(f"WGS84 fit   {w['points']} points, rms {w['rms_m']:.3f} m, "
                      f"max {w['max_m']:.3f} m")
     else:
-        lines.append("WGS84 fit   none (no Lat/Lon columns): approximate georeference")
+        lines.append("WGS84 fit   none (no usable Lat/Lon: missing, or not enough spread to fit; "
+                     "see the warnings): approximate georeference")
     for f in rec["files"]:
         agree = f["lane_agreement"]
         lines.append(f"  {Path(f['path']).name}: frames {f['first_frame']}-{f['last_frame']}, "
