@@ -45,14 +45,15 @@ class CosimJob:
     out: Path = Path("out")
     data: Path | None = None
     network: Path | None = None
-    mode: str = "exact"
-    step_length: float | None = None
-    begin: float = 0.0
-    seed: int = 42
-    flow_rate: float = 2400.0
-    simulate_ids: str | None = None
-    vtypes: Path | None = None
-    fcd: bool = False
+    # the engine's defaults, stated once in CosimSettings
+    mode: str = CosimSettings.mode
+    step_length: float | None = CosimSettings.step_length
+    begin: float = CosimSettings.begin
+    seed: int = CosimSettings.seed
+    flow_rate: float = CosimSettings.flow_veh_per_hour
+    simulate_ids: str | None = CosimSettings.simulate_ids
+    vtypes: Path | None = CosimSettings.vtypes_file
+    fcd: bool = CosimSettings.fcd
     host: str = "127.0.0.1"
     port: int = DEFAULT_PORT
     step_timeout: float = 30.0
