@@ -103,7 +103,7 @@ def test_an_unknown_section_is_an_error(tmp_path):
     ("frame", "fps = -30", "[frame] fps: expected a number > 0, got -30"),
     ("frame", "fps = true", "[frame] fps: expected a number > 0, got true"),
     ("frame", 'fps = "30"', '[frame] fps: expected a number > 0, got "30"'),
-    ("site", 'kind = "river"', '[site] kind: expected one of "intersection", "freeway", got "river"'),
+    ("site", 'kind = "river"', '[site] kind: expected one of "intersection", "freeway", "roundabout", got "river"'),
     ("site", "signalized = 1", "[site] signalized: expected true or false, got 1"),
     ("scale", 'px_per_m = "fit"', '[scale] px_per_m: expected a number > 0 or "fit from data"'),
     ("scale", "px_per_m = 0", "[scale] px_per_m: expected a number > 0, got 0"),
@@ -160,7 +160,10 @@ def test_the_bundled_scenarios_load_and_the_typed_sections_agree(site):
     s = load_scenario(site)
     assert s.frame.fps == s.fps and (s.frame.width_px, s.frame.height_px) == s.frame_size_px
     assert s.site.name == s.name and s.site.kind == s.kind and s.data.folder_names == s.folder_names
-    assert s.lanes.file is not None and s.lanes_path == s.resolve(s.lanes.file)
+    if s.requires_data:  # no public lane polygons: lanes inferred from the user's tracks
+        assert s.lanes.file is None and s.lanes_source == "inferred from tracks"
+    else:
+        assert s.lanes.file is not None and s.lanes_path == s.resolve(s.lanes.file)
     assert s.georeference.origin_lat == s.georef.origin_lat
     assert set(s.raw) <= set(SCENARIO_SECTIONS)
     assert s.section("build") == s.raw.get("build", {})  # raw tables stay as parsed (build hashes)
@@ -186,7 +189,8 @@ def test_a_minimal_user_scenario_round_trips_with_paths_relative_to_the_file(tmp
     assert s.resolve(s.build.osm or "") == (tmp_path / "osm" / "mine.osm").resolve()
     # the documented defaults
     assert s.name == "my_crossing" and s.fps == 30.0 and isinstance(s.fps, float)
-    assert s.folder_names == ("MyCrossing",) and s.trajectory_patterns == ("*-[0-9][0-9].csv",)
+    assert s.folder_names == ("MyCrossing",) and s.trajectory_patterns == (
+        "*-[0-9][0-9].csv", "*-[0-9][0-9].csv.gz", "*-[0-9][0-9].parquet")
     assert s.signal_format is None and not s.signalized and s.px_per_m == 20.0
     assert s.georeference.anchor_px == (1920.0, 1080.0) and s.georef.approximate
     assert replace(s.build, osm=None) == BuildSection() and s.build.rights == "permissive"

@@ -13,13 +13,19 @@ import pytest
 from citysim_twin.cli import main
 from citysim_twin.errors import ScenarioError
 from citysim_twin.geo import fit_similarity
-from citysim_twin.scenario import list_sites, load_scenario
+from citysim_twin.scenario import bundled_sites, list_sites, load_scenario
 
 SITES = ["expressway_a", "freeway_b", "freeway_c", "intersection_a", "intersection_b"]
 
 
+USER_DATA_SITES = ["expressway_d", "intersection_c", "intersection_d", "intersection_e",
+                   "intersection_f", "intersection_g", "intersection_h", "roundabout_a",
+                   "roundabout_b"]
+
+
 def test_five_sites_are_bundled():
-    assert list_sites() == SITES
+    assert bundled_sites() == SITES
+    assert list_sites() == sorted(SITES + USER_DATA_SITES)  # the others need the user's data
 
 
 @pytest.mark.parametrize("site", SITES)
@@ -83,7 +89,9 @@ def test_bad_scenario_file_lists_every_problem(tmp_path):
 @pytest.mark.parametrize("entry", [["citysim-twin"], [sys.executable, "-m", "citysim_twin"]])
 def test_sites_command_lists_the_five_sites(entry):
     out = subprocess.run(entry + ["sites", "--json"], capture_output=True, text=True, check=True)
-    assert [s["name"] for s in json.loads(out.stdout)] == SITES
+    listed = json.loads(out.stdout)
+    assert [s["name"] for s in listed if s["data"] == "bundled"] == SITES
+    assert [s["name"] for s in listed if s["requires_data"]] == USER_DATA_SITES
 
 
 def test_user_errors_exit_2_with_the_message_verbatim(tmp_path, capsys):

@@ -45,6 +45,8 @@ def info(job: InfoJob) -> JobResult:
             raise UserInputError("give either a PATH or --data, not both")
     else:
         scenario = load_site(job.target)
+        if not job.data:
+            require_recording(scenario)
         data = Path(job.data) if job.data else resolve_recording(scenario, None)
         if data is not None and not data.exists():
             raise UserInputError(f"{data}: recording folder or file not found (--data)")
@@ -59,9 +61,20 @@ class SitesResult(JobResult):
 
 
 def sites() -> SitesResult:
-    """The bundled sites."""
+    """Every site with a scenario file: those with bundled data (``"data": "bundled"``) and those
+    that need the user's recording (``"data": "user"``, ``requires_data``)."""
     scenarios = [load_scenario(name) for name in list_sites()]
     return SitesResult({"sites": [s.describe() for s in scenarios]}, scenarios=scenarios)
+
+
+def require_recording(scenario: Scenario) -> None:
+    """Raise the user error of a site whose data the package does not ship, given no ``--data``."""
+    if scenario.requires_data:
+        raise UserInputError(
+            f"site '{scenario.name}' ({scenario.paper_name}) needs your recording: the package ships "
+            f"no data of it (no lane polygons, no sample). Give your CitySim folder with --data "
+            f"FOLDER (folder {' or '.join(repr(n) for n in scenario.folder_names)}), e.g. "
+            f"citysim-twin info {scenario.name} --data /data/CitySim/{scenario.repo_name}")
 
 
 def _squash(text: str) -> str:

@@ -8,10 +8,20 @@ Paths inside a scenario are relative to the TOML file. Every section is a frozen
 errors naming the file, the section and the key. ``docs/scenario.md`` lists every key.
 """
 
-from citysim_twin.scenario.load import Scenario, list_sites, load_scenario, parse_scenario
+from citysim_twin.scenario.load import (
+    Scenario,
+    bundled_sites,
+    list_sites,
+    load_scenario,
+    parse_scenario,
+)
 from citysim_twin.scenario.sections import (
     DEFAULT_SIGNAL_COLUMNS,
+    DEFAULT_TRAJECTORY_PATTERNS,
     FIT_FROM_DATA,
+    LANES_FROM_FILE,
+    LANES_INFERRED,
+    SITE_KINDS,
     SCENARIO_SECTIONS,
     BuildSection,
     DataSection,
@@ -25,7 +35,11 @@ from citysim_twin.scenario.sections import (
 
 __all__ = [
     "DEFAULT_SIGNAL_COLUMNS",
+    "DEFAULT_TRAJECTORY_PATTERNS",
     "FIT_FROM_DATA",
+    "LANES_FROM_FILE",
+    "LANES_INFERRED",
+    "SITE_KINDS",
     "SCENARIO_SECTIONS",
     "BuildSection",
     "DataSection",
@@ -36,6 +50,7 @@ __all__ = [
     "Scenario",
     "SignalFormat",
     "SiteSection",
+    "bundled_sites",
     "list_sites",
     "load_scenario",
     "parse_scenario",

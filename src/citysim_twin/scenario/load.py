@@ -44,7 +44,7 @@ class Scenario:
     path: Path
     paper_name: str
     repo_name: str
-    kind: str  # "intersection" | "freeway"
+    kind: str  # "intersection" | "freeway" | "roundabout"
     signalized: bool
     frame_size_px: tuple[int, int]
     fps: float  # [1/s]
@@ -77,6 +77,16 @@ class Scenario:
         return p if p.is_absolute() else (self.path.parent / p).resolve()
 
     @property
+    def requires_data(self) -> bool:
+        """The package ships no recording of this site: commands need the user's (``--data``)."""
+        return self.data.requires_data
+
+    @property
+    def lanes_source(self) -> str:
+        """``"file"`` (``[lanes] file``) or ``"inferred from tracks"``."""
+        return self.lanes.lanes_source
+
+    @property
     def sample_dir(self) -> Path | None:
         """The bundled short sample recording (CitySim folder layout), if any."""
         return self.resolve(self.data.sample) if self.data.sample else None
@@ -93,13 +103,32 @@ class Scenario:
             "px_per_m": self.px_per_m if self.px_per_m is not None else FIT_FROM_DATA,
             "px_per_m_known": self.px_per_m_known,
             "lanes_file": str(self.lanes_path) if self.lanes_path else None,
+            "lanes_source": self.lanes_source,
+            "requires_data": self.requires_data,
+            "data": "user" if self.requires_data else "bundled",
             "georeference": self.georef.describe() | {"note": self.georef_note},
         }
 
 
 def list_sites() -> list[str]:
-    """Names of the bundled sites (scenario file stems), sorted."""
+    """Names of every site with a scenario file in the package (file stems), sorted: those with
+    bundled data and those that need the user's recording (``[data] requires_data``)."""
     return sorted(p.stem for p in scenarios_dir().glob("*.toml"))
+
+
+def bundled_sites() -> list[str]:
+    """Names of the sites whose data the package ships (lane polygons, synthetic samples)."""
+    return [name for name in list_sites() if not _requires_data(scenarios_dir() / f"{name}.toml")]
+
+
+def _requires_data(path: Path) -> bool:
+    """``[data] requires_data`` of a scenario file, read without validating the rest."""
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return False
+    data = raw.get("data", {})
+    return isinstance(data, dict) and data.get("requires_data") is True
 
 
 def load_scenario(site_or_path: str | Path) -> Scenario:

@@ -15,6 +15,13 @@ from citysim_twin.scenario.schema import NON_NEGATIVE, POSITIVE, Check, in_range
 
 DEFAULT_SIGNAL_COLUMNS = ("SBL", "SBT", "WBL", "WBT", "NBL", "NBT", "EBL", "EBT")
 FIT_FROM_DATA = "fit from data"
+SITE_KINDS = ("intersection", "freeway", "roundabout")
+"""The kinds of site a scenario may describe."""
+DEFAULT_TRAJECTORY_PATTERNS = ("*-[0-9][0-9].csv", "*-[0-9][0-9].csv.gz", "*-[0-9][0-9].parquet")
+"""Trajectory file names looked for by default: CitySim's ``<Site>-NN.csv``, and the gzipped CSV
+and Parquet copies (``synthesize`` writes ``.csv.gz``)."""
+LANES_FROM_FILE = "file"
+LANES_INFERRED = "inferred from tracks"
 SIGNAL_CODES = ("r", "y", "g")
 POLYGON_INDEX = Check("a polygon index (0, 1, ...)", lambda k: str(k).isdigit())
 
@@ -37,7 +44,7 @@ class SiteSection:
                                default_text="the file name without `.toml`")
     paper_name: str = setting(doc="name of the site in the CitySim paper, e.g. \"Intersection A\"")
     repo_name: str = setting(doc="name of the site's folder in the CitySim release")
-    kind: Literal["intersection", "freeway"] = setting(doc="the kind of site")
+    kind: Literal["intersection", "freeway", "roundabout"] = setting(doc="the kind of site")
     signalized: bool = setting(False, doc="the site has traffic lights driven by a signal log")
     description: str = setting("", doc="free text for people")
 
@@ -49,10 +56,19 @@ class DataSection:
     folder_names: tuple[str, ...] | None = setting(
         None, doc="names the recording's folder may have", default_text="`[repo_name]`")
     trajectory_patterns: tuple[str, ...] = setting(
-        ("*-[0-9][0-9].csv",), doc="glob patterns of the trajectory files inside that folder")
+        DEFAULT_TRAJECTORY_PATTERNS, doc="glob patterns of the trajectory files inside that folder")
     signal_patterns: tuple[str, ...] = setting((), doc="glob patterns of the signal log files")
     sample: str | None = setting(
         None, doc="folder of the bundled short sample recording (path relative to the scenario file)")
+    requires_data: bool = setting(
+        False, doc="the package ships no recording of this site (no sample, no synthetic "
+        "demand): every command on it needs the user's recording (`--data FOLDER`)")
+
+    def validate(self) -> list[tuple[str, str]]:
+        if self.requires_data and self.sample:
+            return [("requires_data", "a site that requires the user's data has no bundled "
+                                      "`sample`; remove one of the two")]
+        return []
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -89,6 +105,10 @@ class LanesSection:
 
     file: str | None = setting(
         None, doc="CitySim lane polygon file (.npy), path relative to the scenario file; must exist")
+    source: Literal["file", "inferred from tracks"] | None = setting(
+        None, doc="where the lane polygons come from: the `file`, or \"inferred from tracks\" "
+        "(lanes inferred from the recording by `citysim-twin lanes infer`, for sites without a "
+        "lane file)", default_text="\"file\" when `file` is given, else \"inferred from tracks\"")
     count: int | None = setting(
         None, doc="number of polygons in the file; a lane file with another count is refused",
         check=POSITIVE)
@@ -104,8 +124,18 @@ class LanesSection:
         None, doc="intersection: movement regions inside the junction [first, last]",
         check=NON_NEGATIVE)
 
+    @property
+    def lanes_source(self) -> str:
+        """``"file"`` or ``"inferred from tracks"`` (the key, or its default)."""
+        if self.source is not None:
+            return self.source
+        return LANES_FROM_FILE if self.file else LANES_INFERRED
+
     def validate(self) -> list[tuple[str, str]]:
-        return _range_problems(self, ("approach", "right_turn_channels", "junction_regions"))
+        out = _range_problems(self, ("approach", "right_turn_channels", "junction_regions"))
+        if self.source == LANES_FROM_FILE and not self.file:
+            out.append(("source", "\"file\" needs a lane `file`"))
+        return out
 
 
 NEMA_DEFAULT_PHASES = {"1": "NBL", "2": "SBT", "3": "EBL", "4": "WBT",
