@@ -24,8 +24,11 @@ def register(sub) -> None:
                    "car-following/lane-change models drive the observed demand (default: exact)")
     opt.add_data(p, help="CitySim recording folder or trajectory file (default: the synthetic sample)")
     opt.add_out(p)
-    opt.add_network(p, metavar="DIR",
-                    help="build/reuse the network in DIR instead of the per-user cache")
+    opt.add_network(p, metavar="NET|DIR",
+                    help="replay on this network: a .net.xml or a `citysim-twin build` folder "
+                    "(its own projection and offset), or the folder to build the site's network "
+                    "in (default: the build in <out>/<site>/ of a site without lane polygons, "
+                    "else the per-user cache)")
     p.add_argument("--simulate-ids", metavar="IDS",
                    help="hybrid: these vehicles are model-driven, the rest replayed exactly; "
                    "comma-separated car ids (or track ids), or a selector first:N, random:N[:SEED], "

@@ -11,17 +11,20 @@ Reports record it as ``"georeference": {..., "source": "fitted" | "scenario esti
 
 from __future__ import annotations
 
+import json
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from citysim_twin.errors import UserInputError, display_path
+from citysim_twin.export.frame import proj_origin
 from citysim_twin.geo import Georeference
 from citysim_twin.io.citysim import ReadReport, read_tracks
 from citysim_twin.network import BuiltNetwork, ensure_network
+from citysim_twin.network.netxml import read_location
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.scenario import Scenario
 
@@ -32,6 +35,10 @@ FRAME_TOLERANCE_M = 0.01
 recording's fitted georeference still counts as the scenario's for the network build."""
 FITTED = "fitted"
 SCENARIO_ESTIMATE = "scenario estimate"
+NET_PROJECTION = "network projection"
+"""``network_frame`` of a job on a given or user-built net: the net's own projection and offset."""
+ORIGIN_TOLERANCE_DEG = 1e-7
+"""Two tmerc origins closer than this [deg] (about 1 cm) are the same projection."""
 
 
 def georef_source(report: ReadReport) -> str:
@@ -146,3 +153,127 @@ def network_for(scenario: Scenario, recording: RecordingRead | None = None,
 def recording_entry(recording: RecordingRead) -> dict:
     """Georeference entry of a job that uses no network (conflicts, calibrate)."""
     return recording.georef.describe() | {"source": recording.georef_source}
+
+
+# ---- any built net: the frame from the net's own <location> ------------------------------------
+def reframe(georef: Georeference, origin: tuple[float, float],
+            frame_size_px: tuple[int, int]) -> tuple[Georeference, float]:
+    """``georef`` re-expressed on the local transverse Mercator centred on ``origin`` (lat, lon)
+    [deg]: the same WGS84 positions of the drone frame (a 5 x 5 grid of pixels, through
+    WGS84), as a similarity site → new local frame. Returns (georeference, largest residual [m]
+    of that similarity over the grid — tmerc to tmerc is conformal, so millimetres over a
+    frame). Scale fit, WGS84 fit quality and ``approximate`` are kept."""
+    w, h = frame_size_px
+    X, Y = np.meshgrid(np.linspace(0.0, w, 5), np.linspace(0.0, h, 5))
+    x, y = georef.px_to_site(X.ravel(), Y.ravel())
+    lon, lat = georef.site_to_wgs84(x, y)
+    moved = replace(georef, origin_lat=float(origin[0]), origin_lon=float(origin[1]),
+                    fit=None).fitted_to_wgs84(x, y, lon, lat)
+    residual = moved.fit.max_m if moved.fit is not None else 0.0
+    return replace(moved, approximate=georef.approximate, fit=georef.fit), float(residual)
+
+
+def georef_on_net(georef: Georeference, net_file: str | Path,
+                  frame_size_px: tuple[int, int]) -> tuple[Georeference, dict]:
+    """(``georef`` in the frame of ``net_file``: its ``<location>`` projection and netOffset,
+    facts for the report).
+
+    A net projected on another local transverse Mercator than ``georef``'s (a plain OSM build:
+    tmerc at the extract's centre; another site's build) gets :func:`reframe`; a net without a
+    projection (``!``, e.g. netgenerate) is taken to be in ``georef``'s frame (stated in the
+    facts); any other projection is refused (the local frame would not be a tmerc).
+    """
+    location = read_location(net_file)
+    proj, offset = location.proj, location.net_offset
+    facts: dict = {"network": str(net_file), "net_projection": proj,
+                   "net_offset": [float(v) for v in offset]}
+    if proj in ("", "!"):
+        return georef.with_net_offset(offset), facts | {
+            "reframed": False, "note": "the network has no projection: the site's frame is assumed"}
+    origin = proj_origin(proj)
+    if origin is None:
+        raise UserInputError(
+            f"{display_path(net_file)}: the network's projection {proj!r} is not a local "
+            "transverse Mercator (+proj=tmerc +lat_0 +lon_0); rebuild it with citysim-twin build "
+            "(or netconvert --proj '+proj=tmerc +lat_0=... +lon_0=...')")
+    if (abs(origin[0] - georef.origin_lat) < ORIGIN_TOLERANCE_DEG
+            and abs(origin[1] - georef.origin_lon) < ORIGIN_TOLERANCE_DEG):
+        return georef.with_net_offset(offset), facts | {"reframed": False}
+    moved, residual = reframe(georef, origin, frame_size_px)
+    log.info("%s: the net's projection is centred at %.7f, %.7f: the recording's frame is "
+             "re-expressed on it (residual %.4f m)", display_path(net_file), origin[0],
+             origin[1], residual)
+    return moved.with_net_offset(offset), facts | {"reframed": True,
+                                                   "reframe_residual_max_m": residual}
+
+
+def build_net_file(folder: str | Path, name: str | None = None) -> Path | None:
+    """The ``.net.xml`` of a finished build in ``folder`` (``<name>.net.xml``, or the only
+    ``*.net.xml``; with its ``build_report.json``), else None."""
+    folder = Path(folder)
+    if not (folder / "build_report.json").is_file():
+        return None
+    if name is not None and (folder / f"{name}.net.xml").is_file():
+        return folder / f"{name}.net.xml"
+    nets = sorted(folder.glob("*.net.xml"))
+    return nets[0] if len(nets) == 1 else None
+
+
+def built_from_file(net_file: Path, georef: Georeference) -> BuiltNetwork:
+    """A :class:`BuiltNetwork` of ``net_file`` (with the signal programmes and report of its
+    build folder, when it is one) in the frame ``georef``."""
+    folder, stem = net_file.parent, net_file.name.removesuffix(".net.xml")
+    tls, fixed = folder / f"{stem}.tls.add.xml", folder / f"{stem}.fixed_time.add.xml"
+    try:
+        report = json.loads((folder / "build_report.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        report = {}
+    return BuiltNetwork(net_file, tls if tls.is_file() else None, folder / f"{stem}.sumocfg",
+                        report, georef, fixed if fixed.is_file() else None)
+
+
+def user_build(scenario: Scenario, out: str | Path | None) -> Path | None:
+    """The net of ``citysim-twin build`` in ``<out>/<site>/`` when a job should use it: the site
+    has no lane polygons (the net does not depend on the frame it was built in, so any
+    recording's frame is re-expressed on it), else None (the cache build in the fitted frame)."""
+    if out is None or scenario.lanes_path is not None:
+        return None
+    return build_net_file(Path(out) / scenario.name, scenario.name)
+
+
+def framed_on_file(scenario: Scenario, recording: RecordingRead | None,
+                   net_file: Path) -> FramedNetwork:
+    """The network ``net_file`` in its own frame, with the recording's (or scenario's)
+    georeference re-expressed on it (:func:`georef_on_net`)."""
+    if not net_file.is_file():
+        raise UserInputError(f"{display_path(net_file)}: network file not found (--network)")
+    base = recording.georef if recording is not None else scenario.georef
+    georef, facts = georef_on_net(base, net_file, scenario.frame_size_px)
+    source = recording.georef_source if recording is not None else SCENARIO_ESTIMATE
+    entry = georef.describe() | {"source": source, "network_frame": NET_PROJECTION} | facts
+    return FramedNetwork(built_from_file(net_file, georef), entry)
+
+
+def job_network(scenario: Scenario, recording: RecordingRead | None = None, *,
+                network: str | Path | None = None, out: str | Path | None = None
+                ) -> FramedNetwork:
+    """The network a job on ``scenario`` (and ``recording``) runs on, in a frame that fits it.
+
+    ``network``: a ``.net.xml`` (any built net), a folder holding a build (``citysim-twin build``
+    output), or a folder to build the site's network in. Without it: the user's own build in
+    ``<out>/<site>/`` (:func:`user_build`), else the cache build (:func:`network_for`). On a
+    given or user-built net the frame is the net's own projection and offset.
+    """
+    if network is not None:
+        path = Path(network)
+        if path.is_file():
+            return framed_on_file(scenario, recording, path)
+        built = build_net_file(path, scenario.name) if path.is_dir() else None
+        if built is not None:
+            return framed_on_file(scenario, recording, built)
+        return network_for(scenario, recording, path)
+    mine = user_build(scenario, out)
+    if mine is not None:
+        log.info("using the build in %s", display_path(mine.parent))
+        return framed_on_file(scenario, recording, mine)
+    return network_for(scenario, recording)

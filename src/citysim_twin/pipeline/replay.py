@@ -32,7 +32,7 @@ from citysim_twin.pipeline.common import (
     no_progress,
     site_folder,
 )
-from citysim_twin.pipeline.georef import network_for, read_recording
+from citysim_twin.pipeline.georef import job_network, read_recording
 from citysim_twin.replay.mapmatch import MatchOptions
 from citysim_twin.replay.plan import resample_tracks, step_length_s
 from citysim_twin.replay.run import ReplayOptions, ReplayOutcome, replay_tracks, write_outputs
@@ -50,8 +50,10 @@ class ReplayJob:
 
     ``mode``: ``exact`` (moveToXY every step) or ``model`` (SUMO drives the observed demand);
     ``simulate_ids``: hybrid selector (ids, ``first:N``, ``random:N[:SEED]``, ``lane:K``);
-    ``step_frames``: data frames per SUMO step; ``duration`` [s] per segment; ``network``: build
-    folder instead of the cache; ``compare``: observed vs simulated conflicts (model-driven).
+    ``step_frames``: data frames per SUMO step; ``duration`` [s] per segment; ``network``: any
+    built net (a ``.net.xml`` or a build folder, replayed in its own projection) or the folder to
+    build the site's network in (default: the build in ``out/<site>/`` of a site without lane
+    polygons, else the cache); ``compare``: observed vs simulated conflicts (model-driven).
     """
 
     site: str
@@ -92,16 +94,17 @@ def check_replay_job(job: ReplayJob) -> None:
         raise UserInputError("--compare compares model-driven with observed behaviour: use --mode model")
     if job.vtypes and not Path(job.vtypes).is_file():
         raise UserInputError(f"{job.vtypes}: vType file not found (--vtypes)")
-    if job.network is not None and Path(job.network).is_file():
-        raise UserInputError(f"{job.network}: --network of replay is the folder to build (or "
-                             "reuse) the site's network in, not a network file")
+    if job.network is not None and Path(job.network).is_file() \
+            and not str(job.network).endswith(".net.xml"):
+        raise UserInputError(f"{job.network}: --network takes a SUMO .net.xml, a build folder "
+                             "or the folder to build the site's network in")
     if job.duration is not None and not (0 < job.duration < math.inf):
         raise UserInputError(f"--duration: the replay duration must be > 0 s, got {job.duration}")
     if job.step_frames < 1:
         raise UserInputError(f"--step-frames must be >= 1, got {job.step_frames}")
     if not (0 < job.max_match_distance < math.inf):
         raise UserInputError(f"--max-match-distance must be > 0 m, got {job.max_match_distance}")
-    if job.network is not None:
+    if job.network is not None and not Path(job.network).is_file():
         check_out_root(job.network, "--network")
 
 
@@ -112,7 +115,7 @@ def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
     out_dir = site_folder(job.out, scenario.name)
     step_length_s(job.step_frames, scenario.fps)  # fail early on an impossible step
     recording = read_recording(scenario, job.data)
-    framed = network_for(scenario, recording, job.network)
+    framed = job_network(scenario, recording, network=job.network, out=job.out)
     built = framed.built
     log.info("replay %s (%s): %s on %s (%s georeference, %s frame)", scenario.name, job.mode,
              recording.label, built.net_file, framed.entry["source"],
