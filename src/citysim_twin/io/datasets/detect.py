@@ -1,0 +1,53 @@
+"""Which dataset a file or folder is, from its file names and headers (nothing is parsed).
+
+:func:`detect_format` answers ``interaction``, ``highd``, ``ind``, ``round``, ``exid``, ``sind``,
+``ngsim`` or None (not one of these — e.g. a CitySim folder, which the CitySim reader takes).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from citysim_twin.io.datasets.common import header_of
+from citysim_twin.io.datasets.levelx import recordings_in, variant_of
+
+NGSIM_KEYS = {"Vehicle_ID", "Frame_ID", "Local_X", "Local_Y"}
+INTERACTION_KEYS = {"track_id", "frame_id", "timestamp_ms", "agent_type", "psi_rad"}
+SIND_KEYS = {"track_id", "frame_id", "timestamp_ms", "agent_type", "yaw_rad"}
+
+
+def _file_format(p: Path) -> str | None:
+    name = p.name
+    if name.startswith("._") or not name.lower().endswith(".csv"):
+        return None
+    if name.endswith("_tracks.csv") and name[:-len("_tracks.csv")].isdigit():
+        return variant_of(p)
+    header = set(header_of(p))
+    if name.startswith("vehicle_tracks_") and INTERACTION_KEYS <= header:
+        return "interaction"
+    if name == "Veh_smoothed_tracks.csv" and SIND_KEYS <= header:
+        return "sind"
+    if NGSIM_KEYS <= header:
+        return "ngsim"
+    return None
+
+
+def detect_format(path: str | Path) -> str | None:
+    """The dataset format of ``path`` (a recording file or folder), or None."""
+    p = Path(path)
+    if p.is_file():
+        return _file_format(p)
+    if not p.is_dir():
+        return None
+    if (p / "Veh_smoothed_tracks.csv").is_file():
+        return _file_format(p / "Veh_smoothed_tracks.csv")
+    levelx = recordings_in(p)
+    if levelx:
+        return variant_of(levelx[0][1])
+    vehicle = sorted(p.glob("vehicle_tracks_*.csv"))
+    if vehicle:
+        return _file_format(vehicle[0])
+    csvs = [q for q in sorted(p.glob("*.csv")) if not q.name.startswith("._")]
+    if len(csvs) == 1:
+        return _file_format(csvs[0])
+    return None

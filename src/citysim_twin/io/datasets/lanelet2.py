@@ -1,0 +1,143 @@
+"""Lanelet2 maps (``.osm``) → lane polygons in a dataset's local metric frame.
+
+A Lanelet2 map is OSM XML: nodes (WGS84 ``lat``/``lon``, sometimes ``local_x``/``local_y``
+tags in metres), ways (line strings) and relations ``type=lanelet`` with a ``left`` and a
+``right`` way member and a ``subtype`` (``road``, ``highway``, ``crosswalk``, ``walkway``…). A
+lanelet's polygon is its left bound followed by its right bound reversed. Nodes are placed in the
+local frame by their ``local_x``/``local_y`` tags when every node has them, else by projecting
+lat/lon with the dataset's projection (:class:`~.common.LocalGeoref`: CRS coordinates minus the
+local origin's). Parsing is streaming (``iterparse``); a file that is not OSM XML, a lanelet
+whose way is missing, or a map with no lanelet raise ``DataValidationError`` naming the file and
+the relation.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from citysim_twin.errors import DataValidationError, Problem, display_path
+from citysim_twin.io.datasets.common import LocalGeoref
+
+VEHICLE_SUBTYPES = ("road", "highway", "play_street", "emergency_lane", "bus_lane",
+                    "bicycle_lane", "")
+"""Lanelet subtypes kept as lanes (crosswalks and walkways are not vehicle lanes)."""
+
+
+@dataclass(frozen=True)
+class Lanelet:
+    """One lanelet: its relation id, subtype and polygon (n, 2) [m] in the local frame."""
+
+    id: int
+    subtype: str
+    polygon: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+
+    @property
+    def centreline(self) -> np.ndarray:
+        """Mid-points of the bounds resampled to the same number of points."""
+        n = max(len(self.left), len(self.right), 2)
+        return 0.5 * (_resample(self.left, n) + _resample(self.right, n))
+
+
+def _resample(line: np.ndarray, n: int) -> np.ndarray:
+    seg = np.hypot(*np.diff(line, axis=0).T)
+    s = np.r_[0.0, np.cumsum(seg)]
+    if s[-1] <= 0:
+        return np.repeat(line[:1], n, axis=0)
+    t = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(t, s, line[:, 0]), np.interp(t, s, line[:, 1])])
+
+
+def read_lanelet2(path: str | Path, projection: LocalGeoref | None, *,
+                  subtypes: tuple[str, ...] | None = VEHICLE_SUBTYPES) -> list[Lanelet]:
+    """The lanelets of a Lanelet2 map, in the local frame (file order of the relations).
+
+    ``subtypes``: keep only these (None: every lanelet)."""
+    path = Path(path)
+    source = display_path(path)
+    nodes_ll: dict[int, tuple[float, float]] = {}
+    nodes_local: dict[int, tuple[float, float]] = {}
+    ways: dict[int, list[int]] = {}
+    relations: list[tuple[int, dict[str, str], dict[str, int]]] = []
+    try:
+        for _, el in ET.iterparse(path, events=("end",)):
+            tag = el.tag
+            if tag == "node":
+                nid = int(el.get("id", "0"))
+                tags = {t.get("k"): t.get("v") for t in el.findall("tag")}
+                if el.get("lat") is not None and el.get("lon") is not None:
+                    nodes_ll[nid] = (float(el.get("lon", "nan")), float(el.get("lat", "nan")))
+                if "local_x" in tags and "local_y" in tags:
+                    nodes_local[nid] = (float(tags["local_x"] or "nan"),
+                                        float(tags["local_y"] or "nan"))
+                el.clear()
+            elif tag == "way":
+                ways[int(el.get("id", "0"))] = [int(n.get("ref", "0")) for n in el.findall("nd")]
+                el.clear()
+            elif tag == "relation":
+                tags = {t.get("k") or "": t.get("v") or "" for t in el.findall("tag")}
+                if tags.get("type") == "lanelet":
+                    members = {m.get("role") or "": int(m.get("ref", "0"))
+                               for m in el.findall("member") if m.get("type") == "way"}
+                    relations.append((int(el.get("id", "0")), tags, members))
+                el.clear()
+    except (ET.ParseError, ValueError) as exc:
+        raise DataValidationError([Problem(source, f"not a Lanelet2 OSM XML map: {exc}")]) from None
+    all_nodes = set(nodes_ll) | set(nodes_local)
+    if nodes_local and set(nodes_local) >= all_nodes:
+        coords = nodes_local
+    else:
+        if projection is None:
+            raise DataValidationError([Problem(source, "the map's nodes have lat/lon only and "
+                                               "the dataset gives no projection for them")])
+        coords = _project(nodes_ll, projection)
+    problems: list[Problem] = []
+    out: list[Lanelet] = []
+    for rid, tags, members in relations:
+        subtype = tags.get("subtype", "")
+        if subtypes is not None and subtype not in subtypes:
+            continue
+        bounds = []
+        for role in ("left", "right"):
+            wid = members.get(role)
+            refs = ways.get(wid) if wid is not None else None
+            if refs is None or any(r not in coords for r in refs) or len(refs) < 2:
+                problems.append(Problem(source, f"lanelet relation {rid}: its {role} way "
+                                        f"{wid} is missing or has missing nodes"))
+                break
+            bounds.append(np.array([coords[r] for r in refs], np.float64))
+        if len(bounds) != 2:
+            continue
+        left, right = bounds
+        # bounds run in the driving direction; a flipped bound would make a bow-tie
+        if np.hypot(*(left[0] - right[-1])) < np.hypot(*(left[0] - right[0])) and \
+                np.hypot(*(left[-1] - right[0])) < np.hypot(*(left[-1] - right[-1])):
+            right = right[::-1]
+        polygon = np.vstack([left, right[::-1]])
+        out.append(Lanelet(rid, subtype, polygon, left, right))
+    if problems:
+        raise DataValidationError(problems)
+    if not out:
+        raise DataValidationError([Problem(source, "no lanelet (relation type=lanelet with "
+                                           "left and right ways) of a vehicle subtype in the map")])
+    return out
+
+
+def _project(nodes_ll: dict[int, tuple[float, float]], projection: LocalGeoref
+             ) -> dict[int, tuple[float, float]]:
+    from pyproj import Transformer  # noqa: PLC0415 (heavy; only when a map is read)
+
+    ids = list(nodes_ll)
+    ll = np.array([nodes_ll[i] for i in ids], np.float64).reshape(-1, 2)
+    tf = Transformer.from_crs("EPSG:4326", projection.crs, always_xy=True)
+    e, n = tf.transform(ll[:, 0], ll[:, 1])
+    dx = (np.asarray(e) - projection.offset[0]) * projection.unit_m
+    dy = (np.asarray(n) - projection.offset[1]) * projection.unit_m
+    c, s = np.cos(-projection.rotation_rad), np.sin(-projection.rotation_rad)
+    x, y = c * dx - s * dy, s * dx + c * dy
+    return {i: (float(a), float(b)) for i, a, b in zip(ids, x, y)}

@@ -1,0 +1,181 @@
+"""NGSIM vehicle trajectories (FHWA; US-101, I-80, Lankershim Blvd, Peachtree St): one CSV with
+``Vehicle_ID``, ``Frame_ID``, ``Global_Time`` [ms], ``Local_X``, ``Local_Y``, ``Global_X``,
+``Global_Y``, ``v_Length``, ``v_Width``, ``v_Class``, ``v_Vel`` … (and ``Location`` in the
+combined release).
+
+Conventions as published: **feet** and ft/s, **10 Hz**; ``Local_X`` is the lateral position of
+the vehicle's **front centre** from the section's left edge (to the right of the direction of
+travel), ``Local_Y`` the longitudinal position of the front centre along travel; ``Global_X/Y``
+the same point in the state-plane CRS of the location (US survey feet): US-101 and Lankershim
+NAD83 / California zone 5 (EPSG:2229), I-80 California zone 3 (EPSG:2227), Peachtree NAD83 /
+Georgia West (EPSG:2240). ``v_Class`` 1 motorcycle, 2 automobile, 3 truck. No heading column: the
+heading comes from the motion (±0.5 s), the box centre is the front centre moved back half a
+length. The local frame (x = Local_X, y = Local_Y in metres) is right-handed with y along travel;
+its georeference is a similarity fitted from Local to Global (residual reported). The combined
+release reuses vehicle ids across time periods: a track is split where its frames jump by more
+than 1 s (new ids ``id + k·100000``); exact duplicate rows are dropped with a warning.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
+from citysim_twin.geo import fit_similarity
+from citysim_twin.io.datasets.common import (
+    DatasetRecording,
+    LocalGeoref,
+    assemble,
+    heading_from_motion,
+    read_columns,
+    wrap,
+)
+from citysim_twin.units import FT_TO_M
+
+log = logging.getLogger(__name__)
+
+US_FT_M = 1200.0 / 3937.0
+"""Metres per US survey foot (the state-plane unit)."""
+LOCATIONS: dict[str, str] = {
+    "us-101": "EPSG:2229", "lankershim": "EPSG:2229", "i-80": "EPSG:2227",
+    "peachtree": "EPSG:2240",
+}
+"""NGSIM location → state-plane CRS of its Global_X/Global_Y."""
+KINDS = {"us-101": "freeway", "i-80": "freeway", "lankershim": "intersection",
+         "peachtree": "intersection"}
+CLASSES = {1: "motorcycle", 2: "car", 3: "truck"}
+FPS = 10.0
+COLUMNS = {"Vehicle_ID": "int64", "Frame_ID": "int64", "Local_X": "float64", "Local_Y": "float64",
+           "v_Length": "float64", "v_Width": "float64", "v_Class": "int64", "v_Vel": "float64"}
+OPTIONAL = {"Global_X": "float64", "Global_Y": "float64", "Global_Time": "int64",
+            "Location": "string"}
+SPLIT_STRIDE = 100_000
+HEADING_LAG = 5  # samples each side (0.5 s at 10 Hz)
+
+
+def location_from(text: str) -> str | None:
+    """The NGSIM location named in a file/folder name or a ``Location`` value."""
+    t = text.lower().replace("_", "-").replace(" ", "-")
+    for key, names in (("us-101", ("us-101", "us101", "101")), ("i-80", ("i-80", "i80")),
+                       ("lankershim", ("lankershim",)), ("peachtree", ("peachtree",))):
+        if any(n in t for n in names):
+            return key
+    return None
+
+
+def location_from_global(gx: float) -> str | None:
+    """The state plane's easting range tells California zone 5 / zone 3 / Georgia West."""
+    if gx > 6.3e6:
+        return "us-101"
+    if gx > 5.5e6:
+        return "i-80"
+    if 1.5e6 < gx < 3.5e6:
+        return "peachtree"
+    return None
+
+
+def read_ngsim(path: Path, *, location: str | None = None) -> DatasetRecording:
+    """One NGSIM CSV (or the only ``*.csv`` of a folder) → :class:`DatasetRecording`; with
+    several locations in the file, ``location`` (else the one with most rows)."""
+    path = Path(path)
+    if path.is_dir():
+        found = [p for p in sorted(path.glob("*.csv")) if not p.name.startswith("._")]
+        if len(found) != 1:
+            raise UserInputError(f"{display_path(path)}: expected one NGSIM .csv, found "
+                                 f"{len(found)}; give the file")
+        path = found[0]
+    source = display_path(path)
+    c = read_columns(path, COLUMNS, optional=OPTIONAL, what="NGSIM trajectory")
+    problems: list[str] = []
+    if "Location" in c:
+        locs = np.array([str(v).lower() for v in c["Location"]], dtype=object)
+        names, counts = np.unique(locs, return_counts=True)
+        want = location or (str(names[np.argmax(counts)]) if len(names) else None)
+        if len(names) > 1:
+            problems.append(f"{source}: {len(names)} locations in the file ({', '.join(names)}); "
+                            f"read {want}")
+            keep = locs == want
+            c = {k: a[keep] for k, a in c.items()}
+        loc = location_from(want or "") or location
+    else:
+        loc = location or location_from(" ".join(p.name for p in [path, *path.parents][:3]))
+        if loc is None and "Global_X" in c and len(c["Global_X"]):
+            loc = location_from_global(float(np.nanmedian(c["Global_X"])))
+    n_in = len(c["Vehicle_ID"])
+    # the clock: Global_Time (ms) when present (Frame_ID restarts per period), else Frame_ID
+    if "Global_Time" in c:
+        gt = c["Global_Time"]
+        frame = np.rint((gt - gt.min()) / 100.0).astype(np.int64) if n_in else gt
+    else:
+        frame = c["Frame_ID"] - (c["Frame_ID"].min() if n_in else 0)
+    vid = c["Vehicle_ID"]
+    order = np.lexsort((frame, vid))
+    c = {k: a[order] for k, a in c.items()}
+    vid, frame = vid[order], frame[order]
+    same = np.r_[False, (vid[1:] == vid[:-1]) & (frame[1:] == frame[:-1])]
+    if same.any():
+        problems.append(f"{source}: {int(same.sum())} duplicate (Vehicle_ID, time) rows dropped")
+        keep = ~same
+        c = {k: a[keep] for k, a in c.items()}
+        vid, frame = vid[keep], frame[keep]
+    jump = np.r_[False, (vid[1:] == vid[:-1]) & (frame[1:] - frame[:-1] > FPS)]
+    piece = np.cumsum(jump)
+    piece -= np.maximum.accumulate(np.where(np.r_[True, vid[1:] != vid[:-1]], piece, 0))
+    if jump.any():
+        problems.append(f"{source}: {int(jump.sum())} vehicle id(s) reused after a gap > 1 s "
+                        f"(split into new ids + k*{SPLIT_STRIDE})")
+    car = vid + piece * SPLIT_STRIDE
+    if jump.any():
+        order = np.lexsort((frame, car))
+        c = {k: a[order] for k, a in c.items()}
+        car, frame = car[order], frame[order]
+    fx, fy = c["Local_X"] * FT_TO_M, c["Local_Y"] * FT_TO_M
+    length = c["v_Length"] * FT_TO_M
+    width = c["v_Width"] * FT_TO_M
+    bad = ~((length > 0) & (width > 0) & np.isfinite(fx) & np.isfinite(fy))
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0]) + 1
+        raise DataValidationError([Problem(source, f"{int(bad.sum())} row(s) with a missing or "
+                                           "non-positive v_Length/v_Width or Local_X/Y",
+                                           row=row)])
+    heading = heading_from_motion(car, fx, fy, lag=HEADING_LAG, min_step_m=0.3)
+    heading = np.where(np.isnan(heading), math.pi / 2, heading)  # never moved: along +y
+    x = fx - 0.5 * length * np.cos(heading)
+    y = fy - 0.5 * length * np.sin(heading)
+    vclass = np.array([CLASSES.get(int(k), "car") for k in c["v_Class"]], dtype=object)
+    tracks = assemble(frame=frame, car_id=car, x=x, y=y, heading=wrap(heading),
+                      speed=c["v_Vel"] * FT_TO_M, length=length, width=width, vclass=vclass,
+                      fps=FPS, source=source)
+    rec = DatasetRecording("ngsim", f"ngsim_{(loc or 'site').replace('-', '')}", tracks, FPS,
+                           [path], n_in, kind=KINDS.get(loc or "", "freeway"), problems=problems)
+    rec.meta = {"location": loc}
+    if loc in LOCATIONS and "Global_X" in c and "Global_Y" in c:
+        rec.georef = fit_state_plane(fx, fy, c["Global_X"], c["Global_Y"], LOCATIONS[loc])
+    elif loc is None:
+        problems.append(f"{source}: location unknown (no Location column, name or state-plane "
+                        "range): no georeference")
+    return rec
+
+
+def fit_state_plane(x_m: np.ndarray, y_m: np.ndarray, gx: np.ndarray, gy: np.ndarray,
+                    crs: str, sample: int = 20000) -> LocalGeoref:
+    """Similarity local metres → state plane (US ft) fitted on up to ``sample`` rows."""
+    ok = np.isfinite(gx) & np.isfinite(gy)
+    idx = np.flatnonzero(ok)
+    if len(idx) > sample:
+        idx = idx[np.linspace(0, len(idx) - 1, sample).astype(int)]
+    src = np.column_stack([x_m[idx] / US_FT_M, y_m[idx] / US_FT_M])
+    dst = np.column_stack([gx[idx], gy[idx]])
+    scale, rot, (tx, ty) = fit_similarity(src, dst)
+    c, s = math.cos(rot), math.sin(rot)
+    pred = scale * (src @ np.array([[c, s], [-s, c]])) + np.array([tx, ty])
+    rms = float(np.sqrt(np.mean(np.sum((pred - dst) ** 2, axis=1)))) * US_FT_M if len(idx) else None
+    if abs(scale - 1.0) > 0.01:
+        log.warning("NGSIM Local→Global fit has scale %.4f (expected 1)", scale)
+    return LocalGeoref(crs, (float(tx), float(ty)), rotation_rad=float(rot), unit_m=US_FT_M,
+                       source=f"similarity fitted Local_X/Y → Global_X/Y ({crs}); scale "
+                       f"{scale:.5f}", rms_m=rms)
