@@ -49,6 +49,7 @@ LAYERS: dict[str, int] = {
     "tracks": 3, "scenario": 3,
     "io": 4, "sumo": 4,
     "network": 5,
+    "lane_inference": 5,  # lanes inferred from trajectories (no import of network)
     "synth": 6, "replay": 6, "safety": 6, "export": 6,
     "signal_inference": 6,  # signals inferred from trajectories (uses network's compass)
     "calibration": 7, "cosim": 7, "plots": 7,

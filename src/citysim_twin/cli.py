@@ -26,6 +26,7 @@ from citysim_twin.commands import (
     cosim,
     export,
     info,
+    lanes,
     plot,
     replay,
     report,
@@ -40,7 +41,7 @@ from citysim_twin.errors import CitySimTwinError
 log = logging.getLogger("citysim_twin")
 
 COMMANDS = (sites, info, build, synthesize, replay, conflicts, calibrate, export, cosim,
-            plot, report, signals)
+            plot, report, signals, lanes)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -23,6 +23,12 @@ from citysim_twin.pipeline.cosim import CosimJob, CosimResult, cosim
 from citysim_twin.pipeline.export import ExportJob, ExportJobResult, export
 from citysim_twin.pipeline.georef import RecordingRead, network_for, read_recording
 from citysim_twin.pipeline.info import InfoJob, SitesResult, info, sites
+from citysim_twin.pipeline.lanes import (
+    LanesInferJob,
+    LanesInferResult,
+    infer_site_lanes,
+    site_with_lanes,
+)
 from citysim_twin.pipeline.plot import PlotJob, PlotResult, plot
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.pipeline.replay import ReplayJob, ReplayResult, replay
@@ -39,4 +45,5 @@ __all__ = [
     "synthesize",
     "PlotJob", "PlotResult", "ReportJob", "ReportResult", "plot", "report",
     "SignalsInferJob", "SignalsInferResult", "infer_signals",
+    "LanesInferJob", "LanesInferResult", "infer_site_lanes", "site_with_lanes",
 ]

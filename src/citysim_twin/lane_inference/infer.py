@@ -1,0 +1,464 @@
+"""Lanes from trajectories: junction areas, strips along reference paths, lateral peaks.
+
+1. **Moving samples.** Tracks are thinned to ``sample_dt_s``; each sample's travel direction is
+   its displacement over ± ``direction_window_s`` (not the box heading), and a sample counts only
+   when that displacement shows at least ``min_speed_ms``: parked, queued and creeping vehicles
+   add nothing. Each sample weighs the distance it stands for [m], so a slow vehicle counts as
+   much as a fast one per metre of road.
+2. **Junction areas** (:mod:`citysim_twin.lane_inference.junctions`): cells where travel
+   directions disperse (crossing and turning traffic), found on the doubled angle so that
+   opposite directions on a two-way road do not count.
+3. **Strips.** Outside junctions, the longest remaining vehicle path (smoothed) becomes a
+   reference curve; every remaining sample within ``strip_halfwidth_m`` of it that travels
+   along it gets its arc length ``s`` and signed lateral offset ``d`` on it and leaves the pool.
+   Repeat until no path of ``min_reference_m`` remains. Curved ramps and channels get their own
+   curved reference; lane changes only smear the lateral profile.
+4. **Lanes in a strip.** Stations of ``station_m`` along ``s``; in each, the weighted lateral
+   profile (bins of ``bin_m``) is smoothed and its peaks taken (at least ``min_vehicles`` vehicles'
+   worth, at least ``min_lane_spacing_m`` apart), each refined to the weighted mean of the samples
+   within ± 1 m. Peaks are linked along ``s`` into lanes; a lane's width is the median spacing to
+   its neighbouring lanes' peaks (both sides averaged), its centre-line the smoothed peak offsets
+   carried back to the plane.
+5. **Clean-up.** Lane pieces that continue one another across strips are joined, lanes that
+   duplicate another are dropped, lanes shorter than ``min_lane_length_m`` are dropped; lanes
+   without a neighbour take the median width of those with one.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy.signal import find_peaks
+from scipy.spatial import cKDTree
+
+from citysim_twin.errors import UserInputError
+from citysim_twin.lane_inference.geometry import (
+    arc_length,
+    left_normals,
+    mean_heading,
+    resample,
+    smooth,
+    tangents,
+    wrap,
+)
+from citysim_twin.lane_inference.junctions import JunctionMask, junction_mask
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LaneSettings:
+    """Parameters of the lane inference (lengths [m], speeds [m/s], times [s])."""
+
+    sample_dt_s: float = 0.2
+    direction_window_s: float = 0.6
+    min_speed_ms: float = 1.5
+    junction_cell_m: float = 2.0
+    junction_coherence: float = 0.85
+    min_reference_m: float = 25.0
+    strip_halfwidth_m: float = 22.0
+    strip_heading_deg: float = 30.0
+    station_m: float = 4.0
+    bin_m: float = 0.1
+    min_lane_spacing_m: float = 2.4
+    max_lane_spacing_m: float = 5.2
+    min_vehicles: int = 3
+    min_lane_length_m: float = 15.0
+    default_width_m: float = 3.6
+
+    def describe(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class Samples:
+    """Thinned moving samples, sorted by (track, time): position [m], direction [rad], weight
+    [m], time [s], segment, track id, and the index of the row they came from."""
+
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    w: np.ndarray
+    t: np.ndarray
+    segment: np.ndarray
+    track: np.ndarray
+    row: np.ndarray
+
+
+@dataclass
+class InferredLane:
+    """One travelled lane: centre-line (n, 2) [m, site frame] in the travel direction, width [m],
+    heading [rad] (mean travel direction), length [m], support and role."""
+
+    centreline_m: np.ndarray
+    width_m: float
+    heading_rad: float
+    length_m: float
+    vehicles: int = 0
+    rows: int = 0
+    role: str = "mainline"
+    strip: int = -1
+
+    def describe(self, index: int) -> dict:
+        return {
+            "lane": index, "role": self.role, "width_m": round(float(self.width_m), 3),
+            "heading_deg": round(float(np.degrees(self.heading_rad)), 2),
+            "length_m": round(float(self.length_m), 2), "vehicles": int(self.vehicles),
+            "rows": int(self.rows),
+        }
+
+
+@dataclass
+class InferredLanes:
+    """What :func:`infer_lanes` found. ``lanes`` (index = lane number = polygon index),
+    ``junctions`` (junction-area polygons [m]), ``polygons_px`` (the CitySim layout: lanes then
+    junction areas, int32 (N, 1, 2) contours) once :func:`attach_pixels` ran, ``movements``
+    once :func:`citysim_twin.lane_inference.movements.movements` ran."""
+
+    lanes: list[InferredLane]
+    junctions: list[np.ndarray]
+    mask: JunctionMask
+    samples: Samples
+    settings: LaneSettings
+    polygons_px: list[np.ndarray] = field(default_factory=list)
+    movements: list = field(default_factory=list)
+
+    def polygons_m(self) -> list[np.ndarray]:
+        """Lane strips [m] (lanes only, in lane order)."""
+        from_lane = [lane_polygon(lane) for lane in self.lanes]
+        return from_lane
+
+
+def lane_polygon(lane: InferredLane) -> np.ndarray:
+    """The lane's strip polygon [m]: its centre-line offset by ± width / 2."""
+    c = lane.centreline_m
+    n = left_normals(c)
+    return np.vstack([c - n * lane.width_m / 2, (c + n * lane.width_m / 2)[::-1]])
+
+
+def moving_samples(tracks: pd.DataFrame, settings: LaneSettings, source: str) -> Samples:
+    """The thinned moving samples of a canonical track table (see the module docstring)."""
+    if tracks.empty:
+        raise UserInputError(f"{source}: no vehicles: nothing to infer lanes from")
+    fps = float(tracks.attrs.get("fps") or 0.0)
+    frame = tracks["frame"].to_numpy(np.int64)
+    if fps <= 0:
+        dt = np.diff(tracks["t"].to_numpy())
+        df = np.diff(frame)
+        ok = (df > 0) & (dt > 0)
+        fps = float(np.median(df[ok] / dt[ok])) if ok.any() else 30.0
+    step = max(1, int(round(fps * settings.sample_dt_s)))
+    keep = np.flatnonzero(frame % step == 0)
+    seg = tracks["segment"].to_numpy()[keep]
+    tid = tracks["track_id"].to_numpy()[keep]
+    x = tracks["x"].to_numpy(np.float64)[keep]
+    y = tracks["y"].to_numpy(np.float64)[keep]
+    t = tracks["t"].to_numpy(np.float64)[keep]
+    n = len(keep)
+    if n == 0:
+        raise UserInputError(f"{source}: no vehicles: nothing to infer lanes from")
+    new = np.r_[True, (tid[1:] != tid[:-1]) | (seg[1:] != seg[:-1])]
+    start = np.maximum.accumulate(np.where(new, np.arange(n), 0))
+    end_flag = np.r_[new[1:], True]
+    end = np.minimum.accumulate(np.where(end_flag, np.arange(n), n - 1)[::-1])[::-1]
+    k = max(1, int(round(settings.direction_window_s / settings.sample_dt_s)))
+    idx = np.arange(n)
+    j1 = np.maximum(idx - k, start)
+    j2 = np.minimum(idx + k, end)
+    dx = x[j2] - x[j1]
+    dy = y[j2] - y[j1]
+    span = t[j2] - t[j1]
+    disp = np.hypot(dx, dy)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        speed = np.where(span > 0, disp / span, 0.0)
+        w = np.where(j2 > j1, disp / (j2 - j1), 0.0)
+    moving = (speed >= settings.min_speed_ms) & (span > 0) & np.isfinite(x) & np.isfinite(y)
+    if not moving.any():
+        raise UserInputError(f"{source}: no moving vehicles (none faster than "
+                             f"{settings.min_speed_ms:g} m/s): nothing to infer lanes from")
+    m = np.flatnonzero(moving)
+    return Samples(x[m], y[m], np.arctan2(dy[m], dx[m]), w[m], t[m], seg[m], tid[m], keep[m])
+
+
+@dataclass
+class Strip:
+    """A reference curve (dense, 0.5 m) and the samples projected on it."""
+
+    ref: np.ndarray
+    normal: np.ndarray
+    s: np.ndarray
+    d: np.ndarray
+    w: np.ndarray
+    members: np.ndarray  # sample indices
+
+
+def _pieces(smp: Samples, keep: np.ndarray, max_gap_s: float = 1.5) -> np.ndarray:
+    """Piece id of each kept sample: runs of one track without a time gap > ``max_gap_s``."""
+    idx = np.flatnonzero(keep)
+    pid = np.full(len(smp.x), -1, np.int64)
+    if idx.size == 0:
+        return pid
+    tr = smp.track[idx]
+    sg = smp.segment[idx]
+    tt = smp.t[idx]
+    new = np.r_[True, (tr[1:] != tr[:-1]) | (sg[1:] != sg[:-1]) | (np.diff(tt) > max_gap_s)]
+    pid[idx] = np.cumsum(new) - 1
+    return pid
+
+
+def _reference(smp: Samples, members: np.ndarray) -> np.ndarray | None:
+    """A smoothed reference curve (0.5 m spacing) through one piece's samples."""
+    xy = np.column_stack([smp.x[members], smp.y[members]])
+    if len(xy) < 3:
+        return None
+    xy = resample(xy, 1.0)
+    if len(xy) < 5:
+        return None
+    xy = smooth(xy, 5.0)
+    return resample(xy, 0.5)
+
+
+def build_strips(smp: Samples, outside: np.ndarray, settings: LaneSettings) -> list[Strip]:
+    """Greedy strips over the samples outside junction areas (module docstring, step 3)."""
+    pid = _pieces(smp, outside)
+    n_pieces = int(pid.max()) + 1 if (pid >= 0).any() else 0
+    remaining = pid >= 0
+    order_idx = np.argsort(pid, kind="stable")
+    order_idx = order_idx[pid[order_idx] >= 0]
+    bounds = np.searchsorted(pid[order_idx], np.arange(n_pieces + 1))
+    xy_all = np.column_stack([smp.x, smp.y])
+    cos_max = np.cos(np.radians(settings.strip_heading_deg))
+    strips: list[Strip] = []
+    dead = np.zeros(n_pieces, bool)
+    while True:
+        rem = remaining.copy()
+        rem_len = np.bincount(pid[rem], smp.w[rem], minlength=n_pieces)
+        rem_len[dead] = 0
+        best = int(np.argmax(rem_len)) if n_pieces else -1
+        if best < 0 or rem_len[best] < settings.min_reference_m:
+            break
+        members = order_idx[bounds[best]:bounds[best + 1]]
+        dead[best] = True
+        ref = _reference(smp, members)
+        if ref is None:
+            remaining[members] = False
+            continue
+        tang = tangents(ref)
+        lo = ref.min(axis=0) - settings.strip_halfwidth_m
+        hi = ref.max(axis=0) + settings.strip_halfwidth_m
+        cand = np.flatnonzero(remaining & (smp.x >= lo[0]) & (smp.x <= hi[0])
+                              & (smp.y >= lo[1]) & (smp.y <= hi[1]))
+        tree = cKDTree(ref)
+        dist, near = tree.query(xy_all[cand], distance_upper_bound=settings.strip_halfwidth_m)
+        ok = np.isfinite(dist)
+        cand, near = cand[ok], near[ok]
+        rel = xy_all[cand] - ref[near]
+        along = (rel * tang[near]).sum(axis=1)
+        nrm = np.column_stack([-tang[near, 1], tang[near, 0]])
+        lat = (rel * nrm).sum(axis=1)
+        ht = np.arctan2(tang[near, 1], tang[near, 0])
+        agree = np.cos(smp.theta[cand] - ht) >= cos_max
+        inside = (np.abs(along) <= 0.5) & agree & (np.abs(lat) <= settings.strip_halfwidth_m)
+        cand, near, along, lat = cand[inside], near[inside], along[inside], lat[inside]
+        remaining[members] = False
+        remaining[cand] = False
+        if cand.size < 10:
+            continue
+        s = near * 0.5 + along
+        strips.append(Strip(ref, left_normals(ref), s, lat, smp.w[cand], cand))
+    return strips
+
+
+@dataclass
+class _Track:
+    stations: list[int] = field(default_factory=list)
+    d: list[float] = field(default_factory=list)
+    widths: list[float] = field(default_factory=list)
+
+
+def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
+                 index: int) -> list[InferredLane]:
+    """Lanes of one strip (module docstring, step 4)."""
+    st = settings.station_m
+    b = settings.bin_m
+    half = settings.strip_halfwidth_m
+    nst = int(np.floor(strip.s.max() / st)) + 1
+    nb = int(np.ceil(2 * half / b)) + 1
+    si = np.clip((strip.s / st).astype(np.int64), 0, nst - 1)
+    di = np.clip(np.round((strip.d + half) / b).astype(np.int64), 0, nb - 1)
+    hist = np.bincount(si * nb + di, strip.w, minlength=nst * nb).reshape(nst, nb)
+    sm = smooth(smooth(hist.T, 2.5).T, 0.0)
+    sm = smooth(sm, 1.0)
+    # a lane of min_vehicles vehicles: each adds `st` metres per station over ~0.45 m laterally
+    h_min = settings.min_vehicles * st * b / (np.sqrt(2 * np.pi) * 0.45) * 0.6
+    dist_bins = max(1, int(settings.min_lane_spacing_m / b))
+    win = int(round(1.0 / b))
+    centres = np.arange(nb) * b - half
+    peaks_at: list[list[tuple[float, float]]] = []
+    for k in range(nst):
+        prof = sm[k]
+        found, props = find_peaks(prof, height=h_min, distance=dist_bins)
+        out = []
+        for p in found:
+            lo, hi = max(0, p - win), min(nb, p + win + 1)
+            wsum = hist[k, lo:hi].sum()
+            dc = float((hist[k, lo:hi] * centres[lo:hi]).sum() / wsum) if wsum > 0 else centres[p]
+            out.append((dc, float(prof[p])))
+        peaks_at.append(sorted(out))
+    # link peaks along s
+    active: list[_Track] = []
+    done: list[_Track] = []
+    for k, peaks in enumerate(peaks_at):
+        ds = [p[0] for p in peaks]
+        widths = []
+        for j, dj in enumerate(ds):
+            sp = [abs(ds[i] - dj) for i in (j - 1, j + 1) if 0 <= i < len(ds)]
+            sp = [v for v in sp if settings.min_lane_spacing_m <= v <= settings.max_lane_spacing_m]
+            widths.append(float(np.mean(sp)) if sp else np.nan)
+        used = set()
+        pairs = sorted(((abs(tr.d[-1] - dj), ti, j) for ti, tr in enumerate(active)
+                        for j, dj in enumerate(ds)), key=lambda v: v[0])
+        taken_tracks: set[int] = set()
+        for gap, ti, j in pairs:
+            if gap > 1.0 or ti in taken_tracks or j in used:
+                continue
+            taken_tracks.add(ti)
+            used.add(j)
+            active[ti].stations.append(k)
+            active[ti].d.append(ds[j])
+            active[ti].widths.append(widths[j])
+        for j, dj in enumerate(ds):
+            if j not in used:
+                active.append(_Track([k], [dj], [widths[j]]))
+        still: list[_Track] = []
+        for tr in active:
+            (still if k - tr.stations[-1] <= 2 else done).append(tr)
+        active = still
+    done += active
+    lanes = []
+    for tr in done:
+        if len(tr.stations) < 2:
+            continue
+        stations = np.asarray(tr.stations, float)
+        dvals = np.asarray(tr.d, float)
+        # extent: the samples near this lane's offsets in its stations
+        s_lo = (stations[0]) * st
+        s_hi = (stations[-1] + 1) * st
+        if s_hi - s_lo < settings.min_lane_length_m:
+            continue
+        sc = (stations + 0.5) * st
+        dsm = smooth(dvals, 1.5)
+        q = np.arange(s_lo, s_hi + 1e-9, 1.0)
+        q = q[q <= (len(strip.ref) - 1) * 0.5]
+        if q.size < 2:
+            continue
+        dq = np.interp(q, sc, dsm)
+        ri = np.clip(q / 0.5, 0, len(strip.ref) - 1)
+        rx = np.interp(ri, np.arange(len(strip.ref)), strip.ref[:, 0])
+        ry = np.interp(ri, np.arange(len(strip.ref)), strip.ref[:, 1])
+        nx = np.interp(ri, np.arange(len(strip.ref)), strip.normal[:, 0])
+        ny = np.interp(ri, np.arange(len(strip.ref)), strip.normal[:, 1])
+        nn = np.hypot(nx, ny)
+        centre = np.column_stack([rx + dq * nx / nn, ry + dq * ny / nn])
+        centre = resample(centre, 1.0)
+        wv = np.asarray(tr.widths, float)
+        width = float(np.nanmedian(wv)) if np.isfinite(wv).any() else np.nan
+        lanes.append(InferredLane(centre, width, mean_heading(centre),
+                                  float(arc_length(centre)[-1]), strip=index))
+    return lanes
+
+
+def _join(lanes: list[InferredLane], settings: LaneSettings) -> list[InferredLane]:
+    """Join lane pieces that continue one another (end of one near the start of the other)."""
+    changed = True
+    while changed:
+        changed = False
+        for i, a in enumerate(lanes):
+            end = a.centreline_m[-1]
+            ta = tangents(a.centreline_m)[-1]
+            for j, b in enumerate(lanes):
+                if i == j:
+                    continue
+                start = b.centreline_m[0]
+                tb = tangents(b.centreline_m)[0]
+                gap = start - end
+                along = float(gap @ ta)
+                lateral = abs(float(gap @ np.array([-ta[1], ta[0]])))
+                if (-2.0 <= along <= 3 * settings.station_m and lateral <= 1.0
+                        and float(ta @ tb) >= np.cos(np.radians(15))):
+                    keep_b = b.centreline_m[(b.centreline_m - end) @ ta > 0]
+                    centre = resample(np.vstack([a.centreline_m, keep_b]), 1.0)
+                    la, lb = a.length_m, b.length_m
+                    wa = a.width_m if np.isfinite(a.width_m) else b.width_m
+                    wb = b.width_m if np.isfinite(b.width_m) else a.width_m
+                    width = (wa * la + wb * lb) / (la + lb) if np.isfinite(wa) else np.nan
+                    lanes[i] = InferredLane(centre, float(width), mean_heading(centre),
+                                            float(arc_length(centre)[-1]), strip=a.strip)
+                    del lanes[j]
+                    changed = True
+                    break
+            if changed:
+                break
+    return lanes
+
+
+def _dedupe(lanes: list[InferredLane]) -> list[InferredLane]:
+    """Drop a lane that runs within 1.2 m of a longer one for most of its length."""
+    order = sorted(range(len(lanes)), key=lambda i: -lanes[i].length_m)
+    kept: list[int] = []
+    for i in order:
+        c = lanes[i].centreline_m
+        dup = False
+        for j in kept:
+            tree = cKDTree(lanes[j].centreline_m)
+            dist, _ = tree.query(c)
+            if np.mean(dist <= 1.2) >= 0.6 and np.cos(lanes[i].heading_rad - lanes[j].heading_rad) > 0.7:
+                dup = True
+                break
+        if not dup:
+            kept.append(i)
+    return [lanes[i] for i in sorted(kept)]
+
+
+def order_lanes(lanes: list[InferredLane]) -> list[InferredLane]:
+    """A deterministic order: by rounded heading, then by position across the travel direction."""
+    def key(lane: InferredLane) -> tuple[float, float, float]:
+        h = lane.heading_rad
+        mid = lane.centreline_m[len(lane.centreline_m) // 2]
+        across = -mid[0] * np.sin(h) + mid[1] * np.cos(h)
+        return (round(float(np.degrees(wrap(h))) / 45.0), -round(float(across), 1),
+                round(float(mid[0]), 1))
+    return sorted(lanes, key=key)
+
+
+def infer_lanes(tracks: pd.DataFrame, *, settings: LaneSettings | None = None,
+                source: str = "tracks") -> InferredLanes:
+    """Lanes of a canonical track table (site frame); see the module docstring.
+
+    ``source`` names the recording in error messages. Raises :class:`UserInputError` when
+    there are no vehicles or none moving.
+    """
+    settings = settings or LaneSettings()
+    smp = moving_samples(tracks, settings, source)
+    mask = junction_mask(smp.x, smp.y, smp.theta, smp.w, cell_m=settings.junction_cell_m,
+                         coherence=settings.junction_coherence)
+    outside = ~mask.contains(smp.x, smp.y)
+    strips = build_strips(smp, outside, settings)
+    lanes: list[InferredLane] = []
+    for i, strip in enumerate(strips):
+        lanes += _strip_lanes(strip, smp, settings, i)
+    lanes = _join(lanes, settings)
+    lanes = _dedupe(lanes)
+    lanes = [lane for lane in lanes if lane.length_m >= settings.min_lane_length_m]
+    widths = np.array([lane.width_m for lane in lanes], float)
+    fill = float(np.nanmedian(widths)) if np.isfinite(widths).any() else settings.default_width_m
+    for lane in lanes:
+        if not np.isfinite(lane.width_m):
+            lane.width_m = fill
+    lanes = order_lanes(lanes)
+    log.info("%s: %d lane(s) in %d strip(s), %d junction area(s)", source, len(lanes),
+             len(strips), len(mask.polygons))
+    return InferredLanes(lanes, mask.polygons, mask, smp, settings)

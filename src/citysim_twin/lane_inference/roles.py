@@ -1,0 +1,77 @@
+"""Lane roles of inferred lanes, in the vocabulary of a scenario's ``[lanes]`` section.
+
+* **freeway**: per travel direction (lanes within 60° of one another), lanes at least
+  ``mainline_fraction`` as long as the direction's longest lane are ``mainline``; a shorter lane
+  that runs parallel to a mainline lane (mean heading within ``parallel_deg``) is ``auxiliary``,
+  any other ``ramp``;
+* **intersection**: a lane whose heading turns right by more than 45° along it is a
+  ``right_turn`` channel, every other lane an ``approach`` (in- and outbound legs alike, as in
+  the CitySim files); junction areas are ``junction``.
+
+:func:`lanes_section` turns roles into the ``[lanes]`` keys (freeway lists; intersection
+``[first, last]`` ranges, which is why intersection lanes are ordered approach, right-turn,
+junction).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from citysim_twin.lane_inference.geometry import arc_length, wrap
+from citysim_twin.lane_inference.infer import InferredLane
+
+
+def _turn(lane: InferredLane) -> float:
+    """Heading change [rad] from the first to the last 10 m of a lane (CCW > 0)."""
+    c = lane.centreline_m
+    s = arc_length(c)
+    a = c[s <= min(10.0, s[-1] / 3)]
+    b = c[s >= max(s[-1] - 10.0, 2 * s[-1] / 3)]
+    ha = np.arctan2(*(a[-1] - a[0])[::-1]) if len(a) > 1 else lane.heading_rad
+    hb = np.arctan2(*(b[-1] - b[0])[::-1]) if len(b) > 1 else lane.heading_rad
+    return float(wrap(hb - ha))
+
+
+def assign_roles(lanes: list[InferredLane], kind: str, *, mainline_fraction: float = 0.7,
+                 parallel_deg: float = 4.0) -> None:
+    """Set each lane's ``role`` in place (see the module docstring)."""
+    if kind != "freeway":
+        for lane in lanes:
+            lane.role = "right_turn" if _turn(lane) < -np.radians(45) else "approach"
+        return
+    for lane in lanes:
+        group = [o for o in lanes if np.cos(o.heading_rad - lane.heading_rad) > 0.5]
+        longest = max(o.length_m for o in group)
+        lane.role = "mainline" if lane.length_m >= mainline_fraction * longest else ""
+    for lane in lanes:
+        if lane.role:
+            continue
+        mains = [o for o in lanes if o.role == "mainline"
+                 and np.cos(o.heading_rad - lane.heading_rad) > 0.5]
+        parallel = any(abs(float(wrap(o.heading_rad - lane.heading_rad))) <= np.radians(parallel_deg)
+                       for o in mains)
+        lane.role = "auxiliary" if parallel else "ramp"
+
+
+ROLE_ORDER = {"approach": 0, "right_turn": 1}
+
+
+def lanes_section(roles: list[str], kind: str, n_junctions: int) -> dict:
+    """``[lanes]`` keys for polygons ``0 .. len(roles) - 1`` (lanes) followed by
+    ``n_junctions`` junction areas."""
+    if kind == "freeway":
+        return {
+            "mainline": [i for i, r in enumerate(roles) if r == "mainline"],
+            "auxiliary": [i for i, r in enumerate(roles) if r == "auxiliary"],
+            "ramps": [i for i, r in enumerate(roles) if r == "ramp"],
+        }
+    out: dict = {}
+    approach = [i for i, r in enumerate(roles) if r == "approach"]
+    turns = [i for i, r in enumerate(roles) if r == "right_turn"]
+    if approach:
+        out["approach"] = [approach[0], approach[-1]]
+    if turns:
+        out["right_turn_channels"] = [turns[0], turns[-1]]
+    if n_junctions:
+        out["junction_regions"] = [len(roles), len(roles) + n_junctions - 1]
+    return out
