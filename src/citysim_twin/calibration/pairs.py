@@ -117,12 +117,16 @@ class PairReport:
     pairs: int = 0
     dropped: Counter = field(default_factory=Counter)
     rows_without_lane: int = 0
+    rows: int = 0
     vehicles: int = 0
     class_source: str = ""
+    longest_candidate_s: float = 0.0
 
     def describe(self) -> dict:
         return {
             "candidates": self.candidates,
+            "longest_candidate_s": self.longest_candidate_s,
+            "rows": self.rows,
             "pairs": self.pairs,
             "dropped": dict(sorted(self.dropped.items())),
             "rows_without_lane": self.rows_without_lane,
@@ -243,6 +247,7 @@ def extract_pairs(
     fps = float(fps or tracks.attrs.get("fps", 30.0))
     report = PairReport()
     report.rows_without_lane = int((tracks["lane_id"] < 0).sum())
+    report.rows = len(tracks)
     report.vehicles = int(tracks["track_id"].nunique())
     lengths = tracks.groupby("track_id")["length"].median()
     if vehicle_class is not None:
@@ -262,6 +267,7 @@ def extract_pairs(
         by_track = {int(k): g for k, g in tracks[tracks["segment"] == seg_id].groupby("track_id")}
         for fol, lead, lane, f0, f1 in _runs(find_links(seg), options.max_frame_gap):
             report.candidates += 1
+            report.longest_candidate_s = max(report.longest_candidate_s, (f1 - f0) / fps)
             if f1 - f0 < min_frames:
                 report.dropped["shorter_than_min_duration"] += 1
                 continue

@@ -223,11 +223,7 @@ def calibrate(
     )
     pairs = select_pairs(pairs, config.max_pairs, config.seed)
     if not pairs:
-        raise UserInputError(
-            f"no leader-follower pairs of at least {config.pairs.min_duration_s:g} s in the "
-            f"recording ({pair_report.candidates} candidate episodes; dropped: "
-            f"{dict(pair_report.dropped)}); try a smaller --min-duration"
-        )
+        raise UserInputError(no_pairs_message(pair_report, config.pairs, report_extra or {}))
     site_dir = Path(out_dir) / scenario.name
     checkpoint = Checkpoint(site_dir / ".checkpoint", config.key(pairs))
     run = fit_all(pairs, config, checkpoint, scheduler=scheduler, workers=workers,
@@ -242,6 +238,64 @@ def calibrate(
     write_json(write_dir / "calibration_report.json", report)
     checkpoint.remove()
     return report
+
+
+DROP_REASONS = {
+    "gap_not_positive": "the boxes overlap (gap <= 0)",
+    "gap_above_max": "the leader is farther ahead than max_gap_m",
+    "lateral_offset_above_max": "the leader is beside the follower rather than ahead",
+    "follower_stationary": "the follower never moves",
+}
+
+
+def no_pairs_message(report: PairReport, options: PairOptions, extra: dict) -> str:
+    """Why no leader–follower pair was found, the real cause first: no lane information, no
+    following episode, all too short (then --min-duration helps), or the checks they failed."""
+    where = "in the recording"
+    if report.rows and report.rows_without_lane >= report.rows:
+        why = "; ".join(extra.get("lanes", {}).get("why", [])) or (
+            "the rows have no laneId and the site no lane polygons")
+        return (f"no leader-follower pairs {where}: no lane information ({why}); give the "
+                "site's lanes (a CitySim lane .npy in the scenario's [lanes] file) or a built "
+                "network to map-match on (citysim-twin build SITE --osm FILE, then the same "
+                "--out, or --network NET)")
+    on_lane = report.rows - report.rows_without_lane
+    source = extra.get("lanes_source", "the recording's laneIds")
+    if report.candidates == 0:
+        return (f"no leader-follower pairs {where}: no following episodes ({on_lane} of "
+                f"{report.rows} rows of {report.vehicles} vehicles have a lane, from {source}, "
+                "but no vehicle ever had another directly ahead in the same lane)")
+    short = report.dropped.get("shorter_than_min_duration", 0)
+    if short == report.candidates:
+        return (f"no leader-follower pairs {where}: all {report.candidates} following episodes "
+                f"are shorter than --min-duration {options.min_duration_s:g} s (the longest "
+                f"lasts {report.longest_candidate_s:.1f} s; lanes from {source}); a smaller "
+                "--min-duration would keep some")
+    reasons = ", ".join(f"{n} {DROP_REASONS.get(k, k.replace('_', ' '))}"
+                        for k, n in sorted(report.dropped.items()))
+    return (f"no leader-follower pairs {where}: all {report.candidates} following episodes "
+            f"(lanes from {source}) failed the pair checks: {reasons}")
+
+
+AT_BOUND_FRACTION = 0.02
+"""An estimate within this fraction of its search range [-] of a bound is flagged."""
+
+
+def at_bound(estimates: dict, model: ModelSpec) -> list[dict]:
+    """Every class estimate within :data:`AT_BOUND_FRACTION` of its search range of a bound
+    (the optimiser was stopped by the bound: the value is not an estimate of the parameter)."""
+    out = []
+    for cls in sorted(estimates):
+        for p in model.params:
+            if p.name not in estimates[cls]:
+                continue
+            value = float(estimates[cls][p.name].value)
+            tol = AT_BOUND_FRACTION * (p.upper - p.lower)
+            for side, bound in (("lower", p.lower), ("upper", p.upper)):
+                if abs(value - bound) <= tol:
+                    out.append({"class": cls, "param": p.name, "value": value, "bound": side,
+                                "bound_value": bound, "unit": p.unit})
+    return out
 
 
 def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, run: FitRun,
@@ -319,6 +373,9 @@ def summarise(scenario, config, model, backend, pairs, pair_report: PairReport, 
                        "usable training pairs takes its group's pooled estimate (light = "
                        "car+suv, heavy = truck+bus), else global: see class_sources.",
         "class_sources": sources,
+        "at_bound": at_bound(estimates, model),
+        "at_bound_rule": f"estimate within {AT_BOUND_FRACTION:.0%} of the search range of a "
+                         "bound (model_spec params bounds)",
         "nrmse_train": _summary(train_parts)["objective"],
         "nrmse_val": _summary(val_parts)["objective"] if val_parts else None,
         "validation": {

@@ -30,6 +30,10 @@ def register(sub) -> None:
     p.add_argument("--min-duration", type=float, default=15.0, metavar="S",
                    help="shortest leader-follower episode [s] (default 15)")
     opt.add_out(p)
+    opt.add_network(p, metavar="NET|DIR",
+                    help="when the recording has no lanes: map-match it on this network (a "
+                    ".net.xml or build folder; default: the build in <out>/<site>/ or the "
+                    "site's cache build)")
     p.add_argument("--max-pairs", type=int, metavar="N",
                    help="calibrate a seeded random subset of N pairs")
     opt.add_seed(p, 0, "optimiser/split/bootstrap seed (default 0)")
@@ -48,12 +52,13 @@ def run(args) -> int:
         site=args.site, out=Path(args.out), data=args.data, model=args.model,
         scheduler=args.scheduler, workers=args.workers, min_duration=args.min_duration,
         max_pairs=args.max_pairs, seed=args.seed, backend=args.backend,
-        speed_weight=args.speed_weight, val_fraction=args.val_fraction,
+        speed_weight=args.speed_weight, val_fraction=args.val_fraction, network=args.network,
     )
     report = pipeline.calibrate(job).report
     site_dir = f"{args.out}/{report['site']}"
     label = "SYNTHETIC recording" if report.get("synthetic") else "recording"
     echo(f"calibrated {report['model']} on {label} {report['recording']}")
+    echo(f"lanes: {report.get('lanes_source', 'recording laneIds / lane polygons')}")
     ext = report["pair_extraction"]
     echo(f"pairs: {ext['pairs']} of {ext['candidates']} candidate episodes "
          f"(dropped: {ext['dropped']}); train {report['pairs_train']} "
@@ -62,6 +67,9 @@ def run(args) -> int:
         vals = ", ".join(f"{k}={v['value']:.3g}±{v['std_error']:.2g}"
                          for k, v in sorted(est.items()))
         echo(f"  {cls:<7} ({est[next(iter(est))]['n_pairs']} pairs): {vals}")
+    for b in report.get("at_bound", []):
+        echo(f"  AT BOUND: {b['class']} {b['param']} = {b['value']:.4g} {b['unit']} is within "
+             f"2 % of the {b['bound']} bound {b['bound_value']:g} (not an estimate)")
     if report["pairs_from_checkpoint"]:
         echo(f"resumed: {report['pairs_from_checkpoint']} pair fits taken from the checkpoint")
     val = report["nrmse_val"]

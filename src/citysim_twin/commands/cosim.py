@@ -19,7 +19,8 @@ def register(sub) -> None:
         "co-simulation protocol (docs/cosim_protocol.md). Poses are in the local frame of the "
         "exported USD/OpenDRIVE base map (or WGS84). Outputs: <out>/<site>/cosim/.",
     )
-    opt.add_site(p, help="site name (see `citysim-twin sites`) or scenario .toml")
+    opt.add_site(p, help="site name (see `citysim-twin sites`), scenario .toml, or the NAME of a "
+                 "plain `build --osm FILE --name NAME` in --out (flows)")
     p.add_argument(
         "--mode",
         choices=("exact", "model", "hybrid", "flows"),
@@ -37,8 +38,10 @@ def register(sub) -> None:
                    "<out>/<site>/cosim/token)")
     opt.add_out(p, help="output folder (default ./out)")
     opt.add_data(p, help="CitySim recording folder", type=Path, default=None)
-    opt.add_network(p, help="use this SUMO .net.xml instead", type=Path, default=None,
-                    metavar="NET")
+    opt.add_network(p, help="run on this network: a SUMO .net.xml or a `citysim-twin build` "
+                    "folder, in its own projection and offset (default: the build in "
+                    "<out>/<site>/ of a site without lane polygons, else the cache build)",
+                    type=Path, default=None, metavar="NET|DIR")
     p.add_argument("--step-length", type=float, default=None,
                    help="step [s] (default: the replay clock, 0.1 s)")
     p.add_argument("--begin", type=float, default=0.0, help="simulation start time [s]")

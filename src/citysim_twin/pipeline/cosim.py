@@ -1,7 +1,11 @@
 """The ``cosim`` job: one lockstep SUMO co-simulation served to one external client.
 
-Recipe: check the options → read the recording (replay modes) → network in its fitted frame
-(or the given ``.net.xml``) → :func:`citysim_twin.cosim.run.run_cosim` until the client leaves.
+Recipe: check the options → read the recording (replay modes) → the network
+(:func:`citysim_twin.pipeline.georef.job_network`: a given ``.net.xml`` or build folder, the
+build in ``<out>/<site>/``, or the cache build in the recording's fitted frame) in the net's own
+projection and offset → :func:`citysim_twin.cosim.run.run_cosim` until the client leaves. The
+site may be a bundled name, a scenario ``.toml`` or the name of a plain OSM build in ``<out>/``
+(or any name with ``--network``: flows only).
 """
 
 from __future__ import annotations
@@ -18,13 +22,12 @@ from citysim_twin.cosim.run import (
     REPLAY_MODES,
     CosimSettings,
     built_site_network,
-    network_from_file,
     run_cosim,
 )
 from citysim_twin.cosim.server import ServerOptions
 from citysim_twin.errors import UserInputError
-from citysim_twin.pipeline.common import JobResult, load_site, site_folder
-from citysim_twin.pipeline.georef import network_for, read_recording, recording_entry
+from citysim_twin.pipeline.common import JobResult, load_site_or_net, needs_scenario, site_folder
+from citysim_twin.pipeline.georef import job_network, read_recording
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +96,7 @@ def cosim(job: CosimJob,
     """Run the co-simulation until its client leaves; ``on_listening(host, port, site name)`` is
     called once the server is bound (clients may connect from then on)."""
     job.check()
-    scenario = load_site(job.site)
+    scenario = load_site_or_net(job.site, job.out, job.network)
     out_dir = site_folder(job.out, scenario.name) / "cosim"
     settings = CosimSettings(
         mode=job.mode, step_length=job.step_length, begin=job.begin, seed=job.seed,
@@ -106,17 +109,13 @@ def cosim(job: CosimJob,
         step_timeout_s=job.step_timeout, accept_timeout_s=job.accept_timeout,
         max_steps=job.max_steps, token=token,
     )
+    if job.mode in REPLAY_MODES:
+        needs_scenario(scenario, f"cosim --mode {job.mode} (a replayed recording)")
     recording = read_recording(scenario, job.data) if job.mode in REPLAY_MODES else None
-    if job.network is not None:
-        network = network_from_file(scenario, job.network,
-                                    recording.georef if recording else None)
-        entry = (recording_entry(recording) if recording else
-                 network.georef.describe() | {"source": "scenario estimate"})
-    else:
-        framed = network_for(scenario, recording)
-        network, entry = built_site_network(framed.built), framed.entry
-    log.info("cosim %s (%s): %s (%s georeference)", scenario.name, job.mode, network.net_file,
-             entry["source"])
+    framed = job_network(scenario, recording, network=job.network, out=job.out)
+    network, entry = built_site_network(framed.built), framed.entry
+    log.info("cosim %s (%s): %s (%s georeference, projection %s)", scenario.name, job.mode,
+             network.net_file, entry["source"], network.georef.proj4)
     token_file = write_token_file(out_dir, token)
     if origin == "generated":  # printed once; a token the user chose is not echoed
         log.info("cosim client token: %s (also in %s; clients send it in hello)", token,

@@ -17,16 +17,16 @@ from citysim_twin.export.pipeline import (
     FORMATS,
     export_network,
 )
-from citysim_twin.geo import Georeference
 from citysim_twin.io.citysim import read_tracks
-from citysim_twin.pipeline.common import JobResult, check_name, check_out_root, load_site, site_folder
-from citysim_twin.pipeline.georef import (
-    SCENARIO_ESTIMATE,
-    RecordingRead,
-    network_for,
-    recording_entry,
+from citysim_twin.pipeline.common import (
+    JobResult,
+    check_out_root,
+    load_site_or_net,
+    needs_scenario,
+    site_folder,
 )
-from citysim_twin.scenario import Scenario, load_scenario
+from citysim_twin.pipeline.georef import RecordingRead, job_network
+from citysim_twin.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -36,10 +36,12 @@ FORMAT_CHOICES = FORMATS + ("usda", "all")
 
 @dataclass(frozen=True)
 class ExportJob:
-    """``site`` (bundled name or .toml; with ``network``: any name); ``formats`` (see
-    :data:`FORMAT_CHOICES`; the USD base map is always written); ``tracks``: a CitySim
-    file/folder (or ``sample``, the bundled sample) to animate; ``network``: this ``.net.xml``
-    instead of the site's build; ``osm``: building footprints (default: the network's own
+    """``site`` (bundled name or .toml, the name of a plain OSM build in ``out``; with
+    ``network``: any name); ``formats`` (see :data:`FORMAT_CHOICES`; the USD base map is always
+    written); ``tracks``: a CitySim file/folder (or ``sample``, the bundled sample) to animate;
+    ``network``: this ``.net.xml`` or build folder instead of the site's build (default: the
+    build in ``out/<site>/`` of a site without lane polygons, else the cache build), in the
+    net's own projection and offset; ``osm``: building footprints (default: the network's own
     extract); tiling ``tile_size`` [m] / ``tile_threshold`` [triangles]; outputs in
     ``out/<name>/``."""
 
@@ -87,32 +89,13 @@ def export(job: ExportJob) -> ExportJobResult:
     chosen: set[str] = set()
     for f in formats:
         chosen |= set(FORMATS) if f == "all" else {"usd" if f == "usda" else f}
-    scenario: Scenario | None
-    recording = None
-    if job.network:
-        net_file = Path(job.network)
-        try:
-            scenario = load_scenario(job.site)
-        except UserInputError:  # any name: a plain network without a site
-            scenario = None
-        if scenario is not None:
-            check_name(scenario.name, f"site name (of {job.site})")
-        plain = Path(job.site).stem if job.site.endswith(".toml") else job.site
-        name = scenario.name if scenario else check_name(plain, "SITE")
-        if job.tracks:
-            recording = _read_tracks(job.tracks, scenario)
-        georef: Georeference | None = (recording.georef if recording else
-                                       scenario.georef if scenario else None)
-        entry = (recording_entry(recording) if recording else
-                 georef.describe() | {"source": SCENARIO_ESTIMATE} if georef else
-                 {"source": "network projection"})
-    else:
-        scenario = load_site(job.site)
-        if job.tracks:
-            recording = _read_tracks(job.tracks, scenario)
-        framed = network_for(scenario, recording)
-        net_file, georef, name = framed.built.net_file, framed.built.georef, scenario.name
-        entry = framed.entry
+    scenario = load_site_or_net(job.site, job.out, job.network)
+    if job.tracks:
+        needs_scenario(scenario, "export --tracks")
+    recording = _read_tracks(job.tracks, scenario) if job.tracks else None
+    framed = job_network(scenario, recording, network=job.network, out=job.out)
+    net_file, georef, name = framed.built.net_file, framed.built.georef, scenario.name
+    entry = framed.entry
     osm = job.osm or osm_of_build(net_file)
     log.info("export %s: %s (%s georeference)%s", name, net_file, entry["source"],
              f", tracks {recording.label}" if recording else "")
@@ -139,10 +122,8 @@ def osm_of_build(net_file: Path) -> Path | None:
     return path if path.is_file() else None
 
 
-def _read_tracks(source: str, scenario: Scenario | None) -> RecordingRead:
+def _read_tracks(source: str, scenario: Scenario) -> RecordingRead:
     """The tracks to animate: a CitySim file/folder, or the scenario's bundled sample."""
-    if scenario is None:
-        raise UserInputError("--tracks needs a bundled site or scenario (for the georeference)")
     if source == "sample":
         sample = scenario.sample_dir
         if sample is None or not sample.exists():

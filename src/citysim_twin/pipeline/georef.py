@@ -25,6 +25,7 @@ from citysim_twin.geo import Georeference
 from citysim_twin.io.citysim import ReadReport, read_tracks
 from citysim_twin.network import BuiltNetwork, ensure_network
 from citysim_twin.network.netxml import read_location
+from citysim_twin.pipeline.common import is_net_scenario
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.scenario import Scenario
 
@@ -249,7 +250,8 @@ def framed_on_file(scenario: Scenario, recording: RecordingRead | None,
         raise UserInputError(f"{display_path(net_file)}: network file not found (--network)")
     base = recording.georef if recording is not None else scenario.georef
     georef, facts = georef_on_net(base, net_file, scenario.frame_size_px)
-    source = recording.georef_source if recording is not None else SCENARIO_ESTIMATE
+    source = (recording.georef_source if recording is not None else
+              NET_PROJECTION if is_net_scenario(scenario) else SCENARIO_ESTIMATE)
     entry = georef.describe() | {"source": source, "network_frame": NET_PROJECTION} | facts
     return FramedNetwork(built_from_file(net_file, georef), entry)
 
@@ -260,7 +262,8 @@ def job_network(scenario: Scenario, recording: RecordingRead | None = None, *,
     """The network a job on ``scenario`` (and ``recording``) runs on, in a frame that fits it.
 
     ``network``: a ``.net.xml`` (any built net), a folder holding a build (``citysim-twin build``
-    output), or a folder to build the site's network in. Without it: the user's own build in
+    output; a build of this very site with lane polygons is rebuilt there when stale or in
+    another frame, as before), or a folder to build the site's network in. Without it: the user's own build in
     ``<out>/<site>/`` (:func:`user_build`), else the cache build (:func:`network_for`). On a
     given or user-built net the frame is the net's own projection and offset.
     """
@@ -268,10 +271,11 @@ def job_network(scenario: Scenario, recording: RecordingRead | None = None, *,
         path = Path(network)
         if path.is_file():
             return framed_on_file(scenario, recording, path)
-        built = build_net_file(path, scenario.name) if path.is_dir() else None
-        if built is not None:
+        built = build_net_file(path) if path.is_dir() else None
+        own = built is not None and built.name == f"{scenario.name}.net.xml"
+        if built is not None and not (own and scenario.lanes_path is not None):
             return framed_on_file(scenario, recording, built)
-        return network_for(scenario, recording, path)
+        return network_for(scenario, recording, path)  # build (or reuse) the site's net there
     mine = user_build(scenario, out)
     if mine is not None:
         log.info("using the build in %s", display_path(mine.parent))
