@@ -45,11 +45,16 @@ def info(job: InfoJob) -> JobResult:
             raise UserInputError("give either a PATH or --data, not both")
     else:
         scenario = load_site(job.target)
-        if not job.data:
+        if job.data:
+            data = Path(job.data)
+        elif scenario.recording_dir is not None:
+            data = scenario.recording_dir
+        else:
             require_recording(scenario)
-        data = Path(job.data) if job.data else resolve_recording(scenario, None)
+            data = resolve_recording(scenario, None)
         if data is not None and not data.exists():
-            raise UserInputError(f"{data}: recording folder or file not found (--data)")
+            raise UserInputError(f"{data}: recording folder or file not found "
+                                 f"({'--data' if job.data else '[data] recording of ' + str(scenario.path)})")
     return JobResult(collect(scenario, data, strict=job.strict))
 
 

@@ -82,6 +82,11 @@ class Scenario:
         return self.data.requires_data
 
     @property
+    def recording_dir(self) -> Path | None:
+        """The site's own recording (``[data] recording``, resolved), if the file names one."""
+        return self.resolve(self.data.recording) if self.data.recording else None
+
+    @property
     def lanes_source(self) -> str:
         """``"file"`` (``[lanes] file``) or ``"inferred from tracks"``."""
         return self.lanes.lanes_source

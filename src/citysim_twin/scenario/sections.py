@@ -60,6 +60,10 @@ class DataSection:
     signal_patterns: tuple[str, ...] = setting((), doc="glob patterns of the signal log files")
     sample: str | None = setting(
         None, doc="folder of the bundled short sample recording (path relative to the scenario file)")
+    recording: str | None = setting(
+        None, doc="the site's own recording (a CitySim folder or trajectory file), path relative "
+        "to the scenario file: what commands read when no `--data` is given (written by "
+        "`citysim-twin site init`)")
     requires_data: bool = setting(
         False, doc="the package ships no recording of this site (no sample, no synthetic "
         "demand): every command on it needs the user's recording (`--data FOLDER`)")
