@@ -25,6 +25,11 @@ from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import atomic_write_text
 from citysim_twin.geo import Georeference
 from citysim_twin.io.lanes import site_lane_polygons
+from citysim_twin.network.lane_counts import (
+    decide_lane_count,
+    lanes_for_width,
+    reference_lane_width,
+)
 from citysim_twin.network.refine import strip_directions
 from citysim_twin.network.strips import (
     Carriageway,
@@ -316,6 +321,7 @@ def weaving_osm(polygons_px, georef: Georeference, frame_size_px, spec: dict) ->
     ramp_ids = [int(i) for i in spec["ramps"]]
     strips = {s.index: s for s in strips_from_pixels(polygons_px, georef,
                                                        main_ids + aux_ids + ramp_ids)}
+    lane_w = reference_lane_width(list(strips.values()))
     directions = strip_directions([strips[i] for i in main_ids + aux_ids])
     frame = frame_rectangle_m(frame_size_px, georef)
     extend = float(spec.get("extend_beyond_frame_m", 350.0))
@@ -323,7 +329,7 @@ def weaving_osm(polygons_px, georef: Georeference, frame_size_px, spec: dict) ->
     doc = OsmDocument(georef)
     main_tags = {"oneway": "yes", "note": "RECONSTRUCTION (citysim-twin), not surveyed"} | {
         k: str(v) for k, v in spec["mainline"].items()}
-    ramp_tags = {"oneway": "yes", "lanes": "1",
+    ramp_tags = {"oneway": "yes",
                  "note": "RECONSTRUCTION (citysim-twin), not surveyed"} | {
         k: str(v) for k, v in spec["ramp"].items()}
 
@@ -370,12 +376,34 @@ def weaving_osm(polygons_px, georef: Georeference, frame_size_px, spec: dict) ->
             tangent = pts[-1] - pts[-2]
             tangent /= np.linalg.norm(tangent)
             far = pts[-1] + ramp_extend * tangent
+            n_lanes, k_split = _ramp_lanes(ramp, pts, lane_w)
             inner = [doc.node(p) for p in pts[1:]]
             ids = [nid] + inner + [doc.node(far)]
-            if kind == "merge":  # on-ramp: travels towards the mainline
-                ids = ids[::-1]
-            doc.way(ids, ramp_tags)
+            # the ramp is as many lanes as its polygon is wide (lanes_as_drawn), from where it
+            # is that wide outwards; near the gore, where it is narrower, one lane
+            parts = [(ids, 1)] if n_lanes == 1 else [(ids[:k_split + 1], 1), (ids[k_split:], n_lanes)]
+            for part, n in parts:
+                if kind == "merge":  # on-ramp: travels towards the mainline
+                    part = part[::-1]
+                doc.way(part, ramp_tags | {"lanes": str(n)})
     return doc.to_xml(spec.get("title", "reconstruction"))
+
+
+def _ramp_lanes(ramp: LaneStrip, pts: np.ndarray, lane_width_m: float) -> tuple[int, int]:
+    """(lanes of the ramp by :func:`decide_lane_count` on its width, index into ``pts`` — the
+    way's points from the gore outwards, ``pts[0]`` on the mainline — of the point from which the
+    polygon is that many lanes wide); (1, 0) for a one-lane ramp."""
+    lanes = decide_lane_count(ramp, lane_width_m).lanes
+    if lanes == 1:
+        return 1, 0
+    wide = lanes_for_width(ramp.widths, lane_width_m) >= lanes
+    first, last = np.flatnonzero(wide)[[0, -1]]
+    gore = ramp.centre[0] if np.linalg.norm(ramp.centre[0] - pts[0]) < \
+        np.linalg.norm(ramp.centre[-1] - pts[0]) else ramp.centre[-1]
+    start = ramp.centre[first] if np.linalg.norm(ramp.centre[first] - gore) < \
+        np.linalg.norm(ramp.centre[last] - gore) else ramp.centre[last]
+    k = int(np.argmin(np.linalg.norm(pts - start, axis=1)))
+    return lanes, min(max(k, 1), len(pts) - 1)
 
 
 def _ramps_of(aux: list[LaneStrip], ramps: list[LaneStrip], centre, u, left) -> dict:

@@ -27,15 +27,28 @@ from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
-from shapely.geometry import MultiPoint
+import pandas as pd
+from shapely import contains_xy
+from shapely.geometry import MultiPoint, Polygon
 
+from citysim_twin.errors import CitySimTwinError, display_path
 from citysim_twin.geo import Georeference
+from citysim_twin.io.citysim import find_recording, read_file
 from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.geometry import DIRECTION_TOL_DEG, nearest_on_polyline, strip_in_net
-from citysim_twin.network.lane_counts import apply_lane_counts, lane_count_changes
+from citysim_twin.network.lane_counts import (
+    LaneCountDecision,
+    apply_lane_counts,
+    decide_lane_count,
+    lane_count_changes,
+    lanes_for_width,
+    reference_lane_width,
+    split_strip,
+)
 from citysim_twin.network.netxml import NetLane, NetSummary, read_net
 from citysim_twin.network.strips import (
+    SUB_LANE_STRIDE,
     LaneStrip,
     check_inside_frame,
     group_carriageways,
@@ -111,7 +124,9 @@ class LaneMatch:
     samples: np.ndarray | None = None  # per-sample offsets of matched samples
 
     def describe(self) -> dict:
-        return {"polygon": self.index, "role": self.role, "sumo_lanes": self.lanes,
+        polygon, sub = self.index % SUB_LANE_STRIDE, self.index // SUB_LANE_STRIDE
+        return {"polygon": polygon, **({"sub_lane": sub} if sub else {}),
+                "role": self.role, "sumo_lanes": self.lanes,
                 "matched": self.matched, "offset_mean_m": _r(self.offset_mean_m),
                 "offset_p95_m": _r(self.offset_p95_m), "width_error_m": _r(self.width_error_m)}
 
@@ -389,6 +404,109 @@ def _apply_patch(net_path: Path, patch_text: str, patch: Path, out: Path,
     return out
 
 
+# ---- lanes as drawn ------------------------------------------------------------------------
+def net_directions(strips: list[LaneStrip], directions: dict, net: NetSummary,
+                   georef: Georeference) -> dict[int, np.ndarray]:
+    """Travel directions of the strips without an opposite carriageway (ramps, channels): the
+    way the net's lanes within :data:`MATCH_RADIUS_M` of their centre-line run."""
+    out: dict[int, np.ndarray] = {}
+    for s in strips:
+        if s.index in directions:
+            continue
+        centre, axis_dir = strip_in_net(s, georef)
+        votes = 0.0
+        for lane in net.lanes:
+            hit = nearest_on_polyline(centre, lane.shape)
+            ok = hit.interior & (hit.distance < MATCH_RADIUS_M)
+            votes += float(np.sum(hit.tangent[ok] @ axis_dir))
+        if votes != 0.0:
+            out[s.index] = s.axis if votes > 0 else -s.axis
+    return out
+
+
+@dataclass(frozen=True)
+class LaneEvidence:
+    """A recording's tracks (site frame) that may show how many lanes a wide polygon holds."""
+
+    tracks: pd.DataFrame  # track_id, x, y (site frame [m])
+    source: str
+    synthetic: bool
+
+
+def site_lane_evidence(scenario) -> LaneEvidence | None:
+    """The site's bundled recording (``[data] sample``) as lane evidence, or None. A SYNTHETIC
+    sample is read and reported, but never decides (it shows the net it was simulated on)."""
+    sample = scenario.section("data").get("sample")
+    if not sample:
+        return None
+    folder = scenario.resolve(sample)
+    try:
+        rec = find_recording(folder, scenario)
+        frames = [read_file(p, scenario, segment=i)[0]
+                  for i, p in enumerate(rec.trajectory_files)]
+    except (CitySimTwinError, OSError) as exc:
+        log.info("no lane evidence from %s: %s", display_path(folder), exc)
+        return None
+    if not frames:
+        return None
+    tracks = pd.concat(frames, ignore_index=True)[["track_id", "x", "y"]]
+    return LaneEvidence(tracks, f"the bundled sample {sample}", bool(rec.synthetic))
+
+
+def lateral_offsets(strip: LaneStrip, direction: np.ndarray, lane_width_m: float, lanes: int,
+                    evidence: LaneEvidence) -> tuple[np.ndarray, int]:
+    """Per vehicle, its median lateral position [m] from the right border of ``strip`` over the
+    cross-sections wide enough for ``lanes`` lanes; (positions, vehicles)."""
+    s = strip.oriented(direction)
+    df = evidence.tracks
+    poly = Polygon(s.outline).buffer(0)
+    x, y = df["x"].to_numpy(float), df["y"].to_numpy(float)
+    lo, hi = s.outline.min(axis=0), s.outline.max(axis=0)
+    box = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
+    inside = np.zeros(len(df), dtype=bool)
+    inside[box] = contains_xy(poly, x[box], y[box])
+    if not inside.any():
+        return np.array([]), 0
+    pts = np.c_[x[inside], y[inside]]
+    ids = df["track_id"].to_numpy()[inside]
+    hit = nearest_on_polyline(pts, s.centre)
+    stations = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(s.centre, axis=0), axis=1))])
+    w = np.interp(hit.station, stations, s.widths)
+    left = np.c_[-hit.tangent[:, 1], hit.tangent[:, 0]]
+    lat = np.einsum("ij,ij->i", pts - hit.foot, left) + 0.5 * w
+    wide = lanes_for_width(w, lane_width_m) >= lanes
+    per_track = [float(np.median(lat[wide & (ids == k)])) for k in np.unique(ids[wide])]
+    return np.asarray(per_track), len(per_track)
+
+
+def lanes_as_drawn(strips: list[LaneStrip], directions: dict, evidence: LaneEvidence | None
+                   ) -> tuple[list[LaneStrip], dict, list[LaneCountDecision], float]:
+    """Every polygon's lane-count decision (:func:`decide_lane_count`) and the strips with each
+    polygon drawn several lanes wide replaced by one strip per lane; (strips, directions,
+    decisions, the site's lane width [m])."""
+    lane_w = reference_lane_width(strips)
+    out: list[LaneStrip] = []
+    dirs: dict[int, np.ndarray | None] = dict(directions)
+    decisions: list[LaneCountDecision] = []
+    for s in strips:
+        d = directions.get(s.index)
+        decision = decide_lane_count(s, lane_w)
+        if decision.lanes > 1 and evidence is not None and d is not None:
+            offsets, n = lateral_offsets(s, d, lane_w, decision.lanes, evidence)
+            decision = decide_lane_count(s, lane_w, offsets, n, evidence.source,
+                                         evidence=not evidence.synthetic)
+        if decision.lanes > 1 and d is None:
+            decision.reason += "; kept as one lane: no travel direction known to order its lanes"
+            decision.lanes, decision.widths = 1, [decision.width_m]
+        decisions.append(decision)
+        parts = split_strip(s, decision, d, lane_w) if decision.lanes > 1 and d is not None \
+            else [s]
+        for p in parts:
+            dirs[p.index] = d
+        out += parts
+    return out, {k: v for k, v in dirs.items() if v is not None}, decisions, lane_w
+
+
 # ---- the step ------------------------------------------------------------------------------
 def refine_strips(scenario, settings) -> list[LaneStrip]:
     """The polygons to refine: ``[build] refine_lanes`` (list) or ``approach_lanes`` [lo, hi]
@@ -438,8 +556,10 @@ def assign_roles(strips: list[LaneStrip], directions: dict, scenario) -> None:
 
 
 def refine_network(net_path: Path, work: Path, site, scenario, settings, georef: Georeference,
-                   report: dict) -> Path:
-    """Refine ``net_path``; returns the refined net (in ``work``) and fills ``report``."""
+                   report: dict, evidence: LaneEvidence | None = None) -> Path:
+    """Refine ``net_path``; returns the refined net (in ``work``) and fills ``report``.
+    ``evidence``: a recording whose tracks may show the lanes of wide polygons (default: the
+    site's bundled sample, see :func:`site_lane_evidence`)."""
     if scenario.lanes_path is None or settings.get("refine", True) is False:
         for key in ("lanes_matched_fraction", "lane_offset_mean_m", "lane_offset_p95_m",
                     "lane_offset_mean_m_before", "width_error_mean_m"):
@@ -449,6 +569,12 @@ def refine_network(net_path: Path, work: Path, site, scenario, settings, georef:
     directions = strip_directions(strips, gap_m=float(settings.get("carriageway_gap_m", 1.5)))
     assign_roles(strips, directions, scenario)
     net = read_net(net_path)
+    directions |= net_directions(strips, directions, net, georef)
+    if evidence is None:
+        evidence = site_lane_evidence(scenario)
+    strips, directions, decisions, lane_w = lanes_as_drawn(strips, directions, evidence)
+    report["lane_count_decisions"] = [d.describe() for d in decisions]
+    report["lane_width_m"] = round(lane_w, 3)
     before, agg_before = evaluate(strips, directions, net, georef)
     current, evaluation = net_path, agg_before
     counts = []

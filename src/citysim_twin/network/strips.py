@@ -11,7 +11,7 @@ centre when seen in its direction of travel). No SUMO here.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import pairwise
 
 import numpy as np
@@ -26,6 +26,9 @@ END_TRIM_FRACTION = 0.04
 """Fraction of a strip's length ignored at each end (ragged polygon ends) [-] ..."""
 END_TRIM_MAX_M = 2.0
 """... but no more than this [m] (slanted end caps are dropped by :func:`_trim_ragged_ends`)."""
+SUB_LANE_STRIDE = 1000
+"""Strip index of lane ``j`` (from the right) of polygon ``p`` drawn several lanes wide:
+``p + j * SUB_LANE_STRIDE`` (lane 0 keeps ``p``)."""
 CUT_ITERATIONS = 3
 """Re-cuts perpendicular to the smoothed centre-line (curved strips converge in 2-3) [-]."""
 
@@ -67,6 +70,12 @@ class LaneStrip:
     widths: np.ndarray
     length: float
     role: str = "approach"
+    sub_lane: int = 0  # 0, or lane j (from the right) of a polygon drawn several lanes wide
+
+    @property
+    def polygon(self) -> int:
+        """The lane polygon this strip measures (its index without the sub-lane part)."""
+        return self.index - self.sub_lane * SUB_LANE_STRIDE
 
     @property
     def width(self) -> float:
@@ -89,8 +98,8 @@ class LaneStrip:
         """The strip with ``axis`` and ``centre`` ordered along ``direction`` (travel)."""
         if float(np.dot(self.axis, direction)) >= 0:
             return self
-        return LaneStrip(self.index, self.outline, -self.axis, self.centre[::-1].copy(),
-                         self.widths[::-1].copy(), self.length, self.role)
+        return replace(self, axis=-self.axis, centre=self.centre[::-1].copy(),
+                       widths=self.widths[::-1].copy())
 
 
 def _valid_polygon(outline: np.ndarray) -> Polygon:
