@@ -28,19 +28,35 @@ OSM_IMPORT_OPTIONS: tuple[str, ...] = (
     "--junctions.join", "true",
     "--roundabouts.guess", "true",
     "--tls.guess-signals", "true",
-    "--tls.discard-simple", "true",
-    "--tls.join", "true",
     "--tls.default-type", "static",
     "--osm.turn-lanes", "true",
     "--keep-edges.by-vclass", "passenger",
     "--remove-edges.by-type", "highway.track,highway.services,highway.unsurfaced,highway.path",
     "--remove-edges.isolated", "true",
-    "--no-turnarounds.tls", "true",
     "--junctions.corner-detail", "5",
     "--output.street-names", "true",
     "--output.original-names", "true",
 )
-"""netconvert options for an OSM import (projection and files are added per call)."""
+"""netconvert options for an OSM import (projection and files are added per call).
+
+Every OSM signal is kept: no ``--tls.discard-simple`` (it drops the signal of a mid-block
+crossing or a ramp meter, a node with one road through it) and no ``--tls.join`` (it merges the
+programs of signals up to 20 m apart into one, across separate intersections). Signals share a
+program only when their nodes are one junction: ``--junctions.join`` (nodes within
+``--junctions.join-dist``, 10 m by default) and ``--tls.guess-signals`` (signal nodes within
+``--tls.guess-signals.dist``, 25 m, around an intersection are its signal positions)."""
+
+SITE_IMPORT_OPTIONS: tuple[str, ...] = ("--no-turnarounds.tls", "true")
+"""Added for CitySim site builds: no U-turn links at the signal the log drives (the log has no
+U-turn movement). Plain OSM builds keep netconvert's default: at a signal where the only way on
+is classed a turnaround (a ramp meter at a hairpin), the option would leave a dead end."""
+
+DRIVING_SIDE_OPTIONS = {"left": ("--lefthand", "true"), "right": ()}
+"""netconvert options per driving side (right-hand traffic is netconvert's default)."""
+
+BARE_OSM_OPTIONS: tuple[str, ...] = ("--tls.guess-signals", "true", "--junctions.join", "true")
+"""The reference import a build is compared with (``osm_comparison``): netconvert's OSM defaults
+plus signal guessing and junction joining."""
 
 COMMON_OPTIONS: tuple[str, ...] = (
     "--no-warnings", "false",

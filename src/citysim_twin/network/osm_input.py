@@ -3,8 +3,10 @@
 :func:`scan_osm` reads an ``.osm`` / ``.osm.gz`` / ``.osm.bz2`` once in chunks through the bounded
 decompression of :mod:`citysim_twin.io.compressed` (a decompression bomb is refused, never
 written out), parses it incrementally with entities, DTDs and the network off, checks every
-node's WGS84 coordinates, counts the ways per ``highway`` value and optionally writes the plain
-XML copy netconvert reads. :func:`check_drivable` refuses an extract without a road a car may
+node's WGS84 coordinates, counts the ways per ``highway`` value, collects the traffic-signal
+nodes (``highway=traffic_signals``, ``crossing=traffic_signals``) and whether a drivable way
+passes through each, and optionally writes the plain XML copy netconvert reads.
+:func:`check_drivable` refuses an extract without a road a car may
 use. Every error is a :class:`~citysim_twin.errors.UserInputError` naming the user's file.
 """
 
@@ -47,14 +49,52 @@ def osm_limits() -> DecompressionLimits:
     return dataclasses.replace(limits, max_ratio=OSM_MAX_RATIO)
 
 
+SIGNAL_TAGS = (("highway", "traffic_signals"), ("crossing", "traffic_signals"))
+"""OSM node tags that mean a traffic signal (the second on ``highway=crossing`` nodes)."""
+
+
+@dataclass(frozen=True)
+class OsmSignal:
+    """A traffic-signal node of the extract: OSM id, WGS84 position [deg], the tag that makes it a
+    signal (``highway=traffic_signals`` or ``crossing=traffic_signals``) and its degree in the
+    :data:`DRIVABLE_HIGHWAYS` ways: how many drivable way ends meet there (a way passing through
+    counts 2, a way ending there 1)."""
+
+    id: str
+    lon: float
+    lat: float
+    tag: str
+    drivable_degree: int
+
+    @property
+    def on_drivable_way(self) -> bool:
+        return self.drivable_degree > 0
+
+    @property
+    def dead_end(self) -> bool:
+        """Only one drivable way ends here (e.g. cut by the extract's edge): no traffic crosses."""
+        return self.drivable_degree == 1
+
+
 @dataclass(frozen=True)
 class OsmScan:
-    """What one streaming pass over an extract found: node extent [deg] and highway counts."""
+    """What one streaming pass over an extract found: node extent [deg], highway counts and the
+    traffic-signal nodes."""
 
     extent: tuple[float, float, float, float]
     """(min lon, min lat, max lon, max lat) of the nodes [deg]."""
     highways: dict[str, int]
     """Ways per ``highway`` value."""
+    signals: tuple[OsmSignal, ...] = ()
+    """Traffic-signal nodes, sorted by OSM id (numerically when they are numbers)."""
+    roundabout_ways: int = 0
+    """Drivable ways tagged ``junction=roundabout`` (or ``circular``)."""
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        """(lon, lat) of the extent's centre [deg]."""
+        lon0, lat0, lon1, lat1 = self.extent
+        return 0.5 * (lon0 + lon1), 0.5 * (lat0 + lat1)
 
     @property
     def drivable(self) -> int:
@@ -89,10 +129,13 @@ def scan_osm(path: Path, copy_to: Path | None = None) -> OsmScan:
                                  remove_comments=True, remove_pis=True)
     extent = [np.inf, np.inf, -np.inf, -np.inf]  # running min lon, min lat, max lon, max lat
     highways: dict[str, int] = {}
+    signals: dict[str, tuple[float, float, str]] = {}  # OSM node id -> (lon, lat, tag)
+    degree: dict[str, int] = {}
+    roundabouts = 0
     root_tag = None
 
     def consume() -> None:
-        nonlocal root_tag
+        nonlocal root_tag, roundabouts
         for _, el in parser.read_events():
             if root_tag is None:
                 root_tag = el.getroottree().getroot().tag
@@ -101,11 +144,22 @@ def scan_osm(path: Path, copy_to: Path | None = None) -> OsmScan:
                 lat = node_coordinate(el, "lat", 90.0, source)
                 extent[:] = (min(extent[0], lon), min(extent[1], lat),
                              max(extent[2], lon), max(extent[3], lat))
+                tag = signal_tag(el)
+                if tag is not None:
+                    signals[str(el.get("id"))] = (lon, lat, tag)
             elif el.tag == "way":
-                kind = next((t.get("v") for t in el.iterfind("tag") if t.get("k") == "highway"),
-                            None)
+                tags = {t.get("k"): t.get("v") for t in el.iterfind("tag")}
+                kind = tags.get("highway")
                 if kind is not None:
                     highways[kind] = highways.get(kind, 0) + 1
+                if kind in DRIVABLE_HIGHWAYS:
+                    roundabouts += tags.get("junction") in ("roundabout", "circular")
+                    if signals:
+                        refs = [nd.get("ref") for nd in el.iterfind("nd")]
+                        for k, ref in enumerate(refs):
+                            if ref in signals:
+                                degree[ref] = degree.get(ref, 0) + (1 if k in (0, len(refs) - 1)
+                                                                    else 2)
             el.clear()
             while el.getprevious() is not None:  # keep the tree flat: memory stays bounded
                 del el.getparent()[0]
@@ -132,7 +186,27 @@ def scan_osm(path: Path, copy_to: Path | None = None) -> OsmScan:
     if extent[0] > extent[2]:
         raise UserInputError(f"{source}: the OSM file has no nodes")
     lon0, lat0, lon1, lat1 = map(float, extent)
-    return OsmScan((lon0, lat0, lon1, lat1), highways)
+    found = tuple(OsmSignal(i, lon, lat, tag, degree.get(i, 0))
+                  for i, (lon, lat, tag) in sorted(signals.items(), key=lambda kv: osm_id_key(kv[0])))
+    return OsmScan((lon0, lat0, lon1, lat1), highways, found, roundabouts)
+
+
+def signal_tag(el) -> str | None:
+    """``"highway=traffic_signals"`` / ``"crossing=traffic_signals"`` when the OSM node ``el`` is
+    a traffic signal (:data:`SIGNAL_TAGS`), else None."""
+    for t in el.iterfind("tag"):
+        kv = (t.get("k"), t.get("v"))
+        if kv in SIGNAL_TAGS:
+            return f"{kv[0]}={kv[1]}"
+    return None
+
+
+def osm_id_key(osm_id: str) -> tuple[int, int, str]:
+    """Sort key of an OSM id: numbers numerically, then anything else as text."""
+    try:
+        return (0, int(osm_id), "")
+    except ValueError:
+        return (1, 0, osm_id)
 
 
 def check_drivable(scan: OsmScan, source: str) -> None:
