@@ -31,7 +31,6 @@ from citysim_twin.io.signals import (
 )
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.netxml import read_net
-from citysim_twin.network.osm_compare import JOIN_OUTPUT, OsmFidelity
 from citysim_twin.network.osm_input import (
     OsmScan,
     check_drivable,
@@ -53,6 +52,7 @@ from citysim_twin.network.tls import (
     tls_additional_xml,
 )
 from citysim_twin.network.tls_check import check_in_subprocess
+from citysim_twin.network.track_net import TrackNetwork
 from citysim_twin.paths import cache_dir
 from citysim_twin.scenario import Scenario, SignalFormat, load_scenario
 
@@ -281,14 +281,17 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
                signal_log: str | Path | None = None,
                georef: Georeference | None = None,
                signal_format: str | None = None,
-               driving_side: str | None = None) -> BuiltNetwork:
+               tracks: TrackNetwork | None = None) -> BuiltNetwork:
     """Build ``scenario``'s network into ``out_dir`` (the folder that receives the files).
+
+    ``tracks``: without an OSM extract, the network is laid from the lane polygons and the
+    movements in these tracks (:class:`~citysim_twin.network.track_net.TrackNetwork`) instead;
+    with one, the polygons refine it as usual; either way the report gets the movement check.
 
     ``georef`` overrides the scenario's georeference (lane polygons px → metres, site → local)
     with the one fitted to a recording: ``build_report.json`` then says ``"source": "fitted"``
     under ``georeference`` (else ``"scenario estimate"``), and the build key includes it.
     ``signal_format`` names the signal file's format (else it is recognised from the file).
-    ``driving_side`` ("left"/"right") overrides the side found from the location (OSM builds).
     """
     t0 = time.perf_counter()
     override = georef
@@ -305,17 +308,15 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         georef = scenario.georef
         options: list[str] = []
         extra = [str(o) for o in inputs.settings.get("netconvert_options", [])]
-        fidelity = None
         if inputs.osm is not None:
             plain, scan = read_osm_extract(inputs.osm, stage)
             check_covers_site(scan.extent, scenario, display_path(inputs.osm))
-            fidelity = OsmFidelity.prepare(plain, scan, stage, driving_side,
-                                           what=display_path(inputs.osm))
             imported = stage / f"{site}.imported.net.xml"
-            options = import_osm(plain, georef.proj4, imported,
-                                 [*extra, *nc.SITE_IMPORT_OPTIONS, *fidelity.import_options()],
+            options = import_osm(plain, georef.proj4, imported, extra,
                                  source=display_path(inputs.osm))
             plain.unlink()
+        elif tracks is not None:
+            imported, options = tracks.build(scenario, stage, extra, report)
         elif scenario.kind != "freeway":
             raise UserInputError(
                 f"{site} has no OSM extract or reconstruction ([build] osm in {scenario.path}); "
@@ -329,20 +330,21 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         shutil.copyfile(final, net_path)
         net = read_net(net_path)
         georef = georef.with_net_offset(net.net_offset)
+        if tracks is not None:
+            tracks.check(net_path, scenario, georef, report)
         tls_file, fixed_file = _signals(net_path, work, site, scenario, inputs, georef, report,
                                         signal_format, signals)
         sumocfg = work / f"{site}.sumocfg"
         write_sumocfg(sumocfg, net_path, [tls_file] if tls_file else [])
         report.update(edges=net.edges, junctions=net.junctions, tls=len(net.tls_ids))
-        if fidelity is not None:
-            report.update(fidelity.report(net_path, stage / JOIN_OUTPUT, options))
         report.setdefault("signal_mismatch_steps", None)
         report["georeference"] = georef.describe() | {
             "source": "fitted" if override is not None else "scenario estimate"}
         report["seconds"] = round(time.perf_counter() - t0, 3)
         write_json(work / "build_report.json", report)
         write_json(work / "provenance.json", _provenance(scenario, inputs, options, override) | {
-            "intermediate_files": {p.name: sha256_file(p) for p in sorted(stage.iterdir())}})
+            "intermediate_files": {p.name: sha256_file(p) for p in sorted(stage.iterdir())}}
+            | ({"from_tracks": True} if tracks is not None else {}))
     final_dir = out_dir
     return BuiltNetwork(
         net_file=final_dir / net_path.name,
@@ -433,6 +435,9 @@ def ensure_network(scenario: Scenario | str, out_dir: str | Path | None = None, 
         folder = cache_dir() / "networks" / f"{scenario.name}@{georef_key(georef)[:12]}"
     key = build_key(scenario, site_inputs(scenario), georef)
     scenario = with_georeference(scenario, georef)
+    if out_dir is not None and _from_tracks(folder):
+        log.info("using the network built from tracks in %s", folder)
+        return load_built(folder, scenario)
     if _is_current(folder, key):
         log.debug("reusing the network build in %s", folder)
         return load_built(folder, scenario)
@@ -446,6 +451,16 @@ def ensure_network(scenario: Scenario | str, out_dir: str | Path | None = None, 
         raise
 
 
+def _from_tracks(folder: Path) -> bool:
+    """Whether ``folder`` holds a finished ``build --from-tracks`` (reused as it is: its
+    inputs are a recording, not the scenario's)."""
+    try:
+        prov = json.loads((folder / "provenance.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return prov.get("from_tracks") is True and (folder / "build_report.json").is_file()
+
+
 def _is_current(folder: Path, key: str) -> bool:
     """Whether ``folder`` holds a finished build with this build key."""
     try:
@@ -455,13 +470,10 @@ def _is_current(folder: Path, key: str) -> bool:
     return prov.get("build_key") == key and (folder / "build_report.json").is_file()
 
 
-def build_osm_extract(osm: str | Path, name: str, out_dir: str | Path, *,
-                      driving_side: str | None = None) -> dict:
-    """Plain network (no CitySim data) for any OSM extract; local tmerc at the extract centre;
-    driving side from the location unless ``driving_side`` ("left"/"right") says.
+def build_osm_extract(osm: str | Path, name: str, out_dir: str | Path) -> dict:
+    """Plain network (no CitySim data) for any OSM extract; local tmerc at the extract centre.
 
-    Returns the report (also written as ``build_report.json``), with the fidelity keys of
-    :class:`~citysim_twin.network.osm_compare.OsmFidelity`."""
+    Returns the report (also written as ``build_report.json``)."""
     t0 = time.perf_counter()
     osm = Path(osm)
     check_osm_path(osm)
@@ -470,17 +482,13 @@ def build_osm_extract(osm: str | Path, name: str, out_dir: str | Path, *,
         lon0, lat0, lon1, lat1 = scan.extent
         proj4 = tmerc_proj4(0.5 * (lat0 + lat1), 0.5 * (lon0 + lon1))
         net_path = work / f"{name}.net.xml"
-        fidelity = OsmFidelity.prepare(plain, scan, work, driving_side, what=display_path(osm))
-        options = import_osm(plain, proj4, net_path, fidelity.import_options(),
-                             source=display_path(osm))
+        options = import_osm(plain, proj4, net_path, [], source=display_path(osm))
         plain.unlink()
         net = read_net(net_path)
         write_sumocfg(work / f"{name}.sumocfg", net_path, [])
         report = {"name": name, "edges": net.edges, "junctions": net.junctions,
-                  "tls": len(net.tls_ids), "proj4": proj4, "net_offset": list(net.net_offset)}
-        report |= fidelity.report(net_path, work / JOIN_OUTPUT, options)
-        (work / JOIN_OUTPUT).unlink()
-        report["seconds"] = round(time.perf_counter() - t0, 3)
+                  "tls": len(net.tls_ids), "proj4": proj4, "net_offset": list(net.net_offset),
+                  "seconds": round(time.perf_counter() - t0, 3)}
         write_json(work / "build_report.json", report)
         write_json(work / "provenance.json", {
             "inputs": {"osm": {"path": str(osm), "sha256": sha256_file(osm)}},

@@ -1,23 +1,35 @@
-"""Freeway networks from lane polygons alone (no OSM): plain ``.nod.xml``/``.edg.xml`` → netconvert.
+"""Networks from lane polygons alone (no OSM): plain ``.nod.xml``/``.edg.xml``/``.con.xml`` →
+netconvert.
 
-For sites without any map (Freeway B, Freeway C) the lane polygons are the only geometry. Each
-carriageway (parallel adjacent polygons; travel direction from right-hand traffic) becomes a chain
-of edges along its inner (left) border with ``spreadType="right"``, so lanes added or dropped on the
-outside keep the chain continuous. Polygons shorter than the carriageway are auxiliary lanes:
-where one starts or ends inside the frame the lane count changes there; where one reaches the
-frame edge it is continued outside by a one-lane ramp (an on-ramp upstream, an off-ramp
-downstream) that meets the main line :data:`RAMP_JOIN_M` beyond the frame. Everything beyond the
-frame is an assumption; main lines continue :data:`EXTEND_M` beyond it. Coordinates are written
-as lon/lat and projected by netconvert with the site's local transverse Mercator.
+For sites without any map the lane polygons are the only geometry. Each carriageway (parallel
+adjacent polygons with one travel direction) becomes a :class:`Chain` of edges along its inner
+(left) border with ``spreadType="right"``, so lanes added or dropped on the outside keep the
+chain continuous: where a shorter polygon starts or ends the lane count changes there
+(:func:`lay_chain`). The travel direction comes from right-hand traffic (a carriageway lies
+right of the road centre) or, when known, from the vehicles (``directions``, e.g.
+:func:`citysim_twin.network.track_net.lane_directions`).
+
+Freeways (:func:`plain_xml`): main lines continue :data:`EXTEND_M` beyond the drone frame. A
+shorter polygon reaching the frame edge is continued outside by a one-lane ramp (an on-ramp
+upstream, an off-ramp downstream) that meets the main line :data:`RAMP_JOIN_M` beyond the frame.
+With ``directions``, a polygon that belongs to no carriageway (a curved ramp) is a *branch*: an
+edge along its own centre-line, continued straight to beyond the frame, that joins the
+carriageway where its added (or dropped) lane starts (or ends). Intersections lay approach and
+departure chains into one junction node (:mod:`citysim_twin.network.track_net`). Everything
+beyond the frame is an assumption. Coordinates are written as lon/lat and projected by
+netconvert with the site's local transverse Mercator.
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from citysim_twin.errors import UserInputError
+from citysim_twin.geo import Georeference
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.reconstruction import (
     bearing_of,
@@ -26,7 +38,7 @@ from citysim_twin.network.reconstruction import (
     frame_rectangle_m,
 )
 from citysim_twin.network.refine import refine_strips, strip_directions
-from citysim_twin.network.strips import LaneStrip
+from citysim_twin.network.strips import LaneStrip, group_carriageways
 from citysim_twin.scenario import Scenario
 
 EXTEND_M = 300.0
@@ -35,6 +47,14 @@ RAMP_LENGTH_M = 250.0
 RAMP_OFFSET_M = 25.0
 EDGE_AT_FRAME_M = 5.0
 """A polygon end closer than this to the frame boundary counts as reaching it [m]."""
+THROUGH_FRACTION = 0.8
+"""A polygon at least this fraction of the carriageway's longest is a through lane [-]."""
+BRANCH_REACH_M = 60.0
+"""A branch joins a lane-count change at most this far (along and across) from its end [m]."""
+BRANCH_ANGLE_DEG = 60.0
+"""A single short polygon within this angle of a carriageway's direction may branch off it [°]."""
+MAIN_SPEED = 27.78
+RAMP_SPEED = 16.67
 
 PLAIN_OPTIONS: tuple[str, ...] = (
     "--proj.plain-geo", "true",
@@ -44,108 +64,349 @@ PLAIN_OPTIONS: tuple[str, ...] = (
 )
 
 
-def _carriageways(scenario: Scenario, settings: dict) -> dict[str, tuple[list[LaneStrip], np.ndarray]]:
-    """Lane strips per carriageway (compass label), oriented along its travel direction."""
-    strips = refine_strips(scenario, settings)
-    directions = strip_directions(strips, gap_m=float(settings.get("carriageway_gap_m", 1.5)))
-    missing = [s.index for s in strips if s.index not in directions]
-    if missing:
-        raise UserInputError(f"{scenario.lanes_path}: lanes {missing} have no opposite "
-                             "carriageway, so their travel direction is unknown")
-    groups: dict[str, list[LaneStrip]] = {}
-    for s in strips:
-        label = compass(bearing_of(directions[s.index], scenario.georef))
-        groups.setdefault(label, []).append(s.oriented(directions[s.index]))
-    return {k: (v, directions[v[0].index]) for k, v in sorted(groups.items())}
+# ---- plain XML -----------------------------------------------------------------------------
+@dataclass
+class PlainNet:
+    """Nodes, edges and connections of a plain-XML network, in site metres until written."""
 
+    georef: Georeference
+    nodes: list[tuple[str, np.ndarray, str]] = field(default_factory=list)
+    edges: list[str] = field(default_factory=list)
+    connections: list[str] = field(default_factory=list)
 
-def plain_xml(scenario, settings) -> tuple[str, str]:
-    """(nodes XML, edges XML) of the site's freeway from its polygons."""
-    georef = scenario.georef
-    frame = frame_rectangle_m(scenario.frame_size_px, georef)
-    nodes: list[tuple[str, np.ndarray]] = []
-    edges: list[str] = []
-
-    def node(xy) -> str:
-        nid = f"n{len(nodes)}"
-        nodes.append((nid, np.asarray(xy, float)))
+    def node(self, xy, kind: str = "priority") -> str:
+        nid = f"n{len(self.nodes)}"
+        self.nodes.append((nid, np.asarray(xy, float), kind))
         return nid
 
-    def shape_attr(*points) -> str:
-        lon, lat = georef.site_to_wgs84(np.array([p[0] for p in points]),
-                                        np.array([p[1] for p in points]))
+    def geo(self, points) -> str:
+        """Site points [m] → ``"lon,lat lon,lat …"`` (9 decimals)."""
+        pts = np.asarray(points, float).reshape(-1, 2)
+        lon, lat = self.georef.site_to_wgs84(pts[:, 0], pts[:, 1])
         return " ".join(f"{a:.9f},{b:.9f}" for a, b in zip(lon, lat, strict=True))
 
-    for label, (strips, u) in _carriageways(scenario, settings).items():
-        left = np.array([-u[1], u[0]])
-        longest = max(s.length for s in strips)
-        through = [s for s in strips if s.length > 0.8 * longest]
-        partial = [s for s in strips if s.length <= 0.8 * longest]
-        origin = np.mean([s.midpoint for s in through], axis=0)
-        # inner border (left of the leftmost through lane) as the reference line
-        inner = max(float((s.midpoint - origin) @ left) + s.width / 2 for s in through)
-        ref = origin + inner * left
-        s0 = min(float(((s.outline - ref) @ u).min()) for s in through)
-        s1 = max(float(((s.outline - ref) @ u).max()) for s in through)
-        width = float(np.median([s.width for s in through]))
-        events: list[tuple[float, int, str | None]] = []  # (station, +1/-1 lanes, ramp kind or None)
-        for p in partial:
-            st = (p.outline - ref) @ u
-            a, b = float(st.min()), float(st.max())
-            if a - s0 <= EDGE_AT_FRAME_M:  # comes from upstream of the frame: on-ramp
-                events.append((s0 - RAMP_JOIN_M, +1, "on"))
-            else:
-                events.append((a, +1, None))
-            if s1 - b <= EDGE_AT_FRAME_M:  # leaves downstream of the frame: off-ramp
-                events.append((s1 + RAMP_JOIN_M, -1, "off"))
-            else:
-                events.append((b, -1, None))
-        events.sort()
-        far0 = s0 - frame_exit_distance(ref + s0 * u, -u, frame) - EXTEND_M
-        far1 = s1 + frame_exit_distance(ref + s1 * u, u, frame) + EXTEND_M
-        stations = [far0] + [e[0] for e in events] + [far1]
-        ids = [node(ref + s * u) for s in stations]
-        lanes = len(through)
-        for k in range(len(stations) - 1):
-            if k > 0:
-                lanes += events[k - 1][1] if events[k - 1][2] is None else 0
-                if events[k - 1][2] == "on":
-                    lanes += 1
-                elif events[k - 1][2] == "off":
-                    lanes -= 1
-            edges.append(
-                f'    <edge id="{label}_{k}" from="{ids[k]}" to="{ids[k + 1]}" priority="10" '
-                f'numLanes="{lanes}" speed="27.78" width="{width:.2f}" spreadType="right" '
-                f'shape="{shape_attr(ref + stations[k] * u, ref + stations[k + 1] * u)}"/>')
-        for (station, _, kind), nid in zip(events, ids[1:-1], strict=True):
+    def edge(self, eid: str, frm: str, to: str, points, *, lanes: int, width: float,
+             speed: float = MAIN_SPEED, priority: int = 10, spread: str | None = "right") -> str:
+        spread_attr = f' spreadType="{spread}"' if spread else ""
+        self.edges.append(
+            f'    <edge id="{eid}" from="{frm}" to="{to}" priority="{priority}" '
+            f'numLanes="{lanes}" speed="{speed:.2f}" width="{width:.2f}"{spread_attr} '
+            f'shape="{self.geo(points)}"/>')
+        return eid
+
+    def connection(self, frm: str, to: str, from_lane: int, to_lane: int) -> None:
+        self.connections.append(f'    <connection from="{frm}" to="{to}" fromLane="{from_lane}" '
+                                f'toLane="{to_lane}"/>')
+
+    def node_xml(self) -> str:
+        lines = ["<nodes>"]
+        for nid, xy, kind in self.nodes:
+            lon, lat = self.georef.site_to_wgs84(xy[0], xy[1])
+            lines.append(f'    <node id="{nid}" x="{float(lon):.9f}" y="{float(lat):.9f}" '
+                         f'type="{kind}"/>')
+        return "\n".join([*lines, "</nodes>"]) + "\n"
+
+    def edge_xml(self) -> str:
+        return "<edges>\n" + "\n".join(self.edges) + "\n</edges>\n"
+
+    def connection_xml(self) -> str | None:
+        if not self.connections:
+            return None
+        return "<connections>\n" + "\n".join(self.connections) + "\n</connections>\n"
+
+    def convert(self, stage: Path, name: str, proj4: str, extra: list[str], *,
+                options: tuple[str, ...] = PLAIN_OPTIONS, what: str = "plain network"
+                ) -> tuple[Path, list[str]]:
+        """Write the plain files into ``stage`` and build ``<name>.imported.net.xml``."""
+        files = {f"{name}.nod.xml": self.node_xml(), f"{name}.edg.xml": self.edge_xml()}
+        inputs = ["--node-files", f"{name}.nod.xml", "--edge-files", f"{name}.edg.xml"]
+        con = self.connection_xml()
+        if con is not None:
+            files[f"{name}.con.xml"] = con
+            inputs += ["--connection-files", f"{name}.con.xml"]
+        for file_name, text in files.items():
+            (stage / file_name).write_text(text, encoding="utf-8")
+        out = stage / f"{name}.imported.net.xml"
+        argv = [*inputs, "--proj", proj4, *options, *extra, "--output-file", out.name]
+        nc.run_netconvert(argv, cwd=stage, what=f"{name} {what}")
+        nc.make_deterministic(out)
+        return out, argv
+
+
+# ---- carriageway chains --------------------------------------------------------------------
+@dataclass
+class Chain:
+    """One carriageway laid along its inner border: ``ref + s·u`` is the reference line
+    (left border of the leftmost through lane), stations ``s`` [m] along the travel direction
+    ``u``; ``s0``/``s1`` the through lanes' extent; ``events`` (station, ±1 lanes, kind) where
+    shorter polygons start or end (kind ``None`` inside the frame; ``on``/``off`` for a
+    polygon reaching the frame edge, continued by a ramp)."""
+
+    label: str
+    strips: list[LaneStrip]
+    u: np.ndarray
+    ref: np.ndarray
+    inner: float
+    s0: float
+    s1: float
+    width: float
+    through: int
+    events: list[tuple[float, int, str | None]]
+
+    @property
+    def left(self) -> np.ndarray:
+        return np.array([-self.u[1], self.u[0]])
+
+    def point(self, station: float) -> np.ndarray:
+        return self.ref + station * self.u
+
+    def span(self, strip: LaneStrip) -> tuple[float, float]:
+        st = (strip.outline - self.ref) @ self.u
+        return float(st.min()), float(st.max())
+
+    def lane_order(self, station: float) -> list[int]:
+        """Polygon indices present at ``station``, SUMO lane order (rightmost first)."""
+        here = [s for s in self.strips
+                if self.span(s)[0] - EDGE_AT_FRAME_M <= station <= self.span(s)[1] + EDGE_AT_FRAME_M]
+        here.sort(key=lambda s: float((s.midpoint - self.ref) @ self.left))
+        return [s.index for s in here]
+
+
+def make_chain(label: str, strips: list[LaneStrip], u: np.ndarray, *,
+               ramps_at_frame: bool = True, keep_start: bool = False,
+               keep_end: bool = False) -> Chain:
+    """The :class:`Chain` of oriented ``strips`` travelling along ``u``.
+
+    ``ramps_at_frame``: a shorter polygon reaching the through lanes' start (end) is an on-ramp
+    (off-ramp) continued beyond the frame; otherwise ``keep_start``/``keep_end`` decide whether
+    it is a lane that exists there (no event: e.g. lanes ending at a stop line) or not."""
+    left = np.array([-u[1], u[0]])
+    longest = max(s.length for s in strips)
+    through = [s for s in strips if s.length > THROUGH_FRACTION * longest]
+    partial = [s for s in strips if s.length <= THROUGH_FRACTION * longest]
+    origin = np.mean([s.midpoint for s in through], axis=0)
+    inner = max(float((s.midpoint - origin) @ left) + s.width / 2 for s in through)
+    ref = origin + inner * left
+    s0 = min(float(((s.outline - ref) @ u).min()) for s in through)
+    s1 = max(float(((s.outline - ref) @ u).max()) for s in through)
+    width = float(np.median([s.width for s in through]))
+    events: list[tuple[float, int, str | None]] = []
+    for p in partial:
+        st = (p.outline - ref) @ u
+        a, b = float(st.min()), float(st.max())
+        at_start, at_end = a - s0 <= EDGE_AT_FRAME_M, s1 - b <= EDGE_AT_FRAME_M
+        if at_start and ramps_at_frame:  # comes from upstream of the frame: on-ramp
+            events.append((s0 - RAMP_JOIN_M, +1, "on"))
+        elif not (at_start and keep_start):
+            events.append((a, +1, None))
+        if at_end and ramps_at_frame:  # leaves downstream of the frame: off-ramp
+            events.append((s1 + RAMP_JOIN_M, -1, "off"))
+        elif not (at_end and keep_end):
+            events.append((b, -1, None))
+    events.sort(key=lambda e: e[0])
+    n_through = len(through) + sum(1 for p in partial if keep_start and not ramps_at_frame
+                                   and float(((p.outline - ref) @ u).min()) - s0 <= EDGE_AT_FRAME_M)
+    return Chain(label, strips, u, ref, inner, s0, s1, width, n_through, events)
+
+
+@dataclass
+class LaidChain:
+    """The edges of a laid chain: ids, (start, end) stations, lane counts, node ids."""
+
+    chain: Chain
+    edges: list[str]
+    stations: list[float]
+    lanes: list[int]
+    nodes: list[str]
+
+    def node_at_event(self, k: int) -> str:
+        """Node of event ``k`` (between edge k and k + 1)."""
+        return self.nodes[k + 1]
+
+
+def lay_chain(net: PlainNet, chain: Chain, far0: float, far1: float, *,
+              start: str | None = None, end: str | None = None, speed: float = MAIN_SPEED,
+              start_xy: np.ndarray | None = None, end_xy: np.ndarray | None = None) -> LaidChain:
+    """Edges ``<label>_<k>`` from station ``far0`` to ``far1`` with the lane count changing at
+    the chain's events; ``start``/``end`` join existing nodes (their edge shapes then stop at
+    ``start_xy``/``end_xy``, where the edge enters the junction, default the stations)."""
+    stations = [far0] + [e[0] for e in chain.events] + [far1]
+    ids = [start or net.node(chain.point(far0))]
+    ids += [net.node(chain.point(s)) for s in stations[1:-1]]
+    ids.append(end or net.node(chain.point(far1)))
+    lanes, counts, edges = chain.through, [], []
+    for k in range(len(stations) - 1):
+        if k > 0:
+            lanes += chain.events[k - 1][1]
+        a = start_xy if (k == 0 and start_xy is not None) else chain.point(stations[k])
+        b = end_xy if (k == len(stations) - 2 and end_xy is not None) else chain.point(stations[k + 1])
+        edges.append(net.edge(f"{chain.label}_{k}", ids[k], ids[k + 1], [a, b],
+                              lanes=max(lanes, 1), width=chain.width, speed=speed))
+        counts.append(max(lanes, 1))
+    return LaidChain(chain, edges, stations, counts, ids)
+
+
+def carriageway_groups(strips: list[LaneStrip], directions: dict[int, np.ndarray], *,
+                       gap_m: float = 1.5) -> list[tuple[list[LaneStrip], np.ndarray]]:
+    """Parallel adjacent strips that travel the same way, oriented, with their direction (the
+    length-weighted mean of the members' directions); one group per carriageway."""
+    out = []
+    for group in group_carriageways(strips, gap_m=gap_m):
+        axis = group[0].axis
+        for sign in (1.0, -1.0):
+            members = [s for s in group if sign * float(directions[s.index] @ axis) > 0]
+            if not members:
+                continue
+            u = sum((s.length * directions[s.index] for s in members), np.zeros(2))
+            u = u / np.linalg.norm(u)
+            out.append(([s.oriented(u) for s in members], u))
+    return out
+
+
+def unique_label(base: str, used: set[str]) -> str:
+    label, k = base, 1
+    while label in used:
+        k += 1
+        label = f"{base}{k}"
+    used.add(label)
+    return label
+
+
+# ---- freeways ------------------------------------------------------------------------------
+def _carriageways(scenario: Scenario, settings: dict,
+                  directions: dict[int, np.ndarray] | None = None
+                  ) -> tuple[list[tuple[str, list[LaneStrip], np.ndarray]], list[LaneStrip]]:
+    """(carriageways as (compass label, oriented strips, direction), branch strips).
+
+    Without ``directions`` every polygon needs an opposite carriageway (right-hand traffic);
+    with them, single polygons not parallel to any carriageway are branches (ramps)."""
+    strips = refine_strips(scenario, settings)
+    gap = float(settings.get("carriageway_gap_m", 1.5))
+    if directions is None:
+        directions = strip_directions(strips, gap_m=gap)
+        missing = [s.index for s in strips if s.index not in directions]
+        if missing:
+            raise UserInputError(f"{scenario.lanes_path}: lanes {missing} have no opposite "
+                                 "carriageway, so their travel direction is unknown")
+    missing = [s.index for s in strips if s.index not in directions]
+    if missing:
+        raise UserInputError(f"{scenario.lanes_path}: no vehicle travelled lanes {missing}, so "
+                             "their travel direction is unknown")
+    groups = carriageway_groups(strips, directions, gap_m=gap)
+    longest = max(s.length for s in strips)
+    main, branches = [], []
+    for members, u in groups:
+        parallel = [g for g, v in groups if g is not members and len(g) > 1
+                    and float(v @ u) > math.cos(math.radians(BRANCH_ANGLE_DEG))]
+        if len(members) == 1 and parallel and members[0].length < 0.5 * longest:
+            branches.append(members[0].oriented(u))
+        else:
+            main.append((members, u))
+    used: set[str] = set()
+    out = [(unique_label(compass(bearing_of(u, scenario.georef)), used), members, u)
+           for members, u in sorted(main, key=lambda g: compass(bearing_of(g[1], scenario.georef)))]
+    return out, branches
+
+
+def _frame_far(chain: Chain, frame, station: float, sign: float) -> float:
+    """Station ``EXTEND_M`` beyond the frame edge from ``station`` going ``sign·u``."""
+    return station + sign * (frame_exit_distance(chain.point(station), sign * chain.u, frame)
+                             + EXTEND_M)
+
+
+def plain_net(scenario: Scenario, settings: dict,
+              directions: dict[int, np.ndarray] | None = None) -> tuple[PlainNet, dict]:
+    """The plain network of a freeway site from its polygons (and, with ``directions``, its
+    branches); (network, facts for the report)."""
+    georef = scenario.georef
+    frame = frame_rectangle_m(scenario.frame_size_px, georef)
+    net = PlainNet(georef)
+    carriageways, branches = _carriageways(scenario, settings, directions)
+    laid: list[LaidChain] = []
+    for label, strips, u in carriageways:
+        chain = make_chain(label, strips, u)
+        far0 = _frame_far(chain, frame, chain.s0, -1.0)
+        far1 = _frame_far(chain, frame, chain.s1, +1.0)
+        lc = lay_chain(net, chain, far0, far1)
+        laid.append(lc)
+        for k, (station, _, kind) in enumerate(chain.events):
             if kind is None:
                 continue
+            nid = lc.node_at_event(k)
             away = -1.0 if kind == "on" else 1.0
-            far = ref + (station + away * RAMP_LENGTH_M) * u - (RAMP_OFFSET_M + inner) * left
-            fid = node(far)
-            from_id, to_id = (fid, nid) if kind == "on" else (nid, fid)
-            pa, pb = (far, ref + station * u) if kind == "on" else (ref + station * u, far)
-            edges.append(
-                f'    <edge id="{label}_{kind}ramp_{nid}" from="{from_id}" to="{to_id}" priority="5" '
-                f'numLanes="1" speed="16.67" width="{width:.2f}" shape="{shape_attr(pa, pb)}"/>')
-    node_lines = ["<nodes>"]
-    for nid, xy in nodes:
-        lon, lat = georef.site_to_wgs84(xy[0], xy[1])
-        node_lines.append(f'    <node id="{nid}" x="{float(lon):.9f}" y="{float(lat):.9f}" '
-                          'type="priority"/>')
-    node_lines.append("</nodes>")
-    return "\n".join(node_lines) + "\n", "<edges>\n" + "\n".join(edges) + "\n</edges>\n"
+            far = chain.point(station + away * RAMP_LENGTH_M) - (RAMP_OFFSET_M + chain.inner) * chain.left
+            fid = net.node(far)
+            here = chain.point(station)
+            frm, to, pts = (fid, nid, [far, here]) if kind == "on" else (nid, fid, [here, far])
+            net.edge(f"{label}_{kind}ramp_{nid}", frm, to, pts, lanes=1, width=chain.width,
+                     speed=RAMP_SPEED, priority=5, spread=None)
+    joined = [_join_branch(net, b, laid, frame) for b in branches]
+    return net, {"carriageways": [lc.chain.label for lc in laid],
+                 "branches": [j for j in joined if j is not None]}
+
+
+def _join_branch(net: PlainNet, branch: LaneStrip, laid: list[LaidChain], frame) -> dict | None:
+    """Lay a branch polygon (oriented along travel) as a one-lane edge joining the carriageway
+    at the lane-count change nearest its downstream end (an on-ramp, +1) or its upstream end
+    (an off-ramp, −1); None when no carriageway change is within :data:`BRANCH_REACH_M`."""
+    best = None
+    for lc in laid:
+        ch = lc.chain
+        if float(branch.axis @ ch.u) <= 0:
+            continue
+        lat0, lat1 = (abs(float((c - ch.ref) @ ch.left)) for c in branch.centre[[0, -1]])
+        joining = +1 if lat1 < lat0 else -1  # on-ramp: its downstream end nears the chain
+        for k, (station, delta, kind) in enumerate(ch.events):
+            if kind is not None or delta != joining:
+                continue
+            end = branch.centre[-1] if delta > 0 else branch.centre[0]
+            along = abs(float((end - ch.ref) @ ch.u) - station)
+            across = abs(float((end - ch.ref) @ ch.left))
+            if along < BRANCH_REACH_M and across < BRANCH_REACH_M and (
+                    best is None or along + across < best[0]):
+                best = (along + across, lc, k, delta)
+    if best is None:
+        return None
+    _, lc, k, delta = best
+    node = lc.node_at_event(k)
+    c = branch.centre
+    if delta > 0:  # on-ramp: from beyond the frame along its first tangent
+        t = c[0] - c[1]
+        t = t / np.linalg.norm(t)
+        far = c[0] + (frame_exit_distance(c[0], t, frame) + EXTEND_M) * t
+        fid = net.node(far)
+        eid = net.edge(f"{lc.chain.label}_branch{branch.index}", fid, node, [far, *c],
+                       lanes=1, width=branch.width, speed=RAMP_SPEED, priority=5, spread="center")
+    else:
+        t = c[-1] - c[-2]
+        t = t / np.linalg.norm(t)
+        far = c[-1] + (frame_exit_distance(c[-1], t, frame) + EXTEND_M) * t
+        fid = net.node(far)
+        eid = net.edge(f"{lc.chain.label}_branch{branch.index}", node, fid, [*c, far],
+                       lanes=1, width=branch.width, speed=RAMP_SPEED, priority=5, spread="center")
+    before, after = lc.edges[k], lc.edges[k + 1]
+    n_before, n_after = lc.lanes[k], lc.lanes[k + 1]
+    if delta > 0:  # the added lane is the rightmost: main lane i continues as i + 1
+        net.connection(eid, after, 0, 0)
+        for i in range(n_before):
+            net.connection(before, after, i, min(i + n_after - n_before, n_after - 1))
+    else:
+        net.connection(before, eid, 0, 0)
+        for i in range(n_after):
+            net.connection(before, after, min(i + n_before - n_after, n_before - 1), i)
+    return {"polygon": branch.index, "edge": eid, "kind": "on" if delta > 0 else "off",
+            "joins": node}
+
+
+def plain_xml(scenario, settings, directions: dict[int, np.ndarray] | None = None
+              ) -> tuple[str, str]:
+    """(nodes XML, edges XML) of the site's freeway from its polygons."""
+    net, _ = plain_net(scenario, settings, directions)
+    return net.node_xml(), net.edge_xml()
 
 
 def plain_from_polygons(scenario, stage: Path, extra: list[str]) -> tuple[Path, list[str]]:
     """Write the plain files into ``stage`` and build ``<site>.imported.net.xml`` from them."""
-    nod, edg = plain_xml(scenario, scenario.section("build"))
-    (stage / f"{scenario.name}.nod.xml").write_text(nod, encoding="utf-8")
-    (stage / f"{scenario.name}.edg.xml").write_text(edg, encoding="utf-8")
-    out = stage / f"{scenario.name}.imported.net.xml"
-    options = ["--node-files", f"{scenario.name}.nod.xml", "--edge-files",
-               f"{scenario.name}.edg.xml", "--proj", scenario.georef.proj4, *PLAIN_OPTIONS,
-               *extra, "--output-file", out.name]
-    nc.run_netconvert(options, cwd=stage, what=f"{scenario.name} plain network from polygons")
-    nc.make_deterministic(out)
-    return out, options
+    net, _ = plain_net(scenario, scenario.section("build"))
+    return net.convert(stage, scenario.name, scenario.georef.proj4, extra,
+                       what="plain network from polygons")

@@ -1,0 +1,454 @@
+"""A SUMO network from lanes and movements observed in the trajectories (no OSM needed).
+
+Inputs are lane polygons in the recording's pixel frame (the CitySim ``.npy`` layout: a site's
+lane file, or lanes inferred from the tracks by :mod:`citysim_twin.lane_inference`) and the
+tracks themselves:
+
+* each polygon's **travel direction** is the mean heading of the vehicles inside it
+  (:func:`lane_directions`), so ramps and one-way roads need no opposite carriageway;
+* **movements** (:func:`observed_movements`): per vehicle, its stable runs of polygons; a step
+  from one carriageway to another (approach → departure through a junction, ramp → auxiliary
+  lane) is a movement, counted per (entry polygon, exit polygon) pair, with a representative
+  path (the point-wise median of the vehicles' paths between the two polygons, resampled by arc
+  length);
+* **freeways** are laid by :func:`citysim_twin.network.polygon_net.plain_net` with these
+  directions (ramps become branches); **intersections** by :func:`intersection_net`: every
+  approach carriageway a chain of edges into one junction node, every departure one out of it,
+  a connection per observed movement (entry lane → exit lane, its internal lane shaped by the
+  representative path), the node a traffic light when the site is signalised.
+
+:class:`TrackNetwork` plugs this into :func:`citysim_twin.network.build.build_site` in place of
+the OSM import, so lane refinement, signal programs and the report stay those of every build;
+:func:`movement_check` then reports the movements the final net connects against those
+observed.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from lxml import etree
+
+from citysim_twin.errors import UserInputError
+from citysim_twin.geo import Georeference
+from citysim_twin.io.lanes import lane_id_at, site_lane_polygons
+from citysim_twin.network import netconvert as nc
+from citysim_twin.network.geometry import nearest_on_polyline
+from citysim_twin.network.netxml import read_net
+from citysim_twin.network.polygon_net import (
+    EXTEND_M,
+    PLAIN_OPTIONS,
+    Chain,
+    LaidChain,
+    PlainNet,
+    carriageway_groups,
+    lay_chain,
+    make_chain,
+    plain_net,
+    unique_label,
+)
+from citysim_twin.network.reconstruction import bearing_of, compass, frame_exit_distance, frame_rectangle_m
+from citysim_twin.network.strips import LaneStrip, strips_from_pixels
+from citysim_twin.scenario import Scenario
+
+log = logging.getLogger(__name__)
+
+MIN_LANE_ROWS = 30
+"""A polygon needs this many track rows inside it for a travel direction [-]."""
+MIN_RUN_ROWS = 5
+"""A vehicle's stay in a polygon counts when it lasts at least this many rows [-]."""
+MIN_MOVEMENT_VEHICLES = 2
+"""A movement observed fewer times than this is left out (noise, a mis-assigned lane) [-]."""
+PATH_POINTS = 24
+"""Points of a movement's representative path [-]."""
+LANES_SOURCE_FILE = "lane file"
+LANES_SOURCE_TRACKS = "inferred from tracks"
+
+
+@dataclass(frozen=True)
+class Movement:
+    """Vehicles going from polygon ``entry`` to polygon ``exit`` (laneIds): ``count`` vehicles,
+    ``path`` (N, 2) site [m] the representative path from leaving ``entry`` to reaching
+    ``exit``."""
+
+    entry: int
+    exit: int
+    count: int
+    path: np.ndarray
+
+    def describe(self) -> dict:
+        return {"entry_lane": self.entry, "exit_lane": self.exit, "vehicles": self.count}
+
+
+def track_lane_ids(polygons_px: list[np.ndarray], tracks: pd.DataFrame,
+                   georef: Georeference) -> np.ndarray:
+    """laneId (polygon index, official rule; −1 outside) of every track row's box centre."""
+    X, Y = georef.site_to_px(tracks["x"].to_numpy(), tracks["y"].to_numpy())
+    return lane_id_at(polygons_px, X, Y)
+
+
+def lane_directions(lane_ids: np.ndarray, heading: np.ndarray, n_lanes: int
+                    ) -> dict[int, np.ndarray]:
+    """Travel direction (unit vector, site frame) of each polygon: the mean heading of the rows
+    inside it; polygons with fewer than :data:`MIN_LANE_ROWS` rows are left out."""
+    ok = lane_ids >= 0
+    c = np.bincount(lane_ids[ok], np.cos(heading[ok]), minlength=n_lanes)
+    s = np.bincount(lane_ids[ok], np.sin(heading[ok]), minlength=n_lanes)
+    n = np.bincount(lane_ids[ok], minlength=n_lanes)
+    out = {}
+    for i in range(n_lanes):
+        norm = math.hypot(c[i], s[i])
+        if n[i] >= MIN_LANE_ROWS and norm > 0:
+            out[i] = np.array([c[i], s[i]]) / norm
+    return out
+
+
+def _resample(path: np.ndarray, n: int = PATH_POINTS) -> np.ndarray | None:
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    total = float(seg.sum())
+    if total < 1e-6:
+        return None
+    cum = np.r_[0.0, np.cumsum(seg)]
+    at = np.linspace(0.0, total, n)
+    return np.c_[np.interp(at, cum, path[:, 0]), np.interp(at, cum, path[:, 1])]
+
+
+def observed_movements(tracks: pd.DataFrame, lane_ids: np.ndarray, group_of: dict[int, int]
+                       ) -> list[Movement]:
+    """Movements between carriageways (``group_of``: polygon → carriageway number) from each
+    vehicle's stable polygon runs (at least :data:`MIN_RUN_ROWS` rows); a lane change within a
+    carriageway is not a movement. Sorted by (entry, exit)."""
+    order = np.lexsort((tracks["frame"].to_numpy(), tracks["track_id"].to_numpy(),
+                        tracks["segment"].to_numpy()))
+    veh = (tracks["segment"].to_numpy().astype(np.int64)[order] << 32) + \
+        tracks["track_id"].to_numpy().astype(np.int64)[order]
+    lane = lane_ids[order]
+    xy = np.c_[tracks["x"].to_numpy()[order], tracks["y"].to_numpy()[order]]
+    paths: dict[tuple[int, int], list[np.ndarray]] = {}
+    bounds = np.flatnonzero(np.r_[True, veh[1:] != veh[:-1], True])
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        la = lane[a:b]
+        change = np.flatnonzero(np.r_[True, la[1:] != la[:-1], True])
+        runs = [(int(la[i]), a + i, a + j - 1) for i, j in zip(change[:-1], change[1:], strict=True)
+                if la[i] >= 0 and la[i] in group_of and j - i >= MIN_RUN_ROWS]
+        for (l0, _, e0), (l1, s1, _) in zip(runs[:-1], runs[1:], strict=True):
+            if group_of[l0] == group_of[l1]:
+                continue
+            path = _resample(xy[e0:s1 + 1])
+            if path is not None:
+                paths.setdefault((l0, l1), []).append(path)
+    out = []
+    for (l0, l1), ps in sorted(paths.items()):
+        if len(ps) >= MIN_MOVEMENT_VEHICLES:
+            out.append(Movement(l0, l1, len(ps), np.median(np.stack(ps), axis=0)))
+    return out
+
+
+# ---- intersections -------------------------------------------------------------------------
+@dataclass
+class Leg:
+    """An approach or departure carriageway laid as a chain."""
+
+    chain: Chain
+    approach: bool
+    laid: LaidChain | None = None
+
+    def lane_of(self, polygon: int) -> int | None:
+        """SUMO lane index of ``polygon`` on the edge at the junction."""
+        at = self.chain.s1 if self.approach else self.chain.s0
+        order = self.chain.lane_order(at)
+        return order.index(polygon) if polygon in order else None
+
+    @property
+    def junction_edge(self) -> str:
+        assert self.laid is not None
+        return self.laid.edges[-1] if self.approach else self.laid.edges[0]
+
+    @property
+    def junction_lanes(self) -> int:
+        assert self.laid is not None
+        return self.laid.lanes[-1] if self.approach else self.laid.lanes[0]
+
+
+@dataclass
+class IntersectionPlan:
+    """The plain network of an intersection and what it was made of."""
+
+    net: PlainNet
+    legs: list[Leg]
+    junction: str
+    connections: list[dict] = field(default_factory=list)
+    shapes: dict[tuple[str, int, str, int], np.ndarray] = field(default_factory=dict)
+
+
+def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
+                     movements: list[Movement], georef: Georeference, frame_size_px,
+                     *, signalised: bool, gap_m: float = 1.5) -> IntersectionPlan:
+    """One junction node, approach chains into it, departure chains out of it, a connection per
+    observed movement (see the module docstring)."""
+    frame = frame_rectangle_m(frame_size_px, georef)
+    groups = carriageway_groups(strips, directions, gap_m=gap_m)
+    if len(groups) < 2:
+        raise UserInputError(f"{len(groups)} carriageway(s) found: an intersection needs "
+                             "approaches and departures")
+    if movements:
+        centre = np.median(np.vstack([m.path[len(m.path) // 2] for m in movements]), axis=0)
+    else:
+        centre = np.mean([s.midpoint for s in strips], axis=0)
+    net = PlainNet(georef)
+    junction = net.node(centre, "traffic_light" if signalised else "priority")
+    used: set[str] = set()
+    legs: list[Leg] = []
+    for members, u in groups:
+        mid = np.mean([s.midpoint for s in members], axis=0)
+        approach = float(u @ (centre - mid)) > 0
+        label = unique_label(compass(bearing_of(u, georef)) + ("_in" if approach else "_out"),
+                             used)
+        chain = make_chain(label, members, u, ramps_at_frame=False, keep_start=not approach,
+                           keep_end=approach)
+        leg = Leg(chain, approach)
+        if approach:
+            far0 = chain.s0 - frame_exit_distance(chain.point(chain.s0), -u, frame) - EXTEND_M
+            leg.laid = lay_chain(net, chain, far0, chain.s1, end=junction,
+                                 end_xy=chain.point(chain.s1))
+        else:
+            far1 = chain.s1 + frame_exit_distance(chain.point(chain.s1), u, frame) + EXTEND_M
+            leg.laid = lay_chain(net, chain, chain.s0, far1, start=junction,
+                                 start_xy=chain.point(chain.s0))
+        legs.append(leg)
+    plan = IntersectionPlan(net, legs, junction)
+    leg_of = {s.index: leg for leg in legs for s in leg.chain.strips}
+    seen = set()
+    for m in movements:
+        a, b = leg_of.get(m.entry), leg_of.get(m.exit)
+        if a is None or b is None or not a.approach or b.approach:
+            continue
+        ia, ib = a.lane_of(m.entry), b.lane_of(m.exit)
+        if ia is None or ib is None:
+            continue
+        key = (a.junction_edge, ia, b.junction_edge, ib)
+        plan.connections.append({**m.describe(), "from": f"{key[0]}_{ia}", "to": f"{key[2]}_{ib}"})
+        if key in seen:
+            continue
+        seen.add(key)
+        net.connection(key[0], key[2], ia, ib)
+        plan.shapes[key] = m.path
+    return plan
+
+
+INTERSECTION_OPTIONS: tuple[str, ...] = (
+    *PLAIN_OPTIONS,
+    "--no-turnarounds", "true",
+    "--tls.default-type", "static",
+    "--junctions.internal-link-detail", "8",
+)
+
+
+def connection_shape_patch(plan: IntersectionPlan, net_path: Path, georef: Georeference
+                           ) -> str | None:
+    """Plain-XML connections with the representative paths as internal-lane shapes, in the
+    net's coordinates (from the approach lane's end to the departure lane's start)."""
+    net = read_net(net_path)
+    lines = []
+    for (frm, i, to, j), path in sorted(plan.shapes.items()):
+        try:
+            a = net.lane(f"{frm}_{i}").shape
+            b = net.lane(f"{to}_{j}").shape
+        except KeyError:
+            continue
+        x, y = georef.site_to_sumo(path[:, 0], path[:, 1])
+        p = np.c_[x, y]
+        # the part of the path between the lane ends
+        start = int(np.argmin(np.linalg.norm(p - a[-1], axis=1)))
+        stop = int(np.argmin(np.linalg.norm(p - b[0], axis=1)))
+        inner = p[start + 1:stop] if stop > start + 1 else p[:0]
+        pts = np.vstack([a[-1], inner, b[0]])
+        shape = " ".join(f"{px:.2f},{py:.2f}" for px, py in pts)
+        lines.append(f'    <connection from="{frm}" to="{to}" fromLane="{i}" toLane="{j}" '
+                     f'shape="{shape}"/>')
+    if not lines:
+        return None
+    return "<connections>\n" + "\n".join(lines) + "\n</connections>\n"
+
+
+# ---- the build hook ------------------------------------------------------------------------
+@dataclass
+class TrackNetwork:
+    """What :func:`citysim_twin.network.build.build_site` calls instead of the OSM import: the
+    plain network of ``scenario``'s lane polygons, directed and connected by ``tracks``.
+
+    ``lanes_source`` goes into the report (``"inferred from tracks"`` or ``"lane file"``);
+    ``lanes`` limits the polygons used (default all; e.g. the approach lanes of a CitySim file
+    whose junction-region polygons are not lanes)."""
+
+    tracks: pd.DataFrame
+    lanes_source: str = LANES_SOURCE_TRACKS
+    lanes: list[int] | None = None
+    movements: list[Movement] | None = None
+    facts: dict = field(default_factory=dict)
+
+    def lane_indices(self, scenario: Scenario, n: int) -> list[int]:
+        """The polygons to use: ``lanes``, else the scenario's ``[build] refine_lanes`` or
+        ``approach_lanes`` [first, last], else all ``n``."""
+        settings = scenario.section("build")
+        if self.lanes is not None:
+            return list(self.lanes)
+        if "refine_lanes" in settings:
+            return [int(i) for i in settings["refine_lanes"]]
+        if "approach_lanes" in settings:
+            lo, hi = settings["approach_lanes"]
+            return list(range(int(lo), int(hi) + 1))
+        return list(range(n))
+
+    def prepare(self, scenario: Scenario) -> tuple[list[LaneStrip], dict[int, np.ndarray],
+                                                  list[Movement]]:
+        """Strips, travel directions and movements of ``scenario``'s polygons."""
+        polygons = site_lane_polygons(scenario)
+        ids = track_lane_ids(polygons, self.tracks, scenario.georef)
+        directions = lane_directions(ids, self.tracks["heading"].to_numpy(), len(polygons))
+        indices = [i for i in self.lane_indices(scenario, len(polygons)) if i in directions]
+        strips = strips_from_pixels(polygons, scenario.georef, indices)
+        groups = carriageway_groups(strips, directions)
+        group_of = {s.index: g for g, (members, _) in enumerate(groups) for s in members}
+        used = np.where(np.isin(ids, indices), ids, -1)
+        movements = self.movements if self.movements is not None else observed_movements(
+            self.tracks, used, group_of)
+        return strips, directions, movements
+
+    def build(self, scenario: Scenario, stage: Path, extra: list[str], report: dict
+              ) -> tuple[Path, list[str]]:
+        """The plain network of ``scenario`` built into ``stage`` (``<site>.imported.net.xml``);
+        fills ``report`` with the lanes source, the carriageways and the movements used."""
+        strips, directions, movements = self.prepare(scenario)
+        self.movements = movements
+        name = scenario.name
+        georef = scenario.georef
+        if scenario.kind == "freeway":
+            settings = dict(scenario.section("build"))
+            settings["refine_lanes"] = [s.index for s in strips]
+            net, facts = plain_net(scenario, settings, directions)
+            imported, options = net.convert(stage, name, georef.proj4, extra,
+                                            what="network from tracks")
+        else:
+            plan = intersection_net(strips, directions, movements, georef,
+                                    scenario.frame_size_px, signalised=scenario.signalized)
+            first, options = plan.net.convert(stage, f"{name}.plain", georef.proj4, extra,
+                                              options=INTERSECTION_OPTIONS,
+                                              what="network from tracks")
+            imported = stage / f"{name}.imported.net.xml"
+            located = georef.with_net_offset(read_net(first).net_offset)
+            patch = connection_shape_patch(plan, first, located)
+            if patch is None:
+                first.replace(imported)
+            else:
+                (stage / f"{name}.shapes.con.xml").write_text(patch, encoding="utf-8")
+                nc.run_netconvert(["--sumo-net-file", first.name, "--connection-files",
+                                   f"{name}.shapes.con.xml", "--output-file", imported.name],
+                                  cwd=stage, what=f"{name} movement shapes")
+                nc.make_deterministic(imported)
+            facts = {"junction": plan.junction,
+                     "legs": {leg.chain.label: [s.index for s in leg.chain.strips]
+                              for leg in plan.legs},
+                     "connections_written": len(plan.shapes)}
+        report["lanes_source"] = self.lanes_source
+        report["from_tracks"] = facts | {
+            "polygons": len(strips),
+            "polygons_without_vehicles": sorted(
+                set(self.lane_indices(scenario, len(site_lane_polygons(scenario))))
+                - set(directions)),
+            "movements_observed": len(movements)}
+        return imported, options
+
+    def check(self, net_path: Path, scenario: Scenario, georef: Georeference, report: dict) -> None:
+        """``report["movement_connections"]``: observed movements the final net connects."""
+        if self.movements is None:
+            _, _, self.movements = self.prepare(scenario)
+        report["movement_connections"] = movement_check(
+            net_path, self.movements, georef, lane_level=scenario.kind != "freeway")
+        report["lanes_source"] = self.lanes_source
+
+
+def _net_connections(net_path: Path) -> dict[str, set[str]]:
+    """Lane → lanes it continues on (``<connection>`` between normal edges), from the net."""
+    out: dict[str, set[str]] = {}
+    for c in etree.parse(str(net_path)).getroot().iter("connection"):
+        frm, to = c.get("from"), c.get("to")
+        if frm.startswith(":") or to.startswith(":"):
+            continue
+        out.setdefault(f"{frm}_{c.get('fromLane')}", set()).add(f"{to}_{c.get('toLane')}")
+    return out
+
+
+def _lane_at(point: np.ndarray, direction: np.ndarray, lanes) -> str | None:
+    """The normal lane nearest ``point`` (net coordinates) running along ``direction``."""
+    best, best_d = None, 5.0
+    for lane in lanes:
+        hit = nearest_on_polyline(point[None, :], lane.shape)
+        if float(hit.tangent[0] @ direction) > 0.7 and float(hit.distance[0]) < best_d:
+            best, best_d = lane.id, float(hit.distance[0])
+    return best
+
+
+def movement_check(net_path: Path, movements: list[Movement], georef: Georeference, *,
+                   lane_level: bool) -> dict:
+    """Observed movements (entry → exit polygon) that the net connects: ``lane_level`` by one
+    connection from the entry polygon's lane to the exit polygon's lane (a junction), else by
+    any sequence of connections and lane changes (a freeway). Counts and vehicles made vs
+    observed, and the movements missing."""
+    net = read_net(net_path)
+    succ = _net_connections(net_path)
+    by_edge: dict[str, list[str]] = {}
+    for lane in net.lanes:
+        by_edge.setdefault(lane.edge, []).append(lane.id)
+
+    def sumo_lane(path: np.ndarray, at_end: bool) -> str | None:
+        """The lane under the path's first (last) point, along the path."""
+        pts = path[[-2, -1]] if at_end else path[[0, 1]]
+        x, y = georef.site_to_sumo(pts[:, 0], pts[:, 1])
+        p = np.c_[x, y]
+        d = (p[1] - p[0]) / max(float(np.linalg.norm(p[1] - p[0])), 1e-9)
+        return _lane_at(p[1] if at_end else p[0], d, net.lanes)
+
+    def reachable(a: str, b: str) -> bool:
+        if lane_level:
+            return b in succ.get(a, set())
+        seen, todo = {a}, [a]
+        while todo:
+            lane = todo.pop()
+            if lane == b:
+                return True
+            edge = lane.rsplit("_", 1)[0]
+            for nxt in succ.get(lane, set()) | set(by_edge.get(edge, [])):
+                if nxt not in seen:
+                    seen.add(nxt)
+                    todo.append(nxt)
+        return False
+
+    made, missing = [], []
+    for m in movements:
+        a, b = sumo_lane(m.path, False), sumo_lane(m.path, True)
+        ok = a is not None and b is not None and reachable(a, b)
+        (made if ok else missing).append(m.describe() | {"sumo_from": a, "sumo_to": b})
+    vehicles = sum(m.count for m in movements)
+    return {"observed": len(movements), "made": len(made),
+            "vehicles_observed": vehicles,
+            "vehicles_made": sum(m["vehicles"] for m in made),
+            "how": "one connection entry lane → exit lane" if lane_level
+            else "connections and lane changes from the entry lane to the exit lane",
+            "missing": missing}
+
+
+def without_osm(scenario: Scenario) -> Scenario:
+    """``scenario`` with no OSM extract or reconstruction in its ``[build]`` section (a build
+    from tracks alone)."""
+    raw = copy.deepcopy(scenario.raw)
+    build = raw.setdefault("build", {})
+    for key in ("osm", "reconstruction"):
+        build.pop(key, None)
+    return replace(scenario, raw=raw)
