@@ -53,6 +53,7 @@ LAYERS: dict[str, int] = {
     "synth": 6, "replay": 6, "safety": 6, "export": 6,
     "signal_inference": 6,  # signals inferred from trajectories (uses network's compass)
     "calibration": 7, "cosim": 7, "plots": 7,
+    "sweep": 7,  # what-if sweeps: replay + safety per run, on Dask
     "pipeline": 8, "testing": 8,
     "commands": 9, "cli": 9, "__main__": 9,
 }

@@ -32,6 +32,7 @@ from citysim_twin.commands import (
     report,
     signals,
     sites,
+    sweep,
     synthesize,
 )
 from citysim_twin.commands.options import add_verbosity
@@ -41,7 +42,7 @@ from citysim_twin.errors import CitySimTwinError
 log = logging.getLogger("citysim_twin")
 
 COMMANDS = (sites, info, build, synthesize, replay, conflicts, calibrate, export, cosim,
-            plot, report, signals, lanes)
+            plot, report, signals, lanes, sweep)
 
 
 def build_parser() -> argparse.ArgumentParser:
