@@ -31,6 +31,7 @@ from citysim_twin.io.signals import (
 )
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.netxml import read_net
+from citysim_twin.network.osm_compare import JOIN_OUTPUT, OsmFidelity
 from citysim_twin.network.osm_input import (
     OsmScan,
     check_drivable,
@@ -281,7 +282,8 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
                signal_log: str | Path | None = None,
                georef: Georeference | None = None,
                signal_format: str | None = None,
-               tracks: TrackNetwork | None = None) -> BuiltNetwork:
+               tracks: TrackNetwork | None = None,
+               driving_side: str | None = None) -> BuiltNetwork:
     """Build ``scenario``'s network into ``out_dir`` (the folder that receives the files).
 
     ``tracks``: without an OSM extract, the network is laid from the lane polygons and the
@@ -292,6 +294,7 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
     with the one fitted to a recording: ``build_report.json`` then says ``"source": "fitted"``
     under ``georeference`` (else ``"scenario estimate"``), and the build key includes it.
     ``signal_format`` names the signal file's format (else it is recognised from the file).
+    ``driving_side`` ("left"/"right") overrides the side found from the location (OSM builds).
     """
     t0 = time.perf_counter()
     override = georef
@@ -308,11 +311,15 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         georef = scenario.georef
         options: list[str] = []
         extra = [str(o) for o in inputs.settings.get("netconvert_options", [])]
+        fidelity = None
         if inputs.osm is not None:
             plain, scan = read_osm_extract(inputs.osm, stage)
             check_covers_site(scan.extent, scenario, display_path(inputs.osm))
+            fidelity = OsmFidelity.prepare(plain, scan, stage, driving_side,
+                                           what=display_path(inputs.osm))
             imported = stage / f"{site}.imported.net.xml"
-            options = import_osm(plain, georef.proj4, imported, extra,
+            options = import_osm(plain, georef.proj4, imported,
+                                 [*extra, *nc.SITE_IMPORT_OPTIONS, *fidelity.import_options()],
                                  source=display_path(inputs.osm))
             plain.unlink()
         elif tracks is not None:
@@ -337,6 +344,8 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         sumocfg = work / f"{site}.sumocfg"
         write_sumocfg(sumocfg, net_path, [tls_file] if tls_file else [])
         report.update(edges=net.edges, junctions=net.junctions, tls=len(net.tls_ids))
+        if fidelity is not None:
+            report.update(fidelity.report(net_path, stage / JOIN_OUTPUT, options))
         report.setdefault("signal_mismatch_steps", None)
         report["georeference"] = georef.describe() | {
             "source": "fitted" if override is not None else "scenario estimate"}
@@ -470,10 +479,13 @@ def _is_current(folder: Path, key: str) -> bool:
     return prov.get("build_key") == key and (folder / "build_report.json").is_file()
 
 
-def build_osm_extract(osm: str | Path, name: str, out_dir: str | Path) -> dict:
-    """Plain network (no CitySim data) for any OSM extract; local tmerc at the extract centre.
+def build_osm_extract(osm: str | Path, name: str, out_dir: str | Path, *,
+                      driving_side: str | None = None) -> dict:
+    """Plain network (no CitySim data) for any OSM extract; local tmerc at the extract centre;
+    driving side from the location unless ``driving_side`` ("left"/"right") says.
 
-    Returns the report (also written as ``build_report.json``)."""
+    Returns the report (also written as ``build_report.json``), with the fidelity keys of
+    :class:`~citysim_twin.network.osm_compare.OsmFidelity`."""
     t0 = time.perf_counter()
     osm = Path(osm)
     check_osm_path(osm)
@@ -482,13 +494,17 @@ def build_osm_extract(osm: str | Path, name: str, out_dir: str | Path) -> dict:
         lon0, lat0, lon1, lat1 = scan.extent
         proj4 = tmerc_proj4(0.5 * (lat0 + lat1), 0.5 * (lon0 + lon1))
         net_path = work / f"{name}.net.xml"
-        options = import_osm(plain, proj4, net_path, [], source=display_path(osm))
+        fidelity = OsmFidelity.prepare(plain, scan, work, driving_side, what=display_path(osm))
+        options = import_osm(plain, proj4, net_path, fidelity.import_options(),
+                             source=display_path(osm))
         plain.unlink()
         net = read_net(net_path)
         write_sumocfg(work / f"{name}.sumocfg", net_path, [])
         report = {"name": name, "edges": net.edges, "junctions": net.junctions,
-                  "tls": len(net.tls_ids), "proj4": proj4, "net_offset": list(net.net_offset),
-                  "seconds": round(time.perf_counter() - t0, 3)}
+                  "tls": len(net.tls_ids), "proj4": proj4, "net_offset": list(net.net_offset)}
+        report |= fidelity.report(net_path, work / JOIN_OUTPUT, options)
+        (work / JOIN_OUTPUT).unlink()
+        report["seconds"] = round(time.perf_counter() - t0, 3)
         write_json(work / "build_report.json", report)
         write_json(work / "provenance.json", {
             "inputs": {"osm": {"path": str(osm), "sha256": sha256_file(osm)}},
