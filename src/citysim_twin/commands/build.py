@@ -13,7 +13,8 @@ from citysim_twin.pipeline.build import SIGNAL_FORMAT_NAMES
 
 SUMMARY_KEYS = ("edges", "junctions", "tls", "lanes_matched_fraction", "lane_offset_mean_m_before",
                 "lane_offset_mean_m", "lane_offset_p95_m", "width_error_mean_m",
-                "signal_mismatch_steps", "seconds")
+                "signal_mismatch_steps", "osm_signals_controlled_fraction", "tls_programs",
+                "driving_side", "seconds")
 
 
 def register(sub) -> None:
@@ -33,6 +34,11 @@ def register(sub) -> None:
     p.add_argument("--signal-format", metavar="NAME", choices=SIGNAL_FORMAT_NAMES,
                    help=f"format of --signal-log ({', '.join(SIGNAL_FORMAT_NAMES)}; default: "
                    "recognised from the file)")
+    side = p.add_mutually_exclusive_group()
+    side.add_argument("--lefthand", dest="driving_side", action="store_const", const="left",
+                      help="left-hand traffic (default: from the map's location)")
+    side.add_argument("--righthand", dest="driving_side", action="store_const", const="right",
+                      help="right-hand traffic (default: from the map's location)")
     opt.add_data(p, help="build in the georeference fitted to this CitySim recording (when it "
                  "differs from the scenario's estimate)")
     opt.add_out(p)
@@ -44,7 +50,7 @@ def register(sub) -> None:
 def run(args) -> int:
     job = pipeline.BuildJob(site=args.site, out=Path(args.out), osm=args.osm, name=args.name,
                             signal_log=args.signal_log, data=args.data,
-                            signal_format=args.signal_format)
+                            signal_format=args.signal_format, driving_side=args.driving_side)
     result = pipeline.build(job, progress_task)
     report = result.report
     if args.json:
@@ -54,5 +60,5 @@ def run(args) -> int:
     for key in SUMMARY_KEYS:
         if key in report:
             value = report[key]
-            echo(f"  {key:<28}{value:.3f}" if isinstance(value, float) else f"  {key:<28}{value}")
+            echo(f"  {key:<33}{value:.3f}" if isinstance(value, float) else f"  {key:<33}{value}")
     return 0

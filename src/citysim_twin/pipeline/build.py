@@ -23,7 +23,8 @@ class BuildJob:
     ``osm``/``signal_log`` override the site's inputs; ``data``: build in the georeference
     fitted to this recording (when it differs from the scenario's); files go to ``out/<name>/``.
     ``signal_format``: the signal file's format (one of ``io.signals.SIGNAL_FORMATS``; default:
-    recognised from the file).
+    recognised from the file). ``driving_side``: ``"left"``/``"right"`` overrides the side
+    found from the map's location (netconvert ``--lefthand``).
     """
 
     site: str | None = None
@@ -33,6 +34,7 @@ class BuildJob:
     signal_log: str | Path | None = None
     data: str | Path | None = None
     signal_format: str | None = None
+    driving_side: str | None = None
 
 
 @dataclass
@@ -55,7 +57,7 @@ def build(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
             raise UserInputError("--data needs a SITE (its recording's georeference)")
         folder = site_folder(out, job.name, "--name")
         with progress(f"building {job.name} from {job.osm}", None):
-            report = build_osm_extract(job.osm, job.name, folder)
+            report = build_osm_extract(job.osm, job.name, folder, driving_side=job.driving_side)
         return BuildResult(report, _outputs(folder, job.name), folder=folder)
     if job.name:
         raise UserInputError("--name is only for plain builds (--osm FILE --name NAME, no SITE)")
@@ -67,7 +69,8 @@ def build(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
         georef, _difference = network_georef(scenario, read_recording(scenario, job.data))
     with progress(f"building {scenario.name}", None):
         built = build_site(scenario, folder, osm=job.osm, signal_log=job.signal_log,
-                           georef=georef, signal_format=signal_format)
+                           georef=georef, signal_format=signal_format,
+                           driving_side=job.driving_side)
     return BuildResult(built.report, _outputs(folder, scenario.name), folder=folder,
                        network=built)
 
