@@ -1,7 +1,9 @@
 """Which recording a command works on: the user's CitySim folder, else the synthetic sample.
 
 :func:`resolve_recording` is the single answer to "which data?" for ``info``, ``replay``,
-``conflicts`` and ``calibrate``: ``--data DIR`` when given; otherwise the site's **10-minute
+``conflicts`` and ``calibrate``: ``--data DIR`` when given (a recording of another dataset —
+:mod:`citysim_twin.pipeline.datasets` — only with its own site); the site's own recording
+(``[data] recording``, e.g. a dataset site's converted one); otherwise the site's **10-minute
 synthetic sample** in the per-user cache (``<cache>/samples/<site>/``), generated on first need
 (one notice, a progress bar, one to two minutes); if it cannot be generated, the bundled short
 sample ``scenarios/samples/<site>/``. Both samples are SUMO output, labelled synthetic.
@@ -17,6 +19,7 @@ from citysim_twin.errors import CitySimTwinError, UserInputError, display_path
 from citysim_twin.fileio import sha256_file
 from citysim_twin.network import ensure_network
 from citysim_twin.paths import cache_dir
+from citysim_twin.pipeline.datasets import dataset_site, is_dataset_reference, is_dataset_site
 from citysim_twin.scenario import Scenario
 from citysim_twin.synth.config import load_synth_config
 from citysim_twin.synth.synthesize import FORMAT_VERSION, synthesize
@@ -77,6 +80,22 @@ def resolve_recording(scenario: Scenario, data_dir: str | Path | None = None) ->
     ``data_dir`` (a real CitySim folder or file) wins. Otherwise the standard synthetic sample,
     generated into the cache on first need; if generation fails, the bundled short sample.
     """
+    if data_dir is not None and is_dataset_reference(data_dir):
+        ds = dataset_site(data_dir)
+        if ds.scenario.name != scenario.name:
+            raise UserInputError(
+                f"{display_path(Path(str(data_dir)))}: a {ds.info.get('format')} recording; give "
+                f"it as the SITE (e.g. `citysim-twin info {data_dir}`) so that its own frame and "
+                f"lanes are used, not site '{scenario.name}'")
+        return ds.recording
+    if data_dir is None and scenario.recording_dir is not None:
+        if is_dataset_site(scenario):
+            log.info("%s: the %s recording converted to this site (%s)", scenario.name,
+                     scenario.paper_name, scenario.recording_dir)
+        if not scenario.recording_dir.exists():
+            raise UserInputError(f"{display_path(scenario.recording_dir)}: the site's recording "
+                                 f"([data] recording in {display_path(scenario.path)}) is missing")
+        return scenario.recording_dir
     if data_dir is not None:
         p = Path(data_dir)
         if not p.exists():

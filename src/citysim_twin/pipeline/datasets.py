@@ -1,0 +1,266 @@
+"""A recording of another dataset → a site every command works on (scenario + lanes + tracks).
+
+:func:`dataset_site` reads the recording (:func:`citysim_twin.io.datasets.read_dataset`, format
+detected or named), then materialises a site folder (in ``<cache>/datasets/<name>-<key>/`` or
+``root``), keyed on the input files, so that ``info``, ``replay``, ``conflicts``, ``calibrate``,
+``build`` read it as they read a CitySim site:
+
+* a **pseudo pixel frame** over the recording's extent (+ :data:`MARGIN_M`) at
+  :data:`PX_PER_M` px/m, image +X along the dataset's local +x, image top-left at
+  (x_min − margin, y_max + margin): site metres = local metres shifted, y up — the lane
+  polygons live in it, and the official laneId rule labels every row;
+* **lanes**: the dataset's Lanelet2 map (vehicle lanelets → polygons), highD's lane markings
+  (one rectangle per lane), else none (lane inference: ``citysim-twin lanes infer``);
+* the **georeference** from the dataset's own (inD/rounD/exiD: UTM origin; NGSIM: state plane
+  fitted from Local→Global) through pyproj: the frame centre's lat/lon and the compass bearing
+  of local +x; without one, a placeholder at (0°, 0°) labelled so;
+* ``<name>.toml`` (the scenario), ``<name>.lanes.npy``, ``Trajectories/<name>-01.parquet``
+  (canonical tracks in the site frame with ``vclass``) and ``dataset.json`` (what was read).
+
+A SITE given to a command may then be the dataset folder itself (:func:`is_dataset_reference`,
+``FORMAT:PATH`` to name the format), or the written ``<name>.toml``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from citysim_twin.errors import UserInputError, display_path
+from citysim_twin.fileio import atomic_dir, to_jsonable
+from citysim_twin.io.cache import file_fingerprint
+from citysim_twin.io.datasets import FORMATS, DatasetRecording, detect_format, read_dataset
+from citysim_twin.io.datasets.lanelet2 import read_lanelet2
+from citysim_twin.io.lanes import lane_id_at
+from citysim_twin.paths import cache_dir
+from citysim_twin.scenario import Scenario, load_scenario
+
+log = logging.getLogger(__name__)
+
+PX_PER_M = 10.0
+"""Scale [px/m] of the pseudo pixel frame (0.1 m lane polygon resolution)."""
+MARGIN_M = 15.0
+"""Margin [m] of the pseudo frame around the tracks and lanes."""
+SITE_VERSION = 1
+"""Bumped when what :func:`dataset_site` writes changes (part of the folder key)."""
+DATASET_JSON = "dataset.json"
+_REF = re.compile(rf"^({'|'.join(FORMATS)}):(.+)$", re.IGNORECASE)
+
+
+def split_reference(ref: str | Path) -> tuple[str | None, Path]:
+    """(format or None, path) of ``FORMAT:PATH`` or a plain path."""
+    m = _REF.match(str(ref))
+    if m:
+        return m.group(1).lower(), Path(m.group(2))
+    return None, Path(ref)
+
+
+def is_dataset_reference(ref: str | Path | None) -> bool:
+    """True for ``FORMAT:PATH`` and for an existing file/folder of a known dataset (not a
+    ``.toml``, not a CitySim folder)."""
+    if ref is None:
+        return False
+    fmt, path = split_reference(ref)
+    if fmt is not None:
+        return True
+    if path.suffix == ".toml" or not path.exists():
+        return False
+    return detect_format(path) is not None
+
+
+@dataclass
+class DatasetSite:
+    """A materialised dataset site: ``scenario`` (loaded from ``folder/<name>.toml``), the
+    ``recording`` folder to read, ``info`` (contents of ``dataset.json``)."""
+
+    scenario: Scenario
+    folder: Path
+    recording: Path
+    info: dict
+
+    @property
+    def toml(self) -> Path:
+        return self.scenario.path
+
+
+def _inputs_key(rec_files: list[Path], fmt: str, extra: list[Path]) -> str:
+    h = hashlib.sha256(f"{SITE_VERSION}:{fmt}:{PX_PER_M}:{MARGIN_M}".encode())
+    for p in [*rec_files, *extra]:
+        h.update(str(p.resolve()).encode())
+        h.update(file_fingerprint(p).encode())
+    return h.hexdigest()[:12]
+
+
+def _safe(name: str) -> str:
+    s = re.sub(r"[^A-Za-z0-9_-]+", "_", name).strip("_")[:48]
+    return s or "dataset"
+
+
+def dataset_site(ref: str | Path, fmt: str | None = None, *, root: str | Path | None = None,
+                 name: str | None = None) -> DatasetSite:
+    """Read the recording ``ref`` (``FORMAT:PATH`` or a path; ``fmt`` names the format) and
+    return its site, writing it unless an up-to-date one exists (``root``: where; default
+    ``<cache>/datasets/``)."""
+    ref_fmt, path = split_reference(ref)
+    fmt = (fmt or ref_fmt or detect_format(path) or "").lower() or None
+    if fmt is None:
+        if not path.exists():
+            raise UserInputError(f"{display_path(path)}: recording folder or file not found")
+        raise UserInputError(f"{display_path(path)}: not a recording of a known dataset "
+                             f"({', '.join(FORMATS)}); give --format NAME")
+    rec = read_dataset(path, fmt)
+    site_name = _safe(name or rec.name)
+    extra = [p for p in [rec.map_file, *rec.signal_files] if p is not None]
+    key = _inputs_key(rec.files, fmt, extra)
+    base = Path(root) if root is not None else cache_dir() / "datasets"
+    folder = base / f"{site_name}-{key}"
+    toml = folder / f"{site_name}.toml"
+    if toml.is_file() and (folder / DATASET_JSON).is_file():
+        scenario = load_scenario(toml)
+        info = json.loads((folder / DATASET_JSON).read_text(encoding="utf-8"))
+        return DatasetSite(scenario, folder, folder, info)
+    log.info("%s: %s recording %s → site %s", display_path(path), fmt, rec.name, folder)
+    with atomic_dir(folder) as stage:
+        info = write_site(stage, rec, site_name, source=path)
+    scenario = load_scenario(toml)
+    return DatasetSite(scenario, folder, folder, info)
+
+
+def lane_polygons_local(rec: DatasetRecording) -> tuple[list[np.ndarray], str, list[int]]:
+    """(polygons (n, 2) in the local frame [m], where they come from, lanelet/strip ids)."""
+    if rec.map_file is not None:
+        lanelets = read_lanelet2(rec.map_file, rec.map_projection)
+        return ([ll.polygon for ll in lanelets], f"Lanelet2 map {display_path(rec.map_file)}",
+                [ll.id for ll in lanelets])
+    if rec.lane_strips:
+        polys = []
+        for s in rec.lane_strips:
+            polys.append(np.array([[s.x_min, s.y_high], [s.x_max, s.y_high],
+                                   [s.x_max, s.y_low], [s.x_min, s.y_low]], np.float64))
+        return polys, "lane markings of the recording meta", list(range(len(polys)))
+    return [], "none (no map in the dataset; see `citysim-twin lanes infer`)", []
+
+
+def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) -> dict:
+    """Write a dataset site (scenario, lanes, canonical Parquet, dataset.json) into ``folder``."""
+    tracks = rec.tracks
+    polys, lanes_source, lane_refs = lane_polygons_local(rec)
+    xs = [tracks["x"].to_numpy()] + [p[:, 0] for p in polys]
+    ys = [tracks["y"].to_numpy()] + [p[:, 1] for p in polys]
+    x_all, y_all = np.concatenate(xs), np.concatenate(ys)
+    if not len(x_all):
+        raise UserInputError(f"{display_path(source)}: the recording has no rows")
+    x0 = math.floor(float(np.nanmin(x_all)) - MARGIN_M)
+    y_top = math.ceil(float(np.nanmax(y_all)) + MARGIN_M)
+    width_px = int(math.ceil((float(np.nanmax(x_all)) + MARGIN_M - x0) * PX_PER_M))
+    height_px = int(math.ceil((y_top - float(np.nanmin(y_all)) + MARGIN_M) * PX_PER_M))
+    # drop lanes whose polygons are degenerate after rounding to pixels
+    contours = []
+    for p in polys:
+        X = np.rint((p[:, 0] - x0) * PX_PER_M).astype(np.int32)
+        Y = np.rint((y_top - p[:, 1]) * PX_PER_M).astype(np.int32)
+        contours.append(np.stack([X, Y], axis=1).reshape(-1, 1, 2))
+    site = tracks.copy()
+    site["x"] = site["x"] - x0
+    site["y"] = site["y"] - y_top
+    for col in [c for c in site.columns if re.fullmatch(r"c[1-4][xy]", c)]:
+        site[col] = site[col] - (x0 if col.endswith("x") else y_top)
+    if contours:
+        X = site["x"].to_numpy() * PX_PER_M
+        Y = -site["y"].to_numpy() * PX_PER_M
+        site["lane_id"] = lane_id_at([c.reshape(-1, 2).astype(np.float64) for c in contours],
+                                     X, Y).astype(np.int32)
+    site["vclass"] = site["vclass"].astype(str)
+    # georeference: the frame centre on the Earth and the bearing of local +x
+    cx, cy = width_px / 2.0, height_px / 2.0
+    local_cx, local_cy = x0 + cx / PX_PER_M, y_top - cy / PX_PER_M
+    if rec.georef is not None:
+        lat, lon, bearing = rec.georef.anchor_wgs84(local_cx, local_cy)
+        geo = {"origin_lat": lat, "origin_lon": lon, "anchor_px": [cx, cy],
+               "image_x_bearing_deg": bearing, "approximate": False,
+               "note": f"from the dataset: {rec.georef.source}"
+               + (f" (fit residual {rec.georef.rms_m:.3f} m)" if rec.georef.rms_m is not None
+                  else "")}
+    else:
+        geo = {"origin_lat": 0.0, "origin_lon": 0.0, "anchor_px": [cx, cy],
+               "image_x_bearing_deg": 90.0, "approximate": True,
+               "note": f"PLACEHOLDER: {rec.format} publishes no georeference; the site sits at "
+               "0 N 0 E with local +x east (no OSM build possible)"}
+    traj = folder / "Trajectories"
+    traj.mkdir()
+    site.to_parquet(traj / f"{name}-01.parquet", index=False)
+    lanes: dict = {}
+    if contours:
+        arr = np.empty(len(contours), dtype=object)
+        for i, c in enumerate(contours):
+            arr[i] = c
+        np.save(folder / f"{name}.lanes.npy", arr, allow_pickle=True)
+        lanes = {"file": f"{name}.lanes.npy", "count": len(contours)}
+        if rec.kind == "freeway":
+            lanes["mainline"] = list(range(len(contours)))
+    raw = {
+        "site": {"name": name, "paper_name": f"{rec.format} {rec.name}", "repo_name": name,
+                 "kind": rec.kind, "signalized": False,
+                 "description": f"{rec.format} recording {display_path(source)} (converted by "
+                 "citysim-twin; not CitySim data)"},
+        "data": {"folder_names": [name], "trajectory_patterns": ["*-[0-9][0-9].parquet"],
+                 "recording": "."},
+        "frame": {"width_px": width_px, "height_px": height_px, "fps": float(rec.fps)},
+        "scale": {"px_per_m": PX_PER_M, "known": True},
+        "georeference": geo,
+    }
+    if lanes:
+        raw["lanes"] = lanes
+    (folder / f"{name}.toml").write_text(
+        f"# {rec.format} recording as a citysim-twin site (written by citysim-twin; pseudo "
+        f"pixel frame at {PX_PER_M:g} px/m)\n" + to_toml(raw), encoding="utf-8")
+    info = rec.describe() | {
+        "source": str(source), "site": name, "lanes_source": lanes_source,
+        "lane_refs": lane_refs, "frame_origin_local_m": [x0, y_top], "px_per_m": PX_PER_M,
+        "rows": int(len(site)), "vehicles": int(site["track_id"].nunique()),
+        "site_version": SITE_VERSION,
+    }
+    (folder / DATASET_JSON).write_text(json.dumps(to_jsonable(info), indent=2, sort_keys=True)
+                                       + "\n", encoding="utf-8")
+    return info
+
+
+def to_toml(raw: dict) -> str:
+    """TOML text of ``{section: {key: value}}`` (str, bool, int, float, lists of those)."""
+    out = []
+    for section, table in raw.items():
+        out.append(f"\n[{section}]")
+        for key, value in table.items():
+            out.append(f"{key} = {_toml_value(value)}")
+    return "\n".join(out).lstrip("\n") + "\n"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return json.dumps(str(v))
+
+
+def is_dataset_site(scenario: Scenario) -> bool:
+    """True when ``scenario`` was written by :func:`dataset_site` (its folder has
+    ``dataset.json``)."""
+    return (scenario.path.parent / DATASET_JSON).is_file()
+
+
+def site_tracks(site: DatasetSite) -> pd.DataFrame:
+    """The site's canonical tracks (site frame, with ``vclass``)."""
+    return pd.read_parquet(next((site.folder / "Trajectories").glob("*.parquet")))
