@@ -101,6 +101,8 @@ class InferredLane:
     rows: int = 0
     role: str = "mainline"
     strip: int = -1
+    spacings: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    """Lateral spacings [m] to neighbouring lanes' peaks seen along the lane (width evidence)."""
 
     def describe(self, index: int) -> dict:
         return {
@@ -196,7 +198,8 @@ class Strip:
 
 
 def _pieces(smp: Samples, keep: np.ndarray, max_gap_s: float = 1.5) -> np.ndarray:
-    """Piece id of each kept sample: runs of one track without a time gap > ``max_gap_s``."""
+    """Piece id of each kept sample: runs of one track's consecutive kept samples without a time
+    gap > ``max_gap_s``."""
     idx = np.flatnonzero(keep)
     pid = np.full(len(smp.x), -1, np.int64)
     if idx.size == 0:
@@ -204,7 +207,8 @@ def _pieces(smp: Samples, keep: np.ndarray, max_gap_s: float = 1.5) -> np.ndarra
     tr = smp.track[idx]
     sg = smp.segment[idx]
     tt = smp.t[idx]
-    new = np.r_[True, (tr[1:] != tr[:-1]) | (sg[1:] != sg[:-1]) | (np.diff(tt) > max_gap_s)]
+    new = np.r_[True, (tr[1:] != tr[:-1]) | (sg[1:] != sg[:-1]) | (np.diff(tt) > max_gap_s)
+                | (np.diff(idx) > 1)]  # a sample left out (in a junction) ends a piece
     pid[idx] = np.cumsum(new) - 1
     return pid
 
@@ -367,7 +371,8 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
         wv = np.asarray(tr.widths, float)
         width = float(np.nanmedian(wv)) if np.isfinite(wv).any() else np.nan
         lanes.append(InferredLane(centre, width, mean_heading(centre),
-                                  float(arc_length(centre)[-1]), strip=index))
+                                  float(arc_length(centre)[-1]), strip=index,
+                                  spacings=wv[np.isfinite(wv)]))
     return lanes
 
 
@@ -396,7 +401,8 @@ def _join(lanes: list[InferredLane], settings: LaneSettings) -> list[InferredLan
                     wb = b.width_m if np.isfinite(b.width_m) else a.width_m
                     width = (wa * la + wb * lb) / (la + lb) if np.isfinite(wa) else np.nan
                     lanes[i] = InferredLane(centre, float(width), mean_heading(centre),
-                                            float(arc_length(centre)[-1]), strip=a.strip)
+                                            float(arc_length(centre)[-1]), strip=a.strip,
+                                            spacings=np.r_[a.spacings, b.spacings])
                     del lanes[j]
                     changed = True
                     break
@@ -434,6 +440,16 @@ def order_lanes(lanes: list[InferredLane]) -> list[InferredLane]:
     return sorted(lanes, key=key)
 
 
+def _widths(lanes: list[InferredLane], settings: LaneSettings) -> None:
+    """Each lane's width: the median of its spacings within ± 20 % of the site's median spacing
+    (a spacing to a lane that is not the adjacent one is no width); the site median without."""
+    every = np.concatenate([lane.spacings for lane in lanes]) if lanes else np.zeros(0)
+    typical = float(np.median(every)) if every.size else settings.default_width_m
+    for lane in lanes:
+        sp = lane.spacings[(lane.spacings >= 0.8 * typical) & (lane.spacings <= 1.2 * typical)]
+        lane.width_m = float(np.median(sp)) if sp.size >= 3 else typical
+
+
 def infer_lanes(tracks: pd.DataFrame, *, settings: LaneSettings | None = None,
                 source: str = "tracks") -> InferredLanes:
     """Lanes of a canonical track table (site frame); see the module docstring.
@@ -453,11 +469,7 @@ def infer_lanes(tracks: pd.DataFrame, *, settings: LaneSettings | None = None,
     lanes = _join(lanes, settings)
     lanes = _dedupe(lanes)
     lanes = [lane for lane in lanes if lane.length_m >= settings.min_lane_length_m]
-    widths = np.array([lane.width_m for lane in lanes], float)
-    fill = float(np.nanmedian(widths)) if np.isfinite(widths).any() else settings.default_width_m
-    for lane in lanes:
-        if not np.isfinite(lane.width_m):
-            lane.width_m = fill
+    _widths(lanes, settings)
     lanes = order_lanes(lanes)
     log.info("%s: %d lane(s) in %d strip(s), %d junction area(s)", source, len(lanes),
              len(strips), len(mask.polygons))
