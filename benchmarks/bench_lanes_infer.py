@@ -1,0 +1,157 @@
+"""Benchmark: lanes inferred from trajectories — speed on 60 minutes of a site, and accuracy
+against the site's real CitySim lane polygons.
+
+**Speed** (default): the site's recording (``--data`` or its 10-minute synthetic sample) is read
+once (not timed) and repeated as six segments (60 min, ≈ 5-6 M rows at 30 fps); then alternately
+(``benchmarks/harness.py``) the package's inference (:func:`citysim_twin.lane_inference.infer_lanes`
+with its roles, pixel polygons and per-lane support on every row) and a plain per-vehicle
+baseline: a Python loop over vehicles and their thinned rows that estimates each sample's
+direction and bins it into a direction grid (only the first stage of an inference). Target
+(issue 22): the package ≤ 60 s on the 60-minute table.
+
+**Accuracy** (``--accuracy``): for each site with a recording, lanes inferred as written and with
+σ = 0.3 m position noise and 1 % of rows dropped, compared with the real polygons
+(:mod:`citysim_twin.lane_inference.evaluate`). Prints one JSON object.
+
+``python benchmarks/bench_lanes_infer.py [--site S] [--data DIR] [--repeats N] [--accuracy]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+from harness import Bench
+
+from citysim_twin import pipeline
+from citysim_twin.errors import CitySimTwinError
+from citysim_twin.io.lanes import lane_id_at
+from citysim_twin.lane_inference import LaneSettings, assign_roles, evaluate, infer_lanes
+from citysim_twin.lane_inference.outputs import contours_px, lane_rings_m
+from citysim_twin.pipeline.lanes import _reference
+from citysim_twin.scenario import load_scenario
+from citysim_twin.tracks import TRACK_ID_STRIDE
+
+SITES = ("intersection_a", "intersection_b", "expressway_a", "freeway_b", "freeway_c")
+LIMIT_S = 60.0
+
+
+def hour_table(tracks: pd.DataFrame, copies: int = 6) -> pd.DataFrame:
+    """``copies`` segments of the same recording (segment k, track ids offset)."""
+    parts = []
+    for k in range(copies):
+        part = tracks.copy()
+        part["segment"] = np.int16(k)
+        part["track_id"] = part["car_id"] + k * TRACK_ID_STRIDE
+        parts.append(part)
+    out = pd.concat(parts, ignore_index=True)
+    out.attrs = dict(tracks.attrs)
+    return out
+
+
+def package(tracks: pd.DataFrame, scenario, georef) -> None:
+    """The inference as the job runs it, without reading or writing files."""
+    result = infer_lanes(tracks)
+    assign_roles(result.lanes, scenario.kind)
+    result.polygons_px = contours_px(lane_rings_m(result, scenario.kind != "freeway"), georef,
+                                     scenario.frame_size_px)
+    polys = [p.reshape(-1, 2).astype(float) for p in result.polygons_px[:len(result.lanes)]]
+    X, Y = georef.site_to_px(tracks["x"].to_numpy(), tracks["y"].to_numpy())
+    lab = lane_id_at(polys, X, Y)
+    np.bincount(lab[lab >= 0], minlength=len(polys))
+
+
+def baseline(tracks: pd.DataFrame, cell_m: float = 2.0, step: int = 6, k: int = 3) -> dict:
+    """Per-vehicle Python loop: thinned rows, displacement direction, grid binning."""
+    grid: dict[tuple[int, int, int], float] = {}
+    for _, v in tracks.groupby(["segment", "track_id"], sort=False):
+        frame = v["frame"].to_numpy()
+        keep = frame % step == 0
+        x = v["x"].to_numpy()[keep]
+        y = v["y"].to_numpy()[keep]
+        t = v["t"].to_numpy()[keep]
+        n = len(x)
+        for i in range(n):
+            a, b = max(0, i - k), min(n - 1, i + k)
+            if b <= a or t[b] <= t[a]:
+                continue
+            dx, dy = x[b] - x[a], y[b] - y[a]
+            dist = math.hypot(dx, dy)
+            if dist / (t[b] - t[a]) < 1.5:
+                continue
+            key = (int(x[i] // cell_m), int(y[i] // cell_m),
+                   int((math.atan2(dy, dx) + math.pi) / (2 * math.pi) * 16) % 16)
+            grid[key] = grid.get(key, 0.0) + dist / (b - a)
+    return grid
+
+
+def noisy(tracks: pd.DataFrame, sigma: float, drop: float, seed: int = 17) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    out = tracks.copy()
+    out["x"] = out["x"] + rng.normal(0.0, sigma, len(out))
+    out["y"] = out["y"] + rng.normal(0.0, sigma, len(out))
+    out = out[rng.random(len(out)) >= drop].reset_index(drop=True)
+    out.attrs = dict(tracks.attrs)
+    return out
+
+
+def accuracy(sites: list[str], data: str | None) -> dict:
+    out: dict = {}
+    for site in sites:
+        scenario = load_scenario(site)
+        try:
+            rec = pipeline.read_recording(scenario, data if len(sites) == 1 else None)
+        except CitySimTwinError as exc:
+            out[site] = {"error": str(exc)}
+            continue
+        entry: dict = {"recording": rec.label, "rows": len(rec.tracks)}
+        for name, (sigma, drop) in {"as_written": (0.0, 0.0),
+                                    "noise_0.3m_drop_1pct": (0.3, 0.01)}.items():
+            tracks = rec.tracks if sigma == 0 else noisy(rec.tracks, sigma, drop)
+            t0 = time.perf_counter()
+            result = infer_lanes(tracks, settings=LaneSettings())
+            seconds = time.perf_counter() - t0
+            ref = _reference(scenario, result, rec.georef)
+            fig = {"lanes_inferred": len(result.lanes), "seconds": seconds}
+            if ref is not None:
+                fig |= evaluate(result.lanes, ref[0], ref[1]).figures()
+            entry[name] = fig
+        out[site] = entry
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--site", default="intersection_a")
+    parser.add_argument("--data", help="recording folder (default: the site's sample)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--accuracy", action="store_true")
+    args = parser.parse_args()
+    if args.accuracy:
+        sites = [args.site] if args.data else list(SITES)
+        json.dump({"benchmark": "lanes_infer_accuracy", "sites": accuracy(sites, args.data)},
+                  sys.stdout, indent=2, sort_keys=True, default=str)
+        sys.stdout.write("\n")
+        return 0
+    scenario = load_scenario(args.site)
+    rec = pipeline.read_recording(scenario, args.data)
+    hour = hour_table(rec.tracks)
+    bench = Bench("lanes_infer", target={"per_vehicle_loop/package": 1.0})
+    times = bench.alternate({"package": lambda: package(hour, scenario, rec.georef),
+                             "per_vehicle_loop": lambda: baseline(hour)},
+                            repeats=max(1, args.repeats))
+    best = min(times["package"])
+    extra = {"site": args.site, "recording": rec.label, "rows": len(hour),
+             "vehicles": int(hour["track_id"].nunique()), "segments": 6,
+             "package_limit_s": LIMIT_S, "package_within_limit": best <= LIMIT_S}
+    code = bench.print({"hour": bench.result(times)}, extra=extra)
+    return code if best <= LIMIT_S else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
