@@ -5,21 +5,28 @@ from __future__ import annotations
 
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from citysim_twin.calibration.aggregate import ParamEstimate
 from citysim_twin.calibration.models import get_model
 from citysim_twin.calibration.pairs import PairOptions, extract_pairs
 from citysim_twin.calibration.run import at_bound, no_pairs_message
+from citysim_twin.cli import main
 from citysim_twin.network.netxml import read_location
-from citysim_twin.pipeline.calibrate import map_matched_lanes
+from citysim_twin.pipeline.calibrate import MAP_MATCHED, CalibrateJob, lanes_for_pairs, map_matched_lanes
+from citysim_twin.pipeline.georef import read_recording
+from citysim_twin.pipeline.lanes import INFERRED
 from citysim_twin.scenario import load_scenario
 from citysim_twin.testing.cosim_testnet import build_cross_net
+from citysim_twin.testing.osm_recording import OsmRecordingSpec, write_osm_recording
 from citysim_twin.tracks import conform
 
 FPS = 30.0
+OSM = Path(__file__).parent / "data" / "osm" / "osm2streets_tempe_split.osm"
 
 
 def _track(car_id, x, y, heading, lane, length=4.5):
@@ -111,3 +118,40 @@ def test_pairs_from_lanes_map_matched_on_a_built_net(tmp_path):
     assert report.pairs == 1
     np.testing.assert_allclose(pairs[0].gap, 20.0 - 4.5, atol=0.05)
     assert math.isclose(float(np.median(pairs[0].follower_speed)), 8.0, abs_tol=0.05)
+
+
+@pytest.fixture(scope="module")
+def new_site(tmp_path_factory):
+    """A SYNTHETIC 90 s recording of the Tempe OSM extract (no laneIds) and its scenario."""
+    root = tmp_path_factory.mktemp("lanes_site")
+    write_osm_recording(OSM, root / "data", OsmRecordingSpec(minutes=1.5, warmup_s=60.0))
+    toml = root / "tempe_split.toml"
+    toml.write_text(
+        '[site]\nname = "tempe_split"\npaper_name = "Tempe Split"\nrepo_name = "TempeSplit"\n'
+        'kind = "intersection"\n[data]\ntrajectory_patterns = ["*-[0-9][0-9].csv.gz"]\n'
+        "[frame]\nwidth_px = 3840\nheight_px = 2160\n[scale]\npx_per_m = \"fit from data\"\n"
+        "estimate_px_per_m = 11.0\n[georeference]\norigin_lat = 33.423\norigin_lon = -111.938\n"
+        "image_x_bearing_deg = 70.0\n", encoding="utf-8")
+    return root, toml
+
+
+def test_lanes_come_from_the_built_net_else_from_the_tracks(new_site, tmp_path):
+    root, toml = new_site
+    scenario = load_scenario(toml)
+    recording = read_recording(scenario, root / "data")
+    assert (recording.tracks["lane_id"] < 0).all()  # no laneIds, no polygons
+    # no network anywhere (no [build] osm, no build in out): lanes inferred from the tracks
+    job = CalibrateJob(site=str(toml), out=tmp_path / "a", data=root / "data")
+    tracks, facts = lanes_for_pairs(scenario, recording, job)
+    assert facts["lanes_source"] == INFERRED and facts["lanes"]["rows_on_lane"] > 0.5
+    assert "no network to map-match on" not in str(facts)
+    # a build in <out>/<site>/: map-matched on it
+    out = tmp_path / "b"
+    assert main(["-q", "build", str(toml), "--osm", str(OSM), "--out", str(out)]) == 0
+    job = CalibrateJob(site=str(toml), out=out, data=root / "data")
+    matched, facts = lanes_for_pairs(scenario, recording, job)
+    assert facts["lanes_source"] == MAP_MATCHED and facts["lanes"]["rows_on_lane"] > 0.6
+    assert facts["lanes"]["vehicles_matched"] == facts["lanes"]["vehicles"]
+    # the same vehicles share lanes in both: cars one behind the other on an approach
+    both = (tracks["lane_id"] >= 0) & (matched["lane_id"] >= 0)
+    assert both.mean() > 0.4
