@@ -32,6 +32,7 @@ from citysim_twin.pipeline.common import (
     no_progress,
     site_folder,
 )
+from citysim_twin.pipeline.datasets import replayable
 from citysim_twin.pipeline.georef import job_network, read_recording
 from citysim_twin.replay.mapmatch import MatchOptions
 from citysim_twin.replay.plan import resample_tracks, step_length_s
@@ -120,7 +121,7 @@ def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
     log.info("replay %s (%s): %s on %s (%s georeference, %s frame)", scenario.name, job.mode,
              recording.label, built.net_file, framed.entry["source"],
              framed.entry["network_frame"])
-    tracks = recording.tracks
+    tracks, pedestrians = replayable(recording.tracks)  # SUMO replays vehicles, not pedestrians
     if job.duration is not None:
         t0 = tracks.groupby("segment")["t"].transform("min")
         tracks = tracks[tracks["t"] - t0 <= job.duration].reset_index(drop=True)
@@ -151,6 +152,7 @@ def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
         outcome.report["recording"] = str(recording.path)
         outcome.report["network"] = str(built.net_file)
         outcome.report["signals"] = signals
+        outcome.report["pedestrians_not_replayed"] = pedestrians
         outcome.report["georeference"] = framed.entry
         if job.compare:
             outcome.report["compare"] = compare_conflicts_of(tracks, outcome, scenario,
