@@ -36,9 +36,10 @@ import pandas as pd
 
 from citysim_twin.errors import UserInputError, display_path
 from citysim_twin.fileio import atomic_dir, to_jsonable
+from citysim_twin.geo import Georeference
 from citysim_twin.io.cache import file_fingerprint
 from citysim_twin.io.datasets import FORMATS, DatasetRecording, detect_format, read_dataset
-from citysim_twin.io.datasets.lanelet2 import read_lanelet2
+from citysim_twin.io.datasets.lanelet2 import Lanelet, lanelets_osm, read_lanelet2
 from citysim_twin.io.lanes import lane_id_at
 from citysim_twin.paths import cache_dir
 from citysim_twin.scenario import Scenario, load_scenario
@@ -134,25 +135,27 @@ def dataset_site(ref: str | Path, fmt: str | None = None, *, root: str | Path | 
     return DatasetSite(scenario, folder, folder, info)
 
 
-def lane_polygons_local(rec: DatasetRecording) -> tuple[list[np.ndarray], str, list[int]]:
-    """(polygons (n, 2) in the local frame [m], where they come from, lanelet/strip ids)."""
+def lane_polygons_local(rec: DatasetRecording
+                        ) -> tuple[list[np.ndarray], str, list[int], list[Lanelet]]:
+    """(polygons (n, 2) in the local frame [m], where they come from, lanelet/strip ids, the
+    lanelets of a map)."""
     if rec.map_file is not None:
         lanelets = read_lanelet2(rec.map_file, rec.map_projection)
         return ([ll.polygon for ll in lanelets], f"Lanelet2 map {display_path(rec.map_file)}",
-                [ll.id for ll in lanelets])
+                [ll.id for ll in lanelets], lanelets)
     if rec.lane_strips:
         polys = []
         for s in rec.lane_strips:
             polys.append(np.array([[s.x_min, s.y_high], [s.x_max, s.y_high],
                                    [s.x_max, s.y_low], [s.x_min, s.y_low]], np.float64))
-        return polys, "lane markings of the recording meta", list(range(len(polys)))
-    return [], "none (no map in the dataset; see `citysim-twin lanes infer`)", []
+        return polys, "lane markings of the recording meta", list(range(len(polys))), []
+    return [], "none (no map in the dataset; see `citysim-twin lanes infer`)", [], []
 
 
 def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) -> dict:
     """Write a dataset site (scenario, lanes, canonical Parquet, dataset.json) into ``folder``."""
     tracks = rec.tracks
-    polys, lanes_source, lane_refs = lane_polygons_local(rec)
+    polys, lanes_source, lane_refs, lanelets = lane_polygons_local(rec)
     xs = [tracks["x"].to_numpy()] + [p[:, 0] for p in polys]
     ys = [tracks["y"].to_numpy()] + [p[:, 1] for p in polys]
     x_all, y_all = np.concatenate(xs), np.concatenate(ys)
@@ -219,6 +222,21 @@ def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) 
     }
     if lanes:
         raw["lanes"] = lanes
+    if lanelets and rec.kind != "freeway":
+        # intersections are built from an OSM reconstruction of the lanelets' centre-lines
+        georef = Georeference.from_anchor(
+            origin_lat=geo["origin_lat"], origin_lon=geo["origin_lon"], px_per_m=PX_PER_M,
+            image_x_bearing_deg=geo["image_x_bearing_deg"], anchor_px=(cx, cy))
+
+        def to_wgs84(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return georef.site_to_wgs84(np.asarray(x) - x0, np.asarray(y) - y_top)
+
+        osm = folder / f"{name}.lanelets.osm"
+        w_m, h_m = width_px / PX_PER_M + 1.0, height_px / PX_PER_M + 1.0
+        corners = np.array([[x0 - 1, y_top + 1], [x0 + w_m, y_top + 1], [x0 + w_m, y_top - h_m],
+                            [x0 - 1, y_top - h_m]])
+        osm.write_text(lanelets_osm(lanelets, to_wgs84, frame=corners), encoding="utf-8")
+        raw["build"] = {"osm": osm.name, "reconstruction": True, "refine": False}
     (folder / f"{name}.toml").write_text(
         f"# {rec.format} recording as a citysim-twin site (written by citysim-twin; pseudo "
         f"pixel frame at {PX_PER_M:g} px/m)\n" + to_toml(raw), encoding="utf-8")
@@ -264,3 +282,20 @@ def is_dataset_site(scenario: Scenario) -> bool:
 def site_tracks(site: DatasetSite) -> pd.DataFrame:
     """The site's canonical tracks (site frame, with ``vclass``)."""
     return pd.read_parquet(next((site.folder / "Trajectories").glob("*.parquet")))
+
+
+NOT_SUMO_VEHICLES = ("pedestrian",)
+"""Classes a replay leaves out: SUMO moves vehicles on lanes; pedestrians stay in the observed
+tracks (and in the conflict analysis)."""
+
+
+def replayable(tracks: pd.DataFrame) -> tuple[pd.DataFrame, int]:
+    """(tracks without pedestrians, number of pedestrians left out); tables without a
+    ``vclass`` column are returned as they are."""
+    if "vclass" not in tracks.columns:
+        return tracks, 0
+    walking = tracks["vclass"].astype(str).isin(NOT_SUMO_VEHICLES).to_numpy()
+    if not walking.any():
+        return tracks, 0
+    left_out = int(tracks.loc[walking, "track_id"].nunique())
+    return tracks[~walking].reset_index(drop=True), left_out

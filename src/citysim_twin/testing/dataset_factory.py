@@ -317,21 +317,54 @@ def write_levelx_xcenter(folder: Path, truth: pd.DataFrame, *, variant: str = "i
 
 # ------------------------------------------------------------------ Lanelet2
 
-def junction_lanelets(offset=(0.0, 0.0), arm_m: float = 60.0, width: float = 3.5
+def _corner(p0, d0, p1, d1):
+    """Where the line through p0 along d0 meets the line through p1 along d1."""
+    a = np.array([[d0[0], -d1[0]], [d0[1], -d1[1]]])
+    u = np.linalg.solve(a, np.asarray(p1) - np.asarray(p0))
+    return np.asarray(p0) + u[0] * np.asarray(d0)
+
+
+def _bezier(p0, c, p1, n=6):
+    t = np.linspace(0, 1, n)[:, None]
+    return (1 - t) ** 2 * p0 + 2 * (1 - t) * t * c + t ** 2 * p1
+
+
+def junction_lanelets(offset=(0.0, 0.0), arm_m: float = 75.0, width: float = 3.5
                       ) -> list[tuple[np.ndarray, np.ndarray, str]]:
     """(left bound, right bound, subtype) of the :func:`intersection_truth` junction's lanelets
-    (one per direction and arm, approach and exit, plus a crosswalk), in metres + ``offset``."""
+    in metres + ``offset``: per arm and direction an approach and an exit lanelet, per approach
+    a straight, a right-turn and a left-turn lanelet through the junction (bounds meeting the
+    approach and exit bounds, as Lanelet2 successors do), and a crosswalk."""
     out = []
     inner = 8.0
-    for h in (0.0, math.pi / 2, math.pi, -math.pi / 2):
+    heads = (0.0, math.pi / 2, math.pi, -math.pi / 2)
+
+    def bounds(h, t):
         c, s = math.cos(h), math.sin(h)
-        # a lane driving along heading h, centred 1.75 m to its right: left bound at the axis
-        nx, ny = s, -c  # right normal
-        for a, b in ((-arm_m, -inner), (inner, arm_m), (-inner, inner)):
-            t = np.linspace(a, b, 4)
-            lx, ly = c * t, s * t
-            left = np.column_stack([lx, ly])
-            right = np.column_stack([lx + nx * width, ly + ny * width])
+        left = np.column_stack([c * t, s * t])
+        return left, left + np.array([s, -c]) * width
+
+    for h in heads:
+        for a, b in ((-arm_m, -inner), (inner, arm_m)):
+            left, right = bounds(h, np.linspace(a, b, 4))
+            out.append((left + offset, right + offset, "road"))
+    for h in heads:
+        ls, rs = bounds(h, np.array([-inner]))
+        for turn in (0.0, -math.pi / 2, math.pi / 2):
+            h1 = h + turn
+            le, re = bounds(h1, np.array([inner]))
+            if turn == 0.0:
+                left = np.vstack([ls, le])
+                right = np.vstack([rs, re])
+                left = np.column_stack([np.linspace(left[0, 0], left[1, 0], 5),
+                                        np.linspace(left[0, 1], left[1, 1], 5)])
+                right = np.column_stack([np.linspace(right[0, 0], right[1, 0], 5),
+                                         np.linspace(right[0, 1], right[1, 1], 5)])
+            else:
+                d0 = (math.cos(h), math.sin(h))
+                d1 = (math.cos(h1), math.sin(h1))
+                left = _bezier(ls[0], _corner(ls[0], d0, le[0], d1), le[0])
+                right = _bezier(rs[0], _corner(rs[0], d0, re[0], d1), re[0])
             out.append((left + offset, right + offset, "road"))
     cw = np.array([[8.5, -6.0], [8.5, 6.0]])
     out.append((cw + offset, cw + [3.0, 0.0] + offset, "crosswalk"))

@@ -13,6 +13,7 @@ the relation.
 
 from __future__ import annotations
 
+import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -141,3 +142,51 @@ def _project(nodes_ll: dict[int, tuple[float, float]], projection: LocalGeoref
     c, s = np.cos(-projection.rotation_rad), np.sin(-projection.rotation_rad)
     x, y = c * dx - s * dy, s * dx + c * dy
     return {i: (float(a), float(b)) for i, a, b in zip(ids, x, y)}
+
+
+def lanelets_osm(lanelets: list[Lanelet], to_wgs84, *, snap_m: float = 1.0,
+                 highway: str = "primary", frame: np.ndarray | None = None) -> str:
+    """An OSM XML reconstruction of the lanelets for netconvert: one one-way, one-lane way per
+    lanelet along its centre-line (``width`` = its mean width), the end points of lanelets that
+    meet (within ``snap_m``) shared as one node so successors connect. ``to_wgs84(x, y) ->
+    (lon, lat)`` places local metres on the Earth; ``frame`` (k, 2) adds untagged corner nodes so
+    the reconstruction's extent covers the drone frame."""
+    nodes: list[tuple[float, float]] = []
+    ends: list[int] = []  # node index of each snapped end point
+
+    def end_node(p: np.ndarray) -> int:
+        for i in ends:
+            if math.hypot(nodes[i][0] - p[0], nodes[i][1] - p[1]) <= snap_m:
+                return i
+        nodes.append((float(p[0]), float(p[1])))
+        ends.append(len(nodes) - 1)
+        return len(nodes) - 1
+
+    ways: list[tuple[list[int], float]] = []
+    for ll in lanelets:
+        c = ll.centreline
+        if len(c) < 2 or np.hypot(*(c[-1] - c[0])) < 0.5:
+            continue
+        first, last = end_node(c[0]), end_node(c[-1])
+        inner = []
+        for p in c[1:-1]:
+            nodes.append((float(p[0]), float(p[1])))
+            inner.append(len(nodes) - 1)
+        n = min(len(ll.left), len(ll.right), 8)
+        width = float(np.mean(np.hypot(*(_resample(ll.left, n) - _resample(ll.right, n)).T)))
+        ways.append(([first, *inner, last], width))
+    if frame is not None:
+        nodes += [(float(a), float(b)) for a, b in np.asarray(frame, np.float64)]
+    xy = np.array(nodes, np.float64).reshape(-1, 2)
+    lon, lat = to_wgs84(xy[:, 0], xy[:, 1])
+    lines = ["<?xml version='1.0' encoding='UTF-8'?>",
+             "<osm version='0.6' generator='citysim-twin lanelet2 reconstruction'>"]
+    for i, (la, lo) in enumerate(zip(np.atleast_1d(lat), np.atleast_1d(lon))):
+        lines.append(f"  <node id='{i + 1}' version='1' lat='{la:.9f}' lon='{lo:.9f}'/>")
+    for k, (refs, width) in enumerate(ways):
+        nds = "".join(f"<nd ref='{r + 1}'/>" for r in refs)
+        lines.append(f"  <way id='{k + 1}' version='1'>{nds}<tag k='highway' v='{highway}'/>"
+                     f"<tag k='oneway' v='yes'/><tag k='lanes' v='1'/>"
+                     f"<tag k='width' v='{width:.2f}'/></way>")
+    lines.append("</osm>")
+    return "\n".join(lines) + "\n"
