@@ -4,7 +4,7 @@ The recording is SYNTHETIC (:mod:`citysim_twin.testing.osm_recording`): SUMO tra
 network of a real OpenStreetMap extract the tests carry (Tempe AZ, osm2streets, see
 tests/data/osm/PROVENANCE.md), written in the CitySim format with Lat/Lon and noise, no lane
 polygons, no signal log, seen by a drone frame rotated 78° and off the junction. From an empty
-folder holding only that recording: a scenario file → ``build --osm EXTRACT`` → ``info``,
+folder holding only that recording: ``site init`` → ``build --osm EXTRACT`` → ``info``,
 ``replay --mode exact``, ``replay --mode model``, ``conflicts``, ``calibrate``, ``export``,
 ``cosim``; each must exit 0 with figures checked against the generator's truth.
 """
@@ -24,7 +24,12 @@ from pyproj import Transformer
 
 from citysim_twin.cli import main
 from citysim_twin.cosim import Client
-from citysim_twin.testing.osm_recording import OsmRecordingSpec, write_osm_recording
+from citysim_twin.scenario import load_scenario
+from citysim_twin.testing.osm_recording import (
+    OsmRecordingSpec,
+    frame_corners_lonlat,
+    write_osm_recording,
+)
 
 OSM = Path(__file__).parent / "data" / "osm" / "osm2streets_tempe_split.osm"
 SPEC = OsmRecordingSpec(minutes=2.0)
@@ -33,44 +38,12 @@ TOKEN = "any-site-e2e-token-0123456789"
 pytestmark = pytest.mark.slow
 
 
-def user_scenario(folder: Path) -> Path:
-    """What a user writes for the new site (until `site init` writes it): frame and fps from
-    the camera, scale fitted from the data, a rough guess of where it is (~500 m off)."""
-    path = folder / "tempe_split.toml"
-    path.write_text("""
-[site]
-name = "tempe_split"
-paper_name = "Tempe Split"
-repo_name = "TempeSplit"
-kind = "intersection"
-
-[data]
-trajectory_patterns = ["*-[0-9][0-9].csv", "*-[0-9][0-9].csv.gz", "*-[0-9][0-9].parquet"]
-
-[frame]
-width_px = 3840
-height_px = 2160
-fps = 30
-
-[scale]
-px_per_m = "fit from data"
-estimate_px_per_m = 10.0
-
-[georeference]
-approximate = true
-origin_lat = 33.4250
-origin_lon = -111.9370
-image_x_bearing_deg = 90.0
-""", encoding="utf-8")
-    return path
-
-
 @pytest.fixture(scope="module")
 def site(tmp_path_factory):
     root = tmp_path_factory.mktemp("new_site")
     rec = write_osm_recording(OSM, root / "data", SPEC)
     assert sorted(p.name for p in (root / "data").iterdir()) == ["SYNTHETIC.md", "Trajectories"]
-    return root, rec, user_scenario(root)
+    return root, rec
 
 
 def run(capsys, *args: str) -> str:
@@ -81,8 +54,20 @@ def run(capsys, *args: str) -> str:
 
 
 def test_a_new_site_from_an_empty_folder(site, capsys):
-    root, rec, toml = site
+    root, rec = site
     out, data = str(root / "out"), str(root / "data")
+
+    # site init: the scenario file from the data (frame, scale and georeference from Lat/Lon)
+    run(capsys, "site", "init", data, "--name", "tempe_split", "--osm", str(OSM), "--out",
+        str(root))
+    toml = root / "tempe_split.toml"
+    scenario = load_scenario(toml)
+    assert scenario.frame_size_px == SPEC.frame_size_px and scenario.lanes_path is None
+    assert scenario.georef.px_per_m == pytest.approx(SPEC.px_per_m, rel=1e-4)
+    corners_true = frame_corners_lonlat(rec.truth, SPEC.frame_size_px)
+    corners_init = frame_corners_lonlat(scenario.georef, SPEC.frame_size_px)
+    for (lon_a, lat_a), (lon_b, lat_b) in zip(corners_true, corners_init):
+        assert math.hypot((lon_a - lon_b) * 93_000, (lat_a - lat_b) * 111_000) < 0.5  # [m]
     truth_rows = pd.read_parquet(next((rec.ground_truth / "ground_truth").glob("*.parquet")))
     vehicles = rec.metadata["segments"][0]["vehicles"]
 
@@ -100,7 +85,7 @@ def test_a_new_site_from_an_empty_folder(site, capsys):
     assert fit["image_x_bearing_deg"] == pytest.approx(SPEC.image_x_bearing_deg, abs=0.05)
 
     # replay exact: every vehicle on the net, centimetre positions
-    run(capsys, "replay", str(toml), "--data", data, "--out", out, "--mode", "exact")
+    run(capsys, "replay", str(toml), "--out", out, "--mode", "exact")  # [data] recording
     rep = json.loads((root / "out" / "tempe_split" / "replay_report.json").read_text())
     assert rep["network"] == str(net)
     assert rep["georeference"]["network_frame"] == "network projection"
