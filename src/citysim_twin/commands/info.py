@@ -51,7 +51,8 @@ def format_info(info: dict) -> list[str]:
         + (f"scale {s['px_per_m']:g} px/m{' (published)' if s['px_per_m_known'] else ''}"
            if isinstance(s["px_per_m"], (int, float))
            else f"scale fitted from data (estimate {g['px_per_m']:.4g} px/m)"),
-        f"lanes       {s['lane_polygons']} polygons ({s['lanes_file']})",
+        (f"lanes       {s['lane_polygons']} polygons ({s['lanes_file']})" if s["lanes_file"]
+         else f"lanes       {s['lanes_source']} (no lane file; citysim-twin lanes infer)"),
         (f"georef      {'APPROXIMATE ' if g['approximate'] else ''}origin {g['origin_lat']:.6f}, "
          f"{g['origin_lon']:.6f}; image +X bearing {g['image_x_bearing_deg']:.1f} deg"),
     ]
@@ -59,6 +60,8 @@ def format_info(info: dict) -> list[str]:
     if rec is None:
         lines.append("recording   no recording (give --data DIR)")
         return lines
+    if s.get("requires_data"):
+        lines.append("data        the user's (the package ships no recording of this site)")
     lines += [
         f"recording   {rec['path']}{'  [SYNTHETIC]' if rec['synthetic'] else ''}",
         f"files       {len(rec['files'])}: " + ", ".join(Path(f["path"]).name for f in rec["files"]),
@@ -85,8 +88,52 @@ def format_info(info: dict) -> list[str]:
                      f"{f['vehicles']} vehicles, {f['rows_kept']}/{f['rows']} rows kept, "
                      f"{f['gaps']} gaps, laneId agreement "
                      f"{'n/a' if agree is None else f'{agree:.1%}'}")
+    lines += format_stats(rec.get("stats") or {})
+    check = rec.get("lane_check")
+    if check:
+        dis = check["laneid_disagreement_fraction"]
+        lines.append(f"lane check  {check['explained_fraction']:.1%} of rows inside a polygon; "
+                     + ("no laneIds in the recording" if dis is None
+                        else f"laneId disagreement {dis:.1%}")
+                     + ("" if check["ok"] else "  ** WRONG POLYGONS? see the warnings **"))
+        lines += [f"  {p}" for p in check["problems"]]
     lines.append(f"problems    {len(rec['problems'])}")
     lines += [f"  {p}" for p in rec["problems"][:20]]
     if len(rec["problems"]) > 20:
         lines.append(f"  ... and {len(rec['problems']) - 20} more (see --json)")
+    return lines
+
+
+def _dist(d: dict | None, fmt: str = "{:.2f}") -> str:
+    if not d:
+        return "n/a"
+    return (f"mean {fmt.format(d['mean'])}, p5 {fmt.format(d['p5'])}, p50 "
+            f"{fmt.format(d['p50'])}, p95 {fmt.format(d['p95'])}")
+
+
+def format_stats(st: dict) -> list[str]:
+    """Lines of the recording's figures (classes, speeds, flows, density, signal coverage)."""
+    if not st or st.get("classes") is None:
+        return []
+    cls = st["classes"]
+    flows = st["flows_veh_per_h"]
+    dens = st["row_density"]
+    lines = [
+        "classes     " + ", ".join(f"{k} {v}" for k, v in cls["vehicles"].items())
+        + f" ({cls['source']})",
+        f"speed       {_dist(st['speed_mps'])} m/s",
+        f"accel       {_dist(st['acceleration_mps2'])} m/s2",
+        "flows       " + ", ".join(f"from {k} {v:.0f}" for k, v in flows["per_approach"].items())
+        + f", total {flows['total']:.0f} veh/h",
+    ]
+    if flows.get("per_lane"):
+        lines.append("  per lane  " + ", ".join(f"{k}: {v:.0f}" for k, v in
+                                                flows["per_lane"].items()) + " veh/h")
+    lines.append(f"rows        {dens['rows_per_s']:.1f} rows/s, "
+                 f"{dens['rows_per_vehicle']['p50']:.0f} rows per vehicle (median), "
+                 f"completeness {dens['completeness']:.1%} of frames")
+    cov = st.get("signal_coverage")
+    if cov is not None:
+        lines.append(f"signal log  covers {cov['covered_s']:.1f} s of {cov['recording_s']:.1f} s"
+                     + (f" ({cov['fraction']:.1%})" if cov["fraction"] is not None else ""))
     return lines

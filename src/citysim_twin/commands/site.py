@@ -10,7 +10,6 @@ from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
 from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo
-from citysim_twin.errors import UserInputError
 
 
 def register(sub) -> None:
@@ -57,8 +56,6 @@ def _latlon(text: str) -> tuple[float, float]:
 
 
 def run(args) -> int:
-    if args.bearing is not None and args.origin is None:
-        raise UserInputError("--bearing needs --origin LAT,LON")
     job = pipeline.SiteInitJob(folder=args.folder, name=args.name, osm=args.osm, lanes=args.lanes,
                                signals=args.signals, out=args.out, origin=args.origin,
                                bearing_deg=args.bearing, force=args.force)

@@ -16,9 +16,11 @@ from citysim_twin import tracks as tr
 from citysim_twin.errors import DataValidationError, UserInputError
 from citysim_twin.io.citysim import find_recording, header_problems, read_tracks
 from citysim_twin.io.lanes import site_lane_polygons
-from citysim_twin.io.signals import read_signal_log
+from citysim_twin.io.signals import SignalLog, read_signal_log
 from citysim_twin.pipeline.common import JobResult, load_site
 from citysim_twin.pipeline.georef import georef_source
+from citysim_twin.pipeline.lane_check import check_lane_polygons
+from citysim_twin.pipeline.recording_stats import recording_stats
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.scenario import Scenario, list_sites, load_scenario
 
@@ -115,7 +117,12 @@ def site_of_file(path: Path) -> Scenario:
 
 
 def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> dict:
-    """The info summary of a site and (when given) its recording, as a JSON-able dict."""
+    """The info summary of a site and (when given) its recording, as a JSON-able dict.
+
+    ``recording["stats"]``: :func:`~citysim_twin.pipeline.recording_stats.recording_stats`;
+    ``recording["lane_check"]``: :func:`~citysim_twin.pipeline.lane_check.check_lane_polygons`
+    (``strict``: a failed check stops with exit 2). Keys: ``docs/sites.md``.
+    """
     out: dict = {"site": scenario.describe()}
     out["site"]["lane_polygons"] = (
         len(site_lane_polygons(scenario)) if scenario.lanes_path else 0
@@ -124,10 +131,12 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
         out["recording"] = None
         return out
     signal_files: list[Path] = []
+    recording = None
     if data.is_dir():
         recording = find_recording(data, scenario)
         signal_files = list(recording.signal_files)
     df, report = read_tracks(data, scenario, strict=strict)
+    lane_check = check_lane_polygons(scenario, df, report, strict=strict)
     summary = tr.summary(df)
     rec = {
         "path": str(data),
@@ -135,6 +144,8 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
         "files": [f.describe() for f in report.files],
         **summary,
         "lanes_seen": sorted(int(v) for v in df["lane_id"].unique() if v >= 0),
+        "lanes_source": scenario.lanes_source,
+        "lane_check": lane_check,
         "fitted_ft_per_px": report.ft_per_px,
         "fitted_px_per_m": report.describe()["px_per_m"],
         "georeference": report.georef.describe() | {"source": georef_source(report)},
@@ -142,14 +153,26 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
         "signals": [],
     }
     problems = []
+    logs: dict[Path, SignalLog] = {}
     for path in signal_files:
         try:
             sig = read_signal_log(path, scenario.signal_format, fps=scenario.fps)
+            logs[path] = sig
             rec["signals"].append(sig.describe())
         except DataValidationError as exc:
             problems.extend(exc.problems)
     if problems:
         raise DataValidationError(problems)
     rec["signal_events"] = sum(s["events"] for s in rec["signals"])
+    spans = None
+    if recording is not None and (logs or scenario.signalized):
+        spans = {}
+        for seg, traj in enumerate(recording.trajectory_files):
+            sig_path = recording.signal_for(traj)
+            log_ = logs.get(sig_path) if sig_path is not None else None
+            if sig_path is not None and log_ is not None and len(log_):
+                spans[seg] = [(sig_path.name, float(log_.start_frame.min()),
+                               float(log_.end_frame.max()))]
+    rec["stats"] = recording_stats(df, report.georef, scenario.fps, spans)
     out["recording"] = rec
     return out

@@ -76,6 +76,10 @@ STATE_WORDS = {"r": "r", "y": "y", "g": "g", "R": "r", "Y": "y", "G": "g", "red"
 # kind classification (see classify_kind)
 STEP_M = 10.0
 """Arc length between the points whose direction changes are summed [m] (noise ≈ σ/STEP)."""
+MOVING_MS = 1.0
+"""Rows slower than this [m/s] (parked, queued) are left out: their jitter is no turning."""
+SAMPLE_S = 0.5
+"""One row per this many seconds of a vehicle is used."""
 MIN_TRAVEL_M = 25.0
 """Vehicles that travel less are not used (parked, or barely seen)."""
 STRAIGHT_DEG, TURN_DEG, CIRCLE_DEG = 30.0, 55.0, 150.0
@@ -135,7 +139,7 @@ def site_init(job: SiteInitJob) -> SiteInitResult:
     target = out / f"{name}.toml"
     if target.exists() and not job.force:
         raise UserInputError(f"{display_path(target)} exists; give --force to overwrite it")
-    if (job.origin is None) != (job.bearing_deg is None) and job.origin is None:
+    if job.bearing_deg is not None and job.origin is None:
         raise UserInputError("--bearing needs --origin LAT,LON")
     here = target.resolve().parent
     notes = _Notes()
@@ -447,7 +451,8 @@ def classify_kind(tracks: pd.DataFrame, polygons: list[np.ndarray] | None = None
                   ) -> tuple[str | None, dict]:
     """``"freeway"``, ``"intersection"``, ``"roundabout"`` or None (undecided), and the figures.
 
-    Per vehicle that travels ≥ :data:`MIN_TRAVEL_M`, its path resampled every :data:`STEP_M`
+    Per vehicle that travels ≥ :data:`MIN_TRAVEL_M` (rows faster than :data:`MOVING_MS`, one per
+    :data:`SAMPLE_S`), its path resampled every :data:`STEP_M`
     metres gives the total turning T (sum of |direction changes|): ≥ 25 % of vehicles above
     :data:`CIRCLE_DEG` → roundabout; one travel axis (doubled-angle resultant ≥ 0.8) with < 10 %
     of vehicles turning (T ≥ :data:`TURN_DEG`) → freeway; ≥ 5 % turning, or two crossing axes
@@ -455,8 +460,10 @@ def classify_kind(tracks: pd.DataFrame, polygons: list[np.ndarray] | None = None
     file) are reported and break a tie between freeway and intersection.
     """
     totals, angles = [], []
-    for _, g in tracks.groupby("track_id", sort=False):
-        pts = g[["x", "y"]].to_numpy()
+    moving = tracks[tracks["speed"] > MOVING_MS]
+    for _, g in moving.groupby("track_id", sort=False):
+        _, first = np.unique(np.floor(g["t"].to_numpy() / SAMPLE_S), return_index=True)
+        pts = g[["x", "y"]].to_numpy()[np.sort(first)]  # one row per SAMPLE_S: no jitter sum
         seg = np.hypot(*np.diff(pts, axis=0).T) if len(pts) > 1 else np.zeros(0)
         s = np.r_[0, np.cumsum(seg)]
         if s[-1] < MIN_TRAVEL_M:
