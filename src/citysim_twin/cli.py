@@ -31,6 +31,7 @@ from citysim_twin.commands import (
     replay,
     report,
     signals,
+    site,
     sites,
     sweep,
     synthesize,
@@ -42,7 +43,7 @@ from citysim_twin.errors import CitySimTwinError
 log = logging.getLogger("citysim_twin")
 
 COMMANDS = (sites, info, build, synthesize, replay, conflicts, calibrate, export, cosim,
-            plot, report, signals, lanes, sweep)
+            plot, report, signals, lanes, sweep, site)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -34,6 +34,7 @@ from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.pipeline.replay import ReplayJob, ReplayResult, replay
 from citysim_twin.pipeline.report import ReportJob, ReportResult, report
 from citysim_twin.pipeline.signals import SignalsInferJob, SignalsInferResult, infer_signals
+from citysim_twin.pipeline.site_init import SiteInitJob, SiteInitResult, site_init
 from citysim_twin.pipeline.sweep import SweepJob, SweepResult, sweep
 from citysim_twin.pipeline.synthesize import SynthesizeJob, SynthesizeResult, synthesize
 
@@ -46,6 +47,7 @@ __all__ = [
     "synthesize",
     "PlotJob", "PlotResult", "ReportJob", "ReportResult", "plot", "report",
     "SignalsInferJob", "SignalsInferResult", "infer_signals",
+    "SiteInitJob", "SiteInitResult", "site_init",
     "LanesInferJob", "LanesInferResult", "infer_site_lanes", "site_with_lanes",
     "SweepJob", "SweepResult", "sweep",
 ]
