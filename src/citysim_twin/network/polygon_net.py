@@ -53,6 +53,9 @@ BRANCH_REACH_M = 60.0
 """A branch joins a lane-count change at most this far (along and across) from its end [m]."""
 BRANCH_ANGLE_DEG = 60.0
 """A single short polygon within this angle of a carriageway's direction may branch off it [°]."""
+NODE_HALF_M = 1.0
+"""Half the length of the junction where a branch joins a carriageway [m] (its custom shape:
+a strip across the carriageway, so SUMO does not stretch it over tens of metres)."""
 MAIN_SPEED = 27.78
 RAMP_SPEED = 16.67
 
@@ -71,6 +74,7 @@ class PlainNet:
 
     georef: Georeference
     nodes: list[tuple[str, np.ndarray, str]] = field(default_factory=list)
+    node_shapes: dict[str, np.ndarray] = field(default_factory=dict)
     edges: list[str] = field(default_factory=list)
     connections: list[str] = field(default_factory=list)
 
@@ -102,8 +106,10 @@ class PlainNet:
         lines = ["<nodes>"]
         for nid, xy, kind in self.nodes:
             lon, lat = self.georef.site_to_wgs84(xy[0], xy[1])
+            shape = (f' shape="{self.geo(self.node_shapes[nid])}"' if nid in self.node_shapes
+                     else "")
             lines.append(f'    <node id="{nid}" x="{float(lon):.9f}" y="{float(lat):.9f}" '
-                         f'type="{kind}"/>')
+                         f'type="{kind}"{shape}/>')
         return "\n".join([*lines, "</nodes>"]) + "\n"
 
     def edge_xml(self) -> str:
@@ -273,14 +279,33 @@ def unique_label(base: str, used: set[str]) -> str:
 
 
 # ---- freeways ------------------------------------------------------------------------------
+def split_branches(groups: list[tuple[list[LaneStrip], np.ndarray]]
+                   ) -> tuple[list[tuple[list[LaneStrip], np.ndarray]], list[LaneStrip]]:
+    """(carriageways, branches) of :func:`carriageway_groups`: a branch is a single polygon
+    shorter than half the longest, within :data:`BRANCH_ANGLE_DEG` of a multi-lane
+    carriageway's direction (a ramp), oriented along its travel direction."""
+    longest = max(s.length for members, _ in groups for s in members)
+    main, branches = [], []
+    for members, u in groups:
+        parallel = [g for g, v in groups if g is not members and len(g) > 1
+                    and float(v @ u) > math.cos(math.radians(BRANCH_ANGLE_DEG))]
+        if len(members) == 1 and parallel and members[0].length < 0.5 * longest:
+            branches.append(members[0].oriented(u))
+        else:
+            main.append((members, u))
+    return main, branches
+
+
 def _carriageways(scenario: Scenario, settings: dict,
-                  directions: dict[int, np.ndarray] | None = None
+                  directions: dict[int, np.ndarray] | None = None,
+                  strips: list[LaneStrip] | None = None
                   ) -> tuple[list[tuple[str, list[LaneStrip], np.ndarray]], list[LaneStrip]]:
-    """(carriageways as (compass label, oriented strips, direction), branch strips).
+    """(carriageways as (compass label, oriented strips, direction), branch strips) of
+    ``strips`` (default the refined polygons of ``settings``).
 
     Without ``directions`` every polygon needs an opposite carriageway (right-hand traffic);
     with them, single polygons not parallel to any carriageway are branches (ramps)."""
-    strips = refine_strips(scenario, settings)
+    strips = strips if strips is not None else refine_strips(scenario, settings)
     gap = float(settings.get("carriageway_gap_m", 1.5))
     if directions is None:
         directions = strip_directions(strips, gap_m=gap)
@@ -292,16 +317,7 @@ def _carriageways(scenario: Scenario, settings: dict,
     if missing:
         raise UserInputError(f"{scenario.lanes_path}: no vehicle travelled lanes {missing}, so "
                              "their travel direction is unknown")
-    groups = carriageway_groups(strips, directions, gap_m=gap)
-    longest = max(s.length for s in strips)
-    main, branches = [], []
-    for members, u in groups:
-        parallel = [g for g, v in groups if g is not members and len(g) > 1
-                    and float(v @ u) > math.cos(math.radians(BRANCH_ANGLE_DEG))]
-        if len(members) == 1 and parallel and members[0].length < 0.5 * longest:
-            branches.append(members[0].oriented(u))
-        else:
-            main.append((members, u))
+    main, branches = split_branches(carriageway_groups(strips, directions, gap_m=gap))
     used: set[str] = set()
     out = [(unique_label(compass(bearing_of(u, scenario.georef)), used), members, u)
            for members, u in sorted(main, key=lambda g: compass(bearing_of(g[1], scenario.georef)))]
@@ -315,13 +331,16 @@ def _frame_far(chain: Chain, frame, station: float, sign: float) -> float:
 
 
 def plain_net(scenario: Scenario, settings: dict,
-              directions: dict[int, np.ndarray] | None = None) -> tuple[PlainNet, dict]:
-    """The plain network of a freeway site from its polygons (and, with ``directions``, its
-    branches); (network, facts for the report)."""
+              directions: dict[int, np.ndarray] | None = None,
+              strips: list[LaneStrip] | None = None,
+              outside: dict[int, np.ndarray] | None = None) -> tuple[PlainNet, dict]:
+    """The plain network of a freeway site from its polygons (``strips``, default those of
+    ``settings``; with ``directions``, also its branches, following ``outside`` paths beyond
+    their polygons, see :func:`_join_branch`); (network, facts for the report)."""
     georef = scenario.georef
     frame = frame_rectangle_m(scenario.frame_size_px, georef)
     net = PlainNet(georef)
-    carriageways, branches = _carriageways(scenario, settings, directions)
+    carriageways, branches = _carriageways(scenario, settings, directions, strips)
     laid: list[LaidChain] = []
     for label, strips, u in carriageways:
         chain = make_chain(label, strips, u)
@@ -340,15 +359,18 @@ def plain_net(scenario: Scenario, settings: dict,
             frm, to, pts = (fid, nid, [far, here]) if kind == "on" else (nid, fid, [here, far])
             net.edge(f"{label}_{kind}ramp_{nid}", frm, to, pts, lanes=1, width=chain.width,
                      speed=RAMP_SPEED, priority=5, spread=None)
-    joined = [_join_branch(net, b, laid, frame) for b in branches]
+    joined = [_join_branch(net, b, laid, frame, outside) for b in branches]
     return net, {"carriageways": [lc.chain.label for lc in laid],
                  "branches": [j for j in joined if j is not None]}
 
 
-def _join_branch(net: PlainNet, branch: LaneStrip, laid: list[LaidChain], frame) -> dict | None:
+def _join_branch(net: PlainNet, branch: LaneStrip, laid: list[LaidChain], frame,
+                 outside: dict[int, np.ndarray] | None = None) -> dict | None:
     """Lay a branch polygon (oriented along travel) as a one-lane edge joining the carriageway
     at the lane-count change nearest its downstream end (an on-ramp, +1) or its upstream end
-    (an off-ramp, −1); None when no carriageway change is within :data:`BRANCH_REACH_M`."""
+    (an off-ramp, −1); None when no carriageway change is within :data:`BRANCH_REACH_M`.
+    ``outside[polygon]``: the path vehicles take beyond the polygon's free end, from the
+    polygon away (site [m]); the edge follows it, then goes straight on."""
     best = None
     for lc in laid:
         ch = lc.chain
@@ -370,19 +392,30 @@ def _join_branch(net: PlainNet, branch: LaneStrip, laid: list[LaidChain], frame)
     _, lc, k, delta = best
     node = lc.node_at_event(k)
     c = branch.centre
-    if delta > 0:  # on-ramp: from beyond the frame along its first tangent
-        t = c[0] - c[1]
+    ch = lc.chain
+    station = ch.events[k][0]
+    reach = max(abs(float((c[-1 if delta > 0 else 0] - ch.ref) @ ch.left)) + branch.width / 2,
+                ch.width * max(lc.lanes[k], lc.lanes[k + 1]))
+    net.node_shapes[node] = np.array([ch.point(station - NODE_HALF_M), ch.point(station + NODE_HALF_M),
+                                      ch.point(station + NODE_HALF_M) - reach * ch.left,
+                                      ch.point(station - NODE_HALF_M) - reach * ch.left])
+    # beyond the polygon: the observed path (ordered away from it), then straight on
+    away = outside.get(branch.index) if outside else None
+    if delta > 0:  # on-ramp: from beyond the frame
+        tail = np.vstack([away[::-1][:-1], c]) if away is not None and len(away) > 1 else c
+        t = tail[0] - tail[1]
         t = t / np.linalg.norm(t)
-        far = c[0] + (frame_exit_distance(c[0], t, frame) + EXTEND_M) * t
+        far = tail[0] + (frame_exit_distance(tail[0], t, frame) + EXTEND_M) * t
         fid = net.node(far)
-        eid = net.edge(f"{lc.chain.label}_branch{branch.index}", fid, node, [far, *c],
+        eid = net.edge(f"{lc.chain.label}_branch{branch.index}", fid, node, [far, *tail],
                        lanes=1, width=branch.width, speed=RAMP_SPEED, priority=5, spread="center")
     else:
-        t = c[-1] - c[-2]
+        tail = np.vstack([c, away[1:]]) if away is not None and len(away) > 1 else c
+        t = tail[-1] - tail[-2]
         t = t / np.linalg.norm(t)
-        far = c[-1] + (frame_exit_distance(c[-1], t, frame) + EXTEND_M) * t
+        far = tail[-1] + (frame_exit_distance(tail[-1], t, frame) + EXTEND_M) * t
         fid = net.node(far)
-        eid = net.edge(f"{lc.chain.label}_branch{branch.index}", node, fid, [*c, far],
+        eid = net.edge(f"{lc.chain.label}_branch{branch.index}", node, fid, [*tail, far],
                        lanes=1, width=branch.width, speed=RAMP_SPEED, priority=5, spread="center")
     before, after = lc.edges[k], lc.edges[k + 1]
     n_before, n_after = lc.lanes[k], lc.lanes[k + 1]
@@ -394,7 +427,9 @@ def _join_branch(net: PlainNet, branch: LaneStrip, laid: list[LaidChain], frame)
         net.connection(before, eid, 0, 0)
         for i in range(n_after):
             net.connection(before, after, min(i + n_before - n_after, n_before - 1), i)
+    link = [eid, 0, after, 0] if delta > 0 else [before, 0, eid, 0]
     return {"polygon": branch.index, "edge": eid, "kind": "on" if delta > 0 else "off",
+            "connection": link,
             "joins": node}
 
 

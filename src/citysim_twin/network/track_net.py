@@ -51,6 +51,7 @@ from citysim_twin.network.polygon_net import (
     lay_chain,
     make_chain,
     plain_net,
+    split_branches,
     unique_label,
 )
 from citysim_twin.network.reconstruction import bearing_of, compass, frame_exit_distance, frame_rectangle_m
@@ -65,8 +66,12 @@ MIN_RUN_ROWS = 5
 """A vehicle's stay in a polygon counts when it lasts at least this many rows [-]."""
 MIN_MOVEMENT_VEHICLES = 2
 """A movement observed fewer times than this is left out (noise, a mis-assigned lane) [-]."""
-PATH_POINTS = 24
+PATH_POINTS = 48
 """Points of a movement's representative path [-]."""
+PATH_MARGIN_M = 40.0
+"""A movement's path reaches this far back into its entry and on into its exit polygon [m]
+(so that it covers the junction as SUMO lays it, whose edges may stop short of the
+polygons)."""
 LANES_SOURCE_FILE = "lane file"
 LANES_SOURCE_TRACKS = "inferred from tracks"
 
@@ -75,7 +80,7 @@ LANES_SOURCE_TRACKS = "inferred from tracks"
 class Movement:
     """Vehicles going from polygon ``entry`` to polygon ``exit`` (laneIds): ``count`` vehicles,
     ``path`` (N, 2) site [m] the representative path from leaving ``entry`` to reaching
-    ``exit``."""
+    ``exit`` (with :data:`PATH_MARGIN_M` of each polygon's centre when observed here)."""
 
     entry: int
     exit: int
@@ -119,6 +124,16 @@ def _resample(path: np.ndarray, n: int = PATH_POINTS) -> np.ndarray | None:
     return np.c_[np.interp(at, cum, path[:, 0]), np.interp(at, cum, path[:, 1])]
 
 
+def _widen(xy: np.ndarray, start: int, stop: int, first: int, last: int) -> tuple[int, int]:
+    """Row range ``start..stop`` widened by :data:`PATH_MARGIN_M` of travel each way, within
+    ``first..last`` (the vehicle's rows)."""
+    step = np.linalg.norm(np.diff(xy[first:last + 1], axis=0), axis=1)
+    cum = np.r_[0.0, np.cumsum(step)]
+    lo = int(np.searchsorted(cum, cum[start - first] - PATH_MARGIN_M)) + first
+    hi = int(np.searchsorted(cum, cum[stop - first] + PATH_MARGIN_M, side="right")) - 1 + first
+    return min(lo, start), max(hi, stop)
+
+
 def observed_movements(tracks: pd.DataFrame, lane_ids: np.ndarray, group_of: dict[int, int]
                        ) -> list[Movement]:
     """Movements between carriageways (``group_of``: polygon → carriageway number) from each
@@ -140,7 +155,8 @@ def observed_movements(tracks: pd.DataFrame, lane_ids: np.ndarray, group_of: dic
         for (l0, _, e0), (l1, s1, _) in zip(runs[:-1], runs[1:], strict=True):
             if group_of[l0] == group_of[l1]:
                 continue
-            path = _resample(xy[e0:s1 + 1])
+            lo, hi = _widen(xy, e0, s1, a, b - 1)
+            path = _resample(xy[lo:hi + 1])
             if path is not None:
                 paths.setdefault((l0, l1), []).append(path)
     out = []
@@ -148,6 +164,79 @@ def observed_movements(tracks: pd.DataFrame, lane_ids: np.ndarray, group_of: dic
         if len(ps) >= MIN_MOVEMENT_VEHICLES:
             out.append(Movement(l0, l1, len(ps), np.median(np.stack(ps), axis=0)))
     return out
+
+
+OUTSIDE_STEP_M = 4.0
+"""Spacing of the points of a path beyond a polygon's free end [m]."""
+OUTSIDE_SHARE = 0.3
+"""A point of such a path needs this share of the vehicles (and at least 3) reaching it [-]."""
+
+
+def _away_median(pieces: list[np.ndarray]) -> np.ndarray | None:
+    """Point-wise median, at equal arc length from their first point, of paths ordered away
+    from a polygon; as far as :data:`OUTSIDE_SHARE` of them reach."""
+    need = max(3, int(math.ceil(OUTSIDE_SHARE * len(pieces))))
+    if len(pieces) < need:
+        return None
+    lengths, curves = [], []
+    for piece in pieces:
+        cum = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(piece, axis=0), axis=1))]
+        lengths.append(cum[-1])
+        curves.append((cum, piece))
+    reach = float(np.sort(lengths)[::-1][need - 1])
+    if reach < 2 * OUTSIDE_STEP_M:
+        return None
+    at = np.arange(0.0, reach, OUTSIDE_STEP_M)
+    pts = []
+    for d in at:
+        here = [(np.interp(d, cum, pc[:, 0]), np.interp(d, cum, pc[:, 1]))
+                for cum, pc in curves if cum[-1] >= d]
+        pts.append(np.median(np.array(here), axis=0))
+    return np.array(pts)
+
+
+def outside_paths(tracks: pd.DataFrame, lane_ids: np.ndarray, polygons: list[int]
+                  ) -> dict[int, np.ndarray]:
+    """For each polygon in ``polygons``: the median path vehicles take outside every polygon
+    beyond its free end (the end where they enter from, or leave to, no polygon over the
+    longer stretch), ordered away from the polygon (site [m], :data:`OUTSIDE_STEP_M` apart)."""
+    order = np.lexsort((tracks["frame"].to_numpy(), tracks["track_id"].to_numpy(),
+                        tracks["segment"].to_numpy()))
+    veh = (tracks["segment"].to_numpy().astype(np.int64)[order] << 32) + \
+        tracks["track_id"].to_numpy().astype(np.int64)[order]
+    lane = lane_ids[order]
+    xy = np.c_[tracks["x"].to_numpy()[order], tracks["y"].to_numpy()[order]]
+    bounds = np.flatnonzero(np.r_[True, veh[1:] != veh[:-1], True])
+    wanted = set(polygons)
+    before: dict[int, list[np.ndarray]] = {p: [] for p in polygons}
+    after: dict[int, list[np.ndarray]] = {p: [] for p in polygons}
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        la = lane[a:b]
+        for p in wanted.intersection(np.unique(la).tolist()):
+            inside = np.flatnonzero(la == p)
+            i0, i1 = int(inside[0]), int(inside[-1])
+            j = i0
+            while j > 0 and la[j - 1] < 0:
+                j -= 1
+            if i0 - j >= 2:
+                before[p].append(xy[a + j:a + i0 + 1][::-1])
+            k = i1
+            while k < len(la) - 1 and la[k + 1] < 0:
+                k += 1
+            if k - i1 >= 2:
+                after[p].append(xy[a + i1:a + k + 1])
+    out = {}
+    for p in polygons:
+        up, down = _away_median(before[p]), _away_median(after[p])
+        longer = max((q for q in (up, down) if q is not None), default=None,
+                     key=lambda q: float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum()))
+        if longer is not None:
+            out[p] = longer
+    return out
+
+
+ShapeKey = tuple[str, int, str, int]
+"""A connection: (from edge, from lane, to edge, to lane)."""
 
 
 # ---- intersections -------------------------------------------------------------------------
@@ -184,7 +273,7 @@ class IntersectionPlan:
     legs: list[Leg]
     junction: str
     connections: list[dict] = field(default_factory=list)
-    shapes: dict[tuple[str, int, str, int], np.ndarray] = field(default_factory=dict)
+    shapes: dict[ShapeKey, np.ndarray] = field(default_factory=dict)
 
 
 def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
@@ -250,13 +339,14 @@ INTERSECTION_OPTIONS: tuple[str, ...] = (
 )
 
 
-def connection_shape_patch(plan: IntersectionPlan, net_path: Path, georef: Georeference
-                           ) -> str | None:
-    """Plain-XML connections with the representative paths as internal-lane shapes, in the
-    net's coordinates (from the approach lane's end to the departure lane's start)."""
+def connection_shape_patch(shapes: dict[ShapeKey, np.ndarray], net_path: Path,
+                           georef: Georeference) -> str | None:
+    """Plain-XML connections with the representative paths (site [m]) as internal-lane
+    shapes, in the net's coordinates: the part of each path between the from-lane's end and
+    the to-lane's start."""
     net = read_net(net_path)
     lines = []
-    for (frm, i, to, j), path in sorted(plan.shapes.items()):
+    for (frm, i, to, j), path in sorted(shapes.items()):
         try:
             a = net.lane(f"{frm}_{i}").shape
             b = net.lane(f"{to}_{j}").shape
@@ -277,21 +367,49 @@ def connection_shape_patch(plan: IntersectionPlan, net_path: Path, georef: Geore
     return "<connections>\n" + "\n".join(lines) + "\n</connections>\n"
 
 
+def branch_shapes(branches: list[dict], movements: list[Movement]) -> dict[ShapeKey, np.ndarray]:
+    """The connection of each laid branch (``plain_net`` facts) shaped by the path of the
+    busiest movement into (an off-ramp) or out of (an on-ramp) its polygon."""
+    out: dict[ShapeKey, np.ndarray] = {}
+    for b in branches:
+        mine = [m for m in movements
+                if (m.exit if b["kind"] == "off" else m.entry) == b["polygon"]]
+        if mine:
+            frm, i, to, j = b["connection"]
+            out[(frm, int(i), to, int(j))] = max(mine, key=lambda m: m.count).path
+    return out
+
+
 # ---- the build hook ------------------------------------------------------------------------
+@dataclass
+class Prepared:
+    """What the tracks say about a scenario's polygons: the strips laid (those vehicles
+    travelled), their directions, the movements, and which strips are refined (not branches)."""
+
+    strips: list[LaneStrip]
+    directions: dict[int, np.ndarray]
+    movements: list[Movement]
+    refined: list[int]
+    unused: list[int]
+    outside: dict[int, np.ndarray] = field(default_factory=dict)
+
+
 @dataclass
 class TrackNetwork:
     """What :func:`citysim_twin.network.build.build_site` calls instead of the OSM import: the
     plain network of ``scenario``'s lane polygons, directed and connected by ``tracks``.
 
     ``lanes_source`` goes into the report (``"inferred from tracks"`` or ``"lane file"``);
-    ``lanes`` limits the polygons used (default all; e.g. the approach lanes of a CitySim file
-    whose junction-region polygons are not lanes)."""
+    ``lanes`` limits the polygons used (default the scenario's ``[build]`` refined polygons, else
+    all); ``movements`` are used as given (e.g. from lane inference), else observed in
+    ``tracks``. Build with the scenario of :meth:`scenario_for`."""
 
     tracks: pd.DataFrame
     lanes_source: str = LANES_SOURCE_TRACKS
     lanes: list[int] | None = None
     movements: list[Movement] | None = None
-    facts: dict = field(default_factory=dict)
+    _prepared: dict[str, Prepared] = field(default_factory=dict, repr=False)
+    _shapes: dict[ShapeKey, np.ndarray] = field(default_factory=dict, repr=False)
 
     def lane_indices(self, scenario: Scenario, n: int) -> list[int]:
         """The polygons to use: ``lanes``, else the scenario's ``[build] refine_lanes`` or
@@ -306,72 +424,106 @@ class TrackNetwork:
             return list(range(int(lo), int(hi) + 1))
         return list(range(n))
 
-    def prepare(self, scenario: Scenario) -> tuple[list[LaneStrip], dict[int, np.ndarray],
-                                                  list[Movement]]:
-        """Strips, travel directions and movements of ``scenario``'s polygons."""
+    def prepare(self, scenario: Scenario) -> Prepared:
+        """Strips, travel directions and movements of ``scenario``'s polygons (once per lane
+        file)."""
+        key = str(scenario.lanes_path)
+        if key in self._prepared:
+            return self._prepared[key]
         polygons = site_lane_polygons(scenario)
         ids = track_lane_ids(polygons, self.tracks, scenario.georef)
         directions = lane_directions(ids, self.tracks["heading"].to_numpy(), len(polygons))
-        indices = [i for i in self.lane_indices(scenario, len(polygons)) if i in directions]
+        wanted = self.lane_indices(scenario, len(polygons))
+        indices = [i for i in wanted if i in directions]
+        if not indices:
+            raise UserInputError(f"{scenario.lanes_path}: no vehicle of the recording travels "
+                                 "in any of the lane polygons (wrong lane file or frame?)")
         strips = strips_from_pixels(polygons, scenario.georef, indices)
         groups = carriageway_groups(strips, directions)
         group_of = {s.index: g for g, (members, _) in enumerate(groups) for s in members}
         used = np.where(np.isin(ids, indices), ids, -1)
         movements = self.movements if self.movements is not None else observed_movements(
             self.tracks, used, group_of)
-        return strips, directions, movements
+        branches = {b.index for b in split_branches(groups)[1]} if scenario.kind == "freeway" \
+            else set()
+        prepared = Prepared(strips, directions, movements,
+                            [s.index for s in strips if s.index not in branches],
+                            sorted(set(wanted) - set(indices)),
+                            outside_paths(self.tracks, ids, sorted(branches)))
+        self._prepared[key] = prepared
+        return prepared
+
+    def scenario_for(self, scenario: Scenario, *, keep_osm: bool = False) -> Scenario:
+        """The scenario to build with: no OSM extract or reconstruction (unless ``keep_osm``:
+        the polygons then refine the OSM import), polygon lists of another lane file dropped,
+        and without OSM ``[build] refine_lanes`` the polygons laid as carriageways (a branch
+        follows its polygon's centre-line already and is not split by refinement)."""
+        raw = copy.deepcopy(scenario.raw)
+        build = raw.setdefault("build", {})
+        if self.lanes_source == LANES_SOURCE_TRACKS:
+            build.pop("refine_lanes", None)
+            build.pop("approach_lanes", None)
+        if not keep_osm:
+            for key in ("osm", "reconstruction"):
+                build.pop(key, None)
+        out = replace(scenario, raw=raw)
+        if not keep_osm:
+            build["refine_lanes"] = self.prepare(out).refined
+        return out
 
     def build(self, scenario: Scenario, stage: Path, extra: list[str], report: dict
               ) -> tuple[Path, list[str]]:
         """The plain network of ``scenario`` built into ``stage`` (``<site>.imported.net.xml``);
         fills ``report`` with the lanes source, the carriageways and the movements used."""
-        strips, directions, movements = self.prepare(scenario)
-        self.movements = movements
+        prep = self.prepare(scenario)
         name = scenario.name
         georef = scenario.georef
         if scenario.kind == "freeway":
-            settings = dict(scenario.section("build"))
-            settings["refine_lanes"] = [s.index for s in strips]
-            net, facts = plain_net(scenario, settings, directions)
+            net, facts = plain_net(scenario, scenario.section("build"), prep.directions,
+                                   prep.strips, prep.outside)
             imported, options = net.convert(stage, name, georef.proj4, extra,
                                             what="network from tracks")
+            self._shapes = branch_shapes(facts["branches"], prep.movements)
         else:
-            plan = intersection_net(strips, directions, movements, georef,
+            plan = intersection_net(prep.strips, prep.directions, prep.movements, georef,
                                     scenario.frame_size_px, signalised=scenario.signalized)
-            first, options = plan.net.convert(stage, f"{name}.plain", georef.proj4, extra,
-                                              options=INTERSECTION_OPTIONS,
-                                              what="network from tracks")
-            imported = stage / f"{name}.imported.net.xml"
-            located = georef.with_net_offset(read_net(first).net_offset)
-            patch = connection_shape_patch(plan, first, located)
-            if patch is None:
-                first.replace(imported)
-            else:
-                (stage / f"{name}.shapes.con.xml").write_text(patch, encoding="utf-8")
-                nc.run_netconvert(["--sumo-net-file", first.name, "--connection-files",
-                                   f"{name}.shapes.con.xml", "--output-file", imported.name],
-                                  cwd=stage, what=f"{name} movement shapes")
-                nc.make_deterministic(imported)
+            imported, options = plan.net.convert(stage, name, georef.proj4, extra,
+                                                 options=INTERSECTION_OPTIONS,
+                                                 what="network from tracks")
+            self._shapes = plan.shapes
             facts = {"junction": plan.junction,
                      "legs": {leg.chain.label: [s.index for s in leg.chain.strips]
                               for leg in plan.legs},
                      "connections_written": len(plan.shapes)}
         report["lanes_source"] = self.lanes_source
-        report["from_tracks"] = facts | {
-            "polygons": len(strips),
-            "polygons_without_vehicles": sorted(
-                set(self.lane_indices(scenario, len(site_lane_polygons(scenario))))
-                - set(directions)),
-            "movements_observed": len(movements)}
+        report["from_tracks"] = facts | {"polygons": len(prep.strips),
+                                         "polygons_without_vehicles": prep.unused,
+                                         "movements_observed": len(prep.movements)}
         return imported, options
 
     def check(self, net_path: Path, scenario: Scenario, georef: Georeference, report: dict) -> None:
-        """``report["movement_connections"]``: observed movements the final net connects."""
-        if self.movements is None:
-            _, _, self.movements = self.prepare(scenario)
-        report["movement_connections"] = movement_check(
-            net_path, self.movements, georef, lane_level=scenario.kind != "freeway")
+        """Finish the final net at ``net_path`` (in place: the internal lanes of the observed
+        movements shaped by their representative paths) and report the movements it connects
+        (``movement_connections``)."""
         report["lanes_source"] = self.lanes_source
+        if self._shapes:
+            patch = connection_shape_patch(self._shapes, net_path, georef)
+            if patch is not None:
+                con = net_path.with_name(f"{scenario.name}.shapes.con.xml")
+                con.write_text(patch, encoding="utf-8")
+                shaped = net_path.with_name(f"{scenario.name}.shaped.net.xml")
+                nc.run_netconvert(["--sumo-net-file", net_path.name, "--connection-files",
+                                   con.name, "--output-file", shaped.name],
+                                  cwd=net_path.parent, what=f"{scenario.name} movement shapes")
+                nc.make_deterministic(shaped)
+                shaped.replace(net_path)
+                con.unlink()
+            report.setdefault("from_tracks", {})["connections_shaped"] = len(self._shapes)
+        prep = self.prepare(scenario)
+        report["movement_connections"] = movement_check(
+            net_path, prep.movements, {s.index: s.oriented(prep.directions[s.index])
+                                       for s in prep.strips}, georef,
+            lane_level=scenario.kind != "freeway")
 
 
 def _net_connections(net_path: Path) -> dict[str, set[str]]:
@@ -395,8 +547,8 @@ def _lane_at(point: np.ndarray, direction: np.ndarray, lanes) -> str | None:
     return best
 
 
-def movement_check(net_path: Path, movements: list[Movement], georef: Georeference, *,
-                   lane_level: bool) -> dict:
+def movement_check(net_path: Path, movements: list[Movement], strips: dict[int, LaneStrip],
+                   georef: Georeference, *, lane_level: bool) -> dict:
     """Observed movements (entry → exit polygon) that the net connects: ``lane_level`` by one
     connection from the entry polygon's lane to the exit polygon's lane (a junction), else by
     any sequence of connections and lane changes (a freeway). Counts and vehicles made vs
@@ -407,13 +559,24 @@ def movement_check(net_path: Path, movements: list[Movement], georef: Georeferen
     for lane in net.lanes:
         by_edge.setdefault(lane.edge, []).append(lane.id)
 
-    def sumo_lane(path: np.ndarray, at_end: bool) -> str | None:
-        """The lane under the path's first (last) point, along the path."""
-        pts = path[[-2, -1]] if at_end else path[[0, 1]]
-        x, y = georef.site_to_sumo(pts[:, 0], pts[:, 1])
-        p = np.c_[x, y]
-        d = (p[1] - p[0]) / max(float(np.linalg.norm(p[1] - p[0])), 1e-9)
-        return _lane_at(p[1] if at_end else p[0], d, net.lanes)
+    def sumo_lane(m: Movement, at_end: bool) -> str | None:
+        """The normal lane of the entry (exit) polygon where the movement leaves (enters) it:
+        under the polygon's centre-line points nearest the path's first (last) point."""
+        strip = strips.get(m.exit if at_end else m.entry)
+        if strip is None:
+            return None
+        end = m.path[-1] if at_end else m.path[0]
+        x, y = georef.site_to_sumo(strip.centre[:, 0], strip.centre[:, 1])
+        centre = np.c_[x, y]
+        ex, ey = georef.site_to_sumo(end[0], end[1])
+        order = np.argsort(np.linalg.norm(centre - np.array([float(ex), float(ey)]), axis=1))
+        for k in order:
+            j = min(max(int(k), 1), len(centre) - 1)
+            d = centre[j] - centre[j - 1]
+            lane = _lane_at(centre[k], d / max(float(np.linalg.norm(d)), 1e-9), net.lanes)
+            if lane is not None:
+                return lane
+        return None
 
     def reachable(a: str, b: str) -> bool:
         if lane_level:
@@ -432,7 +595,7 @@ def movement_check(net_path: Path, movements: list[Movement], georef: Georeferen
 
     made, missing = [], []
     for m in movements:
-        a, b = sumo_lane(m.path, False), sumo_lane(m.path, True)
+        a, b = sumo_lane(m, False), sumo_lane(m, True)
         ok = a is not None and b is not None and reachable(a, b)
         (made if ok else missing).append(m.describe() | {"sumo_from": a, "sumo_to": b})
     vehicles = sum(m.count for m in movements)
@@ -443,12 +606,3 @@ def movement_check(net_path: Path, movements: list[Movement], georef: Georeferen
             else "connections and lane changes from the entry lane to the exit lane",
             "missing": missing}
 
-
-def without_osm(scenario: Scenario) -> Scenario:
-    """``scenario`` with no OSM extract or reconstruction in its ``[build]`` section (a build
-    from tracks alone)."""
-    raw = copy.deepcopy(scenario.raw)
-    build = raw.setdefault("build", {})
-    for key in ("osm", "reconstruction"):
-        build.pop(key, None)
-    return replace(scenario, raw=raw)
