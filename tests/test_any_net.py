@@ -169,10 +169,11 @@ def test_export_a_plain_osm_build_by_name(plain, capsys):
 
 def test_a_plain_build_is_no_recording_site(plain, capsys):
     out, _net = plain
-    assert main(["replay", "tempe", "--out", str(out)]) == 2
-    assert main(["cosim", "tempe", "--out", str(out), "--mode", "exact"]) == 2
-    err = capsys.readouterr().err
-    assert "plain network build" in err and "site init" in err
+    for args in (["replay", "tempe"], ["conflicts", "tempe"], ["calibrate", "tempe"],
+                 ["cosim", "tempe", "--mode", "exact"]):
+        assert main([*args, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "tempe is a plain network build" in err and "site init" in err, args
     assert main(["export", "nosuchbuild", "--out", str(out)]) == 2
     assert "nosuchbuild" in capsys.readouterr().err
 

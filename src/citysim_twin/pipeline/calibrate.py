@@ -25,7 +25,7 @@ from citysim_twin.calibration.truth import load_truth
 from citysim_twin.errors import CitySimTwinError, UserInputError, display_path
 from citysim_twin.fileio import OutputSet
 from citysim_twin.io.lanes import lane_id_at, site_lane_polygons
-from citysim_twin.pipeline.common import JobResult, load_site, site_folder
+from citysim_twin.pipeline.common import JobResult, load_site_or_net, needs_scenario, site_folder
 from citysim_twin.pipeline.georef import RecordingRead, job_network, read_recording, recording_entry
 from citysim_twin.pipeline.lanes import INFERRED, site_with_lanes
 from citysim_twin.replay.mapmatch import LaneIndex, MatchOptions, match_tracks
@@ -84,7 +84,8 @@ def calibrate(job: CalibrateJob) -> JobResult:
     """
     config = job.config()
     check_executor_options(job.scheduler, job.workers)
-    scenario = load_site(job.site)
+    scenario = load_site_or_net(job.site, job.out, job.network)
+    needs_scenario(scenario, "calibrate (a recording)")
     site_dir = site_folder(job.out, scenario.name)
     recording = read_recording(scenario, job.data)
     log.info("calibrate %s (%s): %s", scenario.name, config.model, recording.label)

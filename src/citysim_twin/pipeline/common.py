@@ -104,7 +104,9 @@ def plain_build_net(site: str | Path, out: str | Path | None,
         if p.is_file():
             return p
         if not p.is_dir():
-            raise UserInputError(f"{display_path(p)}: network file not found (--network)")
+            if p.name.endswith(".net.xml"):
+                raise UserInputError(f"{display_path(p)}: network file not found (--network)")
+            return None  # a folder still to build in
         nets = sorted(p.glob("*.net.xml")) if p.is_dir() else []
         own = [n for n in nets if n.name == f"{Path(site).name}.net.xml"]
         found = own or nets

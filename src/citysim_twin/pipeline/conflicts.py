@@ -10,7 +10,7 @@ from pathlib import Path
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import OutputSet
-from citysim_twin.pipeline.common import JobResult, load_site, site_folder
+from citysim_twin.pipeline.common import JobResult, load_site_or_net, needs_scenario, site_folder
 from citysim_twin.pipeline.georef import read_recording, read_track_file, recording_entry
 from citysim_twin.safety.analysis import (
     REPORT_JSON,
@@ -69,7 +69,8 @@ class ConflictsResult(JobResult):
 def conflicts(job: ConflictsJob) -> ConflictsResult:
     """Analyse (or compare) conflicts and write the outputs; see :class:`ConflictsJob`."""
     params = job.params()
-    scenario = load_site(job.site)
+    scenario = load_site_or_net(job.site, job.out, None)
+    needs_scenario(scenario, "conflicts (a recording)")
     out_dir = site_folder(job.out, scenario.name)
     if job.compare:
         folder = out_dir / "compare"

@@ -28,7 +28,8 @@ from citysim_twin.pipeline.common import (
     JobResult,
     Progress,
     check_out_root,
-    load_site,
+    load_site_or_net,
+    needs_scenario,
     no_progress,
     site_folder,
 )
@@ -112,7 +113,8 @@ def check_replay_job(job: ReplayJob) -> None:
 def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
     """Replay a recording of ``job.site`` in SUMO and write the outputs; see :class:`ReplayJob`."""
     check_replay_job(job)
-    scenario = load_site(job.site)
+    scenario = load_site_or_net(job.site, job.out, job.network)
+    needs_scenario(scenario, "replay (a recording)")
     out_dir = site_folder(job.out, scenario.name)
     step_length_s(job.step_frames, scenario.fps)  # fail early on an impossible step
     recording = read_recording(scenario, job.data)
