@@ -114,8 +114,12 @@ def cluster_members(junction_id: str) -> list[str]:
 
 
 def to_net_xy(net_path: str | Path, lon: np.ndarray, lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """WGS84 [deg] → the net's coordinates [m] (its ``projParameter`` plus ``netOffset``)."""
+    """WGS84 [deg] → the net's coordinates [m] (its ``projParameter`` plus ``netOffset``); NaN
+    when the net has no projection (``projParameter="!"``)."""
     loc = read_location(net_path)
+    if loc.proj in ("", "!"):
+        nan = np.full(np.shape(lon), np.nan)
+        return nan, nan.copy()
     proj = Transformer.from_crs("EPSG:4326", loc.proj, always_xy=True)
     x, y = proj.transform(np.asarray(lon, float), np.asarray(lat, float))
     return np.asarray(x) + loc.net_offset[0], np.asarray(y) + loc.net_offset[1]
@@ -138,6 +142,9 @@ def signal_control(signals: tuple[OsmSignal, ...], net_path: str | Path,
             clusters.setdefault(member, jid)
     road = [s for s in signals if s.on_drivable_way and not s.dead_end]
     signalised = [j for j in net.junctions.values() if j.signalised]
+    centres = np.array([(j.x, j.y) for j in signalised], float).reshape(-1, 2)
+    reach = np.array([np.max(np.hypot(*(j.outline - (j.x, j.y)).T)) if len(j.outline) else 0.0
+                      for j in signalised], float)  # outline radius around the centre [m]
     xs, ys = to_net_xy(net_path, np.array([s.lon for s in road]), np.array([s.lat for s in road]))
     controlled: dict[str, str] = {}
     uncontrolled: dict[str, str] = {}
@@ -147,7 +154,7 @@ def signal_control(signals: tuple[OsmSignal, ...], net_path: str | Path,
         if own is not None and own.signalised:
             controlled[s.id] = own.id
             continue
-        near = min(((j.distance(float(x), float(y)), j.id) for j in signalised), default=None)
+        near = nearest_signalised(signalised, centres, reach, float(x), float(y), position_m)
         if near is not None and near[0] <= position_m:
             controlled[s.id] = near[1]
             continue
@@ -166,6 +173,21 @@ def signal_control(signals: tuple[OsmSignal, ...], net_path: str | Path,
         "osm_signals_at_dead_ends": [s.id for s in signals if s.dead_end],
         "osm_signal_junctions": controlled,
     }
+
+
+def nearest_signalised(signalised: list[NetJunction], centres: np.ndarray, reach: np.ndarray,
+                       x: float, y: float, position_m: float) -> tuple[float, str] | None:
+    """(distance [m], id) of the signalised junction whose outline is nearest (x, y): the exact
+    outline distance for those whose centre may be within ``position_m``, else the nearest centre;
+    None without signalised junctions or position."""
+    if not signalised or not np.isfinite(x):
+        return None
+    d_centre = np.hypot(centres[:, 0] - x, centres[:, 1] - y)
+    close = np.flatnonzero(d_centre - reach <= position_m)
+    if len(close):
+        return min((signalised[k].distance(x, y), signalised[k].id) for k in close)
+    k = int(np.argmin(d_centre))
+    return float(d_centre[k]), signalised[k].id
 
 
 def program_figures(net_path: str | Path) -> dict:
