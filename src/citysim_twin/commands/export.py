@@ -21,7 +21,8 @@ def register(sub) -> None:
             "The network is built (or reused from the cache) unless --network/--net is given."
         ),
     )
-    opt.add_site(p, help="bundled site name or scenario .toml (with --network: any name)")
+    opt.add_site(p, help="bundled site name, scenario .toml, or the NAME of a plain `build --osm "
+                 "FILE --name NAME` in --out (with --network: any name)")
     opt.add_out(p, help="output folder (files go to OUT/<site>/)")
     p.add_argument(
         "--format", action="append", choices=FORMAT_CHOICES, dest="formats",
@@ -31,7 +32,8 @@ def register(sub) -> None:
     p.add_argument("--tracks", metavar="FILE",
                    help="animate these tracks (CitySim file/folder, or 'sample' for the bundled "
                    "sample recording) into <site>_traffic.usdc")
-    opt.add_network(p, help="export this .net.xml instead of the site's build", metavar="NET")
+    opt.add_network(p, help="export this .net.xml or `citysim-twin build` folder instead of the "
+                    "site's build (in the net's own projection and offset)", metavar="NET|DIR")
     p.add_argument("--osm", metavar="FILE", help="OSM extract with building footprints to extrude "
                    "(default: the extract the network was built from, if any)")
     p.add_argument("--tile-size", type=float, default=None, metavar="M",
