@@ -28,6 +28,8 @@ from citysim_twin.sweep.spec import ALL, APPROACHES
 COPY_ID_STRIDE = 10_000_000
 """Track id of copy c of vehicle i: i + c · COPY_ID_STRIDE (ids of the recording stay as they are)."""
 DEMAND_STREAM, AV_STREAM = 1, 2
+MOVING_MPS = 2.0
+"""Observed samples faster than this [m/s] enter a movement's free-flow speed."""
 
 
 def approach_of(bearing_deg: np.ndarray) -> np.ndarray:
@@ -45,7 +47,9 @@ def turn_of(entry_deg: np.ndarray, exit_deg: np.ndarray) -> np.ndarray:
 
 def vehicle_movements(tracks: pd.DataFrame, georef: Georeference) -> pd.DataFrame:
     """One row per vehicle: ``track_id``, ``approach``, ``movement``, ``distance_m`` (path
-    length of its centre), ``free_speed_mps`` (85th percentile of its observed speed)."""
+    length of its centre), ``free_speed_mps`` (85th percentile of the observed speeds above
+    :data:`MOVING_MPS` of all vehicles of its movement: the free-flow reference of its delay;
+    NaN when none of them moved)."""
     t = tracks.sort_values(["track_id", "frame"], kind="stable")
     g = t.groupby("track_id", sort=True)
     first, last = g.head(1), g.tail(1)
@@ -55,13 +59,17 @@ def vehicle_movements(tracks: pd.DataFrame, georef: Georeference) -> pd.DataFram
     dx = g["x"].diff().fillna(0.0).to_numpy()
     dy = g["y"].diff().fillna(0.0).to_numpy()
     dist = pd.Series(np.hypot(dx, dy), index=t.index).groupby(t["track_id"]).sum()
-    return pd.DataFrame({
+    out = pd.DataFrame({
         "track_id": first["track_id"].to_numpy(),
         "approach": app,
         "movement": app + turn_of(b0, b1),
         "distance_m": dist.to_numpy(),
-        "free_speed_mps": g["speed"].quantile(0.85).to_numpy(),
     })
+    movement_of_row = t["track_id"].map(out.set_index("track_id")["movement"])
+    moving = t["speed"].to_numpy(float) > MOVING_MPS
+    free = t["speed"][moving].groupby(movement_of_row.to_numpy()[moving]).quantile(0.85)
+    out["free_speed_mps"] = out["movement"].map(free).to_numpy(float)
+    return out
 
 
 @dataclass(frozen=True)

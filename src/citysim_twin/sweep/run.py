@@ -41,8 +41,6 @@ log = logging.getLogger(__name__)
 
 QUEUE_SPEED_MPS = 1.0
 """A vehicle slower than this [m/s] counts as queued on its approach."""
-MIN_FREE_SPEED_MPS = 1.0
-"""Floor of a vehicle's free-flow speed [m/s] (delay = travel time − distance / free speed)."""
 
 
 @dataclass(frozen=True)
@@ -235,7 +233,7 @@ def run_one(task: RunTask) -> dict:
     row: dict[str, Any] = {"run_id": task.run_id, "run_hash": task.run_hash,
                            "status": "ok", "error": "", "seed": task.seed} | dict(task.levels)
     row |= dm.DemandFacts(int(len(vehicles)), copies, dropped, n_av).row()
-    row |= travel_metrics(outcome.vehicles, vehicles, ctx.movements)
+    row |= travel_metrics(outcome.vehicles, outcome.tracks, vehicles, ctx.movements)
     row |= queue_metrics(outcome.tracks, vehicles)
     analysis = analyse_conflicts(outcome.tracks, ctx.scenario, ctx.conflict,
                                  label=f"sweep run {task.run_id}")
@@ -245,24 +243,34 @@ def run_one(task: RunTask) -> dict:
     return row
 
 
-def travel_metrics(sim: pd.DataFrame, vehicles: pd.DataFrame, movements: tuple[str, ...]) -> dict:
-    """Vehicles inserted/completed; mean travel time and delay [s], overall and per movement."""
+def travel_metrics(sim: pd.DataFrame, sim_tracks: pd.DataFrame, vehicles: pd.DataFrame,
+                   movements: tuple[str, ...]) -> dict:
+    """Vehicles inserted/completed; mean travel time and delay [s], overall and per movement.
+
+    Travel time of a completed vehicle = its insertion delay + its time in the simulation
+    (first to last simulated sample); delay = travel time − its simulated path length / the
+    free-flow speed of its movement (observed, :func:`citysim_twin.sweep.demand.vehicle_movements`).
+    """
     out: dict[str, Any] = {}
     if sim.empty or "inserted" not in sim:
-        sim = pd.DataFrame({"track_id": [], "inserted": [], "completed": []})
+        sim = pd.DataFrame({"track_id": pd.Series([], dtype="int64"), "inserted": [],
+                            "completed": [], "insertion_delay_s": []})
+    g = sim_tracks.sort_values(["track_id", "frame"], kind="stable").groupby("track_id")
+    step = pd.DataFrame({"t0": g["t"].min(), "t1": g["t"].max()})
+    dx, dy = g["x"].diff().fillna(0.0), g["y"].diff().fillna(0.0)
+    step["path_m"] = np.hypot(dx, dy).groupby(sim_tracks.loc[dx.index, "track_id"]).sum()
     t = sim.merge(vehicles[["track_id", "movement", "free_speed_mps"]], on="track_id", how="left")
-    done = t[t.get("completed", pd.Series(False, index=t.index)).fillna(False).astype(bool)]
-    if len(done):
-        tt = done["simulated_travel_time_s"].to_numpy(float)
-        free = np.maximum(done["free_speed_mps"].to_numpy(float), MIN_FREE_SPEED_MPS)
-        delay = tt - done["observed_distance_m"].to_numpy(float) / free
-        done = done.assign(tt=tt, delay=delay)
+    t = t.merge(step, left_on="track_id", right_index=True, how="left")
+    completed = t.get("completed", pd.Series(False, index=t.index)).fillna(False).astype(bool)
+    done = t[completed & t["t0"].notna()].copy()
+    done["tt"] = done["t1"] - done["t0"] + done["insertion_delay_s"].fillna(0.0)
+    done["delay"] = done["tt"] - done["path_m"] / done["free_speed_mps"]
     out["vehicles_inserted"] = int(t["inserted"].fillna(False).astype(bool).sum())
     out["vehicles_completed"] = int(len(done))
     out["travel_time_mean_s"] = float(done["tt"].mean()) if len(done) else math.nan
     out["delay_mean_s"] = float(done["delay"].mean()) if len(done) else math.nan
     for m in movements:
-        sub = done[done["movement"] == m] if len(done) else done
+        sub = done[done["movement"] == m]
         out[f"completed_{m}"] = int(len(sub))
         out[f"travel_time_mean_s_{m}"] = float(sub["tt"].mean()) if len(sub) else math.nan
         out[f"delay_mean_s_{m}"] = float(sub["delay"].mean()) if len(sub) else math.nan

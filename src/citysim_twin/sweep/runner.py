@@ -4,7 +4,8 @@ this process, one task per run, each failure retried once, rows streamed to Parq
 * **One task per run**, submitted at once; results are taken as they finish (any order).
 * **Retry once**: a run that raises, or whose worker dies (Dask reports ``KilledWorker``; the
   local cluster is started with ``distributed.scheduler.allowed-failures = 0`` so the first death
-  counts), is submitted once more; a second failure gives a row with ``status = "failed"`` and
+  counts, and ``worker-saturation = 1`` keeps queued tasks off a worker that may die), is
+  submitted once more; a second failure gives a row with ``status = "failed"`` and
   the error, and the sweep goes on.
 * **Streaming**: after every finished run the table (:data:`TABLE`) is rewritten atomically
   (temporary file + rename) with every row so far, sorted by ``run_id``: an interrupted sweep
@@ -44,6 +45,11 @@ TABLE = "sweep_runs.parquet"
 KEY_COLUMNS = ("run_id", "run_hash", "status", "error", "attempts", "seed", *FACTORS)
 MAX_ATTEMPTS = 2
 """A run is tried at most this often (the first try and one retry)."""
+
+LOCAL_CLUSTER_CONFIG = {"distributed.scheduler.allowed-failures": 0,
+                        "distributed.scheduler.worker-saturation": 1.0}
+"""Dask settings of the local cluster: a task whose worker dies fails at once (the sweep retries
+it once itself), and a worker holds only the task it runs (a death hits no queued task)."""
 
 RunFn = Callable[[RunTask], dict]
 OnProgress = Callable[[int, int, int], None]
@@ -213,7 +219,7 @@ def _dask(todo, fn, finish, state, executor: Executor) -> None:
     from distributed import Client, LocalCluster  # noqa: PLC0415 (as above)
 
     cluster = None
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
         if executor.address:
             try:
                 client = Client(executor.address, timeout=f"{executor.connect_timeout_s:g}s")
