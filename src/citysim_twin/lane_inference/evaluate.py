@@ -9,6 +9,8 @@ inferred centre-line is sampled every metre; a sample *belongs* to the polygon t
   along the polygon's traffic;
 * an inferred lane is **without polygon** when fewer than half of its samples lie in any
   polygon;
+* polygons more than :data:`AREA_FACTOR` times as wide as the median are *areas*; offsets and
+  width errors are over the other (lane-shaped) polygons, the areas' reported beside;
 * at each sample of a matched lane inside its polygon (away from the polygon's ends), rays
   along the lane's normal meet the polygon's sides at ``dl`` (left) and ``dr`` (right): the
   **offset** is ``|dl − dr| / 2`` (centre-line to the polygon's middle) and the polygon's local
@@ -26,6 +28,11 @@ from shapely.geometry import Polygon
 from citysim_twin.lane_inference.geometry import left_normals, ray_widths, resample
 from citysim_twin.lane_inference.infer import InferredLane
 
+AREA_FACTOR = 1.5
+"""A polygon wider (area / length) than this times the median reference polygon is an *area*
+(a right-turn channel island, a ramp taper or gore), not a lane: it counts for matching, but its
+offset and width error are reported apart (traffic shows a lane in it, not its outline)."""
+
 
 @dataclass
 class Evaluation:
@@ -37,13 +44,26 @@ class Evaluation:
     offsets: np.ndarray
     width_errors: dict[int, float]
     per_polygon: dict[int, dict] = field(default_factory=dict)
+    offsets_by: dict[int, np.ndarray] = field(default_factory=dict)
+    areas: set[int] = field(default_factory=set)
 
     def figures(self) -> dict:
-        """The report figures (``lanes_matched_fraction``, ``offset_mean_m``, ...)."""
-        off = self.offsets
-        werr = np.array(list(self.width_errors.values()), float)
+        """The report figures (``lanes_matched_fraction``, ``offset_mean_m``, ...): offsets and
+        width errors over the lane-shaped polygons; ``area_polygons`` (wider than a lane) and
+        their figures beside."""
+        lanes_only = [k for k in self.matched if k not in self.areas]
+        off = (np.concatenate([self.offsets_by[k] for k in lanes_only]) if lanes_only
+               else np.zeros(0))
+        werr = np.array([self.width_errors[k] for k in lanes_only if k in self.width_errors])
+        areas = [k for k in self.matched if k in self.areas]
+        a_off = np.concatenate([self.offsets_by[k] for k in areas]) if areas else np.zeros(0)
         n_ref = len(self.reference)
         return {
+            "area_polygons": sorted(k for k in self.reference if k in self.areas),
+            "area_offset_mean_m": float(a_off.mean()) if a_off.size else None,
+            "area_width_error_mean_m": (float(np.mean([self.width_errors[k] for k in areas
+                                                       if k in self.width_errors]))
+                                        if areas else None),
             "reference_polygons": n_ref,
             "lanes_matched": len(self.matched),
             "lanes_matched_fraction": len(self.matched) / n_ref if n_ref else None,
@@ -85,6 +105,7 @@ def evaluate(lanes: list[InferredLane], polygons_m: list[np.ndarray], reference:
     offsets: list[np.ndarray] = []
     werr: dict[int, float] = {}
     per: dict[int, dict] = {}
+    by: dict[int, np.ndarray] = {}
     for k in reference:
         shape = shapes[k]
         if shape.is_empty:
@@ -125,10 +146,15 @@ def evaluate(lanes: list[InferredLane], polygons_m: list[np.ndarray], reference:
         del boundary
         off = np.abs(dl_s - dr_s) / 2.0
         offsets.append(off)
+        by[k] = off
         true_w = float(np.median(dl_s + dr_s)) if off.size else float("nan")
         werr[k] = abs(lanes[i].width_m - true_w) if off.size else float("nan")
         per[k] = {"lane": i, "coverage": float(cover[i]), "offset_mean_m": float(off.mean())
                   if off.size else None, "width_m": true_w, "inferred_width_m": lanes[i].width_m}
     all_off = np.concatenate(offsets) if offsets else np.zeros(0)
     werr = {k: v for k, v in werr.items() if np.isfinite(v)}
-    return Evaluation(list(reference), matched, without, all_off, werr, per)
+    widths = {k: shapes[k].area / max(strip_length(shapes[k]), 1.0) for k in reference
+              if not shapes[k].is_empty}
+    typical = float(np.median(list(widths.values()))) if widths else 0.0
+    areas = {k for k, w in widths.items() if w > AREA_FACTOR * typical}
+    return Evaluation(list(reference), matched, without, all_off, werr, per, by, areas)

@@ -57,10 +57,11 @@ class LaneSettings:
     direction_window_s: float = 0.6
     min_speed_ms: float = 1.5
     junction_cell_m: float = 2.0
-    junction_coherence: float = 0.85
+    junction_coherence: float = 0.8
+    junction_window: int = 3
     min_reference_m: float = 25.0
     strip_halfwidth_m: float = 22.0
-    strip_heading_deg: float = 30.0
+    strip_heading_deg: float = 15.0
     station_m: float = 4.0
     bin_m: float = 0.1
     min_lane_spacing_m: float = 2.4
@@ -460,7 +461,8 @@ def infer_lanes(tracks: pd.DataFrame, *, settings: LaneSettings | None = None,
     settings = settings or LaneSettings()
     smp = moving_samples(tracks, settings, source)
     mask = junction_mask(smp.x, smp.y, smp.theta, smp.w, cell_m=settings.junction_cell_m,
-                         coherence=settings.junction_coherence)
+                         coherence=settings.junction_coherence,
+                         window=settings.junction_window)
     outside = ~mask.contains(smp.x, smp.y)
     strips = build_strips(smp, outside, settings)
     lanes: list[InferredLane] = []

@@ -50,7 +50,7 @@ def _outline(component: np.ndarray, x0: float, y0: float, cell: float) -> np.nda
 
 def junction_mask(x: np.ndarray, y: np.ndarray, theta: np.ndarray, w: np.ndarray, *,
                   cell_m: float = 2.0, coherence: float = 0.85, min_weight_m: float = 20.0,
-                  min_area_m2: float = 60.0) -> JunctionMask:
+                  min_area_m2: float = 60.0, window: int = 3) -> JunctionMask:
     """The junction areas of moving samples at (x, y) [m] travelling along ``theta`` [rad] with
     weights ``w`` [m] (see the module docstring)."""
     x0 = float(np.floor(x.min() / cell_m) * cell_m) - cell_m
@@ -64,12 +64,12 @@ def junction_mask(x: np.ndarray, y: np.ndarray, theta: np.ndarray, w: np.ndarray
     W = np.bincount(flat, w, size).reshape(rows, cols)
     C = np.bincount(flat, w * np.cos(2 * theta), size).reshape(rows, cols)
     S = np.bincount(flat, w * np.sin(2 * theta), size).reshape(rows, cols)
-    Ws = ndimage.uniform_filter(W, 3)
-    Cs = ndimage.uniform_filter(C, 3)
-    Ss = ndimage.uniform_filter(S, 3)
+    Ws = ndimage.uniform_filter(W, window)
+    Cs = ndimage.uniform_filter(C, window)
+    Ss = ndimage.uniform_filter(S, window)
     with np.errstate(divide="ignore", invalid="ignore"):
         R = np.where(Ws > 0, np.hypot(Cs, Ss) / Ws, 1.0)
-    busy = Ws * 9 >= min_weight_m
+    busy = Ws * window * window >= min_weight_m
     grid = busy & (R < coherence)
     grid = ndimage.binary_closing(grid, np.ones((3, 3), bool))
     labels, n = ndimage.label(grid)

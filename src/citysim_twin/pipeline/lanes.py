@@ -6,7 +6,9 @@ movements (:mod:`citysim_twin.lane_inference`) and writes into ``<out>/<site>/``
 set: ``<site>.lanes.npy`` (CitySim polygon layout, the recording's pixel frame: lanes, then for
 intersections the junction areas), ``<site>.lanes.geojson`` (WGS84), ``lanes.png``,
 ``movements.csv`` and ``lanes_report.json`` (last). When the scenario has a lane file, the report
-also compares the inferred lanes with it (:mod:`citysim_twin.lane_inference.evaluate`).
+also compares the inferred lanes with it (:mod:`citysim_twin.lane_inference.evaluate`): on the
+polygons outside the junction areas (role other than ``junction`` and less than half inside the
+inferred junction areas) that at least :data:`MIN_REFERENCE_VEHICLES` vehicles travel along.
 
 :func:`site_with_lanes` is what jobs call when they need lanes::
 
@@ -29,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from shapely import contains_xy
+from shapely.geometry import Polygon
 
 from citysim_twin.errors import CitySimTwinError, UserInputError, display_path
 from citysim_twin.fileio import OutputSet, sha256_file
@@ -43,6 +47,7 @@ from citysim_twin.lane_inference import (
     lanes_section,
     movements,
 )
+from citysim_twin.lane_inference.evaluate import strip_length
 from citysim_twin.lane_inference.outputs import (
     contours_px,
     lane_rings_m,
@@ -68,7 +73,9 @@ PNG = "lanes.png"
 LANE_FILE = "lane file"
 INFERRED = "inferred from tracks"
 MIN_REFERENCE_VEHICLES = 5
-"""A reference polygon counts when at least this many moving vehicles carry its laneId."""
+"""A reference polygon counts when at least this many vehicles travel along it."""
+TRAVEL_M = 20.0
+"""A vehicle travels along a polygon when it drives this far [m] in it (or half its length)."""
 
 
 @dataclass(frozen=True)
@@ -127,12 +134,33 @@ def _reference(scenario: Scenario, inferred: InferredLanes,
     X, Y = georef.site_to_px(smp.x, smp.y)
     lab = lane_id_at(polys, X, Y)
     ok = lab >= 0
-    pairs = pd.DataFrame({"lane": lab[ok], "track": smp.track[ok]}).drop_duplicates()
-    vehicles = pairs.groupby("lane").size()
+    # metres each vehicle drove inside each polygon: a vehicle travels a polygon when it drives
+    # along it (>= TRAVEL_M, or half the polygon's length), not when it clips a corner
+    along = pd.DataFrame({"lane": lab[ok], "track": smp.track[ok], "m": smp.w[ok]})
+    along = along.groupby(["lane", "track"], sort=True)["m"].sum().reset_index()
+    need = np.array([min(TRAVEL_M, 0.5 * strip_length(Polygon(r))) for r in rings])
+    along = along[along["m"].to_numpy() >= need[along["lane"].to_numpy()]]
+    vehicles = along.groupby("lane").size()
     roles = lane_roles(scenario)
     ref = [k for k in range(len(polys))
-           if roles.role(k) != "junction" and int(vehicles.get(k, 0)) >= MIN_REFERENCE_VEHICLES]
+           if roles.role(k) != "junction" and int(vehicles.get(k, 0)) >= MIN_REFERENCE_VEHICLES
+           and junction_share(inferred, rings[k]) < 0.5]
     return rings, ref
+
+
+def junction_share(inferred: InferredLanes, ring: np.ndarray) -> float:
+    """Share of a polygon's area [0, 1] inside the inferred junction areas (on the junction
+    grid's cell centres)."""
+    mask = inferred.mask
+    lo = ring.min(axis=0)
+    hi = ring.max(axis=0)
+    xs = np.arange(lo[0], hi[0] + mask.cell, mask.cell / 2)
+    ys = np.arange(lo[1], hi[1] + mask.cell, mask.cell / 2)
+    gx, gy = np.meshgrid(xs, ys)
+    inside = contains_xy(Polygon(ring), gx.ravel(), gy.ravel())
+    if not inside.any():
+        return 0.0
+    return float(mask.contains(gx.ravel()[inside], gy.ravel()[inside]).mean())
 
 
 def has_lane_file(scenario: Scenario) -> bool:
