@@ -18,6 +18,7 @@ car (speed 0, jittering heading), a vehicle that appears mid-frame, a macOS ``._
 
 from __future__ import annotations
 
+import gzip
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -166,25 +167,22 @@ PATHS = {"intersection": intersection_paths, "freeway": freeway_paths,
 
 
 def _vehicle_rows(path: np.ndarray, speed: float, first_frame: int, fps: float,
-                  rng: np.random.Generator, curvy: bool) -> dict[str, np.ndarray]:
+                  curvy: bool) -> dict[str, np.ndarray]:
+    """Rows at every frame of a vehicle driving ``path`` at ``speed`` [m/s] (55 % of it where
+    the path turns, when ``curvy``)."""
     seg = np.hypot(*np.diff(path, axis=0).T)
     s = np.r_[0, np.cumsum(seg)]
     heading_path = np.unwrap(np.arctan2(np.gradient(path[:, 1]), np.gradient(path[:, 0])))
-    frames, pos, t = [], [], 0.0
-    dist = 0.0
-    while dist < s[-1]:
-        frames.append(first_frame + len(frames))
-        pos.append(dist)
-        turn = abs(np.interp(dist + 3, s, heading_path) - np.interp(dist, s, heading_path))
-        v = speed * (0.55 if curvy and turn > 0.05 else 1.0)
-        dist += v / fps
-        t += 1 / fps
-    pos_a = np.array(pos)
-    u = np.interp(pos_a, s, path[:, 0])
-    w = np.interp(pos_a, s, path[:, 1])
-    th = np.interp(pos_a, s, heading_path)
-    v = np.gradient(pos_a) * fps
-    return {"frame": np.array(frames), "u": u, "w": w, "th": th, "v": v}
+    turning = np.abs(np.interp(s + 3, s, heading_path) - heading_path) > 0.05
+    v_path = np.where(curvy & turning, 0.55 * speed, speed)
+    t_path = np.r_[0, np.cumsum(seg / v_path[:-1])]
+    t = np.arange(0, t_path[-1], 1 / fps)
+    dist = np.interp(t, t_path, s)
+    u = np.interp(dist, s, path[:, 0])
+    w = np.interp(dist, s, path[:, 1])
+    th = np.interp(dist, s, heading_path)
+    v = np.gradient(dist) * fps if len(dist) > 1 else np.full(len(dist), speed)
+    return {"frame": first_frame + np.arange(len(t)), "u": u, "w": w, "th": th, "v": v}
 
 
 def make_rows(kind: str, place: Place, *, vehicles: int = 40, seconds: float = 120.0,
@@ -196,7 +194,7 @@ def make_rows(kind: str, place: Place, *, vehicles: int = 40, seconds: float = 1
     for car, path in enumerate(paths, start=1):
         first = int(rng.uniform(0, seconds * place.fps * 0.7))
         speed = rng.uniform(24, 30) if kind == "freeway" else rng.uniform(9, 14)
-        rows = _vehicle_rows(path, speed, first, place.fps, rng, kind != "freeway")
+        rows = _vehicle_rows(path, speed, first, place.fps, kind != "freeway")
         length, width = rng.uniform(4.2, 5.4), rng.uniform(1.75, 2.05)
         if car % 13 == 0:
             length, width = rng.uniform(9.0, 12.0), 2.5  # a truck
@@ -277,8 +275,10 @@ def write_site_recording(root: str | Path, kind: str = "intersection", *, name: 
         path = traj / f"{name}-{i:02d}{suffix}"
         if suffix == ".parquet":
             df.to_parquet(path, index=False)
+        elif suffix.endswith(".gz"):
+            path.write_bytes(gzip.compress(df.to_csv(index=False).encode(), compresslevel=1))
         else:
-            df.to_csv(path, index=False, compression="gzip" if suffix.endswith(".gz") else None)
+            df.to_csv(path, index=False)
         truths.append(truth)
     if odd:
         (traj / f"._{name}-01.csv").write_bytes(b"\x00\x05\x16\x07 macOS resource fork")
