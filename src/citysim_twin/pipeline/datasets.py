@@ -41,6 +41,8 @@ from citysim_twin.io.cache import file_fingerprint
 from citysim_twin.io.datasets import FORMATS, DatasetRecording, detect_format, read_dataset
 from citysim_twin.io.datasets.lanelet2 import Lanelet, lanelets_osm, read_lanelet2
 from citysim_twin.io.lanes import lane_id_at
+from citysim_twin.network.build import build_site
+from citysim_twin.network.track_net import TrackNetwork
 from citysim_twin.paths import cache_dir
 from citysim_twin.scenario import Scenario, load_scenario
 
@@ -127,12 +129,37 @@ def dataset_site(ref: str | Path, fmt: str | None = None, *, root: str | Path | 
     if toml.is_file() and (folder / DATASET_JSON).is_file():
         scenario = load_scenario(toml)
         info = json.loads((folder / DATASET_JSON).read_text(encoding="utf-8"))
-        return DatasetSite(scenario, folder, folder, info)
-    log.info("%s: %s recording %s → site %s", display_path(path), fmt, rec.name, folder)
-    with atomic_dir(folder) as stage:
-        info = write_site(stage, rec, site_name, source=path)
-    scenario = load_scenario(toml)
-    return DatasetSite(scenario, folder, folder, info)
+    else:
+        log.info("%s: %s recording %s → site %s", display_path(path), fmt, rec.name, folder)
+        with atomic_dir(folder) as stage:
+            info = write_site(stage, rec, site_name, source=path)
+        scenario = load_scenario(toml)
+    site = DatasetSite(scenario, folder, folder, info)
+    if one_way_freeway(rec):
+        prebuild_one_way(site, key)
+    return site
+
+
+def one_way_freeway(rec: DatasetRecording) -> bool:
+    """A freeway whose lanes all drive one way (NGSIM US-101 / I-80): its polygons have no
+    opposite carriageway, so the polygon build cannot tell their direction; the vehicles can."""
+    return (rec.kind == "freeway" and rec.map_file is None and bool(rec.lane_strips)
+            and len({s.direction for s in rec.lane_strips}) == 1)
+
+
+def prebuild_one_way(site: DatasetSite, key: str) -> None:
+    """Build a one-way freeway's network from its lanes and tracks into the cache folder that
+    :func:`citysim_twin.network.ensure_network` reuses (once per input key)."""
+    folder = cache_dir() / "networks" / site.scenario.name
+    marker = folder / "dataset_key.txt"
+    if marker.is_file() and marker.read_text(encoding="utf-8").strip() == key and \
+            (folder / "build_report.json").is_file():
+        return
+    log.info("%s: one-way freeway; building its network from the lanes and the vehicles' "
+             "directions into %s", site.scenario.name, folder)
+    build_site(site.scenario, folder, tracks=TrackNetwork(site_tracks(site),
+                                                          lanes_source="dataset lanes"))
+    marker.write_text(key + "\n", encoding="utf-8")
 
 
 def lane_polygons_local(rec: DatasetRecording
@@ -185,6 +212,8 @@ def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) 
     # georeference: the frame centre on the Earth and the bearing of local +x
     cx, cy = width_px / 2.0, height_px / 2.0
     local_cx, local_cy = x0 + cx / PX_PER_M, y_top - cy / PX_PER_M
+    lat, lon, bearing = 0.0, 0.0, 90.0
+    geo: dict
     if rec.georef is not None:
         lat, lon, bearing = rec.georef.anchor_wgs84(local_cx, local_cy)
         geo = {"origin_lat": lat, "origin_lon": lon, "anchor_px": [cx, cy],
@@ -225,8 +254,8 @@ def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) 
     if lanelets and rec.kind != "freeway":
         # intersections are built from an OSM reconstruction of the lanelets' centre-lines
         georef = Georeference.from_anchor(
-            origin_lat=geo["origin_lat"], origin_lon=geo["origin_lon"], px_per_m=PX_PER_M,
-            image_x_bearing_deg=geo["image_x_bearing_deg"], anchor_px=(cx, cy))
+            origin_lat=lat, origin_lon=lon, px_per_m=PX_PER_M, image_x_bearing_deg=bearing,
+            anchor_px=(cx, cy))
 
         def to_wgs84(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             return georef.site_to_wgs84(np.asarray(x) - x0, np.asarray(y) - y_top)

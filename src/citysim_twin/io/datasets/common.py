@@ -113,13 +113,14 @@ class LocalGeoref:
 
 @dataclass
 class LaneStrip:
-    """A straight lane band of a freeway recording (highD): local metres, y up."""
+    """A straight lane band of a freeway recording, an axis-aligned rectangle in local metres
+    (y up): highD lanes run along x, NGSIM lanes along y."""
 
     x_min: float
     x_max: float
     y_low: float
     y_high: float
-    direction: int  # +1: driving towards +x, -1: towards -x
+    direction: int  # +1: driving towards + (x for highD, y for NGSIM), -1: towards -
 
 
 @dataclass

@@ -28,6 +28,7 @@ from citysim_twin.errors import DataValidationError, Problem, UserInputError, di
 from citysim_twin.geo import fit_similarity
 from citysim_twin.io.datasets.common import (
     DatasetRecording,
+    LaneStrip,
     LocalGeoref,
     assemble,
     heading_from_motion,
@@ -52,7 +53,9 @@ FPS = 10.0
 COLUMNS = {"Vehicle_ID": "int64", "Frame_ID": "int64", "Local_X": "float64", "Local_Y": "float64",
            "v_Length": "float64", "v_Width": "float64", "v_Class": "int64", "v_Vel": "float64"}
 OPTIONAL = {"Global_X": "float64", "Global_Y": "float64", "Global_Time": "int64",
-            "Location": "string"}
+            "Location": "string", "Lane_ID": "float64"}
+LANE_STRIP_KINDS = ("freeway",)
+"""Site kinds whose lanes are taken from ``Lane_ID`` as straight bands along Local_Y."""
 SPLIT_STRIDE = 100_000
 HEADING_LAG = 5  # samples each side (0.5 s at 10 Hz)
 
@@ -153,6 +156,8 @@ def read_ngsim(path: Path, *, location: str | None = None) -> DatasetRecording:
     rec = DatasetRecording("ngsim", f"ngsim_{(loc or 'site').replace('-', '')}", tracks, FPS,
                            [path], n_in, kind=KINDS.get(loc or "", "freeway"), problems=problems)
     rec.meta = {"location": loc}
+    if "Lane_ID" in c and rec.kind in LANE_STRIP_KINDS:
+        rec.lane_strips = lane_strips_from_ids(x, y, c["Lane_ID"])
     if loc in LOCATIONS and "Global_X" in c and "Global_Y" in c:
         rec.georef = fit_state_plane(fx, fy, c["Global_X"], c["Global_Y"], LOCATIONS[loc])
     elif loc is None:
@@ -179,3 +184,31 @@ def fit_state_plane(x_m: np.ndarray, y_m: np.ndarray, gx: np.ndarray, gy: np.nda
     return LocalGeoref(crs, (float(tx), float(ty)), rotation_rad=float(rot), unit_m=US_FT_M,
                        source=f"similarity fitted Local_X/Y → Global_X/Y ({crs}); scale "
                        f"{scale:.5f}", rms_m=rms)
+
+
+def lane_strips_from_ids(x: np.ndarray, y: np.ndarray, lane: np.ndarray,
+                         min_rows: int = 50) -> list[LaneStrip]:
+    """Straight lane bands along +y from NGSIM's ``Lane_ID`` (1 = leftmost): each lane's lateral
+    centre is the median x of its rows, its edges halfway to the neighbours' (the outer edges
+    mirror the inner ones), its extent along y the 0.5–99.5 % range of its rows. Lanes with
+    fewer than ``min_rows`` rows are left out (ramps, rare ids)."""
+    ids = [int(v) for v in np.unique(lane[np.isfinite(lane)]) if v >= 1]
+    centres, spans = [], []
+    for k in ids:
+        m = lane == k
+        if m.sum() < min_rows:
+            continue
+        centres.append(float(np.median(x[m])))
+        spans.append((float(np.percentile(y[m], 0.5)), float(np.percentile(y[m], 99.5))))
+    if not centres:
+        return []
+    order = np.argsort(centres)
+    c = np.array(centres)[order]
+    spans = [spans[i] for i in order]
+    if len(c) == 1:
+        edges = np.array([c[0] - 1.85, c[0] + 1.85])
+    else:
+        mids = 0.5 * (c[1:] + c[:-1])
+        edges = np.r_[c[0] - (mids[0] - c[0]), mids, c[-1] + (c[-1] - mids[-1])]
+    return [LaneStrip(float(edges[i]), float(edges[i + 1]), spans[i][0], spans[i][1], +1)
+            for i in range(len(c))]
