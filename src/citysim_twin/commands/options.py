@@ -1,6 +1,6 @@
 """CLI options shared by the subcommands, defined once so they are spelled the same everywhere.
 
-``site``, ``--out``, ``--json``, ``--data``, ``--network`` (alias ``--net``), ``--strict``,
+``site``, ``--out``, ``--json``, ``--data``, ``--format``, ``--network`` (alias ``--net``), ``--strict``,
 ``--seed`` and ``-v``/``-q`` (accepted before or after the subcommand).
 """
 
@@ -13,6 +13,7 @@ from typing import Any
 
 from citysim_twin.console import echo
 from citysim_twin.fileio import to_jsonable
+from citysim_twin.io.datasets import FORMATS
 
 Options = argparse._ActionsContainer
 """A parser, argument group or mutually exclusive group (anything with ``add_argument``)."""
@@ -46,6 +47,14 @@ def add_data(p: Options, help: str = "CitySim recording folder or trajectory "
     """``--data PATH``: the recording."""
     kwargs.setdefault("metavar", "PATH")
     p.add_argument("--data", help=help, **kwargs)
+
+
+def add_format(p: Options, **kwargs: Any) -> None:
+    """``--format NAME``: the dataset of a recording folder (default: recognised from its files;
+    :data:`citysim_twin.io.datasets.FORMATS`)."""
+    kwargs.setdefault("help", "dataset of the recording: " + ", ".join(FORMATS)
+                      + " (default: recognised from the files)")
+    p.add_argument("--format", choices=tuple(FORMATS), type=str.lower, metavar="NAME", **kwargs)
 
 
 def add_network(p: Options, help: str, **kwargs: Any) -> None:
