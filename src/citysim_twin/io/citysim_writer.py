@@ -136,3 +136,21 @@ def write_citysim_csv(
             gz.write(data)
         data = out.getvalue()
     return atomic_write_bytes(path, data)
+
+
+def write_citysim_folder(folder: str | Path, tracks: pd.DataFrame, georef: Georeference,
+                         polygons: list[np.ndarray] | None, name: str, *,
+                         with_latlon: bool = True) -> list[Path]:
+    """Canonical ``tracks`` as a CitySim folder: ``<folder>/Trajectories/<name>-NN.csv``, one
+    file per segment (NN = segment + 1), each in the official 48 columns; returns the files.
+
+    The recording's own clock is kept (``frameNum`` = its frame index); the frame rate goes
+    into the site's scenario (``[frame] fps``), as CitySim tools read it from there."""
+    traj = Path(folder) / "Trajectories"
+    traj.mkdir(parents=True, exist_ok=True)
+    out = []
+    for seg, sub in tracks.groupby("segment", sort=True):
+        path = traj / f"{name}-{int(seg) + 1:02d}.csv"
+        out.append(write_citysim_csv(path, citysim_columns(sub, georef, polygons,
+                                                             with_latlon=with_latlon)))
+    return out
