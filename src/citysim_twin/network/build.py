@@ -382,12 +382,13 @@ def _provenance(scenario: Scenario, inputs: BuildInputs, options: list[str],
 
 
 def code_hash() -> str:
-    """Hash of the source a build's outputs depend on (this package with its signal check, the
-    signal-log and lane readers, the georeference), so that a cached build made by older code is
-    not reused."""
+    """Hash of the source a build's outputs depend on (this package with its signal check and
+    its data tables, the signal-log and lane readers, the georeference), so that a cached build
+    made by older code is not reused."""
     here = Path(__file__).resolve().parent
     package = here.parent
-    files = (sorted(here.glob("*.py")) + sorted((package / "io" / "signals").glob("*.py"))
+    files = (sorted(here.glob("*.py")) + sorted((here / "data").glob("*.json"))
+             + sorted((package / "io" / "signals").glob("*.py"))
              + [package / "io" / "lanes.py", package / "geo.py"])
     return sha256_bytes(b"".join(f.read_bytes() for f in files if f.is_file()))
 
