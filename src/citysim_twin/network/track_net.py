@@ -273,7 +273,7 @@ class IntersectionPlan:
     legs: list[Leg]
     junction: str
     connections: list[dict] = field(default_factory=list)
-    shapes: dict[ShapeKey, np.ndarray] = field(default_factory=dict)
+    shapes: dict[ShapeKey, tuple[int, np.ndarray]] = field(default_factory=dict)
 
 
 def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
@@ -313,22 +313,40 @@ def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
         legs.append(leg)
     plan = IntersectionPlan(net, legs, junction)
     leg_of = {s.index: leg for leg in legs for s in leg.chain.strips}
-    seen = set()
+    pairs: dict[ShapeKey, list[Movement]] = {}
     for m in movements:
         a, b = leg_of.get(m.entry), leg_of.get(m.exit)
         if a is None or b is None or not a.approach or b.approach:
             continue
         ia, ib = a.lane_of(m.entry), b.lane_of(m.exit)
-        if ia is None or ib is None:
-            continue
-        key = (a.junction_edge, ia, b.junction_edge, ib)
-        plan.connections.append({**m.describe(), "from": f"{key[0]}_{ia}", "to": f"{key[2]}_{ib}"})
-        if key in seen:
-            continue
-        seen.add(key)
-        net.connection(key[0], key[2], ia, ib)
-        plan.shapes[key] = m.path
+        if ia is not None and ib is not None:
+            pairs.setdefault((a.junction_edge, ia, b.junction_edge, ib), []).append(m)
+    for key in lane_pairs(pairs):
+        net.connection(key[0], key[2], key[1], key[3])
+        ms = pairs[key]
+        busiest = max(ms, key=lambda m: m.count)
+        plan.shapes[key] = (sum(m.count for m in ms), busiest.path)
+        plan.connections += [m.describe() | {"from": f"{key[0]}_{key[1]}",
+                                             "to": f"{key[2]}_{key[3]}"} for m in ms]
     return plan
+
+
+def lane_pairs(pairs: dict[ShapeKey, list[Movement]]) -> list[ShapeKey]:
+    """The lane-to-lane connections to build from the observed lane pairs: per from-lane and
+    to-edge the busiest to-lane (a vehicle changing lanes inside the junction is not a lane of
+    its own), and no two connections of an edge pair crossing (of two, the busier stays), as
+    SUMO lays them; sorted."""
+    count = {k: sum(m.count for m in ms) for k, ms in pairs.items()}
+    best: dict[tuple[str, int, str], ShapeKey] = {}
+    for key in sorted(count, key=lambda k: (-count[k], k)):
+        best.setdefault((key[0], key[1], key[2]), key)
+    kept: list[ShapeKey] = []
+    for key in sorted(best.values(), key=lambda k: (-count[k], k)):
+        crossing = any(k[0] == key[0] and k[2] == key[2]
+                       and (k[1] - key[1]) * (k[3] - key[3]) < 0 for k in kept)
+        if not crossing:
+            kept.append(key)
+    return sorted(kept)
 
 
 INTERSECTION_OPTIONS: tuple[str, ...] = (
@@ -339,35 +357,53 @@ INTERSECTION_OPTIONS: tuple[str, ...] = (
 )
 
 
-def connection_shape_patch(shapes: dict[ShapeKey, np.ndarray], net_path: Path,
+def connection_shape_patch(shapes: dict[ShapeKey, tuple[int, np.ndarray]], net_path: Path,
                            georef: Georeference) -> str | None:
-    """Plain-XML connections with the representative paths (site [m]) as internal-lane
-    shapes, in the net's coordinates: the part of each path between the from-lane's end and
-    the to-lane's start."""
+    """Plain-XML connections with internal-lane shapes from the representative paths (vehicle
+    count, path site [m]), in the net's coordinates.
+
+    Per (from edge, to edge) the busiest movement's path, between its from-lane's end and
+    to-lane's start, shapes its connection; the other lane pairs of the same edges get that
+    path shifted onto their own lane ends (blended along it), so that parallel internal lanes
+    stay parallel, as SUMO lays them (a vehicle between two of them is then on the nearer one
+    both for the map matching and for SUMO)."""
     net = read_net(net_path)
-    lines = []
-    for (frm, i, to, j), path in sorted(shapes.items()):
+    ends: dict[ShapeKey, tuple[np.ndarray, np.ndarray]] = {}
+    for key in shapes:
+        frm, i, to, j = key
         try:
-            a = net.lane(f"{frm}_{i}").shape
-            b = net.lane(f"{to}_{j}").shape
+            ends[key] = (net.lane(f"{frm}_{i}").shape[-1], net.lane(f"{to}_{j}").shape[0])
         except KeyError:
             continue
+    groups: dict[tuple[str, str], list[ShapeKey]] = {}
+    for key in ends:
+        groups.setdefault((key[0], key[2]), []).append(key)
+    lines = []
+    for _, keys in sorted(groups.items()):
+        base = max(keys, key=lambda k: (shapes[k][0], k))
+        a0, b0 = ends[base]
+        path = shapes[base][1]
         x, y = georef.site_to_sumo(path[:, 0], path[:, 1])
         p = np.c_[x, y]
-        # the part of the path between the lane ends
-        start = int(np.argmin(np.linalg.norm(p - a[-1], axis=1)))
-        stop = int(np.argmin(np.linalg.norm(p - b[0], axis=1)))
+        start = int(np.argmin(np.linalg.norm(p - a0, axis=1)))
+        stop = int(np.argmin(np.linalg.norm(p - b0, axis=1)))
         inner = p[start + 1:stop] if stop > start + 1 else p[:0]
-        pts = np.vstack([a[-1], inner, b[0]])
-        shape = " ".join(f"{px:.2f},{py:.2f}" for px, py in pts)
-        lines.append(f'    <connection from="{frm}" to="{to}" fromLane="{i}" toLane="{j}" '
-                     f'shape="{shape}"/>')
+        line = np.vstack([a0, inner, b0])
+        cum = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))]
+        t = (cum / cum[-1])[:, None] if cum[-1] > 0 else np.zeros((len(line), 1))
+        for key in sorted(keys):
+            a, b = ends[key]
+            pts = line + (1.0 - t) * (a - a0) + t * (b - b0)
+            shape = " ".join(f"{px:.2f},{py:.2f}" for px, py in pts)
+            lines.append(f'    <connection from="{key[0]}" to="{key[2]}" fromLane="{key[1]}" '
+                         f'toLane="{key[3]}" shape="{shape}"/>')
     if not lines:
         return None
     return "<connections>\n" + "\n".join(lines) + "\n</connections>\n"
 
 
-def branch_shapes(branches: list[dict], movements: list[Movement]) -> dict[ShapeKey, np.ndarray]:
+def branch_shapes(branches: list[dict], movements: list[Movement]
+                  ) -> dict[ShapeKey, tuple[int, np.ndarray]]:
     """The connection of each laid branch (``plain_net`` facts) shaped by the path of the
     busiest movement into (an off-ramp) or out of (an on-ramp) its polygon."""
     out: dict[ShapeKey, np.ndarray] = {}
@@ -376,7 +412,8 @@ def branch_shapes(branches: list[dict], movements: list[Movement]) -> dict[Shape
                 if (m.exit if b["kind"] == "off" else m.entry) == b["polygon"]]
         if mine:
             frm, i, to, j = b["connection"]
-            out[(frm, int(i), to, int(j))] = max(mine, key=lambda m: m.count).path
+            best = max(mine, key=lambda m: m.count)
+            out[(frm, int(i), to, int(j))] = (best.count, best.path)
     return out
 
 
@@ -409,7 +446,7 @@ class TrackNetwork:
     lanes: list[int] | None = None
     movements: list[Movement] | None = None
     _prepared: dict[str, Prepared] = field(default_factory=dict, repr=False)
-    _shapes: dict[ShapeKey, np.ndarray] = field(default_factory=dict, repr=False)
+    _shapes: dict[ShapeKey, tuple[int, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def lane_indices(self, scenario: Scenario, n: int) -> list[int]:
         """The polygons to use: ``lanes``, else the scenario's ``[build] refine_lanes`` or
@@ -579,8 +616,9 @@ def movement_check(net_path: Path, movements: list[Movement], strips: dict[int, 
         return None
 
     def reachable(a: str, b: str) -> bool:
-        if lane_level:
-            return b in succ.get(a, set())
+        if lane_level:  # a connection from the entry lane into the exit lane's edge
+            edge = b.rsplit("_", 1)[0]
+            return any(n.rsplit("_", 1)[0] == edge for n in succ.get(a, set()))
         seen, todo = {a}, [a]
         while todo:
             lane = todo.pop()
@@ -593,16 +631,20 @@ def movement_check(net_path: Path, movements: list[Movement], strips: dict[int, 
                     todo.append(nxt)
         return False
 
-    made, missing = [], []
+    made, missing, exact = [], [], 0
     for m in movements:
         a, b = sumo_lane(m, False), sumo_lane(m, True)
         ok = a is not None and b is not None and reachable(a, b)
+        exact += int(ok and lane_level and b in succ.get(a or "", set()))
         (made if ok else missing).append(m.describe() | {"sumo_from": a, "sumo_to": b})
     vehicles = sum(m.count for m in movements)
-    return {"observed": len(movements), "made": len(made),
-            "vehicles_observed": vehicles,
-            "vehicles_made": sum(m["vehicles"] for m in made),
-            "how": "one connection entry lane → exit lane" if lane_level
-            else "connections and lane changes from the entry lane to the exit lane",
-            "missing": missing}
+    out = {"observed": len(movements), "made": len(made),
+           "vehicles_observed": vehicles,
+           "vehicles_made": sum(m["vehicles"] for m in made),
+           "how": "a connection from the entry lane into the exit lane's edge" if lane_level
+           else "connections and lane changes from the entry lane to the exit lane",
+           "missing": missing}
+    if lane_level:  # lane pairs of vehicles changing lanes inside the junction are not built
+        out["lane_pairs_made"] = exact
+    return out
 
