@@ -221,6 +221,8 @@ MODE_MIN_HEIGHT = 0.25
 """A peak counts when it reaches this fraction of the highest one [-] ..."""
 MODE_MIN_DIP = 0.7
 """... and the valley to its neighbour peak is below this fraction of the lower peak [-]."""
+MODE_FIT_TOL_M = 0.6
+"""Lanes centred on the modes must fit them this well, else the width is split evenly [m]."""
 MIN_RUN_CUTS = 3
 """A further lane must span at least this many consecutive cross-sections [-]."""
 
@@ -283,6 +285,27 @@ def lateral_modes(offsets_m: np.ndarray, width_m: float) -> list[float]:
     return [float(centres[i]) for i in kept]
 
 
+def lane_borders(centres_m: list[float], width_m: float) -> list[float] | None:
+    """Lane borders (fractions of ``width_m``, right to left, 0 and 1 included) whose lanes are
+    centred nearest (least squares) on ``centres_m`` [m from the right border]; None when they
+    fit the centres worse than :data:`MODE_FIT_TOL_M` or would not increase."""
+    n = len(centres_m)
+    a = np.zeros((n, n - 1))
+    rhs = np.asarray(centres_m, float).copy()
+    for j in range(n):  # lane j centre = (b_j + b_j+1) / 2, b_0 = 0, b_n = width
+        if j > 0:
+            a[j, j - 1] = 0.5
+        if j < n - 1:
+            a[j, j] = 0.5
+    rhs[-1] -= 0.5 * width_m
+    inner = np.linalg.lstsq(a, rhs, rcond=None)[0]
+    b = np.concatenate([[0.0], inner, [width_m]])
+    misfit = np.abs(0.5 * (b[:-1] + b[1:]) - np.asarray(centres_m, float)).max()
+    if misfit > MODE_FIT_TOL_M or not np.all(np.diff(b) > 0.05 * width_m):
+        return None
+    return [float(v) for v in b / width_m]
+
+
 def decide_lane_count(strip, lane_width_m: float, offsets_m: np.ndarray | None = None,
                       tracks: int = 0, source: str | None = None, evidence: bool = True
                       ) -> LaneCountDecision:
@@ -316,8 +339,7 @@ def decide_lane_count(strip, lane_width_m: float, offsets_m: np.ndarray | None =
         support = "width and trajectories" if lanes == by_width else "trajectories"
         if lanes == len(modes) and lanes > 1:
             across = float(np.median(widths[lanes_for_width(widths, lane_width_m) >= lanes]))
-            borders = [0.5 * (a + b) / across for a, b in zip(modes[:-1], modes[1:], strict=True)]
-            fractions = [0.0, *borders, 1.0]
+            fractions = lane_borders(modes, across)
         rule += f"; {len(modes)} lateral mode(s) in {tracks} vehicles"
     if fractions is None:
         fractions = list(np.linspace(0.0, 1.0, lanes + 1))

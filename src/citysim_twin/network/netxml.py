@@ -123,3 +123,26 @@ def read_net(path: str | Path) -> NetSummary:
     tls_ids = sorted({tl.get("id") for tl in root.iter("tlLogic")})
     return NetSummary((off[0], off[1]), lanes, links, n_edges, junctions, tls_ids, edge_nodes,
                       internal)
+
+
+@dataclass(frozen=True)
+class NetConnection:
+    """A ``<connection>`` between normal edges: from/to edge and lane, SUMO ``dir``, the first
+    internal lane it runs on (``via``, "" when none) and its traffic light ("" when none)."""
+
+    from_edge: str
+    to_edge: str
+    from_lane: int
+    to_lane: int
+    direction: str
+    via: str
+    tls: str
+
+
+def read_connections(path: str | Path) -> list[NetConnection]:
+    """The connections between normal edges of a .net.xml (internal ones left out)."""
+    root = etree.parse(str(path)).getroot()
+    return [NetConnection(c.get("from"), c.get("to"), int(c.get("fromLane")),
+                          int(c.get("toLane")), c.get("dir", ""), c.get("via", ""),
+                          c.get("tl", ""))
+            for c in root.iter("connection") if not c.get("from", ":").startswith(":")]

@@ -36,6 +36,7 @@ from citysim_twin.geo import Georeference
 from citysim_twin.io.citysim import find_recording, read_file
 from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.network import netconvert as nc
+from citysim_twin.network.channels import Channel, make_channels
 from citysim_twin.network.geometry import DIRECTION_TOL_DEG, nearest_on_polyline, strip_in_net
 from citysim_twin.network.lane_counts import (
     LaneCountDecision,
@@ -60,6 +61,8 @@ log = logging.getLogger(__name__)
 
 MATCH_RADIUS_M = 2.5
 """A centre-line sample matches a lane closer than this [m]."""
+SHAPE_GAP_M = 6.0
+"""Measured points further apart than this along a lane keep the lane's own shape between [m]."""
 MATCH_FRACTION = 0.6
 """A polygon is matched when at least this fraction of its samples match a lane [-]."""
 LANE_COUNT_ROUNDS = 3
@@ -213,13 +216,20 @@ def lane_patch_shape(lane: NetLane, centre: np.ndarray) -> np.ndarray:
     c, st = centre[keep], hit.station[keep]
     order = np.argsort(st)
     c, st = c[order], st[order]
-    shift_start = c[0] - hit.foot[keep][order][0]
-    shift_end = c[-1] - hit.foot[keep][order][-1]
+    shift = c - hit.foot[keep][order]
     seg = np.linalg.norm(np.diff(lane.shape, axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
-    before = lane.shape[cum < st[0] - 1.0] + shift_start
-    after = lane.shape[cum > st[-1] + 1.0] + shift_end
-    return np.vstack([before, c, after])
+    before = lane.shape[cum < st[0] - 1.0] + shift[0]
+    after = lane.shape[cum > st[-1] + 1.0] + shift[-1]
+    parts = [before, c[:1]]
+    for k in range(1, len(c)):  # a gap between measured parts (a lane drawn in two polygons,
+        # a channel between its approach and exit lanes) keeps the old shape there, shifted
+        if st[k] - st[k - 1] > SHAPE_GAP_M:
+            inner = (cum > st[k - 1] + 1.0) & (cum < st[k] - 1.0)
+            w = ((cum[inner] - st[k - 1]) / (st[k] - st[k - 1]))[:, None]
+            parts.append(lane.shape[inner] + (1 - w) * shift[k - 1] + w * shift[k])
+        parts.append(c[k:k + 1])
+    return np.vstack([*parts, after])
 
 
 def build_patch(strips: list[LaneStrip], evaluation: dict, net: NetSummary,
@@ -507,6 +517,43 @@ def lanes_as_drawn(strips: list[LaneStrip], directions: dict, evidence: LaneEvid
     return out, {k: v for k, v in dirs.items() if v is not None}, decisions, lane_w
 
 
+def _channel_widths(channels: list[Channel], strips: list[LaneStrip], evaluation: dict
+                    ) -> dict[tuple[str, int], float]:
+    """Width of each channel lane: that of the approach lane polygon feeding it [m]."""
+    by_strip = {s.index: s for s in strips}
+    out = {}
+    for c in channels:
+        feeding = f"{c.from_edge}_{c.from_lane}"
+        for idx, lanes in sorted(evaluation["_used"].items()):
+            if any(lane.id == feeding for lane, _ in lanes):
+                out[(c.edge, 0)] = float(np.median(by_strip[idx].widths))
+                c.width = out[(c.edge, 0)]
+                break
+    return out
+
+
+def channel_decisions(scenario, channels: list[Channel], skipped: dict[int, str]
+                      ) -> list[LaneCountDecision]:
+    """The lane-count decisions of the right-turn channel polygons: one lane of its own edge
+    per channel made (the lane feeding it), else the reason it stayed in the junction."""
+    indices = [c.polygon for c in channels] + sorted(skipped)
+    strips = {s.index: s for s in strips_from_pixels(site_lane_polygons(scenario), scenario.georef,
+                                                     indices)}
+    out = []
+    for c in channels:
+        w = float(np.median(strips[c.polygon].widths))
+        out.append(LaneCountDecision(
+            c.polygon, w, 1, [c.width],
+            f"1 lane: right-turn channel ([lanes] right_turn_channels), its own edge {c.edge} "
+            f"from lane {c.from_lane} of {c.from_edge} to lane {c.to_lane} of {c.to_edge}; one "
+            f"lane like the approach lane feeding it (the polygon's {w:.2f} m median width is the "
+            "corner's taper, not lanes)", "connections"))
+    for p, why in sorted(skipped.items()):
+        w = float(np.median(strips[p].widths))
+        out.append(LaneCountDecision(p, w, 0, [], f"not an edge of its own: {why}", "connections"))
+    return out
+
+
 # ---- the step ------------------------------------------------------------------------------
 def refine_strips(scenario, settings) -> list[LaneStrip]:
     """The polygons to refine: ``[build] refine_lanes`` (list) or ``approach_lanes`` [lo, hi]
@@ -594,6 +641,16 @@ def refine_network(net_path: Path, work: Path, site, scenario, settings, georef:
                                work / f"{site}.split.net.xml")
         net = read_net(current)
         _, evaluation = evaluate(strips, directions, net, georef)
+    if settings.get("right_turn_channels", True) is not False:  # before the lane patch: the
+        # passes that split edges for the channels do not keep the lanes' own shapes
+        current, channels, skipped = make_channels(current, work, site, scenario, georef)
+        if channels:
+            net = read_net(current)
+            _, evaluation = evaluate(strips, directions, net, georef)
+            piece_widths |= _channel_widths(channels, strips, evaluation)
+        decisions += channel_decisions(scenario, channels, skipped)
+        report["right_turn_channels"] = [c.describe() for c in channels]
+        report["lane_count_decisions"] = [d.describe() for d in decisions]
     patch_text, patch_facts = build_patch(strips, evaluation, net, georef, piece_widths)
     patch_facts["tapering_edges_split"] = 0 if split_text is None else split_text.count("<edge ")
     patch_facts["lane_count_changes"] = [c.describe() for c in counts]
