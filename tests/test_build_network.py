@@ -249,14 +249,16 @@ def test_movement_mapping_overrides_and_right_turn_policy(built_a):
     from citysim_twin.network.netxml import read_net
     from citysim_twin.network.tls import link_states, map_links
 
-    net = read_net(built_a.net_file)
     movements = ("SBL", "SBT", "WBL", "WBT", "NBL", "NBT", "EBL", "EBT")
+    built = map_links(read_net(built_a.net_file), movements, {})
+    # geometry: NB lefts come from the same edge as NB throughs
+    assert built_a.report["signal_mapping"]["movements"]["NBL"] == sorted(
+        i for i, m in built.movement_of_link.items() if m == "NBL")
+    # the right-turn policy on the imported net: the built one turns right in its own channels
+    net = read_net(built_a.folder / "build" / "intersection_a.imported.net.xml")
     base = map_links(net, movements, {})
     nbr = [i for i, m in base.movement_of_link.items() if m == "NBR"]
     assert nbr, "the NB approach has a right turn"
-    # geometry: NB lefts come from the same edge as NB throughs
-    assert built_a.report["signal_mapping"]["movements"]["NBL"] == sorted(
-        i for i, m in base.movement_of_link.items() if m == "NBL")
     over = map_links(net, movements, {"signal_links": {"NBT": nbr}})
     assert all(over.movement_of_link[i] == "NBT" for i in nbr)
     assert over.describe()["overridden_links"] == nbr
