@@ -23,6 +23,7 @@ from citysim_twin.commands import (
     build,
     calibrate,
     conflicts,
+    convert,
     cosim,
     export,
     info,
@@ -43,7 +44,7 @@ from citysim_twin.errors import CitySimTwinError
 log = logging.getLogger("citysim_twin")
 
 COMMANDS = (sites, info, build, synthesize, replay, conflicts, calibrate, export, cosim,
-            plot, report, signals, lanes, sweep, site)
+            plot, report, signals, lanes, sweep, site, convert)
 
 
 def build_parser() -> argparse.ArgumentParser:

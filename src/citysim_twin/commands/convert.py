@@ -19,10 +19,9 @@ def register(sub) -> None:
         "format is detected from the files, or --format NAME), or a site's recording, and write "
         "it to <out>/<name>/: --to citysim (Trajectories/<name>-NN.csv in the 48 CitySim "
         "columns, lanes, a scenario .toml) or --to fcd (<name>.fcd.xml).")
-    p.add_argument("source", metavar="FOLDER", help="dataset recording folder or file, or a "
-                   "site name / scenario .toml")
+    p.add_argument("source", metavar="FOLDER", action=opt.SiteArgument,
+                   help="dataset recording folder or file, or a site name / scenario .toml")
     p.add_argument("--to", required=True, choices=TARGETS, help="output format")
-    opt.add_format(p)
     opt.add_data(p, help="recording of a site source (default: the site's own)")
     opt.add_out(p, help="output folder (files go to <out>/<name>/)")
     opt.add_json(p)
@@ -32,7 +31,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     result = convert(ConvertJob(source=args.source, to=args.to, out=Path(args.out),
-                                fmt=args.format, data=args.data))
+                                data=args.data))
     rep = result.report
     if args.json:
         echo_json(rep)

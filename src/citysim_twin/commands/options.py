@@ -21,8 +21,37 @@ Options = argparse._ActionsContainer
 SITE_HELP = "site name (see `citysim-twin sites`) or a scenario .toml"
 
 
+def qualified(value: Any, fmt: str | None) -> Any:
+    """``FORMAT:PATH`` for an existing recording path (not a ``.toml``) when a dataset format is
+    given; anything else as it is (see :func:`citysim_twin.pipeline.datasets.split_reference`)."""
+    if fmt is None or not isinstance(value, str) or value.lower().startswith(f"{fmt}:"):
+        return value
+    path = Path(value)
+    return f"{fmt}:{value}" if path.exists() and path.suffix != ".toml" else value
+
+
+class SiteArgument(argparse.Action):
+    """Stores SITE (or the PATH of ``info``); after ``--format NAME``, a recording path as
+    ``NAME:PATH``."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, qualified(values, getattr(namespace, "format", None)))
+
+
+class FormatOption(argparse.Action):
+    """``--format NAME``: stored, and applied to a SITE/PATH/--data recording path given before
+    it (one given after it is qualified by :class:`SiteArgument` / ``--data``)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, values)
+        for dest in ("site", "target", "data", "source"):
+            if isinstance(getattr(namespace, dest, None), str):
+                setattr(namespace, dest, qualified(getattr(namespace, dest), values))
+
+
 def add_site(p: Options, help: str = SITE_HELP, **kwargs: Any) -> None:
-    """The positional SITE."""
+    """The positional SITE (a dataset recording folder too: see ``--format``)."""
+    kwargs.setdefault("action", SiteArgument)
     p.add_argument("site", help=help, **kwargs)
 
 
@@ -44,9 +73,12 @@ def echo_json(obj: Any, *, sort_keys: bool = True) -> None:
 
 def add_data(p: Options, help: str = "CitySim recording folder or trajectory "
              "file (default: the site's synthetic sample)", **kwargs: Any) -> None:
-    """``--data PATH``: the recording."""
+    """``--data PATH``: the recording; and ``--format NAME`` (:func:`add_format`)."""
     kwargs.setdefault("metavar", "PATH")
+    if kwargs.get("type") is None:
+        kwargs.setdefault("action", SiteArgument)
     p.add_argument("--data", help=help, **kwargs)
+    add_format(p)
 
 
 def add_format(p: Options, **kwargs: Any) -> None:
@@ -54,6 +86,7 @@ def add_format(p: Options, **kwargs: Any) -> None:
     :data:`citysim_twin.io.datasets.FORMATS`)."""
     kwargs.setdefault("help", "dataset of the recording: " + ", ".join(FORMATS)
                       + " (default: recognised from the files)")
+    kwargs.setdefault("action", FormatOption)
     p.add_argument("--format", choices=tuple(FORMATS), type=str.lower, metavar="NAME", **kwargs)
 
 

@@ -21,6 +21,7 @@ from pathlib import Path
 from citysim_twin.errors import ScenarioError, UserInputError, display_path
 from citysim_twin.export.frame import proj_origin
 from citysim_twin.network.netxml import read_location
+from citysim_twin.pipeline.datasets import dataset_site, is_dataset_reference
 from citysim_twin.scenario import Scenario, load_scenario, parse_scenario
 
 Advance = Callable[[int], None]
@@ -89,7 +90,10 @@ def site_folder(out: str | Path, name: str, what: str = "site name") -> Path:
 def load_site(site: str | Path) -> Scenario:
     """The scenario of a site name or ``.toml``, its name checked as a path component (it names
     ``<out>/<site>/`` and the cache's ``samples/<site>/``, ``networks/<site>/``)."""
-    scenario = load_scenario(site)
+    if is_dataset_reference(site):  # a recording of another dataset: its own site (issue 19)
+        scenario = dataset_site(site).scenario
+    else:
+        scenario = load_scenario(site)
     check_name(scenario.name, f"site name (of {site})")
     return scenario
 

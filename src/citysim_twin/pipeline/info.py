@@ -18,6 +18,7 @@ from citysim_twin.io.citysim import find_recording, header_problems, read_tracks
 from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.io.signals import SignalLog, read_signal_log
 from citysim_twin.pipeline.common import JobResult, load_site
+from citysim_twin.pipeline.datasets import is_dataset_reference
 from citysim_twin.pipeline.georef import georef_source
 from citysim_twin.pipeline.lane_check import check_lane_polygons
 from citysim_twin.pipeline.recording_stats import recording_stats
@@ -40,7 +41,7 @@ def info(job: InfoJob) -> JobResult:
     """The summary of a site and its recording (``report``; see :func:`collect`)."""
     target = Path(job.target)
     data: Path | None
-    if target.exists() and target.suffix != ".toml":
+    if target.exists() and target.suffix != ".toml" and not is_dataset_reference(job.target):
         scenario = load_site(job.site) if job.site else site_of_file(target)
         data = target
         if job.data:
