@@ -200,6 +200,7 @@ def make_rows(kind: str, place: Place, *, vehicles: int = 40, seconds: float = 1
             length, width = rng.uniform(9.0, 12.0), 2.5  # a truck
         df = pd.DataFrame(rows)
         df["car"], df["L"], df["W"] = car, length, width
+        df["u0"], df["w0"] = path[0]  # where the vehicle's path starts (its approach)
         if odd and car == 1:  # a vehicle that appears mid-frame: drop its first 40 %
             df = df.iloc[int(len(df) * 0.4):]
         if odd and car == 2 and len(df) > 60:  # a 12-frame gap
