@@ -90,6 +90,9 @@ av_share = "av20"
     spec = load_spec(path, movements=MOVES)
     assert [(r.levels["signal"].name, r.levels["av_share"].name, r.seed) for r in spec.runs] == [
         ("b", "none", 3), ("b", "none", 4), ("a", "av20", 3), ("a", "av20", 4)]
+    # factors left out run at their default level, with every setting a run needs
+    assert spec.factors["demand"].levels[0].settings == {"scale": {"ALL": 1.0}, "shift_max_s": 30.0}
+    assert spec.factors["vtypes"].levels[0].settings == {"source": "defaults"}
 
 
 def test_bad_vtype_file_names_file_and_key(tmp_path):

@@ -69,7 +69,7 @@ class Level:
 
 DEFAULT_LEVELS: dict[str, Level] = {
     "signal": Level("signal", "recorded", {"program": "recorded"}),
-    "demand": Level("demand", "observed", {"scale": {ALL: 1.0}}),
+    "demand": Level("demand", "observed", {"scale": {ALL: 1.0}, "shift_max_s": DEFAULT_SHIFT_MAX_S}),
     "vtypes": Level("vtypes", "defaults", {"source": "defaults"}),
     "av_share": Level("av_share", "none", {"share": 0.0}),
 }
