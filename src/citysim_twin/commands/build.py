@@ -1,5 +1,6 @@
 """``citysim-twin build``: a site's SUMO network (OSM or reconstruction + lane refinement +
-signal program), or a plain network for any OSM extract (``--osm FILE --name NAME``)."""
+signal program), or one laid from the recording's lanes and movements (``--from-tracks``), or a
+plain network for any OSM extract (``--osm FILE --name NAME``)."""
 
 from __future__ import annotations
 
@@ -39,8 +40,13 @@ def register(sub) -> None:
                       help="left-hand traffic (default: from the map's location)")
     side.add_argument("--righthand", dest="driving_side", action="store_const", const="right",
                       help="right-hand traffic (default: from the map's location)")
+    p.add_argument("--from-tracks", action="store_true",
+                   help="lay the network from the recording's lanes (the site's lane file, else "
+                   "inferred from the tracks) and its observed movements, without OSM (with "
+                   "--osm: those lanes refine the extract)")
     opt.add_data(p, help="build in the georeference fitted to this CitySim recording (when it "
-                 "differs from the scenario's estimate)")
+                 "differs from the scenario's estimate); with --from-tracks the recording the "
+                 "network is laid from (default: the site's synthetic sample)")
     opt.add_out(p)
     opt.add_json(p, help="print the build report as JSON")
     opt.add_verbosity(p)
@@ -50,7 +56,8 @@ def register(sub) -> None:
 def run(args) -> int:
     job = pipeline.BuildJob(site=args.site, out=Path(args.out), osm=args.osm, name=args.name,
                             signal_log=args.signal_log, data=args.data,
-                            signal_format=args.signal_format, driving_side=args.driving_side)
+                            signal_format=args.signal_format, driving_side=args.driving_side,
+                            from_tracks=args.from_tracks)
     result = pipeline.build(job, progress_task)
     report = result.report
     if args.json:
@@ -61,4 +68,9 @@ def run(args) -> int:
         if key in report:
             value = report[key]
             echo(f"  {key:<33}{value:.3f}" if isinstance(value, float) else f"  {key:<33}{value}")
+    if "movement_connections" in report:
+        moves = report["movement_connections"]
+        echo(f"  {'lanes_source':<33}{report.get('lanes_source')}")
+        echo(f"  {'movements connected':<33}{moves['made']} of {moves['observed']} "
+             f"({moves['vehicles_made']} of {moves['vehicles_observed']} vehicles)")
     return 0

@@ -450,7 +450,8 @@ class TrackNetwork:
 
     def lane_indices(self, scenario: Scenario, n: int) -> list[int]:
         """The polygons to use: ``lanes``, else the scenario's ``[build] refine_lanes`` or
-        ``approach_lanes`` [first, last], else all ``n``."""
+        ``approach_lanes`` [first, last], else all ``n`` but (intersections) the ``[lanes]``
+        junction regions and right-turn channels."""
         settings = scenario.section("build")
         if self.lanes is not None:
             return list(self.lanes)
@@ -459,7 +460,12 @@ class TrackNetwork:
         if "approach_lanes" in settings:
             lo, hi = settings["approach_lanes"]
             return list(range(int(lo), int(hi) + 1))
-        return list(range(n))
+        skip: set[int] = set()
+        if scenario.kind != "freeway":  # junction areas and right-turn channels are no legs
+            for span in (scenario.lanes.junction_regions, scenario.lanes.right_turn_channels):
+                if span:
+                    skip |= set(range(int(span[0]), int(span[1]) + 1))
+        return [i for i in range(n) if i not in skip]
 
     def prepare(self, scenario: Scenario) -> Prepared:
         """Strips, travel directions and movements of ``scenario``'s polygons (once per lane

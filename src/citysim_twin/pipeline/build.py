@@ -1,5 +1,12 @@
 """The ``build`` job: a site's SUMO network (optionally in a recording's fitted frame), or a plain
-network of any OSM extract."""
+network of any OSM extract.
+
+``--from-tracks`` (:func:`build_from_tracks`): the network from the recording's lanes and
+movements alone, no OSM (:mod:`citysim_twin.network.track_net`): the site's lane file, or lanes
+inferred from the tracks when it has none (:func:`citysim_twin.pipeline.lanes.site_with_lanes`);
+with ``--osm`` those lanes refine the extract's import instead. The recording is ``--data`` or
+the site's synthetic sample, resolved as every job does
+(:func:`citysim_twin.pipeline.recordings.resolve_recording`)."""
 
 from __future__ import annotations
 
@@ -9,8 +16,12 @@ from pathlib import Path
 from citysim_twin.errors import UserInputError
 from citysim_twin.io.signals import SIGNAL_FORMATS, normalise_format
 from citysim_twin.network import BuiltNetwork, build_osm_extract, build_site
+from citysim_twin.network.build import with_georeference
+from citysim_twin.network.track_net import TrackNetwork
 from citysim_twin.pipeline.common import JobResult, Progress, check_name, load_site, no_progress, site_folder
 from citysim_twin.pipeline.georef import network_georef, read_recording
+from citysim_twin.pipeline.lanes import site_with_lanes
+from citysim_twin.replay.signals import segment_signal_logs
 
 SIGNAL_FORMAT_NAMES = (*SIGNAL_FORMATS, "sind")
 """Values of ``--signal-format`` (``sind``: the SinD layout of state-change logs)."""
@@ -24,7 +35,8 @@ class BuildJob:
     fitted to this recording (when it differs from the scenario's); files go to ``out/<name>/``.
     ``signal_format``: the signal file's format (one of ``io.signals.SIGNAL_FORMATS``; default:
     recognised from the file). ``driving_side``: ``"left"``/``"right"`` overrides the side
-    found from the map's location (netconvert ``--lefthand``).
+    found from the map's location (netconvert ``--lefthand``). ``from_tracks``: lay the network
+    from the recording's lanes and movements (see the module docstring).
     """
 
     site: str | None = None
@@ -35,6 +47,7 @@ class BuildJob:
     data: str | Path | None = None
     signal_format: str | None = None
     driving_side: str | None = None
+    from_tracks: bool = False
 
 
 @dataclass
@@ -61,6 +74,8 @@ def build(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
         return BuildResult(report, _outputs(folder, job.name), folder=folder)
     if job.name:
         raise UserInputError("--name is only for plain builds (--osm FILE --name NAME, no SITE)")
+    if job.from_tracks:
+        return build_from_tracks(job, progress)
     signal_format = normalise_format(job.signal_format)
     scenario = load_site(job.site)
     folder = site_folder(out, scenario.name)
@@ -71,6 +86,34 @@ def build(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
         built = build_site(scenario, folder, osm=job.osm, signal_log=job.signal_log,
                            georef=georef, signal_format=signal_format,
                            driving_side=job.driving_side)
+    return BuildResult(built.report, _outputs(folder, scenario.name), folder=folder,
+                       network=built)
+
+
+def build_from_tracks(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
+    """``build SITE --from-tracks``: the site's network laid from the lanes (lane file, else
+    inferred) and movements of its recording; ``build_report.json`` adds ``lanes_source``,
+    ``from_tracks`` (legs or carriageways and branches, lane counts) and
+    ``movement_connections`` (movements made vs observed)."""
+    assert job.site is not None
+    scenario = load_site(job.site)
+    folder = site_folder(job.out, scenario.name)
+    with progress(f"reading the {scenario.name} recording", None):
+        recording = read_recording(scenario, job.data)
+    georef, _difference = network_georef(scenario, recording)
+    with progress(f"lanes of {scenario.name}", None):
+        lanes_scenario, source = site_with_lanes(scenario, recording, out=Path(job.out))
+    lanes_scenario = with_georeference(lanes_scenario, georef)
+    tracks = TrackNetwork(recording.tracks, lanes_source=source)
+    build_scenario = tracks.scenario_for(lanes_scenario, keep_osm=job.osm is not None)
+    signal_log = job.signal_log
+    if signal_log is None and "signal_log" not in build_scenario.section("build"):
+        logs = [p for p in segment_signal_logs(recording.path, scenario) if p is not None]
+        signal_log = logs[0] if logs else None  # the recording's own, when the site has none
+    with progress(f"building {scenario.name} from tracks", None):
+        built = build_site(build_scenario, folder, osm=job.osm, signal_log=signal_log,
+                           georef=georef, signal_format=normalise_format(job.signal_format),
+                           tracks=tracks, driving_side=job.driving_side)
     return BuildResult(built.report, _outputs(folder, scenario.name), folder=folder,
                        network=built)
 
