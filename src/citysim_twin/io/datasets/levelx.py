@@ -69,12 +69,36 @@ def variant_of(tracks_file: Path) -> str | None:
         return None
     if {"laneletId", "latLaneCenterOffset"} & header:
         return "exid"
-    names = " ".join(p.name.lower() for p in [tracks_file, *tracks_file.parents][:4])
-    if "round" in names:
+    classes = _meta_classes(tracks_file)
+    if "truck_bus" in classes:
+        return "ind"
+    if classes & {"van", "trailer"}:
         return "round"
-    if "exid" in names:
-        return "exid"
+    names = [p.name.lower() for p in [tracks_file.parent, tracks_file.parent.parent]]
+    for variant in ("round", "exid"):
+        if any(n.startswith(variant) for n in names):
+            return variant
     return "ind"
+
+
+def _meta_classes(tracks_file: Path) -> set[str]:
+    """The class names of the recording's tracks meta (empty when unreadable)."""
+    m = TRACKS.match(tracks_file.name)
+    meta = tracks_file.with_name(f"{m.group(1)}_tracksMeta.csv") if m else None
+    if meta is None or not meta.is_file():
+        return set()
+    header = header_of(meta)
+    if "class" not in header:
+        return set()
+    k = header.index("class")
+    out = set()
+    with open(meta, encoding="utf-8", errors="replace") as fh:
+        next(fh, None)
+        for line in fh:
+            cells = line.rstrip("\r\n").split(",")
+            if len(cells) > k:
+                out.add(cells[k].strip().strip('"').lower())
+    return out
 
 
 def _meta_value(meta: dict[str, np.ndarray], key: str, default=None):

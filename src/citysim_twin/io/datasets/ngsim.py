@@ -63,7 +63,7 @@ HEADING_LAG = 5  # samples each side (0.5 s at 10 Hz)
 def location_from(text: str) -> str | None:
     """The NGSIM location named in a file/folder name or a ``Location`` value."""
     t = text.lower().replace("_", "-").replace(" ", "-")
-    for key, names in (("us-101", ("us-101", "us101", "101")), ("i-80", ("i-80", "i80")),
+    for key, names in (("us-101", ("us-101", "us101")), ("i-80", ("i-80", "i80")),
                        ("lankershim", ("lankershim",)), ("peachtree", ("peachtree",))):
         if any(n in t for n in names):
             return key
@@ -105,7 +105,8 @@ def read_ngsim(path: Path, *, location: str | None = None) -> DatasetRecording:
             c = {k: a[keep] for k, a in c.items()}
         loc = location_from(want or "") or location
     else:
-        loc = location or location_from(" ".join(p.name for p in [path, *path.parents][:3]))
+        loc = location or next((found for p in [path, *path.parents][:3]
+                                if (found := location_from(p.name)) is not None), None)
         if loc is None and "Global_X" in c and len(c["Global_X"]):
             loc = location_from_global(float(np.nanmedian(c["Global_X"])))
     n_in = len(c["Vehicle_ID"])
