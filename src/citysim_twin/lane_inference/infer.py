@@ -16,7 +16,8 @@
 4. **Lanes in a strip.** Stations of ``station_m`` along ``s``; in each, the weighted lateral
    profile (bins of ``bin_m``) is smoothed and its peaks taken (at least ``min_vehicles`` vehicles'
    worth, at least ``min_lane_spacing_m`` apart), each refined to the weighted mean of the samples
-   within ± 1 m. Peaks are linked along ``s`` into lanes; a lane's width is the median spacing to
+   within ± 1 m. Peaks are linked along ``s`` into lanes (at most ``max_step_m`` sideways from one
+   station to the next); a lane's width is the median spacing to
    its neighbouring lanes' peaks (both sides averaged), its centre-line the smoothed peak offsets
    carried back to the plane.
 5. **Clean-up.** Lane pieces that continue one another across strips are joined, lanes that
@@ -31,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
+from scipy.ndimage import gaussian_filter1d
 from scipy.signal import find_peaks
 from scipy.spatial import cKDTree
 
@@ -68,6 +70,7 @@ class LaneSettings:
     max_lane_spacing_m: float = 5.2
     min_vehicles: int = 3
     min_lane_length_m: float = 15.0
+    max_step_m: float = 1.5
     default_width_m: float = 3.6
 
     def describe(self) -> dict:
@@ -226,6 +229,44 @@ def _reference(smp: Samples, members: np.ndarray) -> np.ndarray | None:
     return resample(xy, 0.5)
 
 
+def _project(ref: np.ndarray, smp: Samples, xy_all: np.ndarray, pool: np.ndarray,
+             settings: LaneSettings, cos_max: float):
+    """Samples of ``pool`` that project onto ``ref`` (within its ends and the strip half-width,
+    travelling along it): (indices, nearest ref sample, along offset [m], lateral offset [m])."""
+    tang = tangents(ref)
+    lo = ref.min(axis=0) - settings.strip_halfwidth_m
+    hi = ref.max(axis=0) + settings.strip_halfwidth_m
+    cand = np.flatnonzero(pool & (smp.x >= lo[0]) & (smp.x <= hi[0])
+                          & (smp.y >= lo[1]) & (smp.y <= hi[1]))
+    dist, near = cKDTree(ref).query(xy_all[cand], distance_upper_bound=settings.strip_halfwidth_m)
+    ok = np.isfinite(dist)
+    cand, near = cand[ok], near[ok]
+    rel = xy_all[cand] - ref[near]
+    along = (rel * tang[near]).sum(axis=1)
+    nrm = np.column_stack([-tang[near, 1], tang[near, 0]])
+    lat = (rel * nrm).sum(axis=1)
+    ht = np.arctan2(tang[near, 1], tang[near, 0])
+    agree = np.cos(smp.theta[cand] - ht) >= cos_max
+    inside = (np.abs(along) <= 0.5) & agree & (np.abs(lat) <= settings.strip_halfwidth_m)
+    return cand[inside], near[inside], along[inside], lat[inside]
+
+
+def _recentre(ref: np.ndarray, near: np.ndarray, lat: np.ndarray, w: np.ndarray,
+              sigma_m: float = 40.0) -> np.ndarray:
+    """``ref`` moved sideways onto the weighted mean lateral offset of its samples, averaged
+    along it with a Gaussian of ``sigma_m`` (where there are no samples the shift is held)."""
+    n = len(ref)
+    wsum = np.bincount(near, w, n)
+    dsum = np.bincount(near, w * lat, n)
+    sig = sigma_m / 0.5
+    ws = gaussian_filter1d(wsum, sig, mode="nearest")
+    ds = gaussian_filter1d(dsum, sig, mode="nearest")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shift = np.where(ws > 1e-9, ds / ws, 0.0)
+    moved = ref + left_normals(ref) * shift[:, None]
+    return resample(smooth(moved, 4.0), 0.5)
+
+
 def build_strips(smp: Samples, outside: np.ndarray, settings: LaneSettings) -> list[Strip]:
     """Greedy strips over the samples outside junction areas (module docstring, step 3)."""
     pid = _pieces(smp, outside)
@@ -251,23 +292,12 @@ def build_strips(smp: Samples, outside: np.ndarray, settings: LaneSettings) -> l
         if ref is None:
             remaining[members] = False
             continue
-        tang = tangents(ref)
-        lo = ref.min(axis=0) - settings.strip_halfwidth_m
-        hi = ref.max(axis=0) + settings.strip_halfwidth_m
-        cand = np.flatnonzero(remaining & (smp.x >= lo[0]) & (smp.x <= hi[0])
-                              & (smp.y >= lo[1]) & (smp.y <= hi[1]))
-        tree = cKDTree(ref)
-        dist, near = tree.query(xy_all[cand], distance_upper_bound=settings.strip_halfwidth_m)
-        ok = np.isfinite(dist)
-        cand, near = cand[ok], near[ok]
-        rel = xy_all[cand] - ref[near]
-        along = (rel * tang[near]).sum(axis=1)
-        nrm = np.column_stack([-tang[near, 1], tang[near, 0]])
-        lat = (rel * nrm).sum(axis=1)
-        ht = np.arctan2(tang[near, 1], tang[near, 0])
-        agree = np.cos(smp.theta[cand] - ht) >= cos_max
-        inside = (np.abs(along) <= 0.5) & agree & (np.abs(lat) <= settings.strip_halfwidth_m)
-        cand, near, along, lat = cand[inside], near[inside], along[inside], lat[inside]
+        cand, near, along, lat = _project(ref, smp, xy_all, remaining, settings, cos_max)
+        if cand.size >= 10:
+            # re-centre the reference on the strip's traffic (its mean offset per 0.5 m,
+            # smoothed over ~40 m): one reference vehicle's lane change no longer bends the strip
+            ref = _recentre(ref, near, lat, smp.w[cand])
+            cand, near, along, lat = _project(ref, smp, xy_all, remaining, settings, cos_max)
         remaining[members] = False
         remaining[cand] = False
         if cand.size < 10:
@@ -328,7 +358,7 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
                         for j, dj in enumerate(ds)), key=lambda v: v[0])
         taken_tracks: set[int] = set()
         for gap, ti, j in pairs:
-            if gap > 1.0 or ti in taken_tracks or j in used:
+            if gap > settings.max_step_m or ti in taken_tracks or j in used:
                 continue
             taken_tracks.add(ti)
             used.add(j)

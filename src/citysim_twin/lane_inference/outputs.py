@@ -99,19 +99,26 @@ def write_movements_csv(path: Path, moves: list[Movement]) -> Path:
 
 
 def write_png(path: Path, result: InferredLanes, title: str) -> Path:
-    """The lanes over the accumulated trajectory density (site metres)."""
+    """The lanes over the accumulated trajectory density (moving samples, metres driven per
+    0.5 m cell, log scale; site metres), junction areas shaded."""
     import matplotlib  # noqa: PLC0415 (heavy; only this writer draws)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415 (heavy; only this writer draws)
 
-    mask = result.mask
-    h, w = mask.density.shape
-    extent = (mask.x0, mask.x0 + w * mask.cell, mask.y0, mask.y0 + h * mask.cell)
+    smp = result.samples
+    cell = 0.5
+    x0, y0 = float(smp.x.min()) - 2.0, float(smp.y.min()) - 2.0
+    cols = int((smp.x.max() + 2.0 - x0) / cell) + 1
+    rows = int((smp.y.max() + 2.0 - y0) / cell) + 1
+    density = np.bincount(((smp.y - y0) / cell).astype(np.int64) * cols
+                          + ((smp.x - x0) / cell).astype(np.int64), smp.w,
+                          rows * cols).reshape(rows, cols)
+    extent = (x0, x0 + cols * cell, y0, y0 + rows * cell)
     span = max(extent[1] - extent[0], extent[3] - extent[2])
     fig, ax = plt.subplots(figsize=(12, 12 * (extent[3] - extent[2]) / max(span, 1) + 1.5),
                            dpi=110)
-    ax.imshow(np.log1p(mask.density), origin="lower", extent=extent, cmap="Greys",
+    ax.imshow(np.log1p(density), origin="lower", extent=extent, cmap="Greys",
               interpolation="nearest")
     for ring in result.junctions:
         r = np.vstack([ring, ring[:1]])
