@@ -251,8 +251,9 @@ def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) 
     }
     if lanes:
         raw["lanes"] = lanes
-    if lanelets and rec.kind != "freeway":
-        # intersections are built from an OSM reconstruction of the lanelets' centre-lines
+    if lanelets:
+        # a Lanelet2 map knows each lane's direction: the network is built from an OSM
+        # reconstruction of the lanelets' centre-lines (successors share nodes)
         georef = Georeference.from_anchor(
             origin_lat=lat, origin_lon=lon, px_per_m=PX_PER_M, image_x_bearing_deg=bearing,
             anchor_px=(cx, cy))
@@ -264,7 +265,9 @@ def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) 
         w_m, h_m = width_px / PX_PER_M + 1.0, height_px / PX_PER_M + 1.0
         corners = np.array([[x0 - 1, y_top + 1], [x0 + w_m, y_top + 1], [x0 + w_m, y_top - h_m],
                             [x0 - 1, y_top - h_m]])
-        osm.write_text(lanelets_osm(lanelets, to_wgs84, frame=corners), encoding="utf-8")
+        highway = "motorway" if rec.kind == "freeway" else "primary"
+        osm.write_text(lanelets_osm(lanelets, to_wgs84, frame=corners, highway=highway),
+                       encoding="utf-8")
         raw["build"] = {"osm": osm.name, "reconstruction": True, "refine": False}
     (folder / f"{name}.toml").write_text(
         f"# {rec.format} recording as a citysim-twin site (written by citysim-twin; pseudo "
