@@ -13,6 +13,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from site_recording import Place, write_signal_csv, write_site_recording
 
@@ -105,8 +106,10 @@ def test_info_and_build_work_with_the_written_file(oak_init, capsys):
     out = path.parent / "out"
     assert main(["build", str(path), "--out", str(out), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert (out / "oak_st" / "oak_st.net.xml").is_file()
-    assert report["georeference"]["approximate"] is False if "georeference" in report else True
+    net = (out / "oak_st" / "oak_st.net.xml").read_text(encoding="utf-8")
+    assert report["georeference"]["approximate"] is False  # the net is in the fitted frame
+    assert report["georeference"]["image_x_bearing_deg"] == pytest.approx(30.0, abs=0.02)
+    assert "+lat_0=37.807650" in net and "+lon_0=-122.300420" in net  # centred on the frame
 
 
 def test_a_freeway_in_gzipped_files_is_a_freeway(tmp_path, capsys):
@@ -207,3 +210,45 @@ def test_a_lane_file_is_referenced_and_its_layout_reported(tmp_path):
     assert s is not None and s.lanes_source == "file" and s.lanes.count == 2
     assert s.lanes_path == (tmp_path / "LanesLanes.npy").resolve()
     assert result.report["kind_evidence"]["lane_axis_resultant"] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_the_conversion_example_of_docs_sites_md_runs(tmp_path, monkeypatch):
+    """docs/sites.md worked example 2: tracks in metres at 10 Hz → a CitySim folder → site init."""
+    text = (ROOT / "docs" / "sites.md").read_text(encoding="utf-8")
+    block = text.split("<!-- tests/test_site_init.py runs this block -->\n```python\n", 1)[1]
+    code = block.split("```", 1)[0]
+    rng = np.random.default_rng(4)
+    rows = []
+    for v in range(1, 9):  # east-bound and south-bound vehicles, 12 s at 10 Hz, 5 cm noise
+        t = np.arange(0.0, 12.0, 0.1) + v
+        east = v % 2 == 1
+        x = -60 + 11 * (t - v) if east else 1.8 + 0 * t
+        y = 2.0 + 0 * t if east else 45 - 10 * (t - v)
+        rows.append(np.c_[t, np.full(len(t), v), x + rng.normal(0, 0.05, len(t)),
+                          y + rng.normal(0, 0.05, len(t)), np.full(len(t), 4.6),
+                          np.full(len(t), 1.9)])
+    table = np.vstack(rows)
+    monkeypatch.chdir(tmp_path)
+    pd.DataFrame(table, columns=["time_s", "vehicle", "x_m", "y_m", "length_m", "width_m"]
+                 ).astype({"vehicle": int}).to_csv("my_tracks.csv", index=False)
+    exec(compile(code, "docs/sites.md", "exec"), {"__name__": "__main__"})  # noqa: S102
+    result = site_init(SiteInitJob(tmp_path / "MySite", "mysite", out=tmp_path))
+    s = result.scenario
+    assert s is not None and s.fps == pytest.approx(10.0, abs=1e-6)
+    assert s.frame_size_px == (3840, 2160) and not s.georef.approximate
+    assert s.georeference.image_x_bearing_deg == pytest.approx(90.0, abs=0.01)
+    assert result.report["georeference"]["residual_m"]["max_m"] < 0.01
+    assert result.report["vehicles"] == 8 and result.report["undecided"] == []
+    # the local frame's origin (x = y = 0) is where the example says it is
+    lon, lat = s.georef.site_to_wgs84(*s.georef.px_to_site(*_pixel_of_origin(tmp_path)))
+    assert metres_between(float(lat), float(lon), 37.80765, -122.30042) < 0.05
+
+
+def _pixel_of_origin(folder: Path) -> tuple[float, float]:
+    """Pixel of x = y = 0 m in the converted file (the linear map from metres to pixels)."""
+    src = pd.read_csv(folder / "my_tracks.csv").sort_values(["vehicle", "time_s"])
+    out = pd.read_csv(folder / "MySite" / "Trajectories" / "MySite-01.csv").sort_values(
+        ["carId", "frameNum"])
+    ax = np.polyfit(src["x_m"], out["carCenterX"], 1)
+    ay = np.polyfit(src["y_m"], out["carCenterY"], 1)
+    return float(ax[1]), float(ay[1])

@@ -352,7 +352,7 @@ def frame_rate(files: list[Path]) -> tuple[float, str]:
         if ok.sum() >= 2 and np.ptp(f[ok]) > 0:
             slope = np.polyfit(f[ok], t[ok], 1)[0]
             if slope > 0:
-                fps = round(1.0 / slope, 3)
+                fps = round(1.0 / float(slope), 3)
                 return fps, f"fitted from {frame_col} against {time_col} in {path.name}"
     return CITYSIM_FPS, "no time column: CitySim's 30 frames per second"
 
@@ -593,10 +593,12 @@ def _toml_value(v: Any) -> str:
         return "true" if v else "false"
     if isinstance(v, str):
         return json.dumps(v, ensure_ascii=False)
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, int):
-        return str(v)
+    if isinstance(v, (float, np.floating)):
+        if not math.isfinite(v):
+            raise ValueError(f"no TOML form for {v!r}")
+        return repr(float(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, dict):

@@ -90,8 +90,8 @@ class ScaleSection:
     """Pixels per metre of the frame."""
 
     px_per_m: float | Literal["fit from data"] = setting(
-        FIT_FROM_DATA, doc="published scale, or \"fit from data\" (fitted from a recording's "
-        "Lat/Lon columns)", unit="px/m", check=POSITIVE)
+        FIT_FROM_DATA, doc="published scale, or \"fit from data\" (fitted from each recording's "
+        "pixel and feet columns)", unit="px/m", check=POSITIVE)
     estimate_px_per_m: float | None = setting(
         None, doc="scale used for the approximate georeference when px_per_m is fitted",
         unit="px/m", check=POSITIVE, default_text="`px_per_m` when it is a number")
