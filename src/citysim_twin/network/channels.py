@@ -4,8 +4,8 @@ A site's ``[lanes] right_turn_channels`` polygons (an inclusive ``[first, last]`
 corner channels that right-turning traffic takes around an island instead of crossing the
 junction. For each one, the right-turn connection whose internal lane runs through the polygon
 names the approach lane and the exit lane. The approach edge is split
-:data:`CHANNEL_DIVERGE_M` before its end (its right-turn lane ends there), the exit edge as far
-after its start, and a one-lane edge ``ch<polygon>`` joins the two new nodes along the approach
+:data:`CHANNEL_DIVERGE_M` before its end (its right-turn lane ends there), the exit edge
+:data:`CHANNEL_MERGE_M` after its start, and a one-lane edge ``ch<polygon>`` joins the two new nodes along the approach
 lane's end, the old right-turn path and the exit lane's start; its connections run from the
 approach edge to the channel and from the channel to the exit edge (where it yields). Two
 netconvert passes on the net: the splits (``-e``), then the channel edges and their connections
@@ -39,7 +39,10 @@ from citysim_twin.network.netxml import (
 log = logging.getLogger(__name__)
 
 CHANNEL_DIVERGE_M = 20.0
-"""The channel leaves the approach (and joins the exit) this far from the junction [m] ..."""
+"""The channel leaves the approach this far before the junction [m] ..."""
+CHANNEL_MERGE_M = 6.0
+"""... and joins the exit this far after it (short: along it the channel lies on the exit's
+lane, and vehicles going straight there must still be nearest their own lane) [m] ..."""
 CHANNEL_DIVERGE_FRACTION = 0.4
 """... but at most this fraction of the approach / exit edge's length [-]."""
 CHANNEL_MIN_INSIDE = 0.5
@@ -152,7 +155,7 @@ def find_channels(net_path: Path, scenario, georef: Georeference, indices: list[
         b = lanes[f"{best.to_edge}_{best.to_lane}"]
         la, lb = _length(a.shape), _length(b.shape)
         da = min(CHANNEL_DIVERGE_M, CHANNEL_DIVERGE_FRACTION * la)
-        db = min(CHANNEL_DIVERGE_M, CHANNEL_DIVERGE_FRACTION * lb)
+        db = min(CHANNEL_MERGE_M, CHANNEL_DIVERGE_FRACTION * lb)
         shape = np.vstack([_cut(a.shape, la - da, la), lanes[best.via].shape,
                            _cut(b.shape, 0.0, db)])
         keep = np.r_[True, np.linalg.norm(np.diff(shape, axis=0), axis=1) > 0.05]
