@@ -330,13 +330,22 @@ def _frame_far(chain: Chain, frame, station: float, sign: float) -> float:
                              + EXTEND_M)
 
 
+def chain_speed(strips: list[LaneStrip], speeds: dict[int, float] | None, default: float) -> float:
+    """Speed limit [m/s] of a chain: the median of its polygons' observed speeds (``speeds``),
+    else ``default``."""
+    known = [speeds[s.index] for s in strips if speeds and s.index in speeds]
+    return float(np.median(known)) if known else default
+
+
 def plain_net(scenario: Scenario, settings: dict,
               directions: dict[int, np.ndarray] | None = None,
               strips: list[LaneStrip] | None = None,
-              outside: dict[int, np.ndarray] | None = None) -> tuple[PlainNet, dict]:
+              outside: dict[int, np.ndarray] | None = None,
+              speeds: dict[int, float] | None = None) -> tuple[PlainNet, dict]:
     """The plain network of a freeway site from its polygons (``strips``, default those of
     ``settings``; with ``directions``, also its branches, following ``outside`` paths beyond
-    their polygons, see :func:`_join_branch`); (network, facts for the report)."""
+    their polygons, see :func:`_join_branch`; ``speeds`` [m/s] per polygon set the limits, else
+    :data:`MAIN_SPEED` and :data:`RAMP_SPEED`); (network, facts for the report)."""
     georef = scenario.georef
     frame = frame_rectangle_m(scenario.frame_size_px, georef)
     net = PlainNet(georef)
@@ -346,7 +355,7 @@ def plain_net(scenario: Scenario, settings: dict,
         chain = make_chain(label, strips, u)
         far0 = _frame_far(chain, frame, chain.s0, -1.0)
         far1 = _frame_far(chain, frame, chain.s1, +1.0)
-        lc = lay_chain(net, chain, far0, far1)
+        lc = lay_chain(net, chain, far0, far1, speed=chain_speed(strips, speeds, MAIN_SPEED))
         laid.append(lc)
         for k, (station, _, kind) in enumerate(chain.events):
             if kind is None:
@@ -359,13 +368,15 @@ def plain_net(scenario: Scenario, settings: dict,
             frm, to, pts = (fid, nid, [far, here]) if kind == "on" else (nid, fid, [here, far])
             net.edge(f"{label}_{kind}ramp_{nid}", frm, to, pts, lanes=1, width=chain.width,
                      speed=RAMP_SPEED, priority=5, spread=None)
-    joined = [_join_branch(net, b, laid, frame, outside) for b in branches]
+    joined = [_join_branch(net, b, laid, frame, outside,
+                           chain_speed([b], speeds, RAMP_SPEED)) for b in branches]
     return net, {"carriageways": [lc.chain.label for lc in laid],
                  "branches": [j for j in joined if j is not None]}
 
 
 def _join_branch(net: PlainNet, branch: LaneStrip, laid: list[LaidChain], frame,
-                 outside: dict[int, np.ndarray] | None = None) -> dict | None:
+                 outside: dict[int, np.ndarray] | None = None,
+                 speed: float = RAMP_SPEED) -> dict | None:
     """Lay a branch polygon (oriented along travel) as a one-lane edge joining the carriageway
     at the lane-count change nearest its downstream end (an on-ramp, +1) or its upstream end
     (an off-ramp, −1); None when no carriageway change is within :data:`BRANCH_REACH_M`.
@@ -408,7 +419,7 @@ def _join_branch(net: PlainNet, branch: LaneStrip, laid: list[LaidChain], frame,
         far = tail[0] + (frame_exit_distance(tail[0], t, frame) + EXTEND_M) * t
         fid = net.node(far)
         eid = net.edge(f"{lc.chain.label}_branch{branch.index}", fid, node, [far, *tail],
-                       lanes=1, width=branch.width, speed=RAMP_SPEED, priority=5, spread="center")
+                       lanes=1, width=branch.width, speed=speed, priority=5, spread="center")
     else:
         tail = np.vstack([c, away[1:]]) if away is not None and len(away) > 1 else c
         t = tail[-1] - tail[-2]
@@ -416,7 +427,7 @@ def _join_branch(net: PlainNet, branch: LaneStrip, laid: list[LaidChain], frame,
         far = tail[-1] + (frame_exit_distance(tail[-1], t, frame) + EXTEND_M) * t
         fid = net.node(far)
         eid = net.edge(f"{lc.chain.label}_branch{branch.index}", node, fid, [*tail, far],
-                       lanes=1, width=branch.width, speed=RAMP_SPEED, priority=5, spread="center")
+                       lanes=1, width=branch.width, speed=speed, priority=5, spread="center")
     before, after = lc.edges[k], lc.edges[k + 1]
     n_before, n_after = lc.lanes[k], lc.lanes[k + 1]
     if delta > 0:  # the added lane is the rightmost: main lane i continues as i + 1

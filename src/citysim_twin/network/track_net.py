@@ -43,11 +43,13 @@ from citysim_twin.network.geometry import nearest_on_polyline
 from citysim_twin.network.netxml import read_net
 from citysim_twin.network.polygon_net import (
     EXTEND_M,
+    MAIN_SPEED,
     PLAIN_OPTIONS,
     Chain,
     LaidChain,
     PlainNet,
     carriageway_groups,
+    chain_speed,
     lay_chain,
     make_chain,
     plain_net,
@@ -64,7 +66,7 @@ MIN_LANE_ROWS = 30
 """A polygon needs this many track rows inside it for a travel direction [-]."""
 MIN_RUN_ROWS = 5
 """A vehicle's stay in a polygon counts when it lasts at least this many rows [-]."""
-MIN_MOVEMENT_VEHICLES = 2
+MIN_MOVEMENT_VEHICLES = 1
 """A movement observed fewer times than this is left out (noise, a mis-assigned lane) [-]."""
 PATH_POINTS = 48
 """Points of a movement's representative path [-]."""
@@ -111,6 +113,26 @@ def lane_directions(lane_ids: np.ndarray, heading: np.ndarray, n_lanes: int
         norm = math.hypot(c[i], s[i])
         if n[i] >= MIN_LANE_ROWS and norm > 0:
             out[i] = np.array([c[i], s[i]]) / norm
+    return out
+
+
+SPEED_PERCENTILE = 99.0
+"""A lane's speed limit is this percentile of the speeds observed in its polygon [%] (free-flow
+drivers' desired speeds spread around the limit; the top of the observed ones is close to it)."""
+MIN_SPEED = 5.0
+"""Lowest speed limit set from observed speeds [m/s]."""
+
+
+def lane_speeds(lane_ids: np.ndarray, speed: np.ndarray, polygons: list[int]) -> dict[int, float]:
+    """Speed limit [m/s] per polygon from the speeds of the rows inside it
+    (:data:`SPEED_PERCENTILE`, at least :data:`MIN_SPEED`; polygons with fewer than
+    :data:`MIN_LANE_ROWS` rows left out)."""
+    out = {}
+    for p in polygons:
+        v = speed[lane_ids == p]
+        v = v[np.isfinite(v)]
+        if len(v) >= MIN_LANE_ROWS:
+            out[p] = max(MIN_SPEED, float(np.percentile(v, SPEED_PERCENTILE)))
     return out
 
 
@@ -278,7 +300,8 @@ class IntersectionPlan:
 
 def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
                      movements: list[Movement], georef: Georeference, frame_size_px,
-                     *, signalised: bool, gap_m: float = 1.5) -> IntersectionPlan:
+                     *, signalised: bool, gap_m: float = 1.5,
+                     speeds: dict[int, float] | None = None) -> IntersectionPlan:
     """One junction node, approach chains into it, departure chains out of it, a connection per
     observed movement (see the module docstring)."""
     frame = frame_rectangle_m(frame_size_px, georef)
@@ -301,14 +324,15 @@ def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
                              used)
         chain = make_chain(label, members, u, ramps_at_frame=False, keep_start=not approach,
                            keep_end=approach)
+        speed = chain_speed(members, speeds, MAIN_SPEED)
         leg = Leg(chain, approach)
         if approach:
             far0 = chain.s0 - frame_exit_distance(chain.point(chain.s0), -u, frame) - EXTEND_M
-            leg.laid = lay_chain(net, chain, far0, chain.s1, end=junction,
+            leg.laid = lay_chain(net, chain, far0, chain.s1, end=junction, speed=speed,
                                  end_xy=chain.point(chain.s1))
         else:
             far1 = chain.s1 + frame_exit_distance(chain.point(chain.s1), u, frame) + EXTEND_M
-            leg.laid = lay_chain(net, chain, chain.s0, far1, start=junction,
+            leg.laid = lay_chain(net, chain, chain.s0, far1, start=junction, speed=speed,
                                  start_xy=chain.point(chain.s0))
         legs.append(leg)
     plan = IntersectionPlan(net, legs, junction)
@@ -368,9 +392,12 @@ def connection_shape_patch(shapes: dict[ShapeKey, tuple[int, np.ndarray]], net_p
     stay parallel, as SUMO lays them (a vehicle between two of them is then on the nearer one
     both for the map matching and for SUMO)."""
     net = read_net(net_path)
+    links = _net_connections(net_path)
     ends: dict[ShapeKey, tuple[np.ndarray, np.ndarray]] = {}
     for key in shapes:
         frm, i, to, j = key
+        if f"{to}_{j}" not in links.get(f"{frm}_{i}", set()):
+            continue  # not (or no longer) a connection of the net
         try:
             ends[key] = (net.lane(f"{frm}_{i}").shape[-1], net.lane(f"{to}_{j}").shape[0])
         except KeyError:
@@ -429,6 +456,7 @@ class Prepared:
     refined: list[int]
     unused: list[int]
     outside: dict[int, np.ndarray] = field(default_factory=dict)
+    speeds: dict[int, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -492,7 +520,8 @@ class TrackNetwork:
         prepared = Prepared(strips, directions, movements,
                             [s.index for s in strips if s.index not in branches],
                             sorted(set(wanted) - set(indices)),
-                            outside_paths(self.tracks, ids, sorted(branches)))
+                            outside_paths(self.tracks, ids, sorted(branches)),
+                            lane_speeds(ids, self.tracks["speed"].to_numpy(), indices))
         self._prepared[key] = prepared
         return prepared
 
@@ -512,6 +541,8 @@ class TrackNetwork:
         out = replace(scenario, raw=raw)
         if not keep_osm:
             build["refine_lanes"] = self.prepare(out).refined
+            # right turns through channels are movements with paths of their own here
+            build["right_turn_channels"] = False
         return out
 
     def build(self, scenario: Scenario, stage: Path, extra: list[str], report: dict
@@ -523,13 +554,14 @@ class TrackNetwork:
         georef = scenario.georef
         if scenario.kind == "freeway":
             net, facts = plain_net(scenario, scenario.section("build"), prep.directions,
-                                   prep.strips, prep.outside)
+                                   prep.strips, prep.outside, prep.speeds)
             imported, options = net.convert(stage, name, georef.proj4, extra,
                                             what="network from tracks")
             self._shapes = branch_shapes(facts["branches"], prep.movements)
         else:
             plan = intersection_net(prep.strips, prep.directions, prep.movements, georef,
-                                    scenario.frame_size_px, signalised=scenario.signalized)
+                                    scenario.frame_size_px, signalised=scenario.signalized,
+                                    speeds=prep.speeds)
             imported, options = plan.net.convert(stage, name, georef.proj4, extra,
                                                  options=INTERSECTION_OPTIONS,
                                                  what="network from tracks")
