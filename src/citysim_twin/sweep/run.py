@@ -39,6 +39,9 @@ from citysim_twin.sweep.vtypes import read_vtypes, write_av_vtype, write_bootstr
 
 log = logging.getLogger(__name__)
 
+RUN_COLUMNS = ("t", "frame", "segment", "track_id", "car_id", "x", "y", "heading", "speed",
+               "length", "width", "lane_id", "vclass")
+"""Columns of the observed tracks a run needs (box corners and the rest stay behind)."""
 QUEUE_SPEED_MPS = 1.0
 """A vehicle slower than this [m/s] counts as queued on its approach."""
 
@@ -167,7 +170,7 @@ def prepare_runs(spec: SweepSpec, scenario, net_file: Path, georef: Georeference
     """
     conflict = conflict or ConflictParams()
     work.mkdir(parents=True, exist_ok=True)
-    table = tracks.copy()
+    table = tracks[[c for c in RUN_COLUMNS if c in tracks]].copy()
     table.attrs = {}
     tracks_file = work / "sweep_tracks.parquet"
     atomic_write_bytes(tracks_file, events_parquet_bytes(table))
