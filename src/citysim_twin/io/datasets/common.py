@@ -13,8 +13,10 @@ scenario, lanes).
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -47,13 +49,46 @@ CLASS_ALIASES: dict[str, str] = {
 """Dataset class spellings (lower case) → canonical class."""
 
 
-def canonical_class(names: np.ndarray | pd.Series) -> np.ndarray:
-    """Canonical class of each dataset class name (unknown names are kept, lower case)."""
-    values = pd.Series(np.asarray(names, dtype=object)).astype(str).str.strip().str.lower()
-    return values.map(lambda v: CLASS_ALIASES.get(v, v)).to_numpy(dtype=object)
+def canonical_class(names) -> pd.Categorical:
+    """Canonical class of each dataset class name (unknown names are kept, lower case), as a
+    categorical (only the distinct names are looked at)."""
+    cat = names if isinstance(names, pd.Categorical) else pd.Categorical(np.asarray(names,
+                                                                                   dtype=object))
+    mapped = [CLASS_ALIASES.get(str(v).strip().lower(), str(v).strip().lower())
+              for v in cat.categories]
+    uniq = list(dict.fromkeys(mapped))
+    lookup = np.array([uniq.index(m) for m in mapped] + [-1], np.int64)
+    codes = lookup[np.asarray(cat.codes, np.int64)]  # code -1 (missing) → the appended -1
+    return pd.Categorical.from_codes(codes, categories=uniq)
 
 
-def default_size(vclass: np.ndarray, length: np.ndarray, width: np.ndarray
+def ids_from_labels(labels: pd.Categorical, base: int, source: str, column: str) -> np.ndarray:
+    """``base + n`` for labels such as ``P12`` (the digits of each distinct label)."""
+    digits = []
+    for v in labels.categories:
+        d = re.sub(r"\D", "", str(v))
+        if not d:
+            codes = np.asarray(labels.codes)
+            row = int(np.flatnonzero(codes == list(labels.categories).index(v))[0]) + 1
+            raise DataValidationError([Problem(source, f"{column} {v!r} has no number",
+                                               row=row, column=column)])
+        digits.append(base + int(d))
+    lookup = np.array(digits + [base - 1], np.int64)
+    return lookup[np.asarray(labels.codes, np.int64)]
+
+
+def per_row(track_id: np.ndarray, keys: np.ndarray, values: np.ndarray, default) -> np.ndarray:
+    """``values[i]`` of the row's ``keys[i] == track_id`` (hash lookup), ``default`` for ids not
+    in ``keys``."""
+    idx = pd.Index(keys).get_indexer(track_id)
+    out = np.asarray(values)[np.maximum(idx, 0)]
+    if (idx < 0).any():
+        out = out.copy() if out.dtype != object else out
+        out[idx < 0] = default
+    return out
+
+
+def default_size(vclass, length: np.ndarray, width: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
     """(length, width) [m] with the sizes a dataset leaves out (NaN or ≤ 0) filled by class:
     pedestrians :data:`PEDESTRIAN_SIZE_M` square, bicycles and motorcycles their defaults,
@@ -62,11 +97,14 @@ def default_size(vclass: np.ndarray, length: np.ndarray, width: np.ndarray
     width = np.array(width, dtype=np.float64)
     defaults = {"pedestrian": (PEDESTRIAN_SIZE_M, PEDESTRIAN_SIZE_M), "bicycle": BICYCLE_SIZE_M,
                 "motorcycle": MOTORCYCLE_SIZE_M}
+    cat = vclass if isinstance(vclass, pd.Categorical) else pd.Categorical(vclass)
+    codes = np.asarray(cat.codes)
     for arr, k in ((length, 0), (width, 1)):
         bad = ~(arr > 0)
         if bad.any():
-            fill = np.array([defaults.get(c, (4.5, 1.8))[k] for c in vclass[bad]], np.float64)
-            arr[bad] = fill
+            table = np.array([defaults.get(str(c), (4.5, 1.8))[k] for c in cat.categories]
+                             + [(4.5, 1.8)[k]])
+            arr[bad] = table[codes[bad]]
     return length, width
 
 
@@ -161,8 +199,26 @@ class DatasetRecording:
                 "kind": self.kind}
 
 
+def concat_parts(parts: list[dict]) -> dict[str, np.ndarray]:
+    """Column-wise concatenation of parsed parts (categoricals united, not made objects)."""
+    out: dict = {}
+    for key in parts[0]:
+        values = [part[key] for part in parts]
+        if isinstance(values[0], pd.Categorical):
+            out[key] = pd.api.types.union_categoricals(
+                [v if isinstance(v, pd.Categorical) else pd.Categorical(v) for v in values])
+        else:
+            out[key] = np.concatenate(values)
+    return out
+
+
+def take(values, order: np.ndarray):
+    """``values[order]`` for arrays and categoricals."""
+    return values.take(order) if isinstance(values, pd.Categorical) else values[order]
+
+
 def read_columns(path: Path, columns: dict[str, str], *, optional: dict[str, str] | None = None,
-                 what: str = "") -> dict[str, np.ndarray]:
+                 what: str = "") -> dict[str, Any]:
     """Named columns of a CSV as numpy arrays (multithreaded Arrow parse of only those columns).
 
     ``columns``/``optional``: name → Arrow type (``"float64"``, ``"int64"``, ``"string"``). A
@@ -195,11 +251,14 @@ def read_columns(path: Path, columns: dict[str, str], *, optional: dict[str, str
         )
     except pa.ArrowInvalid as exc:
         raise DataValidationError([Problem(source, f"unreadable value: {exc}")]) from None
-    out: dict[str, np.ndarray] = {}
+    out: dict[str, Any] = {}
     for name in wanted:
         col = table.column(name)
         if wanted[name] == "string":
-            out[name] = col.to_numpy(zero_copy_only=False).astype(object)
+            enc = col.dictionary_encode().combine_chunks()
+            out[name] = pd.Categorical.from_codes(
+                enc.indices.fill_null(-1).to_numpy(zero_copy_only=False).astype(np.int64),
+                categories=pd.Index(enc.dictionary.to_pylist(), dtype=object))
         elif col.null_count:
             out[name] = col.to_numpy(zero_copy_only=False).astype(np.float64)
         else:
@@ -254,7 +313,7 @@ def wrap(a: np.ndarray) -> np.ndarray:
 
 def assemble(*, frame: np.ndarray, car_id: np.ndarray, x: np.ndarray, y: np.ndarray,
              heading: np.ndarray, speed: np.ndarray, length: np.ndarray, width: np.ndarray,
-             vclass: np.ndarray, fps: float, frame0: int | None = None,
+             vclass, fps: float, frame0: int | None = None,
              extra: dict[str, np.ndarray] | None = None, source: str | None = None
              ) -> pd.DataFrame:
     """The canonical table (plus ``vclass``) of parsed columns; ``t = (frame − frame0) / fps``
@@ -276,7 +335,8 @@ def assemble(*, frame: np.ndarray, car_id: np.ndarray, x: np.ndarray, y: np.ndar
         "length": np.asarray(length, np.float32),
         "width": np.asarray(width, np.float32),
         "lane_id": np.full(len(frame), -1, np.int32),
-        "vclass": pd.Categorical(np.asarray(vclass, dtype=object)),
+        "vclass": vclass if isinstance(vclass, pd.Categorical) else pd.Categorical(
+            np.asarray(vclass, dtype=object)),
         **(extra or {}),
     })
     ordered = len(df) < 2 or bool(np.all(

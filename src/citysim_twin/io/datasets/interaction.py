@@ -24,9 +24,12 @@ from citysim_twin.io.datasets.common import (
     LocalGeoref,
     assemble,
     canonical_class,
+    concat_parts,
     default_size,
     heading_from_motion,
+    ids_from_labels,
     read_columns,
+    take,
 )
 
 VEHICLES = re.compile(r"^vehicle_tracks_(\d+)\.csv$")
@@ -74,7 +77,7 @@ def read_interaction(path: Path, *, recording: str | None = None) -> DatasetReco
         p = read_columns(pfile, PEDESTRIAN_COLUMNS, what="INTERACTION pedestrian_tracks")
         parts.append(_pedestrians(p, display_path(pfile)))
         files.append(pfile)
-    cols = {k: np.concatenate([part[k] for part in parts]) for k in parts[0]}
+    cols = concat_parts(parts)
     ts = cols.pop("timestamp_ms")
     frame = np.rint(ts / FRAME_MS).astype(np.int64)
     if len(ts) and np.any(np.abs(frame * FRAME_MS - ts) > 1.0):
@@ -104,14 +107,9 @@ def _vehicles(v: dict) -> dict[str, np.ndarray]:
 
 
 def _pedestrians(p: dict, source: str) -> dict[str, np.ndarray]:
-    digits = np.array([re.sub(r"\D", "", str(s)) or "-1" for s in p["track_id"]], dtype=np.int64)
-    if (digits < 0).any():
-        row = int(np.flatnonzero(digits < 0)[0]) + 1
-        raise DataValidationError([Problem(source, "track_id without a number", row=row,
-                                           column="track_id")])
-    car = PEDESTRIAN_ID_BASE + digits
+    car = ids_from_labels(p["track_id"], PEDESTRIAN_ID_BASE, source, "track_id")
     order = np.lexsort((p["timestamp_ms"], car))
-    p = {k: a[order] for k, a in p.items()}
+    p = {k: take(a, order) for k, a in p.items()}
     car = car[order]
     vclass = canonical_class(p["agent_type"])
     speed = np.hypot(p["vx"], p["vy"])

@@ -25,6 +25,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
 from citysim_twin.io.datasets.common import (
@@ -35,6 +36,7 @@ from citysim_twin.io.datasets.common import (
     canonical_class,
     default_size,
     header_of,
+    per_row,
     read_columns,
 )
 
@@ -173,17 +175,22 @@ def read_levelx(path: Path, *, recording: str | None = None, variant: str | None
     return out
 
 
-def _class_by_track(meta_file: Path, id_column: str, track_id: np.ndarray) -> np.ndarray:
+def _class_by_track(meta_file: Path, id_column: str, track_id: np.ndarray) -> pd.Categorical:
+    """Each row's canonical class from the tracks meta (``car`` for a track it lacks)."""
     meta = read_columns(meta_file, {id_column: "int64", "class": "string"},
                         what="levelX tracksMeta")
-    lookup = dict(zip(meta[id_column].tolist(), canonical_class(meta["class"]).tolist()))
-    uniq, inverse = np.unique(track_id, return_inverse=True)
-    per = np.array([lookup.get(int(u), "car") for u in uniq], dtype=object)
-    unknown = [int(u) for u in uniq if int(u) not in lookup]
-    if unknown:
+    cls = canonical_class(meta["class"])
+    if "car" not in cls.categories:
+        cls = cls.add_categories(["car"])
+    car = list(cls.categories).index("car")
+    idx = pd.Index(meta[id_column]).get_indexer(track_id)
+    codes = np.asarray(cls.codes)[np.maximum(idx, 0)]
+    if (idx < 0).any():
+        missing = np.unique(track_id[idx < 0])
         log.warning("%s: %d track(s) not in the tracks meta (class 'car' assumed), e.g. %s",
-                    display_path(meta_file), len(unknown), unknown[:3])
-    return per[inverse]
+                    display_path(meta_file), len(missing), missing[:3].tolist())
+        codes = np.where(idx < 0, car, codes)
+    return pd.Categorical.from_codes(codes, categories=cls.categories)
 
 
 def _read_highd(tracks_file: Path, meta_file: Path, rec: dict, fps: float) -> DatasetRecording:
@@ -193,7 +200,7 @@ def _read_highd(tracks_file: Path, meta_file: Path, rec: dict, fps: float) -> Da
                                                              "drivingDirection": "int64"},
                         what="highD tracksMeta")
     vclass = (_class_by_track(meta_file, "id", tid) if "class" in meta
-              else np.full(len(tid), "car", dtype=object))
+              else pd.Categorical.from_codes(np.zeros(len(tid), np.int64), ["car"]))
     L, W = cols["width"], cols["height"]  # highD: width = extent along x, height = along y
     xc = cols["x"] + 0.5 * L
     yc = -(cols["y"] + 0.5 * W)  # y-down image-like frame → y up
@@ -201,10 +208,9 @@ def _read_highd(tracks_file: Path, meta_file: Path, rec: dict, fps: float) -> Da
     speed = np.hypot(vx, vy)
     heading = np.arctan2(vy, vx)
     if "drivingDirection" in meta:
-        direction = dict(zip(meta["id"].tolist(), meta["drivingDirection"].tolist()))
         still = speed < 0.1
         if still.any():
-            d = np.array([direction.get(int(i), 2) for i in tid[still]])
+            d = per_row(tid[still], meta["id"], meta["drivingDirection"], 2)
             heading[still] = np.where(d == 1, np.pi, 0.0)
     length, width = default_size(vclass, L, W)
     tracks = assemble(frame=cols["frame"], car_id=tid, x=xc, y=yc, heading=heading, speed=speed,

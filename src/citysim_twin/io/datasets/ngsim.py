@@ -23,6 +23,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
 from citysim_twin.geo import fit_similarity
@@ -95,18 +96,21 @@ def read_ngsim(path: Path, *, location: str | None = None) -> DatasetRecording:
     c = read_columns(path, COLUMNS, optional=OPTIONAL, what="NGSIM trajectory")
     problems: list[str] = []
     if "Location" in c:
-        locs = np.array([str(v).lower() for v in c["Location"]], dtype=object)
-        names, counts = np.unique(locs, return_counts=True)
-        want = location or (str(names[np.argmax(counts)]) if len(names) else None)
+        locs = c.pop("Location")
+        counts = pd.Series(np.asarray(locs.codes)).value_counts()
+        counts = counts[counts.index >= 0]
+        names = [str(locs.categories[i]).lower() for i in counts.index]
+        want = location or (names[0] if names else None)
         if len(names) > 1:
-            problems.append(f"{source}: {len(names)} locations in the file ({', '.join(names)}); "
-                            f"read {want}")
-            keep = locs == want
+            problems.append(f"{source}: {len(names)} locations in the file "
+                            f"({', '.join(sorted(names))}); read {want}")
+            lower = [str(v).lower() for v in locs.categories]
+            keep = np.asarray(locs.codes) == (lower.index(want) if want in lower else -2)
             c = {k: a[keep] for k, a in c.items()}
         loc = location_from(want or "") or location
     else:
-        loc = location or next((found for p in [path, *path.parents][:3]
-                                if (found := location_from(p.name)) is not None), None)
+        loc = location or next((hit for p in [path, *path.parents][:3]
+                                if (hit := location_from(p.name)) is not None), None)
         if loc is None and "Global_X" in c and len(c["Global_X"]):
             loc = location_from_global(float(np.nanmedian(c["Global_X"])))
     n_in = len(c["Vehicle_ID"])
@@ -117,9 +121,11 @@ def read_ngsim(path: Path, *, location: str | None = None) -> DatasetRecording:
     else:
         frame = c["Frame_ID"] - (c["Frame_ID"].min() if n_in else 0)
     vid = c["Vehicle_ID"]
-    order = np.lexsort((frame, vid))
-    c = {k: a[order] for k, a in c.items()}
-    vid, frame = vid[order], frame[order]
+    if len(vid) > 1 and not np.all((vid[1:] > vid[:-1]) | ((vid[1:] == vid[:-1])
+                                                           & (frame[1:] >= frame[:-1]))):
+        order = np.lexsort((frame, vid))
+        c = {k: a[order] for k, a in c.items()}
+        vid, frame = vid[order], frame[order]
     same = np.r_[False, (vid[1:] == vid[:-1]) & (frame[1:] == frame[:-1])]
     if same.any():
         problems.append(f"{source}: {int(same.sum())} duplicate (Vehicle_ID, time) rows dropped")
@@ -150,7 +156,11 @@ def read_ngsim(path: Path, *, location: str | None = None) -> DatasetRecording:
     heading = np.where(np.isnan(heading), math.pi / 2, heading)  # never moved: along +y
     x = fx - 0.5 * length * np.cos(heading)
     y = fy - 0.5 * length * np.sin(heading)
-    vclass = np.array([CLASSES.get(int(k), "car") for k in c["v_Class"]], dtype=object)
+    names = ["motorcycle", "car", "truck"]
+    codes = np.ones(len(car), np.int64)  # unknown v_Class: car
+    for k, name in CLASSES.items():
+        codes[c["v_Class"] == k] = names.index(name)
+    vclass = pd.Categorical.from_codes(codes, categories=names)
     tracks = assemble(frame=frame, car_id=car, x=x, y=y, heading=wrap(heading),
                       speed=c["v_Vel"] * FT_TO_M, length=length, width=width, vclass=vclass,
                       fps=FPS, source=source)
@@ -168,7 +178,7 @@ def read_ngsim(path: Path, *, location: str | None = None) -> DatasetRecording:
 
 
 def fit_state_plane(x_m: np.ndarray, y_m: np.ndarray, gx: np.ndarray, gy: np.ndarray,
-                    crs: str, sample: int = 20000) -> LocalGeoref:
+                    crs: str, sample: int = 5000) -> LocalGeoref:
     """Similarity local metres → state plane (US ft) fitted on up to ``sample`` rows."""
     ok = np.isfinite(gx) & np.isfinite(gy)
     idx = np.flatnonzero(ok)

@@ -24,9 +24,12 @@ from citysim_twin.io.datasets.common import (
     DatasetRecording,
     assemble,
     canonical_class,
+    concat_parts,
     default_size,
     heading_from_motion,
+    ids_from_labels,
     read_columns,
+    take,
 )
 from citysim_twin.io.datasets.interaction import interaction_projection
 
@@ -57,10 +60,9 @@ def read_sind(path: Path) -> DatasetRecording:
     pfile = folder / PED_FILE
     if pfile.is_file():
         p = read_columns(pfile, PEDESTRIAN_COLUMNS, what="SinD pedestrian tracks")
-        digits = np.array([re.sub(r"\D", "", str(s)) or "0" for s in p["track_id"]], np.int64)
-        car = PEDESTRIAN_ID_BASE + digits
+        car = ids_from_labels(p["track_id"], PEDESTRIAN_ID_BASE, display_path(pfile), "track_id")
         order = np.lexsort((p["timestamp_ms"], car))
-        p = {k: a[order] for k, a in p.items()}
+        p = {k: take(a, order) for k, a in p.items()}
         car = car[order]
         speed = np.hypot(p["vx"], p["vy"])
         heading = np.where(speed > 0.2, np.arctan2(p["vy"], p["vx"]), np.nan)
@@ -72,7 +74,7 @@ def read_sind(path: Path) -> DatasetRecording:
                       "heading": np.nan_to_num(heading), "speed": speed, "length": pl,
                       "width": pw, "vclass": pclass})
         files.append(pfile)
-    cols = {k: np.concatenate([part[k] for part in parts]) for k in parts[0]}
+    cols = concat_parts(parts)
     ts = cols["ts"]
     steps = np.diff(np.unique(ts))
     step_ms = float(np.median(steps)) if len(steps) else 100.0
