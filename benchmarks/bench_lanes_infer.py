@@ -11,7 +11,10 @@ direction and bins it into a direction grid (only the first stage of an inferenc
 
 **Accuracy** (``--accuracy``): for each site with a recording, lanes inferred as written and with
 σ = 0.3 m position noise and 1 % of rows dropped, compared with the real polygons
-(:mod:`citysim_twin.lane_inference.evaluate`). Prints one JSON object.
+(:mod:`citysim_twin.lane_inference.evaluate`). Sites whose scenario has no ``[synthesize]``
+section get the straight-through demand of :data:`BENCH_DEMAND` in a scenario copy in the cache
+(freeway_b, freeway_c: their networks are built from the polygons); intersection_b has no map to
+build a network from, so no sample (reported as such). Prints one JSON object.
 
 ``python benchmarks/bench_lanes_infer.py [--site S] [--data DIR] [--repeats N] [--accuracy]``
 """
@@ -31,13 +34,40 @@ from harness import Bench
 from citysim_twin import pipeline
 from citysim_twin.errors import CitySimTwinError
 from citysim_twin.io.lanes import lane_id_at
-from citysim_twin.lane_inference import LaneSettings, assign_roles, evaluate, infer_lanes
+from citysim_twin.lane_inference import (
+    LaneSettings,
+    assign_roles,
+    evaluate,
+    infer_lanes,
+    movements,
+)
 from citysim_twin.lane_inference.outputs import contours_px, lane_rings_m
+from citysim_twin.paths import cache_dir
 from citysim_twin.pipeline.lanes import _reference
 from citysim_twin.scenario import load_scenario
+from citysim_twin.synth.synthesize import synthesize
 from citysim_twin.tracks import TRACK_ID_STRIDE
 
 SITES = ("intersection_a", "intersection_b", "expressway_a", "freeway_b", "freeway_c")
+FREEWAY_DEMAND = """
+[synthesize]
+# lane-inference benchmark only: a SYNTHETIC 10-min sample of a site whose scenario has no
+# [synthesize] section (straight through traffic on both carriageways)
+seed = 20240613
+minutes = 10
+warmup_s = 60
+segment_minutes = 10
+sample_seconds = 60
+sample_demand_scale = 0.5
+
+[synthesize.flows.NB]
+main_main = 2400
+
+[synthesize.flows.SB]
+main_main = 2400
+"""
+BENCH_DEMAND = {"freeway_b": FREEWAY_DEMAND, "freeway_c": FREEWAY_DEMAND}
+"""Demand of the sites whose scenario has none (their networks are built from the polygons)."""
 LIMIT_S = 60.0
 
 
@@ -100,12 +130,57 @@ def noisy(tracks: pd.DataFrame, sigma: float, drop: float, seed: int = 17) -> pd
     return out
 
 
+def with_demand(site: str):
+    """(scenario, recording folder or None): the site as bundled when it has a [synthesize]
+    section, else a copy with :data:`BENCH_DEMAND` (absolute paths, in the cache) and its own
+    10-min SYNTHETIC sample there (generated on first use)."""
+    scenario = load_scenario(site)
+    if scenario.section("synthesize") or site not in BENCH_DEMAND:
+        return scenario, None
+    root = cache_dir() / "lanes_bench"
+    root.mkdir(parents=True, exist_ok=True)
+    text = scenario.path.read_text(encoding="utf-8")
+    text = text.replace('"../', f'"{scenario.path.parent.parent.as_posix()}/')
+    copy = root / f"{site}.toml"
+    copy.write_text(text + BENCH_DEMAND[site], encoding="utf-8")
+    scenario = load_scenario(copy)
+    sample = root / "samples" / site
+    if not (sample / "metadata.json").is_file():
+        synthesize(scenario, sample)
+    return scenario, sample
+
+
+def turn_agreement(result, scenario, rec) -> dict:
+    """Movements against the sample's ground truth (SYNTHETIC: each vehicle's true movement,
+    e.g. ``S-left``): share of the vehicles with an inferred junction movement (entry lane ≠
+    exit lane) whose turn is the true one."""
+    truth_file = rec.path / "ground_truth.json" if rec.path.is_dir() else None
+    if truth_file is None or not truth_file.is_file() or scenario.kind == "freeway":
+        return {}
+    truth = json.loads(truth_file.read_text(encoding="utf-8"))
+    turn_of: dict[int, str] = {}
+    for v in truth.get("vehicles", {}).values():
+        for seen in v.get("appears_in", []):
+            turn_of[int(seen["carId"])] = v["movement"].split("-")[-1]
+    assign_roles(result.lanes, scenario.kind)
+    result.polygons_px = contours_px(lane_rings_m(result, False), rec.georef)
+    polys = [p.reshape(-1, 2).astype(float) for p in result.polygons_px]
+    X, Y = rec.georef.site_to_px(result.samples.x, result.samples.y)
+    moves = movements(result.samples, lane_id_at(polys, X, Y), result.lanes)
+    pairs = [(m.turn, turn_of.get(int(t) % TRACK_ID_STRIDE)) for m in moves
+             if m.entry_lane != m.exit_lane for t in m.track_ids]
+    known = [(a, b) for a, b in pairs if b is not None]
+    return {"movements": len(moves),
+            "turn_vehicles": len(known),
+            "turn_agreement": sum(a == b for a, b in known) / len(known) if known else None}
+
+
 def accuracy(sites: list[str], data: str | None) -> dict:
     out: dict = {}
     for site in sites:
-        scenario = load_scenario(site)
         try:
-            rec = pipeline.read_recording(scenario, data if len(sites) == 1 else None)
+            scenario, sample = with_demand(site)
+            rec = pipeline.read_recording(scenario, data if len(sites) == 1 else sample)
         except CitySimTwinError as exc:
             out[site] = {"error": str(exc)}
             continue
@@ -120,6 +195,7 @@ def accuracy(sites: list[str], data: str | None) -> dict:
             fig = {"lanes_inferred": len(result.lanes), "seconds": seconds}
             if ref is not None:
                 fig |= evaluate(result.lanes, ref[0], ref[1]).figures()
+            fig |= turn_agreement(result, scenario, rec)
             entry[name] = fig
         out[site] = entry
     return out

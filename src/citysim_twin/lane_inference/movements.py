@@ -3,12 +3,12 @@
 Each moving sample takes the inferred lane whose polygon contains it (the CitySim laneId rule,
 :func:`citysim_twin.io.lanes.lane_id_at`, on the inferred polygons). A vehicle's lane runs
 shorter than ``min_dwell_s`` are flicker and ignored; its first stable run is its **entry
-lane**, its last its **exit lane**. The turn is named from the heading change between the end of
-the entry lane and the start of the exit lane (left = counter-clockwise): ``through`` below
-``through_deg``, ``u_turn`` above 150°, else ``left`` / ``right``. The representative path of a
-movement is the path, from the end of its entry run to the start of its exit run (with up to
-10 m on either side), of the vehicle whose path length is the movement's median. Counts per
-``interval_s`` (15 min) go by the time the vehicle leaves its entry lane, per segment.
+lane**, its last its **exit lane**. The turn is named from the median change of the vehicles'
+own travel direction from entering the entry lane to leaving the exit lane (left =
+counter-clockwise): ``through`` below 45°, ``u_turn`` above 150°, else ``left`` / ``right``.
+The representative path of a movement is the path, from the end of its entry run to the start
+of its exit run (with up to 10 m on either side), of the vehicle whose path length is the
+movement's median. Counts per 15 min go by the time the vehicle leaves its entry lane, per segment.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ class Movement:
     vehicles: int
     path_m: np.ndarray
     counts: dict[tuple[int, float], int] = field(default_factory=dict)
+    track_ids: list[int] = field(default_factory=list, repr=False)
 
     def describe(self) -> dict:
         return {
@@ -46,7 +47,7 @@ class Movement:
         }
 
 
-def turn_name(delta_rad: float, through_deg: float = 30.0) -> str:
+def turn_name(delta_rad: float, through_deg: float = 45.0) -> str:
     """``through`` / ``left`` / ``right`` / ``u_turn`` of a heading change [rad] (CCW > 0)."""
     deg = float(np.degrees(wrap(delta_rad)))
     if abs(deg) < through_deg:
@@ -94,18 +95,18 @@ def movements(smp: Samples, labels: np.ndarray, lanes: list[InferredLane], *,
     exit_runs = np.flatnonzero(last)
     heads_end = [_end_heading(lane.centreline_m, True) for lane in lanes]
     heads_start = [_end_heading(lane.centreline_m, False) for lane in lanes]
-    groups: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
+    groups: dict[tuple[int, int], list[tuple[int, int, int, int]]] = {}
     for a, b in zip(entry_runs, exit_runs, strict=True):
         e_lane = int(lab[starts[a]])
         x_lane = int(lab[starts[b]])
         groups.setdefault((e_lane, x_lane), []).append((int(idx[ends[a]]), int(idx[starts[b]]),
-                                                        int(idx[starts[a]])))
+                                                        int(idx[starts[a]]), int(idx[ends[b]])))
     xy = np.column_stack([smp.x, smp.y])
     out = []
     for (e_lane, x_lane), members in sorted(groups.items()):
         paths = []
         counts: dict[tuple[int, float], int] = {}
-        for leave, enter, _ in members:
+        for leave, enter, _, _ in members:
             lo = leave
             hi = max(enter, leave + 1)
             tid = smp.track[leave]
@@ -121,7 +122,14 @@ def movements(smp: Samples, labels: np.ndarray, lanes: list[InferredLane], *,
         lengths = np.array([arc_length(p)[-1] if len(p) > 1 else 0.0 for p in paths])
         rep = paths[int(np.argsort(lengths, kind="stable")[len(lengths) // 2])]
         rep = resample(rep, max(1.0, (arc_length(rep)[-1] if len(rep) > 1 else 0) / 30.0))
-        delta = heads_start[x_lane] - heads_end[e_lane]
+        # the turn from the vehicles' own travel directions: entering the entry lane → leaving
+        # the exit lane (curved lanes included), median over the vehicles
+        deltas = wrap(np.array([smp.theta[last] - smp.theta[first]
+                                for _, _, first, last in members]))
+        delta = float(np.arctan2(np.median(np.sin(deltas)), np.median(np.cos(deltas))))
+        if not np.isfinite(delta):
+            delta = heads_start[x_lane] - heads_end[e_lane]
         out.append(Movement(e_lane, x_lane, "through" if e_lane == x_lane else turn_name(delta),
-                            len(members), rep, counts))
+                            len(members), rep, counts,
+                            [int(smp.track[leave]) for leave, _, _, _ in members]))
     return out
