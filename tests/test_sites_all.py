@@ -62,6 +62,8 @@ def test_sites_says_which_data_is_bundled(capsys):
     assert {n for n, s in listed.items() if s["data"] == "bundled"} == set(BUNDLED)
     assert {n for n, s in listed.items() if s["data"] == "user"} == set(PAPER)
     assert all(listed[n]["requires_data"] for n in PAPER)
+    assert {n for n, s in listed.items() if s["synthetic_sample"]} == {"expressway_a",
+                                                                       "intersection_a"}
     assert main(["sites"]) == 0
     text = capsys.readouterr().out
     assert "5 site(s) with bundled data; 9 need your recording" in text

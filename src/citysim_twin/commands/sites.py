@@ -24,7 +24,9 @@ def run(args) -> int:
          f"{'signals':<9}data")
     for s in result.scenarios:
         scale = f"{s.px_per_m:g}" if s.px_per_m else f"fit (~{s.georef.px_per_m:.3g})"
-        data = "yours (--data FOLDER)" if s.requires_data else "bundled"
+        data = ("yours (--data FOLDER)" if s.requires_data else
+                "bundled: lanes, synthetic sample" if s.has_synthetic_sample else
+                "bundled: lanes (recording: --data)")
         echo(
             f"{s.name:<16}{s.paper_name:<16}{s.repo_name:<22}{s.kind:<14}{scale:<16}"
             f"{'yes' if s.signalized else 'no':<9}{data}"

@@ -92,6 +92,11 @@ class Scenario:
         return self.lanes.lanes_source
 
     @property
+    def has_synthetic_sample(self) -> bool:
+        """A synthetic recording can be made (``[synthesize]``) or is bundled (``[data] sample``)."""
+        return bool(self.section("synthesize")) or self.data.sample is not None
+
+    @property
     def sample_dir(self) -> Path | None:
         """The bundled short sample recording (CitySim folder layout), if any."""
         return self.resolve(self.data.sample) if self.data.sample else None
@@ -111,6 +116,7 @@ class Scenario:
             "lanes_source": self.lanes_source,
             "requires_data": self.requires_data,
             "data": "user" if self.requires_data else "bundled",
+            "synthetic_sample": self.has_synthetic_sample,
             "georeference": self.georef.describe() | {"note": self.georef_note},
         }
 
