@@ -178,7 +178,7 @@ def load_site_or_net(site: str | Path, out: str | Path | None = None,
             raise ScenarioError(
                 f"{exc} (nor a network built with `citysim-twin build --osm FILE --name {site}"
                 f"{'' if out is None else f' --out {display_path(Path(out))}'}`)") from None
-        return net_scenario(Path(str(site)).name.removesuffix(".net.xml"), net)
+        return net_scenario(check_name(str(site), "SITE"), net)
 
 
 def needs_scenario(scenario: Scenario, what: str) -> None:
