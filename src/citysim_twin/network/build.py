@@ -38,7 +38,7 @@ from citysim_twin.network.osm_input import (
     scan_osm,
 )
 from citysim_twin.network.polygon_net import plain_from_polygons
-from citysim_twin.network.refine import refine_network
+from citysim_twin.network.refine import LaneEvidence, refine_network
 from citysim_twin.network.signal_plan import find_cycles, log_figures, representative_plan
 from citysim_twin.network.tls import (
     FIXED_PROGRAM_ID,
@@ -259,9 +259,10 @@ def _signals(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: 
 
 
 def _refine(net_path: Path, work: Path, site: str, scenario: Scenario, inputs: BuildInputs,
-            georef: Georeference, report: dict) -> Path:
+            georef: Georeference, report: dict, evidence: LaneEvidence | None = None) -> Path:
     """Lane refinement (match polygons, patch, re-run netconvert); returns the final net."""
-    return refine_network(net_path, work, site, scenario, inputs.settings, georef, report)
+    return refine_network(net_path, work, site, scenario, inputs.settings, georef, report,
+                          evidence)
 
 
 def with_georeference(scenario: Scenario, georef: Georeference | None) -> Scenario:
@@ -283,7 +284,8 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
                georef: Georeference | None = None,
                signal_format: str | None = None,
                tracks: TrackNetwork | None = None,
-               driving_side: str | None = None) -> BuiltNetwork:
+               driving_side: str | None = None,
+               lane_evidence: LaneEvidence | None = None) -> BuiltNetwork:
     """Build ``scenario``'s network into ``out_dir`` (the folder that receives the files).
 
     ``tracks``: without an OSM extract, the network is laid from the lane polygons and the
@@ -295,6 +297,8 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
     under ``georeference`` (else ``"scenario estimate"``), and the build key includes it.
     ``signal_format`` names the signal file's format (else it is recognised from the file).
     ``driving_side`` ("left"/"right") overrides the side found from the location (OSM builds).
+    ``lane_evidence``: a recording whose vehicles show the lanes of wide polygons (default the
+    site's bundled sample; see :func:`~citysim_twin.network.refine.site_lane_evidence`).
     """
     t0 = time.perf_counter()
     override = georef
@@ -333,7 +337,7 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
             imported, options = plain_from_polygons(scenario, stage, extra)
         georef = georef.with_net_offset(read_net(imported).net_offset)
         net_path = work / f"{site}.net.xml"
-        final = _refine(imported, stage, site, scenario, inputs, georef, report)
+        final = _refine(imported, stage, site, scenario, inputs, georef, report, lane_evidence)
         shutil.copyfile(final, net_path)
         net = read_net(net_path)
         georef = georef.with_net_offset(net.net_offset)
