@@ -20,6 +20,7 @@ from citysim_twin.network import build_osm_extract, build_site
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.driving_side import driving_side, left_hand_region
 from citysim_twin.network.netxml import parse_shape
+from citysim_twin.network.osm_compare import OsmFidelity
 from citysim_twin.network.osm_input import scan_osm
 from citysim_twin.scenario import load_scenario
 
@@ -282,6 +283,23 @@ def test_plain_builds_are_deterministic(tmp_path):
         {k: v for k, v in b.items() if k not in drop}
     assert not (tmp_path / "a" / "joined_junctions.xml").exists()
     assert not (tmp_path / "a" / "reference_import").exists()
+
+
+def test_the_reference_import_runs_beside_the_build_and_cleans_up(tmp_path):
+    plain = tmp_path / "input.osm"
+    plain.write_bytes(UK.read_bytes())
+    scan = scan_osm(plain)
+    fidelity = OsmFidelity.prepare(plain, scan, tmp_path, what="uk")
+    plain.unlink()  # as the build does once its own import is done: the reference has its link
+    assert fidelity.reference.programs["tls_programs"] == 3
+    assert not (tmp_path / "reference_import").exists()
+    early = tmp_path / "early"
+    early.mkdir()
+    second = OsmFidelity.prepare(UK, scan, early, what="uk")
+    second.close()  # a build that fails before its report stops the reference import
+    assert not (early / "reference_import").exists()
+    with pytest.raises(RuntimeError, match="stopped"):
+        _ = second.reference
 
 
 def test_site_import_keeps_its_options():

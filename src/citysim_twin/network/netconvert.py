@@ -87,8 +87,36 @@ def run_netconvert(args: Sequence[str], *, cwd: str | Path, what: str) -> str:
     cmd = [netconvert_binary(), *COMMON_OPTIONS, *args]
     log.debug("netconvert %s", " ".join(args))
     proc = subprocess.run(cmd, cwd=str(cwd), check=False, capture_output=True, text=True)
-    text = (proc.stderr or "") + (proc.stdout or "")
-    if proc.returncode != 0:
+    return check_log(proc.returncode, (proc.stderr or "") + (proc.stdout or ""), what)
+
+
+class BackgroundNetconvert:
+    """netconvert with ``args`` started in ``cwd`` in the background (its log in ``cwd``);
+    :meth:`wait` returns the log or raises like :func:`run_netconvert`; :meth:`stop` ends it."""
+
+    def __init__(self, args: Sequence[str], *, cwd: str | Path, what: str):
+        self.what = what
+        self.log_path = Path(cwd) / "netconvert.log"
+        log.debug("netconvert (background) %s", " ".join(args))
+        with open(self.log_path, "wb") as out:
+            self.proc = subprocess.Popen([netconvert_binary(), *COMMON_OPTIONS, *args],
+                                         cwd=str(cwd), stdout=out, stderr=subprocess.STDOUT)
+
+    def wait(self) -> str:
+        code = self.proc.wait()
+        return check_log(code, self.log_path.read_text(encoding="utf-8", errors="replace"),
+                         self.what)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def check_log(returncode: int, text: str, what: str) -> str:
+    """``text`` (a netconvert log) when ``returncode`` is 0, else :class:`ExternalToolError`
+    naming ``what`` with netconvert's error lines."""
+    if returncode != 0:
         errors = [ln for ln in text.splitlines() if ln.startswith("Error")] or text.splitlines()[-5:]
         raise ExternalToolError(f"netconvert failed on {what}:\n  " + "\n  ".join(errors))
     warnings = [ln for ln in text.splitlines() if ln.startswith("Warning")]

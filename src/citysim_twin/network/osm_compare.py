@@ -17,7 +17,9 @@ and decides the driving side) and reports on the finished net:
 
 from __future__ import annotations
 
+import os
 import shutil
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,7 +28,7 @@ from lxml import etree
 from citysim_twin.network import netconvert as nc
 from citysim_twin.network.driving_side import DrivingSide, driving_side
 from citysim_twin.network.osm_input import OsmScan
-from citysim_twin.network.osm_signals import program_figures, signal_control
+from citysim_twin.network.osm_signals import program_figures, read_net_signals, signal_control
 
 JOIN_OUTPUT = "joined_junctions.xml"
 """File name of the build import's ``--junctions.join-output`` (which OSM nodes form a cluster)."""
@@ -87,8 +89,9 @@ def net_stats(net_path: Path, scan: OsmScan, join_output: Path | None = None) ->
             t.car_edges += 1
             t.car_length_m += length
     stats.junctions = sum(1 for j in root.iter("junction") if j.get("type") != "internal")
-    stats.programs = program_figures(net_path)
-    stats.signals = signal_control(scan.signals, net_path, join_output)
+    signals = read_net_signals(net_path)
+    stats.programs = program_figures(net_path, signals)
+    stats.signals = signal_control(scan.signals, net_path, join_output, net=signals)
     return stats
 
 
@@ -115,30 +118,59 @@ def drop_reason(kind: str, reference: TypeStats | None, removed: set[str]) -> tu
             "road network: --remove-edges.isolated)"), True
 
 
-@dataclass
 class OsmFidelity:
-    """The reference import and the driving side of one extract; :meth:`report` compares."""
+    """The reference import and the driving side of one extract; :meth:`report` compares.
 
-    scan: OsmScan
-    side: DrivingSide
-    reference: NetStats
+    The reference import runs in the background (beside the build's own import, which needs no
+    more than one core) and is collected by :meth:`report`; :meth:`close` ends it early."""
+
+    def __init__(self, scan: OsmScan, side: DrivingSide, folder: Path,
+                 job: nc.BackgroundNetconvert):
+        self.scan = scan
+        self.side = side
+        self._folder = folder
+        self._job: nc.BackgroundNetconvert | None = job
+        self._reference: NetStats | None = None
+        weakref.finalize(self, _stop, job, folder)
 
     @classmethod
     def prepare(cls, osm_plain: Path, scan: OsmScan, work: Path,
                 side: str | None = None, *, what: str) -> OsmFidelity:
-        """Run the reference import of the plain copy ``osm_plain`` (in a folder of ``work``,
-        removed afterwards) and decide the driving side (``side`` overrides the table)."""
+        """Start the reference import of the plain copy ``osm_plain`` (in a folder of ``work``
+        with its own link to the copy, removed when it is read) and decide the driving side
+        (``side`` overrides the table)."""
+        side_found = driving_side(*scan.centre, side)
         folder = work / "reference_import"
         folder.mkdir()
+        source = folder / "input.osm"
         try:
-            out = folder / "reference.net.xml"
-            nc.run_netconvert(["--osm-files", str(osm_plain.resolve()), *nc.BARE_OSM_OPTIONS,
-                               "--output-file", out.name], cwd=folder,
-                              what=f"{what} (reference import)")
-            reference = net_stats(out, scan)
-        finally:
-            shutil.rmtree(folder, ignore_errors=True)
-        return cls(scan, driving_side(*scan.centre, side), reference)
+            os.link(osm_plain, source)  # the build removes its copy once imported
+        except OSError:
+            shutil.copyfile(osm_plain, source)
+        job = nc.BackgroundNetconvert(
+            ["--osm-files", source.name, *nc.BARE_OSM_OPTIONS,
+             "--output-file", "reference.net.xml"], cwd=folder, what=f"{what} (reference import)")
+        return cls(scan, side_found, folder, job)
+
+    @property
+    def reference(self) -> NetStats:
+        """The reference import's statistics (waits for it)."""
+        if self._reference is None:
+            job, self._job = self._job, None
+            if job is None:
+                raise RuntimeError("the reference import was stopped")
+            try:
+                job.wait()
+                self._reference = net_stats(self._folder / "reference.net.xml", self.scan)
+            finally:
+                _stop(job, self._folder)
+        return self._reference
+
+    def close(self) -> None:
+        """Stop the reference import if it still runs and remove its folder."""
+        if self._job is not None:
+            _stop(self._job, self._folder)
+            self._job = None
 
     def import_options(self) -> list[str]:
         """Options the build's import adds: driving side and the junction-join output."""
@@ -147,11 +179,12 @@ class OsmFidelity:
     def report(self, net_path: Path, join_output: Path | None, options: list[str]) -> dict:
         """The build report's fidelity keys for the finished net (see the module doc)."""
         ours = net_stats(net_path, self.scan, join_output)
+        reference = self.reference
         removed = removed_types(options)
-        kinds = sorted(set(self.scan.highways) | set(ours.types) | set(self.reference.types))
+        kinds = sorted(set(self.scan.highways) | set(ours.types) | set(reference.types))
         by_type, dropped, lost = {}, {}, []
         for kind in kinds:
-            mine, ref = ours.types.get(kind), self.reference.types.get(kind)
+            mine, ref = ours.types.get(kind), reference.types.get(kind)
             by_type[kind] = {
                 "osm_ways": self.scan.highways.get(kind, 0),
                 "edges": mine.edges if mine else 0,
@@ -164,7 +197,7 @@ class OsmFidelity:
                 dropped[kind] = reason
                 if drivable:
                     lost.append(kind)
-        car_ref = sum(t.car_length_m for t in self.reference.types.values())
+        car_ref = sum(t.car_length_m for t in reference.types.values())
         car_ours = sum(t.car_length_m for t in ours.types.values())
         comparison = {
             "reference": REFERENCE,
@@ -174,12 +207,18 @@ class OsmFidelity:
             "km_open_to_cars": {"build": round(car_ours / 1000, 3),
                                 "reference": round(car_ref / 1000, 3)},
             "edges": {"build": sum(t.edges for t in ours.types.values()),
-                      "reference": sum(t.edges for t in self.reference.types.values())},
-            "junctions": {"build": ours.junctions, "reference": self.reference.junctions},
+                      "reference": sum(t.edges for t in reference.types.values())},
+            "junctions": {"build": ours.junctions, "reference": reference.junctions},
             "tls_programs": {"build": ours.programs["tls_programs"],
-                             "reference": self.reference.programs["tls_programs"]},
+                             "reference": reference.programs["tls_programs"]},
             "osm_signals_controlled_fraction": {
                 "build": ours.signals["osm_signals_controlled_fraction"],
-                "reference": self.reference.signals["osm_signals_controlled_fraction"]},
+                "reference": reference.signals["osm_signals_controlled_fraction"]},
         }
         return ours.signals | ours.programs | self.side.describe() | {"osm_comparison": comparison}
+
+
+def _stop(job: nc.BackgroundNetconvert, folder: Path) -> None:
+    """End a reference import (if it runs) and remove its folder."""
+    job.stop()
+    shutil.rmtree(folder, ignore_errors=True)

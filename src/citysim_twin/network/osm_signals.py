@@ -127,15 +127,16 @@ def to_net_xy(net_path: str | Path, lon: np.ndarray, lat: np.ndarray) -> tuple[n
 
 def signal_control(signals: tuple[OsmSignal, ...], net_path: str | Path,
                    join_output: str | Path | None = None,
-                   position_m: float = SIGNAL_POSITION_M) -> dict:
+                   position_m: float = SIGNAL_POSITION_M, net: NetSignals | None = None) -> dict:
     """Report which OSM signal nodes the net at ``net_path`` controls (see the module doc).
 
     Keys: ``osm_signals`` (on drivable ways), ``osm_signals_controlled``,
     ``osm_signals_controlled_fraction`` (1.0 without signals), ``osm_signals_uncontrolled``
     (OSM id → why), ``osm_signals_off_road`` (ids on no drivable way, not counted),
     ``osm_signals_at_dead_ends`` (ids where one drivable way ends, not counted),
-    ``osm_signal_junctions`` (OSM id → the junction whose program controls it)."""
-    net = read_net_signals(net_path)
+    ``osm_signal_junctions`` (OSM id → the junction whose program controls it). ``net``: the
+    net's :func:`read_net_signals`, when already read."""
+    net = net or read_net_signals(net_path)
     clusters = read_join_output(join_output)
     for jid in net.junctions:
         for member in cluster_members(jid):
@@ -190,10 +191,10 @@ def nearest_signalised(signalised: list[NetJunction], centres: np.ndarray, reach
     return float(d_centre[k]), signalised[k].id
 
 
-def program_figures(net_path: str | Path) -> dict:
+def program_figures(net_path: str | Path, net: NetSignals | None = None) -> dict:
     """Traffic-light programs of a net: count, junctions per program, and the programs that
     control more than one junction (separate intersections should not share one)."""
-    net = read_net_signals(net_path)
+    net = net or read_net_signals(net_path)
     shared = {tl: list(js) for tl, js in net.programs.items() if len(js) > 1}
     return {"tls_programs": len(net.programs),
             "junctions_per_program_max": max((len(js) for js in net.programs.values()), default=0),
