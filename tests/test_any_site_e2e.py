@@ -111,7 +111,9 @@ def test_a_new_site_from_an_empty_folder(site, capsys):
 
     # calibrate: pairs from lanes map-matched on the built net; IDM within plausible ranges of
     # the generating distributions (SUMO defaults tau 1, minGap 2.5 for cars ± spread)
-    run(capsys, "calibrate", str(toml), "--data", data, "--out", out, "--max-pairs", "16")
+    printed = run(capsys, "calibrate", str(toml), "--data", data, "--out", out, "--max-pairs",
+                  "16")
+    assert "lanes: map-matched on the network" in printed
     cal = json.loads((root / "out" / "tempe_split" / "calibration_report.json").read_text())
     assert cal["lanes_source"] == "map-matched on the network"
     assert cal["lanes"]["network"] == str(net) and cal["lanes"]["rows_on_lane"] > 0.6

@@ -17,7 +17,13 @@ from citysim_twin.calibration.pairs import PairOptions, extract_pairs
 from citysim_twin.calibration.run import at_bound, no_pairs_message
 from citysim_twin.cli import main
 from citysim_twin.network.netxml import read_location
-from citysim_twin.pipeline.calibrate import MAP_MATCHED, CalibrateJob, lanes_for_pairs, map_matched_lanes
+from citysim_twin.pipeline.calibrate import (
+    MAP_MATCHED,
+    RECORDING_LANES,
+    CalibrateJob,
+    lanes_for_pairs,
+    map_matched_lanes,
+)
 from citysim_twin.pipeline.georef import read_recording
 from citysim_twin.pipeline.lanes import INFERRED
 from citysim_twin.scenario import load_scenario
@@ -155,3 +161,12 @@ def test_lanes_come_from_the_built_net_else_from_the_tracks(new_site, tmp_path):
     # the same vehicles share lanes in both: cars one behind the other on an approach
     both = (tracks["lane_id"] >= 0) & (matched["lane_id"] >= 0)
     assert both.mean() > 0.4
+
+
+def test_a_recording_with_its_own_lanes_keeps_them(tmp_path):
+    scenario = load_scenario("intersection_a")
+    recording = read_recording(scenario, scenario.sample_dir)
+    job = CalibrateJob(site="intersection_a", out=tmp_path)
+    tracks, facts = lanes_for_pairs(scenario, recording, job)
+    assert facts["lanes_source"] == RECORDING_LANES and facts["lanes"]["rows_on_lane"] > 0.5
+    assert tracks is recording.tracks
