@@ -1,0 +1,380 @@
+"""``build --from-tracks``: networks laid from lane polygons and the movements in the tracks.
+
+Fast tests build a made-up crossroads and a made-up weaving section (their own frame, scale,
+orientation and place; tracks drawn from closed-form paths with noise) with the real netconvert
+and check the net against that geometry. Slow tests run the bundled sites' short SYNTHETIC
+samples through ``build --from-tracks`` and replay (the exact-replay fidelity targets, and the
+model-driven travel time against the OSM-based network's), and a site without any lane file
+through build, replay, conflicts and calibrate on lanes inferred from its tracks.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from lxml import etree
+
+from citysim_twin import pipeline
+from citysim_twin.lane_inference.outputs import write_npy
+from citysim_twin.network import build_site
+from citysim_twin.network.netxml import read_net
+from citysim_twin.network.track_net import (
+    Movement,
+    TrackNetwork,
+    lane_directions,
+    lane_pairs,
+    observed_movements,
+)
+from citysim_twin.scenario import load_scenario
+
+SCALE = 10.0  # px per m of the made-up sites
+LANE_W = 3.5  # [m]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---- helpers -------------------------------------------------------------------------------
+def _scenario(tmp: Path, name: str, kind: str, polygons_px: list[np.ndarray], size=(2000, 2000),
+              bearing: float = 25.0) -> Path:
+    """A scenario file for a made-up site: its own frame, scale, place and orientation."""
+    lanes = write_npy(tmp / f"{name}.lanes.npy", [np.round(p).astype(np.int32).reshape(-1, 1, 2)
+                                                  for p in polygons_px])
+    text = f"""
+[site]
+name = "{name}"
+paper_name = "made-up {kind}"
+repo_name = "{name}"
+kind = "{kind}"
+signalized = false
+
+[data]
+folder_names = ["{name}"]
+
+[frame]
+width_px = {size[0]}
+height_px = {size[1]}
+fps = 10
+
+[scale]
+px_per_m = {SCALE}
+known = true
+
+[lanes]
+file = "{lanes.name}"
+count = {len(polygons_px)}
+
+[georeference]
+approximate = true
+origin_lat = -33.87
+origin_lon = 151.21
+anchor_px = [{size[0] / 2}, {size[1] / 2}]
+image_x_bearing_deg = {bearing}
+note = "made-up test site"
+
+[build]
+"""
+    path = tmp / f"{name}.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _rect(x0, y0, x1, y1) -> np.ndarray:
+    """Axis-aligned rectangle (site metres, y up) as a pixel polygon (y down)."""
+    pts = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+    return np.c_[pts[:, 0] * SCALE, -pts[:, 1] * SCALE]
+
+
+def _tracks(paths: list[np.ndarray], *, noise: float = 0.1, seed: int = 1,
+            step_m: float = 1.2) -> pd.DataFrame:
+    """Canonical track rows along site-metre polylines: one vehicle per path, points every
+    ``step_m`` (10 fps at 12 m/s), position noise ``noise`` [m]."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for vid, path in enumerate(paths):
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        cum = np.r_[0.0, np.cumsum(seg)]
+        at = np.arange(0.0, cum[-1], step_m)
+        x = np.interp(at, cum, path[:, 0])
+        y = np.interp(at, cum, path[:, 1])
+        h = np.arctan2(np.gradient(y), np.gradient(x))
+        x = x + rng.normal(0, noise, len(x))
+        y = y + rng.normal(0, noise, len(y))
+        rows.append(pd.DataFrame({"segment": 0, "track_id": vid, "frame": np.arange(len(x)),
+                                  "t": np.arange(len(x)) / 10.0, "x": x, "y": y, "heading": h,
+                                  "speed": 12.0}))
+    return pd.concat(rows, ignore_index=True)
+
+
+# ---- made-up crossroads --------------------------------------------------------------------
+HALF = 12.0   # half the junction box [m]: two lanes each way
+LEG = 70.0    # lane polygons run from the box edge this far out [m]
+CENTRE = np.array([100.0, -100.0])  # site metres of the frame centre (2000 px / 10, y up = -Y)
+
+
+def _crossroads():
+    """Polygons (px) and lane centre-lines of a 4-leg junction, two lanes each way, right-hand
+    traffic; legs rotated by 0/90/180/270 degrees around the frame centre. Returns polygons,
+    {(leg, "in"/"out", k): (start, end)} centre-line ends [m] (k = 0 rightmost)."""
+    polygons, lanes = [], {}
+    for leg in range(4):
+        rot = leg * math.pi / 2
+        r = np.array([[math.cos(rot), -math.sin(rot)], [math.sin(rot), math.cos(rot)]])
+        # leg pointing to +x before rotation: "in" travels -x at y = +offset... right-hand:
+        # vehicles going -x (towards the centre) keep right = +y side
+        for direction, sign in (("in", +1.0), ("out", -1.0)):
+            for k in range(2):
+                lat = sign * (k + 0.5) * LANE_W
+                a = np.array([HALF + LEG, lat])
+                b = np.array([HALF, lat])
+                start, end = (a, b) if direction == "in" else (b, a)
+                corners = np.array([[HALF, lat - LANE_W / 2], [HALF + LEG, lat - LANE_W / 2],
+                                    [HALF + LEG, lat + LANE_W / 2], [HALF, lat + LANE_W / 2]])
+                site = corners @ r.T + CENTRE
+                polygons.append(np.c_[site[:, 0] * SCALE, -site[:, 1] * SCALE])
+                lanes[(leg, direction, k)] = (start @ r.T + CENTRE, end @ r.T + CENTRE)
+    return polygons, lanes
+
+
+def _crossroads_paths(lanes) -> tuple[list[np.ndarray], dict]:
+    """Vehicle paths (three each) from every leg: through on both lanes, left from the inner
+    lane, right from the outer one; turns are quadratic Bézier curves between the lane ends
+    with the control point where the two lanes' lines cross. Returns paths and
+    {(leg, turn): the turning vehicles' path}."""
+    paths, truth = [], {}
+    for leg in range(4):
+        # right-hand traffic: coming in along -x (leg 0), right is +y = the leg rotated +90°
+        moves = {"through": [((leg, 0), ((leg + 2) % 4, 0)), ((leg, 1), ((leg + 2) % 4, 1))],
+                 "left": [((leg, 1), ((leg + 3) % 4, 1))],
+                 "right": [((leg, 0), ((leg + 1) % 4, 0))]}
+        for turn, pairs in moves.items():
+            for (la, ka), (lb, kb) in pairs:
+                a0, a1 = lanes[(la, "in", ka)]
+                b0, b1 = lanes[(lb, "out", kb)]
+                if turn == "through":
+                    mid = np.array([a1, b0])
+                else:
+                    u = (a1 - a0) / np.linalg.norm(a1 - a0)
+                    v = (b1 - b0) / np.linalg.norm(b1 - b0)
+                    s, _ = np.linalg.solve(np.array([[u[0], v[0]], [u[1], v[1]]]), b0 - a1)
+                    corner = a1 + s * u
+                    t = np.linspace(0.0, 1.0, 40)[:, None]
+                    mid = (1 - t) ** 2 * a1 + 2 * (1 - t) * t * corner + t ** 2 * b0
+                    truth[(la, turn)] = np.vstack([a0, mid, b1])
+                paths += [np.vstack([a0, mid, b1])] * 3
+    return paths, truth
+
+
+def _distance_to(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance [m] of each point to a polyline."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    t = np.clip(np.einsum("mkd,kd->mk", points[:, None] - a[None], ab) / (ab ** 2).sum(1), 0, 1)
+    foot = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(points[:, None] - foot, axis=2).min(axis=1)
+
+
+@pytest.fixture(scope="module")
+def crossroads(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cross")
+    polygons, lanes = _crossroads()
+    path = _scenario(tmp, "crossroads", "intersection", polygons)
+    paths, truth = _crossroads_paths(lanes)
+    tracks = _tracks(paths)
+    scenario = load_scenario(path)
+    network = TrackNetwork(tracks, lanes_source="lane file")
+    built = build_site(network.scenario_for(scenario), tmp / "out", tracks=network)
+    return built, truth, lanes
+
+
+def test_crossroads_connects_every_movement_and_nothing_else(crossroads):
+    built, _, _ = crossroads
+    r = built.report
+    assert r["lanes_source"] == "lane file"
+    moves = r["movement_connections"]
+    assert moves["observed"] == 16 and moves["made"] == 16 and moves["lane_pairs_made"] == 16
+    assert moves["vehicles_observed"] == 48 and moves["missing"] == []
+    assert r["edges"] == 8 and r["tls"] == 0
+    net = read_net(built.net_file)
+    assert sorted(len(net.edge_lanes(e)) for e in net.edge_nodes) == [2] * 8
+    widths = [ln.width for ln in net.lanes]
+    assert np.allclose(widths, LANE_W, atol=0.15)
+    root = etree.parse(str(built.net_file)).getroot()
+    conns = [c for c in root.iter("connection") if not c.get("from").startswith(":")]
+    assert len(conns) == 16  # no turnarounds, no guessed extras
+    dirs = sorted(c.get("dir") for c in conns)
+    assert dirs == ["l"] * 4 + ["r"] * 4 + ["s"] * 8
+
+
+def test_crossroads_turns_follow_the_observed_paths(crossroads):
+    """The internal lane of each turn lies on the curve the vehicles drove (within 0.5 m, with
+    0.1 m position noise)."""
+    built, truth, _ = crossroads
+    net = read_net(built.net_file)
+    g = built.georef
+    root = etree.parse(str(built.net_file)).getroot()
+    checked = 0
+    for c in root.iter("connection"):
+        if c.get("from").startswith(":") or c.get("dir") not in ("l", "r"):
+            continue
+        lane = next(ln for ln in net.internal_lanes if ln.id == c.get("via"))
+        x, y = g.sumo_to_site(lane.shape[:, 0], lane.shape[:, 1])
+        pts = np.c_[x, y]
+        nearest = min(truth.values(), key=lambda curve: _distance_to(pts, curve).mean())
+        assert _distance_to(pts, nearest).max() < 0.5
+        checked += 1
+    assert checked >= 8
+
+
+def test_lane_directions_are_the_mean_heading():
+    rng = np.random.default_rng(3)
+    lane = np.r_[np.zeros(200, int), np.ones(200, int), np.full(10, 2), np.full(50, -1)]
+    heading = np.r_[rng.normal(0.3, 0.05, 200), rng.normal(math.pi - 0.1, 0.05, 200),
+                    np.zeros(10), np.zeros(50)]
+    d = lane_directions(lane, heading, 3)
+    assert set(d) == {0, 1}  # lane 2: too few rows
+    assert math.atan2(d[0][1], d[0][0]) == pytest.approx(0.3, abs=0.02)
+    assert math.atan2(d[1][1], d[1][0]) == pytest.approx(math.pi - 0.1, abs=0.02)
+
+
+def test_movements_are_steps_between_carriageways_not_lane_changes():
+    # polygons 0, 1 one carriageway (lane change 0 -> 1), polygon 2 another
+    rows = []
+    for vid, seq in enumerate([[0] * 20 + [1] * 20 + [-1] * 5 + [2] * 20, [0] * 30 + [2] * 30,
+                               [1] * 40, [0] * 3 + [2] * 30]):
+        n = len(seq)
+        rows.append(pd.DataFrame({"segment": 0, "track_id": vid, "frame": np.arange(n),
+                                  "x": np.arange(n, dtype=float), "y": 0.0, "lane": seq}))
+    df = pd.concat(rows, ignore_index=True)
+    ms = observed_movements(df, df["lane"].to_numpy(), {0: 0, 1: 0, 2: 1})
+    assert [(m.entry, m.exit, m.count) for m in ms] == [(0, 2, 1), (1, 2, 1)]  # 3 rows: noise
+    path = next(m for m in ms if m.entry == 1).path
+    assert path[0, 0] < 39 and path[-1, 0] > 45  # from inside polygon 1 to inside polygon 2
+
+
+def test_lane_pairs_keep_the_busiest_and_never_cross():
+    def mv(n):
+        return [Movement(0, 0, n, np.zeros((2, 2)))]
+
+    pairs = {("A", 0, "B", 0): mv(10), ("A", 0, "B", 1): mv(2), ("A", 1, "B", 1): mv(8),
+             ("A", 1, "B", 0): mv(3), ("A", 2, "B", 0): mv(1), ("A", 0, "C", 0): mv(4)}
+    kept = lane_pairs(pairs)
+    # A2->B0 would cross A1->B1 (busier): dropped; A0->C0 another edge: kept
+    assert kept == [("A", 0, "B", 0), ("A", 0, "C", 0), ("A", 1, "B", 1)]
+
+
+# ---- made-up weaving section ---------------------------------------------------------------
+def _weaving():
+    """Two through lanes (+x) over the frame, an on-ramp polygon curving in from below, an
+    auxiliary lane beside the through lanes from the ramp's end to the off-ramp, and the
+    off-ramp curving out; site metres, y up (the frame is 300 x 100 m)."""
+    y0 = -50.0
+    main = [_rect(2, y0 + k * LANE_W, 298, y0 + (k + 1) * LANE_W) for k in range(2)]
+    aux = _rect(90, y0 - LANE_W, 210, y0)
+    def ramp(xs, sign):
+        xs = np.asarray(xs, float)
+        yc = y0 - LANE_W / 2 - 0.01 * (xs - xs[-1 if sign > 0 else 0]) ** 2
+        top = np.c_[xs, yc + LANE_W / 2]
+        bottom = np.c_[xs, yc - LANE_W / 2]
+        pts = np.vstack([top, bottom[::-1]])
+        return np.c_[pts[:, 0] * SCALE, -pts[:, 1] * SCALE], np.c_[xs, yc]
+    on_poly, on_c = ramp(np.linspace(90, 40, 26)[::-1], +1)
+    off_poly, off_c = ramp(np.linspace(210, 260, 26), -1)
+    return main + [aux, on_poly, off_poly], on_c, off_c, y0
+
+
+def test_weaving_section_lays_ramps_as_branches_and_connects_them(tmp_path):
+    polygons, on_c, off_c, y0 = _weaving()
+    path = _scenario(tmp_path, "weaving", "freeway", polygons, size=(3000, 1000), bearing=-40.0)
+    aux_y = y0 - LANE_W / 2
+    through = [np.array([[0.0, y0 + (k + 0.5) * LANE_W], [300.0, y0 + (k + 0.5) * LANE_W]])
+               for k in range(2)]
+    on = np.vstack([np.c_[np.linspace(20, on_c[0, 0], 5), np.full(5, on_c[0, 1] - 10)], on_c,
+                    [[150, aux_y], [180, y0 + 0.5 * LANE_W], [300, y0 + 0.5 * LANE_W]]])
+    off = np.vstack([[[0, y0 + 0.5 * LANE_W], [100, y0 + 0.5 * LANE_W], [130, aux_y]], off_c])
+    tracks = _tracks(through * 4 + [on] * 4 + [off] * 4, seed=5)
+    network = TrackNetwork(tracks, lanes_source="lane file")
+    built = build_site(network.scenario_for(load_scenario(path)), tmp_path / "out",
+                       tracks=network)
+    r = built.report
+    branches = {b["polygon"]: b["kind"] for b in r["from_tracks"]["branches"]}
+    assert branches == {3: "on", 4: "off"}
+    assert r["from_tracks"]["carriageways"] == [r["from_tracks"]["carriageways"][0]]
+    moves = r["movement_connections"]
+    assert moves["made"] == moves["observed"] >= 2  # ramp -> aux, aux -> off-ramp
+    net = read_net(built.net_file)
+    counts = sorted(len(net.edge_lanes(e)) for e in net.edge_nodes)
+    assert counts == [1, 1, 2, 2, 3]  # two ramps, main before/after, main + auxiliary
+    assert r["lanes_matched_fraction"] == 1.0 and r["lane_offset_mean_m"] < 0.1
+
+
+# ---- the bundled sites' short samples ------------------------------------------------------
+def _replay(site, data, network, mode, out):
+    job = pipeline.ReplayJob(site=site, data=data, network=network, mode=mode, out=out)
+    return pipeline.replay(job).report
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("site", ["expressway_a", "intersection_a"])
+def test_site_from_tracks_replays_exactly_and_models_like_the_osm_network(site, tmp_path):
+    data = load_scenario(site).sample_dir  # bundled SYNTHETIC 60-s sample
+    built = pipeline.build(pipeline.BuildJob(site=site, out=tmp_path, data=data,
+                                             from_tracks=True))
+    r = built.report
+    assert r["lanes_source"] == "lane file" and "osm" not in json.dumps(r["from_tracks"])
+    assert r["movement_connections"]["made"] == r["movement_connections"]["observed"] > 0
+    assert r["seconds"] <= 30.0
+    exact = _replay(site, data, tmp_path / site, "exact", tmp_path / "exact")
+    assert exact["network"].startswith(str(tmp_path / site))
+    assert exact["position_error_p99_m"] <= 0.05
+    assert exact["lane_agreement"] >= 0.995
+    assert exact["vehicles_lost"] == 0 and exact["vehicles_unmatched"] == 0
+    model = _replay(site, data, tmp_path / site, "model", tmp_path / "model")
+    osm = _replay(site, data, tmp_path / "osm" / site, "model", tmp_path / "model_osm")
+    assert model["travel_time_mae_s"] <= 1.2 * osm["travel_time_mae_s"]
+
+
+@pytest.mark.slow
+def test_site_without_lane_file_goes_through_build_replay_conflicts_calibrate(tmp_path):
+    """A copy of Expressway A with no lane file (and a recording without laneIds): build
+    --from-tracks infers its lanes; replay, conflicts and calibrate run on them."""
+    text = (ROOT / "scenarios" / "expressway_a.toml").read_text(encoding="utf-8")
+    text = re.sub(r"\n\[lanes\]\n.*?\n(?=\n\[)", "\n", text, flags=re.S)
+    text = text.replace('"../networks/', f'"{ROOT}/networks/')
+    text = re.sub(r"^refine_lanes = .*\n", "", text, flags=re.M)
+    text = text.replace('sample = "samples/', f'sample = "{ROOT}/scenarios/samples/')
+    text = text.replace('name = "expressway_a"', 'name = "weave_nolanes"', 1)
+    scenario_file = tmp_path / "weave_nolanes.toml"
+    scenario_file.write_text(text, encoding="utf-8")
+    assert load_scenario(scenario_file).lanes_path is None
+    rec = tmp_path / "rec"
+    shutil.copytree(ROOT / "scenarios" / "samples" / "expressway_a" / "Trajectories",
+                    rec / "Trajectories")
+    for f in (rec / "Trajectories").glob("*.csv.gz"):  # a dataset without lane labels
+        frame = pd.read_csv(f)
+        frame["laneId"] = -1
+        frame.to_csv(f, index=False, compression="gzip")
+    out = tmp_path / "out"
+    site = str(scenario_file)
+    built = pipeline.build(pipeline.BuildJob(site=site, out=out, data=rec, from_tracks=True))
+    r = built.report
+    assert r["lanes_source"] == "inferred from tracks"
+    assert (out / "weave_nolanes" / "weave_nolanes.lanes.npy").is_file()
+    assert r["from_tracks"]["polygons"] >= 8 and r["edges"] >= 4
+    assert r["movement_connections"]["made"] >= 1
+    exact = pipeline.replay(pipeline.ReplayJob(site=site, data=rec, out=out, mode="exact")).report
+    assert exact["network"].endswith("weave_nolanes.net.xml")
+    assert exact["vehicles_lost"] == 0 and exact["position_error_p99_m"] <= 0.05
+    assert exact["vehicles_replayed"] >= 0.7 * exact["vehicles_observed"]
+    conflicts = pipeline.conflicts(pipeline.ConflictsJob(site=site, data=rec, out=out,
+                                                         bootstrap=10)).report
+    assert {"cut_in", "merge", "diverge"} <= set(conflicts["by_type"])
+    calibration = pipeline.calibrate(pipeline.CalibrateJob(
+        site=site, data=rec, out=out, min_duration=5.0, max_pairs=20, workers=1)).report
+    assert calibration["lanes_source"] in ("map-matched on the network", "inferred from tracks")
+    assert calibration["lanes"]["rows_on_lane"] > 0.3
