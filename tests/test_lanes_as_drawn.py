@@ -281,3 +281,57 @@ def test_intersection_right_turn_channels_are_edges_with_connections(intersectio
     assert len(turns) == len(tls_junction.getConnections()) == r["signal_mapping"]["links"]
     assert not {"r", "R"} & set(turns) and {"s", "l"} <= set(turns)
     assert len(r["signal_mapping"]["movements"]) == 8
+
+
+def _ramp_vehicles(scenario, fractions: dict[int, tuple[float, ...]], per_polygon: int = 24):
+    """Constructed tracks along ramp polygons, each vehicle at one fraction of the local width
+    (across the polygon's left normal, with 3 % noise), as a real recording would show them."""
+    from citysim_twin.io.lanes import site_lane_polygons
+    from citysim_twin.network.strips import strips_from_pixels
+
+    strips = {s.index: s for s in strips_from_pixels(site_lane_polygons(scenario),
+                                                       scenario.georef, sorted(fractions))}
+    rng = np.random.default_rng(3)
+    rows, tid = [], 0
+    for p, fracs in sorted(fractions.items()):
+        s = strips[p]
+        t = np.gradient(s.centre, axis=0)
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        left = np.c_[-t[:, 1], t[:, 0]]
+        for k in range(per_polygon):
+            f = fracs[k % len(fracs)] + rng.normal(0, 0.03)
+            rows += [(tid, x, y) for x, y in s.centre + ((f - 0.5) * s.widths)[:, None] * left]
+            tid += 1
+    return LaneEvidence(pd.DataFrame(rows, columns=["track_id", "x", "y"]), "constructed", False)
+
+
+@pytest.mark.slow
+def test_a_real_recording_decides_the_ramp_lanes_and_their_widths(tmp_path):
+    import sumolib
+
+    scenario = load_scenario("expressway_a")
+    # ramp 2 and 9: two lanes, vehicles at 20 % and 70 % of the width (lanes 40 % + 60 %);
+    # ramp 0: every vehicle in the middle (one lane, though the polygon is two lanes wide)
+    evidence = _ramp_vehicles(scenario, {2: (0.2, 0.7), 9: (0.2, 0.7), 0: (0.5,)})
+    built = build_site(scenario, tmp_path / "ea", lane_evidence=evidence)
+    r = built.report
+    _targets_hold(r)
+    d = {x["polygon"]: x for x in r["lane_count_decisions"]}
+    assert (d[0]["lanes"], d[0]["support"]) == (1, "trajectories")
+    assert d[11]["support"] == "width" and d[11]["trajectories"] is None  # no vehicle in it
+    net = sumolib.net.readNet(str(built.net_file))
+    after = [e["after"] for e in r["lanes"]]
+    for p in (2, 9):
+        assert (d[p]["lanes"], d[p]["support"]) == (2, "width and trajectories")
+        assert d[p]["trajectories"]["used"] and d[p]["trajectories"]["vehicles"] == 24
+        narrow, wide = sorted(d[p]["widths"])
+        assert narrow / (narrow + wide) == pytest.approx(0.4, abs=0.05)
+        lane1 = next(a for a in after if a["polygon"] == p and a.get("sub_lane") == 1)
+        for edge_id in {ln.rsplit("_", 1)[0] for ln in lane1["sumo_lanes"]}:
+            widths = sorted(ln.getWidth() for ln in net.getEdge(edge_id).getLanes())
+            assert widths[0] / sum(widths) == pytest.approx(0.4, abs=0.07), edge_id
+    # ramp 0 is one lane where its polygon is (the map's second lane stays beyond it)
+    lane0 = next(a for a in after if a["polygon"] == 0)
+    assert not any(a["polygon"] == 0 and a.get("sub_lane") for a in after)
+    inside = [ln for ln in lane0["sumo_lanes"] if ".p" in ln]
+    assert inside and all(net.getLane(ln).getEdge().getLaneNumber() == 1 for ln in inside)
