@@ -152,8 +152,8 @@ def with_demand(site: str):
 
 def turn_agreement(result, scenario, rec) -> dict:
     """Movements against the sample's ground truth (SYNTHETIC: each vehicle's true movement,
-    e.g. ``S-left``): share of the vehicles with an inferred junction movement (entry lane ≠
-    exit lane) whose turn is the true one."""
+    e.g. ``S-left``): share of the vehicles with an inferred movement whose turn is the true
+    one."""
     truth_file = rec.path / "ground_truth.json" if rec.path.is_dir() else None
     if truth_file is None or not truth_file.is_file() or scenario.kind == "freeway":
         return {}
@@ -167,8 +167,7 @@ def turn_agreement(result, scenario, rec) -> dict:
     polys = [p.reshape(-1, 2).astype(float) for p in result.polygons_px]
     X, Y = rec.georef.site_to_px(result.samples.x, result.samples.y)
     moves = movements(result.samples, lane_id_at(polys, X, Y), result.lanes)
-    pairs = [(m.turn, turn_of.get(int(t) % TRACK_ID_STRIDE)) for m in moves
-             if m.entry_lane != m.exit_lane for t in m.track_ids]
+    pairs = [(m.turn, turn_of.get(int(t) % TRACK_ID_STRIDE)) for m in moves for t in m.track_ids]
     known = [(a, b) for a, b in pairs if b is not None]
     return {"movements": len(moves),
             "turn_vehicles": len(known),

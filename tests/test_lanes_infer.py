@@ -184,8 +184,7 @@ def test_movements_through_a_crossroads():
     moves = movements(result.samples, labels, result.lanes)
     turns: dict[str, int] = {}
     for m in moves:
-        if m.entry_lane != m.exit_lane:
-            turns[m.turn] = turns.get(m.turn, 0) + m.vehicles
+        turns[m.turn] = turns.get(m.turn, 0) + m.vehicles
     assert turns.get("right", 0) == 15
     assert turns.get("through", 0) == 50
     assert sum(sum(m.counts.values()) for m in moves) == 65

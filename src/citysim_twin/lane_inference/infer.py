@@ -60,7 +60,8 @@ class LaneSettings:
     min_speed_ms: float = 1.5
     junction_cell_m: float = 2.0
     junction_coherence: float = 0.8
-    junction_window: int = 3
+    junction_window: int = 2
+    junction_grow: int = 0
     min_reference_m: float = 25.0
     strip_halfwidth_m: float = 22.0
     strip_heading_deg: float = 15.0
@@ -492,7 +493,7 @@ def infer_lanes(tracks: pd.DataFrame, *, settings: LaneSettings | None = None,
     smp = moving_samples(tracks, settings, source)
     mask = junction_mask(smp.x, smp.y, smp.theta, smp.w, cell_m=settings.junction_cell_m,
                          coherence=settings.junction_coherence,
-                         window=settings.junction_window)
+                         window=settings.junction_window, grow=settings.junction_grow)
     outside = ~mask.contains(smp.x, smp.y)
     strips = build_strips(smp, outside, settings)
     lanes: list[InferredLane] = []

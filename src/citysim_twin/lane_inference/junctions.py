@@ -50,7 +50,7 @@ def _outline(component: np.ndarray, x0: float, y0: float, cell: float) -> np.nda
 
 def junction_mask(x: np.ndarray, y: np.ndarray, theta: np.ndarray, w: np.ndarray, *,
                   cell_m: float = 2.0, coherence: float = 0.85, min_weight_m: float = 20.0,
-                  min_area_m2: float = 60.0, window: int = 3) -> JunctionMask:
+                  min_area_m2: float = 16.0, window: int = 3, grow: int = 1) -> JunctionMask:
     """The junction areas of moving samples at (x, y) [m] travelling along ``theta`` [rad] with
     weights ``w`` [m] (see the module docstring)."""
     x0 = float(np.floor(x.min() / cell_m) * cell_m) - cell_m
@@ -79,7 +79,8 @@ def junction_mask(x: np.ndarray, y: np.ndarray, theta: np.ndarray, w: np.ndarray
         areas = ndimage.sum(np.ones_like(grid, float), labels, np.arange(1, n + 1)) * cell_m**2
         for big in np.flatnonzero(areas >= min_area_m2) + 1:
             keep |= labels == big
-    keep = ndimage.binary_dilation(keep, np.ones((3, 3), bool))
+    if grow > 0:
+        keep = ndimage.binary_dilation(keep, np.ones((3, 3), bool), iterations=grow)
     labels, n_keep = ndimage.label(keep)
     for j in range(1, int(n_keep) + 1):
         polygons.append(_outline(labels == j, x0, y0, cell_m))

@@ -129,7 +129,7 @@ def movements(smp: Samples, labels: np.ndarray, lanes: list[InferredLane], *,
         delta = float(np.arctan2(np.median(np.sin(deltas)), np.median(np.cos(deltas))))
         if not np.isfinite(delta):
             delta = heads_start[x_lane] - heads_end[e_lane]
-        out.append(Movement(e_lane, x_lane, "through" if e_lane == x_lane else turn_name(delta),
+        out.append(Movement(e_lane, x_lane, turn_name(delta),
                             len(members), rep, counts,
                             [int(smp.track[leave]) for leave, _, _, _ in members]))
     return out
