@@ -151,3 +151,18 @@ def test_strict_stops_on_the_polygon_check_itself():
     df, report = read_tracks(SAMPLE_A, scenario)
     with pytest.raises(DataValidationError, match="explain only"):
         check_lane_polygons(scenario, df, report, strict=True)
+
+
+def test_a_signal_log_outside_the_folder_and_the_trajectories_folder_given(tmp_path, capsys):
+    root, truths = write_site_recording(tmp_path / "Elm", "intersection", segments=1, seed=5,
+                                       name="Elm", odd=False)
+    log = write_signal_csv(tmp_path / "logs" / "elm_timing_export.csv", seconds=20.0)  # 60 s
+    result = site_init(SiteInitJob(root / "Trajectories", "elm", signals=log, out=tmp_path))
+    s = result.scenario
+    assert s is not None and s.repo_name == "Elm" and s.signalized
+    assert main(["info", str(s.path), "--json"]) == 0
+    cov = json.loads(capsys.readouterr().out)["recording"]["stats"]["signal_coverage"]
+    first, last = int(truths[0]["frame"].min()), int(truths[0]["frame"].max())
+    assert first > 0  # the log (frames 0-1800) starts before the first vehicle is seen
+    assert cov["covered_s"] == pytest.approx((min(1800, last + 1) - first) / 30.0, abs=1e-9)
+    assert cov["segments"][0]["signal_file"] == "elm_timing_export.csv"

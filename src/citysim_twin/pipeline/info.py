@@ -136,6 +136,10 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
     if data.is_dir():
         recording = find_recording(data, scenario)
         signal_files = list(recording.signal_files)
+    if not signal_files and scenario.build.signal_log:  # the site's log, outside the folder
+        site_log = scenario.resolve(scenario.build.signal_log)
+        if site_log.is_file() and site_log.suffix == ".csv":
+            signal_files = [site_log]
     df, report = read_tracks(data, scenario, strict=strict)
     lane_check = check_lane_polygons(scenario, df, report, strict=strict)
     summary = tr.summary(df)
@@ -169,7 +173,8 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
     if recording is not None and (logs or scenario.signalized):
         spans = {}
         for seg, traj in enumerate(recording.trajectory_files):
-            sig_path = recording.signal_for(traj)
+            sig_path = (recording.signal_for(traj) if recording.signal_files
+                        else signal_files[0] if len(signal_files) == 1 else None)
             log_ = logs.get(sig_path) if sig_path is not None else None
             if sig_path is not None and log_ is not None and len(log_):
                 spans[seg] = [(sig_path.name, float(log_.start_frame.min()),

@@ -143,6 +143,7 @@ def site_init(job: SiteInitJob) -> SiteInitResult:
         raise UserInputError("--bearing needs --origin LAT,LON")
     here = target.resolve().parent
     notes = _Notes()
+    site_dir = folder.parent if folder.name == "Trajectories" else folder
 
     traj_dir, files = trajectory_files(folder)
     patterns = patterns_for(files)
@@ -174,7 +175,7 @@ def site_init(job: SiteInitJob) -> SiteInitResult:
         notes.decide("lanes.source", LANES_INFERRED, "no --lanes file: lanes are inferred from "
                      "the tracks (citysim-twin lanes infer)")
 
-    signal = signal_section(job.signals, traj_dir, folder, here, notes)
+    signal = signal_section(job.signals, traj_dir, site_dir, here, notes)
 
     latlon = scan["latlon"]
     if job.origin is not None:
@@ -193,7 +194,7 @@ def site_init(job: SiteInitJob) -> SiteInitResult:
            "anchor_px": [width / 2, height / 2], "approximate": True, "note": ""}
 
     def raw_of(geo: dict, kind: str) -> dict:
-        return scenario_tables(name=name, repo=folder.name, kind=kind, width=width,
+        return scenario_tables(name=name, repo=site_dir.resolve().name, kind=kind, width=width,
                                height=height, fps=fps, px_per_m=px_per_m, patterns=patterns,
                                recording=_rel(folder, here), lanes=lanes_entry, signal=signal,
                                geo=geo, osm=_rel(Path(job.osm), here) if job.osm else None)
