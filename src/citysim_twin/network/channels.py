@@ -3,13 +3,13 @@
 A site's ``[lanes] right_turn_channels`` polygons (an inclusive ``[first, last]`` range) are the
 corner channels that right-turning traffic takes around an island instead of crossing the
 junction. For each one, the right-turn connection whose internal lane runs through the polygon
-names the approach lane and the exit lane. The approach edge is split
-:data:`CHANNEL_DIVERGE_M` before its end (its right-turn lane ends there), the exit edge
-:data:`CHANNEL_MERGE_M` after its start, and a one-lane edge ``ch<polygon>`` joins the two new nodes along the approach
-lane's end, the old right-turn path and the exit lane's start; its connections run from the
-approach edge to the channel and from the channel to the exit edge (where it yields). Two
-netconvert passes on the net: the splits (``-e``), then the channel edges and their connections
-(``-e``, ``-x``). No SUMO library here, only netconvert.
+names the approach lane and the exit lane. The approach edge is split :data:`CHANNEL_DIVERGE_M`
+before its end (its right-turn lane ends there), the exit edge :data:`CHANNEL_MERGE_M` after its
+start, and a one-lane edge ``ch<polygon>`` joins the two new nodes along the approach lane's end,
+the old right-turn path and the exit lane's start; its connections run from the approach edge to
+the channel and from the channel to the exit edge (where it yields). Two netconvert passes on the
+net: the splits (``-e``), then the channel edges and their connections (``-e``, ``-x``). No SUMO
+library here, only netconvert.
 """
 
 from __future__ import annotations
@@ -122,6 +122,7 @@ def find_channels(net_path: Path, scenario, georef: Georeference, indices: list[
     by_from: dict[tuple[str, int], list[NetConnection]] = {}
     for c in conns:
         by_from.setdefault((c.from_edge, c.from_lane), []).append(c)
+    geometry = _edge_geometry(net_path)
     channels: list[Channel] = []
     skipped: dict[int, str] = {}
     used_edges: set[str] = set()
@@ -160,7 +161,6 @@ def find_channels(net_path: Path, scenario, georef: Georeference, indices: list[
                            _cut(b.shape, 0.0, db)])
         keep = np.r_[True, np.linalg.norm(np.diff(shape, axis=0), axis=1) > 0.05]
         n_from = len(net.edge_lanes(best.from_edge))
-        geometry = _edge_geometry(net_path)
         channels.append(Channel(
             polygon=p, edge=f"ch{p}", from_edge=best.from_edge, from_lane=best.from_lane,
             to_edge=best.to_edge, to_lane=best.to_lane, inside_fraction=best_f,
@@ -204,34 +204,34 @@ def apply_channels(net_path: Path, channels: list[Channel], work: Path, site: st
                        "--output-file", split_net.name], cwd=work, what="right-turn channel splits")
     split = read_net(split_net)
     edges, cons = ["<edges>"], ["<connections>"]
+    wanted: set[tuple[str, str, int, int]] = set()
+
+    def connect(frm: str, to: str, from_lane: int, to_lane: int) -> None:
+        wanted.add((frm, to, from_lane, to_lane))
+        cons.append(f"    <connection from={_q(frm)} to={_q(to)} "
+                    f'fromLane="{from_lane}" toLane="{to_lane}"/>')
+
+    renamed = {c.to_edge: f"{c.to_edge}.{c.edge}" for c in channels}
     for ch in channels:
         edges.append(f"    <edge id={_q(ch.edge)} from={_q(ch.edge + '.in')} "
                      f"to={_q(ch.edge + '.out')} numLanes=\"1\" priority=\"-1\" "
                      f'speed="{ch.speed:.2f}" width="{ch.width:.2f}" spreadType="center" '
                      f'shape="{_fmt(ch.shape)}"/>')
         before, after = ch.from_edge, f"{ch.from_edge}.{ch.edge}"
-        cons.append(f"    <connection from={_q(before)} to={_q(ch.edge)} "
-                    f'fromLane="{ch.from_lane}" toLane="0"/>')
-        cons += [f"    <connection from={_q(before)} to={_q(after)} "
-                 f'fromLane="{k}" toLane="{i}"/>' for i, k in enumerate(ch.lanes_kept)]
+        connect(before, ch.edge, ch.from_lane, 0)
+        for i, k in enumerate(ch.lanes_kept):
+            connect(before, after, k, i)
         # the approach's lanes into the junction keep their movements (exits renamed by splits)
-        renamed = {c.to_edge: f"{c.to_edge}.{c.edge}" for c in channels}
-        cons += [f"    <connection from={_q(after)} to={_q(renamed.get(to, to))} "
-                 f'fromLane="{ch.lanes_kept.index(k)}" toLane="{lane}"/>'
-                 for k, to, lane in ch.onward]
-        exit_before = f"{ch.to_edge}.{ch.edge}"
-        n_exit = len(split.edge_lanes(ch.to_edge))
-        cons.append(f"    <connection from={_q(ch.edge)} to={_q(ch.to_edge)} "
-                    f'fromLane="0" toLane="{ch.to_lane}"/>')
-        cons += [f"    <connection from={_q(exit_before)} to={_q(ch.to_edge)} "
-                 f'fromLane="{k}" toLane="{k}"/>' for k in range(n_exit)]
+        for k, to, lane in ch.onward:
+            connect(after, renamed.get(to, to), ch.lanes_kept.index(k), lane)
+        connect(ch.edge, ch.to_edge, 0, ch.to_lane)
+        for k in range(len(split.edge_lanes(ch.to_edge))):
+            connect(renamed[ch.to_edge], ch.to_edge, k, k)
     edges.append("</edges>")
     # the split pass guessed connections for the new pieces: drop those not wanted
-    wanted = {tuple(etree.fromstring(c.strip()).get(k) for k in ("from", "to", "fromLane", "toLane"))
-              for c in cons[1:]}
     touched = {w[0] for w in wanted}
     for c in read_connections(split_net):
-        key = (c.from_edge, c.to_edge, str(c.from_lane), str(c.to_lane))
+        key = (c.from_edge, c.to_edge, c.from_lane, c.to_lane)
         if c.from_edge in touched and key not in wanted:
             cons.append(f"    <delete from={_q(c.from_edge)} to={_q(c.to_edge)} "
                         f'fromLane="{c.from_lane}" toLane="{c.to_lane}"/>')
