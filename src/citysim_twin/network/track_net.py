@@ -433,7 +433,7 @@ def branch_shapes(branches: list[dict], movements: list[Movement]
                   ) -> dict[ShapeKey, tuple[int, np.ndarray]]:
     """The connection of each laid branch (``plain_net`` facts) shaped by the path of the
     busiest movement into (an off-ramp) or out of (an on-ramp) its polygon."""
-    out: dict[ShapeKey, np.ndarray] = {}
+    out: dict[ShapeKey, tuple[int, np.ndarray]] = {}
     for b in branches:
         mine = [m for m in movements
                 if (m.exit if b["kind"] == "off" else m.entry) == b["polygon"]]
@@ -669,7 +669,9 @@ def movement_check(net_path: Path, movements: list[Movement], strips: dict[int, 
                     todo.append(nxt)
         return False
 
-    made, missing, exact = [], [], 0
+    made: list[dict] = []
+    missing: list[dict] = []
+    exact = 0
     for m in movements:
         a, b = sumo_lane(m, False), sumo_lane(m, True)
         ok = a is not None and b is not None and reachable(a, b)
