@@ -259,7 +259,8 @@ def citysim_columns(truth: pd.DataFrame, place: Place, *, latlon: bool = True,
 def write_site_recording(root: str | Path, kind: str = "intersection", *, name: str = "OakSt",
                          place: Place | None = None, segments: int = 2, vehicles: int = 30,
                          seconds: float = 90.0, seed: int = 0, latlon: bool = True,
-                         odd: bool = True, suffix: str = ".csv") -> tuple[Path, list[pd.DataFrame]]:
+                         odd: bool = True, suffix: str = ".csv", noise_m: float = 0.1
+                         ) -> tuple[Path, list[pd.DataFrame]]:
     """``root/Trajectories/<name>-NN<suffix>`` (frame-major rows, as CitySim files are) and the
     per-segment truth tables."""
     place = place or Place()
@@ -268,7 +269,8 @@ def write_site_recording(root: str | Path, kind: str = "intersection", *, name: 
     traj.mkdir(parents=True, exist_ok=True)
     truths = []
     for i in range(1, segments + 1):
-        truth = make_rows(kind, place, vehicles=vehicles, seconds=seconds, seed=seed + i, odd=odd)
+        truth = make_rows(kind, place, vehicles=vehicles, seconds=seconds, seed=seed + i, odd=odd,
+                          noise_m=noise_m)
         df = citysim_columns(truth, place, latlon=latlon)
         df = df.sort_values(["frameNum", "carId"], kind="stable").reset_index(drop=True)
         if odd and i == 1:

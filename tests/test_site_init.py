@@ -252,3 +252,13 @@ def _pixel_of_origin(folder: Path) -> tuple[float, float]:
     ax = np.polyfit(src["x_m"], out["carCenterX"], 1)
     ay = np.polyfit(src["y_m"], out["carCenterY"], 1)
     return float(ax[1]), float(ay[1])
+
+
+@pytest.mark.parametrize("kind", ["intersection", "freeway", "roundabout"])
+def test_the_kind_survives_half_a_metre_of_position_noise(kind, tmp_path):
+    """5x CitySim's stated 10 cm: the turning is summed on smoothed, resampled paths."""
+    place = PASADENA if kind == "freeway" else Place()
+    root, _ = write_site_recording(tmp_path / "N", kind, place=place, segments=1, vehicles=20,
+                                   seed=9, noise_m=0.5)
+    result = site_init(SiteInitJob(root, "n", out=tmp_path))
+    assert result.report["kind"] == kind, result.report["kind_evidence"]

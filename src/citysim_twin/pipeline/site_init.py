@@ -80,6 +80,8 @@ MOVING_MS = 1.0
 """Rows slower than this [m/s] (parked, queued) are left out: their jitter is no turning."""
 SAMPLE_S = 0.5
 """One row per this many seconds of a vehicle is used."""
+SMOOTH_S = 1.0
+"""Window of the centred moving mean of positions before the turning is summed [s]."""
 MIN_TRAVEL_M = 25.0
 """Vehicles that travel less are not used (parked, or barely seen)."""
 STRAIGHT_DEG, TURN_DEG, CIRCLE_DEG = 30.0, 55.0, 150.0
@@ -452,19 +454,29 @@ def classify_kind(tracks: pd.DataFrame, polygons: list[np.ndarray] | None = None
                   ) -> tuple[str | None, dict]:
     """``"freeway"``, ``"intersection"``, ``"roundabout"`` or None (undecided), and the figures.
 
-    Per vehicle that travels ≥ :data:`MIN_TRAVEL_M` (rows faster than :data:`MOVING_MS`, one per
-    :data:`SAMPLE_S`), its path resampled every :data:`STEP_M`
-    metres gives the total turning T (sum of |direction changes|): ≥ 25 % of vehicles above
-    :data:`CIRCLE_DEG` → roundabout; one travel axis (doubled-angle resultant ≥ 0.8) with < 10 %
-    of vehicles turning (T ≥ :data:`TURN_DEG`) → freeway; ≥ 5 % turning, or two crossing axes
-    (quadrupled-angle resultant ≥ 0.5) → intersection. The lane polygons' axes (with a lane
-    file) are reported and break a tie between freeway and intersection.
+    Per vehicle that travels >= :data:`MIN_TRAVEL_M` (rows faster than :data:`MOVING_MS`,
+    positions smoothed over :data:`SMOOTH_S`, one row per :data:`SAMPLE_S`), the path
+    resampled every :data:`STEP_M` metres gives the total turning T (the sum of |direction
+    changes|). At least 25 % of vehicles above :data:`CIRCLE_DEG`: roundabout. One travel axis
+    (doubled-angle resultant >= 0.8) with < 10 % of vehicles turning (T >= :data:`TURN_DEG`):
+    freeway. At least 5 % turning, or two crossing axes (quadrupled-angle resultant >= 0.5):
+    intersection. The lane polygons' axes (with a lane file) are reported and break a tie.
     """
     totals, angles = [], []
     moving = tracks[tracks["speed"] > MOVING_MS]
     for _, g in moving.groupby("track_id", sort=False):
-        _, first = np.unique(np.floor(g["t"].to_numpy() / SAMPLE_S), return_index=True)
-        pts = g[["x", "y"]].to_numpy()[np.sort(first)]  # one row per SAMPLE_S: no jitter sum
+        t = g["t"].to_numpy()
+        rows_per_window = max(1, int(round(SMOOTH_S / max(float(np.median(np.diff(t))), 1e-3)))
+                              if len(t) > 1 else 1)
+        xy = g[["x", "y"]].to_numpy()
+        if len(xy) > rows_per_window > 1:  # centred moving mean: measurement noise / sqrt(n)
+            kernel = np.ones(rows_per_window) / rows_per_window
+            pad = rows_per_window // 2
+            padded = np.pad(xy, ((pad, rows_per_window - 1 - pad), (0, 0)), mode="edge")
+            xy = np.c_[np.convolve(padded[:, 0], kernel, "valid"),
+                       np.convolve(padded[:, 1], kernel, "valid")]
+        _, first = np.unique(np.floor(t / SAMPLE_S), return_index=True)
+        pts = xy[np.sort(first)]  # one row per SAMPLE_S: no jitter sum
         seg = np.hypot(*np.diff(pts, axis=0).T) if len(pts) > 1 else np.zeros(0)
         s = np.r_[0, np.cumsum(seg)]
         if s[-1] < MIN_TRAVEL_M:
