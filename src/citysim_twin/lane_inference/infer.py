@@ -17,7 +17,8 @@
    profile (bins of ``bin_m``) is smoothed and its peaks taken (at least ``min_vehicles`` vehicles'
    worth, at least ``min_lane_spacing_m`` apart), each refined to the weighted mean of the samples
    within ± 1 m. Peaks are linked along ``s`` into lanes (at most ``max_step_m`` sideways from one
-   station to the next); a lane's width is the median spacing to
+   station to the next), cut where their traffic steps by ``traffic_step`` or more (most of it
+   turning off into a junction, or a junction's traffic joining); a lane's width is the median spacing to
    its neighbouring lanes' peaks (both sides averaged), its centre-line the smoothed peak offsets
    carried back to the plane.
 5. **Clean-up.** Lane pieces that continue one another across strips are joined, lanes that
@@ -72,6 +73,7 @@ class LaneSettings:
     min_vehicles: int = 3
     min_lane_length_m: float = 15.0
     max_step_m: float = 1.5
+    traffic_step: float = 2.5
     default_width_m: float = 3.6
 
     def describe(self) -> dict:
@@ -313,6 +315,40 @@ class _Track:
     stations: list[int] = field(default_factory=list)
     d: list[float] = field(default_factory=list)
     widths: list[float] = field(default_factory=list)
+    heights: list[float] = field(default_factory=list)
+
+
+def _split_at_steps(tr: _Track, ratio: float, window: int = 3) -> list[_Track]:
+    """Cut a linked lane where its traffic steps by more than ``ratio`` (mean peak height of
+    the ``window`` stations before vs after): where most of it turns off into a junction, or
+    where a junction's traffic joins it. Gradual changes (weaving, lane drops) are kept."""
+    h = np.asarray(tr.heights, float)
+    n = len(h)
+    if n < 2 * window + 1:
+        return [tr]
+    cuts = []
+    last = 0
+    k = window
+    while k <= n - window:
+        before = h[k - window:k].mean()
+        after = h[k:k + window].mean()
+        step = max(before, after) / max(min(before, after), 1e-9)
+        if step >= ratio and k - last >= window:
+            # the exact cut: the largest single step near k
+            j = k - window + 1 + int(np.argmax(np.abs(np.diff(np.log(
+                np.maximum(h[k - window:k + window], 1e-9))))))
+            cuts.append(j)
+            last = j
+            k = j + window
+            continue
+        k += 1
+    if not cuts:
+        return [tr]
+    out = []
+    bounds = [0, *cuts, n]
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        out.append(_Track(tr.stations[a:b], tr.d[a:b], tr.widths[a:b], tr.heights[a:b]))
+    return out
 
 
 def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
@@ -349,6 +385,7 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
     done: list[_Track] = []
     for k, peaks in enumerate(peaks_at):
         ds = [p[0] for p in peaks]
+        hs = [p[1] for p in peaks]
         widths = []
         for j, dj in enumerate(ds):
             sp = [abs(ds[i] - dj) for i in (j - 1, j + 1) if 0 <= i < len(ds)]
@@ -366,14 +403,17 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
             active[ti].stations.append(k)
             active[ti].d.append(ds[j])
             active[ti].widths.append(widths[j])
+            active[ti].heights.append(hs[j])
         for j, dj in enumerate(ds):
             if j not in used:
-                active.append(_Track([k], [dj], [widths[j]]))
+                active.append(_Track([k], [dj], [widths[j]], [hs[j]]))
         still: list[_Track] = []
         for tr in active:
             (still if k - tr.stations[-1] <= 2 else done).append(tr)
         active = still
     done += active
+    if settings.traffic_step > 0:
+        done = [piece for tr in done for piece in _split_at_steps(tr, settings.traffic_step)]
     lanes = []
     for tr in done:
         if len(tr.stations) < 2:
