@@ -335,3 +335,31 @@ def test_a_real_recording_decides_the_ramp_lanes_and_their_widths(tmp_path):
     assert not any(a["polygon"] == 0 and a.get("sub_lane") for a in after)
     inside = [ln for ln in lane0["sumo_lanes"] if ".p" in ln]
     assert inside and all(net.getLane(ln).getEdge().getLaneNumber() == 1 for ln in inside)
+
+
+@pytest.mark.slow
+def test_a_map_with_one_lane_ramps_gets_two_where_the_polygons_are_two_lanes_wide(tmp_path):
+    import sumolib
+
+    from citysim_twin.paths import networks_dir
+
+    # the reconstruction with every ramp tagged lanes=1, as a plain OSM extract might map them
+    text = (networks_dir() / "expressway_a" / "expressway_a.reconstruction.osm").read_text()
+    assert text.count('<tag k="lanes" v="2"/>') == 4
+    osm = tmp_path / "one_lane_ramps.osm"
+    osm.write_text(text.replace('<tag k="lanes" v="2"/>', '<tag k="lanes" v="1"/>'))
+    built = build_site(load_scenario("expressway_a"), tmp_path / "ea", osm=osm)
+    r = built.report
+    _targets_hold(r)
+    changes = r["lane_patch"]["lane_count_changes"]
+    # only the four ramp edges change (the main line keeps its count), each 1 -> 2 -> 1 lanes
+    assert sorted(c["polygons"][0] for c in changes) == [0, 2, 9, 11]
+    net = sumolib.net.readNet(str(built.net_file))
+    for c in changes:
+        assert (c["mapped_lanes"], c["measured_lanes"]) == (1, 2)
+        assert [len(s["lanes"]) for s in c["pocket_splits"]] == [1, 2, 1]
+        assert c["polygons"][1] == c["polygons"][0] + SUB_LANE_STRIDE
+        two = net.getEdge(f"{c['edge']}.p1")
+        assert two.getLaneNumber() == 2 and 25.0 < two.getLength() < 50.0
+    assert sorted(e.getLaneNumber() for e in net.getEdges() if e.getLaneNumber() >= 3) == \
+        [3, 3, 3, 3, 4, 4]  # main lines untouched: 3 lanes, 4 along each weave

@@ -32,6 +32,10 @@ from citysim_twin.network.strips import SUB_LANE_STRIDE
 COUNT_RADIUS_M = 5.0
 """A polygon sample belongs to an edge when a lane of it (same direction) is this close [m]."""
 MIN_SAMPLES = 3
+MIN_SHARE = 0.15
+MIN_STRETCH_M = 20.0
+"""A polygon counts on an edge when at least :data:`MIN_SAMPLES` of its centre-line samples are
+nearest that edge's lanes, and they are at least this share of its samples or span this far [m]."""
 POCKET_SPLIT_M = 40.0
 """An edge reaching this far beyond its polygons keeps its mapped count out there [m]."""
 POCKET_MARGIN_M = 10.0
@@ -88,7 +92,9 @@ def lane_count_changes(strips, directions, net: NetSummary, georef: Georeference
             owner[better] = lane.edge
         for edge in set(owner[owner != ""]):
             mask = owner == edge
-            if mask.sum() >= MIN_SAMPLES:
+            # a polygon's end reaching past a junction onto the next edge does not count there
+            if mask.sum() >= MIN_SAMPLES and (mask.mean() >= MIN_SHARE
+                                              or np.ptp(centre[mask] @ want) >= MIN_STRETCH_M):
                 per_edge.setdefault(edge, {})[s.index] = centre[mask]
     for by_strip in per_edge.values():  # a polygon's further lanes count where its lane 0 does
         for i in [i for i in by_strip if i >= SUB_LANE_STRIDE and i % SUB_LANE_STRIDE not in by_strip]:
