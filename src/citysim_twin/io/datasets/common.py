@@ -240,7 +240,8 @@ def read_columns(path: Path, columns: dict[str, str], *, optional: dict[str, str
     if dupes:
         raise DataValidationError([Problem(source, f"duplicate column(s) {', '.join(dupes)}")])
     wanted = {**columns, **{k: v for k, v in optional.items() if k in header}}
-    types = {k: pa.string() if v == "string" else pa.type_for_alias(v) for k, v in wanted.items()}
+    types = {k: pa.dictionary(pa.int32(), pa.string()) if v == "string" else pa.type_for_alias(v)
+             for k, v in wanted.items()}
     try:
         table = pacsv.read_csv(
             path,
@@ -252,13 +253,15 @@ def read_columns(path: Path, columns: dict[str, str], *, optional: dict[str, str
     except pa.ArrowInvalid as exc:
         raise DataValidationError([Problem(source, f"unreadable value: {exc}")]) from None
     out: dict[str, Any] = {}
+    if any(v == "string" for v in wanted.values()):
+        table = table.unify_dictionaries()
     for name in wanted:
         col = table.column(name)
         if wanted[name] == "string":
-            enc = col.dictionary_encode().combine_chunks()
+            enc = col.combine_chunks() if col.num_chunks else pa.array([], col.type)
             out[name] = pd.Categorical.from_codes(
                 enc.indices.fill_null(-1).to_numpy(zero_copy_only=False).astype(np.int64),
-                categories=pd.Index(enc.dictionary.to_pylist(), dtype=object))
+                categories=pd.Index([str(v) for v in enc.dictionary.to_pylist()], dtype=object))
         elif col.null_count:
             out[name] = col.to_numpy(zero_copy_only=False).astype(np.float64)
         else:
