@@ -464,27 +464,15 @@ def classify_kind(tracks: pd.DataFrame, polygons: list[np.ndarray] | None = None
     """
     totals, angles = [], []
     moving = tracks[tracks["speed"] > MOVING_MS]
-    for _, g in moving.groupby("track_id", sort=False):
-        t = g["t"].to_numpy()
-        rows_per_window = max(1, int(round(SMOOTH_S / max(float(np.median(np.diff(t))), 1e-3)))
-                              if len(t) > 1 else 1)
-        xy = g[["x", "y"]].to_numpy()
-        if len(xy) > rows_per_window > 1:  # centred moving mean: measurement noise / sqrt(n)
-            kernel = np.ones(rows_per_window) / rows_per_window
-            pad = rows_per_window // 2
-            padded = np.pad(xy, ((pad, rows_per_window - 1 - pad), (0, 0)), mode="edge")
-            xy = np.c_[np.convolve(padded[:, 0], kernel, "valid"),
-                       np.convolve(padded[:, 1], kernel, "valid")]
-        _, first = np.unique(np.floor(t / SAMPLE_S), return_index=True)
-        pts = xy[np.sort(first)]  # one row per SAMPLE_S: no jitter sum
-        seg = np.hypot(*np.diff(pts, axis=0).T) if len(pts) > 1 else np.zeros(0)
-        s = np.r_[0, np.cumsum(seg)]
-        if s[-1] < MIN_TRAVEL_M:
-            continue
-        grid = np.arange(0, s[-1], STEP_M)
-        px, py = np.interp(grid, s, pts[:, 0]), np.interp(grid, s, pts[:, 1])
-        theta = np.arctan2(np.diff(py), np.diff(px))
-        if len(theta) < 2:
+    order = np.lexsort((moving["t"].to_numpy(), moving["track_id"].to_numpy()))
+    ids = moving["track_id"].to_numpy()[order]
+    t_all = moving["t"].to_numpy()[order]
+    xy_all = np.c_[moving["x"].to_numpy()[order], moving["y"].to_numpy()[order]]
+    bounds = np.r_[0, np.flatnonzero(ids[1:] != ids[:-1]) + 1, len(ids)]
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        t, xy = t_all[a:b], xy_all[a:b]
+        theta = _path_directions(t, xy)
+        if theta is None:
             continue
         angles.append(theta)
         totals.append(float(np.degrees(np.abs(np.diff(np.unwrap(theta))).sum())))
@@ -525,6 +513,31 @@ def classify_kind(tracks: pd.DataFrame, polygons: list[np.ndarray] | None = None
     ev["reason"] = (f"axis resultants {r2:.2f} / {r4:.2f}, {turning:.0%} turning: no clear "
                     "pattern")
     return None, ev
+
+
+def _path_directions(t: np.ndarray, xy: np.ndarray) -> np.ndarray | None:
+    """Directions [rad] of one vehicle's path every STEP_M metres (positions smoothed over
+    SMOOTH_S, one row per SAMPLE_S); None when it travels less than MIN_TRAVEL_M."""
+    if len(t) < 2:
+        return None
+    window = max(1, int(round(SMOOTH_S / max(float(np.median(np.diff(t))), 1e-3))))
+    if len(xy) > window > 1:  # centred moving mean: measurement noise / sqrt(window)
+        kernel = np.ones(window) / window
+        pad = window // 2
+        padded = np.pad(xy, ((pad, window - 1 - pad), (0, 0)), mode="edge")
+        xy = np.c_[np.convolve(padded[:, 0], kernel, "valid"),
+                   np.convolve(padded[:, 1], kernel, "valid")]
+    _, first = np.unique(np.floor(t / SAMPLE_S), return_index=True)
+    pts = xy[np.sort(first)]  # one row per SAMPLE_S: no jitter sum
+    if len(pts) < 2:
+        return None
+    s = np.r_[0, np.cumsum(np.hypot(*np.diff(pts, axis=0).T))]
+    if s[-1] < MIN_TRAVEL_M:
+        return None
+    grid = np.arange(0, s[-1], STEP_M)
+    px, py = np.interp(grid, s, pts[:, 0]), np.interp(grid, s, pts[:, 1])
+    theta = np.arctan2(np.diff(py), np.diff(px))
+    return theta if len(theta) >= 2 else None
 
 
 def _lane_axis_resultant(polygons: list[np.ndarray]) -> float | None:
