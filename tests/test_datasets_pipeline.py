@@ -175,3 +175,26 @@ def test_format_option_names_the_reader(folders, capsys):
     assert main(["info", str(folders["sind"]), "--format", "sind", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["site"]["name"].startswith("sind_")
     assert main(["info", "--format", "ngsim", str(folders["ngsim"])]) == 0
+
+
+@pytest.mark.slow
+def test_no_map_lanes_inferred_from_the_tracks(tmp_path):
+    """NGSIM Lankershim (an arterial: no map, no straight Lane_ID bands): `build --from-tracks`
+    infers the lanes and lays the network from them; replay and conflicts then run on it."""
+    truth = fx.intersection_truth(duration_s=120.0, fps=10.0, seed=21)
+    src = tmp_path / "lankershim.csv"
+    fx.write_ngsim(src, truth, location="lankershim")
+    site = dataset_site(src)
+    assert site.scenario.kind == "intersection" and site.scenario.lanes_path is None
+    out = tmp_path / "out"
+    assert main(["build", str(src), "--from-tracks", "--out", str(out)]) == 0
+    name = site.scenario.name
+    build = _report(out, name, "build_report.json")
+    assert build.get("lanes_source") == "inferred from tracks"
+    assert main(["replay", str(src), "--mode", "exact", "--out", str(out), "--step-frames",
+                 "1"]) == 0
+    rep = _report(out, name, "replay_report.json")
+    assert rep["vehicles_replayed"] == rep["vehicles_observed"] == truth.loc[
+        ~truth["vclass"].isin(["pedestrian", "bicycle"]), "id"].nunique()
+    assert rep["targets"]["met"]
+    assert main(["conflicts", str(src), "--out", str(out)]) == 0

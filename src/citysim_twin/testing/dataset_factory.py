@@ -518,8 +518,8 @@ def write_ngsim(path: Path, truth: pd.DataFrame, *, location: str = "us-101",
     −y (lateral to the right), both of the **front centre**, in feet; Global_X/Y by a fixed
     rotation + offset into the state plane; v_Vel ft/s; ``duplicates`` exact duplicate rows (as
     in the combined release). Returns the truth in the reader's local frame (x = Local_X,
-    y = Local_Y, metres, box centre)."""
-    d = truth.copy()
+    y = Local_Y, metres, box centre). NGSIM has no pedestrians or bicycles: they are left out."""
+    d = truth[~truth["vclass"].isin(["pedestrian", "bicycle"])].copy()
     # truth frame → NGSIM local: rotate +90° (travel +x → +y)
     lx, ly = -d["y"].to_numpy(), d["x"].to_numpy()
     h = d["heading"].to_numpy() + math.pi / 2
