@@ -10,7 +10,7 @@ detected or named), then materialises a site folder (in ``<cache>/datasets/<name
   (x_min − margin, y_max + margin): site metres = local metres shifted, y up — the lane
   polygons live in it, and the official laneId rule labels every row;
 * **lanes**: the dataset's Lanelet2 map (vehicle lanelets → polygons), highD's lane markings
-  (one rectangle per lane), else none (lane inference: ``citysim-twin lanes infer``);
+  (one rectangle per lane), else none (``build --from-tracks`` infers them from the tracks);
 * the **georeference** from the dataset's own (inD/rounD/exiD: UTM origin; NGSIM: state plane
   fitted from Local→Global) through pyproj: the frame centre's lat/lon and the compass bearing
   of local +x; without one, a placeholder at (0°, 0°) labelled so;
@@ -176,7 +176,7 @@ def lane_polygons_local(rec: DatasetRecording
             polys.append(np.array([[s.x_min, s.y_high], [s.x_max, s.y_high],
                                    [s.x_max, s.y_low], [s.x_min, s.y_low]], np.float64))
         return polys, "lane markings of the recording meta", list(range(len(polys))), []
-    return [], "none (no map in the dataset; see `citysim-twin lanes infer`)", [], []
+    return [], "none (no map in the dataset; `build --from-tracks` infers them)", [], []
 
 
 def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) -> dict:
