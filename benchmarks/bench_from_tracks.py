@@ -10,8 +10,8 @@ into the cache on first use):
 * fidelity — ``replay --mode exact`` on the from-tracks network: box-centre p99 ≤ 0.05 m, lane
   agreement ≥ 99.5 %, 0 vehicles lost (the exact-replay targets of
   :data:`citysim_twin.replay.run.EXACT_TARGETS`), and vehicles the map matching could not
-  route; ``replay --mode model`` on both networks: travel-time MAE of the from-tracks network
-  ≤ 1.2 × the OSM network's.
+  route (the same on the OSM network, for comparison); ``replay --mode model`` on both
+  networks: travel-time MAE of the from-tracks network ≤ 1.2 × the OSM network's.
 
 Prints JSON; exits 1 when a target is missed.
 Usage: ``python benchmarks/bench_from_tracks.py [--repeats 5] [--site SITE ...] [--data DIR]``.
@@ -64,6 +64,7 @@ def measure(site: str, data: Path, work: Path, repeats: int, bench: Bench) -> tu
         return pipeline.replay(job).report
 
     exact = replay(ft_out / site, "exact")
+    exact_osm = replay(osm_out / site, "exact")
     model_ft = replay(ft_out / site, "model")["travel_time_mae_s"]
     model_osm = replay(osm_out / site, "model")["travel_time_mae_s"]
     ratio = model_ft / model_osm if model_ft is not None and model_osm else None
@@ -73,6 +74,7 @@ def measure(site: str, data: Path, work: Path, repeats: int, bench: Bench) -> tu
            and ratio is not None and ratio <= MAE_RATIO_TARGET
            and median_build <= BUILD_TARGET_S)
     result |= {"build_report": built, "exact": {k: exact.get(k) for k in EXACT_KEYS},
+               "exact_osm": {k: exact_osm.get(k) for k in EXACT_KEYS},
                "model_travel_time_mae_s": {"from_tracks": model_ft, "osm": model_osm,
                                            "ratio": ratio, "target_ratio": MAE_RATIO_TARGET},
                "build_median_s": median_build, "build_target_s": BUILD_TARGET_S,
