@@ -654,19 +654,21 @@ def movement_check(net_path: Path, movements: list[Movement], strips: dict[int, 
         return None
 
     def reachable(a: str, b: str) -> bool:
-        if lane_level:  # a connection from the entry lane into the exit lane's edge
-            edge = b.rsplit("_", 1)[0]
-            return any(n.rsplit("_", 1)[0] == edge for n in succ.get(a, set()))
+        """Through connections (and, not ``lane_level``, lane changes) from lane ``a`` to lane
+        ``b`` (``lane_level``: into ``b``'s edge, on any of its lanes)."""
+        goal_edge = b.rsplit("_", 1)[0]
         seen, todo = {a}, [a]
         while todo:
             lane = todo.pop()
-            if lane == b:
-                return True
             edge = lane.rsplit("_", 1)[0]
-            for nxt in succ.get(lane, set()) | set(by_edge.get(edge, [])):
-                if nxt not in seen:
-                    seen.add(nxt)
-                    todo.append(nxt)
+            if lane == b or (lane_level and edge == goal_edge and lane != a):
+                return True
+            nxt = set(succ.get(lane, set()))
+            if not lane_level:
+                nxt |= set(by_edge.get(edge, []))
+            for n in nxt - seen:
+                seen.add(n)
+                todo.append(n)
         return False
 
     made: list[dict] = []
@@ -681,7 +683,7 @@ def movement_check(net_path: Path, movements: list[Movement], strips: dict[int, 
     out = {"observed": len(movements), "made": len(made),
            "vehicles_observed": vehicles,
            "vehicles_made": sum(m["vehicles"] for m in made),
-           "how": "a connection from the entry lane into the exit lane's edge" if lane_level
+           "how": "connections from the entry lane into the exit lane's edge" if lane_level
            else "connections and lane changes from the entry lane to the exit lane",
            "missing": missing}
     if lane_level:  # lane pairs of vehicles changing lanes inside the junction are not built
