@@ -76,8 +76,9 @@ def read_sind(path: Path) -> DatasetRecording:
         files.append(pfile)
     cols = concat_parts(parts)
     ts = cols["ts"]
-    steps = np.diff(np.unique(ts))
-    step_ms = float(np.median(steps)) if len(steps) else 100.0
+    ids = cols["car_id"]
+    steps = np.diff(ts)[(ids[1:] == ids[:-1]) & (np.diff(ts) > 0)] if len(ts) > 1 else ts[:0]
+    step_ms = float(np.median(steps)) if len(steps) else 100.0  # within tracks, in time order
     fps = 1000.0 / step_ms
     frame = np.rint((ts - ts.min()) / step_ms).astype(np.int64) if len(ts) else ts
     tracks = assemble(frame=frame, car_id=cols["car_id"], x=cols["x"], y=cols["y"],
