@@ -21,7 +21,8 @@
    turning off into a junction, or a junction's traffic joining); a lane's width is the median spacing to
    its neighbouring lanes' peaks (both sides averaged), its centre-line the smoothed peak offsets
    carried back to the plane.
-5. **Clean-up.** Lane pieces that continue one another across strips are joined, lanes that
+5. **Clean-up.** Lane pieces of two strips that continue one another (end to start, or
+   overlapping by up to three stations, within 1.5 m sideways) are joined, lanes that
    duplicate another are dropped, lanes shorter than ``min_lane_length_m`` are dropped; lanes
    without a neighbour take the median width of those with one.
 """
@@ -71,7 +72,7 @@ class LaneSettings:
     min_lane_spacing_m: float = 2.4
     max_lane_spacing_m: float = 5.2
     min_vehicles: int = 3
-    min_lane_length_m: float = 15.0
+    min_lane_length_m: float = 12.0
     max_step_m: float = 1.5
     traffic_step: float = 2.5
     default_width_m: float = 3.6
@@ -448,36 +449,66 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
     return lanes
 
 
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = float(np.hypot(v[0], v[1]))
+    return v / n if n > 0 else np.array([1.0, 0.0])
+
+
+def _continuation(a: InferredLane, b: InferredLane, settings: LaneSettings) -> np.ndarray | None:
+    """The joined centre-line when ``b`` continues ``a``: ``b`` starts near ``a``'s end (up to
+    three stations after it, or overlapping its last ``3 * station_m``), within 1.5 m sideways,
+    travelling the same way, and reaches beyond it; None otherwise."""
+    ca, cb = a.centreline_m, b.centreline_m
+    if len(ca) < 2 or len(cb) < 2:
+        return None
+    end = ca[-1]
+    ta = _unit(ca[-1] - ca[max(0, len(ca) - 6)])  # over the last / first 5 m
+    tb = _unit(cb[min(5, len(cb) - 1)] - cb[0])
+    if float(ta @ tb) < np.cos(np.radians(15)):
+        return None
+    reach = 3 * settings.station_m
+    gap = cb[0] - end
+    along = float(gap @ ta)
+    if along < -reach or along > reach or float((cb[-1] - end) @ ta) <= 0:
+        return None
+    if along >= 0:
+        lateral = abs(float(gap @ np.array([-ta[1], ta[0]])))
+        if lateral > 1.5:
+            return None
+        return resample(np.vstack([ca, cb]), 1.0)
+    # overlap: b's start beside a's tail, a's end beside b's head
+    da, ia = cKDTree(ca).query(cb[0])
+    db, _ = cKDTree(cb).query(end)
+    if da > 1.5 or db > 1.5:
+        return None
+    keep_b = cb[(cb - ca[int(ia)]) @ ta > 0]
+    joined = np.vstack([ca[:int(ia) + 1], keep_b])
+    return resample(smooth(resample(joined, 1.0), 3.0), 1.0)
+
+
 def _join(lanes: list[InferredLane], settings: LaneSettings) -> list[InferredLane]:
-    """Join lane pieces that continue one another (end of one near the start of the other)."""
+    """Join lane pieces of different strips that continue one another (:func:`_continuation`):
+    a lane cut where one strip's reference ends and another's begins."""
     changed = True
     while changed:
         changed = False
         for i, a in enumerate(lanes):
-            end = a.centreline_m[-1]
-            ta = tangents(a.centreline_m)[-1]
             for j, b in enumerate(lanes):
-                if i == j:
+                if i == j or a.strip == b.strip:  # a strip's own pieces end for a reason
                     continue
-                start = b.centreline_m[0]
-                tb = tangents(b.centreline_m)[0]
-                gap = start - end
-                along = float(gap @ ta)
-                lateral = abs(float(gap @ np.array([-ta[1], ta[0]])))
-                if (-2.0 <= along <= 3 * settings.station_m and lateral <= 1.0
-                        and float(ta @ tb) >= np.cos(np.radians(15))):
-                    keep_b = b.centreline_m[(b.centreline_m - end) @ ta > 0]
-                    centre = resample(np.vstack([a.centreline_m, keep_b]), 1.0)
-                    la, lb = a.length_m, b.length_m
-                    wa = a.width_m if np.isfinite(a.width_m) else b.width_m
-                    wb = b.width_m if np.isfinite(b.width_m) else a.width_m
-                    width = (wa * la + wb * lb) / (la + lb) if np.isfinite(wa) else np.nan
-                    lanes[i] = InferredLane(centre, float(width), mean_heading(centre),
-                                            float(arc_length(centre)[-1]), strip=a.strip,
-                                            spacings=np.r_[a.spacings, b.spacings])
-                    del lanes[j]
-                    changed = True
-                    break
+                centre = _continuation(a, b, settings)
+                if centre is None:
+                    continue
+                la, lb = a.length_m, b.length_m
+                wa = a.width_m if np.isfinite(a.width_m) else b.width_m
+                wb = b.width_m if np.isfinite(b.width_m) else a.width_m
+                width = (wa * la + wb * lb) / (la + lb) if np.isfinite(wa) else np.nan
+                lanes[i] = InferredLane(centre, float(width), mean_heading(centre),
+                                        float(arc_length(centre)[-1]), strip=a.strip,
+                                        spacings=np.r_[a.spacings, b.spacings])
+                del lanes[j]
+                changed = True
+                break
             if changed:
                 break
     return lanes
