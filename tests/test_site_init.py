@@ -262,3 +262,15 @@ def test_the_kind_survives_half_a_metre_of_position_noise(kind, tmp_path):
                                    seed=9, noise_m=0.5)
     result = site_init(SiteInitJob(root, "n", out=tmp_path))
     assert result.report["kind"] == kind, result.report["kind_evidence"]
+
+
+def test_files_of_two_scales_mixed_are_reported(tmp_path):
+    root, _ = write_site_recording(tmp_path / "Mix", "intersection", segments=1, seed=1,
+                                   name="Mix", odd=False)
+    other, _ = write_site_recording(tmp_path / "Other", "intersection", segments=1, seed=2,
+                                    name="Mix", odd=False, place=Place(px_per_m=25.0))
+    (other / "Trajectories" / "Mix-01.csv").rename(root / "Trajectories" / "Mix-02.csv")
+    result = site_init(SiteInitJob(root, "mix", out=tmp_path))
+    why = {u["key"]: u["why"] for u in result.report["undecided"]}
+    assert "feet are not pixels times one constant" in why["scale.estimate_px_per_m"]
+    assert "disagree with the feet columns" in why["georeference.origin_lat"]

@@ -69,6 +69,10 @@ TIME_COLUMNS = ("time", "t", "timestamp", "time_s", "Time", "Timestamp")
 """Column names of a time [s] column in converted (non-CitySim) recordings."""
 FALLBACK_PX_PER_M = 23.4
 """Scale estimate when the files give none: Intersection A's (120 m altitude, 3840 px)."""
+MAX_GEOREF_RMS_M = 0.5
+"""Largest rms [m] between the data's Lat/Lon and the written georeference without a note."""
+MAX_SCALE_RESIDUAL_M = 0.5
+"""Largest feet-vs-pixels residual [m] of the scale fit without a note."""
 STATE_WORDS = {"r": "r", "y": "y", "g": "g", "R": "r", "Y": "y", "G": "g", "red": "r",
                "yellow": "y", "amber": "y", "green": "g", "RED": "r", "YELLOW": "y", "GREEN": "g"}
 """Signal state codes understood without asking the user (digits are not: no convention)."""
@@ -231,12 +235,15 @@ def site_init(job: SiteInitJob) -> SiteInitResult:
     notes.decide("site.kind", kind, evidence["reason"])
 
     raw = raw_of(geo, kind)
+    residual = georef_residual(parse_scenario(target, raw), report) if fitted is not None else None
+    if residual is not None:
+        log.info("%s: residual of the written georeference: rms %.3f m", name, residual["rms_m"])
+        if residual["rms_m"] > MAX_GEOREF_RMS_M:
+            notes.cannot("georeference.origin_lat", f"the Lat/Lon columns disagree with the feet "
+                         f"columns by rms {residual['rms_m']:.2f} m (> {MAX_GEOREF_RMS_M:g} m): "
+                         "check both (files of another site mixed in?)")
     text = render_toml(raw, notes, name=name, folder=folder)
     scenario = parse_scenario(target, _loads(text, target))
-    residual = georef_residual(scenario, report) if fitted is not None else None
-    if residual is not None:
-        scenario_geo = f"residual of the written georeference: rms {residual['rms_m']:.3f} m"
-        log.info("%s: %s", name, scenario_geo)
     atomic_write_text(target, text)
     out_report = {
         "scenario": str(target),
@@ -369,6 +376,10 @@ def pixel_scale(scan: dict, notes: _Notes) -> tuple[float, GeorefFit | None]:
         notes.decide("scale.estimate_px_per_m", FALLBACK_PX_PER_M, "assumed (no px/ft pair)")
         return FALLBACK_PX_PER_M, None
     px_per_m = round(1.0 / (ft_per_px * FT_TO_M), 6)
+    if fit.max_m > MAX_SCALE_RESIDUAL_M:
+        notes.cannot("scale.estimate_px_per_m", f"feet are not pixels times one constant: max "
+                     f"residual {fit.max_m:.2f} m (> {MAX_SCALE_RESIDUAL_M:g} m; files of "
+                     "different sites or scales mixed?)")
     notes.decide("scale.estimate_px_per_m", px_per_m,
                  f"fitted from the px and ft columns ({fit.n_points} values, median ft/px "
                  f"{ft_per_px:.6g}, max residual {fit.max_m * 1000:.1f} mm)")
