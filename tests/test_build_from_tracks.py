@@ -378,3 +378,24 @@ def test_site_without_lane_file_goes_through_build_replay_conflicts_calibrate(tm
         site=site, data=rec, out=out, min_duration=5.0, max_pairs=20, workers=1)).report
     assert calibration["lanes_source"] in ("map-matched on the network", "inferred from tracks")
     assert calibration["lanes"]["rows_on_lane"] > 0.3
+
+
+def test_carriageway_drawn_in_two_pieces_is_one_road(tmp_path):
+    """Two-lane carriageway drawn as two consecutive pieces overlapping 10 m (as inference may
+    draw it): one road through the joint, not two roads each run out beyond the frame."""
+    y0 = -50.0
+    polygons = [_rect(2, y0 + k * LANE_W, 150, y0 + (k + 1) * LANE_W) for k in range(2)]
+    polygons += [_rect(140, y0 + k * LANE_W + 0.3, 298, y0 + (k + 1) * LANE_W + 0.3)
+                 for k in range(2)]
+    path = _scenario(tmp_path, "pieces", "freeway", polygons, size=(3000, 1000), bearing=70.0)
+    lanes = [np.array([[0.0, y0 + (k + 0.5) * LANE_W], [145.0, y0 + (k + 0.5) * LANE_W],
+                       [300.0, y0 + (k + 0.5) * LANE_W + 0.3]]) for k in range(2)]
+    network = TrackNetwork(_tracks(lanes * 3, seed=9), lanes_source="lane file")
+    built = build_site(network.scenario_for(load_scenario(path)), tmp_path / "out",
+                       tracks=network)
+    net = read_net(built.net_file)
+    assert net.edges == 2 and net.junctions == 3  # far end, joint, far end
+    nodes = {n for pair in net.edge_nodes.values() for n in pair}
+    assert len(nodes) == 3
+    moves = built.report["movement_connections"]
+    assert moves["observed"] == 2 and moves["made"] == 2

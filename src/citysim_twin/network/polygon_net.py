@@ -224,6 +224,7 @@ class LaidChain:
     stations: list[float]
     lanes: list[int]
     nodes: list[str]
+    events: list[tuple[float, int, str | None]] = field(default_factory=list)
 
     def node_at_event(self, k: int) -> str:
         """Node of event ``k`` (between edge k and k + 1)."""
@@ -236,20 +237,22 @@ def lay_chain(net: PlainNet, chain: Chain, far0: float, far1: float, *,
     """Edges ``<label>_<k>`` from station ``far0`` to ``far1`` with the lane count changing at
     the chain's events; ``start``/``end`` join existing nodes (their edge shapes then stop at
     ``start_xy``/``end_xy``, where the edge enters the junction, default the stations)."""
-    stations = [far0] + [e[0] for e in chain.events] + [far1]
+    events = [e for e in chain.events if far0 < e[0] < far1]  # (joined chains: a part only)
+    stations = [far0] + [e[0] for e in events] + [far1]
     ids = [start or net.node(chain.point(far0))]
     ids += [net.node(chain.point(s)) for s in stations[1:-1]]
     ids.append(end or net.node(chain.point(far1)))
-    lanes, counts, edges = chain.through, [], []
+    lanes = chain.through + sum(e[1] for e in chain.events if e[0] <= far0)
+    counts, edges = [], []
     for k in range(len(stations) - 1):
         if k > 0:
-            lanes += chain.events[k - 1][1]
+            lanes += events[k - 1][1]
         a = start_xy if (k == 0 and start_xy is not None) else chain.point(stations[k])
         b = end_xy if (k == len(stations) - 2 and end_xy is not None) else chain.point(stations[k + 1])
         edges.append(net.edge(f"{chain.label}_{k}", ids[k], ids[k + 1], [a, b],
                               lanes=max(lanes, 1), width=chain.width, speed=speed))
         counts.append(max(lanes, 1))
-    return LaidChain(chain, edges, stations, counts, ids)
+    return LaidChain(chain, edges, stations, counts, ids, events)
 
 
 def carriageway_groups(strips: list[LaneStrip], directions: dict[int, np.ndarray], *,
@@ -351,13 +354,30 @@ def plain_net(scenario: Scenario, settings: dict,
     net = PlainNet(georef)
     carriageways, branches = _carriageways(scenario, settings, directions, strips)
     laid: list[LaidChain] = []
-    for label, strips, u in carriageways:
-        chain = make_chain(label, strips, u)
+    chains = [make_chain(label, strips, u) for label, strips, u in carriageways]
+    follows = chain_joints(chains)
+    joint_node: dict[int, tuple[str, float]] = {}  # chain index → (its start node, station)
+    for i in _upstream_first(len(chains), follows):
+        chain = chains[i]
         far0 = _frame_far(chain, frame, chain.s0, -1.0)
         far1 = _frame_far(chain, frame, chain.s1, +1.0)
-        lc = lay_chain(net, chain, far0, far1, speed=chain_speed(strips, speeds, MAIN_SPEED))
+        start = end = None
+        start_xy = None
+        if i in joint_node:  # continues another chain: from the joint
+            start, far0 = joint_node[i]
+            start_xy = chain.point(far0)
+        nxt = follows.get(i)
+        if nxt is not None:  # goes on as another chain: up to the joint
+            j, station = nxt
+            far1 = station
+            end = net.node(chain.point(station))
+            other = chains[j]
+            joint_node[j] = (end, float((chain.point(station) - other.ref) @ other.u))
+        lc = lay_chain(net, chain, far0, far1, start=start, end=end, start_xy=start_xy,
+                       speed=chain_speed(chain.strips, speeds, MAIN_SPEED))
         laid.append(lc)
-        for k, (station, _, kind) in enumerate(chain.events):
+        label = chain.label
+        for k, (station, _, kind) in enumerate(lc.events):
             if kind is None:
                 continue
             nid = lc.node_at_event(k)
@@ -372,6 +392,53 @@ def plain_net(scenario: Scenario, settings: dict,
                            chain_speed([b], speeds, RAMP_SPEED)) for b in branches]
     return net, {"carriageways": [lc.chain.label for lc in laid],
                  "branches": [j for j in joined if j is not None]}
+
+
+JOINT_ALONG_M = (-40.0, 25.0)
+"""A carriageway continues another when it starts this far behind (overlap) to ahead of the
+other's end [m] ..."""
+JOINT_ACROSS_M = 8.0
+"""... with their reference lines at most this far apart across [m] (a carriageway drawn in
+pieces, e.g. by lane inference)."""
+
+
+def chain_joints(chains: list[Chain]) -> dict[int, tuple[int, float]]:
+    """{chain: (the chain it goes on as, joint station on the first)}: same direction (within
+    10°), the second starting within :data:`JOINT_ALONG_M` of the first's end and
+    :data:`JOINT_ACROSS_M` of its reference line; the joint halfway through the overlap (or
+    gap). Each chain has at most one successor and one predecessor (the nearest)."""
+    out: dict[int, tuple[int, float]] = {}
+    taken: set[int] = set()
+    for i, a in enumerate(chains):
+        best = None
+        for j, b in enumerate(chains):
+            if i == j or j in taken or float(a.u @ b.u) < math.cos(math.radians(10.0)):
+                continue
+            start = b.point(b.s0)
+            along = float((start - a.ref) @ a.u) - a.s1
+            across = abs(float((b.ref - a.ref) @ a.left))
+            if JOINT_ALONG_M[0] <= along <= JOINT_ALONG_M[1] and across <= JOINT_ACROSS_M \
+                    and b.s1 - b.s0 > 10.0 and (best is None or abs(along) < best[0]):
+                best = (abs(along), j, a.s1 + 0.5 * along)
+        if best is not None:
+            out[i] = (best[1], best[2])
+            taken.add(best[1])
+    return out
+
+
+def _upstream_first(n: int, follows: dict[int, tuple[int, float]]) -> list[int]:
+    """Chain indices so that every chain comes after the one it continues."""
+    successors = {j for j, _ in follows.values()}
+    order: list[int] = []
+    for i in range(n):
+        if i in successors:
+            continue
+        k: int | None = i
+        while k is not None and k not in order:
+            order.append(k)
+            k = follows[k][0] if k in follows else None
+    order += [i for i in range(n) if i not in order]  # a cycle (cannot be: same direction)
+    return order
 
 
 def _join_branch(net: PlainNet, branch: LaneStrip, laid: list[LaidChain], frame,
@@ -389,7 +456,7 @@ def _join_branch(net: PlainNet, branch: LaneStrip, laid: list[LaidChain], frame,
             continue
         lat0, lat1 = (abs(float((c - ch.ref) @ ch.left)) for c in branch.centre[[0, -1]])
         joining = +1 if lat1 < lat0 else -1  # on-ramp: its downstream end nears the chain
-        for k, (station, delta, kind) in enumerate(ch.events):
+        for k, (station, delta, kind) in enumerate(lc.events):
             if kind is not None or delta != joining:
                 continue
             end = branch.centre[-1] if delta > 0 else branch.centre[0]
@@ -404,7 +471,7 @@ def _join_branch(net: PlainNet, branch: LaneStrip, laid: list[LaidChain], frame,
     node = lc.node_at_event(k)
     c = branch.centre
     ch = lc.chain
-    station = ch.events[k][0]
+    station = lc.events[k][0]
     reach = max(abs(float((c[-1 if delta > 0 else 0] - ch.ref) @ ch.left)) + branch.width / 2,
                 ch.width * max(lc.lanes[k], lc.lanes[k + 1]))
     net.node_shapes[node] = np.array([ch.point(station - NODE_HALF_M), ch.point(station + NODE_HALF_M),
