@@ -147,11 +147,11 @@ def test_every_osm_signal_is_controlled(builds, name):
     assert report["osm_signals_controlled"] == report["osm_signals"] - \
         len(report["osm_signals_uncontrolled"])
     # separate intersections keep separate programs: one junction (cluster) per program,
-    # and never fewer programs than the bare netconvert import
+    # and never fewer programs than the bare netconvert import has on the roads the build keeps
     assert report["junctions_per_program_max"] <= 1
     assert report["programs_over_several_junctions"] == {}
     programs = report["osm_comparison"]["tls_programs"]
-    assert programs["build"] == report["tls_programs"] >= programs["reference"]
+    assert programs["build"] == report["tls_programs"] >= programs["reference_on_kept_roads"]
 
 
 def test_staggered_junction_and_crossing_keep_their_own_programs(builds):
@@ -176,6 +176,19 @@ def test_signal_positions_around_an_intersection_count_as_its_signals(builds):
     assert len(at) == 8 and len(set(at.values())) == 1
     assert next(iter(at.values())).startswith("cluster_")
     assert report["tls_programs"] == 2
+
+
+def test_signals_on_roads_the_build_drops_are_listed_apart(builds):
+    """A signal on a service road (SUMO's type map opens it to no car) and one on a footway are
+    not counted; the crossroads' signal is."""
+    report, _ = builds[DETAILS.name]
+    assert report["osm_signals_off_road"] == {"31": "service", "32": "footway"}
+    assert report["osm_signals"] == 1 and report["osm_signal_junctions"] == {"2": "2"}
+    programs = report["osm_comparison"]["tls_programs"]  # the bare import signals the driveway
+    assert (programs["build"], programs["reference"], programs["reference_on_kept_roads"]) == \
+        (1, 2, 1)
+    assert {s.id: s.drivable_degree for s in scan_osm(DETAILS).signals} == {"2": 4, "31": 2,
+                                                                            "32": 0}
 
 
 def test_a_ramp_meter_is_a_traffic_light(builds):

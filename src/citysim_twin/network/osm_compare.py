@@ -55,6 +55,12 @@ class NetStats:
     junctions: int = 0
     programs: dict = field(default_factory=dict)
     signals: dict = field(default_factory=dict)
+    program_kinds: dict[str, set[str]] = field(default_factory=dict)
+    """Traffic-light id → road kinds of the edges whose connections it controls."""
+
+    def programs_on(self, kinds: set[str]) -> int:
+        """Programs controlling a connection from an edge of one of ``kinds``."""
+        return sum(1 for k in self.program_kinds.values() if k & kinds)
 
 
 def road_kind(edge_type: str | None) -> str:
@@ -77,11 +83,13 @@ def net_stats(net_path: Path, scan: OsmScan, join_output: Path | None = None) ->
     """:class:`NetStats` of a net (its signals judged against ``scan``'s OSM signal nodes)."""
     root = etree.parse(str(net_path)).getroot()
     stats = NetStats()
+    kind_of: dict[str, str] = {}
     for edge in root.iter("edge"):
         if edge.get("function") == "internal":
             continue
         lanes = list(edge.iter("lane"))
-        t = stats.types.setdefault(road_kind(edge.get("type")), TypeStats())
+        kind_of[edge.get("id")] = road_kind(edge.get("type"))
+        t = stats.types.setdefault(kind_of[edge.get("id")], TypeStats())
         length = max((float(ln.get("length", 0)) for ln in lanes), default=0.0)
         t.edges += 1
         t.length_m += length
@@ -89,9 +97,15 @@ def net_stats(net_path: Path, scan: OsmScan, join_output: Path | None = None) ->
             t.car_edges += 1
             t.car_length_m += length
     stats.junctions = sum(1 for j in root.iter("junction") if j.get("type") != "internal")
+    for c in root.iter("connection"):
+        tl, kind = c.get("tl"), kind_of.get(c.get("from"))
+        if tl is not None and kind is not None:
+            stats.program_kinds.setdefault(tl, set()).add(kind)
     signals = read_net_signals(net_path)
     stats.programs = program_figures(net_path, signals)
-    stats.signals = signal_control(scan.signals, net_path, join_output, net=signals)
+    kept = {kind for kind, t in stats.types.items() if t.car_edges}
+    stats.signals = signal_control(scan.signals, net_path, join_output, net=signals,
+                                   kept_kinds=kept)
     return stats
 
 
@@ -210,7 +224,9 @@ class OsmFidelity:
                       "reference": sum(t.edges for t in reference.types.values())},
             "junctions": {"build": ours.junctions, "reference": reference.junctions},
             "tls_programs": {"build": ours.programs["tls_programs"],
-                             "reference": reference.programs["tls_programs"]},
+                             "reference": reference.programs["tls_programs"],
+                             "reference_on_kept_roads": reference.programs_on(
+                                 {k for k, t in ours.types.items() if t.car_edges})},
             "osm_signals_controlled_fraction": {
                 "build": ours.signals["osm_signals_controlled_fraction"],
                 "reference": reference.signals["osm_signals_controlled_fraction"]},

@@ -58,13 +58,14 @@ class OsmSignal:
     """A traffic-signal node of the extract: OSM id, WGS84 position [deg], the tag that makes it a
     signal (``highway=traffic_signals`` or ``crossing=traffic_signals``) and its degree in the
     :data:`DRIVABLE_HIGHWAYS` ways: how many drivable way ends meet there (a way passing through
-    counts 2, a way ending there 1)."""
+    counts 2, a way ending there 1), and the ``highway`` values of all ways through it."""
 
     id: str
     lon: float
     lat: float
     tag: str
     drivable_degree: int
+    road_kinds: tuple[str, ...] = ()
 
     @property
     def on_drivable_way(self) -> bool:
@@ -131,6 +132,7 @@ def scan_osm(path: Path, copy_to: Path | None = None) -> OsmScan:
     highways: dict[str, int] = {}
     signals: dict[str, tuple[float, float, str]] = {}  # OSM node id -> (lon, lat, tag)
     degree: dict[str, int] = {}
+    kinds: dict[str, set[str]] = {}
     roundabouts = 0
     root_tag = None
 
@@ -152,14 +154,17 @@ def scan_osm(path: Path, copy_to: Path | None = None) -> OsmScan:
                 kind = tags.get("highway")
                 if kind is not None:
                     highways[kind] = highways.get(kind, 0) + 1
-                if kind in DRIVABLE_HIGHWAYS:
-                    roundabouts += tags.get("junction") in ("roundabout", "circular")
-                    if signals:
-                        refs = [nd.get("ref") for nd in el.iterfind("nd")]
-                        for k, ref in enumerate(refs):
-                            if ref in signals:
-                                degree[ref] = degree.get(ref, 0) + (1 if k in (0, len(refs) - 1)
-                                                                    else 2)
+                drivable = kind in DRIVABLE_HIGHWAYS
+                roundabouts += drivable and tags.get("junction") in ("roundabout", "circular")
+                if signals and kind is not None:
+                    refs = [nd.get("ref") for nd in el.iterfind("nd")]
+                    for k, ref in enumerate(refs):
+                        if ref not in signals:
+                            continue
+                        kinds.setdefault(ref, set()).add(kind)
+                        if drivable:
+                            degree[ref] = degree.get(ref, 0) + (1 if k in (0, len(refs) - 1)
+                                                                else 2)
             el.clear()
             while el.getprevious() is not None:  # keep the tree flat: memory stays bounded
                 del el.getparent()[0]
@@ -186,7 +191,7 @@ def scan_osm(path: Path, copy_to: Path | None = None) -> OsmScan:
     if extent[0] > extent[2]:
         raise UserInputError(f"{source}: the OSM file has no nodes")
     lon0, lat0, lon1, lat1 = map(float, extent)
-    found = tuple(OsmSignal(i, lon, lat, tag, degree.get(i, 0))
+    found = tuple(OsmSignal(i, lon, lat, tag, degree.get(i, 0), tuple(sorted(kinds.get(i, ()))))
                   for i, (lon, lat, tag) in sorted(signals.items(), key=lambda kv: osm_id_key(kv[0])))
     return OsmScan((lon0, lat0, lon1, lat1), highways, found, roundabouts)
 

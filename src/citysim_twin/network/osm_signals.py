@@ -9,7 +9,8 @@ since long cluster ids are shortened). An OSM signal node counts as **controlled
   stands on an approach of that intersection (``--tls.guess-signals`` moves such signals to the
   intersection they surround and the signal node itself becomes an ordinary node).
 
-Only signals on a drivable way count (a signal on a footway alone controls no car), and not
+Only signals on a kept road count (a drivable way of a road type the build keeps: a signal on a
+footway or a service road the import drops controls no car of the net), and not
 those at a dead end of the drivable ways (one way ends there, typically cut by the extract's
 edge: no traffic crosses, the intersection it serves is outside the extract, and SUMO builds no
 traffic light at a dead end); both kinds are listed apart by OSM id. Positions: the node's WGS84
@@ -127,12 +128,14 @@ def to_net_xy(net_path: str | Path, lon: np.ndarray, lat: np.ndarray) -> tuple[n
 
 def signal_control(signals: tuple[OsmSignal, ...], net_path: str | Path,
                    join_output: str | Path | None = None,
-                   position_m: float = SIGNAL_POSITION_M, net: NetSignals | None = None) -> dict:
+                   position_m: float = SIGNAL_POSITION_M, net: NetSignals | None = None,
+                   kept_kinds: set[str] | None = None) -> dict:
     """Report which OSM signal nodes the net at ``net_path`` controls (see the module doc).
 
     Keys: ``osm_signals`` (on drivable ways), ``osm_signals_controlled``,
     ``osm_signals_controlled_fraction`` (1.0 without signals), ``osm_signals_uncontrolled``
-    (OSM id → why), ``osm_signals_off_road`` (ids on no drivable way, not counted),
+    (OSM id → why), ``osm_signals_off_road`` (OSM id → the road types through it, none of them
+    drivable or in ``kept_kinds``, the ``highway`` values the net has edges of; not counted),
     ``osm_signals_at_dead_ends`` (ids where one drivable way ends, not counted),
     ``osm_signal_junctions`` (OSM id → the junction whose program controls it). ``net``: the
     net's :func:`read_net_signals`, when already read."""
@@ -141,7 +144,10 @@ def signal_control(signals: tuple[OsmSignal, ...], net_path: str | Path,
     for jid in net.junctions:
         for member in cluster_members(jid):
             clusters.setdefault(member, jid)
-    road = [s for s in signals if s.on_drivable_way and not s.dead_end]
+    def kept(s: OsmSignal) -> bool:
+        return s.on_drivable_way and (kept_kinds is None or bool(kept_kinds & set(s.road_kinds)))
+
+    road = [s for s in signals if kept(s) and not s.dead_end]
     signalised = [j for j in net.junctions.values() if j.signalised]
     centres = np.array([(j.x, j.y) for j in signalised], float).reshape(-1, 2)
     reach = np.array([np.max(np.hypot(*(j.outline - (j.x, j.y)).T)) if len(j.outline) else 0.0
@@ -170,8 +176,9 @@ def signal_control(signals: tuple[OsmSignal, ...], net_path: str | Path,
         "osm_signals_controlled": len(controlled),
         "osm_signals_controlled_fraction": round(len(controlled) / n, 4) if n else 1.0,
         "osm_signals_uncontrolled": uncontrolled,
-        "osm_signals_off_road": [s.id for s in signals if not s.on_drivable_way],
-        "osm_signals_at_dead_ends": [s.id for s in signals if s.dead_end],
+        "osm_signals_off_road": {s.id: ", ".join(s.road_kinds) or "no highway way"
+                                 for s in signals if not kept(s)},
+        "osm_signals_at_dead_ends": [s.id for s in signals if kept(s) and s.dead_end],
         "osm_signal_junctions": controlled,
     }
 
