@@ -34,6 +34,7 @@ def figures(report: dict) -> dict:
             "controlled_fraction": report["osm_signals_controlled_fraction"],
             "uncontrolled": sorted(report["osm_signals_uncontrolled"]),
             "at_dead_ends": len(report["osm_signals_at_dead_ends"]),
+            "off_road": len(report["osm_signals_off_road"]),
             "programs": c["tls_programs"], "junctions_per_program_max":
             report["junctions_per_program_max"], "drivable_types_lost": c["drivable_types_lost"],
             "km_open_to_cars": c["km_open_to_cars"], "driving_side": report["driving_side"]}
