@@ -200,6 +200,8 @@ def test_crossroads_connects_every_movement_and_nothing_else(crossroads):
     assert moves["observed"] == 16 and moves["made"] == 16 and moves["lane_pairs_made"] == 16
     assert moves["vehicles_observed"] == 48 and moves["missing"] == []
     assert r["edges"] == 8 and r["tls"] == 0
+    assert r["from_tracks"]["sumo_lanes"] == 16
+    assert set(r["from_tracks"]["lanes_per_edge"].values()) == {2}
     net = read_net(built.net_file)
     assert sorted(len(net.edge_lanes(e)) for e in net.edge_nodes) == [2] * 8
     widths = [ln.width for ln in net.lanes]

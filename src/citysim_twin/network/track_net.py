@@ -594,6 +594,10 @@ class TrackNetwork:
                 shaped.replace(net_path)
                 con.unlink()
             report.setdefault("from_tracks", {})["connections_shaped"] = len(self._shapes)
+        net = read_net(net_path)
+        report.setdefault("from_tracks", {}).update(
+            sumo_lanes=len(net.lanes),
+            lanes_per_edge={e: len(net.edge_lanes(e)) for e in sorted(net.edge_nodes)})
         prep = self.prepare(scenario)
         report["movement_connections"] = movement_check(
             net_path, prep.movements, {s.index: s.oriented(prep.directions[s.index])
