@@ -26,6 +26,7 @@ from citysim_twin.io.citysim import ReadReport, read_tracks
 from citysim_twin.network import BuiltNetwork, ensure_network
 from citysim_twin.network.netxml import read_location
 from citysim_twin.pipeline.common import is_net_scenario
+from citysim_twin.pipeline.lane_check import check_lane_polygons
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.scenario import Scenario
 
@@ -93,6 +94,7 @@ def read_recording(scenario: Scenario, data: str | Path | None = None, *,
     """Resolve (``data`` or the site's default recording) and read a recording."""
     path = resolve_recording(scenario, data)
     tracks, report = read_tracks(path, scenario, strict=strict)
+    check_lane_polygons(scenario, tracks, report, strict=strict)
     return RecordingRead(path, tracks, report)
 
 

@@ -53,7 +53,6 @@ def info(job: InfoJob) -> JobResult:
         elif scenario.recording_dir is not None:
             data = scenario.recording_dir
         else:
-            require_recording(scenario)
             data = resolve_recording(scenario, None)
         if data is not None and not data.exists():
             raise UserInputError(f"{data}: recording folder or file not found "
@@ -73,16 +72,6 @@ def sites() -> SitesResult:
     that need the user's recording (``"data": "user"``, ``requires_data``)."""
     scenarios = [load_scenario(name) for name in list_sites()]
     return SitesResult({"sites": [s.describe() for s in scenarios]}, scenarios=scenarios)
-
-
-def require_recording(scenario: Scenario) -> None:
-    """Raise the user error of a site whose data the package does not ship, given no ``--data``."""
-    if scenario.requires_data:
-        raise UserInputError(
-            f"site '{scenario.name}' ({scenario.paper_name}) needs your recording: the package ships "
-            f"no data of it (no lane polygons, no sample). Give your CitySim folder with --data "
-            f"FOLDER (folder {' or '.join(repr(n) for n in scenario.folder_names)}), e.g. "
-            f"citysim-twin info {scenario.name} --data /data/CitySim/{scenario.repo_name}")
 
 
 def _squash(text: str) -> str:

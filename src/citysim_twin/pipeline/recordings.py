@@ -74,6 +74,16 @@ def _made_on_current_network(folder: Path, scenario: Scenario) -> bool:
     return same
 
 
+def require_recording(scenario: Scenario) -> None:
+    """Raise the user error of a site whose data the package does not ship, given no ``--data``."""
+    if scenario.requires_data:
+        raise UserInputError(
+            f"site '{scenario.name}' ({scenario.paper_name}) needs your recording: the package ships "
+            f"no data of it (no lane polygons, no sample). Give your CitySim folder with --data "
+            f"FOLDER (folder {' or '.join(repr(n) for n in scenario.folder_names)}), e.g. "
+            f"citysim-twin info {scenario.name} --data /data/CitySim/{scenario.repo_name}")
+
+
 def resolve_recording(scenario: Scenario, data_dir: str | Path | None = None) -> Path:
     """The recording folder (or file) a command should read.
 
@@ -101,6 +111,7 @@ def resolve_recording(scenario: Scenario, data_dir: str | Path | None = None) ->
         if not p.exists():
             raise UserInputError(f"{display_path(p)}: recording folder or file not found (--data)")
         return p
+    require_recording(scenario)
     cached = standard_sample_dir(scenario)
     if is_standard_sample(cached, scenario) and _made_on_current_network(cached, scenario):
         return cached
