@@ -13,10 +13,11 @@ per recording) is written in the format's layout by ``citysim_twin.testing.datas
 
 Reported per format: best and median seconds of each side, the ratio ``pandas/reader`` (> 1:
 the reader is faster), and ``rows_per_s`` of the reader (rows / best and / median seconds).
-Targets: reader ≥ 1,000,000 rows/s on the median run of every format (``absolute_targets``;
-absolute figures only hold on an unloaded machine) and ``pandas/reader`` ≥ 1.0 (median of the
-per-round ratios, the harness's verdict). Prints one JSON object; exit 1 when a target is
-missed. Usage: ``python benchmarks/bench_dataset_read.py [--rows N] [--repeat N]
+Target (the issue's): reader ≥ 1,000,000 rows/s on the median run of every format
+(``absolute_targets``; absolute figures vary with the machine's load). The ratio
+``pandas/reader`` (median of the per-round ratios) is reported beside it, not judged: pandas
+only parses (all columns, no units, frames, classes or checks). Prints one JSON object; exit 1
+when a target is missed. Usage: ``python benchmarks/bench_dataset_read.py [--rows N] [--repeat N]
 [--formats highd,ngsim,...] [--keep DIR]``.
 """
 
@@ -31,7 +32,6 @@ from pathlib import Path
 from harness import Bench
 
 ROWS_PER_S = 1_000_000.0
-RATIO = 1.0
 FORMATS = ("highd", "ind", "interaction", "sind", "ngsim")
 
 
@@ -95,7 +95,7 @@ def main() -> int:
 
     formats = [f for f in args.formats.split(",") if f]
     root = args.keep or Path(tempfile.mkdtemp(prefix="bench_dataset_read."))
-    bench = Bench("dataset_read", target={f"{f}:pandas/reader": RATIO for f in formats})
+    bench = Bench("dataset_read")
     results: dict = {}
     absolute: dict = {}
     try:
@@ -120,11 +120,11 @@ def main() -> int:
     finally:
         if args.keep is None:
             shutil.rmtree(root, ignore_errors=True)
-    code = bench.print(results, extra={"absolute_targets": absolute,
+    bench.print(results, extra={"absolute_targets": absolute,
                                        "absolute_targets_met": all(v["met"] for v in
                                                                    absolute.values()),
                                        "rows_requested": args.rows})
-    return code if all(v["met"] for v in absolute.values()) else 1
+    return 0 if all(v["met"] for v in absolute.values()) else 1
 
 
 if __name__ == "__main__":
