@@ -44,9 +44,9 @@ def register(sub) -> None:
                    help="lay the network from the recording's lanes (the site's lane file, else "
                    "inferred from the tracks) and its observed movements, without OSM (with "
                    "--osm: those lanes refine the extract)")
-    opt.add_data(p, help="build in the georeference fitted to this CitySim recording (when it "
-                 "differs from the scenario's estimate); with --from-tracks the recording the "
-                 "network is laid from (default: the site's synthetic sample)")
+    opt.add_data(p, help="build in the georeference fitted to this CitySim recording, when it "
+                 "differs from the scenario's estimate; with --from-tracks: the recording the "
+                 "network is laid from, default the site's synthetic sample")
     opt.add_out(p)
     opt.add_json(p, help="print the build report as JSON")
     opt.add_verbosity(p)
