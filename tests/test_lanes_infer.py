@@ -225,3 +225,34 @@ def test_no_vehicles_and_no_moving_vehicles():
                      for k in range(1, 4)])
     with pytest.raises(UserInputError, match="parked.csv: no moving vehicles"):
         infer_lanes(parked, source="parked.csv", settings=LaneSettings())
+
+
+def test_freeway_roles_mainline_and_ramp():
+    """Two 3.6 m mainline lanes (300 m, travelling -x at an odd place) and an off-ramp leaving
+    the right lane at 9°: two mainline lanes and a ramp."""
+    rng = np.random.default_rng(21)
+    parts = []
+    vid = 1
+    y0 = 800.0
+    for k in range(2):
+        y = y0 + 1.8 + k * 3.6  # travelling -x: the right-hand lane is the upper one (y larger)
+        for _ in range(15):
+            p = np.array([[2000.0, y], [1700.0, y]])
+            parts.append(_vehicle(p, rng.uniform(20, 30), vid, rng, 0.3, rng.uniform(0, 60)))
+            vid += 1
+    right = y0 + 1.8 + 3.6
+    for _ in range(12):  # off-ramp from the right lane at x = 1900, 9° to the right (+y)
+        a = np.radians(9.0)
+        p = np.array([[2000.0, right], [1900.0, right],
+                      [1900.0 - 120 * np.cos(a), right + 120 * np.sin(a)]])
+        parts.append(_vehicle(p, rng.uniform(15, 22), vid, rng, 0.3, rng.uniform(0, 60)))
+        vid += 1
+    result = infer_lanes(_table(parts))
+    assign_roles(result.lanes, "freeway")
+    roles = sorted(lane.role for lane in result.lanes)
+    assert roles.count("mainline") == 2, [lane.describe(i) for i, lane in enumerate(result.lanes)]
+    assert "ramp" in roles
+    for lane in result.lanes:
+        if lane.role == "mainline":
+            assert lane.length_m > 250
+            assert abs(lane.width_m - 3.6) < 0.3

@@ -1,9 +1,10 @@
 """Lane roles of inferred lanes, in the vocabulary of a scenario's ``[lanes]`` section.
 
-* **freeway**: per travel direction (lanes within 60° of one another), lanes at least
-  ``mainline_fraction`` as long as the direction's longest lane are ``mainline``; a shorter lane
-  that runs parallel to a mainline lane (mean heading within ``parallel_deg``) is ``auxiliary``,
-  any other ``ramp``;
+* **freeway**: per travel direction (lanes within 60° of one another), a lane at least
+  ``mainline_fraction`` as long as the direction's longest lane that runs along the direction's
+  main heading (within ``parallel_deg``) for 85 % of its length is ``mainline``; another lane
+  that does so for at least 40 % of its length is ``auxiliary`` (a weaving lane, possibly with
+  the ramps it connects), any other ``ramp``;
 * **intersection**: a lane whose heading turns right by more than 45° along it is a
   ``right_turn`` channel, every other lane an ``approach`` (in- and outbound legs alike, as in
   the CitySim files); junction areas are ``junction``.
@@ -32,8 +33,20 @@ def _turn(lane: InferredLane) -> float:
     return float(wrap(hb - ha))
 
 
+def _parallel_share(lane: InferredLane, heading: float, tolerance_deg: float) -> float:
+    """Share of the lane's length whose local direction is within ``tolerance_deg`` of
+    ``heading`` [rad] (over 10 m chords, so noise does not count)."""
+    c = lane.centreline_m
+    if len(c) < 3:
+        return 1.0
+    k = min(10, len(c) - 1)
+    d = c[k:] - c[:-k]
+    local = np.arctan2(d[:, 1], d[:, 0])
+    return float(np.mean(np.abs(wrap(local - heading)) <= np.radians(tolerance_deg)))
+
+
 def assign_roles(lanes: list[InferredLane], kind: str, *, mainline_fraction: float = 0.7,
-                 parallel_deg: float = 4.0) -> None:
+                 parallel_deg: float = 5.0) -> None:
     """Set each lane's ``role`` in place (see the module docstring)."""
     if kind != "freeway":
         for lane in lanes:
@@ -42,15 +55,14 @@ def assign_roles(lanes: list[InferredLane], kind: str, *, mainline_fraction: flo
     for lane in lanes:
         group = [o for o in lanes if np.cos(o.heading_rad - lane.heading_rad) > 0.5]
         longest = max(o.length_m for o in group)
-        lane.role = "mainline" if lane.length_m >= mainline_fraction * longest else ""
-    for lane in lanes:
-        if lane.role:
-            continue
-        mains = [o for o in lanes if o.role == "mainline"
-                 and np.cos(o.heading_rad - lane.heading_rad) > 0.5]
-        parallel = any(abs(float(wrap(o.heading_rad - lane.heading_rad))) <= np.radians(parallel_deg)
-                       for o in mains)
-        lane.role = "auxiliary" if parallel else "ramp"
+        # the direction's main heading: the length-weighted mean of its lanes
+        main = float(np.arctan2(sum(o.length_m * np.sin(o.heading_rad) for o in group),
+                                sum(o.length_m * np.cos(o.heading_rad) for o in group)))
+        along = _parallel_share(lane, main, parallel_deg)
+        if lane.length_m >= mainline_fraction * longest and along >= 0.85:
+            lane.role = "mainline"
+        else:
+            lane.role = "auxiliary" if along >= 0.4 else "ramp"
 
 
 ROLE_ORDER = {"approach": 0, "right_turn": 1}
