@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
-import resource
+import statistics
 import sys
 import tempfile
 import time
@@ -43,7 +43,13 @@ def main(argv=None) -> int:
     from citysim_twin.pipeline.common import load_site
     from citysim_twin.pipeline.georef import network_for, read_recording
     from citysim_twin.sweep.run import prepare_runs, run_one
-    from citysim_twin.sweep.runner import Executor, execute, order_columns, run_tasks
+    from citysim_twin.sweep.runner import (
+        Executor,
+        execute,
+        order_columns,
+        peak_rss_mb,
+        run_tasks,
+    )
     from citysim_twin.sweep.spec import load_spec
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-sweep-"))
@@ -67,6 +73,8 @@ def main(argv=None) -> int:
         rows = [r["row"] | {"attempts": 1} for r in results]
         return order_columns(pd.DataFrame(rows), rows[0]).sort_values("run_id").reset_index(drop=True)
 
+    run_walls: dict[str, list[float]] = {"dask": [], "pool": [], "serial": []}
+
     def dask_side() -> Seconds:
         rounds["dask"] += 1
         out = run_tasks(tasks, tmp / f"dask{rounds['dask']}.parquet",
@@ -76,6 +84,7 @@ def main(argv=None) -> int:
         for m in out.runs:
             by_worker[m["worker"]] = max(by_worker.get(m["worker"], 0.0), m["peak_rss_mb"])
         memory["dask"] = by_worker
+        run_walls["dask"] += [m["wall_s"] for m in out.runs]
         return Seconds(out.wall_s)
 
     def pool_side() -> Seconds:
@@ -85,6 +94,7 @@ def main(argv=None) -> int:
             results = list(pool.map(partial(execute, run_one), tasks))
         wall = time.perf_counter() - t
         tables["pool"] = as_table(results)
+        run_walls["pool"] += [r["wall_s"] for r in results]
         return Seconds(wall)
 
     def serial_side() -> Seconds:
@@ -92,8 +102,8 @@ def main(argv=None) -> int:
         results = [execute(run_one, task) for task in tasks]
         wall = time.perf_counter() - t
         tables["serial"] = as_table(results)
-        memory["serial"] = {"this process": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-                            / 1024.0}
+        memory["serial"] = {"this process": peak_rss_mb()}
+        run_walls["serial"] += [r["wall_s"] for r in results]
         return Seconds(wall)
 
     bench = Bench("sweep", target=TARGETS)
@@ -106,6 +116,7 @@ def main(argv=None) -> int:
              "runs_per_s_dask_best": args.runs / dask_best,
              "runs_per_s_serial_best": args.runs / min(times["serial"]),
              "peak_rss_mb": memory, "tables_identical_to_dask": identical,
+             "run_wall_s_median": {k: statistics.median(v) for k, v in run_walls.items() if v},
              "vehicles_per_run": int(tables["dask"]["vehicles_demand"].iloc[0])}
     return bench.print({"sweep": result}, extra)
 

@@ -13,7 +13,7 @@ this process, one task per run, each failure retried once, rows streamed to Parq
 * **Resume**: rows of the existing table whose ``run_hash`` is a run of this sweep and whose
   status is ``ok`` are kept and not run again; failed runs are run again.
 
-A run's wall time, peak memory (``ru_maxrss`` of its process) and worker go to the report, not
+A run's wall time, peak memory (:func:`peak_rss_mb` of its process) and worker go to the report, not
 to the table, so the table is the same wherever the runs ran.
 """
 
@@ -86,12 +86,25 @@ class SweepOutcome:
     runs: list[dict] = field(default_factory=list)  # per run: wall_s, peak_rss_mb, worker
 
 
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process [MiB]: ``VmHWM`` of ``/proc/self/status`` (its own
+    address space; ``ru_maxrss`` would carry the parent's peak across fork + exec), else
+    ``ru_maxrss``."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError):
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def execute(fn: RunFn, task: RunTask) -> dict:
     """Run ``fn(task)`` and measure it (in the worker): {row, wall_s, peak_rss_mb, worker}."""
     t0 = time.perf_counter()
     row = fn(task)
-    return {"row": row, "wall_s": time.perf_counter() - t0,
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    return {"row": row, "wall_s": time.perf_counter() - t0, "peak_rss_mb": peak_rss_mb(),
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
 
 
