@@ -13,7 +13,7 @@ from typing import Any
 
 from citysim_twin.console import echo
 from citysim_twin.fileio import to_jsonable
-from citysim_twin.io.datasets import FORMATS
+from citysim_twin.pipeline.datasets import FORMATS
 
 Options = argparse._ActionsContainer
 """A parser, argument group or mutually exclusive group (anything with ``add_argument``)."""
@@ -83,7 +83,7 @@ def add_data(p: Options, help: str = "CitySim recording folder or trajectory "
 
 def add_format(p: Options, **kwargs: Any) -> None:
     """``--format NAME``: the dataset of a recording folder (default: recognised from its files;
-    :data:`citysim_twin.io.datasets.FORMATS`)."""
+    :data:`citysim_twin.io.datasets.FORMATS`, through the pipeline)."""
     kwargs.setdefault("help", "dataset of the recording: " + ", ".join(FORMATS)
                       + " (default: recognised from the files)")
     kwargs.setdefault("action", FormatOption)
