@@ -396,8 +396,7 @@ def test_carriageway_drawn_in_two_pieces_is_one_road(tmp_path):
     built = build_site(network.scenario_for(load_scenario(path)), tmp_path / "out",
                        tracks=network)
     net = read_net(built.net_file)
-    assert net.edges == 2 and net.junctions == 3  # far end, joint, far end
-    nodes = {n for pair in net.edge_nodes.values() for n in pair}
-    assert len(nodes) == 3
-    moves = built.report["movement_connections"]
-    assert moves["observed"] == 2 and moves["made"] == 2
+    assert net.edges == 1 and net.junctions == 2  # one road, two lanes, end to end
+    assert len(net.edge_lanes(next(iter(net.edge_nodes)))) == 2
+    assert {int(k): v for k, v in built.report["from_tracks"]["lanes_joined_from_pieces"].items()} == {2: 0, 3: 1}
+    assert built.report["movement_connections"]["observed"] == 0  # one lane, no movement

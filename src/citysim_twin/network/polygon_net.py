@@ -255,6 +255,63 @@ def lay_chain(net: PlainNet, chain: Chain, far0: float, far1: float, *,
     return LaidChain(chain, edges, stations, counts, ids, events)
 
 
+STITCH_ALONG_M = (-30.0, 15.0)
+"""A lane polygon continues another when it starts this far behind (overlap) to ahead of the
+other's end [m] ..."""
+STITCH_ACROSS_M = 1.2
+"""... at most this far beside the other's end [m] ..."""
+STITCH_ANGLE_DEG = 10.0
+"""... both straight along one axis within this angle [°] (a lane drawn in consecutive pieces,
+e.g. by inference; a ramp running into an auxiliary lane is not one: its axis turns)."""
+
+
+def _continues(a: LaneStrip, b: LaneStrip) -> bool:
+    """Whether oriented strip ``b`` continues oriented strip ``a`` (:data:`STITCH_ALONG_M`)."""
+    cos = math.cos(math.radians(STITCH_ANGLE_DEG))
+    if float(a.axis @ b.axis) < cos:
+        return False
+    for s in (a, b):  # each straight: its ends' tangents along its axis
+        for t in (s.centre[min(3, len(s.centre) - 1)] - s.centre[0],
+                  s.centre[-1] - s.centre[max(0, len(s.centre) - 4)]):
+            if float(t @ s.axis) < cos * float(np.linalg.norm(t)):
+                return False
+    rel = b.centre[0] - a.centre[-1]
+    along = float(rel @ a.axis)
+    across = abs(float(rel @ np.array([-a.axis[1], a.axis[0]])))
+    beyond = float((b.centre[-1] - a.centre[-1]) @ a.axis)
+    return STITCH_ALONG_M[0] <= along <= STITCH_ALONG_M[1] and across <= STITCH_ACROSS_M \
+        and beyond > 5.0
+
+
+def stitch_strips(strips: list[LaneStrip], directions: dict[int, np.ndarray]
+                  ) -> tuple[list[LaneStrip], dict[int, int]]:
+    """One strip per lane drawn in consecutive pieces: a strip that continues another
+    (:func:`_continues`) is joined to it (centre-lines and widths end to end, the overlap from
+    the first piece, outlines together). Returns the strips (oriented along travel) and
+    {polygon: the index of the strip it is now part of}."""
+    pieces = {s.index: s.oriented(directions[s.index]) for s in strips}
+    alias = {i: i for i in pieces}
+    merged = True
+    while merged:
+        merged = False
+        for ia, ib in ((ia, ib) for ia in sorted(pieces) for ib in sorted(pieces) if ia != ib):
+            a, b = pieces[ia], pieces[ib]
+            if not _continues(a, b):
+                continue
+            keep = (b.centre - a.centre[-1]) @ a.axis > 0
+            centre = np.vstack([a.centre, b.centre[keep]])
+            outline = np.vstack([a.outline, b.outline])
+            axis = (centre[-1] - centre[0]) / np.linalg.norm(centre[-1] - centre[0])
+            st = outline @ axis
+            pieces[ia] = LaneStrip(ia, outline, axis, centre, np.r_[a.widths, b.widths[keep]],
+                                   float(st.max() - st.min()), a.role)
+            del pieces[ib]
+            alias = {k: (ia if v == ib else v) for k, v in alias.items()}
+            merged = True
+            break
+    return [pieces[i] for i in sorted(pieces)], alias
+
+
 def carriageway_groups(strips: list[LaneStrip], directions: dict[int, np.ndarray], *,
                        gap_m: float = 1.5) -> list[tuple[list[LaneStrip], np.ndarray]]:
     """Parallel adjacent strips that travel the same way, oriented, with their direction (the

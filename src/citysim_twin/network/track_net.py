@@ -54,6 +54,7 @@ from citysim_twin.network.polygon_net import (
     make_chain,
     plain_net,
     split_branches,
+    stitch_strips,
     unique_label,
 )
 from citysim_twin.network.reconstruction import bearing_of, compass, frame_exit_distance, frame_rectangle_m
@@ -448,7 +449,10 @@ def branch_shapes(branches: list[dict], movements: list[Movement]
 @dataclass
 class Prepared:
     """What the tracks say about a scenario's polygons: the strips laid (those vehicles
-    travelled), their directions, the movements, and which strips are refined (not branches)."""
+    travelled; a lane drawn in consecutive pieces is one strip, named by its first polygon:
+    ``joined`` maps the other pieces to it), their directions, the movements (between those
+    lanes), and which polygons are refined (not branches; of a lane in pieces the first: the
+    refinement counts lanes by polygons side by side)."""
 
     strips: list[LaneStrip]
     directions: dict[int, np.ndarray]
@@ -457,6 +461,7 @@ class Prepared:
     unused: list[int]
     outside: dict[int, np.ndarray] = field(default_factory=dict)
     speeds: dict[int, float] = field(default_factory=dict)
+    joined: dict[int, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -509,19 +514,25 @@ class TrackNetwork:
         if not indices:
             raise UserInputError(f"{scenario.lanes_path}: no vehicle of the recording travels "
                                  "in any of the lane polygons (wrong lane file or frame?)")
-        strips = strips_from_pixels(polygons, scenario.georef, indices)
+        strips, alias = stitch_strips(strips_from_pixels(polygons, scenario.georef, indices),
+                                      directions)
         groups = carriageway_groups(strips, directions)
         group_of = {s.index: g for g, (members, _) in enumerate(groups) for s in members}
-        used = np.where(np.isin(ids, indices), ids, -1)
+        lookup = np.full(len(polygons) + 1, -1, np.int64)  # polygon (−1: none) → its lane
+        for polygon, lane in alias.items():
+            lookup[polygon] = lane
+        lanes = lookup[ids]
         movements = self.movements if self.movements is not None else observed_movements(
-            self.tracks, used, group_of)
+            self.tracks, lanes, group_of)
         branches = {b.index for b in split_branches(groups)[1]} if scenario.kind == "freeway" \
             else set()
         prepared = Prepared(strips, directions, movements,
-                            [s.index for s in strips if s.index not in branches],
+                            [p for p, lane in alias.items() if lane not in branches and p == lane],
                             sorted(set(wanted) - set(indices)),
-                            outside_paths(self.tracks, ids, sorted(branches)),
-                            lane_speeds(ids, self.tracks["speed"].to_numpy(), indices))
+                            outside_paths(self.tracks, lanes, sorted(branches)),
+                            lane_speeds(lanes, self.tracks["speed"].to_numpy(),
+                                        [s.index for s in strips]),
+                            {p: lane for p, lane in alias.items() if p != lane})
         self._prepared[key] = prepared
         return prepared
 
@@ -571,7 +582,8 @@ class TrackNetwork:
                               for leg in plan.legs},
                      "connections_written": len(plan.shapes)}
         report["lanes_source"] = self.lanes_source
-        report["from_tracks"] = facts | {"polygons": len(prep.strips),
+        report["from_tracks"] = facts | {"polygons": len(prep.strips) + len(prep.joined),
+                                         "lanes_joined_from_pieces": prep.joined,
                                          "polygons_without_vehicles": prep.unused,
                                          "movements_observed": len(prep.movements)}
         return imported, options
