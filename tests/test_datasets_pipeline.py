@@ -123,6 +123,14 @@ def test_site_frame_lanes_and_georeference(folders):
     assert dist == pytest.approx(10.0, abs=1e-3)
     assert 87.0 < az < 89.5  # local +x = UTM grid east, ~1.6 degrees north of true east here
     assert site.info["lanes_source"].startswith("Lanelet2 map")
+    # 20 vehicle lanelets: 4 straight-on chains (approach, junction, exit) + 8 turns = 12 lanes
+    assert sc.lanes.count == 12
+    chains = sorted(len(ids) for ids in site.info["lane_refs"])
+    assert chains == [1] * 8 + [3] * 4
+    # a straight-through vehicle keeps one lane id from entry to exit (whole-lane polygons)
+    car1 = tracks[tracks["car_id"] == fx.designed_pet_pair()[0]]
+    inside = car1[car1["lane_id"] >= 0]
+    assert inside["lane_id"].nunique() == 1 and len(inside) > 0.9 * len(car1)
     highd = load_scenario(dataset_site(folders["highd"]).toml)
     assert highd.georef.approximate and highd.lanes.count == 6 and highd.kind == "freeway"
 

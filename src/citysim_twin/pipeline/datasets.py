@@ -9,7 +9,8 @@ detected or named), then materialises a site folder (in ``<cache>/datasets/<name
   :data:`PX_PER_M` px/m, image +X along the dataset's local +x, image top-left at
   (x_min − margin, y_max + margin): site metres = local metres shifted, y up — the lane
   polygons live in it, and the official laneId rule labels every row;
-* **lanes**: the dataset's Lanelet2 map (vehicle lanelets → polygons), highD's lane markings
+* **lanes**: the dataset's Lanelet2 map (vehicle lanelets → polygons, joined into whole lanes
+  where one continues another straight on), highD's lane markings
   (one rectangle per lane), else none (``build --from-tracks`` infers them from the tracks);
 * the **georeference** from the dataset's own (inD/rounD/exiD: UTM origin; NGSIM: state plane
   fitted from Local→Global) through pyproj: the frame centre's lat/lon and the compass bearing
@@ -39,7 +40,7 @@ from citysim_twin.fileio import atomic_dir, to_jsonable
 from citysim_twin.geo import Georeference
 from citysim_twin.io.cache import file_fingerprint
 from citysim_twin.io.datasets import FORMATS, DatasetRecording, detect_format, read_dataset
-from citysim_twin.io.datasets.lanelet2 import Lanelet, lanelets_osm, read_lanelet2
+from citysim_twin.io.datasets.lanelet2 import Lanelet, corridors, lanelets_osm, read_lanelet2
 from citysim_twin.io.lanes import lane_id_at
 from citysim_twin.network.build import build_site
 from citysim_twin.network.track_net import TrackNetwork
@@ -52,7 +53,7 @@ PX_PER_M = 10.0
 """Scale [px/m] of the pseudo pixel frame (0.1 m lane polygon resolution)."""
 MARGIN_M = 15.0
 """Margin [m] of the pseudo frame around the tracks and lanes."""
-SITE_VERSION = 1
+SITE_VERSION = 2
 """Bumped when what :func:`dataset_site` writes changes (part of the folder key)."""
 DATASET_JSON = "dataset.json"
 _REF = re.compile(rf"^({'|'.join(FORMATS)}):(.+)$", re.IGNORECASE)
@@ -163,13 +164,16 @@ def prebuild_one_way(site: DatasetSite, key: str) -> None:
 
 
 def lane_polygons_local(rec: DatasetRecording
-                        ) -> tuple[list[np.ndarray], str, list[int], list[Lanelet]]:
-    """(polygons (n, 2) in the local frame [m], where they come from, lanelet/strip ids, the
-    lanelets of a map)."""
+                        ) -> tuple[list[np.ndarray], str, list, list[Lanelet]]:
+    """(polygons (n, 2) in the local frame [m], where they come from, the lanelet ids of each
+    polygon (strip index without a map), the lanelets of a map). Lanelets are joined into lanes
+    where one continues another straight on (:func:`~citysim_twin.io.datasets.lanelet2.corridors`)."""
     if rec.map_file is not None:
         lanelets = read_lanelet2(rec.map_file, rec.map_projection)
-        return ([ll.polygon for ll in lanelets], f"Lanelet2 map {display_path(rec.map_file)}",
-                [ll.id for ll in lanelets], lanelets)
+        lanes = corridors(lanelets)
+        return ([poly for poly, _ in lanes], f"Lanelet2 map {display_path(rec.map_file)} "
+                f"({len(lanelets)} lanelets joined into {len(lanes)} lanes)",
+                [ids for _, ids in lanes], lanelets)
     if rec.lane_strips:
         polys = []
         for s in rec.lane_strips:

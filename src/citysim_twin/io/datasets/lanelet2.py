@@ -190,3 +190,63 @@ def lanelets_osm(lanelets: list[Lanelet], to_wgs84, *, snap_m: float = 1.0,
                      f"<tag k='width' v='{width:.2f}'/></way>")
     lines.append("</osm>")
     return "\n".join(lines) + "\n"
+
+
+def corridors(lanelets: list[Lanelet], *, tol_m: float = 0.5, straight_deg: float = 20.0
+              ) -> list[tuple[np.ndarray, list[int]]]:
+    """Lanes as a vehicle drives them: chains of lanelets joined where one continues another
+    straight on (its bounds start where the other's end, within ``tol_m``, and its direction
+    turns by less than ``straight_deg``). Returns ``(polygon (n, 2), lanelet ids)`` per chain,
+    in the file order of each chain's first lanelet; a turning lanelet is a chain of its own.
+    Lane polygons of whole lanes give following episodes their real length (a Lanelet2 map cuts
+    a lane into 10–50 m pieces at every junction and marking change)."""
+    n = len(lanelets)
+
+    def direction(line: np.ndarray, at_end: bool) -> np.ndarray:
+        seg = line[-1] - line[-2] if at_end else line[1] - line[0]
+        return seg / max(float(np.hypot(*seg)), 1e-9)
+
+    straight_next: dict[int, int] = {}
+    for i, a in enumerate(lanelets):
+        best, best_turn = None, math.radians(straight_deg)
+        d_end = direction(a.centreline, True)
+        for j, b in enumerate(lanelets):
+            if j == i or np.hypot(*(a.left[-1] - b.left[0])) > tol_m or \
+                    np.hypot(*(a.right[-1] - b.right[0])) > tol_m:
+                continue
+            whole = b.centreline[-1] - b.centreline[0]
+            whole = whole / max(float(np.hypot(*whole)), 1e-9)
+            turn = math.acos(float(np.clip(d_end @ whole, -1.0, 1.0)))
+            if turn < best_turn:
+                best, best_turn = j, turn
+        if best is not None:
+            straight_next[i] = best
+    continued = set(straight_next.values())
+    used: set[int] = set()
+    out = []
+    for start in range(n):
+        if start in used or start in continued:
+            continue
+        chain = [start]
+        while chain[-1] in straight_next and straight_next[chain[-1]] not in used \
+                and straight_next[chain[-1]] not in chain:
+            chain.append(straight_next[chain[-1]])
+        used.update(chain)
+        out.append(chain)
+    for i in range(n):  # loops (a roundabout's ring): every lanelet in some chain
+        if i not in used:
+            chain = [i]
+            while chain[-1] in straight_next and straight_next[chain[-1]] not in used \
+                    and straight_next[chain[-1]] not in chain:
+                chain.append(straight_next[chain[-1]])
+            used.update(chain)
+            out.append(chain)
+    out.sort(key=lambda c: c[0])
+    result = []
+    for chain in out:
+        left = np.vstack([lanelets[k].left if m == 0 else lanelets[k].left[1:]
+                          for m, k in enumerate(chain)])
+        right = np.vstack([lanelets[k].right if m == 0 else lanelets[k].right[1:]
+                           for m, k in enumerate(chain)])
+        result.append((np.vstack([left, right[::-1]]), [lanelets[k].id for k in chain]))
+    return result
