@@ -414,3 +414,13 @@ def test_carriageway_drawn_in_two_pieces_is_one_road(tmp_path):
     assert len(net.edge_lanes(next(iter(net.edge_nodes)))) == 2
     assert {int(k): v for k, v in built.report["from_tracks"]["lanes_joined_from_pieces"].items()} == {2: 0, 3: 1}
     assert built.report["movement_connections"]["observed"] == 0  # one lane, no movement
+
+
+def test_crossroads_build_is_deterministic(crossroads, tmp_path):
+    built, _, _ = crossroads
+    polygons, lanes = _crossroads()
+    path = _scenario(tmp_path, "crossroads", "intersection", polygons)
+    network = TrackNetwork(_tracks(_crossroads_paths(lanes)[0]), lanes_source="lane file")
+    again = build_site(network.scenario_for(load_scenario(path)), tmp_path / "out",
+                       tracks=network)
+    assert again.net_file.read_bytes() == built.net_file.read_bytes()
