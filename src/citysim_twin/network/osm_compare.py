@@ -17,6 +17,7 @@ and decides the driving side) and reports on the finished net:
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import weakref
@@ -29,6 +30,8 @@ from citysim_twin.network import netconvert as nc
 from citysim_twin.network.driving_side import DrivingSide, driving_side
 from citysim_twin.network.osm_input import OsmScan
 from citysim_twin.network.osm_signals import program_figures, read_net_signals, signal_control
+
+log = logging.getLogger(__name__)
 
 JOIN_OUTPUT = "joined_junctions.xml"
 """File name of the build import's ``--junctions.join-output`` (which OSM nodes form a cluster)."""
@@ -231,6 +234,14 @@ class OsmFidelity:
                 "build": ours.signals["osm_signals_controlled_fraction"],
                 "reference": reference.signals["osm_signals_controlled_fraction"]},
         }
+        missing = ours.signals["osm_signals_uncontrolled"]
+        if missing:
+            log.warning("%d of %d OSM traffic signals are not controlled by a SUMO traffic light "
+                        "(OSM ids %s; see osm_signals_uncontrolled in build_report.json)",
+                        len(missing), ours.signals["osm_signals"], ", ".join(sorted(missing)))
+        if lost:
+            log.warning("road types open to cars in a bare netconvert import are missing from the "
+                        "build: %s (see osm_comparison in build_report.json)", ", ".join(lost))
         return ours.signals | ours.programs | self.side.describe() | {"osm_comparison": comparison}
 
 
