@@ -127,10 +127,15 @@ def test_site_frame_lanes_and_georeference(folders):
     assert sc.lanes.count == 12
     chains = sorted(len(ids) for ids in site.info["lane_refs"])
     assert chains == [1] * 8 + [3] * 4
-    # a straight-through vehicle keeps one lane id from entry to exit (whole-lane polygons)
+    # a straight-through vehicle keeps its through lane's id from entry to exit (whole-lane
+    # polygons, winning over the turns they overlap; only the crossing through lane, drawn
+    # later, takes the junction square's centre)
     car1 = tracks[tracks["car_id"] == fx.designed_pet_pair()[0]]
-    inside = car1[car1["lane_id"] >= 0]
-    assert inside["lane_id"].nunique() == 1 and len(inside) > 0.9 * len(car1)
+    main_lane = int(car1["lane_id"].mode().iloc[0])
+    assert len(site.info["lane_refs"][main_lane]) == 3
+    assert (car1["lane_id"] == main_lane).mean() > 0.9
+    turns = [i for i, ids in enumerate(site.info["lane_refs"]) if len(ids) == 1]
+    assert not car1["lane_id"].isin(turns).any()
     highd = load_scenario(dataset_site(folders["highd"]).toml)
     assert highd.georef.approximate and highd.lanes.count == 6 and highd.kind == "freeway"
 

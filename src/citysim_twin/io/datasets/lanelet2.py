@@ -196,8 +196,10 @@ def corridors(lanelets: list[Lanelet], *, tol_m: float = 0.5, straight_deg: floa
               ) -> list[tuple[np.ndarray, list[int]]]:
     """Lanes as a vehicle drives them: chains of lanelets joined where one continues another
     straight on (its bounds start where the other's end, within ``tol_m``, and its direction
-    turns by less than ``straight_deg``). Returns ``(polygon (n, 2), lanelet ids)`` per chain,
-    in the file order of each chain's first lanelet; a turning lanelet is a chain of its own.
+    turns by less than ``straight_deg``). Returns ``(polygon (n, 2), lanelet ids)`` per chain:
+    single lanelets (turns) first, then the joined lanes, each group in the file order of its
+    first lanelet — so that where a turn overlaps a through lane inside a junction, the through
+    lane's id wins (the laneId rule: the last polygon containing a point).
     Lane polygons of whole lanes give following episodes their real length (a Lanelet2 map cuts
     a lane into 10–50 m pieces at every junction and marking change)."""
     n = len(lanelets)
@@ -241,7 +243,7 @@ def corridors(lanelets: list[Lanelet], *, tol_m: float = 0.5, straight_deg: floa
                 chain.append(straight_next[chain[-1]])
             used.update(chain)
             out.append(chain)
-    out.sort(key=lambda c: c[0])
+    out.sort(key=lambda c: (len(c) > 1, c[0]))  # joined lanes last: they win where they overlap
     result = []
     for chain in out:
         left = np.vstack([lanelets[k].left if m == 0 else lanelets[k].left[1:]
