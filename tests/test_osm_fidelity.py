@@ -22,6 +22,7 @@ from citysim_twin.network.driving_side import driving_side, left_hand_region
 from citysim_twin.network.netxml import parse_shape
 from citysim_twin.network.osm_compare import OsmFidelity
 from citysim_twin.network.osm_input import scan_osm
+from citysim_twin.network.osm_signals import signal_control
 from citysim_twin.scenario import load_scenario
 
 OSM_DIR = Path(__file__).parent / "data" / "osm"
@@ -176,6 +177,20 @@ def test_signal_positions_around_an_intersection_count_as_its_signals(builds):
     assert len(at) == 8 and len(set(at.values())) == 1
     assert next(iter(at.values())).startswith("cluster_")
     assert report["tls_programs"] == 2
+
+
+def test_a_dropped_signal_is_reported_by_its_osm_id(tmp_path):
+    """The crossing signal of the UK extract under the old ``--tls.discard-simple``: reported
+    uncontrolled, with its id and why."""
+    net = tmp_path / "old.net.xml"
+    nc.run_netconvert(["--osm-files", str(UK), *nc.OSM_IMPORT_OPTIONS, "--tls.discard-simple",
+                       "true", "--junctions.join-output", "j.xml", "--output-file", net.name],
+                      cwd=tmp_path, what="uk")
+    report = signal_control(scan_osm(UK).signals, net, tmp_path / "j.xml")
+    assert sorted(report["osm_signals_uncontrolled"]) == ["2"]
+    assert report["osm_signals_uncontrolled"]["2"].startswith("crossing=traffic_signals: ")
+    assert "nearest signalised junction 3 at 2" in report["osm_signals_uncontrolled"]["2"]
+    assert report["osm_signals_controlled_fraction"] == pytest.approx(2 / 3, abs=1e-4)
 
 
 def test_signals_on_roads_the_build_drops_are_listed_apart(builds):
