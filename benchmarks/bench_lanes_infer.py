@@ -16,7 +16,13 @@ section get the straight-through demand of :data:`BENCH_DEMAND` in a scenario co
 (freeway_b, freeway_c: their networks are built from the polygons); intersection_b has no map to
 build a network from, so no sample (reported as such). Prints one JSON object.
 
-``python benchmarks/bench_lanes_infer.py [--site S] [--data DIR] [--repeats N] [--accuracy]``
+**Accuracy on polygon tracks** (``--accuracy --source polygons``): the same comparison on all
+five sites with SYNTHETIC tracks that do not come from SUMO: vehicles driven kinematically along
+the real polygons' own centre-lines (:mod:`citysim_twin.testing.polygon_tracks`, 10 min, seed 1).
+A check of the inference against real lane geometry with synthetic motion, not a real recording.
+
+``python benchmarks/bench_lanes_infer.py [--site S] [--data DIR] [--repeats N] [--accuracy
+[--source sample|polygons]]``
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ from citysim_twin.paths import cache_dir
 from citysim_twin.pipeline.lanes import _reference
 from citysim_twin.scenario import load_scenario
 from citysim_twin.synth.synthesize import synthesize
+from citysim_twin.testing.polygon_tracks import generate as polygon_tracks
 from citysim_twin.tracks import TRACK_ID_STRIDE
 
 SITES = ("intersection_a", "intersection_b", "expressway_a", "freeway_b", "freeway_c")
@@ -200,19 +207,56 @@ def accuracy(sites: list[str], data: str | None) -> dict:
     return out
 
 
+def accuracy_polygons(sites: list[str], minutes: float = 10.0, seed: int = 1) -> dict:
+    """Figures per site on :mod:`~citysim_twin.testing.polygon_tracks` tracks (SYNTHETIC)."""
+    out: dict = {}
+    for site in sites:
+        scenario = load_scenario(site)
+        t0 = time.perf_counter()
+        tracks = polygon_tracks(scenario, minutes=minutes, seed=seed)
+        entry: dict = {"recording": tracks.attrs["source"], "rows": len(tracks),
+                       "vehicles": int(tracks["track_id"].nunique()),
+                       "generate_seconds": time.perf_counter() - t0}
+        for name, (sigma, drop) in {"as_written": (0.0, 0.0),
+                                    "noise_0.3m_drop_1pct": (0.3, 0.01)}.items():
+            rows = tracks if sigma == 0 else noisy(tracks, sigma, drop)
+            t0 = time.perf_counter()
+            result = infer_lanes(rows, settings=LaneSettings())
+            fig = {"lanes_inferred": len(result.lanes), "seconds": time.perf_counter() - t0}
+            ref = _reference(scenario, result, scenario.georef)
+            if ref is not None:
+                ev = evaluate(result.lanes, ref[0], ref[1])
+                fig |= ev.figures()
+                fig["width_error_by_polygon_m"] = {str(k): round(v, 3)
+                                                   for k, v in sorted(ev.width_errors.items())}
+            entry[name] = fig
+        out[site] = entry
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--site", default="intersection_a")
+    parser.add_argument("--site", help="one site (default: intersection_a; --accuracy: all five)")
     parser.add_argument("--data", help="recording folder (default: the site's sample)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--accuracy", action="store_true")
+    parser.add_argument("--source", choices=("sample", "polygons"), default="sample",
+                        help="--accuracy on the sites' samples or on SYNTHETIC polygon tracks")
     args = parser.parse_args()
+    if args.accuracy and args.source == "polygons":
+        sites = [args.site] if args.site else list(SITES)
+        json.dump({"benchmark": "lanes_infer_accuracy_polygon_tracks",
+                   "sites": accuracy_polygons(sites)},
+                  sys.stdout, indent=2, sort_keys=True, default=str)
+        sys.stdout.write("\n")
+        return 0
     if args.accuracy:
-        sites = [args.site] if args.data else list(SITES)
+        sites = [args.site or "intersection_a"] if args.data else list(SITES)
         json.dump({"benchmark": "lanes_infer_accuracy", "sites": accuracy(sites, args.data)},
                   sys.stdout, indent=2, sort_keys=True, default=str)
         sys.stdout.write("\n")
         return 0
+    args.site = args.site or "intersection_a"
     scenario = load_scenario(args.site)
     rec = pipeline.read_recording(scenario, args.data)
     hour = hour_table(rec.tracks)
