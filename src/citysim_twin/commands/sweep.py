@@ -23,7 +23,7 @@ from citysim_twin.console import echo, stderr
 def register(sub) -> None:
     p = sub.add_parser(
         "sweep",
-        help="what-if runs (signals, demand, vTypes, AV share, seeds) → conflicts with 95 % CIs",
+        help="what-if runs (signals, demand, vTypes, AV share, seeds) → conflicts with 95 %% CIs",
         description="Model-driven replays of the site's recording for every run of a sweep spec "
         "(factors: signal program, demand per approach, vType set, AV share; seeds; full "
         "factorial or a list), each followed by the conflict analysis of its simulated tracks. "
