@@ -5,7 +5,9 @@ lane file, or lanes inferred from the tracks by :mod:`citysim_twin.lane_inferenc
 tracks themselves:
 
 * each polygon's **travel direction** is the mean heading of the vehicles inside it
-  (:func:`lane_directions`), so ramps and one-way roads need no opposite carriageway;
+  (:func:`lane_directions`), so ramps and one-way roads need no opposite carriageway; its
+  **speed limit** the top of the observed speeds (:func:`lane_speeds`); a lane drawn in
+  consecutive pieces is one lane (:func:`citysim_twin.network.polygon_net.stitch_strips`);
 * **movements** (:func:`observed_movements`): per vehicle, its stable runs of polygons; a step
   from one carriageway to another (approach → departure through a junction, ramp → auxiliary
   lane) is a movement, counted per (entry polygon, exit polygon) pair, with a representative
@@ -14,8 +16,9 @@ tracks themselves:
 * **freeways** are laid by :func:`citysim_twin.network.polygon_net.plain_net` with these
   directions (ramps become branches); **intersections** by :func:`intersection_net`: every
   approach carriageway a chain of edges into one junction node, every departure one out of it,
-  a connection per observed movement (entry lane → exit lane, its internal lane shaped by the
-  representative path), the node a traffic light when the site is signalised.
+  connections from the observed movements (the busiest lane pair per entry lane and exit edge,
+  none crossing: :func:`lane_pairs`; internal lanes shaped by the representative paths:
+  :func:`connection_shape_patch`), the node a traffic light when the site is signalised.
 
 :class:`TrackNetwork` plugs this into :func:`citysim_twin.network.build.build_site` in place of
 the OSM import, so lane refinement, signal programs and the report stay those of every build;
