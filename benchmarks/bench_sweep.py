@@ -5,8 +5,9 @@
 Targets (median of per-round ratios, :mod:`harness`): ``serial/dask`` ≥ 1.8 (2 workers), and
 ``pool/dask`` ≥ 1/1.1 (the Dask path at most 10 % slower than a plain process pool). Every side
 includes starting its workers (what a user waits for). Also reported: runs/s, the Dask path's
-peak memory per worker (``ru_maxrss`` of each worker process), and whether the three sides'
-tables are identical.
+peak memory per worker (``VmHWM`` of each worker process), each side's median run time, whether
+the three sides' tables are identical, and a CPU check (a pure-Python loop alone and in
+``workers`` processes at once, before and after: does the shared machine give two cores now?).
 
 Data: the site's standard 10-minute SYNTHETIC sample (generated into the user's cache on first
 use, about a minute). The runs differ by seed only (recorded signals, observed demand).
@@ -30,6 +31,24 @@ import pandas as pd
 from harness import Bench, Seconds
 
 TARGETS = {"serial/dask": 1.8, "pool/dask": 1.0 / 1.1}
+
+
+def burn(_: int = 0) -> float:
+    """Seconds of a fixed pure-Python loop (the CPU check: alone vs two at once)."""
+    t = time.perf_counter()
+    x = 0
+    for i in range(20_000_000):
+        x += i
+    return time.perf_counter() - t
+
+
+def cpu_check(workers: int) -> dict:
+    """Whether this machine runs ``workers`` CPU-bound processes at once at full speed now."""
+    alone = burn()
+    with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        together = pool.map(burn, range(workers))
+    return {"alone_s": alone, "concurrent_s": together,
+            "slowdown_concurrent": max(together) / alone}
 
 
 def main(argv=None) -> int:
@@ -106,6 +125,7 @@ def main(argv=None) -> int:
         run_walls["serial"] += [r["wall_s"] for r in results]
         return Seconds(wall)
 
+    cpu_before = cpu_check(args.workers)
     bench = Bench("sweep", target=TARGETS)
     times = bench.alternate({"dask": dask_side, "serial": serial_side, "pool": pool_side},
                             repeats=args.repeats)
@@ -117,7 +137,8 @@ def main(argv=None) -> int:
              "runs_per_s_serial_best": args.runs / min(times["serial"]),
              "peak_rss_mb": memory, "tables_identical_to_dask": identical,
              "run_wall_s_median": {k: statistics.median(v) for k, v in run_walls.items() if v},
-             "vehicles_per_run": int(tables["dask"]["vehicles_demand"].iloc[0])}
+             "vehicles_per_run": int(tables["dask"]["vehicles_demand"].iloc[0]),
+             "cpu_check": {"before": cpu_before, "after": cpu_check(args.workers)}}
     return bench.print({"sweep": result}, extra)
 
 

@@ -5,19 +5,22 @@ before any run, and retry / failure handling when a worker really dies."""
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
 from pathlib import Path
 
 import cloudpickle
+import dask
 import pandas as pd
 import pytest
+from distributed import LocalCluster
 
 from citysim_twin.cli import main
 from citysim_twin.paths import scenarios_dir
 from citysim_twin.pipeline import SweepJob, sweep
 from citysim_twin.sweep.run import RunTask
-from citysim_twin.sweep.runner import TABLE, Executor, run_tasks
+from citysim_twin.sweep.runner import LOCAL_CLUSTER_CONFIG, TABLE, Executor, run_tasks
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import tests/
 
@@ -131,9 +134,15 @@ def flaky_run(task: RunTask) -> dict:
 
 @pytest.mark.slow
 def test_dead_workers_and_failures_are_retried_once_then_reported(tmp_path):
+    """On a running scheduler (``--scheduler``): a real LocalCluster whose workers die."""
     tasks = [RunTask(run_id=i, run_hash=f"h{i}", seed=i, levels={}, context=str(tmp_path))
              for i in range(5)]
-    out = run_tasks(tasks, tmp_path / TABLE, Executor("dask", 2), fn=flaky_run)
+    with dask.config.set(LOCAL_CLUSTER_CONFIG), LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+            silence_logs=logging.ERROR) as cluster:
+        out = run_tasks(tasks, tmp_path / TABLE, Executor("dask", address=cluster.scheduler_address),
+                        fn=flaky_run)
+    assert out.executor == f"Dask scheduler {cluster.scheduler_address}"
     table = pd.read_parquet(tmp_path / TABLE)
     assert list(table["run_id"]) == [0, 1, 2, 3, 4]
     assert list(table["status"]) == ["ok", "failed", "failed", "ok", "ok"]
