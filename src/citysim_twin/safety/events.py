@@ -137,9 +137,9 @@ def _finish(ev: pd.DataFrame, segment: int) -> pd.DataFrame:
             ev[c] = np.nan
     for c in ("min_ttc_box", "min_ttc_centre", "min_pet_box", "min_pet_centre"):
         ev[c] = ev[c].astype(np.float64).fillna(np.inf)
-    ev["overlap"] = ev["overlap"].fillna(False).astype(bool)
+    ev["overlap"] = ev["overlap"].fillna(0).astype(bool)
     if "pet_overlap" in ev:
-        ev["overlap"] |= ev["pet_overlap"].fillna(False).astype(bool)
+        ev["overlap"] |= ev["pet_overlap"].fillna(0).astype(bool)
     ev["overlap_s"] = ev["overlap_s"].fillna(0.0)
     if "t_pet_first" in ev:  # events seen by PET only: their time span is the PET's
         ev["t_start"] = ev["t_start"].fillna(ev["t_pet_first"])
@@ -164,7 +164,7 @@ def intersection_events(summary: pd.DataFrame, pet: pd.DataFrame, segment: int,
     hit = (
         (ev["min_ttc_box"] <= params.ttc_max_s) | (ev["min_ttc_centre"] <= params.ttc_max_s)
         | (ev["min_pet_box"] <= params.pet_max_s) | (ev["min_pet_centre"] <= params.pet_max_s)
-        | ev["overlap"].fillna(False).astype(bool) | ev.get("pet_overlap", False)
+        | ev["overlap"].fillna(0).astype(bool) | ev.get("pet_overlap", False)
     )
     ev = ev[hit.fillna(False).to_numpy(bool)].copy()
     angle = _first_valid(ev, ["heading_diff_deg", "heading_diff_centre", "heading_diff_pet",

@@ -102,12 +102,49 @@ def _path_rows(vid, start_t, pts_fn, total, speed, L, W, cls, fps, duration):
     return rows
 
 
+def _platoon_rows(platoon, vid0, pts_fn, total, fps, duration):
+    """Rows of vehicles entering one path at the given times: the first drives its desired
+    speed, every other one follows its leader under IDM (:data:`IDM_TRUTH`, with its own
+    desired speed); a vehicle enters only when the one ahead is 5 m in."""
+    dt = 1.0 / fps
+    rows = []
+    state = []  # [id, s, v, L, W, cls, v_des]
+    pending = list(platoon)
+    step = int(round(min(t for t, *_ in platoon) * fps)) if platoon else 0
+    while (pending or state) and step * dt <= duration:
+        t = step * dt
+        if pending and pending[0][0] <= t and (not state or state[-1][1] - state[-1][3] > 5.0):
+            _, L, W, cls, v_des = pending.pop(0)
+            v0 = state[-1][2] if state else v_des
+            state.append([vid0 + len(platoon) - len(pending) - 1, 0.0, v0, L, W, cls, v_des])
+        acc = []
+        for i, c in enumerate(state):
+            p = dict(IDM_TRUTH, v0=c[6])
+            if i == 0:
+                acc.append(float(_idm_acc(c[2], 1e9, 0.0, p)))
+            else:
+                a = state[i - 1]
+                acc.append(float(_idm_acc(c[2], a[1] - a[3] / 2 - c[1] - c[3] / 2, c[2] - a[2],
+                                          p)))
+        for c, a in zip(state, acc):
+            c[2] = max(0.0, c[2] + a * dt)
+            c[1] += c[2] * dt
+            x, y, h = pts_fn(c[1])
+            rows.append((c[0], step, x, y, h, c[2], c[3], c[4], c[5]))
+        state = [c for c in state if c[1] < total]
+        step += 1
+    return rows
+
+
 def intersection_truth(*, duration_s: float = 60.0, fps: float = 10.0, arm_m: float = 60.0,
-                       seed: int = 0, bicycle: bool = True) -> pd.DataFrame:
+                       seed: int = 0, bicycle: bool = True, following: bool = True
+                       ) -> pd.DataFrame:
     """A four-arm junction at the origin: one lane per direction (right-hand, lane centres
-    1.75 m right of the axis), E–W traffic in [0, 30) s of each minute, N–S in [30, 60); a few
-    right turns; pedestrians on the crosswalks at |x| = 10 / |y| = 10 while their parallel flow
-    has green; one pedestrian crossing the westbound lane just before car 1 (box PET
+    1.75 m right of the axis), E–W traffic in [0, 30) s of each minute, N–S in [30, 60);
+    pedestrians on the crosswalks at |x| = 10 / |y| = 10 while their parallel flow has green;
+    ``following``: the vehicles of a phase enter 1.6–2.6 s apart and follow under IDM
+    (:data:`IDM_TRUTH`, own desired speeds 10–13 m/s), else each drives its own constant speed,
+    3–5 s apart; one pedestrian crossing the westbound lane just before car 1 (box PET
     :data:`DESIGNED_PET_S`), and a bicycle."""
     rng = np.random.default_rng(seed)
     rows = []
@@ -145,15 +182,27 @@ def intersection_truth(*, duration_s: float = 60.0, fps: float = 10.0, arm_m: fl
             for name in names:
                 h, (x0, y0) = approaches[name]
                 t = g0 + (8.0 if name == "WB" and g0 == 0.0 else rng.uniform(0.5, 2.0))
-                while t < g0 + 20.0 and t < duration_s:
+                platoon = []
+                if not following:  # free flow: each vehicle at its own constant speed, 3-5 s apart
+                    while t < g0 + 20.0 and t < duration_s:
+                        truck = rng.random() < 0.1
+                        rows += _path_rows(vid, t, straight(x0, y0, h), 2 * arm_m,
+                                           float(rng.uniform(9.0, 12.0)),
+                                           11.0 if truck else float(rng.uniform(4.2, 5.0)),
+                                           2.5 if truck else float(rng.uniform(1.7, 1.9)),
+                                           "truck" if truck else "car", fps, duration_s)
+                        vid += 1
+                        t += float(rng.uniform(3.0, 5.0))
+                while following and t < g0 + 20.0 and t < duration_s:
                     truck = rng.random() < 0.1
-                    L = 11.0 if truck else float(rng.uniform(4.2, 5.0))
-                    W = 2.5 if truck else float(rng.uniform(1.7, 1.9))
-                    v = float(rng.uniform(9.0, 12.0))
-                    rows += _path_rows(vid, t, straight(x0, y0, h), 2 * arm_m, v, L, W,
-                                       "truck" if truck else "car", fps, duration_s)
-                    vid += 1
-                    t += float(rng.uniform(3.0, 5.0))
+                    platoon.append((t, 11.0 if truck else float(rng.uniform(4.2, 5.0)),
+                                    2.5 if truck else float(rng.uniform(1.7, 1.9)),
+                                    "truck" if truck else "car", float(rng.uniform(10.0, 13.0))))
+                    t += float(rng.uniform(1.6, 2.6))
+                sim = _platoon_rows(platoon, vid, straight(x0, y0, h), 2 * arm_m, fps,
+                                    duration_s)
+                rows += sim
+                vid += len(platoon)
         # pedestrians on the N and S crosswalks (crossing x) during the E-W green
         for k, y_cw in enumerate((10.0, -10.0)):
             t = cycle_start + 5.0 + 3 * k
