@@ -18,8 +18,9 @@ build a network from, so no sample (reported as such). Prints one JSON object.
 
 **Accuracy on polygon tracks** (``--accuracy --source polygons``): the same comparison on all
 five sites with SYNTHETIC tracks that do not come from SUMO: vehicles driven kinematically along
-the real polygons' own centre-lines (:mod:`citysim_twin.testing.polygon_tracks`, 10 min, seed 1).
-A check of the inference against real lane geometry with synthetic motion, not a real recording.
+the real polygons' own centre-lines (:mod:`citysim_twin.testing.polygon_tracks`, 10 min, seed 1),
+with turns through the junctions and without them (through only). A check of the inference
+against real lane geometry with synthetic motion, not a real recording.
 
 ``python benchmarks/bench_lanes_infer.py [--site S] [--data DIR] [--repeats N] [--accuracy
 [--source sample|polygons]]``
@@ -208,29 +209,39 @@ def accuracy(sites: list[str], data: str | None) -> dict:
 
 
 def accuracy_polygons(sites: list[str], minutes: float = 10.0, seed: int = 1) -> dict:
-    """Figures per site on :mod:`~citysim_twin.testing.polygon_tracks` tracks (SYNTHETIC)."""
+    """Figures per site on :mod:`~citysim_twin.testing.polygon_tracks` tracks (SYNTHETIC), with
+    the junction movements (``with_junction_movements``) and without (``through_only``)."""
     out: dict = {}
     for site in sites:
         scenario = load_scenario(site)
-        t0 = time.perf_counter()
-        tracks = polygon_tracks(scenario, minutes=minutes, seed=seed)
-        entry: dict = {"recording": tracks.attrs["source"], "rows": len(tracks),
-                       "vehicles": int(tracks["track_id"].nunique()),
-                       "generate_seconds": time.perf_counter() - t0}
-        for name, (sigma, drop) in {"as_written": (0.0, 0.0),
-                                    "noise_0.3m_drop_1pct": (0.3, 0.01)}.items():
-            rows = tracks if sigma == 0 else noisy(tracks, sigma, drop)
+        out[site] = {}
+        for variant, moves in (("with_junction_movements", True), ("through_only", False)):
             t0 = time.perf_counter()
-            result = infer_lanes(rows, settings=LaneSettings())
-            fig = {"lanes_inferred": len(result.lanes), "seconds": time.perf_counter() - t0}
-            ref = _reference(scenario, result, scenario.georef)
-            if ref is not None:
-                ev = evaluate(result.lanes, ref[0], ref[1])
-                fig |= ev.figures()
-                fig["width_error_by_polygon_m"] = {str(k): round(v, 3)
-                                                   for k, v in sorted(ev.width_errors.items())}
-            entry[name] = fig
-        out[site] = entry
+            tracks = polygon_tracks(scenario, minutes=minutes, seed=seed,
+                                    junction_movements=moves)
+            entry: dict = {"recording": tracks.attrs["source"], "rows": len(tracks),
+                           "vehicles": int(tracks["track_id"].nunique()),
+                           "generate_seconds": time.perf_counter() - t0}
+            for name, (sigma, drop) in {"as_written": (0.0, 0.0),
+                                        "noise_0.3m_drop_1pct": (0.3, 0.01)}.items():
+                rows = tracks if sigma == 0 else noisy(tracks, sigma, drop)
+                t0 = time.perf_counter()
+                result = infer_lanes(rows, settings=LaneSettings())
+                fig = {"lanes_inferred": len(result.lanes), "seconds": time.perf_counter() - t0}
+                ref = _reference(scenario, result, scenario.georef)
+                if ref is not None:
+                    ev = evaluate(result.lanes, ref[0], ref[1])
+                    fig |= ev.figures()
+                    fig["width_error_by_polygon_m"] = {
+                        str(k): round(v, 3) for k, v in sorted(ev.width_errors.items())}
+                    fig["coverage_unmatched"] = {
+                        str(k): round(ev.per_polygon[k]["coverage"], 3)
+                        for k in sorted(set(ev.reference) - set(ev.matched))}
+                entry[name] = fig
+            if scenario.kind == "freeway":  # no junction: both variants are the same tracks
+                out[site] = {"through_only": entry, "with_junction_movements": entry}
+                break
+            out[site][variant] = entry
     return out
 
 

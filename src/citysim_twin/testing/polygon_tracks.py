@@ -18,8 +18,8 @@ drive these centre-lines:
 * some vehicles (:data:`LANE_CHANGE_SHARE`) change to an adjacent polygon of the same direction
   over 4 s (these do not take part in car following);
 * a few vehicles stop for 15-40 s (the lane's followers queue behind them);
-* a vehicle starts where its polygon's centre-line starts, and some at a random point of it
-  (vehicles appearing mid-frame); it vanishes where its path ends.
+* a vehicle starts where its polygon's centre-line starts, and some (5 %) at a random point of
+  it (vehicles appearing mid-frame); it vanishes where its path ends.
 
 **Direction of travel** (the assumption): right-hand traffic. Polygons whose long axes are
 parallel (within 25°) and overlap along that axis form a road; sorted across the road, the
@@ -30,11 +30,18 @@ the right-handed site frame). Where a road has no such gap, or a polygon is a cu
 oriented so that end − start has a positive dot product with it), read off the polygon plot.
 Polygons whose role is ``junction`` get no traffic.
 
-Known simplifications: no turning traffic through the junction areas (a vehicle on an approach
-stub vanishes at its end; exit stubs start their own vehicles), lane changers and vehicles
-joining mid-polygon ignore car following. Output: canonical tracks (:mod:`citysim_twin.tracks`),
-``attrs["synthetic"] = True``; :func:`write_citysim_recording` writes CitySim CSV rows that
-``citysim-twin lanes infer FOLDER`` reads. Deterministic by ``seed``.
+Where a centre-line ends inside the frame the vehicle goes on (:func:`connections`): into a
+polygon starting there (a successor, e.g. a ramp into its auxiliary lane) or, at intersections,
+through the junction on a cubic Bézier curve into another road's centre-line (turns up to 110°
+either way and straight through; a polygon fed so gets no vehicles of its own unless it starts
+at the frame border). Known simplifications: no signals and no conflict resolution in the
+junction (turning paths cross freely), lane changers, vehicles appearing mid-polygon and the
+junction movements' vehicles in their target lane ignore car following, and the choice among a
+lane's movements is uniform (no lane-use rules: a left lane may turn right).
+
+Output: canonical tracks (:mod:`citysim_twin.tracks`), ``attrs["synthetic"] = True``;
+:func:`write_citysim_recording` writes CitySim CSV rows that ``citysim-twin lanes infer FOLDER``
+reads. Deterministic by ``seed``.
 """
 
 from __future__ import annotations
@@ -279,6 +286,66 @@ def _lane_change_path(a: np.ndarray, b: np.ndarray, rng: np.random.Generator,
     return np.vstack([a[:start], blend, rest])
 
 
+def _heading(xy: np.ndarray, at_end: bool) -> np.ndarray:
+    d = xy[-1] - xy[max(-4, -len(xy))] if at_end else xy[min(3, len(xy) - 1)] - xy[0]
+    return d / max(float(np.hypot(*d)), 1e-9)
+
+
+def _at_frame_edge(scenario: Scenario, point: np.ndarray, within_m: float = 4.0) -> bool:
+    """Whether ``point`` [m] lies within ``within_m`` of the video frame's border (or out)."""
+    X, Y = scenario.georef.site_to_px(np.array([point[0]]), np.array([point[1]]))
+    w, h = scenario.frame_size_px
+    m = within_m * scenario.georef.px_per_m
+    return bool(X[0] < m or Y[0] < m or X[0] > w - m or Y[0] > h - m)
+
+
+def _bezier(p: np.ndarray, h: np.ndarray, q: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Cubic Bézier [m] from ``p`` leaving along ``h`` to ``q`` arriving along ``g`` (1 m)."""
+    d = float(np.hypot(*(q - p))) / 3.0
+    c1, c2 = p + h * d, q - g * d
+    u = np.linspace(0.0, 1.0, max(3, int(3 * d * 3)))[:, None]
+    pts = ((1 - u) ** 3) * p + 3 * ((1 - u) ** 2) * u * c1 + 3 * (1 - u) * u * u * c2 + u ** 3 * q
+    return resample(pts, 1.0)
+
+
+def connections(scenario: Scenario, paths: list[LanePath], junction_movements: bool = True
+                ) -> dict[int, list[tuple[int, int, np.ndarray]]]:
+    """Where a vehicle can go at the end of each path: ``(path k, entry index j on k, connector
+    xy)``. *Successors* (any site): k's start within 6 m of the end, headings within 35°.
+    *Junction movements* (intersections and roundabouts, ends inside the frame): a Bézier curve
+    into another road's centre-line at its first point where the turn (≤ 110°, either way) and
+    the chord agree (the chord of a turn bisects it, ± 12°), 6-70 m away."""
+    out: dict[int, list[tuple[int, int, np.ndarray]]] = {i: [] for i in range(len(paths))}
+    junction = junction_movements and scenario.kind != "freeway"
+    for i, a in enumerate(paths):
+        p, h = a.xy[-1], _heading(a.xy, True)
+        if _at_frame_edge(scenario, p):
+            continue
+        for k, b in enumerate(paths):
+            if k == i:
+                continue
+            if (float(np.hypot(*(b.xy[0] - p))) < 6.0
+                    and float(_heading(b.xy, False) @ h) > np.cos(np.radians(35.0))):
+                out[i].append((k, 0, np.zeros((0, 2))))
+                continue
+            if not junction or b.road == a.road:
+                continue
+            tang = np.gradient(b.xy, axis=0)
+            g_ang = np.arctan2(tang[:, 1], tang[:, 0])
+            c = b.xy - p
+            dist = np.hypot(c[:, 0], c[:, 1])
+            turn = np.angle(np.exp(1j * (g_ang - np.arctan2(h[1], h[0]))))
+            chord = np.angle(np.exp(1j * (np.arctan2(c[:, 1], c[:, 0])
+                                          - np.arctan2(h[1], h[0]) - turn / 2)))
+            ok = ((dist > 6.0) & (dist < 70.0) & ((c @ h) > 0) & (np.abs(turn) <= np.radians(110))
+                  & (np.abs(chord) < np.radians(12.0)) & (np.arange(len(b.xy)) < len(b.xy) - 10))
+            if ok.any():
+                j = int(np.flatnonzero(ok)[0])
+                g = np.array([np.cos(g_ang[j]), np.sin(g_ang[j])])
+                out[i].append((k, j, _bezier(p, h, b.xy[j], g)))
+    return out
+
+
 def _vehicle_size(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
     truck = rng.random(n) < 0.06
     length = np.where(truck, rng.uniform(9.0, 16.0, n), rng.normal(4.7, 0.4, n).clip(3.6, 6.0))
@@ -287,9 +354,11 @@ def _vehicle_size(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndar
 
 
 def generate(site: str | Scenario, *, minutes: float = 10.0, seed: int = 0,
-             headway_s: float | None = None) -> pd.DataFrame:
+             headway_s: float | None = None, junction_movements: bool = True) -> pd.DataFrame:
     """SYNTHETIC canonical tracks of ``minutes`` on the site's lane polygons (see the module
-    docstring); ``headway_s`` the mean time headway per lane [s] (default by site kind)."""
+    docstring); ``headway_s`` the mean time headway per lane [s] (default by site kind);
+    ``junction_movements=False``: no turns through junctions (every polygon its own traffic,
+    vehicles vanish at the end of their polygon's centre-line or its successor's)."""
     scenario = site if isinstance(site, Scenario) else load_scenario(site)
     rng = np.random.default_rng(seed)
     fps = float(scenario.fps)
@@ -298,6 +367,8 @@ def generate(site: str | Scenario, *, minutes: float = 10.0, seed: int = 0,
     mean_h = headway_s if headway_s is not None else (3.0 if freeway else 5.0)
     paths = lane_paths(scenario)
     nb = _neighbours(paths)
+    conn = connections(scenario, paths, junction_movements)
+    fed = {k for links in conn.values() for k, _, _ in links}
     duration = minutes * 60.0
     frames = np.arange(int(duration * fps))
     times = frames / fps
@@ -307,27 +378,39 @@ def generate(site: str | Scenario, *, minutes: float = 10.0, seed: int = 0,
         s_lane = _arc(lp.xy)
         if s_lane[-1] < 10.0:
             continue
+        # a polygon that starts inside the frame and is fed by others gets no vehicles of its own
+        own = i not in fed or _at_frame_edge(scenario, lp.xy[0])
         leader_s: np.ndarray | None = None
         t_arr = -float(rng.uniform(0, s_lane[-1] / v_mean))  # vehicles already on the lane
         while True:
             t_arr += max(1.5, float(rng.exponential(mean_h)))
-            if t_arr >= duration:
+            if t_arr >= duration or not own:
                 break
             car += 1
             v = v_mean * float(rng.normal(1.0, 0.1))
             path = lp.xy
             follows = True
+            here = i
             if nb[i] and rng.random() < LANE_CHANGE_SHARE:
-                alt = _lane_change_path(lp.xy, paths[int(rng.choice(nb[i]))].xy, rng, 4.0 * v)
+                other = int(rng.choice(nb[i]))
+                alt = _lane_change_path(lp.xy, paths[other].xy, rng, 4.0 * v)
                 if alt is not None:
-                    path, follows = alt, False
+                    path, follows, here = alt, False, other
+            first_len = float(_arc(lp.xy)[-1])
+            for _hop in range(2):  # on through the junction / into a successor
+                if not conn[here]:
+                    break
+                k, j, link = conn[here][int(rng.integers(len(conn[here])))]
+                path = np.vstack([path, link[1:-1], paths[k].xy[j:]]) if len(link) else \
+                    np.vstack([path, paths[k].xy[1:]])
+                here = k
             s_path = _arc(path)
             s0 = 0.0
             if rng.random() < 0.05:  # appears mid-polygon
                 s0, follows = float(rng.uniform(0, 0.6 * s_path[-1])), False
             free = s0 + v * (times - t_arr)
             if rng.random() < STOP_SHARE:
-                s_stop = float(rng.uniform(0.2, 0.8) * s_path[-1])
+                s_stop = float(rng.uniform(0.2, 0.8) * first_len)
                 t_stop = t_arr + (s_stop - s0) / v
                 dwell = float(rng.uniform(15.0, 40.0))
                 free = np.where(times < t_stop, free,
