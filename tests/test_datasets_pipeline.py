@@ -227,3 +227,14 @@ def test_calibrate_on_lanelet2_lanes(tmp_path):
     rep = _report(out, "ind_00", "calibration_report.json")
     assert rep["pairs_used"] >= 5
     assert rep["params"]["global"]["tau"]["value"] == pytest.approx(fx.IDM_TRUTH["T"], abs=0.3)
+
+
+def test_site_is_reused_until_the_recording_changes(tmp_path):
+    folder = tmp_path / "data"
+    fx.write_highd(folder, fx.freeway_truth(duration_s=10.0, fps=25.0, seed=31))
+    first = dataset_site(folder)
+    assert dataset_site(folder).folder == first.folder
+    fx.write_highd(folder, fx.freeway_truth(duration_s=12.0, fps=25.0, seed=32))
+    second = dataset_site(folder)
+    assert second.folder != first.folder
+    assert len(site_tracks(second)) == len(pd.read_csv(folder / "01_tracks.csv"))

@@ -28,6 +28,7 @@ import hashlib
 import json
 import logging
 import math
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -120,11 +121,15 @@ def dataset_site(ref: str | Path, fmt: str | None = None, *, root: str | Path | 
             raise UserInputError(f"{display_path(path)}: recording folder or file not found")
         raise UserInputError(f"{display_path(path)}: not a recording of a known dataset "
                              f"({', '.join(FORMATS)}); give --format NAME")
+    base = Path(root) if root is not None else cache_dir() / "datasets"
+    quick = _quick_key(path, fmt, name)
+    known = _indexed(base, quick)
+    if known is not None:
+        return known
     rec = read_dataset(path, fmt)
     site_name = _safe(name or rec.name)
     extra = [p for p in [rec.map_file, *rec.signal_files] if p is not None]
     key = _inputs_key(rec.files, fmt, extra)
-    base = Path(root) if root is not None else cache_dir() / "datasets"
     folder = base / f"{site_name}-{key}"
     toml = folder / f"{site_name}.toml"
     if toml.is_file() and (folder / DATASET_JSON).is_file():
@@ -138,7 +143,52 @@ def dataset_site(ref: str | Path, fmt: str | None = None, *, root: str | Path | 
     site = DatasetSite(scenario, folder, folder, info)
     if one_way_freeway(rec):
         prebuild_one_way(site, key)
+    _index(base, quick, folder, key if one_way_freeway(rec) else None)
     return site
+
+
+def _quick_key(path: Path, fmt: str, name: str | None) -> str:
+    """A key of everything a reader of ``path`` could read (the files beside it, its parent's,
+    ``maps/`` folders) from their fingerprints, without parsing: a repeated command finds its
+    site without reading the recording again."""
+    folder = path if path.is_dir() else path.parent
+    files = [path] if path.is_file() else []
+    for d in (folder, folder.parent):
+        files += [p for p in d.iterdir() if p.is_file()] if d.is_dir() else []
+    for maps in (folder / "maps", folder.parent / "maps", folder.parent.parent / "maps"):
+        if maps.is_dir():
+            files += sorted(maps.rglob("*.osm"))
+    h = hashlib.sha256(f"{SITE_VERSION}:{fmt}:{name}:{path.resolve()}".encode())
+    for p in sorted(set(files)):
+        h.update(str(p).encode())
+        h.update(file_fingerprint(p).encode())
+    return h.hexdigest()[:24]
+
+
+def _indexed(base: Path, quick: str) -> DatasetSite | None:
+    """The site an earlier call wrote for the same inputs (None when gone or incomplete)."""
+    entry = base / "index" / f"{quick}.json"
+    try:
+        ref = json.loads(entry.read_text(encoding="utf-8"))
+        folder = Path(ref["folder"])
+        info = json.loads((folder / DATASET_JSON).read_text(encoding="utf-8"))
+        scenario = load_scenario(folder / f"{info['site']}.toml")
+    except (OSError, ValueError, KeyError, UserInputError):
+        return None
+    if ref.get("network_key") is not None:
+        marker = cache_dir() / "networks" / scenario.name / "dataset_key.txt"
+        if not marker.is_file() or marker.read_text(encoding="utf-8").strip() != ref["network_key"]:
+            return None
+    return DatasetSite(scenario, folder, folder, info)
+
+
+def _index(base: Path, quick: str, folder: Path, network_key: str | None) -> None:
+    entry = base / "index" / f"{quick}.json"
+    entry.parent.mkdir(parents=True, exist_ok=True)
+    tmp = entry.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({"folder": str(folder), "network_key": network_key}),
+                   encoding="utf-8")
+    os.replace(tmp, entry)
 
 
 def one_way_freeway(rec: DatasetRecording) -> bool:
