@@ -32,10 +32,6 @@ from citysim_twin.network.track_net import (
     lane_pairs,
     observed_movements,
 )
-from citysim_twin.pipeline.calibrate import inferred_lanes
-from citysim_twin.pipeline.georef import read_recording
-from citysim_twin.pipeline.lanes import site_with_lanes
-from citysim_twin.safety.analysis import ConflictParams, analyse_conflicts
 from citysim_twin.scenario import load_scenario
 
 SCALE = 10.0  # px per m of the made-up sites
@@ -379,17 +375,12 @@ def test_site_without_lane_file_goes_through_build_replay_conflicts_calibrate(tm
     assert exact["vehicles_replayed"] >= 0.7 * exact["vehicles_observed"]
     conflicts = pipeline.conflicts(pipeline.ConflictsJob(site=site, data=rec, out=out,
                                                          bootstrap=10)).report
-    assert {"cut_in", "merge", "diverge"} <= set(conflicts["by_type"])
     # lane changes named by the inferred lanes' roles (ramp < auxiliary < mainline): the
-    # recording's rows labelled with the inferred polygons, as calibrate labels them
-    recording = read_recording(load_scenario(scenario_file), rec)
-    lane_scenario, source = site_with_lanes(load_scenario(scenario_file), recording, out=out)
-    assert source == "inferred from tracks"
-    labelled, facts = inferred_lanes(recording.tracks, lane_scenario, recording)
-    assert facts["rows_on_lane"] > 0.8
-    events = analyse_conflicts(labelled, lane_scenario, ConflictParams()).report["by_type"]
+    # conflicts job labels the recording's rows with the inferred polygons, as calibrate does
+    assert conflicts["lanes_source"] == "inferred from tracks"
+    assert conflicts["lanes"]["rows_on_lane"] > 0.8
     for manoeuvre in ("cut_in", "merge", "diverge"):
-        assert events[manoeuvre]["events"] > 0, manoeuvre
+        assert conflicts["by_type"][manoeuvre]["events"] > 0, manoeuvre
     calibration = pipeline.calibrate(pipeline.CalibrateJob(
         site=site, data=rec, out=out, min_duration=5.0, max_pairs=20, workers=1)).report
     assert calibration["lanes_source"] in ("map-matched on the network", "inferred from tracks")

@@ -24,10 +24,9 @@ from citysim_twin.calibration.run import calibrate as calibrate_tracks
 from citysim_twin.calibration.truth import load_truth
 from citysim_twin.errors import CitySimTwinError, UserInputError, display_path
 from citysim_twin.fileio import OutputSet
-from citysim_twin.io.lanes import lane_id_at, site_lane_polygons
 from citysim_twin.pipeline.common import JobResult, load_site_or_net, needs_scenario, site_folder
 from citysim_twin.pipeline.georef import RecordingRead, job_network, read_recording, recording_entry
-from citysim_twin.pipeline.lanes import INFERRED, site_with_lanes
+from citysim_twin.pipeline.lanes import INFERRED, inferred_lanes, site_with_lanes
 from citysim_twin.replay.mapmatch import LaneIndex, MatchOptions, match_tracks
 from citysim_twin.scenario import Scenario
 
@@ -150,24 +149,6 @@ def lanes_for_pairs(scenario: Scenario, recording: RecordingRead,
                 return inferred, {"lanes_source": INFERRED, "lanes": facts}
             why.append("no row lies in a lane inferred from the tracks")
     return tracks, {"lanes_source": NO_LANES, "lanes": {"rows_on_lane": on_lane, "why": why}}
-
-
-def inferred_lanes(tracks: pd.DataFrame, lane_scenario: Scenario,
-                   recording: RecordingRead) -> tuple[pd.DataFrame, dict]:
-    """``tracks`` with ``lane_id`` = the inferred lane polygon of each row (official rule, in
-    the recording's pixel frame; junction areas −1 so episodes end there) and report facts."""
-    polygons = site_lane_polygons(lane_scenario)
-    X, Y = recording.georef.site_to_px(tracks["x"].to_numpy(), tracks["y"].to_numpy())
-    lane = np.asarray(lane_id_at(polygons, X, Y), np.int64)
-    junction = lane_scenario.lanes.junction_regions
-    if junction is not None:
-        lane[(lane >= junction[0]) & (lane <= junction[1])] = -1
-    out = tracks.copy()
-    out["lane_id"] = lane.astype(tracks["lane_id"].dtype)
-    out.attrs = dict(tracks.attrs)
-    return out, {"lane_file": str(lane_scenario.lanes_path), "polygons": len(polygons),
-                 "junction_regions": list(junction) if junction is not None else None,
-                 "rows_on_lane": float((lane >= 0).mean()) if len(lane) else 0.0}
 
 
 def map_matched_lanes(tracks: pd.DataFrame, net_file: Path, georef) -> tuple[pd.DataFrame, dict]:

@@ -12,6 +12,7 @@ from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import OutputSet
 from citysim_twin.pipeline.common import JobResult, load_site_or_net, needs_scenario, site_folder
 from citysim_twin.pipeline.georef import read_recording, read_track_file, recording_entry
+from citysim_twin.pipeline.lanes import recording_lanes
 from citysim_twin.safety.analysis import (
     REPORT_JSON,
     ConflictAnalysis,
@@ -85,8 +86,11 @@ def conflicts(job: ConflictsJob) -> ConflictsResult:
     log.info("conflicts %s: %s (%s georeference)", scenario.name, recording.label,
              recording.georef_source)
     t0 = time.perf_counter()
-    analysis = analyse_conflicts(recording.tracks, scenario, params, label=recording.label)
+    tracks, lane_scenario, lanes = (recording_lanes(scenario, recording, out=job.out)
+                                    if job.tracks is None else (recording.tracks, scenario, {}))
+    analysis = analyse_conflicts(tracks, lane_scenario, params, label=recording.label)
     analysis.report["georeference"] = recording_entry(recording)
+    analysis.report |= lanes
     with OutputSet(out_dir, "conflicts", last=[REPORT_JSON]) as outputs:
         staged = write_conflict_outputs(analysis, outputs.path)
     paths = {role: outputs.final(path) for role, path in staged.items()}

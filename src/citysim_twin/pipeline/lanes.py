@@ -324,3 +324,44 @@ def site_with_lanes(scenario: Scenario, recording: RecordingRead | str | Path | 
     result = _infer_and_write(scenario, recording, out_dir, LaneSettings(), t0)
     assert result.scenario is not None
     return result.scenario, INFERRED
+
+
+def inferred_lanes(tracks: pd.DataFrame, lane_scenario: Scenario,
+                   recording: RecordingRead) -> tuple[pd.DataFrame, dict]:
+    """``tracks`` with ``lane_id`` = the inferred lane polygon of each row (official rule, in
+    the recording's pixel frame; junction areas −1 so episodes end there) and report facts."""
+    polygons = site_lane_polygons(lane_scenario)
+    X, Y = recording.georef.site_to_px(tracks["x"].to_numpy(), tracks["y"].to_numpy())
+    lane = np.asarray(lane_id_at(polygons, X, Y), np.int64)
+    junction = lane_scenario.lanes.junction_regions
+    if junction is not None:
+        lane[(lane >= junction[0]) & (lane <= junction[1])] = -1
+    out = tracks.copy()
+    out["lane_id"] = lane.astype(tracks["lane_id"].dtype)
+    out.attrs = dict(tracks.attrs)
+    return out, {"lane_file": str(lane_scenario.lanes_path), "polygons": len(polygons),
+                 "junction_regions": list(junction) if junction is not None else None,
+                 "rows_on_lane": float((lane >= 0).mean()) if len(lane) else 0.0}
+
+
+def recording_lanes(scenario: Scenario, recording: RecordingRead, *,
+                    out: Path = Path("out")) -> tuple[pd.DataFrame, Scenario, dict]:
+    """(tracks with a lane id per row, the scenario whose ``[lanes]`` roles name those ids,
+    report entry ``{"lanes_source": ...}``) for a job that needs lanes (conflict roles).
+
+    A site with a lane file keeps the recording's lanes; else lanes are inferred from the
+    tracks (:func:`site_with_lanes`) and every row labelled by them; when inference fails the
+    tracks are returned as they are with ``"lanes_source": "none"`` and the reason (the TTC /
+    PET analysis itself needs no lanes)."""
+    if has_lane_file(scenario):
+        return recording.tracks, scenario, {"lanes_source": LANE_FILE}
+    try:
+        lane_scenario, source = site_with_lanes(scenario, recording, out=out)
+    except CitySimTwinError as exc:
+        log.warning("%s: no lanes inferred from the tracks (%s); events get no lane roles",
+                    scenario.name, exc)
+        return recording.tracks, scenario, {"lanes_source": "none", "why": str(exc)}
+    if source != INFERRED:
+        return recording.tracks, lane_scenario, {"lanes_source": source}
+    labelled, facts = inferred_lanes(recording.tracks, lane_scenario, recording)
+    return labelled, lane_scenario, {"lanes_source": INFERRED, "lanes": facts}
