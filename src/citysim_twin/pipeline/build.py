@@ -17,9 +17,10 @@ from citysim_twin.errors import UserInputError
 from citysim_twin.io.signals import SIGNAL_FORMATS, normalise_format
 from citysim_twin.network import BuiltNetwork, build_osm_extract, build_site
 from citysim_twin.network.build import with_georeference
+from citysim_twin.network.refine import LaneEvidence
 from citysim_twin.network.track_net import TrackNetwork
 from citysim_twin.pipeline.common import JobResult, Progress, check_name, load_site, no_progress, site_folder
-from citysim_twin.pipeline.georef import network_georef, read_recording
+from citysim_twin.pipeline.georef import RecordingRead, network_georef, read_recording
 from citysim_twin.pipeline.lanes import site_with_lanes
 from citysim_twin.replay.signals import segment_signal_logs
 
@@ -79,13 +80,15 @@ def build(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
     signal_format = normalise_format(job.signal_format)
     scenario = load_site(job.site)
     folder = site_folder(out, scenario.name)
-    georef = None
+    georef, evidence = None, None
     if job.data is not None:
-        georef, _difference = network_georef(scenario, read_recording(scenario, job.data))
+        recording = read_recording(scenario, job.data)
+        georef, _difference = network_georef(scenario, recording)
+        evidence = recording_lane_evidence(recording)
     with progress(f"building {scenario.name}", None):
         built = build_site(scenario, folder, osm=job.osm, signal_log=job.signal_log,
                            georef=georef, signal_format=signal_format,
-                           driving_side=job.driving_side)
+                           driving_side=job.driving_side, lane_evidence=evidence)
     return BuildResult(built.report, _outputs(folder, scenario.name), folder=folder,
                        network=built)
 
@@ -113,9 +116,17 @@ def build_from_tracks(job: BuildJob, progress: Progress = no_progress) -> BuildR
     with progress(f"building {scenario.name} from tracks", None):
         built = build_site(build_scenario, folder, osm=job.osm, signal_log=signal_log,
                            georef=georef, signal_format=normalise_format(job.signal_format),
-                           tracks=tracks, driving_side=job.driving_side)
+                           tracks=tracks, driving_side=job.driving_side,
+                           lane_evidence=recording_lane_evidence(recording))
     return BuildResult(built.report, _outputs(folder, scenario.name), folder=folder,
                        network=built)
+
+
+def recording_lane_evidence(recording: RecordingRead) -> LaneEvidence:
+    """The recording's tracks as evidence of how many lanes a wide polygon holds (a SYNTHETIC
+    recording is reported, never decides: it shows the net it was simulated on)."""
+    return LaneEvidence(recording.tracks[["track_id", "x", "y"]], recording.label,
+                        bool(recording.read.synthetic))
 
 
 def _outputs(folder: Path, name: str) -> dict[str, Path]:
