@@ -213,6 +213,9 @@ def test_no_map_lanes_inferred_from_the_tracks(tmp_path):
         ~truth["vclass"].isin(["pedestrian", "bicycle"]), "id"].nunique()
     assert rep["targets"]["met"]
     assert main(["conflicts", str(src), "--out", str(out)]) == 0
+    assert main(["lanes", "infer", str(src), "--out", str(out)]) == 0  # the dataset file as SITE
+    lanes = _report(out, name, "lanes_report.json")
+    assert lanes["lanes_inferred"] >= 4 and lanes["movements"]
 
 
 @pytest.mark.slow

@@ -57,6 +57,7 @@ from citysim_twin.lane_inference.outputs import (
     write_png,
 )
 from citysim_twin.pipeline.common import JobResult, load_site, site_folder
+from citysim_twin.pipeline.datasets import is_dataset_reference
 from citysim_twin.pipeline.georef import RecordingRead, read_recording, recording_entry
 from citysim_twin.pipeline.info import infer_site
 from citysim_twin.safety.lanes import lane_roles
@@ -103,6 +104,8 @@ class LanesInferResult(JobResult):
 def _site_and_data(site: str | Path, data: str | Path | None) -> tuple[Scenario, str | Path | None]:
     """The scenario of a site name / .toml / recording folder, and the recording to read."""
     p = Path(site)
+    if is_dataset_reference(site):  # another dataset's recording is a site of its own
+        return load_site(site), data
     if p.suffix != ".toml" and p.exists():
         if not p.is_dir() and not p.is_file():
             raise UserInputError(f"{display_path(p)}: not a recording folder or file")
