@@ -18,8 +18,9 @@ drive these centre-lines:
 * some vehicles (:data:`LANE_CHANGE_SHARE`) change to an adjacent polygon of the same direction
   over 4 s (these do not take part in car following);
 * a few vehicles stop for 15-40 s (the lane's followers queue behind them);
-* a vehicle starts where its polygon's centre-line starts, and some (5 %) at a random point of
-  it (vehicles appearing mid-frame); it vanishes where its path ends.
+* a vehicle starts where its polygon's centre-line starts (a centre-line ending within 4 m of the
+  frame border runs on straight to it: vehicles are tracked from the border), and some (5 %) at a
+  random point of it (vehicles appearing mid-frame); it vanishes where its path ends.
 
 **Direction of travel** (the assumption): right-hand traffic. Polygons whose long axes are
 parallel (within 25°) and overlap along that axis form a road; sorted across the road, the
@@ -234,7 +235,33 @@ def lane_paths(scenario: Scenario) -> list[LanePath]:
                 forward = along == bool(lat_of[i] <= split + 1e-9)
             if not forward:
                 lp.xy = lp.xy[::-1].copy()
+    frame = _frame_ring(scenario)
+    for lp in paths:
+        lp.xy = _to_frame_border(lp.xy, frame)
     return paths
+
+
+def _frame_ring(scenario: Scenario) -> np.ndarray:
+    """The video frame's border [m] (site frame), counter-clockwise or not."""
+    w, h = scenario.frame_size_px
+    x, y = scenario.georef.px_to_site(np.array([0.0, w, w, 0.0]), np.array([0.0, 0.0, h, h]))
+    return np.column_stack([x, y])
+
+
+def _to_frame_border(xy: np.ndarray, frame: np.ndarray, within_m: float = 4.0) -> np.ndarray:
+    """A centre-line whose end lies within ``within_m`` of the frame border runs on straight to
+    0.2 m inside it (a tracker sees vehicles from the border, not from the polygon's end)."""
+    out = xy
+    for at_end in (False, True):
+        tip = out[-1] if at_end else out[0]
+        t = _heading(out, at_end) * (1.0 if at_end else -1.0)
+        ahead, _ = ray_widths(frame, tip[None, :], t[None, :], reach=within_m)
+        if not np.isfinite(ahead[0]) or ahead[0] <= 0.2:
+            continue
+        run = np.arange(1.0, float(ahead[0]) - 0.2, 1.0)
+        ext = np.vstack([tip + t * d for d in run] + [tip + t * (float(ahead[0]) - 0.2)])
+        out = np.vstack([out, ext]) if at_end else np.vstack([ext[::-1], out])
+    return out
 
 
 def _arc(xy: np.ndarray) -> np.ndarray:
