@@ -76,6 +76,11 @@ class LaneSettings:
     max_step_m: float = 1.5
     traffic_step: float = 2.5
     default_width_m: float = 3.6
+    diverge_min_gap_m: float = 2.0
+    diverge_max_gap_m: float = 8.0
+    diverge_parallel_deg: float = 5.0
+    diverge_min_run_m: float = 10.0
+    diverge_turn_deg: float = 12.0
 
     def describe(self) -> dict:
         return dict(self.__dict__)
@@ -514,6 +519,117 @@ def _join(lanes: list[InferredLane], settings: LaneSettings) -> list[InferredLan
     return lanes
 
 
+def _chord_headings(c: np.ndarray, half_m: float = 5.0) -> np.ndarray:
+    """Local travel direction [rad] at each point of a 1 m centre-line: the chord over
+    ± ``half_m`` (so noise in the peak offsets does not count)."""
+    k = max(1, int(round(half_m)))
+    i = np.arange(len(c))
+    a = c[np.maximum(i - k, 0)]
+    b = c[np.minimum(i + k, len(c) - 1)]
+    return np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0])
+
+
+def _alongside(lanes: list[InferredLane], settings: LaneSettings) -> list[np.ndarray]:
+    """Per lane, per centre-line point: +1 where another lane runs beside it (``min_gap`` ..
+    ``max_gap`` away) in the same direction (within ``parallel_deg``), -1 where other lanes are
+    beside it but none so (it converges on, diverges from or turns across them; lanes of the
+    opposite direction do not count), 0 where no lane is beside it."""
+    lo, hi = settings.diverge_min_gap_m, settings.diverge_max_gap_m
+    cos_par = np.cos(np.radians(settings.diverge_parallel_deg))
+    pts = [lane.centreline_m for lane in lanes]
+    hd = [_chord_headings(c) for c in pts]
+    trees = [cKDTree(c) for c in pts]
+    out = []
+    for i, c in enumerate(pts):
+        parallel = np.zeros(len(c), bool)
+        across = np.zeros(len(c), bool)
+        for k, tree in enumerate(trees):
+            if k == i:
+                continue
+            dist, near = tree.query(c, distance_upper_bound=hi)  # the lane's nearest point
+            ok = np.isfinite(dist) & (dist >= lo)
+            if not ok.any():
+                continue
+            cosd = np.cos(hd[k][np.minimum(near, len(pts[k]) - 1)] - hd[i])
+            parallel |= ok & (cosd >= cos_par)
+            across |= ok & (cosd > 0.3) & (cosd < cos_par)  # opposing traffic says nothing
+        state = np.where(parallel, 1, np.where(across, -1, 0)).astype(np.int8)
+        out.append(state)
+    return out
+
+
+def _split_at_divergence(lanes: list[InferredLane], settings: LaneSettings) -> list[InferredLane]:
+    """Cut each lane where it joins or leaves the carriageway beside it: a ramp converging on
+    an auxiliary lane, an auxiliary lane diverging into an off-ramp, a right-turn channel
+    curving away from its approach (:func:`_alongside`: runs beside a parallel lane vs runs
+    across or away from other lanes; points with no lane beside them take the state of the
+    nearest point that has one). Runs shorter than ``diverge_min_run_m`` join their neighbour,
+    and so do consecutive runs whose mean headings agree within ``diverge_turn_deg`` (the
+    lane itself does not turn there)."""
+    if settings.diverge_max_gap_m <= 0:
+        return lanes
+    states = _alongside(lanes, settings)
+    cos_turn = np.cos(np.radians(settings.diverge_turn_deg))
+    out: list[InferredLane] = []
+    min_run = max(1, int(round(settings.diverge_min_run_m)))
+    for lane, st in zip(lanes, states, strict=True):
+        c = lane.centreline_m
+        known = np.flatnonzero(st != 0)
+        if known.size == 0 or len(c) < 2 * min_run:
+            out.append(lane)
+            continue
+        # fill the unknown points from the nearest known one
+        idx = np.arange(len(c))
+        pos = np.clip(np.searchsorted(known, idx), 1, max(1, known.size - 1))
+        left = known[np.clip(pos - 1, 0, known.size - 1)]
+        right = known[np.clip(pos, 0, known.size - 1)]
+        pick = np.where(np.abs(idx - left) <= np.abs(right - idx), left, right)
+        lab = st[pick]
+        # runs; short runs join the previous (or next) run
+        cuts = [0, *(np.flatnonzero(np.diff(lab) != 0) + 1).tolist(), len(c)]
+        runs = [[a, b, int(lab[a])] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+        changed = True
+        while changed and len(runs) > 1:
+            changed = False
+            k = min(range(len(runs)), key=lambda r: runs[r][1] - runs[r][0])
+            if runs[k][1] - runs[k][0] < min_run:
+                if k > 0:
+                    runs[k - 1][1] = runs[k][1]
+                else:
+                    runs[1][0] = runs[0][0]
+                del runs[k]
+                merged = [runs[0]]
+                for r in runs[1:]:
+                    if r[2] == merged[-1][2]:
+                        merged[-1][1] = r[1]
+                    else:
+                        merged.append(r)
+                runs = merged
+                changed = True
+        # a cut stands only where the lane itself turns: the runs' mean headings differ by
+        # more than diverge_turn_deg (not where a neighbour bends or ends beside it)
+        k = 1
+        while k < len(runs):
+            ha = mean_heading(c[runs[k - 1][0]:runs[k - 1][1]])
+            hb = mean_heading(c[runs[k][0]:runs[k][1]])
+            if np.cos(ha - hb) >= cos_turn:
+                runs[k - 1][1] = runs[k][1]
+                del runs[k]
+            else:
+                k += 1
+        if len(runs) == 1:
+            out.append(lane)
+            continue
+        for a, b, _ in runs:
+            piece = c[max(0, a - 1) if a > 0 else 0:b]
+            if len(piece) < 2:
+                continue
+            out.append(InferredLane(piece, lane.width_m, mean_heading(piece),
+                                    float(arc_length(piece)[-1]), strip=lane.strip,
+                                    spacings=lane.spacings))
+    return out
+
+
 def _dedupe(lanes: list[InferredLane]) -> list[InferredLane]:
     """Drop a lane that runs within 1.2 m of a longer one for most of its length."""
     order = sorted(range(len(lanes)), key=lambda i: -lanes[i].length_m)
@@ -573,6 +689,8 @@ def infer_lanes(tracks: pd.DataFrame, *, settings: LaneSettings | None = None,
     lanes = _join(lanes, settings)
     lanes = _dedupe(lanes)
     lanes = [lane for lane in lanes if lane.length_m >= settings.min_lane_length_m]
+    lanes = _split_at_divergence(lanes, settings)
+    lanes = [lane for lane in lanes if lane.length_m >= 0.8 * settings.diverge_min_run_m]
     _widths(lanes, settings)
     lanes = order_lanes(lanes)
     log.info("%s: %d lane(s) in %d strip(s), %d junction area(s)", source, len(lanes),

@@ -5,7 +5,7 @@
   main heading (within ``parallel_deg``) for 85 % of its length is ``mainline``; another lane
   that does so for at least 40 % of its length is ``auxiliary`` (a weaving lane, possibly with
   the ramps it connects), any other ``ramp``;
-* **intersection**: a lane whose heading turns right by more than 45° along it is a
+* **intersection**: a lane whose heading turns right by more than ``RIGHT_TURN_DEG`` along it is a
   ``right_turn`` channel, every other lane an ``approach`` (in- and outbound legs alike, as in
   the CitySim files); junction areas are ``junction``.
 
@@ -20,6 +20,11 @@ import numpy as np
 
 from citysim_twin.lane_inference.geometry import arc_length, wrap
 from citysim_twin.lane_inference.infer import InferredLane
+
+RIGHT_TURN_DEG = 25.0
+"""An intersection lane turning right by more than this [deg] is a right-turn channel (a
+channel cut from its approach where it curves away is short, so its end chords see only
+part of the turn)."""
 
 
 def _turn(lane: InferredLane) -> float:
@@ -50,7 +55,7 @@ def assign_roles(lanes: list[InferredLane], kind: str, *, mainline_fraction: flo
     """Set each lane's ``role`` in place (see the module docstring)."""
     if kind != "freeway":
         for lane in lanes:
-            lane.role = "right_turn" if _turn(lane) < -np.radians(45) else "approach"
+            lane.role = "right_turn" if _turn(lane) < -np.radians(RIGHT_TURN_DEG) else "approach"
         return
     for lane in lanes:
         group = [o for o in lanes if np.cos(o.heading_rad - lane.heading_rad) > 0.5]
