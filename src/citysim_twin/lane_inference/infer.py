@@ -81,6 +81,8 @@ class LaneSettings:
     diverge_parallel_deg: float = 5.0
     diverge_min_run_m: float = 10.0
     diverge_turn_deg: float = 12.0
+    diverge_min_support: float = 0.25
+    faint_ratio: float = 0.1
 
     def describe(self) -> dict:
         return dict(self.__dict__)
@@ -116,6 +118,9 @@ class InferredLane:
     strip: int = -1
     spacings: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     """Lateral spacings [m] to neighbouring lanes' peaks seen along the lane (width evidence)."""
+    peak: float = 0.0
+    """Median height of the lane's lateral-profile peaks [m driven per station and bin]: how
+    busy it is next to its neighbours."""
 
     def describe(self, index: int) -> dict:
         return {
@@ -450,7 +455,8 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
         width = float(np.nanmedian(wv)) if np.isfinite(wv).any() else np.nan
         lanes.append(InferredLane(centre, width, mean_heading(centre),
                                   float(arc_length(centre)[-1]), strip=index,
-                                  spacings=wv[np.isfinite(wv)]))
+                                  spacings=wv[np.isfinite(wv)],
+                                  peak=float(np.median(tr.heights))))
     return lanes
 
 
@@ -510,13 +516,41 @@ def _join(lanes: list[InferredLane], settings: LaneSettings) -> list[InferredLan
                 width = (wa * la + wb * lb) / (la + lb) if np.isfinite(wa) else np.nan
                 lanes[i] = InferredLane(centre, float(width), mean_heading(centre),
                                         float(arc_length(centre)[-1]), strip=a.strip,
-                                        spacings=np.r_[a.spacings, b.spacings])
+                                        spacings=np.r_[a.spacings, b.spacings],
+                                        peak=(a.peak * la + b.peak * lb) / (la + lb))
                 del lanes[j]
                 changed = True
                 break
             if changed:
                 break
     return lanes
+
+
+def _drop_faint(lanes: list[InferredLane], settings: LaneSettings) -> list[InferredLane]:
+    """Drop a faint trace beside a busy lane: a lane that runs within ``max_lane_spacing_m`` of
+    another, parallel (10°), for most (60 %) of its length with less than ``faint_ratio`` of its
+    peak height (a few vehicles cutting a ramp's corner, not a lane of their own)."""
+    if settings.faint_ratio <= 0:
+        return lanes
+    cos10 = np.cos(np.radians(10.0))
+    hd = [_chord_headings(lane.centreline_m) for lane in lanes]
+    trees = [cKDTree(lane.centreline_m) for lane in lanes]
+    drop = set()
+    for i, lane in enumerate(lanes):
+        c = lane.centreline_m
+        for k, other in enumerate(lanes):
+            if k == i or k in drop or lane.peak >= settings.faint_ratio * other.peak:
+                continue
+            dist, near = trees[k].query(c, distance_upper_bound=settings.max_lane_spacing_m)
+            ok = np.isfinite(dist)
+            if not ok.any():
+                continue
+            par = ok.copy()
+            par[ok] = np.cos(hd[k][near[ok]] - hd[i][ok]) >= cos10
+            if par.mean() >= 0.6:
+                drop.add(i)
+                break
+    return [lane for i, lane in enumerate(lanes) if i not in drop]
 
 
 def _chord_headings(c: np.ndarray, half_m: float = 5.0) -> np.ndarray:
@@ -533,7 +567,8 @@ def _alongside(lanes: list[InferredLane], settings: LaneSettings) -> list[np.nda
     """Per lane, per centre-line point: +1 where another lane runs beside it (``min_gap`` ..
     ``max_gap`` away) in the same direction (within ``parallel_deg``), -1 where other lanes are
     beside it but none so (it converges on, diverges from or turns across them; lanes of the
-    opposite direction do not count), 0 where no lane is beside it."""
+    opposite direction do not count, nor lanes with less than ``diverge_min_support`` of its
+    peak height), 0 where no lane is beside it."""
     lo, hi = settings.diverge_min_gap_m, settings.diverge_max_gap_m
     cos_par = np.cos(np.radians(settings.diverge_parallel_deg))
     pts = [lane.centreline_m for lane in lanes]
@@ -544,8 +579,8 @@ def _alongside(lanes: list[InferredLane], settings: LaneSettings) -> list[np.nda
         parallel = np.zeros(len(c), bool)
         across = np.zeros(len(c), bool)
         for k, tree in enumerate(trees):
-            if k == i:
-                continue
+            if k == i or lanes[k].peak < settings.diverge_min_support * lanes[i].peak:
+                continue  # itself, or a faint trace beside a busy lane (corner cutters)
             dist, near = tree.query(c, distance_upper_bound=hi)  # the lane's nearest point
             ok = np.isfinite(dist) & (dist >= lo)
             if not ok.any():
@@ -626,7 +661,7 @@ def _split_at_divergence(lanes: list[InferredLane], settings: LaneSettings) -> l
                 continue
             out.append(InferredLane(piece, lane.width_m, mean_heading(piece),
                                     float(arc_length(piece)[-1]), strip=lane.strip,
-                                    spacings=lane.spacings))
+                                    spacings=lane.spacings, peak=lane.peak))
     return out
 
 
@@ -689,6 +724,7 @@ def infer_lanes(tracks: pd.DataFrame, *, settings: LaneSettings | None = None,
     lanes = _join(lanes, settings)
     lanes = _dedupe(lanes)
     lanes = [lane for lane in lanes if lane.length_m >= settings.min_lane_length_m]
+    lanes = _drop_faint(lanes, settings)
     lanes = _split_at_divergence(lanes, settings)
     lanes = [lane for lane in lanes if lane.length_m >= 0.8 * settings.diverge_min_run_m]
     _widths(lanes, settings)
