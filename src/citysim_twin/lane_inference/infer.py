@@ -83,6 +83,8 @@ class LaneSettings:
     diverge_turn_deg: float = 12.0
     diverge_min_support: float = 0.25
     faint_ratio: float = 0.1
+    diverge_lead_m: float = 5.0
+    diverge_channel_m: float = 25.0
 
     def describe(self) -> dict:
         return dict(self.__dict__)
@@ -655,6 +657,17 @@ def _split_at_divergence(lanes: list[InferredLane], settings: LaneSettings) -> l
         if len(runs) == 1:
             out.append(lane)
             continue
+        # where a short channel (< diverge_channel_m) leaves the carriageway the cut moves
+        # diverge_lead_m upstream: the channel begins where its taper begins, before it has
+        # turned by diverge_parallel_deg. A ramp with a course of its own keeps the cut (the
+        # lane beside it still carries traffic there), and so does every joining lane
+        lead = int(round(settings.diverge_lead_m))
+        for ri in range(1, len(runs)):
+            prev, cur = runs[ri - 1], runs[ri]
+            if prev[2] > 0 > cur[2] and cur[1] - cur[0] < settings.diverge_channel_m:
+                shift = min(lead, max(0, prev[1] - prev[0] - min_run))
+                prev[1] -= shift
+                cur[0] -= shift
         for a, b, _ in runs:
             piece = c[max(0, a - 1) if a > 0 else 0:b]
             if len(piece) < 2:
