@@ -1,0 +1,58 @@
+"""A network built on INFERRED lanes (a site copy without its lane file) replays its recording
+exactly: the issue-22 exact-replay targets (p99 <= 0.05 m, lanes >= 99.5 %, 0 lost, every vehicle
+routed) on Expressway A, whose ramps and auxiliary lanes must come out as lanes of their own
+(a lane ends where it leaves or joins the carriageway beside it). The recording is the site's
+10-minute SYNTHETIC sample (generated into the cache on first use)."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from citysim_twin import pipeline
+from citysim_twin.pipeline.recordings import resolve_recording
+from citysim_twin.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _without_lane_file(site: str, folder: Path) -> Path:
+    """A copy of the bundled scenario with no ``[lanes]`` section (and nothing that needs it)."""
+    text = (ROOT / "scenarios" / f"{site}.toml").read_text(encoding="utf-8")
+    text = re.sub(r"\n\[lanes\]\n.*?\n(?=\n\[)", "\n", text, flags=re.S)
+    text = text.replace('"../networks/', f'"{ROOT}/networks/')
+    text = re.sub(r"^refine_lanes = .*\n", "", text, flags=re.M)
+    text = text.replace('sample = "samples/', f'sample = "{ROOT}/scenarios/samples/')
+    text = text.replace(f'name = "{site}"', f'name = "{site}_inferred"', 1)
+    path = folder / f"{site}_inferred.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+@pytest.mark.slow
+def test_expressway_a_on_inferred_lanes_meets_the_exact_replay_targets(tmp_path):
+    data = resolve_recording(load_scenario("expressway_a"))  # 10-min SYNTHETIC sample
+    site = str(_without_lane_file("expressway_a", tmp_path))
+    assert load_scenario(site).lanes_path is None
+    out = tmp_path / "out"
+    built = pipeline.build(pipeline.BuildJob(site=site, out=out, data=data, from_tracks=True))
+    r = built.report
+    assert r["lanes_source"] == "inferred from tracks"
+    lanes = json.loads((out / "expressway_a_inferred" / "lanes_report.json").read_text())
+    roles = [lane["role"] for lane in lanes["lanes"]]
+    # six mainline lanes, an auxiliary lane per direction, its on- and off-ramp apart from it
+    assert roles.count("mainline") == 6 and roles.count("auxiliary") == 2
+    assert roles.count("ramp") >= 4
+    assert len(r["from_tracks"]["branches"]) == 4
+    assert {b["kind"] for b in r["from_tracks"]["branches"]} == {"on", "off"}
+    exact = pipeline.replay(pipeline.ReplayJob(site=site, data=data, out=out,
+                                               mode="exact")).report
+    assert exact["network"].endswith("expressway_a_inferred.net.xml")
+    assert exact["position_error_p99_m"] <= 0.05
+    assert exact["lane_agreement"] >= 0.995
+    assert exact["vehicles_lost"] == 0 and exact["teleports"] == 0
+    assert exact["vehicles_unmatched"] == 0
+    assert exact["vehicles_replayed"] >= exact["vehicles_observed"] - 2
