@@ -85,6 +85,7 @@ class LaneSettings:
     faint_ratio: float = 0.1
     diverge_lead_m: float = 5.0
     diverge_channel_m: float = 25.0
+    align_m: float = 16.0
 
     def describe(self) -> dict:
         return dict(self.__dict__)
@@ -364,6 +365,40 @@ def _split_at_steps(tr: _Track, ratio: float, window: int = 3) -> list[_Track]:
     return out
 
 
+def _aligned_ends(done: list[_Track], settings: LaneSettings) -> tuple[list[int], list[int]]:
+    """First and last station of each linked lane, a lane's end moved out to the strip's
+    outermost lane end when it stops within ``align_m`` of it and no piece continues it there:
+    the lanes of one carriageway end together (at a stop line, where queued vehicles are no
+    moving samples, or at the frame edge), not staggered by a station or three."""
+    first = [tr.stations[0] if tr.stations else 0 for tr in done]
+    last = [tr.stations[-1] if tr.stations else 0 for tr in done]
+    real = [i for i, tr in enumerate(done) if len(tr.stations) >= 2]
+    if settings.align_m <= 0 or not real:
+        return first, last
+    reach = int(round(settings.align_m / settings.station_m))
+    top = max(last[i] for i in real)
+    bottom = min(first[i] for i in real)
+
+    def continued(i: int, after: bool) -> bool:
+        tr = done[i]
+        for j in real:
+            if j == i:
+                continue
+            o = done[j]
+            if after and o.stations[0] > last[i] and abs(o.d[0] - tr.d[-1]) <= 1.5:
+                return True
+            if not after and o.stations[-1] < first[i] and abs(o.d[-1] - tr.d[0]) <= 1.5:
+                return True
+        return False
+
+    for i in real:
+        if top - reach <= last[i] < top and not continued(i, True):
+            last[i] = top
+        if bottom < first[i] <= bottom + reach and not continued(i, False):
+            first[i] = bottom
+    return first, last
+
+
 def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
                  index: int) -> list[InferredLane]:
     """Lanes of one strip (module docstring, step 4)."""
@@ -427,15 +462,16 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
     done += active
     if settings.traffic_step > 0:
         done = [piece for tr in done for piece in _split_at_steps(tr, settings.traffic_step)]
+    first_k, last_k = _aligned_ends(done, settings)
     lanes = []
-    for tr in done:
+    for tr, k0, k1 in zip(done, first_k, last_k, strict=True):
         if len(tr.stations) < 2:
             continue
         stations = np.asarray(tr.stations, float)
         dvals = np.asarray(tr.d, float)
-        # extent: the samples near this lane's offsets in its stations
-        s_lo = (stations[0]) * st
-        s_hi = (stations[-1] + 1) * st
+        # extent: the samples near this lane's offsets in its stations (ends aligned)
+        s_lo = k0 * st
+        s_hi = (k1 + 1) * st
         if s_hi - s_lo < settings.min_lane_length_m:
             continue
         sc = (stations + 0.5) * st
