@@ -275,10 +275,23 @@ class Leg:
     laid: LaidChain | None = None
 
     def lane_of(self, polygon: int) -> int | None:
-        """SUMO lane index of ``polygon`` on the edge at the junction."""
+        """SUMO lane index of ``polygon`` on the edge at the junction; for a polygon that
+        stops short of the junction (an inferred lane whose queue was no moving traffic, a
+        lane piece), the junction lane laterally nearest to it."""
         at = self.chain.s1 if self.approach else self.chain.s0
         order = self.chain.lane_order(at)
-        return order.index(polygon) if polygon in order else None
+        if polygon in order:
+            return order.index(polygon)
+        strips = {s.index: s for s in self.chain.strips}
+        if polygon not in strips or not order:
+            return None
+        left = self.chain.left
+
+        def across(index: int) -> float:
+            return float((strips[index].midpoint - self.chain.ref) @ left)
+
+        here = across(polygon)
+        return int(np.argmin([abs(across(i) - here) for i in order]))
 
     @property
     def junction_edge(self) -> str:
