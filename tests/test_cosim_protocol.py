@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import socket
 import stat
+from pathlib import Path
 
 import msgpack
 import pytest
@@ -147,6 +148,7 @@ def test_cli_bad_input_exits_2_without_traceback(argv, capsys, tmp_path):
     err = capsys.readouterr().err
     assert "error" in err and "Traceback" not in err
     assert not any(tmp_path.iterdir()), "nothing written"
+    assert not Path("missing.net.xml").exists(), "no network built under a missing file's name"
 
 
 def test_hello_encoding_negotiation():

@@ -273,6 +273,8 @@ def job_network(scenario: Scenario, recording: RecordingRead | None = None, *,
         path = Path(network)
         if path.is_file():
             return framed_on_file(scenario, recording, path)
+        if path.name.endswith(".xml"):
+            raise UserInputError(f"{display_path(path)}: network file not found (--network)")
         built = build_net_file(path) if path.is_dir() else None
         own = built is not None and built.name == f"{scenario.name}.net.xml"
         if built is not None and not (own and scenario.lanes_path is not None):
