@@ -44,6 +44,15 @@ def _write(fmt: str, root: Path) -> Path:
     return root / "data"
 
 
+@pytest.fixture(scope="module", autouse=True)
+def own_cache(tmp_path_factory):
+    """A cache of this module's own: dataset sites and their networks are cached by site name
+    (``highd_01``...), and other tests in parallel workers write other fixtures of that name."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("CITYSIM_TWIN_CACHE", str(tmp_path_factory.mktemp("cache")))
+        yield
+
+
 @pytest.fixture(scope="module")
 def folders(tmp_path_factory):
     root = tmp_path_factory.mktemp("datasets")
