@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from citysim_twin.errors import UserInputError
+from citysim_twin.network.netconvert import run_netconvert
 from citysim_twin.replay.groundtruth import record_free_run
-from citysim_twin.replay.mapmatch import LaneIndex, _drop_short_runs, match_tracks
+from citysim_twin.replay.mapmatch import LaneIndex, _drop_short_runs, match_tracks, match_vehicle
 from citysim_twin.replay.plan import step_length_s
 from citysim_twin.testing.replay_fixtures import GEOREF, grid_network
 
@@ -86,3 +87,31 @@ def test_resampling_fills_gaps_on_the_grid_only(world):
     # linear motion between neighbours: interpolated positions are close to the truth
     truth_rows = grid.set_index("frame").loc[filled["frame"]]
     assert np.abs(filled["x"].to_numpy() - truth_rows["x"].to_numpy()).max() < 0.5
+
+
+def test_a_run_grazing_a_side_edge_is_skipped_when_the_route_goes_on(tmp_path):
+    """A channel ``cm`` joins the main road at node m (as Intersection A's right-turn channels
+    join their exits): a through vehicle drifting towards it just before m is matched on it
+    for a few samples; there is no connection am -> cm, but am -> mz goes on, so the grazing
+    run is skipped and the vehicle keeps its true route (it was refused before)."""
+    nod = tmp_path / "g.nod.xml"
+    nod.write_text('<nodes><node id="a" x="0" y="0"/><node id="m" x="100" y="0"/>'
+                   '<node id="z" x="200" y="0"/><node id="c" x="40" y="-9"/></nodes>')
+    edg = tmp_path / "g.edg.xml"
+    edg.write_text('<edges><edge id="am" from="a" to="m" numLanes="1"/>'
+                   '<edge id="cm" from="c" to="m" numLanes="1"/>'
+                   '<edge id="mz" from="m" to="z" numLanes="1"/></edges>')
+    net = tmp_path / "g.net.xml"
+    run_netconvert(["--node-files", str(nod), "--edge-files", str(edg), "-o", str(net),
+                    "--no-turnarounds", "--offset.disable-normalization"], cwd=tmp_path, what="test net")
+    index = LaneIndex.from_net(net)
+    x = np.arange(5.0, 196.0, 1.0)
+    y = np.where((x >= 70) & (x <= 82), -4.8, 0.0)  # drifts onto the channel before m
+    heading = np.full_like(x, 90.0)  # east
+    xy = np.column_stack([x, y])
+    grazing = index.candidates(xy, heading, max_distance_m=5.0, max_angle_deg=60.0)[0]
+    on_channel = [index.edge_ids[k] for k in grazing[(x >= 70) & (x <= 82)] if k >= 0]
+    assert on_channel.count("cm") >= 4, on_channel  # the drift really matches the channel
+    m = match_vehicle(index, xy, heading)
+    assert m.ok, m.reason
+    assert m.route == ["am", "mz"]

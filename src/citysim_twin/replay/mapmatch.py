@@ -413,10 +413,18 @@ def match_vehicle(
     # 2) route ---------------------------------------------------------------------------
     route: list[str] = []
     run_of_edge: list[tuple[int, int]] = []  # per route edge: sample span (or (-1,-1))
-    for e, s0, s1 in merged:
+    for k, (e, s0, s1) in enumerate(merged):
+        if route and e == route[-1]:  # back on the edge after a skipped grazing run
+            run_of_edge[-1] = (run_of_edge[-1][0], s1)
+            continue
         if route:
             path = index.edge_path(route[-1], e)
             if path is None:
+                # a run on a neighbouring edge the vehicle only grazed (where a channel and
+                # an exit stub end side by side): skipped when the next run connects
+                after = merged[k + 1][0] if k + 1 < len(merged) else None
+                if after is not None and index.edge_path(route[-1], after) is not None:
+                    continue
                 return fail(f"no connection in the network from edge '{route[-1]}' to '{e}'")
             for mid in path[1:-1]:
                 route.append(mid)
