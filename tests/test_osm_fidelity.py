@@ -346,3 +346,36 @@ def test_site_builds_report_their_osm_fidelity(site, tmp_path):
     assert report["osm_comparison"]["drivable_types_lost"] == []
     if site == "intersection_a":
         assert report["osm_signals"] == 4 and report["tls_programs"] == 1
+
+
+def _staggered_t_junctions(path: Path, apart_m: float) -> Path:
+    """Two signalised T junctions of two-lane roads ``apart_m`` apart on an east-west road (one
+    side road north, one south), written as a small OSM file (hand-made geometry, Orlando)."""
+    lat0, lon0 = 28.6, -81.2
+    dlon = 1.0 / (111_320.0 * math.cos(math.radians(lat0)))  # degrees per metre east
+    dlat = 1.0 / 110_574.0
+    nodes = {1: (-200, 0), 2: (0, 0), 3: (apart_m, 0), 4: (apart_m + 200, 0), 5: (0, 150),
+             6: (apart_m, -150)}
+    xml = ['<?xml version="1.0" encoding="UTF-8"?>', '<osm version="0.6">']
+    for nid, (x, y) in nodes.items():
+        tag = '<tag k="highway" v="traffic_signals"/>' if nid in (2, 3) else ""
+        xml.append(f'<node id="{nid}" lat="{lat0 + y * dlat:.8f}" lon="{lon0 + x * dlon:.8f}">'
+                   f'{tag}</node>')
+    for wid, refs in ((10, (1, 2, 3, 4)), (11, (5, 2)), (12, (3, 6))):
+        nds = "".join(f'<nd ref="{r}"/>' for r in refs)
+        xml.append(f'<way id="{wid}">{nds}<tag k="highway" v="secondary"/>'
+                   '<tag k="lanes" v="2"/></way>')
+    xml.append("</osm>")
+    path.write_text("\n".join(xml), encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize("apart_m,programs", [(22.0, 1), (26.0, 2)])
+def test_the_junction_join_distance_as_documented(tmp_path, apart_m, programs):
+    """docs/methods.md: signalised T junctions 22 m apart are one junction cluster (one program),
+    26 m apart are two junctions with a program each; every signal is controlled either way."""
+    osm = _staggered_t_junctions(tmp_path / "stagger.osm", apart_m)
+    report = build_osm_extract(osm, "stagger", tmp_path / "out")
+    logics = list(net_root(tmp_path / "out" / "stagger.net.xml").iter("tlLogic"))
+    assert len(logics) == programs
+    assert report["osm_signals_controlled_fraction"] == 1.0
