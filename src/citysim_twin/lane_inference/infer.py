@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 from scipy.ndimage import gaussian_filter1d
-from scipy.signal import find_peaks
 from scipy.spatial import cKDTree
 
 from citysim_twin.errors import UserInputError
@@ -417,6 +416,9 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
     dist_bins = max(1, int(settings.min_lane_spacing_m / b))
     win = int(round(1.0 / b))
     centres = np.arange(nb) * b - half
+    # scipy.signal costs ~0.4 s of every command's start-up; only lane inference needs it
+    from scipy.signal import find_peaks  # noqa: PLC0415 (heavy, needed here only)
+
     peaks_at: list[list[tuple[float, float]]] = []
     for k in range(nst):
         prof = sm[k]
