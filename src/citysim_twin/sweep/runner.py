@@ -47,9 +47,14 @@ MAX_ATTEMPTS = 2
 """A run is tried at most this often (the first try and one retry)."""
 
 LOCAL_CLUSTER_CONFIG = {"distributed.scheduler.allowed-failures": 0,
-                        "distributed.scheduler.worker-saturation": 1.0}
+                        "distributed.scheduler.worker-saturation": 1.0,
+                        "distributed.nanny.pre-spawn-environ": {"OMP_NUM_THREADS": 1,
+                                                                "MKL_NUM_THREADS": 1,
+                                                                "OPENBLAS_NUM_THREADS": 1}}
 """Dask settings of the local cluster: a task whose worker dies fails at once (the sweep retries
-it once itself), and a worker holds only the task it runs (a death hits no queued task)."""
+it once itself), a worker holds only the task it runs (a death hits no queued task), and the
+workers get one BLAS/OpenMP thread but not Dask's default ``MALLOC_TRIM_THRESHOLD_=65536``: with
+it a replay + conflict run took 1.5x as long (bench_sweep: 10.4 s against 6.7 s serially)."""
 
 RunFn = Callable[[RunTask], dict]
 OnProgress = Callable[[int, int, int], None]
@@ -227,11 +232,22 @@ def _serial(todo, fn, finish, state) -> None:
             break
 
 
+def _restore_environ(saved: dict[str, str]) -> None:
+    """Undo what spawning Dask workers wrote into ``os.environ`` (later processes this one
+    starts, e.g. a process pool, would inherit the workers' settings)."""
+    for key in set(os.environ) - set(saved):
+        del os.environ[key]
+    for key, value in saved.items():
+        if os.environ.get(key) != value:
+            os.environ[key] = value
+
+
 def _dask(todo, fn, finish, state, executor: Executor) -> None:
     import dask  # noqa: PLC0415 (dask/distributed: ~0.5 s import, sweeps only)
     from distributed import Client, LocalCluster  # noqa: PLC0415 (as above)
 
     cluster = None
+    environ = dict(os.environ)  # the nanny writes its worker settings into this process's
     with dask.config.set(LOCAL_CLUSTER_CONFIG):
         if executor.address:
             try:
@@ -283,3 +299,4 @@ def _dask(todo, fn, finish, state, executor: Executor) -> None:
         client.close()
         if cluster is not None:
             cluster.close()
+        _restore_environ(environ)
