@@ -70,8 +70,11 @@ def test_serial_and_dask_tables_are_identical_and_resume(tmp_path, spec_file):
             > table["travel_time_mean_s"].iloc[:2].to_numpy()).all()
     on_disk = pd.read_parquet(tmp_path / "a" / "intersection_a" / TABLE)
     pd.testing.assert_frame_equal(on_disk, table)
+    environ = dict(os.environ)
     dask = sweep(SweepJob("intersection_a", spec_file, out=tmp_path / "b", data=DATA,
                           workers=2))
+    # the nanny's worker settings (MALLOC_TRIM_THRESHOLD_, thread limits) do not stay behind
+    assert dict(os.environ) == environ
     assert dask.sweep is not None and "LocalCluster (2 worker" in dask.sweep.executor
     assert len(dask.report["execution"]["peak_rss_mb_per_worker"]) == 2
     pd.testing.assert_frame_equal(dask.table, table)
