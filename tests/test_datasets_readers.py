@@ -178,6 +178,27 @@ def test_ngsim_feet_front_centre_state_plane(tmp_path, location, crs):
     assert np.allclose(widths, fx.LANE_W, atol=0.05)
 
 
+@pytest.mark.parametrize("layout, location", [("dot", "us-101"), ("api", "i-80"),
+                                              ("site", "us-101"), ("txt", "i-80"),
+                                              ("txt", "lankershim")])
+def test_ngsim_release_layouts(tmp_path, layout, location):
+    """The data.transportation.gov export spells ``v_length``, its Socrata API lower-cases and
+    quotes everything, the original text files have no header (18 / 24 columns)."""
+    truth0 = fx.freeway_truth(duration_s=12.0, fps=10.0, directions=(1,), seed=8)
+    folder = tmp_path / f"{location}-data"
+    path = folder / ("trajectories-0400-0415.txt" if layout == "txt" else "trajectories.csv")
+    truth = fx.write_ngsim(path, truth0, location=location, duplicates=1, layout=layout)
+    assert detect_format(path) == "ngsim" and detect_format(folder) == "ngsim"
+    rec = read_dataset(folder)
+    assert rec.meta["location"] == location
+    m = _joined(rec.tracks, truth)
+    tol = 0.02 if layout == "txt" else 5e-3  # txt: lengths to 0.1 ft, half of it moves y
+    assert np.abs(m["x"] - m["x_t"]).max() < tol and np.abs(m["y"] - m["y_t"]).max() < tol
+    assert np.abs(m["length"] - m["length_t"]).max() < 0.02
+    assert np.abs(m["speed"] - m["speed_t"]).max() < 2e-3
+    assert rec.georef is not None and rec.georef.rms_m < 0.01
+
+
 def test_ngsim_location_column_and_reused_ids(tmp_path):
     truth0 = fx.freeway_truth(duration_s=20.0, fps=10.0, directions=(1,), seed=7)
     fx.write_ngsim(tmp_path / "a.csv", truth0, duplicates=0)

@@ -561,13 +561,23 @@ NGSIM_GLOBAL = {"us-101": (6451000.0, 1873000.0, math.radians(-33.0)),
 """Fixture placement of each location's local frame in its state plane: origin [US ft], angle."""
 
 
+NGSIM_LAYOUTS = ("dot", "api", "site", "txt")
+"""How :func:`write_ngsim` writes: ``dot`` the data.transportation.gov CSV export (header
+``…,Global_Y,v_length,v_Width,…,Location``), ``api`` its Socrata resource CSV (lower-case
+names, every value quoted), ``site`` a per-site CSV with the data dictionary's spellings
+(``v_Length``), ``txt`` the original per-site text file (no header, whitespace runs, 18 columns
+on the freeways, 24 on the arterials)."""
+
+
 def write_ngsim(path: Path, truth: pd.DataFrame, *, location: str = "us-101",
-                with_location: bool = True, duplicates: int = 3) -> pd.DataFrame:
-    """An NGSIM CSV of a one-direction :func:`freeway_truth` (travel +x): Local_Y = x, Local_X =
+                with_location: bool = True, duplicates: int = 3, layout: str = "dot"
+                ) -> pd.DataFrame:
+    """An NGSIM file of a one-direction :func:`freeway_truth` (travel +x): Local_Y = x, Local_X =
     −y (lateral to the right), both of the **front centre**, in feet; Global_X/Y by a fixed
     rotation + offset into the state plane; v_Vel ft/s; ``duplicates`` exact duplicate rows (as
-    in the combined release). Returns the truth in the reader's local frame (x = Local_X,
-    y = Local_Y, metres, box centre). NGSIM has no pedestrians or bicycles: they are left out."""
+    in the combined release); ``layout`` one of :data:`NGSIM_LAYOUTS`. Returns the truth in the
+    reader's local frame (x = Local_X, y = Local_Y, metres, box centre). NGSIM has no
+    pedestrians or bicycles: they are left out."""
     d = truth[~truth["vclass"].isin(["pedestrian", "bicycle"])].copy()
     # truth frame → NGSIM local: rotate +90° (travel +x → +y)
     lx, ly = -d["y"].to_numpy(), d["x"].to_numpy()
@@ -591,11 +601,35 @@ def write_ngsim(path: Path, truth: pd.DataFrame, *, location: str = "us-101",
         "Int_ID": "", "Section_ID": "", "Direction": "", "Movement": "",
         "Preceding": 0, "Following": 0, "Space_Headway": 0.0, "Time_Headway": 0.0,
     })
-    if with_location:
+    if with_location and layout != "txt":
         out["Location"] = location
     if duplicates:
         out = pd.concat([out, out.iloc[:duplicates]], ignore_index=True)
-    _csv(path, out, "%.3f")
+    if layout == "txt":
+        _ngsim_text(path, out, arterial=location in ("lankershim", "peachtree"))
+    elif layout == "api":
+        path.parent.mkdir(parents=True, exist_ok=True)
+        out.rename(columns=str.lower).to_csv(path, index=False, float_format="%.3f",
+                                             lineterminator="\n", quoting=1)
+    else:
+        _csv(path, out.rename(columns={"v_Length": "v_length"}) if layout == "dot" else out,
+             "%.3f")
     res = d.copy()
     res["x"], res["y"], res["heading"] = lx, ly, np.mod(h + math.pi, 2 * math.pi) - math.pi
     return res
+
+
+def _ngsim_text(path: Path, out: pd.DataFrame, *, arterial: bool) -> None:
+    """The original text layout: right-aligned fields in space runs, no header."""
+    zero = np.zeros(len(out), np.int64)
+    cols = [out["Vehicle_ID"], out["Frame_ID"], out["Total_Frames"], out["Global_Time"],
+            out["Local_X"], out["Local_Y"], out["Global_X"], out["Global_Y"], out["v_Length"],
+            out["v_Width"], out["v_Class"], out["v_Vel"], out["v_Acc"], out["Lane_ID"]]
+    fmts = ["%5d", "%6d", "%5d", "%14d", "%9.3f", "%9.3f", "%12.3f", "%12.3f", "%5.1f", "%5.1f",
+            "%2d", "%6.2f", "%6.2f", "%3d"]
+    tail = ([zero] * 6 if arterial else []) + [zero, zero, zero, zero]
+    tail_fmts = (["%3d"] * 6 if arterial else []) + ["%5d", "%5d", "%8.2f", "%8.2f"]
+    table = np.column_stack([np.asarray(c, np.float64) for c in cols + tail])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, table, fmt=fmts + tail_fmts, delimiter=" ")
+

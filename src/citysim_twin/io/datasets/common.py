@@ -218,12 +218,13 @@ def take(values, order: np.ndarray):
 
 
 def read_columns(path: Path, columns: dict[str, str], *, optional: dict[str, str] | None = None,
-                 what: str = "") -> dict[str, Any]:
+                 what: str = "", fold_case: bool = False) -> dict[str, Any]:
     """Named columns of a CSV as numpy arrays (multithreaded Arrow parse of only those columns).
 
     ``columns``/``optional``: name → Arrow type (``"float64"``, ``"int64"``, ``"string"``). A
     missing required column, a bad value or an unreadable file raises ``DataValidationError``
-    naming the file (and Arrow's row/column).
+    naming the file (and Arrow's row/column). ``fold_case``: a header name matches whatever its
+    case (the result keeps the asked-for names).
     """
     optional = optional or {}
     source = display_path(path)
@@ -231,6 +232,12 @@ def read_columns(path: Path, columns: dict[str, str], *, optional: dict[str, str
         header = _header(path)
     except OSError as exc:
         raise UserInputError(f"{source}: cannot read ({exc.strerror or exc})") from None
+    if fold_case:
+        actual = {h.lower(): h for h in header}
+        rename = {actual[c.lower()]: c for c in [*columns, *optional] if c.lower() in actual}
+        header = [rename.get(h, h) for h in header]
+    else:
+        rename = {}
     missing = [c for c in columns if c not in header]
     if missing:
         raise DataValidationError([Problem(source, f"missing column(s) {', '.join(missing)} of "
@@ -245,7 +252,9 @@ def read_columns(path: Path, columns: dict[str, str], *, optional: dict[str, str
     try:
         table = pacsv.read_csv(
             path,
-            read_options=pacsv.ReadOptions(use_threads=True, block_size=1 << 22),
+            read_options=pacsv.ReadOptions(use_threads=True, block_size=1 << 22,
+                                           **({"column_names": header, "skip_rows": 1}
+                                              if rename else {})),
             parse_options=pacsv.ParseOptions(),
             convert_options=pacsv.ConvertOptions(include_columns=list(wanted), column_types=types,
                                                  strings_can_be_null=True),

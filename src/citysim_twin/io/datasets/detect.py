@@ -10,6 +10,7 @@ from pathlib import Path
 
 from citysim_twin.io.datasets.common import header_of
 from citysim_twin.io.datasets.levelx import recordings_in, variant_of
+from citysim_twin.io.datasets.ngsim import is_text_export
 
 NGSIM_KEYS = {"Vehicle_ID", "Frame_ID", "Local_X", "Local_Y"}
 INTERACTION_KEYS = {"track_id", "frame_id", "timestamp_ms", "agent_type", "psi_rad"}
@@ -18,7 +19,11 @@ SIND_KEYS = {"track_id", "frame_id", "timestamp_ms", "agent_type", "yaw_rad"}
 
 def _file_format(p: Path) -> str | None:
     name = p.name
-    if name.startswith("._") or not name.lower().endswith(".csv"):
+    if name.startswith("._"):
+        return None
+    if name.lower().endswith(".txt"):
+        return "ngsim" if is_text_export(p) else None
+    if not name.lower().endswith(".csv"):
         return None
     if name.endswith("_tracks.csv") and name[:-len("_tracks.csv")].isdigit():
         return variant_of(p)
@@ -27,7 +32,7 @@ def _file_format(p: Path) -> str | None:
         return "interaction"
     if name == "Veh_smoothed_tracks.csv" and SIND_KEYS <= header:
         return "sind"
-    if NGSIM_KEYS <= header:
+    if {k.lower() for k in NGSIM_KEYS} <= {h.lower() for h in header}:
         return "ngsim"
     return None
 
@@ -50,4 +55,7 @@ def detect_format(path: str | Path) -> str | None:
     csvs = [q for q in sorted(p.glob("*.csv")) if not q.name.startswith("._")]
     if len(csvs) == 1:
         return _file_format(csvs[0])
+    texts = [q for q in sorted(p.glob("*.txt")) if is_text_export(q)]
+    if not csvs and len(texts) == 1:
+        return "ngsim"
     return None

@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -61,6 +62,58 @@ SPLIT_STRIDE = 100_000
 HEADING_LAG = 5  # samples each side (0.5 s at 10 Hz)
 
 
+TEXT_COLUMNS = ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y",
+                "Global_X", "Global_Y", "v_Length", "v_Width", "v_Class", "v_Vel", "v_Acc",
+                "Lane_ID")
+"""The first 14 columns of the original per-site text files (``trajectories-0750am-0805am.txt``
+…): whitespace separated, no header; 18 columns on the freeways (then preceding, following,
+spacing, headway), 24 on the arterials (then origin/destination zone, intersection, section,
+direction, movement, preceding, following, spacing, headway)."""
+TEXT_WIDTHS = (18, 24)
+
+
+def _first_line(path: Path) -> str:
+    try:
+        with open(path, "rb") as fh:
+            return fh.readline(1 << 16).decode("utf-8-sig", errors="replace")
+    except OSError:
+        return ""
+
+
+def is_text_export(path: Path) -> bool:
+    """True for an original NGSIM text file: a first line of 18 or 24 numbers, no header."""
+    cells = _first_line(path).split()
+    if len(cells) not in TEXT_WIDTHS:
+        return False
+    try:
+        [float(v) for v in cells]
+    except ValueError:
+        return False
+    return True
+
+
+def read_text_export(path: Path) -> dict[str, np.ndarray]:
+    """The :data:`TEXT_COLUMNS` of an original NGSIM text file (C parser, whitespace runs)."""
+    source = display_path(path)
+    width = len(_first_line(path).split())
+    try:
+        df = pd.read_csv(path, sep=r"\s+", header=None, usecols=range(len(TEXT_COLUMNS)),
+                         names=list(TEXT_COLUMNS) + [f"c{k}" for k in range(len(TEXT_COLUMNS),
+                                                                              width)],
+                         dtype=np.float64, engine="c")
+    except (ValueError, pd.errors.ParserError) as exc:
+        raise DataValidationError([Problem(source, f"unreadable NGSIM text row: {exc}")]
+                                  ) from None
+    out = {k: df[k].to_numpy() for k in TEXT_COLUMNS}
+    for k in ("Vehicle_ID", "Frame_ID", "Global_Time", "v_Class"):
+        v = out[k]
+        if not np.isfinite(v).all():
+            row = int(np.flatnonzero(~np.isfinite(v))[0]) + 1
+            raise DataValidationError([Problem(source, f"{k} missing", row=row, column=k)])
+        out[k] = v.astype(np.int64)
+    return out
+
+
 def location_from(text: str) -> str | None:
     """The NGSIM location named in a file/folder name or a ``Location`` value."""
     t = text.lower().replace("_", "-").replace(" ", "-")
@@ -88,12 +141,16 @@ def read_ngsim(path: Path, *, location: str | None = None) -> DatasetRecording:
     path = Path(path)
     if path.is_dir():
         found = [p for p in sorted(path.glob("*.csv")) if not p.name.startswith("._")]
+        if not found:
+            found = [p for p in sorted(path.glob("*.txt")) if is_text_export(p)]
         if len(found) != 1:
-            raise UserInputError(f"{display_path(path)}: expected one NGSIM .csv, found "
-                                 f"{len(found)}; give the file")
+            raise UserInputError(f"{display_path(path)}: expected one NGSIM .csv (or original "
+                                 f".txt) file, found {len(found)}; give the file")
         path = found[0]
     source = display_path(path)
-    c = read_columns(path, COLUMNS, optional=OPTIONAL, what="NGSIM trajectory")
+    c: dict[str, Any] = (
+        read_text_export(path) if is_text_export(path) else
+        read_columns(path, COLUMNS, optional=OPTIONAL, what="NGSIM trajectory", fold_case=True))
     problems: list[str] = []
     if "Location" in c:
         locs = c.pop("Location")
