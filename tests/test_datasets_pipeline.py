@@ -250,3 +250,28 @@ def test_site_is_reused_until_the_recording_changes(tmp_path):
     second = dataset_site(folder)
     assert second.folder != first.folder
     assert len(site_tracks(second)) == len(pd.read_csv(folder / "01_tracks.csv"))
+
+
+def test_a_rate_sumo_cannot_step_is_resampled(folders):
+    """SinD's 29.97/3 Hz has no whole-millisecond step: the site is resampled to 10 Hz, with
+    positions interpolated in time (a straight 10 m/s drive stays on x = 10 t) and headings
+    through ±π."""
+    from citysim_twin.pipeline.datasets import retime, sumo_rate
+
+    assert sumo_rate(fx.SIND_RAW_FPS / 3) == 10.0 and sumo_rate(25.0) == 25.0
+    assert sumo_rate(30.0) == 30.0  # 3 frames = 100 ms
+    fps = fx.SIND_RAW_FPS / 3
+    f = np.arange(0, 40)
+    tr = pd.DataFrame({"track_id": np.r_[np.full(40, 1), np.full(40, 2)], "frame": np.r_[f, f + 5],
+                       "x": np.r_[10.0 * f / fps, np.zeros(40)], "y": 0.0,
+                       "speed": 10.0, "heading": np.r_[np.zeros(40), np.where(f < 20, 3.1, -3.1)],
+                       "vclass": "car"})
+    out = retime(tr, fps, 10.0)
+    one = out[out["track_id"] == 1]
+    assert np.allclose(one["x"], 10.0 * one["t"], atol=1e-9)
+    assert one["frame"].iloc[0] == 0 and one["t"].iloc[-1] <= 39 / fps + 1e-9
+    two = out[out["track_id"] == 2]
+    assert np.all(np.abs(np.abs(two["heading"]) - 3.1) < 0.1)  # never through 0
+    site = dataset_site(folders["sind"])
+    assert site.scenario.fps == 10.0
+    assert any("resampled from 9.99 Hz" in p for p in site.info["problems"])

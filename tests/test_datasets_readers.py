@@ -131,19 +131,32 @@ def test_interaction_vehicles_and_pedestrians_10hz(tmp_path, junction10):
     assert rec.map_file is not None and rec.map_file.suffix == ".osm"
 
 
-def test_sind_yaw_timestamps_signals_and_map(tmp_path, junction10):
-    folder = tmp_path / "8_02_1"
-    truth = fx.write_sind(folder, junction10)
-    assert detect_format(folder) == "sind"
-    rec = read_dataset(folder)
-    assert rec.fps == pytest.approx(10.0)
+@pytest.mark.parametrize("city, lights, signal", [
+    ("", "tianjin", "TrafficLight_8_02_1.csv"), ("Changchun", "city", "Traffic_Lights.csv")])
+def test_sind_yaw_timestamps_signals_and_map(tmp_path, junction10, city, lights, signal):
+    """SinD as its repository releases it: float timestamps on the 29.97/3 Hz clock, frame_id
+    from 0, pedestrians P0…, the map (lat/lon near 0°, JOSM ids < 0) in the folder above, the
+    Tianjin or the later cities' traffic-light file; the data or city folder of one recording
+    reads that recording."""
+    root = tmp_path / "Data"
+    folder = (root / city if city else root) / "8_02_1"
+    truth = fx.write_sind(folder, junction10, lights=lights)
+    assert detect_format(folder) == "sind" and detect_format(root) == "sind"
+    rec = read_dataset(root)
+    assert rec.fps == pytest.approx(fx.SIND_RAW_FPS / 3)
     m = _joined(rec.tracks, truth)
     assert np.abs(m["y"] - m["y_t"]).max() < 1e-3
     assert _ang(m["heading"], m["heading_t"]).max() < 1e-3
-    assert (m.loc[m["vclass"].astype(str) == "pedestrian", "car_id"] > 1_000_000).all()
-    assert [p.name for p in rec.signal_files] == ["TrafficLight_8_02_1.csv"]
-    lanelets = read_lanelet2(rec.map_file, rec.map_projection)  # local_x/local_y tags
+    assert (m.loc[m["vclass"].astype(str) == "pedestrian", "car_id"] >= 1_000_000).all()
+    assert np.allclose(m["t"], m["frame"] * 3 / fx.SIND_RAW_FPS)
+    assert [p.name for p in rec.signal_files] == [signal]
+    lanelets = read_lanelet2(rec.map_file, rec.map_projection)  # lat/lon, UTM origin (0, 0)
     assert len(lanelets) == 20  # 8 approach/exit + 12 junction; the crosswalk is no lane
+    xs = np.concatenate([ll.polygon[:, 0] for ll in lanelets])
+    assert xs.min() == pytest.approx(20.0 - 75.0, abs=1e-3)  # the offset of the fixture
+    fx.write_sind(folder.with_name("8_03_1"), junction10.head(50), lights=lights)
+    with pytest.raises(UserInputError, match="2 SinD recordings"):
+        read_dataset(root, "sind")
 
 
 @pytest.mark.parametrize("location, crs", [("us-101", "EPSG:2229"), ("i-80", "EPSG:2227"),

@@ -38,7 +38,7 @@ import pandas as pd
 
 from citysim_twin.errors import UserInputError, display_path
 from citysim_twin.fileio import atomic_dir, to_jsonable
-from citysim_twin.geo import Georeference
+from citysim_twin.geo import Georeference, wrap_angle
 from citysim_twin.io.cache import file_fingerprint
 from citysim_twin.io.datasets import FORMATS, DatasetRecording, detect_format, read_dataset
 from citysim_twin.io.datasets.lanelet2 import Lanelet, corridors, lanelets_osm, read_lanelet2
@@ -54,7 +54,7 @@ PX_PER_M = 10.0
 """Scale [px/m] of the pseudo pixel frame (0.1 m lane polygon resolution)."""
 MARGIN_M = 15.0
 """Margin [m] of the pseudo frame around the tracks and lanes."""
-SITE_VERSION = 2
+SITE_VERSION = 3
 """Bumped when what :func:`dataset_site` writes changes (part of the folder key)."""
 DATASET_JSON = "dataset.json"
 _REF = re.compile(rf"^({'|'.join(FORMATS)}):(.+)$", re.IGNORECASE)
@@ -233,9 +233,57 @@ def lane_polygons_local(rec: DatasetRecording
     return [], "none (no map in the dataset; `build --from-tracks` infers them)", [], []
 
 
+def sumo_rate(fps: float, max_frames: int = 30) -> float:
+    """``fps`` when some step of 1…``max_frames`` frames is whole milliseconds (SUMO's clock),
+    else the nearest whole rate [Hz] (SinD's 29.97/3 = 9.99 Hz → 10 Hz)."""
+    for k in range(1, max_frames + 1):
+        ms = k / fps * 1000.0
+        if abs(ms - round(ms)) < 1e-6:
+            return fps
+    return float(max(1, round(fps)))
+
+
+def retime(tracks: pd.DataFrame, fps: float, new_fps: float) -> pd.DataFrame:
+    """Tracks sampled at ``fps`` (rows grouped by track, in time order) resampled onto the
+    ``new_fps`` grid ``t = k / new_fps`` within each track's span: positions, speeds and
+    (unwrapped) headings interpolated linearly in time, other columns from the sample before."""
+    if tracks.empty:
+        return tracks
+    tid = tracks["track_id"].to_numpy()
+    t = tracks["frame"].to_numpy(np.float64) / fps
+    starts = np.flatnonzero(np.r_[True, tid[1:] != tid[:-1]])
+    ends = np.r_[starts[1:], len(tid)]
+    k0 = np.ceil(t[starts] * new_fps - 1e-6).astype(np.int64)
+    k1 = np.floor(t[ends - 1] * new_fps + 1e-6).astype(np.int64)
+    n = np.maximum(k1 - k0 + 1, 0)
+    which = np.repeat(np.arange(len(starts)), n)
+    k = k0[which] + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+    span = float(t.max() - t.min()) + 10.0  # tracks laid end to end on one time axis
+    axis = t + np.repeat(np.arange(len(starts)), ends - starts) * span
+    at = k / new_fps + which * span
+    before = np.clip(np.searchsorted(axis, at + 1e-9, side="right") - 1, starts[which],
+                     ends[which] - 1)
+    out = tracks.iloc[before].reset_index(drop=True)
+    for col in ("x", "y", "speed"):
+        out[col] = np.interp(at, axis, tracks[col].to_numpy(np.float64))
+    out["heading"] = wrap_angle(np.interp(at, axis, np.unwrap(tracks["heading"].to_numpy(
+        np.float64))))
+    out["frame"] = k.astype(np.int32)
+    out["t"] = k / new_fps
+    return out
+
+
 def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) -> dict:
-    """Write a dataset site (scenario, lanes, canonical Parquet, dataset.json) into ``folder``."""
+    """Write a dataset site (scenario, lanes, canonical Parquet, dataset.json) into ``folder``;
+    a recording whose frame rate SUMO cannot step (:func:`sumo_rate`) is resampled first."""
     tracks = rec.tracks
+    fps = sumo_rate(rec.fps)
+    if fps != rec.fps:
+        log.info("%s: %g Hz has no whole-millisecond step; tracks resampled to %g Hz",
+                 rec.name, rec.fps, fps)
+        tracks = retime(tracks, rec.fps, fps)
+        rec.problems.append(f"tracks resampled from {rec.fps:.6g} Hz to {fps:g} Hz (SUMO steps "
+                            "whole milliseconds)")
     polys, lanes_source, lane_refs, lanelets = lane_polygons_local(rec)
     xs = [tracks["x"].to_numpy()] + [p[:, 0] for p in polys]
     ys = [tracks["y"].to_numpy()] + [p[:, 1] for p in polys]
@@ -299,7 +347,7 @@ def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) 
                  "citysim-twin; not CitySim data)"},
         "data": {"folder_names": [name], "trajectory_patterns": ["*-[0-9][0-9].parquet"],
                  "recording": "."},
-        "frame": {"width_px": width_px, "height_px": height_px, "fps": float(rec.fps)},
+        "frame": {"width_px": width_px, "height_px": height_px, "fps": float(fps)},
         "scale": {"px_per_m": PX_PER_M, "known": True},
         "georeference": geo,
     }

@@ -420,12 +420,15 @@ def junction_lanelets(offset=(0.0, 0.0), arm_m: float = 75.0, width: float = 3.5
     return out
 
 
-def write_lanelet2(path: Path, lanelets, to_latlon=None, *, local_tags: bool = False) -> Path:
+def write_lanelet2(path: Path, lanelets, to_latlon=None, *, local_tags: bool = False,
+                   negative_ids: bool = False) -> Path:
     """A Lanelet2 OSM XML map of (left, right, subtype) bounds in local metres; nodes get
     lat/lon from ``to_latlon(x, y) -> (lat, lon)`` (and ``local_x``/``local_y`` tags with
-    ``local_tags``)."""
+    ``local_tags``); ``negative_ids``: JOSM's ids of unsaved objects (−1, −2, …), as in the
+    SinD and INTERACTION maps."""
     lines = ["<?xml version='1.0' encoding='UTF-8'?>", "<osm version='0.6' generator='fixture'>"]
     nid, wid, rid = 1, 1, 1
+    sign = -1 if negative_ids else 1
     ways, rels = [], []
     for left, right, subtype in lanelets:
         members = []
@@ -438,16 +441,16 @@ def write_lanelet2(path: Path, lanelets, to_latlon=None, *, local_tags: bool = F
             for (x, y), la, lo in zip(bound, np.atleast_1d(lat), np.atleast_1d(lon)):
                 tags = (f"<tag k='local_x' v='{x:.4f}'/><tag k='local_y' v='{y:.4f}'/>"
                         if local_tags else "")
-                lines.append(f"  <node id='{nid}' visible='true' version='1' lat='{la:.11f}' "
-                             f"lon='{lo:.11f}'>{tags}</node>")
-                refs.append(nid)
+                lines.append(f"  <node id='{sign * nid}' visible='true' version='1' "
+                             f"lat='{la:.11f}' lon='{lo:.11f}'>{tags}</node>")
+                refs.append(sign * nid)
                 nid += 1
-            ways.append(f"  <way id='{wid}' visible='true' version='1'>" + "".join(
+            ways.append(f"  <way id='{sign * wid}' visible='true' version='1'>" + "".join(
                 f"<nd ref='{r}'/>" for r in refs) + "<tag k='type' v='line_thin'/>"
                 "<tag k='subtype' v='solid'/></way>")
-            members.append(wid)
+            members.append(sign * wid)
             wid += 1
-        rels.append(f"  <relation id='{rid}' visible='true' version='1'>"
+        rels.append(f"  <relation id='{sign * rid}' visible='true' version='1'>"
                     f"<member type='way' ref='{members[0]}' role='left'/>"
                     f"<member type='way' ref='{members[1]}' role='right'/>"
                     "<tag k='type' v='lanelet'/>"
@@ -506,50 +509,79 @@ def write_interaction(root: Path, truth: pd.DataFrame, *, scenario: str = "DR_US
 
 # ------------------------------------------------------------------ SinD
 
-def write_sind(folder: Path, truth: pd.DataFrame, *, offset=(20.0, 15.0)) -> pd.DataFrame:
-    """A SinD recording folder of a truth: vehicles (yaw_rad = box heading, heading_rad = motion)
-    and pedestrians (``P<n>`` ids) at 10 Hz timestamps, their meta files, a traffic-light CSV
-    and a Lanelet2 map with ``local_x``/``local_y`` tags."""
+SIND_RAW_FPS = 29.97
+"""SinD's video frame rate [Hz]; its data frames are every 3rd video frame (``Frame * 3 =
+RawFrameID``), 100.1 ms apart."""
+
+
+def write_sind(folder: Path, truth: pd.DataFrame, *, offset=(20.0, 15.0),
+               lights: str = "tianjin") -> pd.DataFrame:
+    """A SinD recording folder of a 10 Hz truth as the SinD repository releases it: data frame
+    ``frame_id`` from 0, ``timestamp_ms`` a float on the 29.97/3 Hz clock (0.0, 100.1001, …),
+    vehicles with ``yaw_rad`` (box heading) and ``heading_rad`` (motion), pedestrians ``P0``,
+    ``P1``, … without yaw or size, ``Veh_tracks_meta.csv`` (width before length) and
+    ``Ped_tracks_meta.csv``; the traffic-light file of the Tianjin recordings
+    (``TrafficLight_<rec>.csv``, lights 1–8, ``lights="tianjin"``) or of the later cities
+    (``Traffic_Lights.csv``, ``Vehicle Traffic light N``, ``lights="city"``); the Lanelet2 map in
+    the folder above (JOSM ids < 0, lat/lon near 0° by the UTM projector with origin (0, 0), no
+    local tags). Returns the truth in the reader's frame (frame = frame_id)."""
+    from pyproj import Transformer  # noqa: PLC0415 (heavy; fixture maps only)
+
     d = truth.copy()
     d["x"] = d["x"] + offset[0]
     d["y"] = d["y"] + offset[1]
-    ts = d["frame"] * 100 + 100
+    step_ms = 3000.0 / SIND_RAW_FPS
+    ts = d["frame"] * step_ms
     ped_mask = d["vclass"] == "pedestrian"
     veh = d[~ped_mask]
-    vts = ts[~ped_mask]
     vt = pd.DataFrame({
-        "track_id": veh["id"], "frame_id": veh["frame"] * 3 + 3, "timestamp_ms": vts,
+        "track_id": veh["id"], "frame_id": veh["frame"], "timestamp_ms": ts[~ped_mask],
         "agent_type": veh["vclass"], "x": veh["x"], "y": veh["y"],
         "vx": veh["speed"] * np.cos(veh["heading"]), "vy": veh["speed"] * np.sin(veh["heading"]),
         "yaw_rad": veh["heading"], "heading_rad": veh["heading"], "length": veh["length"],
         "width": veh["width"], "ax": 0.0, "ay": 0.0, "v_lon": veh["speed"], "v_lat": 0.0,
         "a_lon": 0.0, "a_lat": 0.0})
-    _csv(folder / "Veh_smoothed_tracks.csv", vt)
+    _csv(folder / "Veh_smoothed_tracks.csv", vt, "%.10g")
     ped = d[ped_mask]
+    pnum = np.where(ped["id"] >= 1_000_000, ped["id"] - 1_000_000, ped["id"]).astype(int)
     pt = pd.DataFrame({
-        "track_id": [f"P{int(i) - 1_000_000 if i >= 1_000_000 else int(i)}" for i in ped["id"]],
-        "frame_id": ped["frame"] * 3 + 3, "timestamp_ms": ts[ped_mask],
-        "agent_type": "pedestrian", "x": ped["x"], "y": ped["y"],
+        "track_id": [f"P{i}" for i in pnum], "frame_id": ped["frame"],
+        "timestamp_ms": ts[ped_mask], "agent_type": "pedestrian", "x": ped["x"], "y": ped["y"],
         "vx": ped["speed"] * np.cos(ped["heading"]), "vy": ped["speed"] * np.sin(ped["heading"]),
         "ax": 0.0, "ay": 0.0})
-    _csv(folder / "Ped_smoothed_tracks.csv", pt)
+    _csv(folder / "Ped_smoothed_tracks.csv", pt, "%.10g")
     per = veh.groupby("id").agg(f0=("frame", "min"), f1=("frame", "max"), W=("width", "first"),
                                 L=("length", "first"), cls=("vclass", "first")).reset_index()
     _csv(folder / "Veh_tracks_meta.csv", pd.DataFrame({
-        "trackId": per["id"], "initialFrame": per["f0"] * 3 + 3, "finalFrame": per["f1"] * 3 + 3,
+        "trackId": per["id"], "initialFrame": per["f0"], "finalFrame": per["f1"],
         "Frame_nums": per["f1"] - per["f0"] + 1, "width": per["W"], "length": per["L"],
-        "class": per["cls"], "CrossType": "StraightCross", "Signal_Violation_Behavior": "No"}))
-    light = pd.DataFrame({"RawFrameID": [0, 900], "timestamp(ms)": [0, 30000],
-                          "Traffic light 1": [1, 0], "Traffic light 2": [1, 0],
-                          "Traffic light 3": [0, 1], "Traffic light 4": [0, 1],
-                          "Traffic light 5": [1, 0], "Traffic light 6": [1, 0],
-                          "Traffic light 7": [0, 1], "Traffic light 8": [0, 1]})
-    _csv(folder / "TrafficLight_8_02_1.csv", light)
-    write_lanelet2(folder / "mapfile-Tianjin.osm", junction_lanelets(offset), None,
-                   local_tags=True)
-    out = d.copy()
-    out["frame"] = out["frame"]  # timestamps start at 100 ms: frame 0 is the first timestamp
-    return out
+        "class": per["cls"], "CrossType": "StraightCross",
+        "Signal_Violation_Behavior": "No violation of traffic lights"}))
+    pper = pd.DataFrame({"n": pnum, "f": ped["frame"].to_numpy()}).groupby("n")["f"].agg(
+        ["min", "max"]).reset_index()
+    _csv(folder / "Ped_tracks_meta.csv", pd.DataFrame({
+        "trackId": [f"P{i}" for i in pper["n"]], "initialFrame": pper["min"],
+        "finalFrame": pper["max"], "Frame_nums": pper["max"] - pper["min"] + 1}))
+    raw = np.array([0, 900])
+    if lights == "tianjin":
+        light = pd.DataFrame({"RawFrameID": raw, "timestamp(ms)": raw * 1000.0 / SIND_RAW_FPS,
+                              **{f"Traffic light {k}": [1, 0] if k in (1, 2, 5, 6) else [0, 1]
+                                 for k in range(1, 9)}})
+        _csv(folder / f"TrafficLight_{folder.name}.csv", light, "%.5f")
+    else:
+        light = pd.DataFrame({"RawFrameID": raw, "timestamp(ms)": raw * 1000.0 / SIND_RAW_FPS,
+                              "Vehicle Traffic light 1": [1, 0],
+                              "Vehicle Traffic light 2": [0, 1]})
+        _csv(folder / "Traffic_Lights.csv", light, "%.5f")
+    tf = Transformer.from_crs("EPSG:32631", "EPSG:4326", always_xy=True)
+
+    def to_ll(x, y):
+        lon, lat = tf.transform(np.asarray(x) + 166021.44308054162, np.asarray(y))
+        return np.asarray(lat), np.asarray(lon)
+
+    write_lanelet2(folder.parent / f"mapfile-{folder.parent.name or 'sind'}.osm",
+                   junction_lanelets(offset), to_ll, negative_ids=True)
+    return d
 
 
 # ------------------------------------------------------------------ NGSIM

@@ -44,7 +44,7 @@ CLASS_ALIASES: dict[str, str] = {
     "tricycle": "motorcycle",
     "bicycle": "bicycle", "bike": "bicycle", "cyclist": "bicycle",
     "pedestrian": "pedestrian", "ped": "pedestrian", "person": "pedestrian",
-    "pedestrian/bicycle": "pedestrian",
+    "pedestrian/bicycle": "pedestrian", "pedestrain": "pedestrian",  # SinD's Format.md spelling
 }
 """Dataset class spellings (lower case) → canonical class."""
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from citysim_twin.io.datasets.common import header_of
 from citysim_twin.io.datasets.levelx import recordings_in, variant_of
 from citysim_twin.io.datasets.ngsim import is_text_export
+from citysim_twin.io.datasets.sind import recording_folders
 
 NGSIM_KEYS = {"Vehicle_ID", "Frame_ID", "Local_X", "Local_Y"}
 INTERACTION_KEYS = {"track_id", "frame_id", "timestamp_ms", "agent_type", "psi_rad"}
@@ -58,4 +59,7 @@ def detect_format(path: str | Path) -> str | None:
     texts = [q for q in sorted(p.glob("*.txt")) if is_text_export(q)]
     if not csvs and len(texts) == 1:
         return "ngsim"
+    below = recording_folders(p)  # SinD's Data/ or Data/<city>/ folder
+    if below:
+        return _file_format(below[0] / "Veh_smoothed_tracks.csv")
     return None

@@ -14,12 +14,14 @@ frame rate is taken from the timestamps). The traffic-light file is a state-chan
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
 import numpy as np
 
-from citysim_twin.errors import UserInputError, display_path
+from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
+from citysim_twin.io.datasets import checks
 from citysim_twin.io.datasets.common import (
     DatasetRecording,
     assemble,
@@ -36,32 +38,58 @@ from citysim_twin.io.datasets.interaction import interaction_projection
 VEH_FILE = "Veh_smoothed_tracks.csv"
 PED_FILE = "Ped_smoothed_tracks.csv"
 PEDESTRIAN_ID_BASE = 1_000_000
-VEHICLE_COLUMNS = {"track_id": "int64", "timestamp_ms": "int64", "agent_type": "string",
-                   "x": "float64", "y": "float64", "vx": "float64", "vy": "float64",
-                   "yaw_rad": "float64", "length": "float64", "width": "float64"}
-PEDESTRIAN_COLUMNS = {"track_id": "string", "timestamp_ms": "int64", "agent_type": "string",
-                      "x": "float64", "y": "float64", "vx": "float64", "vy": "float64"}
+VEHICLE_COLUMNS = {"track_id": "int64", "frame_id": "int64", "timestamp_ms": "float64",
+                   "agent_type": "string", "x": "float64", "y": "float64", "vx": "float64",
+                   "vy": "float64", "yaw_rad": "float64", "length": "float64", "width": "float64"}
+PEDESTRIAN_COLUMNS = {"track_id": "string", "frame_id": "int64", "timestamp_ms": "float64",
+                      "agent_type": "string", "x": "float64", "y": "float64", "vx": "float64",
+                      "vy": "float64"}
+
+
+def recording_folders(folder: Path) -> list[Path]:
+    """The SinD recording folders (holding ``Veh_smoothed_tracks.csv``) at most two levels
+    below ``folder`` (``Data/<city>/<recording>/``), sorted."""
+    found = sorted({p.parent for p in [*folder.glob(f"*/{VEH_FILE}"),
+                                       *folder.glob(f"*/*/{VEH_FILE}")]})
+    return [p for p in found if not p.name.startswith(".")]
+
+
+def _recording_folder(path: Path) -> Path:
+    folder = path.parent if path.is_file() else path
+    if (folder / VEH_FILE).is_file():
+        return folder
+    below = recording_folders(folder)
+    if len(below) == 1:
+        return below[0]
+    if below:
+        names = ", ".join(display_path(p) for p in below[:8])
+        raise UserInputError(f"{display_path(folder)} holds {len(below)} SinD recordings "
+                             f"({names}{', …' if len(below) > 8 else ''}); give one of them")
+    raise UserInputError(f"{display_path(folder)}: no {VEH_FILE} (a SinD recording folder)")
 
 
 def read_sind(path: Path) -> DatasetRecording:
-    """One SinD recording folder (or its ``Veh_smoothed_tracks.csv``)."""
-    path = Path(path)
-    folder = path.parent if path.is_file() else path
+    """One SinD recording folder (or its ``Veh_smoothed_tracks.csv``; a city or ``Data``
+    folder holding exactly one recording)."""
+    folder = _recording_folder(Path(path))
     vfile = folder / VEH_FILE
-    if not vfile.is_file():
-        raise UserInputError(f"{display_path(folder)}: no {VEH_FILE} (a SinD recording folder)")
     v = read_columns(vfile, VEHICLE_COLUMNS, what="SinD vehicle tracks")
+    checks.check_columns(display_path(vfile), v, positions=("x", "y"),
+                         spans={"timestamp_ms": checks.MAX_RECORDING_S * 1000.0})
     vclass = canonical_class(v["agent_type"])
     length, width = default_size(vclass, v["length"], v["width"])
-    parts = [{"car_id": v["track_id"], "ts": v["timestamp_ms"], "x": v["x"], "y": v["y"],
-              "heading": v["yaw_rad"], "speed": np.hypot(v["vx"], v["vy"]), "length": length,
-              "width": width, "vclass": vclass}]
+    parts = [{"car_id": v["track_id"], "fid": v["frame_id"], "ts": v["timestamp_ms"],
+              "x": v["x"], "y": v["y"], "heading": v["yaw_rad"],
+              "speed": np.hypot(v["vx"], v["vy"]), "length": length, "width": width,
+              "vclass": vclass}]
     files = [vfile]
     pfile = folder / PED_FILE
     if pfile.is_file():
         p = read_columns(pfile, PEDESTRIAN_COLUMNS, what="SinD pedestrian tracks")
+        checks.check_columns(display_path(pfile), p, positions=("x", "y"),
+                             spans={"timestamp_ms": checks.MAX_RECORDING_S * 1000.0})
         car = ids_from_labels(p["track_id"], PEDESTRIAN_ID_BASE, display_path(pfile), "track_id")
-        order = np.lexsort((p["timestamp_ms"], car))
+        order = np.lexsort((p["frame_id"], car))
         p = {k: take(a, order) for k, a in p.items()}
         car = car[order]
         speed = np.hypot(p["vx"], p["vy"])
@@ -70,17 +98,22 @@ def read_sind(path: Path) -> DatasetRecording:
         pclass = canonical_class(p["agent_type"])
         nan = np.full(len(car), np.nan)
         pl, pw = default_size(pclass, nan, nan)
-        parts.append({"car_id": car, "ts": p["timestamp_ms"], "x": p["x"], "y": p["y"],
-                      "heading": np.nan_to_num(heading), "speed": speed, "length": pl,
-                      "width": pw, "vclass": pclass})
+        parts.append({"car_id": car, "fid": p["frame_id"], "ts": p["timestamp_ms"], "x": p["x"],
+                      "y": p["y"], "heading": np.nan_to_num(heading), "speed": speed,
+                      "length": pl, "width": pw, "vclass": pclass})
         files.append(pfile)
     cols = concat_parts(parts)
-    ts = cols["ts"]
-    ids = cols["car_id"]
-    steps = np.diff(ts)[(ids[1:] == ids[:-1]) & (np.diff(ts) > 0)] if len(ts) > 1 else ts[:0]
-    step_ms = float(np.median(steps)) if len(steps) else 100.0  # within tracks, in time order
+    ts, fid, ids = cols["ts"], cols["fid"], cols["car_id"]
+    # the data frames are every 3rd video frame (29.97 Hz): 100.1 ms apart; frame_id is the
+    # clock, the frame rate comes from the timestamps (within tracks, in time order)
+    ok = (ids[1:] == ids[:-1]) & (np.diff(fid) > 0)
+    steps = np.diff(ts)[ok] / np.diff(fid)[ok]
+    step_ms = float(np.median(steps)) if len(steps) else 100.0
+    if not (step_ms > 0 and math.isfinite(step_ms)):
+        raise DataValidationError([Problem(display_path(vfile), "timestamp_ms does not grow "
+                                           "with frame_id", column="timestamp_ms")])
     fps = 1000.0 / step_ms
-    frame = np.rint((ts - ts.min()) / step_ms).astype(np.int64) if len(ts) else ts
+    frame = fid
     tracks = assemble(frame=frame, car_id=cols["car_id"], x=cols["x"], y=cols["y"],
                       heading=cols["heading"], speed=cols["speed"], length=cols["length"],
                       width=cols["width"], vclass=cols["vclass"], fps=fps,
@@ -89,8 +122,22 @@ def read_sind(path: Path) -> DatasetRecording:
                            tracks, fps, files, len(ts), kind="intersection")
     rec.signal_files = sorted(p for p in folder.glob("*.csv")
                               if "trafficlight" in p.name.lower().replace("_", ""))
-    maps = sorted(folder.glob("*.osm")) or sorted(folder.parent.glob("*.osm"))
-    rec.map_file = maps[0] if maps else None
+    rec.map_file = _map_of(folder, rec.problems)
     rec.map_projection = interaction_projection()
     rec.meta = {"timestamp_step_ms": step_ms}
     return rec
+
+
+def _map_of(folder: Path, problems: list[str]) -> Path | None:
+    """The recording's Lanelet2 map: an ``.osm`` in its folder, else in the city folder above
+    (several: the one named after the city, else a ``mapfile*``, else the first, said so)."""
+    maps = [p for p in sorted(folder.glob("*.osm")) or sorted(folder.parent.glob("*.osm"))
+            if not p.name.startswith("._")]
+    if len(maps) <= 1:
+        return maps[0] if maps else None
+    city = folder.parent.name.lower()
+    pick = next((p for p in maps if city and city in p.stem.lower()),
+                next((p for p in maps if p.stem.lower().startswith("mapfile")), maps[0]))
+    problems.append(f"{len(maps)} maps beside the recording "
+                    f"({', '.join(p.name for p in maps)}); read {pick.name}")
+    return pick
