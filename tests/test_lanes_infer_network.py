@@ -7,7 +7,6 @@ routed) on Expressway A, whose ramps and auxiliary lanes must come out as lanes 
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import pytest
@@ -15,27 +14,13 @@ import pytest
 from citysim_twin import pipeline
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.scenario import load_scenario
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _without_lane_file(site: str, folder: Path) -> Path:
-    """A copy of the bundled scenario with no ``[lanes]`` section (and nothing that needs it)."""
-    text = (ROOT / "scenarios" / f"{site}.toml").read_text(encoding="utf-8")
-    text = re.sub(r"\n\[lanes\]\n.*?\n(?=\n\[)", "\n", text, flags=re.S)
-    text = text.replace('"../networks/', f'"{ROOT}/networks/')
-    text = re.sub(r"^refine_lanes = .*\n", "", text, flags=re.M)
-    text = text.replace('sample = "samples/', f'sample = "{ROOT}/scenarios/samples/')
-    text = text.replace(f'name = "{site}"', f'name = "{site}_inferred"', 1)
-    path = folder / f"{site}_inferred.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
+from citysim_twin.testing.inferred_site import without_lane_file
 
 
 @pytest.mark.slow
 def test_expressway_a_on_inferred_lanes_meets_the_exact_replay_targets(tmp_path):
     data = resolve_recording(load_scenario("expressway_a"))  # 10-min SYNTHETIC sample
-    site = str(_without_lane_file("expressway_a", tmp_path))
+    site = str(without_lane_file("expressway_a", tmp_path))
     assert load_scenario(site).lanes_path is None
     out = tmp_path / "out"
     built = pipeline.build(pipeline.BuildJob(site=site, out=out, data=data, from_tracks=True))
@@ -56,3 +41,13 @@ def test_expressway_a_on_inferred_lanes_meets_the_exact_replay_targets(tmp_path)
     assert exact["vehicles_lost"] == 0 and exact["teleports"] == 0
     assert exact["vehicles_unmatched"] == 0
     assert exact["vehicles_replayed"] >= exact["vehicles_observed"] - 2
+
+
+def test_a_site_copy_without_its_lane_file_keeps_everything_else(tmp_path):
+    original = load_scenario("intersection_a")
+    copy = load_scenario(str(without_lane_file("intersection_a", tmp_path)))
+    assert original.lanes_path is not None and copy.lanes_path is None
+    assert copy.name == "intersection_a_inferred"
+    assert "refine_lanes" not in copy.section("build")
+    assert copy.georef.proj4 == original.georef.proj4
+    assert Path(copy.section("build")["signal_log"]).is_file()  # relative paths resolved
