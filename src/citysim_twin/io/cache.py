@@ -33,7 +33,7 @@ from citysim_twin.tracks import SCHEMA_VERSION
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 4
+CACHE_VERSION = 5
 """Bump when the reader's output for the same input changes."""
 _META_KEY = b"citysim_twin"
 _EDGE = 1 << 20

@@ -41,6 +41,12 @@ USED_COLUMNS: tuple[str, ...] = (
     *CORNER_FT_COLUMNS, "speed", "course", "laneId",
 )
 """Required columns: parsed, type-checked and converted."""
+FT_FROM_PIXEL: dict[str, str] = {c: c[:-2] for c in USED_COLUMNS if c.endswith("ft")}
+"""Feet column → its pixel column: a file without any feet column (the Hong Kong freeway files)
+gets them as pixel × the scenario's k [ft/px] (:func:`~.convert.derive_missing`)."""
+FROM_POSITIONS: tuple[str, ...] = ("speed",)
+"""Used columns a file without feet columns may lack too (the Hong Kong freeway files): derived
+from the box centres."""
 FIT_LATLON_COLUMNS: tuple[str, ...] = ("carCenterLat", "carCenterLon")
 """Optional columns read for the WGS84 fit."""
 CANONICAL_MARKERS: frozenset[str] = frozenset({"x", "y", "heading", "frame"})
@@ -77,11 +83,18 @@ def map_columns(source: str, names: list[str]) -> tuple[dict[str, str], list[Pro
             mapping[official] = name
         elif name.strip():
             warnings.append(Problem(source, "unknown column, ignored", column=name))
+    no_feet = not any(c in mapping for c in FT_FROM_PIXEL)
+    derived = [c for c in USED_COLUMNS if c not in mapping and no_feet and (
+        c in FROM_POSITIONS or FT_FROM_PIXEL.get(c, "") in mapping)]
     for col in USED_COLUMNS:
-        if col not in mapping:
+        if col not in mapping and col not in derived:
             errors.append(Problem(source, "missing required column", column=col))
+    if derived and not errors:
+        warnings.append(Problem(source, "no column(s) " + ", ".join(derived) + ": feet from the "
+                                "pixel columns at the site's scale, speed from the box centres"))
     unused_missing = [c for c in CITYSIM_COLUMNS
-                      if c not in mapping and c not in USED_COLUMNS and c not in LATLON_COLUMNS]
+                      if c not in mapping and c not in USED_COLUMNS and c not in LATLON_COLUMNS
+                      and not (no_feet and (c.endswith("ft") or c == "heading"))]
     if unused_missing and not errors:
         warnings.append(Problem(source, "column(s) of the CitySim schema missing (not used): "
                                 + ", ".join(unused_missing)))
@@ -96,8 +109,11 @@ def check_header(source: str, names: list[str]) -> tuple[dict[str, str], list[Pr
 
 
 def read_columns(mapping: dict[str, str]) -> dict[str, str]:
-    """The part of a header mapping the reader parses: used columns and the centre Lat/Lon."""
-    return {k: v for k, v in mapping.items() if k in USED_COLUMNS or k in FIT_LATLON_COLUMNS}
+    """The part of a header mapping the reader parses: used columns, the centre Lat/Lon and,
+    for a file without feet columns, the pixel columns they are derived from."""
+    sources = {px for ft, px in FT_FROM_PIXEL.items() if ft not in mapping}
+    return {k: v for k, v in mapping.items()
+            if k in USED_COLUMNS or k in FIT_LATLON_COLUMNS or k in sources}
 
 
 def is_canonical_parquet(path: Path) -> bool:

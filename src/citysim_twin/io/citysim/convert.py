@@ -16,7 +16,7 @@ import polars as pl
 
 from citysim_twin.errors import DataValidationError, Problem
 from citysim_twin.geo import course_to_heading
-from citysim_twin.io.citysim.columns import SITE_SCALE, USED_COLUMNS
+from citysim_twin.io.citysim.columns import FROM_POSITIONS, FT_FROM_PIXEL, SITE_SCALE, USED_COLUMNS
 from citysim_twin.io.citysim.fits import fit_pixel_scale, fit_wgs84, latlon_sample
 from citysim_twin.io.citysim.ranges import physical_ranges
 from citysim_twin.io.citysim.report import FileReport
@@ -26,6 +26,10 @@ from citysim_twin.scenario import Scenario
 
 LANE_EXAMPLES = 5
 """laneId disagreements listed with their row after the summary line."""
+MIN_LANE_AGREEMENT = 0.90
+"""Least share of a file's rows whose laneId the polygon test confirms; below it the file was
+labelled with other polygons (e.g. a release with 36 ids at Intersection A) and its ``lane_id``
+becomes the polygon test's, the index into the site's lane file every later step uses."""
 FRAME_BITS = 31
 """frameNum < 2³¹ (checked), so carId·2³¹ + frameNum is a unique int64 sort key."""
 
@@ -38,12 +42,14 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
     """
     report = FileReport(path=source, segment=0, rows=frame.height)
     warnings = report.warnings
+    frame, derived = derive_missing(frame, scenario)
     keep = check_values(frame, source, warnings, physical_ranges(scenario, frame.columns))
     kept_rows = None if keep is None else np.flatnonzero(frame.select(keep).to_series().to_numpy())
     kept = frame if kept_rows is None else frame[kept_rows]
     if kept.height == 0:
         raise DataValidationError([Problem(source, "no usable trajectory row")])
-    fit_pixel_scale(kept, report, warnings, source)
+    if "carCenterXft" not in derived:  # feet from pixels at the scenario's k: nothing to fit
+        fit_pixel_scale(kept, report, warnings, source)
     fit_sample = latlon_sample(frame, keep, warnings, source)
 
     cols, rows = _sorted_columns(kept, kept_rows)
@@ -57,6 +63,9 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
         _distance(corners["c1x"], corners["c1y"], corners["c2x"], corners["c2y"]),
         _distance(corners["c1x"], corners["c1y"], corners["c4x"], corners["c4y"]),
     )
+    if "speed" in derived:
+        site["speed"] = _speed_from_positions(site["carCenterXft"], site["carCenterYft"],
+                                              frame_s / float(scenario.fps), same)
     frame_i, car_i = frame_s.astype(np.int32), car_s.astype(np.int64)  # ranges checked
     lane_file = cols["laneId"].astype(np.int32)
     df = pd.DataFrame({
@@ -76,8 +85,9 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
     }, copy=False)
 
     if polygons is not None and scenario.lanes_path is not None:
-        _check_lanes(polygons, cols["carCenterX"], cols["carCenterY"], lane_file, rows,
-                     scenario.lanes_path.name, report)
+        lane_file = _check_lanes(polygons, cols["carCenterX"], cols["carCenterY"], lane_file,
+                                 rows, scenario.lanes_path.name, report)
+        df["lane_id"] = lane_file
     report.lanes_seen = _lanes_seen(lane_file)
     if fit_sample is not None:
         fit_wgs84(fit_sample, scenario, report, warnings, source)
@@ -85,6 +95,32 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
     report.vehicles = len(starts)
     report.first_frame, report.last_frame = int(frame_i.min()), int(frame_i.max())
     return df, report
+
+
+def derive_missing(frame: pl.DataFrame, scenario: Scenario) -> tuple[pl.DataFrame, list[str]]:
+    """A file without feet or speed columns (the Hong Kong freeway files): feet = pixel × the
+    scenario's k [ft/px], speed a placeholder 0 (computed from the centres once the rows are
+    sorted). Returns the frame and the names of the columns derived."""
+    k = scenario.georef.ft_per_px
+    exprs = [(pl.col(px) * k).alias(ft) for ft, px in FT_FROM_PIXEL.items()
+             if ft not in frame.columns]
+    exprs += [pl.lit(0.0, pl.Float64).alias(c) for c in FROM_POSITIONS if c not in frame.columns]
+    if not exprs:
+        return frame, []
+    return frame.with_columns(exprs), [e.meta.output_name() for e in exprs]
+
+
+def _speed_from_positions(x: np.ndarray, y: np.ndarray, t: np.ndarray, same: np.ndarray
+                          ) -> np.ndarray:
+    """Speed [m/s] of rows sorted by vehicle and time from their centres ``x, y`` [m] at ``t``
+    [s]: central differences, one-sided at a vehicle's first and last row, 0 for a vehicle
+    seen once. ``same[i]``: row i + 1 belongs to the vehicle of row i."""
+    step = np.hypot(np.diff(x), np.diff(y)) / np.maximum(np.diff(t), 1e-9)
+    step = np.where(same, step, np.nan)  # no step between two vehicles
+    before, after = np.r_[np.nan, step], np.r_[step, np.nan]
+    speed = np.where(np.isnan(before), after, np.where(np.isnan(after), before,
+                                                       (before + after) / 2))
+    return np.nan_to_num(speed, nan=0.0)
 
 
 def _sorted_columns(kept: pl.DataFrame, kept_rows: np.ndarray | None
@@ -128,24 +164,32 @@ def _per_track_medians(car: np.ndarray, starts: np.ndarray, *values: np.ndarray
 
 def _check_lanes(polygons: list[np.ndarray], x_px: np.ndarray, y_px: np.ndarray,
                  lane_file: np.ndarray, rows: np.ndarray, lanes_name: str,
-                 report: FileReport) -> None:
-    """Compare the file's laneId with the official polygon test; warn about disagreements."""
+                 report: FileReport) -> np.ndarray:
+    """Compare the file's laneId with the official polygon test; warn about disagreements.
+
+    Returns the laneIds to keep: the file's, or the polygon test's when fewer than
+    :data:`MIN_LANE_AGREEMENT` of the rows agree and the file has laneIds at all (all −1: a
+    file without labels, kept as it is)."""
     source = report.path
     expected = lane_id_at(polygons, x_px, y_px)
     agree = expected == lane_file
     report.lane_agreement = float(agree.mean())
     if agree.all():
-        return
+        return lane_file
     bad = np.flatnonzero(~agree)
+    relabel = report.lane_agreement < MIN_LANE_AGREEMENT and bool((lane_file >= 0).any())
     report.warnings.append(Problem(
         source, f"laneId differs from the official polygon test ({len(polygons)} polygons of "
-        f"{lanes_name}) in {len(bad)} of {len(agree)} rows ({report.lane_agreement:.1%} agree)",
+        f"{lanes_name}) in {len(bad)} of {len(agree)} rows ({report.lane_agreement:.1%} agree)"
+        + ("; labelled with other polygons: the polygon test's laneIds are used" if relabel
+           else ""),
         None, "laneId"))
     report.warnings.extend(
         Problem(source, f"laneId {lane_file[i]} but the polygon test gives {expected[i]}",
                 int(rows[i]) + 1, "laneId")
         for i in bad[:LANE_EXAMPLES]
     )
+    return expected.astype(lane_file.dtype, copy=False) if relabel else lane_file
 
 
 def _lanes_seen(lane_id: np.ndarray) -> list[int]:

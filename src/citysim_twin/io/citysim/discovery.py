@@ -9,6 +9,7 @@ trajectories. A ``SYNTHETIC.md`` next to the files marks generated (not recorded
 from __future__ import annotations
 
 import fnmatch
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,6 +86,27 @@ def _dedupe_segments(files: list[Path]) -> list[Path]:
     return sorted(best.values())
 
 
+_SEGMENT_NUMBER = re.compile(r"^(?P<name>.+)-(?P<number>\d{2})$")
+"""``<Name>-NN``: a trajectory segment's name and two-digit number."""
+
+
+def check_one_name_per_segment(files: list[Path]) -> None:
+    """Refuse a folder holding one segment number under two names (``IntersectionA-01.csv`` and
+    the older release's ``University@Alafaya-01.csv``): both would be read, every vehicle twice."""
+    names: dict[str, list[Path]] = {}
+    for f in files:
+        m = _SEGMENT_NUMBER.match(segment_stem(f))
+        if m:
+            names.setdefault(m["number"], []).append(f)
+    clashes = {n: fs for n, fs in names.items() if len(fs) > 1}
+    if clashes:
+        number, both = min(clashes.items())
+        raise UserInputError(
+            f"{display_path(both[0].parent)}: segment {number} is there under {len(both)} names "
+            f"({', '.join(f.name for f in both)}), e.g. two releases of the same video; keep one "
+            "name per segment (moving the other release's files into another folder)")
+
+
 def find_recording(root: str | Path, scenario: Scenario) -> Recording:
     """Trajectory and signal files of a CitySim folder (``root``, ``root/<folder name>`` or the
     folder of trajectories itself), matched by the scenario's file patterns.
@@ -102,11 +124,13 @@ def find_recording(root: str | Path, scenario: Scenario) -> Recording:
             files = _matching(traj_dir, scenario.trajectory_patterns)
             files = [f for f in files if not _is_signal(f, scenario)]
             if files:
+                files = _dedupe_segments(files)
+                check_one_name_per_segment(files)
                 signals = [
                     s for s in _matching(site_dir, scenario.signal_patterns, recursive=True)
                     if s not in files
                 ] if scenario.signal_patterns else []
-                return Recording(site_dir, tuple(_dedupe_segments(files)), tuple(signals),
+                return Recording(site_dir, tuple(files), tuple(signals),
                                  is_synthetic(site_dir, traj_dir))
     patterns = ", ".join(scenario.trajectory_patterns)
     raise UserInputError(

@@ -1,0 +1,163 @@
+"""A real CitySim folder as a user receives it (SYNTHETIC vehicles, the release's layout and
+quirks written by :mod:`citysim_twin.testing.real_layout`, not by the package's writer): the
+reader and the commands on it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from citysim_twin import cli
+from citysim_twin import tracks as tr
+from citysim_twin.errors import UserInputError
+from citysim_twin.io.citysim import read_tracks
+from citysim_twin.io.lanes import lane_id_at, site_lane_polygons
+from citysim_twin.scenario import load_scenario
+from citysim_twin.testing.real_layout import write_real_folder
+
+
+@pytest.fixture(autouse=True)
+def _own_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("CITYSIM_TWIN_CACHE", str(tmp_path / "cache"))
+
+
+@pytest.fixture(scope="module")
+def release(tmp_path_factory):
+    """Intersection A, release names, three 6-s segments each counting frames from 0."""
+    return write_real_folder(tmp_path_factory.mktemp("release"), seed=3)
+
+
+@pytest.fixture(scope="module")
+def older(tmp_path_factory):
+    """Older release names and aliases, frames running on, laneIds of a 36-id labelling."""
+    return write_real_folder(tmp_path_factory.mktemp("older"), naming="older", seed=4,
+                             frames="continuous", lane_ids="release36")
+
+
+def _by_track(df):
+    return {int(k): g for k, g in df.groupby("track_id")}
+
+
+def _check_against_truth(df, folder, tol_m=0.01):
+    """Every segment's vehicles are its own (no merge by carId across files), at the true
+    positions and times."""
+    assert sorted(df["segment"].unique()) == list(range(len(folder.truth)))
+    for seg, truth in enumerate(folder.truth):
+        mine = df[df["segment"] == seg]
+        assert mine["car_id"].nunique() == truth["car_id"].nunique()
+        assert set(mine["track_id"]) == set(tr.make_track_id(seg, truth["car_id"].to_numpy()))
+        merged = mine.merge(truth, on=["car_id", "frame"], suffixes=("", "_true"))
+        assert len(merged) >= len(truth) - 10  # a few rows with an empty cell dropped
+        assert np.abs(merged["x"] - merged["x_true"]).max() < tol_m
+        assert np.abs(merged["y"] - merged["y_true"]).max() < tol_m
+        assert np.allclose(merged["t"], merged["t_true"])
+        assert mine["frame"].min() == truth["frame"].min() >= folder.first_frames[seg]
+
+
+def test_release_folder_reads_every_segment_apart_and_skips_decoys(release):
+    site = load_scenario("intersection_a")
+    df, report = read_tracks(release.root, site)
+    assert [f.path.split("/")[-1] for f in report.files] == [
+        p.name for p in release.trajectory_files]
+    _check_against_truth(df, release)
+    assert abs(report.describe()["px_per_m"] - site.georef.px_per_m * 0.985) < 0.01
+    assert report.georef.fit is not None and report.georef.fit.rms_m < 0.01
+    dropped = {(p.file.split("/")[-1], p.row, p.column) for p in report.problems
+               if "row dropped" in p.message}
+    used = {(f, r, c) for f, r, c in release.empty_cells
+            if c in ("speed", "course")}  # headXft and the Lat/Lon are not used per row
+    assert used <= dropped
+
+
+def test_older_release_names_aliases_and_running_frames(older):
+    df, report = read_tracks(older.root, load_scenario("intersection_a"))
+    assert [f.first_frame for f in report.files] == older.first_frames
+    _check_against_truth(df, older)
+
+
+def test_laneids_of_another_labelling_are_replaced_by_the_polygon_test(older):
+    """A release labelled with 36 ids: ``lane_id`` must index the site's lane file (plots,
+    calibration pairs and flows use it so), with a warning saying so."""
+    site = load_scenario("intersection_a")
+    df, report = read_tracks(older.root, site)
+    X, Y = report.georef.site_to_px(df["x"].to_numpy(), df["y"].to_numpy())
+    expected = lane_id_at(site_lane_polygons(site), X, Y)
+    assert (df["lane_id"].to_numpy() == expected).mean() > 0.99
+    assert df["lane_id"].max() > 38  # junction regions back, not the release's −1
+    assert all(f.lane_agreement < 0.9 for f in report.files)
+    assert any("polygon test's laneIds are used" in p.message for p in report.problems)
+
+
+def test_a_few_wrong_laneids_are_kept_as_written(tmp_path):
+    folder = write_real_folder(tmp_path, segments=1, seed=5)
+    path = folder.trajectory_files[0]
+    lines = path.read_text().splitlines()
+    for i in (5, 9):  # two rows relabelled: agreement stays above 90 %
+        cells = lines[i].split(",")
+        cells[-1] = "7"
+        lines[i] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    df, report = read_tracks(folder.root, load_scenario("intersection_a"))
+    assert report.files[0].lane_agreement > 0.99
+    assert (df["lane_id"] == 7).sum() >= 2
+
+
+def test_hong_kong_files_without_feet_speed_and_heading(tmp_path):
+    published = load_scenario("freeway_b").georef.px_per_m
+    folder = write_real_folder(tmp_path, "freeway_b", hong_kong=True, segments=2, seed=6,
+                               px_per_m=published)
+    header = folder.trajectory_files[0].read_text().splitlines()[0].split(",")
+    assert not any(c.endswith("ft") for c in header) and "speed" not in header
+    assert "heading" not in header
+    site = load_scenario("freeway_b")
+    df, report = read_tracks(folder.root, site)
+    _check_against_truth(df, folder)
+    for seg, truth in enumerate(folder.truth):
+        got = df[df["segment"] == seg].merge(truth, on=["car_id", "frame"], suffixes=("", "_t"))
+        err = np.abs(got["speed"] - got["speed_t"])
+        assert np.median(err) < 0.3 and got["speed"].between(0, 60).all()
+    assert report.ft_per_px is None  # nothing fitted: the published scale is used
+    assert any("speed from the box centres" in p.message for p in report.problems)
+
+
+def test_one_segment_under_two_release_names_is_refused(tmp_path, release, older):
+    root = tmp_path / "University@Alafaya"
+    shutil.copytree(release.root, root)
+    shutil.copy(older.trajectory_files[0], root / "Trajectories")
+    with pytest.raises(UserInputError, match="segment 01 is there under 2 names"):
+        read_tracks(root, load_scenario("intersection_a"))
+
+
+def _run(capsys, *args):
+    code = cli.main(list(args))
+    out = capsys.readouterr()
+    assert "Traceback" not in out.err, out.err
+    return code, out
+
+
+def test_commands_on_the_release_folder(release, tmp_path, capsys):
+    data, out = str(release.root), str(tmp_path / "out")
+    code, _ = _run(capsys, "info", "intersection_a", "--data", data, "--json")
+    assert code == 0
+    code, _ = _run(capsys, "replay", "intersection_a", "--data", data, "--mode", "exact",
+                   "--out", out)
+    assert code in (0, 1)  # 1: a fidelity target missed (the kinematic paths are not SUMO's)
+    rep = json.loads((tmp_path / "out/intersection_a/replay_report.json").read_text())
+    assert rep["signals"]["source"] == "recording signal logs"
+    assert [p["log"].split("/")[-1] for p in rep["signals"]["programmes"]] == [
+        p.name for p in release.signal_files]
+    assert rep["matching"]["vehicles"] == sum(t["car_id"].nunique() for t in release.truth)
+    code, _ = _run(capsys, "conflicts", "intersection_a", "--data", data, "--out", out)
+    assert code == 0
+    ev = pd.read_parquet(tmp_path / "out/intersection_a/conflict_events.parquet")
+    seg_a = ev["track_a"].to_numpy() // tr.TRACK_ID_STRIDE
+    seg_b = ev["track_b"].to_numpy() // tr.TRACK_ID_STRIDE
+    assert len(ev) and (seg_a == seg_b).all() and (seg_a == ev["segment"]).all()
+    code, _ = _run(capsys, "signals", "infer", "intersection_a", "--data", data, "--out", out)
+    assert code == 0
+    assert sorted(p.name for p in (tmp_path / "out/intersection_a").glob("*-inferred.csv")) == [
+        f"IntersectionA-0{i}-signal-inferred.csv" for i in (1, 2, 3)]
