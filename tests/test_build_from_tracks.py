@@ -117,10 +117,12 @@ LEG = 70.0    # lane polygons run from the box edge this far out [m]
 CENTRE = np.array([100.0, -100.0])  # site metres of the frame centre (2000 px / 10, y up = -Y)
 
 
-def _crossroads():
+def _crossroads(gaps: dict | None = None):
     """Polygons (px) and lane centre-lines of a 4-leg junction, two lanes each way, right-hand
     traffic; legs rotated by 0/90/180/270 degrees around the frame centre. Returns polygons,
-    {(leg, "in"/"out", k): (start, end)} centre-line ends [m] (k = 0 rightmost)."""
+    {(leg, "in"/"out", k): (start, end)} centre-line ends [m] (k = 0 rightmost). ``gaps``:
+    {(leg, "in"/"out", k): (gap, length)} [m] polygons that begin ``gap`` away from the box and
+    are ``length`` long (default 0 and :data:`LEG`; the lanes themselves still reach the box)."""
     polygons, lanes = [], {}
     for leg in range(4):
         rot = leg * math.pi / 2
@@ -133,8 +135,10 @@ def _crossroads():
                 a = np.array([HALF + LEG, lat])
                 b = np.array([HALF, lat])
                 start, end = (a, b) if direction == "in" else (b, a)
-                corners = np.array([[HALF, lat - LANE_W / 2], [HALF + LEG, lat - LANE_W / 2],
-                                    [HALF + LEG, lat + LANE_W / 2], [HALF, lat + LANE_W / 2]])
+                gap, length = (gaps or {}).get((leg, direction, k), (0.0, LEG))
+                near, far = HALF + gap, HALF + gap + length
+                corners = np.array([[near, lat - LANE_W / 2], [far, lat - LANE_W / 2],
+                                    [far, lat + LANE_W / 2], [near, lat + LANE_W / 2]])
                 site = corners @ r.T + CENTRE
                 polygons.append(np.c_[site[:, 0] * SCALE, -site[:, 1] * SCALE])
                 lanes[(leg, direction, k)] = (start @ r.T + CENTRE, end @ r.T + CENTRE)
@@ -231,6 +235,36 @@ def test_crossroads_turns_follow_the_observed_paths(crossroads):
         assert _distance_to(pts, nearest).max() < 0.5
         checked += 1
     assert checked >= 8
+
+
+def test_staggered_stop_lines_and_exit_lanes_connect_every_movement_lane_to_lane(tmp_path):
+    """Lane polygons ending (approaches) or starting (departures) up to 13 m from the junction
+    box, as stop lines are staggered and inferred lanes stop where queues stood, one of them a
+    40 m pocket: every movement is still a connection of its own lanes, and each leg keeps
+    both lanes up to the junction."""
+    gaps = {(0, "in", 1): (10.0, 40.0), (0, "in", 0): (3.0, LEG - 3.0),
+            (1, "in", 0): (9.0, LEG - 9.0), (1, "out", 1): (13.0, LEG - 13.0),
+            (2, "out", 0): (8.0, LEG - 8.0), (2, "out", 1): (1.0, LEG - 1.0),
+            (3, "in", 1): (12.0, LEG - 12.0), (3, "out", 0): (6.0, LEG - 6.0)}
+    polygons, lanes = _crossroads(gaps)
+    path = _scenario(tmp_path, "staggered", "intersection", polygons, bearing=-65.0)
+    network = TrackNetwork(_tracks(_crossroads_paths(lanes)[0], seed=4), lanes_source="lane file")
+    built = build_site(network.scenario_for(load_scenario(path)), tmp_path / "out",
+                       tracks=network)
+    moves = built.report["movement_connections"]
+    assert moves["observed"] == moves["made"] == moves["lane_pairs_made"] == 16
+    net = read_net(built.net_file)
+    assert sorted(len(net.edge_lanes(e)) for e in net.edge_nodes) == [1] + [2] * 8  # the pocket
+    root = etree.parse(str(built.net_file)).getroot()
+    conns = [c for c in root.iter("connection") if not c.get("from").startswith(":")]
+    into: dict[tuple[str, str], set] = {}
+    for c in conns:
+        into.setdefault((c.get("from"), c.get("to")), set()).add((c.get("fromLane"),
+                                                                  c.get("toLane")))
+    # through the junction (<X>_in_k -> <X>_out_0) each lane keeps its lane: 0 -> 0, 1 -> 1
+    through = [pairs for (frm, to), pairs in into.items()
+               if "_in_" in frm and to == frm.split("_in_")[0] + "_out_0"]
+    assert len(through) == 4 and all(p == {("0", "0"), ("1", "1")} for p in through)
 
 
 def test_lane_directions_are_the_mean_heading():

@@ -158,6 +158,10 @@ class Chain:
     width: float
     through: int
     events: list[tuple[float, int, str | None]]
+    start_lanes: tuple[int, ...] = ()
+    """Polygons present at the start (``s0``) when ``ramps_at_frame`` is off, SUMO lane order."""
+    end_lanes: tuple[int, ...] = ()
+    """Polygons present at the end (``s1``) when ``ramps_at_frame`` is off, SUMO lane order."""
 
     @property
     def left(self) -> np.ndarray:
@@ -170,22 +174,18 @@ class Chain:
         st = (strip.outline - self.ref) @ self.u
         return float(st.min()), float(st.max())
 
-    def lane_order(self, station: float) -> list[int]:
-        """Polygon indices present at ``station``, SUMO lane order (rightmost first)."""
-        here = [s for s in self.strips
-                if self.span(s)[0] - EDGE_AT_FRAME_M <= station <= self.span(s)[1] + EDGE_AT_FRAME_M]
-        here.sort(key=lambda s: float((s.midpoint - self.ref) @ self.left))
-        return [s.index for s in here]
-
 
 def make_chain(label: str, strips: list[LaneStrip], u: np.ndarray, *,
-               ramps_at_frame: bool = True, keep_start: bool = False,
-               keep_end: bool = False) -> Chain:
+               ramps_at_frame: bool = True, keep_start: float | None = None,
+               keep_end: float | None = None) -> Chain:
     """The :class:`Chain` of oriented ``strips`` travelling along ``u``.
 
     ``ramps_at_frame``: a shorter polygon reaching the through lanes' start (end) is an on-ramp
-    (off-ramp) continued beyond the frame; otherwise ``keep_start``/``keep_end`` decide whether
-    it is a lane that exists there (no event: e.g. lanes ending at a stop line) or not."""
+    (off-ramp) continued beyond the frame; otherwise ``keep_start``/``keep_end`` [m]: a shorter
+    polygon starting (ending) within this of the through lanes' start (end) is a lane that
+    exists there (no event: e.g. lanes of staggered stop lines), None: a lane starts (ends)
+    where its polygon does. :attr:`Chain.start_lanes` / :attr:`Chain.end_lanes` list the
+    polygons present at either end."""
     left = np.array([-u[1], u[0]])
     longest = max(s.length for s in strips)
     through = [s for s in strips if s.length > THROUGH_FRACTION * longest]
@@ -197,22 +197,30 @@ def make_chain(label: str, strips: list[LaneStrip], u: np.ndarray, *,
     s1 = max(float(((s.outline - ref) @ u).max()) for s in through)
     width = float(np.median([s.width for s in through]))
     events: list[tuple[float, int, str | None]] = []
+    first, last = list(through), list(through)
     for p in partial:
         st = (p.outline - ref) @ u
         a, b = float(st.min()), float(st.max())
         at_start, at_end = a - s0 <= EDGE_AT_FRAME_M, s1 - b <= EDGE_AT_FRAME_M
         if at_start and ramps_at_frame:  # comes from upstream of the frame: on-ramp
             events.append((s0 - RAMP_JOIN_M, +1, "on"))
-        elif not (at_start and keep_start):
+        elif not ramps_at_frame and keep_start is not None and a - s0 <= keep_start:
+            first.append(p)
+        else:
             events.append((a, +1, None))
         if at_end and ramps_at_frame:  # leaves downstream of the frame: off-ramp
             events.append((s1 + RAMP_JOIN_M, -1, "off"))
-        elif not (at_end and keep_end):
+        elif not ramps_at_frame and keep_end is not None and s1 - b <= keep_end:
+            last.append(p)
+        else:
             events.append((b, -1, None))
     events.sort(key=lambda e: e[0])
-    n_through = len(through) + sum(1 for p in partial if keep_start and not ramps_at_frame
-                                   and float(((p.outline - ref) @ u).min()) - s0 <= EDGE_AT_FRAME_M)
-    return Chain(label, strips, u, ref, inner, s0, s1, width, n_through, events)
+
+    def order(members: list[LaneStrip]) -> tuple[int, ...]:
+        return tuple(s.index for s in sorted(members, key=lambda s: float((s.midpoint - ref) @ left)))
+
+    return Chain(label, strips, u, ref, inner, s0, s1, width, len(first), events,
+                 order(first), order(last))
 
 
 @dataclass

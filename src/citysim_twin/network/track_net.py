@@ -45,6 +45,7 @@ from citysim_twin.network import netconvert as nc
 from citysim_twin.network.geometry import nearest_on_polyline
 from citysim_twin.network.netxml import read_net
 from citysim_twin.network.polygon_net import (
+    EDGE_AT_FRAME_M,
     EXTEND_M,
     MAIN_SPEED,
     PLAIN_OPTIONS,
@@ -263,6 +264,12 @@ def outside_paths(tracks: pd.DataFrame, lane_ids: np.ndarray, polygons: list[int
 
 ShapeKey = tuple[str, int, str, int]
 """A connection: (from edge, from lane, to edge, to lane)."""
+JUNCTION_REACH_M = 15.0
+"""A lane of an approach (departure) ending (starting) this close to the junction end of its
+carriageway's through lanes reaches the junction [m]: stop lines are staggered, and an inferred
+lane stops where queued vehicles were no moving samples; at the frame end of a leg a lane within
+:data:`~citysim_twin.network.polygon_net.EDGE_AT_FRAME_M` of the others' end goes on beyond the
+frame with them."""
 
 
 # ---- intersections -------------------------------------------------------------------------
@@ -276,10 +283,9 @@ class Leg:
 
     def lane_of(self, polygon: int) -> int | None:
         """SUMO lane index of ``polygon`` on the edge at the junction; for a polygon that
-        stops short of the junction (an inferred lane whose queue was no moving traffic, a
-        lane piece), the junction lane laterally nearest to it."""
-        at = self.chain.s1 if self.approach else self.chain.s0
-        order = self.chain.lane_order(at)
+        stops short of it (more than :data:`JUNCTION_REACH_M`: a lane piece), the junction
+        lane laterally nearest to it."""
+        order = list(self.chain.end_lanes if self.approach else self.chain.start_lanes)
         if polygon in order:
             return order.index(polygon)
         strips = {s.index: s for s in self.chain.strips}
@@ -339,8 +345,10 @@ def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
         approach = float(u @ (centre - mid)) > 0
         label = unique_label(compass(bearing_of(u, georef)) + ("_in" if approach else "_out"),
                              used)
-        chain = make_chain(label, members, u, ramps_at_frame=False, keep_start=not approach,
-                           keep_end=approach)
+        reach = (EDGE_AT_FRAME_M, JUNCTION_REACH_M) if approach else (JUNCTION_REACH_M,
+                                                                      EDGE_AT_FRAME_M)
+        chain = make_chain(label, members, u, ramps_at_frame=False, keep_start=reach[0],
+                           keep_end=reach[1])
         speed = chain_speed(members, speeds, MAIN_SPEED)
         leg = Leg(chain, approach)
         if approach:
