@@ -275,3 +275,20 @@ def test_a_rate_sumo_cannot_step_is_resampled(folders):
     site = dataset_site(folders["sind"])
     assert site.scenario.fps == 10.0
     assert any("resampled from 9.99 Hz" in p for p in site.info["problems"])
+
+
+def test_recording_option_picks_one_of_a_folder(tmp_path, capsys):
+    """``--recording ID`` (before or after the folder, with or without ``--format``) reads that
+    recording of a levelX data/ folder; an unknown one exits non-zero naming those there."""
+    folder = tmp_path / "data"
+    fx.write_highd(folder, fx.freeway_truth(duration_s=8.0, fps=25.0, seed=41), rid="01")
+    fx.write_highd(folder, fx.freeway_truth(duration_s=8.0, fps=25.0, seed=42), rid="02")
+    for argv in (["info", str(folder), "--recording", "2", "--json"],
+                 ["info", "--recording", "02", str(folder), "--format", "highd", "--json"]):
+        assert main(argv) == 0
+        assert json.loads(capsys.readouterr().out)["site"]["name"] == "highd_02"
+    assert main(["info", str(folder), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["site"]["name"] == "highd_01"
+    assert main(["info", str(folder), "--recording", "9"]) != 0
+    assert "no recording 9 (have 01, 02)" in capsys.readouterr().err
+

@@ -111,6 +111,30 @@ def test_levelx_ind_round_exid_heading_degrees_vru_sizes_utm(tmp_path, junction2
         del classes
 
 
+def test_levelx_release_root_several_recordings_and_unid(tmp_path, junction25):
+    """A release root (``uniD-dataset-v1.0/`` holding ``data/``) of several recordings: the
+    folder name tells uniD, the first recording is read and the others named; ``recording``
+    picks one; an unknown one is refused naming those there."""
+    root = tmp_path / "uniD-dataset-v1.0"
+    fx.write_levelx_xcenter(root / "data", junction25, variant="unid", rid="00")
+    truth = fx.write_levelx_xcenter(root / "data", junction25.head(3000), variant="unid",
+                                    rid="01", with_map=False)
+    assert detect_format(root) == "unid" and detect_format(root / "data") == "unid"
+    rec = read_dataset(root)
+    assert rec.name == "unid_00" and rec.kind == "intersection"
+    assert any("2 recordings" in p and "--recording" in p for p in rec.problems)
+    rec = read_dataset(root, recording="1")
+    assert rec.name == "unid_01" and not rec.problems
+    _joined(rec.tracks, truth)
+    with pytest.raises(UserInputError, match="no recording 7 .have 00, 01"):
+        read_dataset(root / "data", recording="7")
+
+
+def test_highd_speed_limit_minus_one_is_none(tmp_path, freeway):
+    fx.write_highd(tmp_path, freeway.head(500))  # speedLimit -1: no limit (highD format)
+    assert read_dataset(tmp_path).meta["speedLimit"] is None
+
+
 def test_interaction_vehicles_and_pedestrians_10hz(tmp_path, junction10):
     truth = fx.write_interaction(tmp_path, junction10)
     folder = tmp_path / "recorded_trackfiles" / "DR_USA_Intersection_FX"
@@ -129,6 +153,32 @@ def test_interaction_vehicles_and_pedestrians_10hz(tmp_path, junction10):
     assert _ang(m.loc[ped, "heading"], m.loc[ped, "heading_t"]).max() < 1e-2
     assert np.allclose(m.loc[ped, ["length", "width"]], PEDESTRIAN_SIZE_M)
     assert rec.map_file is not None and rec.map_file.suffix == ".osm"
+
+
+def test_interaction_prediction_case_files(tmp_path, junction10):
+    """train/<SCENARIO>_train.csv: cases of 4 s with their own clocks and ids, pedestrians in
+    the same file with psi_rad/length/width empty, rows in frame order; one case is read."""
+    truths = fx.write_interaction_cases(tmp_path, junction10)
+    path = tmp_path / "train" / "DR_USA_Intersection_FX_train.csv"
+    assert detect_format(path) == "interaction" and detect_format(path.parent) == "interaction"
+    rec = read_dataset(path.parent)
+    assert rec.meta["case"] == 1 and rec.meta["cases"] == len(truths)
+    assert any(f"{len(truths)} cases" in p for p in rec.problems)
+    case = sorted(truths)[2]
+    rec = read_dataset(path, recording=str(case))
+    assert rec.name == f"interaction_DR_USA_Intersection_FX_case{case}"
+    truth = truths[case]
+    m = _joined(rec.tracks, truth)
+    assert np.abs(m["x"] - m["x_t"]).max() < 1e-3
+    walk = m["car_id"] >= 1_000_000
+    assert walk.any() and (~walk).any()
+    assert _ang(m.loc[~walk, "heading"], m.loc[~walk, "heading_t"]).max() < 1e-3
+    assert _ang(m.loc[walk, "heading"], m.loc[walk, "heading_t"]).max() < 1e-2
+    assert np.allclose(m.loc[walk, ["length", "width"]], PEDESTRIAN_SIZE_M)
+    assert np.abs(m.loc[~walk, "length"] - m.loc[~walk, "length_t"]).max() < 1e-3
+    assert rec.map_file is not None and rec.map_file.parent.name == "maps"
+    with pytest.raises(UserInputError, match="no case 999"):
+        read_dataset(path, recording="999")
 
 
 @pytest.mark.parametrize("city, lights, signal", [

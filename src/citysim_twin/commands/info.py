@@ -19,7 +19,8 @@ from citysim_twin.console import echo
 
 def register(sub) -> None:
     p = sub.add_parser("info", help="summarise a site and its recording (files, frames, scale, problems)")
-    p.add_argument("target", metavar="SITE|PATH", help="site name, scenario .toml, CitySim folder or file")
+    p.add_argument("target", metavar="SITE|PATH", action=opt.SiteArgument,
+                   help="site name, scenario .toml, CitySim folder or file")
     opt.add_data(p, help="recording folder or file (default: the site's default data)",
                  metavar="DIR")
     p.add_argument("--site", help="site of PATH when it cannot be inferred from the file names")

@@ -1,7 +1,7 @@
 """CLI options shared by the subcommands, defined once so they are spelled the same everywhere.
 
-``site``, ``--out``, ``--json``, ``--data``, ``--format``, ``--network`` (alias ``--net``), ``--strict``,
-``--seed`` and ``-v``/``-q`` (accepted before or after the subcommand).
+``site``, ``--out``, ``--json``, ``--data``, ``--format`` (and ``--recording``), ``--network``
+(alias ``--net``), ``--strict``, ``--seed`` and ``-v``/``-q`` (accepted before or after the subcommand).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any
 
 from citysim_twin.console import echo
 from citysim_twin.fileio import to_jsonable
-from citysim_twin.pipeline.datasets import FORMATS
+from citysim_twin.pipeline.datasets import FORMATS, RECORDING_HELP, split_reference
 
 Options = argparse._ActionsContainer
 """A parser, argument group or mutually exclusive group (anything with ``add_argument``)."""
@@ -26,8 +26,17 @@ def qualified(value: Any, fmt: str | None) -> Any:
     given; anything else as it is (see :func:`citysim_twin.pipeline.datasets.split_reference`)."""
     if fmt is None or not isinstance(value, str) or value.lower().startswith(f"{fmt}:"):
         return value
-    path = Path(value)
+    path = split_reference(value)[1]
     return f"{fmt}:{value}" if path.exists() and path.suffix != ".toml" else value
+
+
+def with_recording(value: Any, recording: str | None) -> Any:
+    """``PATH#ID`` for an existing recording path (not a ``.toml``) when ``--recording ID`` is
+    given (:func:`citysim_twin.pipeline.datasets.parse_reference`); anything else as it is."""
+    if recording is None or not isinstance(value, str) or value.endswith(f"#{recording}"):
+        return value
+    path = split_reference(value)[1]
+    return f"{value}#{recording}" if path.exists() and path.suffix != ".toml" else value
 
 
 class SiteArgument(argparse.Action):
@@ -35,7 +44,9 @@ class SiteArgument(argparse.Action):
     ``NAME:PATH``."""
 
     def __call__(self, parser, namespace, values, option_string=None) -> None:
-        setattr(namespace, self.dest, qualified(values, getattr(namespace, "format", None)))
+        setattr(namespace, self.dest, with_recording(
+            qualified(values, getattr(namespace, "format", None)),
+            getattr(namespace, "recording", None)))
 
 
 class FormatOption(argparse.Action):
@@ -47,6 +58,17 @@ class FormatOption(argparse.Action):
         for dest in ("site", "target", "data", "source"):
             if isinstance(getattr(namespace, dest, None), str):
                 setattr(namespace, dest, qualified(getattr(namespace, dest), values))
+
+
+class RecordingOption(argparse.Action):
+    """``--recording ID``: stored, and applied to a SITE/PATH/--data recording path given before
+    it (one given after it: :class:`SiteArgument`)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, values)
+        for dest in ("site", "target", "data", "source"):
+            if isinstance(getattr(namespace, dest, None), str):
+                setattr(namespace, dest, with_recording(getattr(namespace, dest), values))
 
 
 def add_site(p: Options, help: str = SITE_HELP, **kwargs: Any) -> None:
@@ -88,6 +110,9 @@ def add_format(p: Options, **kwargs: Any) -> None:
                       + " (default: recognised from the files)")
     kwargs.setdefault("action", FormatOption)
     p.add_argument("--format", choices=tuple(FORMATS), type=str.lower, metavar="NAME", **kwargs)
+    p.add_argument("--recording", action=RecordingOption, metavar="ID",
+                   help="one recording of a dataset folder or file holding several ("
+                   + RECORDING_HELP + ")")
 
 
 def add_network(p: Options, help: str, **kwargs: Any) -> None:

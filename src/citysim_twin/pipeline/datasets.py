@@ -41,6 +41,7 @@ from citysim_twin.fileio import atomic_dir, to_jsonable
 from citysim_twin.geo import Georeference, wrap_angle
 from citysim_twin.io.cache import file_fingerprint
 from citysim_twin.io.datasets import FORMATS, DatasetRecording, detect_format, read_dataset
+from citysim_twin.io.datasets import RECORDING_HELP as RECORDING_HELP  # for the CLI options
 from citysim_twin.io.datasets.lanelet2 import Lanelet, corridors, lanelets_osm, read_lanelet2
 from citysim_twin.io.lanes import lane_id_at
 from citysim_twin.network.build import build_site
@@ -60,12 +61,27 @@ DATASET_JSON = "dataset.json"
 _REF = re.compile(rf"^({'|'.join(FORMATS)}):(.+)$", re.IGNORECASE)
 
 
-def split_reference(ref: str | Path) -> tuple[str | None, Path]:
-    """(format or None, path) of ``FORMAT:PATH`` or a plain path."""
-    m = _REF.match(str(ref))
+_RECORDING = re.compile(r"^(.+)#([A-Za-z0-9_.-]+)$")
+
+
+def parse_reference(ref: str | Path) -> tuple[str | None, Path, str | None]:
+    """(format or None, path, recording or None) of ``[FORMAT:]PATH[#RECORDING]`` (``#ID``:
+    one recording of a folder or file holding several, ``--recording ID``)."""
+    text = str(ref)
+    recording = None
+    m = _RECORDING.match(text)
+    if m and not Path(text).exists():
+        text, recording = m.group(1), m.group(2)
+    m = _REF.match(text)
     if m:
-        return m.group(1).lower(), Path(m.group(2))
-    return None, Path(ref)
+        return m.group(1).lower(), Path(m.group(2)), recording
+    return None, Path(text), recording
+
+
+def split_reference(ref: str | Path) -> tuple[str | None, Path]:
+    """(format or None, path) of ``FORMAT:PATH`` or a plain path (a ``#RECORDING`` dropped)."""
+    fmt, path, _ = parse_reference(ref)
+    return fmt, path
 
 
 def is_dataset_reference(ref: str | Path | None) -> bool:
@@ -111,10 +127,10 @@ def _safe(name: str) -> str:
 
 def dataset_site(ref: str | Path, fmt: str | None = None, *, root: str | Path | None = None,
                  name: str | None = None) -> DatasetSite:
-    """Read the recording ``ref`` (``FORMAT:PATH`` or a path; ``fmt`` names the format) and
+    """Read the recording ``ref`` (``[FORMAT:]PATH[#RECORDING]``; ``fmt`` names the format) and
     return its site, writing it unless an up-to-date one exists (``root``: where; default
     ``<cache>/datasets/``)."""
-    ref_fmt, path = split_reference(ref)
+    ref_fmt, path, recording = parse_reference(ref)
     fmt = (fmt or ref_fmt or detect_format(path) or "").lower() or None
     if fmt is None:
         if not path.exists():
@@ -122,11 +138,11 @@ def dataset_site(ref: str | Path, fmt: str | None = None, *, root: str | Path | 
         raise UserInputError(f"{display_path(path)}: not a recording of a known dataset "
                              f"({', '.join(FORMATS)}); give --format NAME")
     base = Path(root) if root is not None else cache_dir() / "datasets"
-    quick = _quick_key(path, fmt, name)
+    quick = _quick_key(path, fmt, f"{name}#{recording}")
     known = _indexed(base, quick)
     if known is not None:
         return known
-    rec = read_dataset(path, fmt)
+    rec = read_dataset(path, fmt, recording)
     site_name = _safe(name or rec.name)
     extra = [p for p in [rec.map_file, *rec.signal_files] if p is not None]
     key = _inputs_key(rec.files, fmt, extra)

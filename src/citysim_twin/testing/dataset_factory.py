@@ -312,7 +312,8 @@ def write_levelx_xcenter(folder: Path, truth: pd.DataFrame, *, variant: str = "i
     d["y"] = d["y"] + offset[1]
     names = {"ind": {"car": "car", "truck": "truck_bus", "bus": "truck_bus"},
              "round": {"car": "van", "truck": "trailer", "bus": "bus"},
-             "exid": {"car": "car", "truck": "truck", "bus": "bus"}}[variant]
+             "exid": {"car": "car", "truck": "truck", "bus": "bus"},
+             "unid": {"car": "car", "truck": "truck_bus", "bus": "truck_bus"}}[variant]
     vru = d["vclass"].isin(["pedestrian", "bicycle"])
     tracks = pd.DataFrame({
         "recordingId": int(rid), "trackId": d["id"], "frame": d["frame"],
@@ -505,6 +506,59 @@ def write_interaction(root: Path, truth: pd.DataFrame, *, scenario: str = "DR_US
     out.loc[out["vclass"] == "pedestrian", ["length", "width"]] = 0.5
     out["frame"] = out["frame"] + 1
     return out
+
+
+def write_interaction_cases(root: Path, truth: pd.DataFrame, *,
+                            scenario: str = "DR_USA_Intersection_FX", split: str = "train",
+                            case_s: float = 4.0, offset=(1000.0, 960.0)) -> dict[int, pd.DataFrame]:
+    """The prediction release's ``root/<split>/<scenario>_<split>.csv`` of a 10 Hz truth: the
+    recording cut into consecutive cases of ``case_s`` seconds, each on its own clock
+    (``frame_id`` 1…, ``timestamp_ms`` 100…), its vehicles numbered 1… in order of appearance
+    and pedestrians/bicycles ``P1``… in the same file with ``psi_rad``, ``length``, ``width``
+    empty; rows in (case, frame, track) order; the map in ``root/maps/``. Returns each case's
+    truth in the reader's frame (ids as read, frames from 1)."""
+    from pyproj import Transformer  # noqa: PLC0415 (heavy; fixture maps only)
+
+    d = truth.copy()
+    d["x"] = d["x"] + offset[0]
+    d["y"] = d["y"] + offset[1]
+    per = int(round(case_s * 10))
+    d["case"] = d["frame"] // per + 1
+    d["fid"] = d["frame"] % per + 1
+    parts, truths = [], {}
+    for case, g in d.groupby("case", sort=True):
+        walk = g["vclass"].isin(["pedestrian", "bicycle"])
+        first = g.sort_values(["fid", "id"]).drop_duplicates("id")
+        vnum = {i: k + 1 for k, i in enumerate(first.loc[~first["vclass"].isin(
+            ["pedestrian", "bicycle"]), "id"])}
+        pnum = {i: k + 1 for k, i in enumerate(first.loc[first["vclass"].isin(
+            ["pedestrian", "bicycle"]), "id"])}
+        label = [f"P{pnum[i]}" if w else str(vnum[i]) for i, w in zip(g["id"], walk)]
+        parts.append(pd.DataFrame({
+            "case_id": case, "track_id": label, "frame_id": g["fid"],
+            "timestamp_ms": g["fid"] * 100,
+            "agent_type": np.where(walk, "pedestrian/bicycle", g["vclass"]),
+            "x": g["x"], "y": g["y"], "vx": g["speed"] * np.cos(g["heading"]),
+            "vy": g["speed"] * np.sin(g["heading"]),
+            "psi_rad": np.where(walk, np.nan, g["heading"]),
+            "length": np.where(walk, np.nan, g["length"]),
+            "width": np.where(walk, np.nan, g["width"])}))
+        t = g.copy()
+        t["id"] = [1_000_000 + pnum[i] if w else vnum[i] for i, w in zip(g["id"], walk)]
+        t["frame"] = g["fid"]
+        t.loc[walk, "vclass"] = "pedestrian"
+        t.loc[walk, ["length", "width"]] = 0.5
+        truths[int(case)] = t.drop(columns=["case", "fid"]).reset_index(drop=True)
+    table = pd.concat(parts).sort_values(["case_id", "frame_id"], kind="stable")
+    _csv(root / split / f"{scenario}_{split}.csv", table, "%.3f")
+    tf = Transformer.from_crs("EPSG:32631", "EPSG:4326", always_xy=True)
+
+    def to_ll(x, y):
+        lon, lat = tf.transform(np.asarray(x) + 166021.44308054162, np.asarray(y))
+        return np.asarray(lat), np.asarray(lon)
+
+    write_lanelet2(root / "maps" / f"{scenario}.osm", junction_lanelets(offset), to_ll)
+    return truths
 
 
 # ------------------------------------------------------------------ SinD

@@ -28,13 +28,22 @@ from citysim_twin.io.datasets.levelx import read_levelx
 from citysim_twin.io.datasets.ngsim import read_ngsim
 from citysim_twin.io.datasets.sind import read_sind
 
-Reader = Callable[[Path], DatasetRecording]
+Reader = Callable[..., DatasetRecording]
+"""``reader(path, recording=None)``: one recording of a file or folder."""
 
 
 def _levelx(variant: str) -> Reader:
-    def read(path: Path) -> DatasetRecording:
-        return read_levelx(path, variant=variant)
+    def read(path: Path, recording: str | None = None) -> DatasetRecording:
+        return read_levelx(path, variant=variant, recording=recording)
     return read
+
+
+def _sind(path: Path, recording: str | None = None) -> DatasetRecording:
+    return read_sind(path, recording=recording)
+
+
+def _ngsim(path: Path, recording: str | None = None) -> DatasetRecording:
+    return read_ngsim(path, location=recording)
 
 
 FORMATS: dict[str, Reader] = {
@@ -43,14 +52,21 @@ FORMATS: dict[str, Reader] = {
     "ind": _levelx("ind"),
     "round": _levelx("round"),
     "exid": _levelx("exid"),
-    "sind": read_sind,
-    "ngsim": read_ngsim,
+    "unid": _levelx("unid"),
+    "sind": _sind,
+    "ngsim": _ngsim,
 }
 """Format name (``--format NAME``) → reader of one recording (file or folder)."""
+RECORDING_HELP = ("levelX: the recording number of a data/ folder (NN of NN_tracks.csv); "
+                  "INTERACTION: NNN of vehicle_tracks_NNN.csv, or the case_id of a prediction "
+                  "file; SinD: the recording folder's name; NGSIM: the Location")
+"""What ``recording`` selects in each format."""
 
 
-def read_dataset(path: str | Path, fmt: str | None = None) -> DatasetRecording:
-    """Read one recording of a dataset; ``fmt`` (a :data:`FORMATS` name) or detected."""
+def read_dataset(path: str | Path, fmt: str | None = None, recording: str | None = None
+                 ) -> DatasetRecording:
+    """Read one recording of a dataset; ``fmt`` (a :data:`FORMATS` name) or detected;
+    ``recording`` picks one of several (:data:`RECORDING_HELP`)."""
     path = Path(path)
     if not path.exists():
         raise UserInputError(f"{display_path(path)}: recording folder or file not found")
@@ -63,10 +79,10 @@ def read_dataset(path: str | Path, fmt: str | None = None) -> DatasetRecording:
     if fmt not in FORMATS:
         raise UserInputError(f"--format {fmt}: unknown dataset format (known: "
                              f"{', '.join(FORMATS)})")
-    return FORMATS[fmt](path)
+    return FORMATS[fmt](path, recording=recording)
 
 
 __all__ = [
-    "FORMATS", "PEDESTRIAN_SIZE_M", "DatasetRecording", "LaneStrip", "Lanelet", "LocalGeoref",
-    "detect_format", "read_dataset", "read_lanelet2",
+    "FORMATS", "PEDESTRIAN_SIZE_M", "RECORDING_HELP", "DatasetRecording", "LaneStrip", "Lanelet",
+    "LocalGeoref", "detect_format", "read_dataset", "read_lanelet2",
 ]

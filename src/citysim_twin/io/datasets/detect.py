@@ -1,6 +1,7 @@
 """Which dataset a file or folder is, from its file names and headers (nothing is parsed).
 
-:func:`detect_format` answers ``interaction``, ``highd``, ``ind``, ``round``, ``exid``, ``sind``,
+:func:`detect_format` answers ``interaction``, ``highd``, ``ind``, ``round``, ``exid``, ``unid``,
+``sind``,
 ``ngsim`` or None (not one of these — e.g. a CitySim folder, which the CitySim reader takes).
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from citysim_twin.io.datasets.common import header_of
+from citysim_twin.io.datasets.interaction import is_case_file
 from citysim_twin.io.datasets.levelx import recordings_in, variant_of
 from citysim_twin.io.datasets.ngsim import is_text_export
 from citysim_twin.io.datasets.sind import recording_folders
@@ -31,6 +33,8 @@ def _file_format(p: Path) -> str | None:
     header = set(header_of(p))
     if name.startswith("vehicle_tracks_") and INTERACTION_KEYS <= header:
         return "interaction"
+    if is_case_file(p):
+        return "interaction"
     if name == "Veh_smoothed_tracks.csv" and SIND_KEYS <= header:
         return "sind"
     if {k.lower() for k in NGSIM_KEYS} <= {h.lower() for h in header}:
@@ -47,14 +51,14 @@ def detect_format(path: str | Path) -> str | None:
         return None
     if (p / "Veh_smoothed_tracks.csv").is_file():
         return _file_format(p / "Veh_smoothed_tracks.csv")
-    levelx = recordings_in(p)
+    levelx = recordings_in(p) or recordings_in(p / "data")
     if levelx:
         return variant_of(levelx[0][1])
     vehicle = sorted(p.glob("vehicle_tracks_*.csv"))
     if vehicle:
         return _file_format(vehicle[0])
     csvs = [q for q in sorted(p.glob("*.csv")) if not q.name.startswith("._")]
-    if len(csvs) == 1:
+    if len(csvs) == 1 or (csvs and all(is_case_file(q) for q in csvs)):
         return _file_format(csvs[0])
     texts = [q for q in sorted(p.glob("*.txt")) if is_text_export(q)]
     if not csvs and len(texts) == 1:

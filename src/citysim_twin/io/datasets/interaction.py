@@ -26,6 +26,7 @@ from citysim_twin.io.datasets.common import (
     canonical_class,
     concat_parts,
     default_size,
+    header_of,
     heading_from_motion,
     ids_from_labels,
     read_columns,
@@ -66,9 +67,33 @@ def _pick(path: Path, recording: str | None) -> tuple[str, Path]:
     return found[0]
 
 
+CASE_COLUMNS = {"case_id": "float64", "track_id": "string", "timestamp_ms": "float64",
+                "agent_type": "string", "x": "float64", "y": "float64", "vx": "float64",
+                "vy": "float64"}
+CASE_OPTIONAL = {"psi_rad": "float64", "length": "float64", "width": "float64"}
+CASE_SUFFIX = re.compile(r"_(train|val|obs|test)$", re.IGNORECASE)
+
+
+def is_case_file(path: Path) -> bool:
+    """A file of the prediction releases (``train/<SCENARIO>_train.csv``, ``val/…_val.csv``,
+    ``test_*/…_obs.csv``): the recorded columns after a ``case_id``, vehicles and pedestrians
+    together."""
+    header = set(header_of(path))
+    return path.suffix.lower() == ".csv" and {"case_id", "track_id", "frame_id",
+                                              "timestamp_ms", "agent_type", "x", "y"} <= header
+
+
 def read_interaction(path: Path, *, recording: str | None = None) -> DatasetRecording:
-    """One INTERACTION recording (vehicles + pedestrians of the same number)."""
-    rid, vfile = _pick(Path(path), recording)
+    """One INTERACTION recording (vehicles + pedestrians of the same number), or one case of a
+    prediction file (``recording``: its case_id; default the first)."""
+    path = Path(path)
+    cases = ([path] if path.is_file() and is_case_file(path) else
+             [p for p in sorted(path.glob("*.csv")) if is_case_file(p)] if path.is_dir() and
+             not any(path.glob("vehicle_tracks_*.csv")) else [])
+    if cases:
+        return read_case_file(cases[0], case=recording,
+                              others=[display_path(p) for p in cases[1:]])
+    rid, vfile = _pick(path, recording)
     v = read_columns(vfile, VEHICLE_COLUMNS, what="INTERACTION vehicle_tracks")
     files = [vfile]
     parts = [_vehicles(v)]
@@ -113,15 +138,81 @@ def _pedestrians(p: dict, source: str) -> dict[str, np.ndarray]:
     car = car[order]
     vclass = canonical_class(p["agent_type"])
     speed = np.hypot(p["vx"], p["vy"])
-    heading = np.where(speed > 0.2, np.arctan2(p["vy"], p["vx"]), np.nan)
-    motion = heading_from_motion(car, p["x"], p["y"])
-    heading = np.where(np.isnan(heading), motion, heading)
-    heading = np.where(np.isnan(heading), 0.0, heading)
+    heading = walking_heading(car, p["x"], p["y"], p["vx"], p["vy"])
     nan = np.full(len(car), np.nan)
     length, width = default_size(vclass, nan, nan)
     return {"car_id": car, "timestamp_ms": p["timestamp_ms"], "x": p["x"], "y": p["y"],
             "heading": heading, "speed": speed, "length": length, "width": width,
             "vclass": vclass}
+
+
+def walking_heading(car: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,
+                    vy: np.ndarray) -> np.ndarray:
+    """Heading [rad] of road users the dataset gives none (rows grouped by user, in time
+    order): the velocity's direction above 0.2 m/s, else the motion's, else 0."""
+    heading = np.where(np.hypot(vx, vy) > 0.2, np.arctan2(vy, vx), np.nan)
+    heading = np.where(np.isnan(heading), heading_from_motion(car, x, y), heading)
+    return np.where(np.isnan(heading), 0.0, heading)
+
+
+def _case_ids(labels, source: str) -> np.ndarray:
+    """Vehicle ids as written, pedestrian labels ``P<n>`` → ``1_000_000 + n``."""
+    cats = [str(v) for v in labels.categories]
+    lookup = []
+    for i, v in enumerate(cats):
+        digits = re.sub(r"\D", "", v)
+        if not digits:
+            row = int(np.flatnonzero(np.asarray(labels.codes) == i)[0]) + 1
+            raise DataValidationError([Problem(source, f"track_id {v!r} has no number", row=row,
+                                               column="track_id")])
+        lookup.append(int(digits) + (0 if v.strip().isdigit() else PEDESTRIAN_ID_BASE))
+    return np.array(lookup + [-1], np.int64)[np.asarray(labels.codes, np.int64)]
+
+
+def read_case_file(path: Path, *, case: str | None = None, others: list[str] | None = None
+                   ) -> DatasetRecording:
+    """One case (a 4 s scene, 10 Hz) of an INTERACTION prediction file: its vehicles (given
+    ``psi_rad``, ``length``, ``width``) and pedestrians/bicycles (those empty: heading from the
+    motion, a :data:`~.common.PEDESTRIAN_SIZE_M` box)."""
+    source = display_path(path)
+    c = read_columns(path, CASE_COLUMNS, optional=CASE_OPTIONAL, what="INTERACTION case file")
+    ids = np.unique(c["case_id"][np.isfinite(c["case_id"])])
+    if not len(ids):
+        raise DataValidationError([Problem(source, "no case_id", column="case_id")])
+    want = float(case) if case is not None else float(ids[0])
+    if want not in ids:
+        raise UserInputError(f"{source}: no case {case} (cases {ids[0]:g}…{ids[-1]:g})")
+    keep = c["case_id"] == want
+    c = {k: take(a, np.flatnonzero(keep)) for k, a in c.items()}
+    car = _case_ids(c["track_id"], source)
+    ts = c["timestamp_ms"]
+    order = np.lexsort((ts, car))
+    c = {k: take(a, order) for k, a in c.items()}
+    car, ts = car[order], ts[order]
+    vclass = canonical_class(c["agent_type"])
+    nan = np.full(len(car), np.nan)
+    psi = c.get("psi_rad", nan)
+    heading = np.where(np.isfinite(psi), psi,
+                       walking_heading(car, c["x"], c["y"], c["vx"], c["vy"]))
+    length, width = default_size(vclass, c.get("length", nan), c.get("width", nan))
+    frame = np.rint(ts / FRAME_MS).astype(np.int64)
+    tracks = assemble(frame=frame, car_id=car, x=c["x"], y=c["y"], heading=heading,
+                      speed=np.hypot(c["vx"], c["vy"]), length=length, width=width,
+                      vclass=vclass, fps=1000.0 / FRAME_MS, source=source)
+    scenario = CASE_SUFFIX.sub("", path.stem)
+    rec = DatasetRecording("interaction", f"interaction_{scenario}_case{want:g}", tracks,
+                           1000.0 / FRAME_MS, [path], len(car), kind="intersection")
+    if len(ids) > 1:
+        rec.problems.append(f"{source}: {len(ids)} cases (separate 4 s scenes); read case "
+                            f"{want:g} (give the case as the recording to read another)")
+    if others:
+        rec.problems.append(f"{len(others) + 1} case files in the folder; read {source}")
+    rec.map_file = next((m for m in (path.parent.parent / "maps" / f"{scenario}.osm",
+                                     path.parent / "maps" / f"{scenario}.osm",
+                                     path.parent / f"{scenario}.osm") if m.is_file()), None)
+    rec.map_projection = interaction_projection()
+    rec.meta = {"scenario": scenario, "case": want, "cases": len(ids)}
+    return rec
 
 
 def find_interaction_map(track_folder: Path) -> Path | None:

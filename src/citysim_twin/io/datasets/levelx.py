@@ -1,5 +1,6 @@
-"""The levelX family (highD, inD, rounD, exiD; fka / ika RWTH Aachen): ``NN_tracks.csv``,
-``NN_tracksMeta.csv``, ``NN_recordingMeta.csv`` per recording.
+"""The levelX family (highD, inD, rounD, exiD, uniD; fka / ika RWTH Aachen): ``NN_tracks.csv``,
+``NN_tracksMeta.csv``, ``NN_recordingMeta.csv`` per recording, in the release's ``data/`` folder
+(the first recording, or ``recording``; the others are named in the problems).
 
 **highD** (25 Hz, German motorways): ``x``, ``y`` [m] are the **upper-left corner** of the
 vehicle's axis-aligned box in an image-like frame (**y down**); ``width`` is the box extent along
@@ -9,7 +10,7 @@ towards +x; the lane markings' y [m] are ``upperLaneMarkings``/``lowerLaneMarkin
 (``;``-separated) in the recording meta. No georeference is published. Read into a y-up local
 frame: centre ``(x + width/2, −(y + height/2))``, heading ``atan2(−yVelocity, xVelocity)``.
 
-**inD / rounD / exiD** (25 Hz): ``xCenter``, ``yCenter`` [m] the box centre in a local y-up frame
+**inD / rounD / exiD / uniD** (25 Hz): ``xCenter``, ``yCenter`` [m] the box centre in a local y-up frame
 whose origin is the UTM point ``(xUtmOrigin, yUtmOrigin)`` of the recording meta (UTM zone of
 ``lonLocation``, 32N for Germany); ``heading`` [deg] counter-clockwise from +x; ``width``,
 ``length`` [m] (0 for VRUs → :data:`~.common.PEDESTRIAN_SIZE_M`); ``class`` in the tracks meta
@@ -49,7 +50,7 @@ HIGHD_COLUMNS = {"frame": "int64", "id": "int64", "x": "float64", "y": "float64"
 XCENTER_COLUMNS = {"trackId": "int64", "frame": "int64", "xCenter": "float64",
                    "yCenter": "float64", "heading": "float64", "width": "float64",
                    "length": "float64", "xVelocity": "float64", "yVelocity": "float64"}
-VARIANTS = ("highd", "ind", "round", "exid")
+VARIANTS = ("highd", "ind", "round", "exid", "unid")
 
 
 def recordings_in(folder: Path) -> list[tuple[str, Path]]:
@@ -71,15 +72,15 @@ def variant_of(tracks_file: Path) -> str | None:
         return None
     if {"laneletId", "latLaneCenterOffset"} & header:
         return "exid"
+    names = [p.name.lower() for p in [tracks_file.parent, tracks_file.parent.parent]]
+    for variant in ("unid", "round", "exid", "ind"):  # the release folders: uniD-dataset-v1.0/…
+        if any(n.startswith(variant) for n in names):
+            return variant
     classes = _meta_classes(tracks_file)
     if "truck_bus" in classes:
         return "ind"
     if classes & {"van", "trailer"}:
         return "round"
-    names = [p.name.lower() for p in [tracks_file.parent, tracks_file.parent.parent]]
-    for variant in ("round", "exid"):
-        if any(n.startswith(variant) for n in names):
-            return variant
     return "ind"
 
 
@@ -110,32 +111,33 @@ def _meta_value(meta: dict[str, np.ndarray], key: str, default=None):
     return values[0]
 
 
-def _pick(path: Path, recording: str | None) -> tuple[str, Path]:
+def _pick(path: Path, recording: str | None) -> tuple[str, Path, list[str]]:
+    """(recording id, tracks file, the other recordings of the folder when none was asked)."""
     if path.is_file():
         m = TRACKS.match(path.name)
         if not m:
             raise UserInputError(f"{display_path(path)}: not a levelX NN_tracks.csv file")
-        return m.group(1), path
+        return m.group(1), path, []
     found = recordings_in(path)
+    if not found and recordings_in(path / "data"):  # the release's root: <name>-dataset-v1.0/
+        path = path / "data"
+        found = recordings_in(path)
     if not found:
         raise UserInputError(f"{display_path(path)}: no NN_tracks.csv (levelX recording) here")
     if recording is not None:
         for rid, p in found:
-            if int(rid) == int(recording):
-                return rid, p
+            if rid.isdigit() and str(recording).isdigit() and int(rid) == int(recording):
+                return rid, p, []
         raise UserInputError(f"{display_path(path)}: no recording {recording} (have "
                              f"{', '.join(r for r, _ in found)})")
-    if len(found) > 1:
-        log.info("%s holds %d levelX recordings; reading %s (give NN_tracks.csv for another)",
-                 display_path(path), len(found), found[0][0])
-    return found[0]
+    return found[0][0], found[0][1], [r for r, _ in found[1:]]
 
 
 def read_levelx(path: Path, *, recording: str | None = None, variant: str | None = None
                 ) -> DatasetRecording:
     """One levelX recording (a ``NN_tracks.csv`` or a folder of them: the first, or
     ``recording``) → :class:`DatasetRecording` in the local y-up frame."""
-    rid, tracks_file = _pick(Path(path), recording)
+    rid, tracks_file, others = _pick(Path(path), recording)
     folder = tracks_file.parent
     meta_file = folder / f"{rid}_tracksMeta.csv"
     rec_file = folder / f"{rid}_recordingMeta.csv"
@@ -165,8 +167,15 @@ def read_levelx(path: Path, *, recording: str | None = None, variant: str | None
         out = _read_xcenter(tracks_file, meta_file, rec, fps, variant)
     out.files = [tracks_file, meta_file, rec_file]
     out.name = f"{variant}_{rid}"
+    if others:
+        log.warning("%s holds %d levelX recordings; read %s (--recording NN for another)",
+                    display_path(folder), len(others) + 1, rid)
+        out.problems.append(f"{display_path(folder)}: {len(others) + 1} recordings ({rid}, "
+                            f"{', '.join(others[:5])}{', …' if len(others) > 5 else ''}); read "
+                            f"{rid} (--recording NN, or give NN_tracks.csv, for another)")
+    limit = _meta_value(rec, "speedLimit")
     out.meta = {"recording": rid, "locationId": _meta_value(rec, "locationId"),
-                "speedLimit": _meta_value(rec, "speedLimit"),
+                "speedLimit": None if limit is None or not limit > 0 else float(limit),
                 "orthoPxToMeter": _meta_value(rec, "orthoPxToMeter")}
     if variant != "highd":
         loc = _meta_value(rec, "locationId")
@@ -263,8 +272,7 @@ def _read_xcenter(tracks_file: Path, meta_file: Path, rec: dict, fps: float,
         epsg = (32600 if float(lat) >= 0 else 32700) + zone
         georef = LocalGeoref(f"EPSG:{epsg}", (float(x0), float(y0)),
                              source=f"recordingMeta xUtmOrigin/yUtmOrigin (UTM zone {zone})")
-    kind = "roundabout" if variant == "round" else ("freeway" if variant == "exid"
-                                                     else "intersection")
+    kind = {"round": "roundabout", "exid": "freeway"}.get(variant, "intersection")
     return DatasetRecording(variant, "", tracks, fps, [], len(tid), georef=georef, kind=kind)
 
 

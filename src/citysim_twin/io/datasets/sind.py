@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 
 from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
-from citysim_twin.io.datasets import checks
 from citysim_twin.io.datasets.common import (
     DatasetRecording,
     assemble,
@@ -54,28 +53,33 @@ def recording_folders(folder: Path) -> list[Path]:
     return [p for p in found if not p.name.startswith(".")]
 
 
-def _recording_folder(path: Path) -> Path:
+def _recording_folder(path: Path, recording: str | None) -> Path:
     folder = path.parent if path.is_file() else path
-    if (folder / VEH_FILE).is_file():
+    if (folder / VEH_FILE).is_file() and recording is None:
         return folder
     below = recording_folders(folder)
+    if recording is not None:
+        hit = [p for p in below if p.name == recording]
+        if len(hit) == 1:
+            return hit[0]
+        raise UserInputError(f"{display_path(folder)}: no SinD recording folder {recording!r} "
+                             f"(have {', '.join(p.name for p in below[:12]) or 'none'})")
     if len(below) == 1:
         return below[0]
     if below:
-        names = ", ".join(display_path(p) for p in below[:8])
+        names = ", ".join(p.name for p in below[:8])
         raise UserInputError(f"{display_path(folder)} holds {len(below)} SinD recordings "
-                             f"({names}{', …' if len(below) > 8 else ''}); give one of them")
+                             f"({names}{', …' if len(below) > 8 else ''}); give one of them "
+                             "(its folder, or --recording NAME)")
     raise UserInputError(f"{display_path(folder)}: no {VEH_FILE} (a SinD recording folder)")
 
 
-def read_sind(path: Path) -> DatasetRecording:
+def read_sind(path: Path, *, recording: str | None = None) -> DatasetRecording:
     """One SinD recording folder (or its ``Veh_smoothed_tracks.csv``; a city or ``Data``
-    folder holding exactly one recording)."""
-    folder = _recording_folder(Path(path))
+    folder holding exactly one recording, or the one named ``recording``)."""
+    folder = _recording_folder(Path(path), recording)
     vfile = folder / VEH_FILE
     v = read_columns(vfile, VEHICLE_COLUMNS, what="SinD vehicle tracks")
-    checks.check_columns(display_path(vfile), v, positions=("x", "y"),
-                         spans={"timestamp_ms": checks.MAX_RECORDING_S * 1000.0})
     vclass = canonical_class(v["agent_type"])
     length, width = default_size(vclass, v["length"], v["width"])
     parts = [{"car_id": v["track_id"], "fid": v["frame_id"], "ts": v["timestamp_ms"],
@@ -86,8 +90,6 @@ def read_sind(path: Path) -> DatasetRecording:
     pfile = folder / PED_FILE
     if pfile.is_file():
         p = read_columns(pfile, PEDESTRIAN_COLUMNS, what="SinD pedestrian tracks")
-        checks.check_columns(display_path(pfile), p, positions=("x", "y"),
-                             spans={"timestamp_ms": checks.MAX_RECORDING_S * 1000.0})
         car = ids_from_labels(p["track_id"], PEDESTRIAN_ID_BASE, display_path(pfile), "track_id")
         order = np.lexsort((p["frame_id"], car))
         p = {k: take(a, order) for k, a in p.items()}
