@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
+from citysim_twin.io.datasets import checks
 from citysim_twin.io.datasets.common import (
     DatasetRecording,
     assemble,
@@ -80,6 +81,8 @@ def read_sind(path: Path, *, recording: str | None = None) -> DatasetRecording:
     folder = _recording_folder(Path(path), recording)
     vfile = folder / VEH_FILE
     v = read_columns(vfile, VEHICLE_COLUMNS, what="SinD vehicle tracks")
+    checks.check_columns(display_path(vfile), v, positions=("x", "y"),
+                         spans={"timestamp_ms": checks.MAX_RECORDING_S * 1000.0})
     vclass = canonical_class(v["agent_type"])
     length, width = default_size(vclass, v["length"], v["width"])
     parts = [{"car_id": v["track_id"], "fid": v["frame_id"], "ts": v["timestamp_ms"],
@@ -90,6 +93,8 @@ def read_sind(path: Path, *, recording: str | None = None) -> DatasetRecording:
     pfile = folder / PED_FILE
     if pfile.is_file():
         p = read_columns(pfile, PEDESTRIAN_COLUMNS, what="SinD pedestrian tracks")
+        checks.check_columns(display_path(pfile), p, positions=("x", "y"),
+                             spans={"timestamp_ms": checks.MAX_RECORDING_S * 1000.0})
         car = ids_from_labels(p["track_id"], PEDESTRIAN_ID_BASE, display_path(pfile), "track_id")
         order = np.lexsort((p["frame_id"], car))
         p = {k: take(a, order) for k, a in p.items()}
