@@ -248,7 +248,11 @@ def test_ngsim_release_layouts(tmp_path, layout, location):
     """The data.transportation.gov export spells ``v_length``, its Socrata API lower-cases and
     quotes everything, the original text files have no header (18 / 24 columns)."""
     truth0 = fx.freeway_truth(duration_s=12.0, fps=10.0, directions=(1,), seed=8)
-    folder = tmp_path / f"{location}-data"
+    # the release's folders name the place three levels up (US-101-LosAngeles-CA/vehicle-
+    # trajectory-data/0750am-0805am/); an unnamed arterial text file is told by its 24 columns
+    place = {"us-101": "US-101-LosAngeles-CA", "i-80": "I-80-Emeryville-CA",
+             "lankershim": "unnamed"}[location]
+    folder = tmp_path / place / "vehicle-trajectory-data" / "0400pm-0415pm"
     path = folder / ("trajectories-0400-0415.txt" if layout == "txt" else "trajectories.csv")
     truth = fx.write_ngsim(path, truth0, location=location, duplicates=1, layout=layout)
     assert detect_format(path) == "ngsim" and detect_format(folder) == "ngsim"
@@ -276,6 +280,10 @@ def test_ngsim_location_column_and_reused_ids(tmp_path):
     assert any("2 locations" in p for p in rec.problems)
     assert any("reused" in p for p in rec.problems)
     assert rec.tracks["car_id"].nunique() == 2 * df["Vehicle_ID"].nunique()
+    rec = read_dataset(tmp_path / "b.csv", "ngsim", recording="i-80")  # --recording LOCATION
+    assert rec.meta["location"] == "i-80" and len(rec.tracks) == 50
+    with pytest.raises(UserInputError, match="no Location 'peachtree'"):
+        read_dataset(tmp_path / "b.csv", "ngsim", recording="peachtree")
 
 
 def test_heading_from_motion_carries_over_stops():

@@ -55,7 +55,7 @@ FPS = 10.0
 COLUMNS = {"Vehicle_ID": "int64", "Frame_ID": "int64", "Local_X": "float64", "Local_Y": "float64",
            "v_Length": "float64", "v_Width": "float64", "v_Class": "int64", "v_Vel": "float64"}
 OPTIONAL = {"Global_X": "float64", "Global_Y": "float64", "Global_Time": "int64",
-            "Location": "string", "Lane_ID": "float64"}
+            "Location": "string", "Lane_ID": "float64", "Int_ID": "float64"}
 LANE_STRIP_KINDS = ("freeway",)
 """Site kinds whose lanes are taken from ``Lane_ID`` as straight bands along Local_Y."""
 SPLIT_STRIDE = 100_000
@@ -105,6 +105,7 @@ def read_text_export(path: Path) -> dict[str, np.ndarray]:
         raise DataValidationError([Problem(source, f"unreadable NGSIM text row: {exc}")]
                                   ) from None
     out = {k: df[k].to_numpy() for k in TEXT_COLUMNS}
+    out["arterial"] = np.array(width == TEXT_WIDTHS[1])
     for k in ("Vehicle_ID", "Frame_ID", "Global_Time", "v_Class"):
         v = out[k]
         if not np.isfinite(v).all():
@@ -124,10 +125,11 @@ def location_from(text: str) -> str | None:
     return None
 
 
-def location_from_global(gx: float) -> str | None:
-    """The state plane's easting range tells California zone 5 / zone 3 / Georgia West."""
+def location_from_global(gx: float, arterial: bool = False) -> str | None:
+    """The state plane's easting range tells California zone 5 / zone 3 / Georgia West; in zone
+    5, an ``arterial`` (intersection ids, or the arterials' 24-column text) is Lankershim."""
     if gx > 6.3e6:
-        return "us-101"
+        return "lankershim" if arterial else "us-101"
     if gx > 5.5e6:
         return "i-80"
     if 1.5e6 < gx < 3.5e6:
@@ -164,12 +166,21 @@ def read_ngsim(path: Path, *, location: str | None = None) -> DatasetRecording:
             lower = [str(v).lower() for v in locs.categories]
             keep = np.asarray(locs.codes) == (lower.index(want) if want in lower else -2)
             c = {k: a[keep] for k, a in c.items()}
+        if location is not None and location.lower() not in names:
+            raise UserInputError(f"{source}: no Location {location!r} in the file (have "
+                                 f"{', '.join(sorted(names))})")
         loc = location_from(want or "") or location
     else:
-        loc = location or next((hit for p in [path, *path.parents][:3]
+        # the release's folders: US-101-LosAngeles-CA/vehicle-trajectory-data/0750am-0805am/
+        loc = location or next((hit for p in [path, *path.parents][:5]
                                 if (hit := location_from(p.name)) is not None), None)
         if loc is None and "Global_X" in c and len(c["Global_X"]):
-            loc = location_from_global(float(np.nanmedian(c["Global_X"])))
+            ints = c.get("Int_ID")
+            arterial = bool(c.pop("arterial", False)) or (
+                ints is not None and bool(np.nanmax(np.r_[ints, 0.0]) > 0))
+            loc = location_from_global(float(np.nanmedian(c["Global_X"])), arterial)
+    c.pop("arterial", None)
+    c.pop("Int_ID", None)
     n_in = len(c["Vehicle_ID"])
     # the clock: Global_Time (ms) when present (Frame_ID restarts per period), else Frame_ID
     if "Global_Time" in c:
