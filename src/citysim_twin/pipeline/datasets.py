@@ -42,6 +42,7 @@ from citysim_twin.geo import Georeference, wrap_angle
 from citysim_twin.io.cache import file_fingerprint
 from citysim_twin.io.datasets import FORMATS, DatasetRecording, detect_format, read_dataset
 from citysim_twin.io.datasets import RECORDING_HELP as RECORDING_HELP  # for the CLI options
+from citysim_twin.io.datasets.checks import undetected_reason
 from citysim_twin.io.datasets.lanelet2 import Lanelet, corridors, lanelets_osm, read_lanelet2
 from citysim_twin.io.lanes import lane_id_at
 from citysim_twin.network.build import build_site
@@ -86,7 +87,8 @@ def split_reference(ref: str | Path) -> tuple[str | None, Path]:
 
 def is_dataset_reference(ref: str | Path | None) -> bool:
     """True for ``FORMAT:PATH`` and for an existing file/folder of a known dataset (not a
-    ``.toml``, not a CitySim folder)."""
+    ``.toml``, not a CitySim folder). A file named as a dataset's tracks file that is not one
+    (empty, semicolons, other columns) is a :class:`UserInputError` saying why."""
     if ref is None:
         return False
     fmt, path = split_reference(ref)
@@ -94,7 +96,12 @@ def is_dataset_reference(ref: str | Path | None) -> bool:
         return True
     if path.suffix == ".toml" or not path.exists():
         return False
-    return detect_format(path) is not None
+    if detect_format(path) is not None:
+        return True
+    reason = undetected_reason(path)  # named as a dataset's file, but not one: say why
+    if reason is not None:
+        raise UserInputError(reason)
+    return False
 
 
 @dataclass

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from citysim_twin.errors import UserInputError, display_path
+from citysim_twin.io.datasets.checks import check_tracks
 from citysim_twin.io.datasets.common import (
     PEDESTRIAN_SIZE_M,
     DatasetRecording,
@@ -79,7 +80,9 @@ def read_dataset(path: str | Path, fmt: str | None = None, recording: str | None
     if fmt not in FORMATS:
         raise UserInputError(f"--format {fmt}: unknown dataset format (known: "
                              f"{', '.join(FORMATS)})")
-    return FORMATS[fmt](path, recording=recording)
+    rec = FORMATS[fmt](path, recording=recording)
+    check_tracks(display_path(rec.files[0] if rec.files else path), rec.tracks)
+    return rec
 
 
 __all__ = [

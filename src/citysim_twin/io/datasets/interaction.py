@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
+from citysim_twin.io.datasets import checks
 from citysim_twin.io.datasets.common import (
     DatasetRecording,
     LocalGeoref,
@@ -95,11 +96,15 @@ def read_interaction(path: Path, *, recording: str | None = None) -> DatasetReco
                               others=[display_path(p) for p in cases[1:]])
     rid, vfile = _pick(path, recording)
     v = read_columns(vfile, VEHICLE_COLUMNS, what="INTERACTION vehicle_tracks")
+    checks.check_columns(display_path(vfile), v, positions=("x", "y"),
+                         spans={"timestamp_ms": checks.MAX_RECORDING_S * 1000.0})
     files = [vfile]
     parts = [_vehicles(v)]
     pfile = vfile.with_name(f"pedestrian_tracks_{rid}.csv")
     if pfile.is_file():
         p = read_columns(pfile, PEDESTRIAN_COLUMNS, what="INTERACTION pedestrian_tracks")
+        checks.check_columns(display_path(pfile), p, positions=("x", "y"),
+                             spans={"timestamp_ms": checks.MAX_RECORDING_S * 1000.0})
         parts.append(_pedestrians(p, display_path(pfile)))
         files.append(pfile)
     cols = concat_parts(parts)

@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
+from citysim_twin.io.datasets import checks
 from citysim_twin.io.datasets.common import (
     DatasetRecording,
     LaneStrip,
@@ -204,6 +205,8 @@ def _class_by_track(meta_file: Path, id_column: str, track_id: np.ndarray) -> pd
 
 def _read_highd(tracks_file: Path, meta_file: Path, rec: dict, fps: float) -> DatasetRecording:
     cols = read_columns(tracks_file, HIGHD_COLUMNS, what="highD tracks")
+    checks.check_columns(display_path(tracks_file), cols, positions=("x", "y"),
+                         spans={"frame": checks.MAX_RECORDING_S * fps})
     tid = cols["id"]
     meta = read_columns(meta_file, {"id": "int64"}, optional={"class": "string",
                                                              "drivingDirection": "int64"},
@@ -225,20 +228,34 @@ def _read_highd(tracks_file: Path, meta_file: Path, rec: dict, fps: float) -> Da
     tracks = assemble(frame=cols["frame"], car_id=tid, x=xc, y=yc, heading=heading, speed=speed,
                       length=length, width=width, vclass=vclass, fps=fps,
                       source=display_path(tracks_file))
-    strips = highd_lane_strips(rec, xc, L)
+    strips = highd_lane_strips(rec, xc, L, display_path(tracks_file.with_name(
+        tracks_file.name.replace("_tracks.csv", "_recordingMeta.csv"))))
     return DatasetRecording("highd", "", tracks, fps, [], len(tid), lane_strips=strips,
                             kind="freeway")
 
 
-def _markings(text) -> list[float]:
+def _markings(text, source: str = "recordingMeta", column: str = "") -> list[float]:
+    """The lane markings' y [m] of a ``;``-separated cell (a cell that is not finite numbers
+    within :data:`.checks.MAX_ABS_POSITION` is refused naming ``source`` and ``column``)."""
     if text is None or (isinstance(text, float) and math.isnan(text)):
         return []
-    return sorted(float(v) for v in str(text).replace(",", ";").split(";") if v.strip())
+    cells = [v.strip() for v in str(text).replace(",", ";").split(";") if v.strip()]
+    try:
+        marks = [float(v) for v in cells]
+    except ValueError:
+        marks = []
+    if len(marks) != len(cells) or not all(abs(m) <= checks.MAX_ABS_POSITION for m in marks):
+        raise DataValidationError([Problem(source, f"lane markings {str(text)[:80]!r} are not "
+                                           "';'-separated finite y positions [m]", row=1,
+                                           column=column)])
+    return sorted(marks)
 
 
-def highd_lane_strips(rec: dict, xc: np.ndarray, length: np.ndarray) -> list[LaneStrip]:
+def highd_lane_strips(rec: dict, xc: np.ndarray, length: np.ndarray,
+                      source: str = "recordingMeta") -> list[LaneStrip]:
     """Lane bands between consecutive lane markings (upper: towards −x, lower: towards +x), in
-    the y-up local frame, over the x range the vehicles cover."""
+    the y-up local frame, over the x range the vehicles cover (``source``: the recording meta
+    file, named in errors)."""
     if len(xc):
         x_min = float(np.floor(np.min(xc - 0.5 * length)))
         x_max = float(np.ceil(np.max(xc + 0.5 * length)))
@@ -246,7 +263,7 @@ def highd_lane_strips(rec: dict, xc: np.ndarray, length: np.ndarray) -> list[Lan
         x_min, x_max = 0.0, 400.0
     strips = []
     for key, direction in (("upperLaneMarkings", -1), ("lowerLaneMarkings", +1)):
-        marks = _markings(_meta_value(rec, key))
+        marks = _markings(_meta_value(rec, key), source, key)
         for a, b in zip(marks[:-1], marks[1:]):
             strips.append(LaneStrip(x_min, x_max, -b, -a, direction))
     return strips
@@ -255,6 +272,8 @@ def highd_lane_strips(rec: dict, xc: np.ndarray, length: np.ndarray) -> list[Lan
 def _read_xcenter(tracks_file: Path, meta_file: Path, rec: dict, fps: float,
                   variant: str) -> DatasetRecording:
     cols = read_columns(tracks_file, XCENTER_COLUMNS, what=f"{variant} tracks")
+    checks.check_columns(display_path(tracks_file), cols, positions=("xCenter", "yCenter"),
+                         spans={"frame": checks.MAX_RECORDING_S * fps})
     tid = cols["trackId"]
     vclass = _class_by_track(meta_file, "trackId", tid)
     length, width = default_size(vclass, cols["length"], cols["width"])
