@@ -313,6 +313,22 @@ def test_lanelet2_projection_of_interaction_maps(tmp_path):
     assert np.allclose(ll.centreline[:, 1], 1998.5, atol=1e-3)
 
 
+def test_lanelet2_bounds_stored_against_the_driving_direction(tmp_path):
+    """A way may bound two lanelets of opposite directions, so it is stored against one of
+    them: the bounds are oriented as Lanelet2 does (right bound on the right of the left), so a
+    lanelet keeps its driving direction whichever of its ways is reversed in the file."""
+    junction = fx.junction_lanelets()
+    flips = [(False, False), (True, False), (False, True), (True, True)]
+    stored = [(lb[::-1] if fl else lb, rb[::-1] if fr else rb, st)
+              for (lb, rb, st), (fl, fr) in zip(junction, flips * len(junction))]
+    osm = fx.write_lanelet2(tmp_path / "m.osm", stored, None, local_tags=True)
+    read = read_lanelet2(osm, None)
+    roads = [(lb, rb) for lb, rb, st in junction if st == "road"]
+    assert len(read) == len(roads)
+    for ll, (lb, rb) in zip(read, roads):
+        assert np.allclose(ll.left, lb, atol=1e-3) and np.allclose(ll.right, rb, atol=1e-3)
+
+
 @pytest.mark.parametrize("fmt", sorted(FORMATS))
 def test_every_format_refuses_a_file_without_its_columns(tmp_path, fmt):
     bad = tmp_path / "x"

@@ -114,11 +114,7 @@ def read_lanelet2(path: str | Path, projection: LocalGeoref | None, *,
             bounds.append(np.array([coords[r] for r in refs], np.float64))
         if len(bounds) != 2:
             continue
-        left, right = bounds
-        # bounds run in the driving direction; a flipped bound would make a bow-tie
-        if np.hypot(*(left[0] - right[-1])) < np.hypot(*(left[0] - right[0])) and \
-                np.hypot(*(left[-1] - right[0])) < np.hypot(*(left[-1] - right[-1])):
-            right = right[::-1]
+        left, right = align(*bounds)
         polygon = np.vstack([left, right[::-1]])
         out.append(Lanelet(rid, subtype, polygon, left, right))
     if problems:
@@ -127,6 +123,34 @@ def read_lanelet2(path: str | Path, projection: LocalGeoref | None, *,
         raise DataValidationError([Problem(source, "no lanelet (relation type=lanelet with "
                                            "left and right ways) of a vehicle subtype in the map")])
     return out
+
+
+def signed_distance(line: np.ndarray, p: np.ndarray) -> float:
+    """Distance [m] of point ``p`` from the polyline ``line`` (n, 2), positive when ``p`` lies
+    to its left (seen along the line), negative to its right."""
+    a, b = line[:-1], line[1:]
+    d = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, d) / np.maximum(np.einsum("ij,ij->i", d, d),
+                                                              1e-12), 0.0, 1.0)
+    foot = a + t[:, None] * d
+    k = int(np.argmin(np.hypot(*(p - foot).T)))
+    side = d[k, 0] * (p[1] - a[k, 1]) - d[k, 1] * (p[0] - a[k, 0])
+    return float(math.copysign(np.hypot(*(p - foot[k])), side))
+
+
+def align(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds of a lanelet oriented in its driving direction, as Lanelet2 reads them
+    (``lanelet::geometry::align``): a way is stored in either direction (one way may bound two
+    lanelets of opposite directions), so the left bound is inverted unless the right bound's
+    middle point lies to its right, then the right bound unless the left's lies to its left."""
+    def middle(line: np.ndarray) -> np.ndarray:
+        return line[len(line) // 2] if len(line) > 2 else 0.5 * (line[0] + line[-1])
+
+    if signed_distance(left, middle(right)) >= 0:
+        left = left[::-1]
+    if signed_distance(right, middle(left)) <= 0:
+        right = right[::-1]
+    return left, right
 
 
 def _project(nodes_ll: dict[int, tuple[float, float]], projection: LocalGeoref
