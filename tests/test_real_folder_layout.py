@@ -14,8 +14,9 @@ import pytest
 from citysim_twin import cli
 from citysim_twin import tracks as tr
 from citysim_twin.errors import UserInputError
-from citysim_twin.io.citysim import read_tracks
+from citysim_twin.io.citysim import find_recording, read_tracks
 from citysim_twin.io.lanes import lane_id_at, site_lane_polygons
+from citysim_twin.replay.signals import segment_signal_logs
 from citysim_twin.scenario import load_scenario
 from citysim_twin.testing.real_layout import write_real_folder
 
@@ -161,3 +162,20 @@ def test_commands_on_the_release_folder(release, tmp_path, capsys):
     assert code == 0
     assert sorted(p.name for p in (tmp_path / "out/intersection_a").glob("*-inferred.csv")) == [
         f"IntersectionA-0{i}-signal-inferred.csv" for i in (1, 2, 3)]
+
+
+def test_signal_logs_named_after_the_release_match_older_trajectory_names(tmp_path, caplog):
+    """Older trajectory names beside the release's signal names: each segment its own log (by
+    ``-NN``), not the network's programme; a segment without one is named in a warning."""
+    folder = write_real_folder(tmp_path, segments=3, seed=9, naming="older")
+    for i, sig in enumerate(folder.signal_files):
+        sig.rename(sig.with_name(f"IntersectionA-0{i + 1} Signal Timing.csv"))
+    site = load_scenario("intersection_a")
+    recording = find_recording(folder.root, site)
+    found = [recording.signal_for(f) for f in recording.trajectory_files]
+    assert [p.name for p in found] == [f"IntersectionA-0{i} Signal Timing.csv" for i in (1, 2, 3)]
+    found[2].unlink()
+    with caplog.at_level("WARNING"):
+        logs = segment_signal_logs(folder.root, site)
+    assert logs[2] is None and logs[0] is not None
+    assert "University@Alafaya-03.csv: none of the recording's 2 signal log(s)" in caplog.text

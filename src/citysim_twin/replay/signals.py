@@ -27,7 +27,15 @@ def segment_signal_logs(source: str | Path, scenario) -> list[Path | None]:
     if not source.is_dir() or scenario.signal_format is None:
         return []
     recording = find_recording(source, scenario)
-    return [recording.signal_for(f) for f in recording.trajectory_files]
+    logs = [recording.signal_for(f) for f in recording.trajectory_files]
+    if recording.signal_files:
+        for f, found in zip(recording.trajectory_files, logs, strict=True):
+            if found is None:
+                log.warning("%s: none of the recording's %d signal log(s) (%s) is this "
+                            "segment's (by its name or -NN); the network's programme is used",
+                            f.name, len(recording.signal_files),
+                            ", ".join(s.name for s in recording.signal_files[:3]))
+    return logs
 
 
 def write_tls_for_log(net_file: str | Path, georef, scenario, log_path: str | Path,

@@ -25,6 +25,10 @@ _SUFFIX_RANK = {".parquet": 0, ".csv": 1, ".gz": 2}
 """Which copy of one segment is read: Parquet first, then CSV, then gzipped CSV."""
 
 
+_SEGMENT_NUMBER = re.compile(r"^(?P<name>.+)-(?P<number>\d{2})$")
+"""``<Name>-NN``: a trajectory segment's name and two-digit number."""
+
+
 @dataclass(frozen=True)
 class Recording:
     """Files of one CitySim recording folder."""
@@ -35,11 +39,19 @@ class Recording:
     synthetic: bool
 
     def signal_for(self, trajectory_file: str | Path) -> Path | None:
-        """The signal file of a trajectory segment (``<Name>-NN`` prefix), or the only one."""
+        """The signal file of a trajectory segment: the one named ``<Name>-NN…``, else the one
+        with the segment's ``-NN`` in its name (the release's ``IntersectionA-01…`` beside
+        the older ``University@Alafaya-01.csv``), else the only one."""
         stem = segment_stem(Path(trajectory_file))
         matches = [s for s in self.signal_files if s.name.startswith(stem)]
         if len(matches) == 1:
             return matches[0]
+        number = _SEGMENT_NUMBER.match(stem)
+        if number and not matches:
+            nn = re.compile(rf"-{number['number']}(?!\d)")
+            matches = [s for s in self.signal_files if nn.search(s.name)]
+            if len(matches) == 1:
+                return matches[0]
         return self.signal_files[0] if len(self.signal_files) == 1 else None
 
 
@@ -84,10 +96,6 @@ def _dedupe_segments(files: list[Path]) -> list[Path]:
         if stem not in best or _SUFFIX_RANK.get(f.suffix, 3) < _SUFFIX_RANK.get(best[stem].suffix, 3):
             best[stem] = f
     return sorted(best.values())
-
-
-_SEGMENT_NUMBER = re.compile(r"^(?P<name>.+)-(?P<number>\d{2})$")
-"""``<Name>-NN``: a trajectory segment's name and two-digit number."""
 
 
 def check_one_name_per_segment(files: list[Path]) -> None:
