@@ -34,6 +34,20 @@ def smooth(values: np.ndarray, sigma: float) -> np.ndarray:
     return gaussian_filter1d(values, sigma, axis=0, mode="nearest")
 
 
+def smooth_trend(values: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing of a 1-D series with ``sigma`` samples that keeps a linear trend at
+    the ends (odd reflection about the end values) instead of flattening it."""
+    v = np.asarray(values, float)
+    n = len(v)
+    if sigma <= 0 or n < 3:
+        return v.copy()
+    pad = min(n - 1, int(np.ceil(4 * sigma)))
+    head = 2 * v[0] - v[pad:0:-1]
+    tail = 2 * v[-1] - v[-2:-pad - 2:-1]
+    out = gaussian_filter1d(np.r_[head, v, tail], sigma, mode="nearest")
+    return out[pad:pad + n]
+
+
 def tangents(xy: np.ndarray) -> np.ndarray:
     """Unit tangent (n, 2) of a polyline (central differences)."""
     if len(xy) < 2:

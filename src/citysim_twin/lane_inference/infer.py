@@ -12,19 +12,25 @@
    reference curve; every remaining sample within ``strip_halfwidth_m`` of it that travels
    along it gets its arc length ``s`` and signed lateral offset ``d`` on it and leaves the pool.
    Repeat until no path of ``min_reference_m`` remains. Curved ramps and channels get their own
-   curved reference; lane changes only smear the lateral profile.
+   curved reference; lane changes only smear the lateral profile. "Along" is judged against the
+   reference's chord over ± 12 m (on a curve, parallel to its tangent), so the straight traffic
+   beside a reference vehicle's own lane change stays in the strip.
 4. **Lanes in a strip.** Stations of ``station_m`` along ``s``; in each, the weighted lateral
    profile (bins of ``bin_m``) is smoothed and its peaks taken (at least ``min_vehicles`` vehicles'
-   worth, at least ``min_lane_spacing_m`` apart), each refined to the weighted mean of the samples
-   within ± 1 m. Peaks are linked along ``s`` into lanes (at most ``max_step_m`` sideways from one
-   station to the next), cut where their traffic steps by ``traffic_step`` or more (most of it
+   worth, at least ``min_lane_spacing_m`` apart), each refined on the station's own samples (the
+   weighted mean within ± 1 m, moved there until it settles) and kept only where they are (not
+   where the smoothing along ``s`` spreads a lane past its last samples). Peaks are linked along
+   ``s`` into lanes (at most ``max_step_m`` sideways from one station to the next, or from where
+   the lane's drift carries it), cut where their traffic steps by ``traffic_step`` or more (most of it
    turning off into a junction, or a junction's traffic joining); a lane's width is the median spacing to
    its neighbouring lanes' peaks (both sides averaged), its centre-line the smoothed peak offsets
-   carried back to the plane.
+   (a linear trend kept at the ends) carried back to the plane, and beyond its first and last
+   station straight on in its own direction (not along the reference, which may bend away).
 5. **Clean-up.** Lane pieces of two strips that continue one another (end to start, or
    overlapping by up to three stations, within 1.5 m sideways) are joined, lanes that
-   duplicate another are dropped, lanes shorter than ``min_lane_length_m`` are dropped; lanes
-   without a neighbour take the median width of those with one.
+   duplicate another are dropped, lanes shorter than ``min_lane_length_m`` are dropped, and so
+   are faint traces (a corner cut beside a busy lane, lane changes from one busy lane to
+   another); lanes without a neighbour take the median width of those with one.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ from citysim_twin.lane_inference.geometry import (
     mean_heading,
     resample,
     smooth,
+    smooth_trend,
     tangents,
     wrap,
 )
@@ -71,7 +78,7 @@ class LaneSettings:
     min_lane_spacing_m: float = 2.4
     max_lane_spacing_m: float = 5.2
     min_vehicles: int = 3
-    min_lane_length_m: float = 12.0
+    min_lane_length_m: float = 8.0
     max_step_m: float = 1.5
     traffic_step: float = 2.5
     default_width_m: float = 3.6
@@ -261,7 +268,9 @@ def _project(ref: np.ndarray, smp: Samples, xy_all: np.ndarray, pool: np.ndarray
     along = (rel * tang[near]).sum(axis=1)
     nrm = np.column_stack([-tang[near, 1], tang[near, 0]])
     lat = (rel * nrm).sum(axis=1)
-    ht = np.arctan2(tang[near, 1], tang[near, 0])
+    # the reference's course over +-12 m (a curve's chord is parallel to its tangent): a lane
+    # change of the reference vehicle does not turn the straight traffic beside it away
+    ht = _chord_headings(ref, 12.0, 0.5)[near]
     agree = np.cos(smp.theta[cand] - ht) >= cos_max
     inside = (np.abs(along) <= 0.5) & agree & (np.abs(lat) <= settings.strip_halfwidth_m)
     return cand[inside], near[inside], along[inside], lat[inside]
@@ -331,6 +340,17 @@ class _Track:
     heights: list[float] = field(default_factory=list)
 
 
+def _predicted(tr: _Track, k: int, max_step_m: float) -> float:
+    """A linked lane's offset [m] expected at station ``k``: its last offset carried on at its
+    last step's rate (at most ``max_step_m`` per station), so a lane drifting across the
+    strip where the reference bends (a lane change of the reference vehicle) stays linked."""
+    if len(tr.d) < 2:
+        return tr.d[-1]
+    gap = tr.stations[-1] - tr.stations[-2]
+    rate = float(np.clip((tr.d[-1] - tr.d[-2]) / gap, -max_step_m, max_step_m))
+    return tr.d[-1] + rate * (k - tr.stations[-1])
+
+
 def _split_at_steps(tr: _Track, ratio: float, window: int = 3) -> list[_Track]:
     """Cut a linked lane where its traffic steps by more than ``ratio`` (mean peak height of
     the ``window`` stations before vs after): where most of it turns off into a junction, or
@@ -398,6 +418,40 @@ def _aligned_ends(done: list[_Track], settings: LaneSettings) -> tuple[list[int]
     return first, last
 
 
+def _on_ref(strip: Strip, s: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Points [m] at arc length ``s`` along the strip's reference and lateral offset ``d``."""
+    ri = np.clip(s / 0.5, 0, len(strip.ref) - 1)
+    at = np.arange(len(strip.ref))
+    nx = np.interp(ri, at, strip.normal[:, 0])
+    ny = np.interp(ri, at, strip.normal[:, 1])
+    nn = np.hypot(nx, ny)
+    return np.column_stack([np.interp(ri, at, strip.ref[:, 0]) + d * nx / nn,
+                            np.interp(ri, at, strip.ref[:, 1]) + d * ny / nn])
+
+
+def _to_plane(strip: Strip, q: np.ndarray, sc: np.ndarray, dsm: np.ndarray,
+              end_m: float = 8.0) -> np.ndarray:
+    """A lane's centre-line [m] at arc lengths ``q`` of the strip from its station offsets
+    (``dsm`` at station centres ``sc``): between the first and last station the offsets carried
+    onto the reference; beyond them straight on along the lane's own direction over its end
+    ``end_m`` (not the reference's course, which may bend away there)."""
+    inner = (q >= sc[0]) & (q <= sc[-1])
+    out = np.empty((len(q), 2))
+    out[inner] = _on_ref(strip, q[inner], np.interp(q[inner], sc, dsm))
+    for end, sel in ((0, q < sc[0]), (-1, q > sc[-1])):
+        if not sel.any():
+            continue
+        s0 = float(sc[end])
+        s1 = float(np.clip(s0 + (end_m if end == 0 else -end_m), sc[0], sc[-1]))
+        if s1 == s0:
+            out[sel] = _on_ref(strip, q[sel], np.full(int(sel.sum()), dsm[end]))
+            continue
+        p0, p1 = _on_ref(strip, np.array([s0, s1]), np.interp([s0, s1], sc, dsm))
+        per_m = (p1 - p0) / (s1 - s0)  # plane metres per metre of s, along the lane
+        out[sel] = p0 + np.outer(q[sel] - s0, per_m)
+    return out
+
+
 def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
                  index: int) -> list[InferredLane]:
     """Lanes of one strip (module docstring, step 4)."""
@@ -416,6 +470,10 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
     dist_bins = max(1, int(settings.min_lane_spacing_m / b))
     win = int(round(1.0 / b))
     centres = np.arange(nb) * b - half
+    # a peak counts only where the station itself holds traffic near it: the along-s smoothing
+    # spreads a lane's profile ~2 stations past where its samples end (a phantom peak there
+    # follows the reference's curvature, not the lane)
+    w_min = 0.3 * settings.min_vehicles * st
     # scipy.signal costs ~0.4 s of every command's start-up; only lane inference needs it
     from scipy.signal import find_peaks  # noqa: PLC0415 (heavy, needed here only)
 
@@ -425,9 +483,22 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
         found, props = find_peaks(prof, height=h_min, distance=dist_bins)
         out = []
         for p in found:
-            lo, hi = max(0, p - win), min(nb, p + win + 1)
-            wsum = hist[k, lo:hi].sum()
-            dc = float((hist[k, lo:hi] * centres[lo:hi]).sum() / wsum) if wsum > 0 else centres[p]
+            # refined on the station's own samples: the weighted mean within ± 1 m, moved
+            # there (mean shift) until it settles, so the along-s smoothing does not pull the
+            # lane towards the neighbouring stations' offsets where the strip bends away
+            c = int(p)
+            for _ in range(4):
+                lo, hi = max(0, c - win), min(nb, c + win + 1)
+                wsum = hist[k, lo:hi].sum()
+                if wsum < w_min:
+                    break
+                dc = float((hist[k, lo:hi] * centres[lo:hi]).sum() / wsum)
+                nc = int(np.clip(round((dc + half) / b), 0, nb - 1))
+                if nc == c:
+                    break
+                c = nc
+            if wsum < w_min:
+                continue
             out.append((dc, float(prof[p])))
         peaks_at.append(sorted(out))
     # link peaks along s
@@ -442,8 +513,10 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
             sp = [v for v in sp if settings.min_lane_spacing_m <= v <= settings.max_lane_spacing_m]
             widths.append(float(np.mean(sp)) if sp else np.nan)
         used = set()
-        pairs = sorted(((abs(tr.d[-1] - dj), ti, j) for ti, tr in enumerate(active)
-                        for j, dj in enumerate(ds)), key=lambda v: v[0])
+        pred = [_predicted(tr, k, settings.max_step_m) for tr in active]
+        pairs = sorted(((min(abs(tr.d[-1] - dj), abs(pred[ti] - dj)), ti, j)
+                        for ti, tr in enumerate(active) for j, dj in enumerate(ds)),
+                       key=lambda v: v[0])
         taken_tracks: set[int] = set()
         for gap, ti, j in pairs:
             if gap > settings.max_step_m or ti in taken_tracks or j in used:
@@ -477,20 +550,13 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
         if s_hi - s_lo < settings.min_lane_length_m:
             continue
         sc = (stations + 0.5) * st
-        dsm = smooth(dvals, 1.5)
         q = np.arange(s_lo, s_hi + 1e-9, 1.0)
         q = q[q <= (len(strip.ref) - 1) * 0.5]
         if q.size < 2:
             continue
-        dq = np.interp(q, sc, dsm)
-        ri = np.clip(q / 0.5, 0, len(strip.ref) - 1)
-        rx = np.interp(ri, np.arange(len(strip.ref)), strip.ref[:, 0])
-        ry = np.interp(ri, np.arange(len(strip.ref)), strip.ref[:, 1])
-        nx = np.interp(ri, np.arange(len(strip.ref)), strip.normal[:, 0])
-        ny = np.interp(ri, np.arange(len(strip.ref)), strip.normal[:, 1])
-        nn = np.hypot(nx, ny)
-        centre = np.column_stack([rx + dq * nx / nn, ry + dq * ny / nn])
-        centre = resample(centre, 1.0)
+        centre = resample(_to_plane(strip, q, sc, smooth_trend(dvals, 1.5)), 1.0)
+        if len(centre) < 2:
+            continue
         wv = np.asarray(tr.widths, float)
         width = float(np.nanmedian(wv)) if np.isfinite(wv).any() else np.nan
         lanes.append(InferredLane(centre, width, mean_heading(centre),
@@ -569,7 +635,8 @@ def _join(lanes: list[InferredLane], settings: LaneSettings) -> list[InferredLan
 def _drop_faint(lanes: list[InferredLane], settings: LaneSettings) -> list[InferredLane]:
     """Drop a faint trace beside a busy lane: a lane that runs within ``max_lane_spacing_m`` of
     another, parallel (10°), for most (60 %) of its length with less than ``faint_ratio`` of its
-    peak height (a few vehicles cutting a ramp's corner, not a lane of their own)."""
+    peak height (a few vehicles cutting a ramp's corner, not a lane of their own), and a faint
+    lane-change trace from one busy lane to another (:func:`_lane_change_trace`)."""
     if settings.faint_ratio <= 0:
         return lanes
     cos10 = np.cos(np.radians(10.0))
@@ -590,13 +657,36 @@ def _drop_faint(lanes: list[InferredLane], settings: LaneSettings) -> list[Infer
             if par.mean() >= 0.6:
                 drop.add(i)
                 break
+        if i not in drop and _lane_change_trace(i, lanes, trees, hd, settings):
+            drop.add(i)
     return [lane for i, lane in enumerate(lanes) if i not in drop]
 
 
-def _chord_headings(c: np.ndarray, half_m: float = 5.0) -> np.ndarray:
-    """Local travel direction [rad] at each point of a 1 m centre-line: the chord over
-    ± ``half_m`` (so noise in the peak offsets does not count)."""
-    k = max(1, int(round(half_m)))
+def _lane_change_trace(i: int, lanes: list[InferredLane], trees: list, hd: list[np.ndarray],
+                       settings: LaneSettings) -> bool:
+    """True when lane ``i`` starts on one lane and ends on another (each end within
+    ``max_step_m`` of its centre-line, travelling within 30° of it) that both carry more than
+    1 / ``faint_ratio`` times its traffic: vehicles changing lanes between them (a ramp's
+    vehicles merging), not a lane of its own."""
+    c = lanes[i].centreline_m
+    ends = []
+    for point, h in ((c[0], hd[i][0]), (c[-1], hd[i][-1])):
+        near = -1
+        for k, tree in enumerate(trees):
+            if k == i or lanes[i].peak >= settings.faint_ratio * lanes[k].peak:
+                continue
+            dist, j = tree.query(point)
+            if dist <= settings.max_step_m and np.cos(hd[k][j] - h) >= np.cos(np.radians(30)):
+                near = k
+                break
+        ends.append(near)
+    return ends[0] >= 0 and ends[1] >= 0 and ends[0] != ends[1]
+
+
+def _chord_headings(c: np.ndarray, half_m: float = 5.0, spacing_m: float = 1.0) -> np.ndarray:
+    """Local travel direction [rad] at each point of a centre-line of ``spacing_m`` points: the
+    chord over ± ``half_m`` (so noise in the peak offsets does not count)."""
+    k = max(1, int(round(half_m / spacing_m)))
     i = np.arange(len(c))
     a = c[np.maximum(i - k, 0)]
     b = c[np.minimum(i + k, len(c) - 1)]
