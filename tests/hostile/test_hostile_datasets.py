@@ -188,3 +188,40 @@ def test_clean_synthetic_recordings_still_read(cli, tmp_path, maker):
     rec = maker(tmp_path / "recorded_trackfiles" / "DR_SYNTH")
     run = cli("info", rec)
     assert run.code == 0, run.output[-3000:]
+
+
+def write_interaction_with_map(root: Path) -> Path:
+    """:func:`write_interaction` plus a SYNTHETIC Lanelet2 map ``DR_SYNTH.osm`` beside the
+    tracks (four straight lanelets under the four cars, ``local_x``/``local_y`` node tags)."""
+    from citysim_twin.testing.dataset_factory import write_lanelet2
+
+    rec = write_interaction(root / "recorded_trackfiles" / "DR_SYNTH")
+    xs = np.linspace(995.0, 1030.0, 5)
+    lanes = [(np.column_stack([xs, np.full(5, 990 + 3.5 * i + 1.75)]),
+              np.column_stack([xs, np.full(5, 990 + 3.5 * i - 1.75)]), "road")
+             for i in range(1, 5)]
+    write_lanelet2(rec / "DR_SYNTH.osm", lanes, local_tags=True)
+    return rec
+
+
+@pytest.mark.parametrize("old, new, needles", [
+    ("k='local_x' v='995.0000'", "k='local_x' v='1e300'", ["node 1", "local_x 1e+300"]),
+    ("k='local_x' v='995.0000'", "k='local_x' v='nan'", ["node 1", "local_x nan"]),
+    ("k='local_x' v='995.0000'", "k='local_x' v='900000'", ["lane(s) [1]", "2000 m"]),
+    ("<nd ref='1'/>", "<nd ref='99999'/>", ["relation 1", "node 99999 not in the map"]),
+])
+def test_lanelet2_map_with_an_absurd_or_dangling_node_is_refused(cli, tmp_path, old, new,
+                                                                 needles):
+    rec = write_interaction_with_map(tmp_path)
+    osm = rec / "DR_SYNTH.osm"
+    text = osm.read_text()
+    assert old in text
+    osm.write_text(text.replace(old, new, 1))
+    run = cli("info", rec)
+    assert_refused(run, tmp_path, "DR_SYNTH.osm", *needles)
+
+
+def test_lanelet2_map_control_reads(cli, tmp_path):
+    run = cli("info", write_interaction_with_map(tmp_path))
+    assert run.code == 0, run.output[-3000:]
+    assert "4 polygons" in run.stdout

@@ -42,7 +42,7 @@ from citysim_twin.geo import Georeference, wrap_angle
 from citysim_twin.io.cache import file_fingerprint
 from citysim_twin.io.datasets import FORMATS, DatasetRecording, detect_format, read_dataset
 from citysim_twin.io.datasets import RECORDING_HELP as RECORDING_HELP  # for the CLI options
-from citysim_twin.io.datasets.checks import undetected_reason
+from citysim_twin.io.datasets.checks import MAX_REACH_M, undetected_reason
 from citysim_twin.io.datasets.lanelet2 import Lanelet, corridors, lanelets_osm, read_lanelet2
 from citysim_twin.io.lanes import lane_id_at
 from citysim_twin.network.build import build_site
@@ -296,6 +296,26 @@ def retime(tracks: pd.DataFrame, fps: float, new_fps: float) -> pd.DataFrame:
     return out
 
 
+def check_lanes_near_tracks(rec: DatasetRecording, polys: list[np.ndarray], refs: list) -> None:
+    """Refuse lane polygons reaching farther than :data:`~citysim_twin.io.datasets.checks.
+    MAX_REACH_M` from the tracks' median position (a map of another place, a broken node or
+    lane marking): they would size the site's pseudo pixel frame."""
+    if not polys or rec.tracks.empty:
+        return
+    cx = float(np.median(rec.tracks["x"].to_numpy()))
+    cy = float(np.median(rec.tracks["y"].to_numpy()))
+    far = [i for i, p in enumerate(polys)
+           if not np.all((np.abs(p[:, 0] - cx) <= MAX_REACH_M) & (np.abs(p[:, 1] - cy) <= MAX_REACH_M))]
+    if far:
+        where = display_path(rec.map_file) if rec.map_file is not None else (
+            display_path(rec.files[-1]) if rec.files else rec.name)
+        lanes = ", ".join(str(refs[i]) if i < len(refs) else str(i) for i in far[:5])
+        raise UserInputError(
+            f"{where}: lane(s) {lanes} (lanelet ids or lane-marking strips) reach more than "
+            f"{MAX_REACH_M:g} m from the recording's median position ({cx:.1f}, {cy:.1f}) m: a "
+            "map of another place, or a broken node/marking")
+
+
 def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) -> dict:
     """Write a dataset site (scenario, lanes, canonical Parquet, dataset.json) into ``folder``;
     a recording whose frame rate SUMO cannot step (:func:`sumo_rate`) is resampled first."""
@@ -308,6 +328,7 @@ def write_site(folder: Path, rec: DatasetRecording, name: str, *, source: Path) 
         rec.problems.append(f"tracks resampled from {rec.fps:.6g} Hz to {fps:g} Hz (SUMO steps "
                             "whole milliseconds)")
     polys, lanes_source, lane_refs, lanelets = lane_polygons_local(rec)
+    check_lanes_near_tracks(rec, polys, lane_refs)
     xs = [tracks["x"].to_numpy()] + [p[:, 0] for p in polys]
     ys = [tracks["y"].to_numpy()] + [p[:, 1] for p in polys]
     x_all, y_all = np.concatenate(xs), np.concatenate(ys)

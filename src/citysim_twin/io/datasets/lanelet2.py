@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from citysim_twin.errors import DataValidationError, Problem, display_path
+from citysim_twin.io.datasets.checks import MAX_ABS_POSITION
 from citysim_twin.io.datasets.common import LocalGeoref
 
 VEHICLE_SUBTYPES = ("road", "highway", "play_street", "emergency_lane", "bus_lane",
@@ -89,6 +90,7 @@ def read_lanelet2(path: str | Path, projection: LocalGeoref | None, *,
                 el.clear()
     except (ET.ParseError, ValueError) as exc:
         raise DataValidationError([Problem(source, f"not a Lanelet2 OSM XML map: {exc}")]) from None
+    _check_nodes(source, nodes_ll, nodes_local)
     all_nodes = set(nodes_ll) | set(nodes_local)
     if nodes_local and set(nodes_local) >= all_nodes:
         coords = nodes_local
@@ -108,8 +110,11 @@ def read_lanelet2(path: str | Path, projection: LocalGeoref | None, *,
             wid = members.get(role)
             refs = ways.get(wid) if wid is not None else None
             if refs is None or any(r not in coords for r in refs) or len(refs) < 2:
+                dangling = [r for r in refs or [] if r not in coords][:3]
                 problems.append(Problem(source, f"lanelet relation {rid}: its {role} way "
-                                        f"{wid} is missing or has missing nodes"))
+                                        f"{wid} is missing or has missing nodes"
+                                        + (f" (node {', '.join(map(str, dangling))} not in "
+                                           "the map)" if dangling else "")))
                 break
             bounds.append(np.array([coords[r] for r in refs], np.float64))
         if len(bounds) != 2:
@@ -123,6 +128,25 @@ def read_lanelet2(path: str | Path, projection: LocalGeoref | None, *,
         raise DataValidationError([Problem(source, "no lanelet (relation type=lanelet with "
                                            "left and right ways) of a vehicle subtype in the map")])
     return out
+
+
+def _check_nodes(source: str, nodes_ll: dict[int, tuple[float, float]],
+                 nodes_local: dict[int, tuple[float, float]]) -> None:
+    """Refuse nodes whose lat/lon is off the Earth or whose ``local_x``/``local_y`` [m] is not
+    finite or beyond :data:`~.checks.MAX_ABS_POSITION` (an absurd node would size the site's
+    frame), naming the first few."""
+    problems = []
+    for nid, (lon, lat) in nodes_ll.items():
+        if not (abs(lat) <= 90.0 and abs(lon) <= 180.0):
+            problems.append(Problem(source, f"node {nid}: lat {lat:.6g}, lon {lon:.6g} are not "
+                                    "on the Earth", column="lat/lon"))
+    for nid, (x, y) in nodes_local.items():
+        if not (abs(x) <= MAX_ABS_POSITION and abs(y) <= MAX_ABS_POSITION):
+            problems.append(Problem(source, f"node {nid}: local_x {x:.6g}, local_y {y:.6g} [m] "
+                                    f"are not finite positions within {MAX_ABS_POSITION:g} m",
+                                    column="local_x/local_y"))
+    if problems:
+        raise DataValidationError(problems[:5])
 
 
 def signed_distance(line: np.ndarray, p: np.ndarray) -> float:
