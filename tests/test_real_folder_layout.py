@@ -109,7 +109,7 @@ def test_a_few_wrong_laneids_are_kept_as_written(tmp_path):
 
 def test_hong_kong_files_without_feet_speed_and_heading(tmp_path):
     published = load_scenario("freeway_b").georef.px_per_m
-    folder = write_real_folder(tmp_path, "freeway_b", hong_kong=True, segments=2, seed=6,
+    folder = write_real_folder(tmp_path, "freeway_b", hong_kong=True, segments=2, seed=6, seconds=4,
                                px_per_m=published)
     header = folder.trajectory_files[0].read_text().splitlines()[0].split(",")
     assert not any(c.endswith("ft") for c in header) and "speed" not in header
@@ -123,6 +123,17 @@ def test_hong_kong_files_without_feet_speed_and_heading(tmp_path):
         assert np.median(err) < 0.3 and got["speed"].between(0, 60).all()
     assert report.ft_per_px is None  # nothing fitted: the published scale is used
     assert any("speed from the box centres" in p.message for p in report.problems)
+
+
+def test_replay_of_hong_kong_files(tmp_path, capsys):
+    folder = write_real_folder(tmp_path, "freeway_b", hong_kong=True, segments=1, seed=7,
+                               px_per_m=load_scenario("freeway_b").georef.px_per_m)
+    code, _ = _run(capsys, "replay", "freeway_b", "--data", str(folder.root), "--mode", "exact",
+                   "--out", str(tmp_path / "out"))
+    rep = json.loads((tmp_path / "out/freeway_b/replay_report.json").read_text())
+    assert rep["vehicles_lost"] == 0 and rep["teleports"] == 0
+    assert rep["matching"]["vehicles"] == folder.truth[0]["car_id"].nunique()
+    assert rep["lane_agreement"] > 0.98 and rep["position_error_p99_m"] < 0.05
 
 
 def test_one_segment_under_two_release_names_is_refused(tmp_path, release, older):
@@ -151,7 +162,9 @@ def test_commands_on_the_release_folder(release, tmp_path, capsys):
     assert rep["signals"]["source"] == "recording signal logs"
     assert [p["log"].split("/")[-1] for p in rep["signals"]["programmes"]] == [
         p.name for p in release.signal_files]
-    assert rep["matching"]["vehicles"] == sum(t["car_id"].nunique() for t in release.truth)
+    rows = pd.concat([t.assign(seg=i) for i, t in enumerate(release.truth)]).groupby(
+        ["seg", "car_id"]).size()
+    assert (rows >= 2).sum() <= rep["matching"]["vehicles"] <= len(rows)  # one-row vehicles
     code, _ = _run(capsys, "conflicts", "intersection_a", "--data", data, "--out", out)
     assert code == 0
     ev = pd.read_parquet(tmp_path / "out/intersection_a/conflict_events.parquet")

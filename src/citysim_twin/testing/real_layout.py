@@ -5,9 +5,10 @@ The vehicles are :func:`citysim_twin.testing.polygon_tracks.generate`'s kinemati
 site's real lane polygons (SYNTHETIC). Everything a reader meets in a real folder is written
 here by its own arithmetic:
 
-* ``<Site folder>/Trajectories/<Name>-01.csv`` … ``-NN.csv``, one file per segment, each file's
-  ``carId`` counting from 1 again (ids are unique within a file only) and ``frameNum`` restarting
-  at 0 (``frames="restart"``) or running on (``frames="continuous"``);
+* ``<Site folder>/Trajectories/<Name>-01.csv`` … ``-NN.csv``, one file per consecutive
+  segment of one run of vehicles (a vehicle crossing a boundary is in both files), each file's
+  ``carId`` counting from 1 again (ids are unique within a file only) and ``frameNum``
+  restarting at 0 (``frames="restart"``) or running on (``frames="continuous"``);
 * the older release's names (``University@Alafaya-01.csv``) with the aliases ``carID``,
   ``frameNUM``, ``laneNumber``; macOS ``._*`` forks, ``*_located.csv`` and ``metadata.csv``
   beside the trajectories;
@@ -228,9 +229,13 @@ def write_real_folder(
               "bearing_deg": float(geo.get("image_x_bearing_deg", 0.0)) + 1.5}
     aliases = {"carId": "carID", "frameNum": "frameNUM", "laneId": "laneNumber"}
     n_frames = int(round(seconds * fps))
-    for seg in range(segments):
-        tracks = generate(scenario, minutes=seconds / 60.0, seed=seed + 100 * seg)
-        tracks = tracks[tracks["frame"] < n_frames]
+    every = generate(scenario, minutes=segments * seconds / 60.0, seed=seed)
+    for seg in range(segments):  # consecutive video segments: a vehicle may be in two files
+        tracks = every[(every["frame"] >= seg * n_frames)
+                       & (every["frame"] < (seg + 1) * n_frames)].copy()
+        tracks["frame"] -= seg * n_frames
+        ids = np.unique(tracks["car_id"].to_numpy())  # carId counts from 1 in every file
+        tracks["car_id"] = np.searchsorted(ids, tracks["car_id"].to_numpy()) + 1
         first = 0 if frames == "restart" else seg * n_frames
         cols = _table(scenario, tracks, ft_per_px=ft_per_px, first_frame=first, latlon=ll,
                       lane_ids=lane_ids, hong_kong=hong_kong)
