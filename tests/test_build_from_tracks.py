@@ -25,9 +25,12 @@ from citysim_twin import pipeline
 from citysim_twin.lane_inference.outputs import write_npy
 from citysim_twin.network import build_site
 from citysim_twin.network.netxml import read_net
+from citysim_twin.network.polygon_net import carriageway_groups
+from citysim_twin.network.strips import lane_strip
 from citysim_twin.network.track_net import (
     Movement,
     TrackNetwork,
+    junction_stubs,
     lane_directions,
     lane_pairs,
     observed_movements,
@@ -301,7 +304,69 @@ def test_lane_pairs_keep_the_busiest_and_never_cross():
              ("A", 1, "B", 0): mv(3), ("A", 2, "B", 0): mv(1), ("A", 0, "C", 0): mv(4)}
     kept = lane_pairs(pairs)
     # A2->B0 would cross A1->B1 (busier): dropped; A0->C0 another edge: kept
-    assert kept == [("A", 0, "B", 0), ("A", 0, "C", 0), ("A", 1, "B", 1)]
+    assert list(kept) == [("A", 0, "B", 0), ("A", 0, "C", 0), ("A", 1, "B", 1)]
+    assert all(built == observed for built, observed in kept.items())
+
+
+def test_lanes_turning_together_into_one_lane_are_spread_onto_free_lanes():
+    def mv(n):
+        return [Movement(0, 0, n, np.zeros((2, 2)))]
+
+    # dual left turn (A3, A4) seen entering B's leftmost lane first; B has 3 lanes
+    pairs = {("A", 3, "B", 2): mv(20), ("A", 4, "B", 2): mv(25), ("A", 0, "C", 0): mv(9),
+             ("A", 1, "C", 0): mv(7), ("D", 0, "E", 0): mv(5), ("D", 1, "E", 0): mv(4)}
+    kept = lane_pairs(pairs, {"B": 3, "C": 2, "E": 1})
+    assert list(kept) == [("A", 0, "C", 0), ("A", 1, "C", 1), ("A", 3, "B", 1),
+                          ("A", 4, "B", 2), ("D", 0, "E", 0), ("D", 1, "E", 0)]  # E: one lane
+    assert kept[("A", 3, "B", 1)] == ("A", 3, "B", 2) and kept[("A", 1, "C", 1)] == ("A", 1, "C", 0)
+    # three lanes into the rightmost of three: 0, 1, 2; lanes already apart stay
+    three = lane_pairs({("A", k, "B", 0): mv(5) for k in range(3)}, {"B": 3})
+    assert [k[3] for k in three] == [0, 1, 2]
+    apart = lane_pairs({("A", 0, "B", 0): mv(5), ("A", 1, "B", 2): mv(5)}, {"B": 3})
+    assert list(apart) == [("A", 0, "B", 0), ("A", 1, "B", 2)]
+
+
+def _band(centre: np.ndarray, width: float = LANE_W) -> np.ndarray:
+    """Outline [m] of a lane of ``width`` around a centre-line."""
+    t = np.gradient(centre, axis=0)
+    n = np.c_[-t[:, 1], t[:, 0]] / np.linalg.norm(t, axis=1)[:, None]
+    return np.vstack([centre + n * width / 2, (centre - n * width / 2)[::-1]])
+
+
+def _stub_case(mirror: float = 1.0, gap: float = 0.5, turn_deg: float = 35.0):
+    """A two-lane departure along +x from x = 20 (lanes at y = -1.75 and the outer one at
+    -5.25; y mirrored for left-hand traffic), the opposite approach beside it, and a 10 m stub
+    that curves into the departure's outer lane ending ``gap`` [m] before it, ``turn_deg`` off
+    its axis (a right turn's curved start of the departure, cut off by inference)."""
+    k = mirror
+    lanes = {0: np.c_[np.linspace(20, 80, 31), np.full(31, -1.75 * k)],
+             1: np.c_[np.linspace(20, 80, 31), np.full(31, -5.25 * k)],
+             2: np.c_[np.linspace(80, 20, 31), np.full(31, 1.75 * k)],
+             3: np.c_[np.linspace(80, 20, 31), np.full(31, 5.25 * k)]}
+    a = math.radians(turn_deg)
+    end = np.array([20.0 - gap, -5.25 * k])
+    lanes[4] = end - np.outer(np.linspace(10, 0, 6), [math.cos(a), k * math.sin(a)])
+    strips = [lane_strip(i, _band(c)) for i, c in lanes.items()]
+    directions = {i: (c[-1] - c[0]) / np.linalg.norm(c[-1] - c[0]) for i, c in lanes.items()}
+    return carriageway_groups(strips, directions)
+
+
+@pytest.mark.parametrize("mirror", [1.0, -1.0])
+def test_a_curved_departure_stub_is_a_piece_of_the_lane_it_runs_into(mirror):
+    """Right- and left-hand traffic alike: the stub joins the lane it runs into."""
+    groups = _stub_case(mirror)
+    assert len(groups) == 3  # the stub is a carriageway of its own by its axis
+    assert junction_stubs(groups) == {4: 1}
+
+
+def test_no_stub_across_a_junction_box_or_from_a_crossing_street():
+    assert junction_stubs(_stub_case(gap=8.0)) == {}  # beyond the join distance: a box
+    assert junction_stubs(_stub_case(turn_deg=80.0)) == {}  # a lane of the cross street
+    # two long carriageways end to end are never stubs of each other
+    a = lane_strip(0, _band(np.c_[np.linspace(0, 30, 16), np.zeros(16)]))
+    b = lane_strip(1, _band(np.c_[np.linspace(33, 60, 16), np.zeros(16)]))
+    groups = carriageway_groups([a, b], {0: np.array([1.0, 0.0]), 1: np.array([1.0, 0.0])})
+    assert len(groups) == 2 and junction_stubs(groups) == {}
 
 
 # ---- made-up weaving section ---------------------------------------------------------------

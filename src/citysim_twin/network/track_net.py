@@ -370,9 +370,10 @@ def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
         ia, ib = a.lane_of(m.entry), b.lane_of(m.exit)
         if ia is not None and ib is not None:
             pairs.setdefault((a.junction_edge, ia, b.junction_edge, ib), []).append(m)
-    for key in lane_pairs(pairs):
+    departures = {leg.junction_edge: leg.junction_lanes for leg in legs if not leg.approach}
+    for key, observed in lane_pairs(pairs, departures).items():
         net.connection(key[0], key[2], key[1], key[3])
-        ms = pairs[key]
+        ms = pairs[observed]
         busiest = max(ms, key=lambda m: m.count)
         plan.shapes[key] = (sum(m.count for m in ms), busiest.path)
         plan.connections += [m.describe() | {"from": f"{key[0]}_{key[1]}",
@@ -380,11 +381,58 @@ def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
     return plan
 
 
-def lane_pairs(pairs: dict[ShapeKey, list[Movement]]) -> list[ShapeKey]:
-    """The lane-to-lane connections to build from the observed lane pairs: per from-lane and
-    to-edge the busiest to-lane (a vehicle changing lanes inside the junction is not a lane of
-    its own), and no two connections of an edge pair crossing (of two, the busier stays), as
-    SUMO lays them; sorted."""
+STUB_MAX_M = 15.0
+"""A carriageway of lanes no longer than this [m] may be a stub of another's lane ..."""
+STUB_JOIN_M = 4.0
+"""... when each runs into (or on from) a lane of another carriageway: its end this close to
+that lane's start (or its start to that lane's end) [m] ..."""
+STUB_ANGLE_DEG = 60.0
+"""... within this angle of it [°] (the curved start of a departure, the curved end of an
+approach, cut from the lane by inference where the curve starts)."""
+
+
+def junction_stubs(groups: list[tuple[list[LaneStrip], np.ndarray]]) -> dict[int, int]:
+    """{stub strip: the lane it is a piece of}: the members of a carriageway whose lanes are all
+    at most :data:`STUB_MAX_M` long, when every member runs into (or on from) a lane of a
+    longer carriageway (:data:`STUB_JOIN_M`, :data:`STUB_ANGLE_DEG`): the nearest such lane.
+    A stub laid as a carriageway of its own would be a junction leg that leads nowhere."""
+    cos = math.cos(math.radians(STUB_ANGLE_DEG))
+    out: dict[int, int] = {}
+    for g, (members, _) in enumerate(groups):
+        if max(s.length for s in members) > STUB_MAX_M:
+            continue
+        found: dict[int, int] = {}
+        for s in members:
+            best, best_d = None, STUB_JOIN_M
+            for h, (others, _) in enumerate(groups):
+                if h == g or max(o.length for o in others) <= STUB_MAX_M:
+                    continue
+                for o in others:
+                    if float(s.axis @ o.axis) < cos:
+                        continue
+                    d = min(float(np.linalg.norm(o.centre[0] - s.centre[-1])),
+                            float(np.linalg.norm(s.centre[0] - o.centre[-1])))
+                    if d <= best_d:
+                        best, best_d = o.index, d
+            if best is not None:
+                found[s.index] = best
+        if len(found) == len(members):
+            out |= found
+    return out
+
+
+def lane_pairs(pairs: dict[ShapeKey, list[Movement]], to_lanes: dict[str, int] | None = None
+               ) -> dict[ShapeKey, ShapeKey]:
+    """The lane-to-lane connections to build from the observed lane pairs, each → the
+    observed pair it stands for: per from-lane and to-edge the busiest to-lane (a vehicle
+    changing lanes inside the junction is not a lane of its own), and no two connections of an
+    edge pair crossing (of two, the busier stays), as SUMO lays them; sorted.
+
+    With ``to_lanes`` (edge → lane count), from-lanes of one edge pair sharing a to-lane are
+    spread onto neighbouring to-lanes where the to-edge has them, in lane order (two lanes
+    turning together enter two lanes: vehicles seen entering one of them first had entered
+    where an inferred exit lane begins sooner, and a merge inside the junction would make
+    one of the two yield to the other)."""
     count = {k: sum(m.count for m in ms) for k, ms in pairs.items()}
     best: dict[tuple[str, int, str], ShapeKey] = {}
     for key in sorted(count, key=lambda k: (-count[k], k)):
@@ -395,7 +443,32 @@ def lane_pairs(pairs: dict[ShapeKey, list[Movement]]) -> list[ShapeKey]:
                        and (k[1] - key[1]) * (k[3] - key[3]) < 0 for k in kept)
         if not crossing:
             kept.append(key)
-    return sorted(kept)
+    built = _spread(kept, to_lanes) if to_lanes else {k: k for k in kept}
+    return dict(sorted(built.items()))
+
+
+def _spread(keys: list[ShapeKey], to_lanes: dict[str, int]) -> dict[ShapeKey, ShapeKey]:
+    """Connections of one edge pair onto distinct to-lanes where the to-edge has enough (lane
+    order kept; the to-lanes moved as little as possible: first up from the right, then back
+    down from the to-edge's leftmost lane)."""
+    groups: dict[tuple[str, str], list[ShapeKey]] = {}
+    for key in keys:
+        groups.setdefault((key[0], key[2]), []).append(key)
+    out: dict[ShapeKey, ShapeKey] = {}
+    for (_, to), group in sorted(groups.items()):
+        group.sort(key=lambda k: (k[1], k[3]))
+        n = to_lanes.get(to, 0)
+        lanes = [k[3] for k in group]
+        if n < len(group) or len(set(lanes)) == len(lanes):
+            out |= {k: k for k in group}
+            continue
+        for i in range(1, len(lanes)):
+            lanes[i] = max(lanes[i], lanes[i - 1] + 1)
+        lanes[-1] = min(lanes[-1], n - 1)
+        for i in range(len(lanes) - 2, -1, -1):
+            lanes[i] = min(lanes[i], lanes[i + 1] - 1)
+        out |= {(k[0], k[1], k[2], j): k for k, j in zip(group, lanes, strict=True)}
+    return out
 
 
 INTERSECTION_OPTIONS: tuple[str, ...] = (
@@ -541,6 +614,11 @@ class TrackNetwork:
         strips, alias = stitch_strips(strips_from_pixels(polygons, scenario.georef, indices),
                                       directions)
         groups = carriageway_groups(strips, directions)
+        stubs = junction_stubs(groups) if scenario.kind != "freeway" else {}
+        if stubs:  # a stub is a piece of the lane it runs into (or on from)
+            strips = [s for s in strips if s.index not in stubs]
+            alias = {p: stubs.get(lane, lane) for p, lane in alias.items()}
+            groups = carriageway_groups(strips, directions)
         group_of = {s.index: g for g, (members, _) in enumerate(groups) for s in members}
         lookup = np.full(len(polygons) + 1, -1, np.int64)  # polygon (−1: none) → its lane
         for polygon, lane in alias.items():
