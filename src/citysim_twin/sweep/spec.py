@@ -55,6 +55,10 @@ DEFAULT_AV_VTYPE: dict[str, str | float] = {
 }
 """The AV model of an ``av_share`` level without its own vType: SUMO's ACC, short headway."""
 MAX_RUNS = 100_000
+MAX_SEED = 2**31 - 1
+"""Largest seed: SUMO's ``--seed`` is a C int."""
+MAX_NAME = 64
+"""Longest level name [characters] (it labels report rows and plots)."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,12 @@ class SweepSpec:
                             for f, fac in self.factors.items()}}
 
 
+def _short(value: Any, limit: int = 120) -> str:
+    """``repr(value)`` cut to ``limit`` characters (a message must not echo a 10 MB value)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text)} characters)"
+
+
 def _jsonable(settings: dict) -> dict:
     return {k: (str(v) if isinstance(v, Path) else v) for k, v in settings.items()}
 
@@ -134,12 +144,12 @@ class _Checker:
     def number(self, key: str, value: Any, lo: float, hi: float = math.inf, *,
                lo_open: bool = False) -> float | None:
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            self.bad(key, f"must be a number, got {value!r}")
+            self.bad(key, f"must be a number, got {_short(value)}")
             return None
         v = float(value)
         if v < lo or (lo_open and v == lo) or v > hi:
             bound = f"{'>' if lo_open else '>='} {lo:g}" + (f" and <= {hi:g}" if hi < math.inf else "")
-            self.bad(key, f"must be {bound}, got {value!r}")
+            self.bad(key, f"must be {bound}, got {_short(value)}")
             return None
         return v
 
@@ -172,20 +182,22 @@ def load_spec(path: str | Path, *, movements: tuple[str, ...] = ()) -> SweepSpec
         duration = chk.number("sweep.duration_s", duration, 0.0, lo_open=True)
     step_frames = sweep.get("step_frames", 3)
     if isinstance(step_frames, bool) or not isinstance(step_frames, int) or step_frames < 1:
-        chk.bad("sweep.step_frames", f"must be an integer >= 1, got {step_frames!r}")
+        chk.bad("sweep.step_frames", f"must be an integer >= 1, got {_short(step_frames)}")
         step_frames = 3
     seeds = sweep.get("seeds", [42])
     if isinstance(seeds, int) and not isinstance(seeds, bool):
         seeds = [seeds]
     if (not isinstance(seeds, list) or not seeds
-            or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds)):
-        chk.bad("sweep.seeds", f"must be a list of integers >= 0, got {seeds!r}")
+            or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED
+                   for s in seeds)):
+        chk.bad("sweep.seeds", f"must be a list of integers 0 ... {MAX_SEED} (SUMO's --seed), "
+                f"got {_short(seeds)}")
         seeds = [42]
     elif len(set(seeds)) != len(seeds):
         chk.bad("sweep.seeds", f"has repeated seeds: {seeds}")
     design = sweep.get("design", "full_factorial")
     if design not in ("full_factorial", "list"):
-        chk.bad("sweep.design", f"must be 'full_factorial' or 'list', got {design!r}")
+        chk.bad("sweep.design", f"must be 'full_factorial' or 'list', got {_short(design)}")
     factors_raw = raw.get("factors", {})
     if not isinstance(factors_raw, dict):
         chk.bad("factors", "must be a table of factors")
@@ -237,7 +249,7 @@ def _factor(chk: _Checker, fname: str, raw: Any, base: Path, movements) -> Facto
         chk.bad(f"{key}.levels", f"level name {n!r} is used twice")
     baseline = raw.get("baseline", names[0] if names else "")
     if names and baseline not in names:
-        chk.bad(f"{key}.baseline", f"{baseline!r} is not one of the levels {names}")
+        chk.bad(f"{key}.baseline", f"{_short(baseline)} is not one of the levels {_short(names)}")
     return Factor(fname, tuple(levels), str(baseline))
 
 
@@ -247,14 +259,16 @@ def _level(chk: _Checker, fname: str, key: str, lv: dict, base: Path, movements)
             chk.bad(f"{key}.{k}", f"unknown key of a {fname} level (expected one of "
                     f"{', '.join(LEVEL_KEYS[fname])})")
     name = lv.get("name")
-    if not isinstance(name, str) or not name or not all(c.isalnum() or c in "._-+" for c in name):
-        chk.bad(f"{key}.name", f"every level needs a name of letters, digits, '._-+', got {name!r}")
+    if (not isinstance(name, str) or not name or len(name) > MAX_NAME
+            or not all(c.isalnum() or c in "._-+" for c in name)):
+        chk.bad(f"{key}.name", f"every level needs a name of 1 ... {MAX_NAME} letters, digits, "
+                f"'._-+', got {_short(name)}")
         return None
     s: dict[str, Any] = {}
     if fname == "signal":
         program = lv.get("program", "recorded")
         if program not in PROGRAMS:
-            chk.bad(f"{key}.program", f"must be one of {', '.join(PROGRAMS)}, got {program!r}")
+            chk.bad(f"{key}.program", f"must be one of {', '.join(PROGRAMS)}, got {_short(program)}")
         s["program"] = program
         if "cycle_scale" in lv:
             s["cycle_scale"] = chk.number(f"{key}.cycle_scale", lv["cycle_scale"], 0.0,
@@ -268,7 +282,7 @@ def _level(chk: _Checker, fname: str, key: str, lv: dict, base: Path, movements)
             scale = {ALL: scale}
         if not isinstance(scale, dict) or not scale:
             chk.bad(f"{key}.scale", f"must be a number or a table {{ALL|NB|EB|SB|WB = x}}, "
-                    f"got {scale!r}")
+                    f"got {_short(scale)}")
             scale = {}
         out = {}
         for k, v in scale.items():
@@ -284,18 +298,18 @@ def _level(chk: _Checker, fname: str, key: str, lv: dict, base: Path, movements)
     elif fname == "vtypes":
         source = lv.get("source", "defaults")
         if source not in VTYPE_SOURCES:
-            chk.bad(f"{key}.source", f"must be one of {', '.join(VTYPE_SOURCES)}, got {source!r}")
+            chk.bad(f"{key}.source", f"must be one of {', '.join(VTYPE_SOURCES)}, got {_short(source)}")
         s["source"] = source
         for k in ("file", "calibration_report"):
             if k in lv:
                 if not isinstance(lv[k], str) or not lv[k]:
-                    chk.bad(f"{key}.{k}", f"must be a file path, got {lv[k]!r}")
+                    chk.bad(f"{key}.{k}", f"must be a file path, got {_short(lv[k])}")
                 else:
                     s[k] = (base / lv[k]) if not Path(lv[k]).is_absolute() else Path(lv[k])
         if source == "bootstrap":
             draw = lv.get("draw", 0)
             if isinstance(draw, bool) or not isinstance(draw, int) or draw < 0:
-                chk.bad(f"{key}.draw", f"must be an integer >= 0, got {draw!r}")
+                chk.bad(f"{key}.draw", f"must be an integer >= 0, got {_short(draw)}")
             s["draw"] = draw
         elif "draw" in lv:
             chk.bad(f"{key}.draw", "only a 'bootstrap' level draws parameters")
@@ -303,11 +317,11 @@ def _level(chk: _Checker, fname: str, key: str, lv: dict, base: Path, movements)
         s["share"] = chk.number(f"{key}.share", lv.get("share", 0.0), 0.0, 1.0)
         vid = lv.get("vtype_id", "AV")
         if not isinstance(vid, str) or not vid.isidentifier():
-            chk.bad(f"{key}.vtype_id", f"must be a vType id (letters, digits, _), got {vid!r}")
+            chk.bad(f"{key}.vtype_id", f"must be a vType id (letters, digits, _), got {_short(vid)}")
         s["vtype_id"] = str(vid)
         if "vtype_file" in lv:
             if not isinstance(lv["vtype_file"], str):
-                chk.bad(f"{key}.vtype_file", f"must be a file path, got {lv['vtype_file']!r}")
+                chk.bad(f"{key}.vtype_file", f"must be a file path, got {_short(lv['vtype_file'])}")
             else:
                 p = Path(lv["vtype_file"])
                 s["vtype_file"] = p if p.is_absolute() else base / p
@@ -319,7 +333,7 @@ def _level(chk: _Checker, fname: str, key: str, lv: dict, base: Path, movements)
                                                   or isinstance(v, bool | dict | list)
                                                   for k, v in attrs.items()):
                 chk.bad(f"{key}.vtype", "must be a table of SUMO vType attributes "
-                        f"(name = number or string), got {attrs!r}")
+                        f"(name = number or string), got {_short(attrs)}")
                 attrs = {}
             s["vtype"] = dict(attrs)
     return Level(fname, name, s, key)
@@ -327,7 +341,7 @@ def _level(chk: _Checker, fname: str, key: str, lv: dict, base: Path, movements)
 
 def _per_movement(chk: _Checker, key: str, raw: Any, movements, clearance: bool) -> dict | None:
     if not isinstance(raw, dict) or not raw:
-        chk.bad(key, f"must be a table {{MOVEMENT = seconds}} (or ALL = seconds), got {raw!r}")
+        chk.bad(key, f"must be a table {{MOVEMENT = seconds}} (or ALL = seconds), got {_short(raw)}")
         return None
     out = {}
     for m, v in raw.items():
@@ -347,6 +361,12 @@ def _design(chk: _Checker, design: str, runs_raw: Any, factors: dict[str, Factor
     if design == "full_factorial":
         if runs_raw is not None:
             chk.bad("runs", "a [[runs]] list needs sweep.design = 'list'")
+        total = math.prod(len(factors[f].levels) for f in FACTORS) * len(seeds)
+        if total > MAX_RUNS:  # before the product is built: it could be billions of runs
+            chk.bad("factors", f"the full factorial design has {total} runs ("
+                    + " x ".join(f"{len(factors[f].levels)} {f}" for f in FACTORS)
+                    + f" levels x {len(seeds)} seeds), more than {MAX_RUNS}")
+            return []
         for picks in product(*(factors[f].levels for f in FACTORS)):
             combos.append(dict(zip(FACTORS, picks, strict=True)))
     else:
@@ -366,7 +386,8 @@ def _design(chk: _Checker, design: str, runs_raw: Any, factors: dict[str, Factor
                 want = r.get(fname, fac.baseline)
                 names = [lv.name for lv in fac.levels]
                 if want not in names:
-                    chk.bad(f"runs[{i}].{fname}", f"{want!r} is not a level of {fname} ({names})")
+                    chk.bad(f"runs[{i}].{fname}",
+                            f"{_short(want)} is not a level of {fname} ({_short(names)})")
                     continue
                 pick[fname] = fac.level(want)
             if len(pick) == len(FACTORS):
