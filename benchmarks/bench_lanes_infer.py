@@ -46,11 +46,13 @@ from citysim_twin.lane_inference import (
     assign_roles,
     evaluate,
     infer_lanes,
+    junction_areas,
     movements,
 )
 from citysim_twin.lane_inference.outputs import contours_px, lane_rings_m
 from citysim_twin.paths import cache_dir
 from citysim_twin.pipeline.lanes import _reference
+from citysim_twin.safety.lanes import lane_roles
 from citysim_twin.scenario import load_scenario
 from citysim_twin.synth.synthesize import synthesize
 from citysim_twin.testing.polygon_tracks import generate as polygon_tracks
@@ -182,6 +184,13 @@ def turn_agreement(result, scenario, rec) -> dict:
             "turn_agreement": sum(a == b for a, b in known) / len(known) if known else None}
 
 
+def evaluate_site(scenario, result, ref):
+    """:func:`evaluate` of ``result`` against the site's reference ``ref`` (rings, ids), the
+    polygons clipped by the junction areas (:func:`junction_areas`)."""
+    return evaluate(result.lanes, ref[0], ref[1],
+                    junctions_m=junction_areas(ref[0], lane_roles(scenario), result.junctions))
+
+
 def accuracy(sites: list[str], data: str | None) -> dict:
     out: dict = {}
     for site in sites:
@@ -201,7 +210,7 @@ def accuracy(sites: list[str], data: str | None) -> dict:
             ref = _reference(scenario, result, rec.georef)
             fig = {"lanes_inferred": len(result.lanes), "seconds": seconds}
             if ref is not None:
-                fig |= evaluate(result.lanes, ref[0], ref[1]).figures()
+                fig |= evaluate_site(scenario, result, ref).figures()
             fig |= turn_agreement(result, scenario, rec)
             entry[name] = fig
         out[site] = entry
@@ -230,7 +239,7 @@ def accuracy_polygons(sites: list[str], minutes: float = 10.0, seed: int = 1) ->
                 fig = {"lanes_inferred": len(result.lanes), "seconds": time.perf_counter() - t0}
                 ref = _reference(scenario, result, scenario.georef)
                 if ref is not None:
-                    ev = evaluate(result.lanes, ref[0], ref[1])
+                    ev = evaluate_site(scenario, result, ref)
                     fig |= ev.figures()
                     fig["width_error_by_polygon_m"] = {
                         str(k): round(v, 3) for k, v in sorted(ev.width_errors.items())}

@@ -13,6 +13,13 @@ from citysim_twin.geo import Georeference
 from citysim_twin.io.lanes import lane_id_at, load_lane_polygons
 from citysim_twin.lane_inference import LaneSettings, assign_roles, infer_lanes, movements
 from citysim_twin.lane_inference.evaluate import evaluate
+from citysim_twin.lane_inference.geometry import (
+    arc_length,
+    mean_heading,
+    offset_polygon,
+    resample,
+)
+from citysim_twin.lane_inference.infer import InferredLane
 from citysim_twin.lane_inference.outputs import contours_px, lane_rings_m, write_npy
 from citysim_twin.tracks import conform
 
@@ -256,3 +263,110 @@ def test_freeway_roles_mainline_and_ramp():
         if lane.role == "mainline":
             assert lane.length_m > 250
             assert abs(lane.width_m - 3.6) < 0.3
+
+
+def _lane(xy: np.ndarray, width: float = 3.5) -> InferredLane:
+    xy = resample(np.asarray(xy, float), 1.0)
+    return InferredLane(xy, width, mean_heading(xy), float(arc_length(xy)[-1]))
+
+
+def test_evaluation_extent_and_junction_pieces():
+    """Hand-made reference: two 3.5 m lanes 100 m long, 20 m apart (a wide median), and a
+    junction square across both in the middle. A lane running on 60 m past the drawn end is
+    judged on its drawn part; a lane far outside every polygon is beyond the extent; a lane in
+    the median (inside the drawn extent, in no polygon) is a lane without polygon; a polygon
+    crossing the junction needs a lane on each side of it."""
+    a = np.array([[0.0, -1.75], [100.0, -1.75], [100.0, 1.75], [0.0, 1.75]])
+    b = a + [0.0, 20.0]
+    junction = np.array([[45.0, -5.0], [55.0, -5.0], [55.0, 25.0], [45.0, 25.0]])
+    rings = [a, b, junction]
+    on_a = _lane([[1.0, 0.1], [160.0, 0.1]])  # on past a's end (traffic the file does not draw)
+    far = _lane([[300.0, 200.0], [400.0, 200.0]])
+    median = _lane([[5.0, 10.0], [95.0, 10.0]])
+    b_west = _lane([[1.0, 20.0], [44.0, 20.0]])
+    b_east = _lane([[56.0, 20.0], [99.0, 20.0]])
+    ev = evaluate([on_a, far, median, b_west, b_east], rings, [0, 1], junctions_m=[junction])
+    fig = ev.figures()
+    assert fig["inferred_beyond_extent"] == [1]
+    assert fig["inferred_without_polygon"] == [2]
+    assert fig["lanes_matched_fraction"] == 1.0 and fig["junction_clipped_polygons"] == [0, 1]
+    assert [p["lane"] for p in ev.per_polygon[1]["pieces"]] == [3, 4]
+    # without its east piece, b is not matched (the west piece alone is not the polygon)
+    ev = evaluate([on_a, far, median, b_west], rings, [0, 1], junctions_m=[junction])
+    assert ev.figures()["unmatched_polygons"] == [1]
+    # and without junction areas neither piece covers half of b
+    assert 1 not in evaluate([on_a, b_west, b_east], rings, [0, 1]).matched
+
+
+def _drive(path: np.ndarray, rng: np.random.Generator, vid: int, noise: float,
+           start: float = 0.0) -> pd.DataFrame:
+    """One vehicle along ``path`` from ``start`` (share of its length: appears mid-frame)."""
+    path = resample(path, 1.0)
+    path = path[int(start * (len(path) - 1)):]
+    return _vehicle(path, rng.uniform(18, 26), vid, rng, noise, rng.uniform(0, 240))
+
+
+def test_left_hand_expressway_merging_ramp_noise_and_dropped_rows():
+    """Left-hand traffic (a place not ours: 4 km from the origin, heading 205°): three 3.6 m
+    lanes travel along +u on the LEFT of the median, two 3.4 m lanes back on the right; a
+    curved on-ramp (R = 300 m, longer than the road: its vehicles make the first strip) joins from the outside (left) into an auxiliary lane whose
+    vehicles change into the outer lane over 40 m; parked cars, vehicles appearing mid-frame,
+    σ 0.3 m noise and 1 % of rows dropped. Every drawn lane is matched by one inferred lane
+    (no pieces), no lane without a polygon, offsets and widths on target."""
+    rng = np.random.default_rng(11)
+    origin = np.array([-3650.0, 1720.0])
+    h = np.radians(205.0)
+    u = np.array([np.cos(h), np.sin(h)])
+    left = np.array([-u[1], u[0]])
+
+    def pt(s, d):
+        return origin + np.outer(np.atleast_1d(s), u) + np.outer(np.atleast_1d(d), left)
+
+    s = np.linspace(0.0, 320.0, 321)
+    lanes, widths = [], []
+    for k in range(3):  # +u on the left of the median (left-hand traffic)
+        lanes.append(pt(s, 1.5 + (k + 0.5) * 3.6))
+        widths.append(3.6)
+    for k in range(2):  # -u on the right
+        lanes.append(pt(s[::-1], -(1.5 + (k + 0.5) * 3.4)))
+        widths.append(3.4)
+    d_aux = 1.5 + 3.5 * 3.6
+    aux_s = np.linspace(120.0, 230.0, 111)
+    aux = pt(aux_s, d_aux)
+    # ramp: an arc of R = 300 m ending tangent to the auxiliary lane at s = 120 (from the left)
+    ang = np.linspace(np.radians(35.0), 0.0, 90)
+    ramp = pt(120.0 - 300.0 * np.sin(ang), d_aux + 300.0 * (1.0 - np.cos(ang)))
+    parts, vid = [], 1
+    for k, path in enumerate(lanes):
+        for _ in range(40 if k != 2 else 12):  # lane 2 (the inner +u lane): sparse
+            start = rng.uniform(0.0, 0.5) if rng.random() < 0.1 else 0.0
+            parts.append(_drive(path, rng, vid, 0.3, start))
+            vid += 1
+    outer = lanes[2]
+    for _ in range(30):  # ramp -> auxiliary lane -> outer lane (a lane change over 40 m)
+        at = rng.uniform(150.0, 185.0)
+        on_aux = aux[aux_s <= at]
+        rest = outer[s >= at + 40.0]
+        parts.append(_drive(np.vstack([ramp, on_aux, rest]), rng, vid, 0.3))
+        vid += 1
+    for _ in range(3):  # parked on the right shoulder
+        spot = pt(rng.uniform(40, 280), -9.5)[0]
+        df = _vehicle(np.vstack([spot, spot + u * 0.01]), 0.001, vid, rng, 0.3)
+        parts.append(pd.concat([df] * 60).iloc[:600])
+        vid += 1
+    tracks = _table(parts)
+    tracks = tracks[rng.random(len(tracks)) >= 0.01].reset_index(drop=True)
+    tracks.attrs["fps"] = FPS
+    result = infer_lanes(tracks, source="left-hand fixture")
+    rings = [offset_polygon(c, w) for c, w in zip(lanes, widths, strict=True)]
+    rings += [offset_polygon(aux, 3.6), offset_polygon(resample(ramp, 1.0), 3.6)]
+    ev = evaluate(result.lanes, rings, list(range(len(rings))))
+    fig = ev.figures()
+    described = [lane.describe(i) for i, lane in enumerate(result.lanes)]
+    assert fig["lanes_matched_fraction"] == 1.0, (fig, described)
+    assert fig["lanes_without_polygon"] == 0, (fig, described)
+    assert fig["offset_mean_m"] <= 0.3 and fig["offset_p95_m"] <= 0.75
+    assert fig["width_error_mean_m"] <= 0.3
+    for k in range(5):  # the through lanes in one piece each
+        assert ev.per_polygon[k]["coverage"] >= 0.9, (k, ev.per_polygon[k], described)
+    assert len(result.lanes) <= len(rings) + 1, described

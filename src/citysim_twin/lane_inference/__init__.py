@@ -13,7 +13,9 @@ API (site frame metres, radians; see each module)::
     assign_roles(result.lanes, "freeway")   # or "intersection": mainline/auxiliary/ramp, ...
     result.polygons_px = contours_px(lane_rings_m(result, with_junctions), georef, frame)
     moves = movements(result.samples, labels, result.lanes)   # entry → exit lane pairs
-    figures = evaluate(result.lanes, reference_polygons_m, reference_ids).figures()
+    junctions = junction_areas(reference_polygons_m, lane_roles(scenario), result.junctions)
+    figures = evaluate(result.lanes, reference_polygons_m, reference_ids,
+                       junctions_m=junctions).figures()   # polygons clipped by junction areas
 
 The job that writes the CitySim-layout lane file, GeoJSON, figure, movement counts and report,
 and ``site_with_lanes`` (a scenario with lanes, inferred when it has no lane file), are in
@@ -24,7 +26,7 @@ Modules: :mod:`~.infer` (the method, in its docstring), :mod:`~.junctions`, :mod
 :mod:`~.geometry`.
 """
 
-from citysim_twin.lane_inference.evaluate import Evaluation, evaluate
+from citysim_twin.lane_inference.evaluate import Evaluation, evaluate, junction_areas
 from citysim_twin.lane_inference.infer import (
     InferredLane,
     InferredLanes,
@@ -38,6 +40,6 @@ from citysim_twin.lane_inference.roles import assign_roles, lanes_section
 
 __all__ = [
     "Evaluation", "InferredLane", "InferredLanes", "JunctionMask", "LaneSettings", "Movement",
-    "assign_roles", "evaluate", "infer_lanes", "junction_mask", "lane_polygon", "lanes_section",
-    "movements",
+    "assign_roles", "evaluate", "infer_lanes", "junction_areas", "junction_mask", "lane_polygon",
+    "lanes_section", "movements",
 ]

@@ -573,8 +573,10 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 def _continuation(a: InferredLane, b: InferredLane, settings: LaneSettings) -> np.ndarray | None:
     """The joined centre-line when ``b`` continues ``a``: ``b`` starts near ``a``'s end (up to
-    three stations after it, or overlapping its last ``3 * station_m``), within 1.5 m sideways,
-    travelling the same way, and reaches beyond it; None otherwise."""
+    three stations after it, within 1.5 m sideways) or overlaps its tail (starting within
+    1.5 m of it, ``a``'s end within 1.5 m of ``b``; an overlap longer than three stations also
+    within 1.5 m along 80 % of it), travelling the same way, and reaches beyond it; None
+    otherwise."""
     ca, cb = a.centreline_m, b.centreline_m
     if len(ca) < 2 or len(cb) < 2:
         return None
@@ -586,18 +588,23 @@ def _continuation(a: InferredLane, b: InferredLane, settings: LaneSettings) -> n
     reach = 3 * settings.station_m
     gap = cb[0] - end
     along = float(gap @ ta)
-    if along < -reach or along > reach or float((cb[-1] - end) @ ta) <= 0:
+    if along > reach or float((cb[-1] - end) @ ta) <= 0:
         return None
     if along >= 0:
         lateral = abs(float(gap @ np.array([-ta[1], ta[0]])))
         if lateral > 1.5:
             return None
         return resample(np.vstack([ca, cb]), 1.0)
-    # overlap: b's start beside a's tail, a's end beside b's head
+    # overlap: b's start beside a's tail, a's end beside b's head, and b beside a all along
+    # the overlap (two strips share a stretch where one's reference bends away from the other)
     da, ia = cKDTree(ca).query(cb[0])
     db, _ = cKDTree(cb).query(end)
     if da > 1.5 or db > 1.5:
         return None
+    if along < -reach:
+        shared = cb[(cb - end) @ ta <= 0]
+        if np.mean(cKDTree(ca).query(shared)[0] <= 1.5) < 0.8:
+            return None
     keep_b = cb[(cb - ca[int(ia)]) @ ta > 0]
     joined = np.vstack([ca[:int(ia) + 1], keep_b])
     return resample(smooth(resample(joined, 1.0), 3.0), 1.0)
