@@ -8,8 +8,8 @@ per recording) is written in the format's layout by ``citysim_twin.testing.datas
 * ``reader`` — ``citysim_twin.io.datasets.read_dataset(path, fmt)``: parse of the used columns,
   units and frames, classes, the (track, frame) order and duplicate check, the canonical table;
 * ``pandas`` — ``pandas.read_csv`` of the same track file(s) (INTERACTION and SinD: vehicles
-  and pedestrians) with its defaults (all columns, no conversion at all): what a user's own
-  script starts with.
+  and pedestrians) with its defaults (all columns, no conversion at all; NGSIM's text files with
+  whitespace-separated, no header): what a user's own script starts with.
 
 Reported per format: best and median seconds of each side, the ratio ``pandas/reader`` (> 1:
 the reader is faster), and ``rows_per_s`` of the reader (rows / best and / median seconds).
@@ -18,7 +18,7 @@ Target (the issue's): reader ≥ 1,000,000 rows/s on the median run of every for
 ``pandas/reader`` (median of the per-round ratios) is reported beside it, not judged: pandas
 only parses (all columns, no units, frames, classes or checks). Prints one JSON object; exit 1
 when a target is missed. Usage: ``python benchmarks/bench_dataset_read.py [--rows N] [--repeat N]
-[--formats highd,ngsim,...] [--keep DIR]``.
+[--formats highd,ngsim,ngsim_txt,...] [--keep DIR]``.
 """
 
 from __future__ import annotations
@@ -33,6 +33,8 @@ from harness import Bench
 
 ROWS_PER_S = 1_000_000.0
 FORMATS = ("highd", "ind", "interaction", "sind", "ngsim")
+"""Benchmarked by default (format names); ``--formats ngsim_txt`` adds NGSIM's original
+headerless text files (parsed by pandas' whitespace parser: no multithreaded Arrow parse)."""
 
 
 def tile(truth, rows: int):
@@ -58,7 +60,7 @@ def generate(fmt: str, folder: Path, rows: int) -> tuple[Path, list[Path]]:
     """(path to give the reader, the track files pandas reads) of a ``rows``-row recording."""
     from citysim_twin.testing import dataset_factory as fx
 
-    if fmt in ("highd", "ngsim"):
+    if fmt in ("highd", "ngsim", "ngsim_txt"):
         base = fx.freeway_truth(duration_s=60.0, fps=25.0 if fmt == "highd" else 10.0,
                                 directions=(1, -1) if fmt == "highd" else (1,), seed=1)
     else:
@@ -77,6 +79,10 @@ def generate(fmt: str, folder: Path, rows: int) -> tuple[Path, list[Path]]:
     if fmt == "sind":
         fx.write_sind(folder, truth)
         return folder, [folder / "Veh_smoothed_tracks.csv", folder / "Ped_smoothed_tracks.csv"]
+    if fmt == "ngsim_txt":
+        path = folder / "US-101" / "trajectories-0750am-0805am.txt"
+        fx.write_ngsim(path, truth, duplicates=0, layout="txt")
+        return path, [path]
     path = folder / "us-101.csv"
     fx.write_ngsim(path, truth, duplicates=0)
     return path, [path]
@@ -103,10 +109,13 @@ def main() -> int:
             folder = root / fmt
             folder.mkdir(parents=True, exist_ok=True)
             path, track_files = generate(fmt, folder, args.rows)
-            rows = len(read_dataset(path, fmt).tracks)
-            times = bench.alternate({"reader": lambda p=path, f=fmt: read_dataset(p, f),
-                                     "pandas": lambda ps=track_files: [pd.read_csv(p)
-                                                                       for p in ps]},
+            reader = fmt.split("_")[0]
+            text = fmt.endswith("_txt")
+            rows = len(read_dataset(path, reader).tracks)
+            times = bench.alternate({"reader": lambda p=path, f=reader: read_dataset(p, f),
+                                     "pandas": lambda ps=track_files, w=text: [
+                                         pd.read_csv(p, sep=r"\s+", header=None) if w else
+                                         pd.read_csv(p) for p in ps]},
                                     repeats=args.repeat, warmup=1)
             res = bench.result(times)
             res["ratios"] = {f"{fmt}:{k}": v for k, v in res["ratios"].items()}
