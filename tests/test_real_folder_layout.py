@@ -17,6 +17,7 @@ from citysim_twin.errors import UserInputError
 from citysim_twin.io.citysim import find_recording, read_tracks
 from citysim_twin.io.lanes import lane_id_at, site_lane_polygons
 from citysim_twin.replay.signals import segment_signal_logs
+from citysim_twin.safety.comparison import compare_conflicts
 from citysim_twin.scenario import load_scenario
 from citysim_twin.testing.real_layout import write_real_folder
 
@@ -192,3 +193,22 @@ def test_signal_logs_named_after_the_release_match_older_trajectory_names(tmp_pa
         logs = segment_signal_logs(folder.root, site)
     assert logs[2] is None and logs[0] is not None
     assert "University@Alafaya-03.csv: none of the recording's 2 signal log(s)" in caplog.text
+
+
+def test_compare_crops_a_replay_that_runs_on_after_the_recording(release):
+    """Observed vs a simulation that is the observation plus a queue held 300 s after the
+    recording's end (a model replay draining): the same duration, the same rates."""
+    site = load_scenario("intersection_a")
+    observed, _ = read_tracks(release.root, site)
+    last = observed.sort_values("t").groupby("track_id").tail(1)
+    end = last.groupby("segment")["t"].transform("max")  # the segment's last observed time
+    tail = [observed]
+    for k in range(1, 301, 10):  # vehicles stopped where they were last seen, from the end
+        tail.append(last.assign(t=end + k, frame=(30 * (end + k)).round().astype("int32"),
+                                speed=0.0))
+    simulated = pd.concat(tail, ignore_index=True)
+    simulated.attrs.update(observed.attrs)
+    report = compare_conflicts(observed, simulated, site, n_boot=50).report
+    assert report["simulated"]["duration_s"] == pytest.approx(report["observed"]["duration_s"])
+    for row in report["counts"]:
+        assert row["simulated"]["count"] == row["observed"]["count"], row

@@ -437,10 +437,44 @@ def crop_events(events: pd.DataFrame, extent) -> pd.DataFrame:
     return events[(x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)]
 
 
+TimeWindows = dict[int, tuple[float, float]]
+"""Per segment: the first and last time [s] of the observed tracks."""
+
+
+def time_windows(tracks: pd.DataFrame) -> TimeWindows:
+    """Each segment's observed time span [s] (the camera's recording time)."""
+    if tracks.empty:
+        return {}
+    span = tracks.groupby("segment", sort=True)["t"].agg(["min", "max"])
+    return {int(k): (float(a), float(b)) for k, (a, b) in span.iterrows()}
+
+
+def crop_time(tracks: pd.DataFrame, windows: TimeWindows) -> pd.DataFrame:
+    """Rows within their segment's observed window: a model-driven replay runs on after the
+    recording's end until its vehicles leave (and may hold queues there), which would lengthen
+    the simulated side's duration and add events nobody observed. Segments without a window
+    are kept whole."""
+    if not windows or tracks.empty:
+        return tracks
+    seg = tracks["segment"].to_numpy()
+    t = tracks["t"].to_numpy()
+    keep = np.ones(len(tracks), bool)
+    for k, (lo, hi) in windows.items():
+        mine = seg == k
+        keep[mine] = (t[mine] >= lo - 1e-6) & (t[mine] <= hi + 1e-6)
+    if keep.all():
+        return tracks
+    out = tracks[keep]
+    out.attrs.update(tracks.attrs)
+    return out
+
+
 def _analysed_side(label: str, tables: list[pd.DataFrame], scenario, params,
-                   extent=None) -> tuple[Side, tuple]:
+                   extent=None, windows: TimeWindows | None = None) -> tuple[Side, tuple]:
     analyses = []
     for i, t in enumerate(tables):
+        if windows:
+            t = crop_time(t, windows)
         if extent is not None:
             t = crop_tracks(t, extent)
         analyses.append(analyse_conflicts(t, scenario, params,
@@ -456,11 +490,13 @@ def compare_conflicts(observed_tracks: pd.DataFrame, simulated_tracks, scenario,
 
     ``simulated_tracks``: one canonical table or a list of them (several seeds; their blocks
     are pooled for the CIs). Simulated tracks are cropped to the observed tracks' extent (the
-    camera's field of view) first. Writes the report files into ``out_dir`` when given.
+    camera's field of view) and, per segment, to their time span (:func:`crop_time`) first.
+    Writes the report files into ``out_dir`` when given.
     """
     sims = simulated_tracks if isinstance(simulated_tracks, (list, tuple)) else [simulated_tracks]
     obs, extent = _analysed_side(labels[0], [observed_tracks], scenario, params)
-    sim, _ = _analysed_side(labels[1], list(sims), scenario, params, extent)
+    sim, _ = _analysed_side(labels[1], list(sims), scenario, params, extent,
+                            time_windows(observed_tracks))
     return _finish(obs, sim, scenario, params, out_dir, n_boot, seed, extent)
 
 
@@ -474,14 +510,16 @@ def _finish(obs: Side, sim: Side, scenario, params, out_dir, n_boot, seed,
 
 
 def _side(source: str | Path, label: str, scenario, params: ConflictParams,
-          extent=None) -> tuple[Side, tuple | None]:
-    """A comparison side from a conflicts output folder or from tracks (cropped to ``extent``)."""
+          extent=None, windows: TimeWindows | None = None
+          ) -> tuple[Side, tuple | None, TimeWindows]:
+    """A comparison side from a conflicts output folder or from tracks (cropped to ``extent``
+    and the time ``windows``), and the time windows of its tracks (none for a folder)."""
     path = Path(source)
     if path.is_dir() and (path / EVENTS_PARQUET).is_file():
         side = Side.from_outputs(label, path)
         if extent is not None:
             side.events = crop_events(side.events, extent)
-        return side, side.extent
+        return side, side.extent, {}
     if not path.exists():
         raise UserInputError(f"{path}: not found (--compare expects track files, recording "
                              "folders or conflicts output folders)")
@@ -489,17 +527,19 @@ def _side(source: str | Path, label: str, scenario, params: ConflictParams,
         tracks, where = load_tracks(scenario, data=path)
     else:
         tracks, where = load_tracks(scenario, tracks=path)
-    return _analysed_side(label, [tracks], scenario, params, extent)
+    return (*_analysed_side(label, [tracks], scenario, params, extent, windows),
+            time_windows(tracks))
 
 
 def compare_sources(a: str | Path, b: str | Path, scenario, params: ConflictParams,
                     out_dir: str | Path, *, n_boot: int = 1000, seed: int = 0) -> ComparisonResult:
     """``conflicts --compare A B``: A observed, B simulated (files or folders, see module doc).
 
-    B is restricted to A's extent (its tracks, or for an output folder its events' locations).
+    B is restricted to A's extent (its tracks, or for an output folder its events' locations)
+    and, when A is tracks, to A's time span per segment.
     """
-    obs, extent = _side(a, f"A: {Path(a).name}", scenario, params)
-    sim, _ = _side(b, f"B: {Path(b).name}", scenario, params, extent)
+    obs, extent, windows = _side(a, f"A: {Path(a).name}", scenario, params)
+    sim, _, _ = _side(b, f"B: {Path(b).name}", scenario, params, extent, windows)
     return _finish(obs, sim, scenario, params, out_dir, n_boot, seed, extent)
 
 
