@@ -44,6 +44,7 @@ from citysim_twin.lane_inference import (
     assign_roles,
     evaluate,
     infer_lanes,
+    junction_areas,
     lanes_section,
     movements,
 )
@@ -254,7 +255,8 @@ def _infer_and_write(scenario: Scenario, recording: RecordingRead, out_dir: Path
     reference = _reference(scenario, inferred, georef)
     if reference is not None:
         rings_ref, ref_ids = reference
-        ev = evaluate(inferred.lanes, rings_ref, ref_ids)
+        ev = evaluate(inferred.lanes, rings_ref, ref_ids, junctions_m=junction_areas(
+            rings_ref, lane_roles(scenario), inferred.junctions))
         report["reference"] = {"lane_file": display_path(Path(str(scenario.lanes_path)))} | ev.figures()
         report |= {k: ev.figures()[k] for k in
                    ("lanes_matched_fraction", "offset_mean_m", "offset_p95_m",
