@@ -155,6 +155,27 @@ def test_interaction_vehicles_and_pedestrians_10hz(tmp_path, junction10):
     assert rec.map_file is not None and rec.map_file.suffix == ".osm"
 
 
+def test_interaction_release_root_scenarios_and_recordings(tmp_path, junction10):
+    """The release root (or recorded_trackfiles/) of one scenario reads it; of several, a
+    message names them; a scenario folder of several NNN reads the first and names the
+    others, --recording NNN picks one."""
+    fx.write_interaction(tmp_path, junction10)
+    truth = fx.write_interaction(tmp_path, junction10.head(2000), rid="003")
+    assert detect_format(tmp_path) == "interaction"
+    rec = read_dataset(tmp_path)
+    assert rec.meta["recording"] == "000"
+    assert any("2 recordings" in p and "--recording" in p for p in rec.problems)
+    ped = tmp_path / "recorded_trackfiles" / "DR_USA_Intersection_FX" / "pedestrian_tracks_003.csv"
+    assert pd.read_csv(ped).empty  # a header-only pedestrian file (no one walked) is read too
+    rec = read_dataset(tmp_path / "recorded_trackfiles", recording="3")
+    assert rec.name == "interaction_DR_USA_Intersection_FX_003" and not rec.problems
+    _joined(rec.tracks, truth)
+    fx.write_interaction(tmp_path, junction10.head(500), scenario="DR_CHN_Merging_ZS")
+    with pytest.raises(UserInputError, match="2 INTERACTION scenarios .DR_CHN_Merging_ZS, "
+                                             "DR_USA_Intersection_FX"):
+        read_dataset(tmp_path, "interaction")
+
+
 def test_interaction_prediction_case_files(tmp_path, junction10):
     """train/<SCENARIO>_train.csv: cases of 4 s with their own clocks and ids, pedestrians in
     the same file with psi_rad/length/width empty, rows in frame order; one case is read."""
@@ -192,6 +213,7 @@ def test_sind_yaw_timestamps_signals_and_map(tmp_path, junction10, city, lights,
     folder = (root / city if city else root) / "8_02_1"
     truth = fx.write_sind(folder, junction10, lights=lights)
     assert detect_format(folder) == "sind" and detect_format(root) == "sind"
+    assert detect_format(tmp_path) == "sind"  # the repository root above Data/
     rec = read_dataset(root)
     assert rec.fps == pytest.approx(fx.SIND_RAW_FPS / 3)
     m = _joined(rec.tracks, truth)

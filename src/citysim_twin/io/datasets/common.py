@@ -59,7 +59,7 @@ def canonical_class(names) -> pd.Categorical:
     uniq = list(dict.fromkeys(mapped))
     lookup = np.array([uniq.index(m) for m in mapped] + [-1], np.int64)
     codes = lookup[np.asarray(cat.codes, np.int64)]  # code -1 (missing) → the appended -1
-    return pd.Categorical.from_codes(codes, categories=uniq)
+    return pd.Categorical.from_codes(codes, categories=pd.Index(uniq, dtype=object))
 
 
 def ids_from_labels(labels: pd.Categorical, base: int, source: str, column: str) -> np.ndarray:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from citysim_twin.io.datasets.common import header_of
-from citysim_twin.io.datasets.interaction import is_case_file
+from citysim_twin.io.datasets.interaction import is_case_file, scenario_folders
 from citysim_twin.io.datasets.levelx import recordings_in, variant_of
 from citysim_twin.io.datasets.ngsim import is_text_export
 from citysim_twin.io.datasets.sind import recording_folders
@@ -54,8 +54,9 @@ def detect_format(path: str | Path) -> str | None:
     levelx = recordings_in(p) or recordings_in(p / "data")
     if levelx:
         return variant_of(levelx[0][1])
-    vehicle = sorted(p.glob("vehicle_tracks_*.csv"))
-    if vehicle:
+    vehicle = sorted(p.glob("vehicle_tracks_*.csv")) or [
+        next(q.glob("vehicle_tracks_*.csv")) for q in scenario_folders(p)[:1]]
+    if vehicle:  # a scenario folder, or the release root / recorded_trackfiles/ above them
         return _file_format(vehicle[0])
     csvs = [q for q in sorted(p.glob("*.csv")) if not q.name.startswith("._")]
     if len(csvs) == 1 or (csvs and all(is_case_file(q) for q in csvs)):

@@ -50,22 +50,40 @@ def interaction_projection() -> LocalGeoref:
                        source="Lanelet2 UTM projector, origin (0, 0)")
 
 
-def _pick(path: Path, recording: str | None) -> tuple[str, Path]:
+def scenario_folders(path: Path) -> list[Path]:
+    """The scenario folders (holding ``vehicle_tracks_NNN.csv``) of a release root or its
+    ``recorded_trackfiles/`` folder, sorted."""
+    found = {p.parent for p in [*path.glob("*/vehicle_tracks_*.csv"),
+                                *path.glob("recorded_trackfiles/*/vehicle_tracks_*.csv")]}
+    return sorted(p for p in found if not p.name.startswith("."))
+
+
+def _pick(path: Path, recording: str | None) -> tuple[str, Path, list[str]]:
+    """(NNN, vehicle file, the other NNN of the folder when none was asked)."""
     if path.is_file():
         m = VEHICLES.match(path.name)
         if not m:
             raise UserInputError(f"{display_path(path)}: not an INTERACTION vehicle_tracks_NNN.csv")
-        return m.group(1), path
+        return m.group(1), path, []
     found = sorted((VEHICLES.match(p.name).group(1), p)  # type: ignore[union-attr]
                    for p in path.glob("vehicle_tracks_*.csv") if VEHICLES.match(p.name))
     if not found:
+        scenarios = scenario_folders(path)
+        if len(scenarios) == 1:
+            return _pick(scenarios[0], recording)
+        if scenarios:
+            names = ", ".join(p.name for p in scenarios[:8])
+            raise UserInputError(f"{display_path(path)} holds {len(scenarios)} INTERACTION "
+                                 f"scenarios ({names}{', …' if len(scenarios) > 8 else ''}); "
+                                 "give one scenario folder (recorded_trackfiles/<SCENARIO>)")
         raise UserInputError(f"{display_path(path)}: no vehicle_tracks_NNN.csv here")
     if recording is not None:
         for rid, p in found:
-            if int(rid) == int(recording):
-                return rid, p
-        raise UserInputError(f"{display_path(path)}: no recording {recording}")
-    return found[0]
+            if rid.isdigit() and str(recording).isdigit() and int(rid) == int(recording):
+                return rid, p, []
+        raise UserInputError(f"{display_path(path)}: no recording {recording} (have "
+                             f"{', '.join(r for r, _ in found[:12])})")
+    return found[0][0], found[0][1], [r for r, _ in found[1:]]
 
 
 CASE_COLUMNS = {"case_id": "float64", "track_id": "string", "timestamp_ms": "float64",
@@ -94,7 +112,7 @@ def read_interaction(path: Path, *, recording: str | None = None) -> DatasetReco
     if cases:
         return read_case_file(cases[0], case=recording,
                               others=[display_path(p) for p in cases[1:]])
-    rid, vfile = _pick(path, recording)
+    rid, vfile, others = _pick(path, recording)
     v = read_columns(vfile, VEHICLE_COLUMNS, what="INTERACTION vehicle_tracks")
     checks.check_columns(display_path(vfile), v, positions=("x", "y"),
                          spans={"timestamp_ms": checks.MAX_RECORDING_S * 1000.0})
@@ -125,6 +143,10 @@ def read_interaction(path: Path, *, recording: str | None = None) -> DatasetReco
     rec.map_file = find_interaction_map(vfile.parent)
     rec.map_projection = interaction_projection()
     rec.meta = {"scenario": scenario_name, "recording": rid}
+    if others:
+        rec.problems.append(f"{display_path(vfile.parent)}: {len(others) + 1} recordings ({rid}, "
+                            f"{', '.join(others[:5])}{', …' if len(others) > 5 else ''}); read "
+                            f"{rid} (--recording NNN, or give vehicle_tracks_NNN.csv, for another)")
     return rec
 
 

@@ -47,10 +47,11 @@ PEDESTRIAN_COLUMNS = {"track_id": "string", "frame_id": "int64", "timestamp_ms":
 
 
 def recording_folders(folder: Path) -> list[Path]:
-    """The SinD recording folders (holding ``Veh_smoothed_tracks.csv``) at most two levels
-    below ``folder`` (``Data/<city>/<recording>/``), sorted."""
+    """The SinD recording folders (holding ``Veh_smoothed_tracks.csv``) at most three levels
+    below ``folder`` (``SinD/Data/<city>/<recording>/``), sorted."""
     found = sorted({p.parent for p in [*folder.glob(f"*/{VEH_FILE}"),
-                                       *folder.glob(f"*/*/{VEH_FILE}")]})
+                                       *folder.glob(f"*/*/{VEH_FILE}"),
+                                       *folder.glob(f"*/*/*/{VEH_FILE}")]})
     return [p for p in found if not p.name.startswith(".")]
 
 
