@@ -1,8 +1,10 @@
 """A network built on INFERRED lanes (a site copy without its lane file) replays its recording
 exactly: the issue-22 exact-replay targets (p99 <= 0.05 m, lanes >= 99.5 %, 0 lost, every vehicle
 routed) on Expressway A, whose ramps and auxiliary lanes must come out as lanes of their own
-(a lane ends where it leaves or joins the carriageway beside it). The recording is the site's
-10-minute SYNTHETIC sample (generated into the cache on first use)."""
+(a lane ends where it leaves or joins the carriageway beside it), and on Intersection A, whose
+inferred lanes end at staggered stop lines and exit lanes begin staggered (and whose model-driven
+travel times must be within 20 % of the OSM-based network's). The recordings are the sites'
+10-minute SYNTHETIC samples (generated into the cache on first use)."""
 
 from __future__ import annotations
 
@@ -51,3 +53,30 @@ def test_a_site_copy_without_its_lane_file_keeps_everything_else(tmp_path):
     assert "refine_lanes" not in copy.section("build")
     assert copy.georef.proj4 == original.georef.proj4
     assert Path(copy.section("build")["signal_log"]).is_file()  # relative paths resolved
+
+
+@pytest.mark.slow
+def test_intersection_a_on_inferred_lanes_meets_the_targets(tmp_path):
+    data = resolve_recording(load_scenario("intersection_a"))  # 10-min SYNTHETIC sample
+    site = str(without_lane_file("intersection_a", tmp_path))
+    out = tmp_path / "out"
+    r = pipeline.build(pipeline.BuildJob(site=site, out=out, data=data, from_tracks=True)).report
+    assert r["lanes_source"] == "inferred from tracks"
+    legs = r["from_tracks"]["legs"]
+    assert len(legs) == 8  # four approaches, four departures: no stub a leg of its own
+    moves = r["movement_connections"]
+    assert moves["made"] == moves["observed"] >= 30
+    exact = pipeline.replay(pipeline.ReplayJob(site=site, data=data, out=out,
+                                               mode="exact")).report
+    assert exact["position_error_p99_m"] <= 0.05
+    assert exact["lane_agreement"] >= 0.995
+    assert exact["vehicles_lost"] == 0 and exact["teleports"] == 0
+    assert exact["vehicles_unmatched"] <= 2
+    model = pipeline.replay(pipeline.ReplayJob(site=site, data=data, out=tmp_path / "model",
+                                               network=out / "intersection_a_inferred",
+                                               mode="model")).report
+    pipeline.build(pipeline.BuildJob(site="intersection_a", out=tmp_path / "osm"))
+    osm = pipeline.replay(pipeline.ReplayJob(site="intersection_a", data=data,
+                                             network=tmp_path / "osm" / "intersection_a",
+                                             out=tmp_path / "model_osm", mode="model")).report
+    assert model["travel_time_mae_s"] <= 1.2 * osm["travel_time_mae_s"]
