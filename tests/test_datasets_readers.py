@@ -174,6 +174,9 @@ def test_interaction_release_root_scenarios_and_recordings(tmp_path, junction10)
     with pytest.raises(UserInputError, match="2 INTERACTION scenarios .DR_CHN_Merging_ZS, "
                                              "DR_USA_Intersection_FX"):
         read_dataset(tmp_path, "interaction")
+    # the scenario's name tells the kind: merging and lane changing is a freeway site
+    assert rec.kind == "intersection"
+    assert read_dataset(tmp_path / "recorded_trackfiles" / "DR_CHN_Merging_ZS").kind == "freeway"
 
 
 def test_interaction_prediction_case_files(tmp_path, junction10):

@@ -50,6 +50,15 @@ def interaction_projection() -> LocalGeoref:
                        source="Lanelet2 UTM projector, origin (0, 0)")
 
 
+def scenario_kind(name: str) -> str:
+    """The site kind a scenario's name tells (``DR_USA_Roundabout_FT`` → roundabout,
+    ``DR_CHN_Merging_ZS`` → freeway: merging and lane changing, else intersection)."""
+    words = name.lower().split("_")
+    if "roundabout" in words:
+        return "roundabout"
+    return "freeway" if "merging" in words else "intersection"
+
+
 def scenario_folders(path: Path) -> list[Path]:
     """The scenario folders (holding ``vehicle_tracks_NNN.csv``) of a release root or its
     ``recorded_trackfiles/`` folder, sorted."""
@@ -139,7 +148,7 @@ def read_interaction(path: Path, *, recording: str | None = None) -> DatasetReco
                       source=display_path(vfile))
     scenario_name = vfile.parent.name
     rec = DatasetRecording("interaction", f"interaction_{scenario_name}_{rid}", tracks,
-                           1000.0 / FRAME_MS, files, len(frame), kind="intersection")
+                           1000.0 / FRAME_MS, files, len(frame), kind=scenario_kind(scenario_name))
     rec.map_file = find_interaction_map(vfile.parent)
     rec.map_projection = interaction_projection()
     rec.meta = {"scenario": scenario_name, "recording": rid}
@@ -228,7 +237,7 @@ def read_case_file(path: Path, *, case: str | None = None, others: list[str] | N
                       vclass=vclass, fps=1000.0 / FRAME_MS, source=source)
     scenario = CASE_SUFFIX.sub("", path.stem)
     rec = DatasetRecording("interaction", f"interaction_{scenario}_case{want:g}", tracks,
-                           1000.0 / FRAME_MS, [path], len(car), kind="intersection")
+                           1000.0 / FRAME_MS, [path], len(car), kind=scenario_kind(scenario))
     if len(ids) > 1:
         rec.problems.append(f"{source}: {len(ids)} cases (separate 4 s scenes); read case "
                             f"{want:g} (give the case as the recording to read another)")
