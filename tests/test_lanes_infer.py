@@ -19,7 +19,7 @@ from citysim_twin.lane_inference.geometry import (
     offset_polygon,
     resample,
 )
-from citysim_twin.lane_inference.infer import InferredLane
+from citysim_twin.lane_inference.infer import InferredLane, _drop_faint
 from citysim_twin.lane_inference.outputs import contours_px, lane_rings_m, write_npy
 from citysim_twin.tracks import conform
 
@@ -306,22 +306,28 @@ def _drive(path: np.ndarray, rng: np.random.Generator, vid: int, noise: float,
     return _vehicle(path, rng.uniform(18, 26), vid, rng, noise, rng.uniform(0, 240))
 
 
-def test_left_hand_expressway_merging_ramp_noise_and_dropped_rows():
-    """Left-hand traffic (a place not ours: 4 km from the origin, heading 205°): three 3.6 m
-    lanes travel along +u on the LEFT of the median, two 3.4 m lanes back on the right; a
-    curved on-ramp (R = 300 m, longer than the road: its vehicles make the first strip) joins from the outside (left) into an auxiliary lane whose
-    vehicles change into the outer lane over 40 m; parked cars, vehicles appearing mid-frame,
-    σ 0.3 m noise and 1 % of rows dropped. Every drawn lane is matched by one inferred lane
-    (no pieces), no lane without a polygon, offsets and widths on target."""
-    rng = np.random.default_rng(11)
-    origin = np.array([-3650.0, 1720.0])
-    h = np.radians(205.0)
+def _road_frame(origin: tuple[float, float], heading_deg: float):
+    """(unit axis, ``pt(s, d)``: points [m] at ``s`` along the axis and ``d`` to its left)."""
+    h = np.radians(heading_deg)
     u = np.array([np.cos(h), np.sin(h)])
     left = np.array([-u[1], u[0]])
 
     def pt(s, d):
-        return origin + np.outer(np.atleast_1d(s), u) + np.outer(np.atleast_1d(d), left)
+        return (np.asarray(origin) + np.outer(np.atleast_1d(s), u)
+                + np.outer(np.atleast_1d(d), left))
+    return u, pt
 
+
+def test_left_hand_expressway_merging_ramp_noise_and_dropped_rows():
+    """Left-hand traffic (a place not ours: 4 km from the origin, heading 205°): three 3.6 m
+    lanes travel along +u on the LEFT of the median, two 3.4 m lanes back on the right; a
+    curved on-ramp (R = 300 m, so long that its vehicles make the first strip, whose reference
+    bends through the carriageway) joins from the outside (left) into an auxiliary lane whose
+    vehicles change into the outer lane over 40 m; parked cars, vehicles appearing mid-frame,
+    σ 0.3 m noise and 1 % of rows dropped. Every drawn lane is matched by one inferred lane
+    (no pieces), no lane without a polygon, offsets and widths on target."""
+    rng = np.random.default_rng(11)
+    u, pt = _road_frame((-3650.0, 1720.0), 205.0)
     s = np.linspace(0.0, 320.0, 321)
     lanes, widths = [], []
     for k in range(3):  # +u on the left of the median (left-hand traffic)
@@ -370,3 +376,52 @@ def test_left_hand_expressway_merging_ramp_noise_and_dropped_rows():
     for k in range(5):  # the through lanes in one piece each
         assert ev.per_polygon[k]["coverage"] >= 0.9, (k, ev.per_polygon[k], described)
     assert len(result.lanes) <= len(rings) + 1, described
+
+
+def test_lane_changes_make_no_lane_a_faint_slip_road_stays():
+    """Two busy 3.6 m lanes (100 vehicles each, travelling 160° at an odd place): 8 vehicles
+    change from one to the other over 16 m at about the same place (a faint diagonal trace
+    between them, no lane); 6 vehicles leave the outer lane at 20° onto a slip road of their
+    own (faint, but a lane: it does not end on another lane)."""
+    rng = np.random.default_rng(4)
+    h = np.radians(160.0)
+    _, pt = _road_frame((920.0, -4410.0), 160.0)
+    s = np.linspace(0.0, 260.0, 261)
+    inner, outer = pt(s, 1.8), pt(s, -1.8)
+    parts, vid = [], 1
+    for path in (inner, outer):
+        for _ in range(100):
+            parts.append(_drive(path, rng, vid, 0.3))
+            vid += 1
+    for _ in range(8):
+        at = rng.uniform(98.0, 102.0)
+        parts.append(_drive(np.vstack([outer[s <= at], inner[s >= at + 16.0]]), rng, vid, 0.3))
+        vid += 1
+    a = np.radians(20.0)
+    slip = pt(150.0 + np.arange(0.0, 90.0) * np.cos(a), -1.8 - np.arange(0.0, 90.0) * np.sin(a))
+    for _ in range(6):
+        parts.append(_drive(np.vstack([outer[s < 150.0], slip]), rng, vid, 0.3))
+        vid += 1
+    result = infer_lanes(_table(parts), source="lane-change fixture")
+    described = [lane.describe(i) for i, lane in enumerate(result.lanes)]
+    off_axis = [lane for lane in result.lanes if np.cos(lane.heading_rad - h) < np.cos(np.radians(5))]
+    assert len(off_axis) == 1, described  # the slip road only, no trace between the two lanes
+    assert np.cos(off_axis[0].heading_rad - (h - a)) > np.cos(np.radians(5)), described
+    assert off_axis[0].length_m > 60.0, described
+
+
+def test_drop_faint_lane_change_trace_rule():
+    """``_drop_faint`` on hand-made lanes: a faint diagonal from one busy lane onto the other
+    (a lane-change trace, as a ramp's merging vehicles leave beside an auxiliary lane) goes; a
+    faint lane leaving a busy one and ending away from every lane, and a busy diagonal, stay."""
+    x = np.arange(0.0, 200.0, 1.0)
+    a = _lane(np.column_stack([x, np.zeros_like(x)]))
+    b = _lane(np.column_stack([x, np.full_like(x, 3.7)]))
+    trace = _lane([[80.0, 0.1], [95.0, 3.6]])
+    slip = _lane([[120.0, -0.1], [160.0, -14.0]])
+    busy = _lane([[30.0, 0.2], [45.0, 3.5]])
+    for lane, peak in ((a, 50.0), (b, 45.0), (trace, 1.3), (slip, 1.3), (busy, 30.0)):
+        lane.peak = peak
+    kept = _drop_faint([a, b, trace, slip, busy], LaneSettings())
+    assert [lane.peak for lane in kept] == [50.0, 45.0, 1.3, 30.0]
+    assert any(lane is slip for lane in kept) and not any(lane is trace for lane in kept)

@@ -26,8 +26,8 @@
    its neighbouring lanes' peaks (both sides averaged), its centre-line the smoothed peak offsets
    (a linear trend kept at the ends) carried back to the plane, and beyond its first and last
    station straight on in its own direction (not along the reference, which may bend away).
-5. **Clean-up.** Lane pieces of two strips that continue one another (end to start, or
-   overlapping by up to three stations, within 1.5 m sideways) are joined, lanes that
+5. **Clean-up.** Lane pieces of two strips that continue one another (end to start within
+   three stations, or overlapping while they run within 1.5 m of each other) are joined, lanes that
    duplicate another are dropped, lanes shorter than ``min_lane_length_m`` are dropped, and so
    are faint traces (a corner cut beside a busy lane, lane changes from one busy lane to
    another); lanes without a neighbour take the median width of those with one.
