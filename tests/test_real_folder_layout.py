@@ -212,3 +212,24 @@ def test_compare_crops_a_replay_that_runs_on_after_the_recording(release):
     assert report["simulated"]["duration_s"] == pytest.approx(report["observed"]["duration_s"])
     for row in report["counts"]:
         assert row["simulated"]["count"] == row["observed"]["count"], row
+
+
+def test_signal_logs_on_their_own_file_clock_follow_the_segment(tmp_path, capsys, caplog):
+    """frameNum runs on across the files while every signal log starts at frame 0: each log
+    is replayed from its segment's first frame (it was taken as 0, 6, 12 s earlier)."""
+    folder = write_real_folder(tmp_path, segments=3, seed=11, frames="continuous",
+                               empty_cells=0, swapped_rows=0)
+    for sig in folder.signal_files:
+        rows = [line.split(",") for line in sig.read_text().splitlines()]
+        first = int(rows[1][0])
+        sig.write_text("\n".join(",".join([str(int(r[0]) - first), *r[1:]]) if i else ",".join(r)
+                                 for i, r in enumerate(rows)) + "\n")
+    with caplog.at_level("WARNING"):
+        code, _ = _run(capsys, "replay", "intersection_a", "--data", str(folder.root),
+                       "--out", str(tmp_path / "out"))
+    assert code in (0, 1)
+    rep = json.loads((tmp_path / "out/intersection_a/replay_report.json").read_text())
+    programmes = rep["signals"]["programmes"]
+    assert [p["clock_shift_frames"] for p in programmes] == [0, 180, 360]
+    assert [p["start_s"] for p in programmes] == [0.0, 6.0, 12.0]
+    assert "no overlap" in caplog.text

@@ -132,7 +132,9 @@ def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
     with OutputSet(out_dir, "replay", last=["replay_report.json"], stale=stale) as outputs:
         work = outputs.path / ".work"  # signal programmes and SUMO's FCD while it runs
         work.mkdir()
-        signals, segment_tls = signal_programmes(recording.path, scenario, built, work)
+        bounds = tracks.groupby("segment")["frame"].agg(["min", "max"])
+        frames = {int(k): (float(a), float(b)) for k, (a, b) in bounds.iterrows()}
+        signals, segment_tls = signal_programmes(recording.path, scenario, built, work, frames)
         options = ReplayOptions(
             mode=job.mode,
             simulate_ids=simulate,
@@ -167,8 +169,10 @@ def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
 
 
 def signal_programmes(source: Path, scenario: Scenario, built: BuiltNetwork,
-                      folder: Path) -> tuple[dict, dict[int, Sequence[Path]]]:
-    """Per-segment tlLogic from the recording's own signal logs (else the network's programme):
+                      folder: Path, frames: dict[int, tuple[float, float]] | None = None
+                      ) -> tuple[dict, dict[int, Sequence[Path]]]:
+    """Per-segment tlLogic from the recording's own signal logs (else the network's programme),
+    each on its segment's clock (``frames``: a segment's first and last frame):
     (report entry, {segment: [additional file]})."""
     logs = segment_signal_logs(source, scenario) if built.tls_file else []
     segment_tls: dict[int, Sequence[Path]] = {}
@@ -177,8 +181,8 @@ def signal_programmes(source: Path, scenario: Scenario, built: BuiltNetwork,
         if log_path is None:
             continue
         out = folder / f".segment{seg}.tls.add.xml"
-        facts.append(write_tls_for_log(built.net_file, built.georef, scenario, log_path, out)
-                     | {"segment": seg})
+        facts.append(write_tls_for_log(built.net_file, built.georef, scenario, log_path, out,
+                                       (frames or {}).get(seg)) | {"segment": seg})
         segment_tls[seg] = [out]
     if segment_tls:
         return {"source": "recording signal logs", "programmes": facts}, segment_tls

@@ -143,7 +143,8 @@ def _table(scenario: Scenario, tracks: pd.DataFrame, *, ft_per_px: float, first_
 def _signal_rows(seconds: float, first_frame: int, fps: float, offset_s: float
                  ) -> list[list[object]]:
     """One row per change of any signal over ``seconds`` (the plan started ``offset_s`` before
-    the segment's first frame): startFrame, eventDuration [s], eight states."""
+    the segment's first frame; the first and last event cut at the segment's ends):
+    startFrame, eventDuration [s], eight states."""
     events: list[tuple[float, float, dict[str, str]]] = []
     t = -offset_s
     while t < seconds:
@@ -157,8 +158,8 @@ def _signal_rows(seconds: float, first_frame: int, fps: float, offset_s: float
         end = start + dur
         if end <= 0 or start >= seconds:
             continue
-        s = max(start, 0.0)
-        rows.append([first_frame + int(round(s * fps)), round(end - s, 3),
+        s, e = max(start, 0.0), min(end, seconds)  # the log covers the video, no more
+        rows.append([first_frame + int(round(s * fps)), round(e - s, 3),
                      *(states[m] for m in MOVEMENTS)])
     return rows
 
