@@ -399,3 +399,16 @@ def test_not_a_dataset(tmp_path):
         read_dataset(tmp_path)
     with pytest.raises(UserInputError, match="unknown dataset format"):
         read_dataset(tmp_path, "nope")
+
+
+def test_published_class_spellings():
+    """Class names as the releases spell them: highD's capitalised, levelX's truck_bus / van /
+    trailer (and tactics2d's levelX mapping's ``cycle``), INTERACTION's pedestrian/bicycle,
+    SinD's tricycle and its Format.md's ``pedestrain``."""
+    from citysim_twin.io.datasets.common import canonical_class
+
+    names = ["Car", "Truck", "truck_bus", "van", "trailer", "cycle", "pedestrian/bicycle",
+             "tricycle", "pedestrain", "motorcycle", "bus"]
+    assert list(canonical_class(names)) == ["car", "truck", "truck", "car", "truck", "bicycle",
+                                            "pedestrian", "motorcycle", "pedestrian",
+                                            "motorcycle", "bus"]

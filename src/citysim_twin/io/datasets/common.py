@@ -42,7 +42,7 @@ CLASS_ALIASES: dict[str, str] = {
     "bus": "bus",
     "motorcycle": "motorcycle", "motorbike": "motorcycle", "motorcyclist": "motorcycle",
     "tricycle": "motorcycle",
-    "bicycle": "bicycle", "bike": "bicycle", "cyclist": "bicycle",
+    "bicycle": "bicycle", "bike": "bicycle", "cyclist": "bicycle", "cycle": "bicycle",
     "pedestrian": "pedestrian", "ped": "pedestrian", "person": "pedestrian",
     "pedestrian/bicycle": "pedestrian", "pedestrain": "pedestrian",  # SinD's Format.md spelling
 }
