@@ -120,14 +120,15 @@ LEG = 70.0    # lane polygons run from the box edge this far out [m]
 CENTRE = np.array([100.0, -100.0])  # site metres of the frame centre (2000 px / 10, y up = -Y)
 
 
-def _crossroads(gaps: dict | None = None):
+def _crossroads(gaps: dict | None = None, legs=range(4)):
     """Polygons (px) and lane centre-lines of a 4-leg junction, two lanes each way, right-hand
     traffic; legs rotated by 0/90/180/270 degrees around the frame centre. Returns polygons,
     {(leg, "in"/"out", k): (start, end)} centre-line ends [m] (k = 0 rightmost). ``gaps``:
     {(leg, "in"/"out", k): (gap, length)} [m] polygons that begin ``gap`` away from the box and
-    are ``length`` long (default 0 and :data:`LEG`; the lanes themselves still reach the box)."""
+    are ``length`` long (default 0 and :data:`LEG`; the lanes themselves still reach the box);
+    ``legs``: those laid (of 0-3)."""
     polygons, lanes = [], {}
-    for leg in range(4):
+    for leg in legs:
         rot = leg * math.pi / 2
         r = np.array([[math.cos(rot), -math.sin(rot)], [math.sin(rot), math.cos(rot)]])
         # leg pointing to +x before rotation: "in" travels -x at y = +offset... right-hand:
@@ -161,6 +162,8 @@ def _crossroads_paths(lanes) -> tuple[list[np.ndarray], dict]:
                  "right": [((leg, 0), ((leg + 1) % 4, 0))]}
         for turn, pairs in moves.items():
             for (la, ka), (lb, kb) in pairs:
+                if (la, "in", ka) not in lanes or (lb, "out", kb) not in lanes:
+                    continue  # a leg not laid (a 3-leg junction)
                 a0, a1 = lanes[(la, "in", ka)]
                 b0, b1 = lanes[(lb, "out", kb)]
                 if turn == "through":
@@ -268,6 +271,30 @@ def test_staggered_stop_lines_and_exit_lanes_connect_every_movement_lane_to_lane
     through = [pairs for (frm, to), pairs in into.items()
                if "_in_" in frm and to == frm.split("_in_")[0] + "_out_0"]
     assert len(through) == 4 and all(p == {("0", "0"), ("1", "1")} for p in through)
+
+
+@pytest.mark.parametrize("lefthand", [False, True])
+def test_three_leg_junction_with_staggered_lanes_connects_every_movement(tmp_path, lefthand):
+    """A T junction (legs 0, 1, 3), stop lines and exit lanes staggered by up to 12 m; also
+    mirrored (y → −y: left-hand traffic, the lanes and turns mirrored with it)."""
+    gaps = {(0, "in", 0): (6.0, LEG - 6.0), (1, "out", 1): (12.0, LEG - 12.0),
+            (3, "in", 1): (9.0, LEG - 9.0), (3, "out", 0): (4.0, LEG - 4.0)}
+    polygons, lanes = _crossroads(gaps, legs=(0, 1, 3))
+    paths = _crossroads_paths(lanes)[0]
+    if lefthand:
+        polygons = [np.c_[p[:, 0], -2 * CENTRE[1] * SCALE - p[:, 1]] for p in polygons]
+        paths = [np.c_[p[:, 0], 2 * CENTRE[1] - p[:, 1]] for p in paths]
+    path = _scenario(tmp_path, "tee", "intersection", polygons, bearing=140.0)
+    network = TrackNetwork(_tracks(paths, seed=6), lanes_source="lane file")
+    built = build_site(network.scenario_for(load_scenario(path)), tmp_path / "out",
+                       tracks=network, driving_side="left" if lefthand else None)
+    r = built.report
+    assert len(r["from_tracks"]["legs"]) == 6
+    moves = r["movement_connections"]
+    # leg 0: left and right; legs 1 and 3: through on both lanes and the turn into leg 0
+    assert moves["observed"] == moves["made"] == moves["lane_pairs_made"] == 8
+    net = read_net(built.net_file)
+    assert sorted(len(net.edge_lanes(e)) for e in net.edge_nodes) == [2] * 6
 
 
 def test_lane_directions_are_the_mean_heading():
