@@ -23,7 +23,7 @@ with turns through the junctions and without them (through only). A check of the
 against real lane geometry with synthetic motion, not a real recording.
 
 ``python benchmarks/bench_lanes_infer.py [--site S] [--data DIR] [--repeats N] [--accuracy
-[--source sample|polygons]]``
+[--source sample|polygons [--seed N]]]``
 """
 
 from __future__ import annotations
@@ -262,11 +262,13 @@ def main() -> int:
     parser.add_argument("--accuracy", action="store_true")
     parser.add_argument("--source", choices=("sample", "polygons"), default="sample",
                         help="--accuracy on the sites' samples or on SYNTHETIC polygon tracks")
+    parser.add_argument("--seed", type=int, default=1,
+                        help="--source polygons: the generator's seed (default 1)")
     args = parser.parse_args()
     if args.accuracy and args.source == "polygons":
         sites = [args.site] if args.site else list(SITES)
         json.dump({"benchmark": "lanes_infer_accuracy_polygon_tracks",
-                   "sites": accuracy_polygons(sites)},
+                   "seed": args.seed, "sites": accuracy_polygons(sites, seed=args.seed)},
                   sys.stdout, indent=2, sort_keys=True, default=str)
         sys.stdout.write("\n")
         return 0
