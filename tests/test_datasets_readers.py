@@ -130,6 +130,21 @@ def test_levelx_release_root_several_recordings_and_unid(tmp_path, junction25):
         read_dataset(root / "data", recording="7")
 
 
+def test_levelx_empty_location_cells(tmp_path, junction25):
+    """Empty latLocation/lonLocation cells (missing values are written empty): the UTM origin
+    still georeferences the recording, in zone 32N, said so."""
+    folder = tmp_path / "inD-dataset-v1.0" / "data"
+    fx.write_levelx_xcenter(folder, junction25.head(2000), with_map=False)
+    meta = folder / "00_recordingMeta.csv"
+    df = pd.read_csv(meta)
+    df["latLocation"] = np.nan
+    df["lonLocation"] = np.nan
+    df.to_csv(meta, index=False)
+    rec = read_dataset(folder)
+    assert rec.georef is not None and rec.georef.crs == "EPSG:32632"
+    assert any("zone 32N assumed" in p for p in rec.problems)
+
+
 def test_highd_speed_limit_minus_one_is_none(tmp_path, freeway):
     fx.write_highd(tmp_path, freeway.head(500))  # speedLimit -1: no limit (highD format)
     assert read_dataset(tmp_path).meta["speedLimit"] is None

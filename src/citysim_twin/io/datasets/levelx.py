@@ -283,16 +283,26 @@ def _read_xcenter(tracks_file: Path, meta_file: Path, rec: dict, fps: float,
                       heading=heading, speed=speed, length=length, width=width, vclass=vclass,
                       fps=fps, source=display_path(tracks_file))
     georef = None
+    problems = []
     x0, y0 = _meta_value(rec, "xUtmOrigin"), _meta_value(rec, "yUtmOrigin")
     if x0 is not None and y0 is not None and math.isfinite(x0) and math.isfinite(y0):
-        lon = _meta_value(rec, "lonLocation", 6.0)
-        lat = _meta_value(rec, "latLocation", 50.0)
+        lon, lat = _meta_value(rec, "lonLocation"), _meta_value(rec, "latLocation")
+        if not (_finite(lon) and _finite(lat) and -180 <= lon <= 180 and -90 <= lat <= 90):
+            # an empty cell: the levelX recordings are all in Germany, UTM zone 32N
+            problems.append(f"recordingMeta latLocation/lonLocation {lat}/{lon} not a place; "
+                            "UTM zone 32N assumed")
+            lon, lat = 9.0, 50.0
         zone = int((float(lon) + 180.0) // 6.0) + 1
         epsg = (32600 if float(lat) >= 0 else 32700) + zone
         georef = LocalGeoref(f"EPSG:{epsg}", (float(x0), float(y0)),
                              source=f"recordingMeta xUtmOrigin/yUtmOrigin (UTM zone {zone})")
     kind = {"round": "roundabout", "exid": "freeway"}.get(variant, "intersection")
-    return DatasetRecording(variant, "", tracks, fps, [], len(tid), georef=georef, kind=kind)
+    return DatasetRecording(variant, "", tracks, fps, [], len(tid), georef=georef, kind=kind,
+                            problems=problems)
+
+
+def _finite(v) -> bool:
+    return v is not None and isinstance(v, (int, float, np.floating)) and math.isfinite(v)
 
 
 def find_levelx_map(folder: Path, location_id) -> Path | None:
