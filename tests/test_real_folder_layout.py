@@ -233,3 +233,22 @@ def test_signal_logs_on_their_own_file_clock_follow_the_segment(tmp_path, capsys
     assert [p["clock_shift_frames"] for p in programmes] == [0, 180, 360]
     assert [p["start_s"] for p in programmes] == [0.0, 6.0, 12.0]
     assert "no overlap" in caplog.text
+
+
+def test_lanes_infer_prints_a_comparison_with_nothing_matched(tmp_path, capsys, monkeypatch):
+    """Inferred lanes that match no polygon (seconds of freeway data) have no offsets to print:
+    the summary line crashed on None ("unexpected error", exit 1) after writing the outputs."""
+    from types import SimpleNamespace
+
+    from citysim_twin.commands import lanes as lanes_command
+    report = {"site": "freeway_b", "lanes_inferred": 28, "junction_areas": 0, "movements": [],
+              "source": "FOLDER", "synthetic": True, "seconds": 1.0,
+              "lanes_matched_fraction": 0.0, "offset_mean_m": None, "offset_p95_m": None,
+              "width_error_mean_m": None,
+              "reference": {"lane_file": "FreewayBLanes.npy", "reference_polygons": 5,
+                            "lanes_without_polygon": 0}}
+    monkeypatch.setattr(lanes_command.pipeline, "infer_site_lanes",
+                        lambda job: SimpleNamespace(report=report, outputs={}))
+    code, out = _run(capsys, "lanes", "infer", "freeway_b", "--out", str(tmp_path))
+    assert code == 0, out.err
+    assert "0.0% of 5 travelled polygons matched, centre-line offset mean n/a" in out.out

@@ -50,10 +50,12 @@ def run_infer(args) -> int:
          f"{rep['seconds']:.1f} s")
     if rep.get("lanes_matched_fraction") is not None:
         ref = rep["reference"]
+        def m(key: str) -> str:  # None when no polygon was matched
+            return "n/a" if rep.get(key) is None else f"{rep[key]:.2f} m"
         echo(f"  against {ref['lane_file']}: {rep['lanes_matched_fraction']:.1%} of "
              f"{ref['reference_polygons']} travelled polygons matched, centre-line offset mean "
-             f"{rep['offset_mean_m']:.2f} m (p95 {rep['offset_p95_m']:.2f} m), width error "
-             f"{rep['width_error_mean_m']:.2f} m, {ref['lanes_without_polygon']} inferred "
+             f"{m('offset_mean_m')} (p95 {m('offset_p95_m')}), width error "
+             f"{m('width_error_mean_m')}, {ref['lanes_without_polygon']} inferred "
              "lane(s) without a polygon")
     for path in result.outputs.values():
         echo(f"wrote {path}")
