@@ -38,6 +38,11 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
             fh.write(data)
         os.chmod(tmp, _default_file_mode())  # mkstemp creates 0600; outputs are ordinary files
         os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if exc.filename is None:  # a failed write() names no file: name the output
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
+        raise
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import io
 import logging
+import math
 import pickle
 from dataclasses import dataclass
 from functools import lru_cache
@@ -100,6 +101,11 @@ def safe_load_npy(path: str | Path) -> np.ndarray:
     except (ValueError, OSError) as exc:
         raise UserInputError(f"{source}: not a numpy .npy file ({exc})") from None
     if not dtype.hasobject:
+        needed = math.prod(shape) * dtype.itemsize
+        if needed > len(data) - fh.tell():  # read_array would allocate the header's claim first
+            raise UserInputError(f"{source}: damaged .npy array (the header's shape {shape} of "
+                                 f"{dtype} needs {needed} bytes; the file holds "
+                                 f"{len(data) - fh.tell()} after it)")
         fh.seek(0)
         try:
             return npy_format.read_array(fh, allow_pickle=False)

@@ -32,7 +32,13 @@ import numpy as np
 import pandas as pd
 import polars as pl
 
-from citysim_twin.errors import CitySimTwinError, DataValidationError, UserInputError, display_path
+from citysim_twin.errors import (
+    CitySimTwinError,
+    DataValidationError,
+    Problem,
+    UserInputError,
+    display_path,
+)
 from citysim_twin.fileio import atomic_write_text
 from citysim_twin.geo import GeorefFit, fit_ft_per_px
 from citysim_twin.io.citysim import read_tracks
@@ -67,6 +73,9 @@ SIGNAL_NAME = ("*[Ss]ignal*", "*[Tt]iming*")
 SIGNAL_PATTERNS = ("*[Ss]ignal*.csv", "*[Tt]iming*.csv")
 TIME_COLUMNS = ("time", "t", "timestamp", "time_s", "Time", "Timestamp")
 """Column names of a time [s] column in converted (non-CitySim) recordings."""
+MAX_FRAME_PX = 65536
+"""Largest |centre pixel| [px] of a recording whose frame is sized from its data (16K video is
+16384 px wide; a converted dataset's pseudo frame at 10 px/m spans at most about 40 000 px)."""
 FALLBACK_PX_PER_M = 23.4
 """Scale estimate when the files give none: Intersection A's (120 m altitude, 3840 px)."""
 MAX_GEOREF_RMS_M = 0.5
@@ -174,6 +183,9 @@ def site_init(job: SiteInitJob) -> SiteInitResult:
     if job.lanes is not None:
         lanes_path = Path(job.lanes)
         polygons = load_lane_polygons(lanes_path, frame_size_px=(width, height))
+        if not polygons:
+            raise UserInputError(f"{display_path(lanes_path)}: the lane file holds no polygon "
+                                 "(leave --lanes out to infer the lanes from the tracks)")
         lanes_entry = {"file": _rel(lanes_path, here), "count": len(polygons),
                        "source": LANES_FROM_FILE}
         notes.decide("lanes.file", lanes_entry["file"], f"--lanes ({len(polygons)} polygons)")
@@ -307,6 +319,7 @@ def scan_files(files: list[Path]) -> dict:
     rows = 0
     for path in files:
         frame, _ = read_raw(path, display_path(path))
+        _check_pixel_extent(path, frame)
         rows += frame.height
         take = frame.gather_every(max(1, frame.height // 50_000))
         xs.append(take.get_column("carCenterX").to_numpy())
@@ -330,6 +343,21 @@ def scan_files(files: list[Path]) -> dict:
             latlon = (float(np.median(la[good])), float(np.median(lo[good])))
     return {"extent": extent, "rows": rows, "px": np.r_[x, y], "ft": np.r_[np.concatenate(fx),
             np.concatenate(fy)], "latlon": latlon}
+
+
+def _check_pixel_extent(path: Path, frame: pl.DataFrame) -> None:
+    """Refuse centre pixels beyond ±:data:`MAX_FRAME_PX` (the frame is sized from the extent:
+    one absurd cell would make it 10³⁰⁰ px), naming the file, rows and column."""
+    problems = []
+    for column in ("carCenterX", "carCenterY"):
+        v = frame.get_column(column).cast(pl.Float64).to_numpy()
+        bad = np.flatnonzero(np.isfinite(v) & (np.abs(v) > MAX_FRAME_PX))
+        problems += [Problem(display_path(path), f"{v[i]:.6g} px is beyond ±{MAX_FRAME_PX} px, "
+                             "the largest frame a recording may have (the frame is sized from "
+                             "the data's extent)", row=int(i) + 1, column=column)
+                     for i in bad[:5]]
+    if problems:
+        raise DataValidationError(problems)
 
 
 def frame_size(scan: dict) -> tuple[int, int, str]:
