@@ -134,7 +134,8 @@ def _integers(text: pd.Series, file_rows: np.ndarray, lo: int, hi: int, what: st
     numbers = (text if pd.api.types.is_numeric_dtype(text)
                else pd.to_numeric(text, errors="coerce")).to_numpy(float)
     ok = np.isfinite(numbers) & (numbers == np.round(numbers)) & (numbers >= lo) & (numbers <= hi)
-    problems += [Problem(source, f"{text.iloc[i]!r} is not {what} ({lo}-{hi})", int(file_rows[i]),
+    problems += [Problem(source, f"{str(text.iloc[i])[:40]!r} is not {what} ({lo}-{hi})",
+                         int(file_rows[i]),
                          column)
                  for i in np.flatnonzero(~ok)[:25]]
     return np.where(ok, numbers, -1).astype(np.int64)

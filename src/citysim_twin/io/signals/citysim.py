@@ -24,7 +24,6 @@ import numpy as np
 from citysim_twin.errors import (
     DataValidationError,
     Problem,
-    UserInputError,
     display_path,
 )
 from citysim_twin.fileio import atomic_write_text
@@ -34,6 +33,7 @@ from citysim_twin.io.signals.log import (
     START_COLUMN,
     SignalLog,
     continuity_problems,
+    csv_rows,
     duration_problem,
     validate_signal_log,
 )
@@ -43,6 +43,8 @@ from citysim_twin.units import CITYSIM_FPS
 
 logger = logging.getLogger(__name__)
 
+MAX_FRAME = 2**31 - 1
+"""Largest start frame (the trajectories' frame numbers are int32 too)."""
 INFERRED_SUFFIX = "-signal-inferred.csv"
 """Name ending of a log inferred from trajectories (``citysim-twin signals infer``)."""
 INFERRED_CONFIDENCE_SUFFIX = "-signal-inferred-confidence.csv"
@@ -97,14 +99,7 @@ def read_signal_log(
     """
     fmt = signal_format or SignalFormat()
     source = display_path(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserInputError(f"{source}: cannot read signal file: {exc}") from None
-    rows = list(csv.reader(io.StringIO(text)))
-    rows = [r for r in rows if any(cell.strip() for cell in r)]
-    if not rows:
-        raise DataValidationError([Problem(source, "empty signal file (no header)")])
+    rows = csv_rows(Path(path), source)
     header = [h.strip() for h in rows[0]]
     problems: list[Problem] = []
 
@@ -154,9 +149,9 @@ def read_signal_log(
                 confidence[r] = value
 
         start = _parse_int(cell(START_COLUMN))
-        if start is None or start < 0:
-            problems.append(Problem(source, f"{cell(START_COLUMN)!r} is not a frame number "
-                                    "(non-negative integer)", row, START_COLUMN))
+        if start is None or not 0 <= start <= MAX_FRAME:
+            problems.append(Problem(source, f"{cell(START_COLUMN)[:40]!r} is not a frame number "
+                                    f"(an integer 0 ... {MAX_FRAME})", row, START_COLUMN))
         else:
             starts[r] = start
         dur = _parse_float(cell(DURATION_COLUMN))

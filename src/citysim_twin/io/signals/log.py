@@ -9,11 +9,14 @@ most :data:`MAX_EVENT_S`), continuity (each event starts where the previous one 
 
 from __future__ import annotations
 
+import csv
+import io
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from citysim_twin.errors import Problem
+from citysim_twin.errors import DataValidationError, Problem, UserInputError
 from citysim_twin.scenario import DEFAULT_SIGNAL_COLUMNS
 from citysim_twin.units import CITYSIM_FPS
 
@@ -159,3 +162,30 @@ def validate_signal_log(log: SignalLog) -> list[Problem]:
                              int(i) + 1, CONFIDENCE_COLUMN)
                      for i in np.flatnonzero(~((log.confidence >= 0) & (log.confidence <= 1)))]
     return problems + continuity_problems(source, log.start_frame, log.duration_s, log.fps)
+
+
+def csv_rows(path: Path, source: str) -> list[list[str]]:
+    """The non-blank rows of a UTF-8 signal CSV (a BOM is fine). Bytes that are not UTF-8 are
+    refused naming the data row (1-based, the header excluded) where they are; an empty file and
+    a header of one cell holding ``;`` or tabs (another delimiter) are refused too."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise UserInputError(f"{source}: cannot read signal file: {exc.strerror or exc}") from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        row = data[:exc.start].count(b"\n")
+        raise DataValidationError([Problem(
+            source, f"byte 0x{data[exc.start]:02x} is not UTF-8 (save the file as UTF-8)",
+            row=row if row > 0 else None)]) from None
+    rows = [r for r in csv.reader(io.StringIO(text)) if any(c.strip() for c in r)]
+    if not rows:
+        raise DataValidationError([Problem(source, "empty signal file (no header)")])
+    if len(rows[0]) == 1:
+        for sep, name in ((";", "semicolons"), ("\t", "tabs")):
+            if sep in rows[0][0]:
+                raise DataValidationError([Problem(
+                    source, f"the header's columns are separated by {name}; signal CSV files "
+                    "are comma-separated")])
+    return rows

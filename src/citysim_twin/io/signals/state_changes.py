@@ -17,14 +17,13 @@ last row marks the end of the log. Time zero is the first row.
 
 from __future__ import annotations
 
-import csv
-import io
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
+from citysim_twin.errors import DataValidationError, Problem, display_path
+from citysim_twin.io.signals.log import csv_rows
 from citysim_twin.io.signals.timeline import Interval, Timeline, intervals_from_changes
 from citysim_twin.scenario import SignalFormat
 
@@ -46,13 +45,7 @@ def is_state_change_log(header: list[str]) -> bool:
 
 
 def _header_and_rows(path: Path, source: str) -> tuple[list[str], list[list[str]]]:
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserInputError(f"{source}: cannot read signal file: {exc}") from None
-    rows = [r for r in csv.reader(io.StringIO(text)) if any(c.strip() for c in r)]
-    if not rows:
-        raise DataValidationError([Problem(source, "empty signal file (no header)")])
+    rows = csv_rows(path, source)
     if len(rows) < 2:
         raise DataValidationError([Problem(source, "no state change after the header line", 1)])
     return [h.strip() for h in rows[0]], rows[1:]
