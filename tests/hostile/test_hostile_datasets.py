@@ -225,3 +225,40 @@ def test_lanelet2_map_control_reads(cli, tmp_path):
     run = cli("info", write_interaction_with_map(tmp_path))
     assert run.code == 0, run.output[-3000:]
     assert "4 polygons" in run.stdout
+
+
+NGSIM_HEADER = ("Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,"
+                "v_Length,v_Width,v_Class,v_Vel,v_Acc,Lane_ID")
+
+
+def write_ngsim_csv(folder: Path) -> Path:
+    """A SYNTHETIC NGSIM US-101 file (feet, 10 Hz, front centre, Global_Time in ms): four cars
+    in lanes 1-4 for 5 s. Returns the folder."""
+    folder.mkdir(parents=True)
+    rows = [NGSIM_HEADER]
+    for v in range(1, 5):
+        for f in range(50):
+            x, y = 6.0 + 12.0 * (v - 1), 100.0 + 5.0 * f + 10.0 * v
+            rows.append(f"{v},{1000 + f},50,{1118846980200 + 100 * f},{x:.3f},{y:.3f},"
+                        f"{6451000 + y:.3f},{1873000 + x:.3f},15.0,6.0,2,50.0,0.0,{v}")
+    (folder / "trajectories-0750am-0805am.csv").write_text("\n".join(rows) + "\n")
+    return folder
+
+
+@pytest.mark.parametrize("row, column, value, needles", [
+    (30, "Local_Y", "1e300", ["row 30", "column 'Local_Y'", "1e+300 ft"]),
+    (31, "v_Vel", "nan", ["row 31", "column 'v_Vel'", "missing value"]),
+    (32, "v_Width", "1e9", ["row 32", "column 'v_Width'"]),
+    (33, "Local_X", "90000", ["row 33", "column 'Local_X'", "median"]),
+    (34, "Global_Time", "1218846980200", ["road user", "broken frame clock"]),
+])
+def test_ngsim_absurd_cell_is_refused(cli, tmp_path, row, column, value, needles):
+    rec = write_ngsim_csv(tmp_path / "US-101" / "vehicle-trajectory-data")
+    set_cell(rec / "trajectories-0750am-0805am.csv", row, column, value)
+    run = cli("info", rec)
+    assert_refused(run, tmp_path, "trajectories-0750am-0805am.csv", *needles)
+
+
+def test_ngsim_control_reads(cli, tmp_path):
+    run = cli("info", write_ngsim_csv(tmp_path / "US-101" / "vehicle-trajectory-data"))
+    assert run.code == 0, run.output[-3000:]

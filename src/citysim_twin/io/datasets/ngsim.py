@@ -28,6 +28,8 @@ import pandas as pd
 
 from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
 from citysim_twin.geo import fit_similarity
+from citysim_twin.io.citysim.ranges import MAX_BOX_SIDE_M, MAX_SPEED_MS
+from citysim_twin.io.datasets import checks
 from citysim_twin.io.datasets.common import (
     DatasetRecording,
     LaneStrip,
@@ -56,6 +58,14 @@ COLUMNS = {"Vehicle_ID": "int64", "Frame_ID": "int64", "Local_X": "float64", "Lo
            "v_Length": "float64", "v_Width": "float64", "v_Class": "int64", "v_Vel": "float64"}
 OPTIONAL = {"Global_X": "float64", "Global_Y": "float64", "Global_Time": "int64",
             "Location": "string", "Lane_ID": "float64", "Int_ID": "float64"}
+BOUNDS: dict[str, checks.Bound] = {
+    **dict.fromkeys(("Vehicle_ID", "Frame_ID", "Global_Time"), checks.COUNTER),
+    **dict.fromkeys(("Local_X", "Local_Y", "Global_X", "Global_Y"), checks.position(FT_TO_M)),
+    **dict.fromkeys(("v_Length", "v_Width"), checks.Bound(-math.inf, MAX_BOX_SIDE_M / FT_TO_M,
+                                                          "ft", missing_ok=True)),
+    "v_Vel": checks.Bound(-MAX_SPEED_MS / FT_TO_M, MAX_SPEED_MS / FT_TO_M, "ft/s"),
+}
+"""The :mod:`.checks` bound of each column (feet and ft/s as published)."""
 LANE_STRIP_KINDS = ("freeway",)
 """Site kinds whose lanes are taken from ``Lane_ID`` as straight bands along Local_Y."""
 SPLIT_STRIDE = 100_000
@@ -153,6 +163,7 @@ def read_ngsim(path: Path, *, location: str | None = None) -> DatasetRecording:
     c: dict[str, Any] = (
         read_text_export(path) if is_text_export(path) else
         read_columns(path, COLUMNS, optional=OPTIONAL, what="NGSIM trajectory", fold_case=True))
+    checks.check_columns(source, c, BOUNDS, positions=("Local_X", "Local_Y"), scale_m=FT_TO_M)
     problems: list[str] = []
     if "Location" in c:
         locs = c.pop("Location")
