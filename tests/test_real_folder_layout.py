@@ -252,3 +252,20 @@ def test_lanes_infer_prints_a_comparison_with_nothing_matched(tmp_path, capsys, 
     code, out = _run(capsys, "lanes", "infer", "freeway_b", "--out", str(tmp_path))
     assert code == 0, out.err
     assert "0.0% of 5 travelled polygons matched, centre-line offset mean n/a" in out.out
+
+
+def test_trajectory_files_the_patterns_miss_are_named(tmp_path, caplog):
+    """``-4.csv`` and ``.CSV`` are not read (the scenario's patterns say ``-NN.csv``): a warning
+    names each, once, instead of a segment silently missing."""
+    folder = write_real_folder(tmp_path, segments=2, seed=12, signals=False)
+    traj = folder.trajectory_files[0].parent
+    shutil.copy(folder.trajectory_files[1], traj / "IntersectionA-4.csv")
+    shutil.copy(folder.trajectory_files[1], traj / "IntersectionA-05.CSV")
+    with caplog.at_level("WARNING"):
+        _, report = read_tracks(folder.root, load_scenario("intersection_a"))
+        find_recording(folder.root, load_scenario("intersection_a"))
+    assert len(report.files) == 2
+    missed = [r.getMessage() for r in caplog.records if "not read as a trajectory" in r.getMessage()]
+    assert sorted(m.split(":")[0].rsplit("/", 1)[-1] for m in missed) == [
+        "IntersectionA-05.CSV", "IntersectionA-4.csv"]
+    assert not any(d.name in " ".join(missed) for d in folder.decoys)

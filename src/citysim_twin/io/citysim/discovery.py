@@ -9,6 +9,7 @@ trajectories. A ``SYNTHETIC.md`` next to the files marks generated (not recorded
 from __future__ import annotations
 
 import fnmatch
+import logging
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ SKIP_NAMES: tuple[str, ...] = ("._*", "*_located.csv", "metadata.csv")
 """Files in a trajectory folder that are never trajectories."""
 SYNTHETIC_MARKER = "SYNTHETIC.md"
 """A file of this name in the site or trajectory folder marks synthetic data."""
+log = logging.getLogger(__name__)
 _SUFFIX_RANK = {".parquet": 0, ".csv": 1, ".gz": 2}
 """Which copy of one segment is read: Parquet first, then CSV, then gzipped CSV."""
 
@@ -115,6 +117,28 @@ def check_one_name_per_segment(files: list[Path]) -> None:
             "name per segment (moving the other release's files into another folder)")
 
 
+_DATA_SUFFIXES = (".csv", ".csv.gz", ".parquet")
+_warned: set[tuple[Path, str]] = set()
+"""Files already named by :func:`_warn_unread` (a command looks a folder up several times)."""
+
+
+def _warn_unread(folder: Path, read: list[Path], scenario: Scenario) -> None:
+    """Warn once about each data-like file of the trajectory folder that is not read: a name
+    the scenario's patterns miss (``IntersectionA-4.csv``, ``IntersectionA-04.CSV``) would
+    otherwise drop its segment silently."""
+    signal_patterns = tuple(scenario.signal_patterns)
+    for p in sorted(folder.iterdir()):
+        key = (p, p.name)
+        if (key in _warned or not p.is_file() or p in read or _skipped(p.name)
+                or not p.name.lower().endswith(_DATA_SUFFIXES)
+                or any(fnmatch.fnmatch(p.name, pat) for pat in signal_patterns)
+                or any(segment_stem(p) == segment_stem(f) for f in read)):  # another copy
+            continue
+        _warned.add(key)
+        log.warning("%s: not read as a trajectory segment (its name matches none of %s)",
+                    display_path(p), ", ".join(scenario.trajectory_patterns))
+
+
 def find_recording(root: str | Path, scenario: Scenario) -> Recording:
     """Trajectory and signal files of a CitySim folder (``root``, ``root/<folder name>`` or the
     folder of trajectories itself), matched by the scenario's file patterns.
@@ -134,6 +158,7 @@ def find_recording(root: str | Path, scenario: Scenario) -> Recording:
             if files:
                 files = _dedupe_segments(files)
                 check_one_name_per_segment(files)
+                _warn_unread(traj_dir, files, scenario)
                 signals = [
                     s for s in _matching(site_dir, scenario.signal_patterns, recursive=True)
                     if s not in files
