@@ -297,6 +297,28 @@ def test_three_leg_junction_with_staggered_lanes_connects_every_movement(tmp_pat
     assert sorted(len(net.edge_lanes(e)) for e in net.edge_nodes) == [2] * 6
 
 
+def test_a_major_road_drawn_through_the_junction_is_an_approach_and_a_departure(tmp_path):
+    """A T junction whose major road's lanes are single polygons right across the box (as
+    inference draws them where the major road's traffic does not stop): each direction is an
+    approach into the junction and a departure out of it, every movement lane to lane."""
+    lanes = _crossroads(legs=(0, 1, 2))[1]
+    minor = _crossroads(legs=(1,))[0]
+    x0, x1 = CENTRE[0] - HALF - LEG, CENTRE[0] + HALF + LEG
+    major = [_rect(x0, CENTRE[1] + side * k * LANE_W, x1, CENTRE[1] + side * (k + 1) * LANE_W)
+             for side in (1, -1) for k in range(2)]
+    path = _scenario(tmp_path, "major", "intersection", major + minor, bearing=20.0)
+    network = TrackNetwork(_tracks(_crossroads_paths(lanes)[0], seed=8), lanes_source="lane file")
+    built = build_site(network.scenario_for(load_scenario(path)), tmp_path / "out",
+                       tracks=network)
+    r = built.report
+    assert len(r["from_tracks"]["legs"]) == 6
+    moves = r["movement_connections"]
+    # legs 0 and 2: through on both lanes and a turn into leg 1; leg 1: a turn each way
+    assert moves["observed"] == moves["made"] == moves["lane_pairs_made"] == 8
+    net = read_net(built.net_file)
+    assert sorted(len(net.edge_lanes(e)) for e in net.edge_nodes) == [2] * 6
+
+
 def test_lane_directions_are_the_mean_heading():
     rng = np.random.default_rng(3)
     lane = np.r_[np.zeros(200, int), np.ones(200, int), np.full(10, 2), np.full(50, -1)]

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from lxml import etree
+from shapely.geometry import Polygon
 
 from citysim_twin.errors import UserInputError
 from citysim_twin.geo import Georeference
@@ -321,6 +322,99 @@ class IntersectionPlan:
     shapes: dict[ShapeKey, tuple[int, np.ndarray]] = field(default_factory=dict)
 
 
+def junction_centre(movements: list[Movement], strips: list[LaneStrip]) -> np.ndarray:
+    """The junction node's position, site [m]: the median of the movements' path midpoints
+    (without movements the mean of the strips' midpoints)."""
+    if movements:
+        return np.median(np.vstack([m.path[len(m.path) // 2] for m in movements]), axis=0)
+    return np.mean([s.midpoint for s in strips], axis=0)
+
+
+THROUGH_STRIDE = 100_000
+"""The part beyond the junction of a lane running through it is lane ``index + THROUGH_STRIDE``."""
+THROUGH_BEYOND_M = 10.0
+"""A lane runs through the junction when it reaches this far [m] beyond the junction box on
+both sides (a major road's lanes at a junction where its traffic does not stop: inferred as
+one lane across)."""
+BOX_HALF_M = (5.0, 25.0)
+"""Bounds of the half-length of the junction box along a road running through it [m]: the
+distance from the junction centre to the nearest junction-side lane end of the other legs."""
+
+
+def _clip_strip(strip: LaneStrip, u: np.ndarray, lo: float, hi: float, index: int
+                ) -> LaneStrip | None:
+    """The part of oriented ``strip`` between stations ``lo`` and ``hi`` along ``u`` [m]."""
+    st = strip.centre @ u
+    keep = (st >= lo) & (st <= hi)
+    if keep.sum() < 2:
+        return None
+    left = np.array([-u[1], u[0]])
+    reach = 1e4
+    box = Polygon([lo * u - reach * left, hi * u - reach * left, hi * u + reach * left,
+                   lo * u + reach * left])
+    part = Polygon(strip.outline).buffer(0).intersection(box)
+    if part.is_empty or part.geom_type != "Polygon":
+        return None
+    outline = np.asarray(part.exterior.coords)[:-1]
+    along = outline @ u
+    return replace(strip, index=index, outline=outline, centre=strip.centre[keep],
+                   widths=strip.widths[keep], length=float(along.max() - along.min()))
+
+
+def through_cuts(groups: list[tuple[list[LaneStrip], np.ndarray]], centre: np.ndarray
+                 ) -> dict[int, tuple[np.ndarray, float, float]]:
+    """{lane: (u, end of its approach part, start of its departure part) [m along u]} for the
+    lanes running through the junction at ``centre`` (:data:`THROUGH_BEYOND_M`), whose
+    carriageway passes within the junction box's half-length (:data:`BOX_HALF_M`) of it, and
+    the other lanes of that carriageway reaching into the box."""
+    out: dict[int, tuple[np.ndarray, float, float]] = {}
+    for g, (members, u) in enumerate(groups):
+        others = [s for h, (ms, _) in enumerate(groups) if h != g for s in ms]
+        if not others:
+            continue
+        near = min(min(float(np.linalg.norm(s.centre[0] - centre)),
+                       float(np.linalg.norm(s.centre[-1] - centre))) for s in others)
+        half = float(np.clip(near, *BOX_HALF_M))
+        left = np.array([-u[1], u[0]])
+        if min(float(np.abs((s.centre - centre) @ left).min()) for s in members) > half:
+            continue
+        a, b = float(centre @ u) - half, float(centre @ u) + half
+        spans = {s.index: (float((s.centre @ u).min()), float((s.centre @ u).max()))
+                 for s in members}
+        if any(lo < a - THROUGH_BEYOND_M and hi > b + THROUGH_BEYOND_M
+               for lo, hi in spans.values()):  # the others reaching into the box end at it
+            out |= {i: (u, a, b) for i, (lo, hi) in spans.items()
+                    if lo < a - THROUGH_BEYOND_M and hi > a}
+    return out
+
+
+def split_through(strips: list[LaneStrip], cuts: dict[int, tuple[np.ndarray, float, float]],
+                  lanes: np.ndarray, xy: np.ndarray, directions: dict[int, np.ndarray]
+                  ) -> list[LaneStrip]:
+    """``strips`` with each lane of ``cuts`` (:func:`through_cuts`) as its approach part (its
+    index) and, when it goes on beyond the box for :data:`THROUGH_BEYOND_M`, its departure part
+    (index + :data:`THROUGH_STRIDE`); ``lanes`` (each track row's lane) relabelled in place for
+    the rows beyond the junction centre, ``directions`` given the new lanes."""
+    out = []
+    for strip in strips:
+        if strip.index not in cuts:
+            out.append(strip)
+            continue
+        u, a, b = cuts[strip.index]
+        along = strip.outline @ u
+        before = _clip_strip(strip, u, float(along.min()) - 1.0, a, strip.index)
+        after = _clip_strip(strip, u, b, float(along.max()) + 1.0, strip.index + THROUGH_STRIDE)
+        if before is None:
+            out.append(strip)
+            continue
+        out.append(before)
+        if after is not None and after.length >= THROUGH_BEYOND_M:
+            out.append(after)
+            lanes[(lanes == strip.index) & (xy @ u > 0.5 * (a + b))] = after.index
+            directions[after.index] = directions[strip.index]
+    return out
+
+
 def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
                      movements: list[Movement], georef: Georeference, frame_size_px,
                      *, signalised: bool, gap_m: float = 1.5,
@@ -332,10 +426,7 @@ def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
     if len(groups) < 2:
         raise UserInputError(f"{len(groups)} carriageway(s) found: an intersection needs "
                              "approaches and departures")
-    if movements:
-        centre = np.median(np.vstack([m.path[len(m.path) // 2] for m in movements]), axis=0)
-    else:
-        centre = np.mean([s.midpoint for s in strips], axis=0)
+    centre = junction_centre(movements, strips)
     net = PlainNet(georef)
     junction = net.node(centre, "traffic_light" if signalised else "priority")
     used: set[str] = set()
@@ -619,13 +710,23 @@ class TrackNetwork:
             strips = [s for s in strips if s.index not in stubs]
             alias = {p: stubs.get(lane, lane) for p, lane in alias.items()}
             groups = carriageway_groups(strips, directions)
-        group_of = {s.index: g for g, (members, _) in enumerate(groups) for s in members}
         lookup = np.full(len(polygons) + 1, -1, np.int64)  # polygon (−1: none) → its lane
         for polygon, lane in alias.items():
             lookup[polygon] = lane
         lanes = lookup[ids]
+        group_of = {s.index: g for g, (members, _) in enumerate(groups) for s in members}
         movements = self.movements if self.movements is not None else observed_movements(
             self.tracks, lanes, group_of)
+        cuts = through_cuts(groups, junction_centre(movements, strips)) \
+            if scenario.kind != "freeway" else {}
+        if cuts:  # lanes running through the junction: an approach and a departure each
+            xy = np.c_[self.tracks["x"].to_numpy(), self.tracks["y"].to_numpy()]
+            directions = dict(directions)
+            strips = split_through(strips, cuts, lanes, xy, directions)
+            groups = carriageway_groups(strips, directions)
+            group_of = {s.index: g for g, (members, _) in enumerate(groups) for s in members}
+            if self.movements is None:
+                movements = observed_movements(self.tracks, lanes, group_of)
         branches = {b.index for b in split_branches(groups)[1]} if scenario.kind == "freeway" \
             else set()
         prepared = Prepared(strips, directions, movements,
