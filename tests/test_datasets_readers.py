@@ -306,6 +306,19 @@ def test_ngsim_release_layouts(tmp_path, layout, location):
     assert rec.georef is not None and rec.georef.rms_m < 0.01
 
 
+def test_ngsim_arterial_csv_told_by_its_intersection_ids(tmp_path):
+    """A per-site CSV in California zone 5 without Location or a telling name: Lankershim when
+    its Int_ID names intersections, US-101 when it is empty."""
+    truth0 = fx.freeway_truth(duration_s=8.0, fps=10.0, directions=(1,), seed=9)
+    path = tmp_path / "unnamed" / "trajectories.csv"
+    fx.write_ngsim(path, truth0, location="lankershim", with_location=False, duplicates=0)
+    assert read_dataset(path).meta["location"] == "us-101"  # Int_ID empty: a freeway's file
+    df = pd.read_csv(path)
+    df["Int_ID"] = np.where(df["Local_Y"] > 100.0, 2, 0)
+    df.to_csv(path, index=False)
+    assert read_dataset(path).meta["location"] == "lankershim"
+
+
 def test_ngsim_location_column_and_reused_ids(tmp_path):
     truth0 = fx.freeway_truth(duration_s=20.0, fps=10.0, directions=(1,), seed=7)
     fx.write_ngsim(tmp_path / "a.csv", truth0, duplicates=0)

@@ -35,6 +35,7 @@ from citysim_twin.io.datasets.common import (
     LaneStrip,
     LocalGeoref,
     assemble,
+    header_of,
     heading_from_motion,
     read_columns,
     wrap,
@@ -57,7 +58,7 @@ FPS = 10.0
 COLUMNS = {"Vehicle_ID": "int64", "Frame_ID": "int64", "Local_X": "float64", "Local_Y": "float64",
            "v_Length": "float64", "v_Width": "float64", "v_Class": "int64", "v_Vel": "float64"}
 OPTIONAL = {"Global_X": "float64", "Global_Y": "float64", "Global_Time": "int64",
-            "Location": "string", "Lane_ID": "float64", "Int_ID": "float64"}
+            "Location": "string", "Lane_ID": "float64"}
 BOUNDS: dict[str, checks.Bound] = {
     **dict.fromkeys(("Vehicle_ID", "Frame_ID", "Global_Time"), checks.COUNTER),
     **dict.fromkeys(("Local_X", "Local_Y", "Global_X", "Global_Y"), checks.position(FT_TO_M)),
@@ -125,6 +126,15 @@ def read_text_export(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
+def _has_intersections(path: Path) -> bool:
+    """Whether a CSV's ``Int_ID`` column (read only when the location is otherwise unknown)
+    names an intersection: the arterials' files do, the freeways' leave it empty or 0."""
+    if "int_id" not in {h.lower() for h in header_of(path)}:
+        return False
+    ints = read_columns(path, {"Int_ID": "float64"}, fold_case=True)["Int_ID"]
+    return bool(np.nanmax(np.r_[ints, 0.0]) > 0)
+
+
 def location_from(text: str) -> str | None:
     """The NGSIM location named in a file/folder name or a ``Location`` value."""
     t = text.lower().replace("_", "-").replace(" ", "-")
@@ -186,12 +196,9 @@ def read_ngsim(path: Path, *, location: str | None = None) -> DatasetRecording:
         loc = location or next((hit for p in [path, *path.parents][:5]
                                 if (hit := location_from(p.name)) is not None), None)
         if loc is None and "Global_X" in c and len(c["Global_X"]):
-            ints = c.get("Int_ID")
-            arterial = bool(c.pop("arterial", False)) or (
-                ints is not None and bool(np.nanmax(np.r_[ints, 0.0]) > 0))
+            arterial = bool(c.pop("arterial", False)) or _has_intersections(path)
             loc = location_from_global(float(np.nanmedian(c["Global_X"])), arterial)
     c.pop("arterial", None)
-    c.pop("Int_ID", None)
     n_in = len(c["Vehicle_ID"])
     # the clock: Global_Time (ms) when present (Frame_ID restarts per period), else Frame_ID
     if "Global_Time" in c:
