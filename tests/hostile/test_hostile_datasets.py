@@ -262,3 +262,33 @@ def test_ngsim_absurd_cell_is_refused(cli, tmp_path, row, column, value, needles
 def test_ngsim_control_reads(cli, tmp_path):
     run = cli("info", write_ngsim_csv(tmp_path / "US-101" / "vehicle-trajectory-data"))
     assert run.code == 0, run.output[-3000:]
+
+
+@pytest.mark.parametrize("vehicles", [1, 2, 3])
+def test_lanes_infer_on_too_little_traffic_says_so(cli, tmp_path, vehicles):
+    # two lanes; 3 vehicles leave one lane with 2 and the other with 1 (min_vehicles is 3)
+    rec = write_highd(tmp_path / "rec", vehicles=vehicles, frames=100)
+    run = cli("lanes", "infer", rec, "--out", "out")
+    assert_refused(run, tmp_path, "too little traffic", "min_vehicles")
+
+
+def test_lanes_infer_on_parked_vehicles_says_so(cli, tmp_path):
+    rec = write_highd(tmp_path / "rec")
+    tracks = rec / "01_tracks.csv"
+    lines = tracks.read_text().splitlines()
+    rows = [lines[0]]
+    for line in lines[1:]:  # every car stands where it first was
+        c = line.split(",")
+        c[2], c[6], c[7] = str(10.0 + 7.0 * int(c[1])), "0.0", "0.0"
+        rows.append(",".join(c))
+    tracks.write_text("\n".join(rows) + "\n")
+    run = cli("lanes", "infer", rec, "--out", "out")
+    assert_refused(run, tmp_path, "no moving vehicles")
+
+
+def test_lanes_infer_on_enough_traffic_writes_its_lanes(cli, tmp_path):
+    """The control: three cars per lane are enough."""
+    run = cli("lanes", "infer", write_highd(tmp_path / "rec", vehicles=6, frames=100),
+              "--out", "out")
+    assert run.code == 0, run.output[-3000:]
+    assert "2 lane(s)" in run.stdout

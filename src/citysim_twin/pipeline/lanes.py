@@ -215,6 +215,24 @@ def infer_site_lanes(job: LanesInferJob) -> LanesInferResult:
     return _infer_and_write(scenario, recording, out_dir, job.settings, t0)
 
 
+def _check_support(inferred: InferredLanes, settings: LaneSettings, label: str) -> None:
+    """Too little traffic says so (after :func:`_support`): no lane travelled by
+    ``settings.min_vehicles`` vehicles is a :class:`UserInputError`; single lanes below it are
+    named in a warning."""
+    need = settings.min_vehicles
+    support = [int(lane.vehicles) for lane in inferred.lanes]
+    if max(support) < need:
+        raise UserInputError(
+            f"{label}: too little traffic to infer lanes: no lane is travelled by {need} or more "
+            f"vehicles (min_vehicles; the best has {max(support)}); give a longer recording or "
+            "a lane file")
+    weak = [i for i, n in enumerate(support) if n < need]
+    if weak:
+        log.warning("%s: lane(s) %s are travelled by fewer than %d vehicles (%s): too little "
+                    "traffic to trust them", label, ", ".join(map(str, weak)), need,
+                    ", ".join(str(support[i]) for i in weak))
+
+
 def _infer_and_write(scenario: Scenario, recording: RecordingRead, out_dir: Path,
                      settings: LaneSettings, t0: float) -> LanesInferResult:
     tracks = recording.tracks
@@ -229,6 +247,7 @@ def _infer_and_write(scenario: Scenario, recording: RecordingRead, out_dir: Path
     rings = lane_rings_m(inferred, with_junctions)
     inferred.polygons_px = contours_px(rings, georef, scenario.frame_size_px)
     labels = _support(inferred, tracks, georef, len(inferred.lanes))
+    _check_support(inferred, settings, recording.label)
     inferred.movements = movements(inferred.samples, labels, inferred.lanes)
     n_j = len(inferred.junctions) if with_junctions else 0
     roles = [lane.role for lane in inferred.lanes]
