@@ -22,7 +22,8 @@
    where the smoothing along ``s`` spreads a lane past its last samples). Peaks are linked along
    ``s`` into lanes (at most ``max_step_m`` sideways from one station to the next, or from where
    the lane's drift carries it), cut where their traffic steps by ``traffic_step`` or more (most of it
-   turning off into a junction, or a junction's traffic joining); a lane's width is the median spacing to
+   turning off into a junction, or a junction's traffic joining; the station's own traffic near
+   the peak must step by ``traffic_step_raw`` too); a lane's width is the median spacing to
    its neighbouring lanes' peaks (both sides averaged), its centre-line the smoothed peak offsets
    (a linear trend kept at the ends) carried back to the plane, and beyond its first and last
    station straight on in its own direction (not along the reference, which may bend away).
@@ -81,6 +82,7 @@ class LaneSettings:
     min_lane_length_m: float = 8.0
     max_step_m: float = 1.5
     traffic_step: float = 2.5
+    traffic_step_raw: float = 1.3
     default_width_m: float = 3.6
     diverge_min_gap_m: float = 2.0
     diverge_max_gap_m: float = 8.0
@@ -338,6 +340,8 @@ class _Track:
     d: list[float] = field(default_factory=list)
     widths: list[float] = field(default_factory=list)
     heights: list[float] = field(default_factory=list)
+    traffic: list[float] = field(default_factory=list)
+    """Metres driven within ± 1 m of the peak in each station (the station's own samples)."""
 
 
 def _predicted(tr: _Track, k: int, max_step_m: float) -> float:
@@ -351,11 +355,22 @@ def _predicted(tr: _Track, k: int, max_step_m: float) -> float:
     return tr.d[-1] + rate * (k - tr.stations[-1])
 
 
-def _split_at_steps(tr: _Track, ratio: float, window: int = 3) -> list[_Track]:
+def _step(v: np.ndarray, k: int, window: int) -> float:
+    """Ratio (≥ 1) of the means of ``v`` over the ``window`` values before ``k`` and from it."""
+    before = float(v[k - window:k].mean())
+    after = float(v[k:k + window].mean())
+    return max(before, after) / max(min(before, after), 1e-9)
+
+
+def _split_at_steps(tr: _Track, ratio: float, raw_ratio: float,
+                    window: int = 3) -> list[_Track]:
     """Cut a linked lane where its traffic steps by more than ``ratio`` (mean peak height of
-    the ``window`` stations before vs after): where most of it turns off into a junction, or
-    where a junction's traffic joins it. Gradual changes (weaving, lane drops) are kept."""
+    the ``window`` stations before vs after) and its own traffic (metres driven near the peak in
+    those stations) by ``raw_ratio`` or more: where most of it turns off into a junction, or
+    where a junction's traffic joins it. Gradual changes (weaving, lane drops) are kept, and so
+    is a lane whose smoothed peak only flattens while it drifts across a bending strip."""
     h = np.asarray(tr.heights, float)
+    raw = np.asarray(tr.traffic, float)
     n = len(h)
     if n < 2 * window + 1:
         return [tr]
@@ -363,10 +378,8 @@ def _split_at_steps(tr: _Track, ratio: float, window: int = 3) -> list[_Track]:
     last = 0
     k = window
     while k <= n - window:
-        before = h[k - window:k].mean()
-        after = h[k:k + window].mean()
-        step = max(before, after) / max(min(before, after), 1e-9)
-        if step >= ratio and k - last >= window:
+        step = _step(h, k, window)
+        if step >= ratio and k - last >= window and _step(raw, k, window) >= raw_ratio:
             # the exact cut: the largest single step near k
             j = k - window + 1 + int(np.argmax(np.abs(np.diff(np.log(
                 np.maximum(h[k - window:k + window], 1e-9))))))
@@ -380,7 +393,8 @@ def _split_at_steps(tr: _Track, ratio: float, window: int = 3) -> list[_Track]:
     out = []
     bounds = [0, *cuts, n]
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-        out.append(_Track(tr.stations[a:b], tr.d[a:b], tr.widths[a:b], tr.heights[a:b]))
+        out.append(_Track(tr.stations[a:b], tr.d[a:b], tr.widths[a:b], tr.heights[a:b],
+                          tr.traffic[a:b]))
     return out
 
 
@@ -477,7 +491,7 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
     # scipy.signal costs ~0.4 s of every command's start-up; only lane inference needs it
     from scipy.signal import find_peaks  # noqa: PLC0415 (heavy, needed here only)
 
-    peaks_at: list[list[tuple[float, float]]] = []
+    peaks_at: list[list[tuple[float, float, float]]] = []
     for k in range(nst):
         prof = sm[k]
         found, props = find_peaks(prof, height=h_min, distance=dist_bins)
@@ -499,7 +513,7 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
                 c = nc
             if wsum < w_min:
                 continue
-            out.append((dc, float(prof[p])))
+            out.append((dc, float(prof[p]), float(wsum)))
         peaks_at.append(sorted(out))
     # link peaks along s
     active: list[_Track] = []
@@ -507,6 +521,7 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
     for k, peaks in enumerate(peaks_at):
         ds = [p[0] for p in peaks]
         hs = [p[1] for p in peaks]
+        ws = [p[2] for p in peaks]
         widths = []
         for j, dj in enumerate(ds):
             sp = [abs(ds[i] - dj) for i in (j - 1, j + 1) if 0 <= i < len(ds)]
@@ -527,16 +542,18 @@ def _strip_lanes(strip: Strip, smp: Samples, settings: LaneSettings,
             active[ti].d.append(ds[j])
             active[ti].widths.append(widths[j])
             active[ti].heights.append(hs[j])
+            active[ti].traffic.append(ws[j])
         for j, dj in enumerate(ds):
             if j not in used:
-                active.append(_Track([k], [dj], [widths[j]], [hs[j]]))
+                active.append(_Track([k], [dj], [widths[j]], [hs[j]], [ws[j]]))
         still: list[_Track] = []
         for tr in active:
             (still if k - tr.stations[-1] <= 2 else done).append(tr)
         active = still
     done += active
     if settings.traffic_step > 0:
-        done = [piece for tr in done for piece in _split_at_steps(tr, settings.traffic_step)]
+        done = [piece for tr in done
+                for piece in _split_at_steps(tr, settings.traffic_step, settings.traffic_step_raw)]
     first_k, last_k = _aligned_ends(done, settings)
     lanes = []
     for tr, k0, k1 in zip(done, first_k, last_k, strict=True):
