@@ -108,13 +108,14 @@ def test_a_few_wrong_laneids_are_kept_as_written(tmp_path):
     assert (df["lane_id"] == 7).sum() >= 2
 
 
-def test_hong_kong_files_without_feet_speed_and_heading(tmp_path):
+@pytest.mark.parametrize("course", [True, False])
+def test_hong_kong_files_without_feet_speed_and_heading(tmp_path, course):
     published = load_scenario("freeway_b").georef.px_per_m
     folder = write_real_folder(tmp_path, "freeway_b", hong_kong=True, segments=2, seed=6, seconds=4,
-                               px_per_m=published)
+                               px_per_m=published, course=course)
     header = folder.trajectory_files[0].read_text().splitlines()[0].split(",")
     assert not any(c.endswith("ft") for c in header) and "speed" not in header
-    assert "heading" not in header
+    assert "heading" not in header and ("course" in header) == course
     site = load_scenario("freeway_b")
     df, report = read_tracks(folder.root, site)
     _check_against_truth(df, folder)
@@ -122,6 +123,8 @@ def test_hong_kong_files_without_feet_speed_and_heading(tmp_path):
         got = df[df["segment"] == seg].merge(truth, on=["car_id", "frame"], suffixes=("", "_t"))
         err = np.abs(got["speed"] - got["speed_t"])
         assert np.median(err) < 0.3 and got["speed"].between(0, 60).all()
+        turn = np.angle(np.exp(1j * (got["heading"] - got["heading_t"])))
+        assert np.abs(turn).max() < 1e-3  # [rad]: course as written or from tail -> head
     assert report.ft_per_px is None  # nothing fitted: the published scale is used
     assert any("speed from the box centres" in p.message for p in report.problems)
 

@@ -21,7 +21,8 @@ here by its own arithmetic:
 * a few empty cells, rows in frame-major order with some rows swapped;
 * a signal timing log per segment (``startFrame``, ``eventDuration`` [s], the eight movement
   columns holding ``r``/``y``/``g``, one row per change; ``startFrame`` on the segment's clock);
-* ``hong_kong=True``: no feet, speed or heading columns at all (pixels, course, laneId only).
+* ``hong_kong=True``: no feet, speed or heading columns at all (pixels, course, laneId only);
+  ``course=False``: no ``course`` column either.
 """
 
 from __future__ import annotations
@@ -112,7 +113,8 @@ def _release36(official: np.ndarray) -> np.ndarray:
 
 
 def _table(scenario: Scenario, tracks: pd.DataFrame, *, ft_per_px: float, first_frame: int,
-           latlon: dict | None, lane_ids: str, hong_kong: bool) -> dict[str, np.ndarray]:
+           latlon: dict | None, lane_ids: str, hong_kong: bool, with_course: bool = True
+           ) -> dict[str, np.ndarray]:
     """The CitySim columns (official names) of one segment's tracks, frame-major order."""
     tracks = tracks.sort_values(["frame", "car_id"], kind="stable").reset_index(drop=True)
     pts = _pixels(scenario, tracks)
@@ -133,7 +135,8 @@ def _table(scenario: Scenario, tracks: pd.DataFrame, *, ft_per_px: float, first_
         cols["speed"] = tracks["speed"].to_numpy() * MPH_PER_MS
         bearing = latlon["bearing_deg"] if latlon else 0.0
         cols["heading"] = (bearing + course) % 360.0
-    cols["course"] = course
+    if with_course:
+        cols["course"] = course
     polys = site_lane_polygons(scenario)
     official = lane_id_at(polys, pts["carCenterX"], pts["carCenterY"])
     cols["laneId"] = _release36(official) if lane_ids == "release36" else official
@@ -200,6 +203,7 @@ def write_real_folder(
     lane_ids: str = "official",
     latlon: bool = True,
     hong_kong: bool = False,
+    course: bool = True,
     empty_cells: int = 3,
     swapped_rows: int = 4,
     signals: bool = True,
@@ -239,7 +243,7 @@ def write_real_folder(
         tracks["car_id"] = np.searchsorted(ids, tracks["car_id"].to_numpy()) + 1
         first = 0 if frames == "restart" else seg * n_frames
         cols = _table(scenario, tracks, ft_per_px=ft_per_px, first_frame=first, latlon=ll,
-                      lane_ids=lane_ids, hong_kong=hong_kong)
+                      lane_ids=lane_ids, hong_kong=hong_kong, with_course=course)
         cols = {c: np.array(v) for c, v in cols.items()}  # writable copies
         order = list(cols)
         n = len(cols["frameNum"])

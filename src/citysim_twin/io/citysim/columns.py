@@ -47,6 +47,9 @@ gets them as pixel × the scenario's k [ft/px] (:func:`~.convert.derive_missing`
 FROM_POSITIONS: tuple[str, ...] = ("speed",)
 """Used columns a file without feet columns may lack too (the Hong Kong freeway files): derived
 from the box centres."""
+COURSE_FROM: tuple[str, ...] = ("headX", "headY", "tailX", "tailY")
+"""Pixel points a file without feet columns and without ``course`` gets its course from (the
+direction tail → head, from image +X towards image +Y)."""
 FIT_LATLON_COLUMNS: tuple[str, ...] = ("carCenterLat", "carCenterLon")
 """Optional columns read for the WGS84 fit."""
 CANONICAL_MARKERS: frozenset[str] = frozenset({"x", "y", "heading", "frame"})
@@ -84,14 +87,18 @@ def map_columns(source: str, names: list[str]) -> tuple[dict[str, str], list[Pro
         elif name.strip():
             warnings.append(Problem(source, "unknown column, ignored", column=name))
     no_feet = not any(c in mapping for c in FT_FROM_PIXEL)
+    has_head_tail = all(c in mapping for c in COURSE_FROM)
     derived = [c for c in USED_COLUMNS if c not in mapping and no_feet and (
-        c in FROM_POSITIONS or FT_FROM_PIXEL.get(c, "") in mapping)]
+        c in FROM_POSITIONS or FT_FROM_PIXEL.get(c, "") in mapping
+        or (c == "course" and has_head_tail))]
     for col in USED_COLUMNS:
         if col not in mapping and col not in derived:
             errors.append(Problem(source, "missing required column", column=col))
     if derived and not errors:
         warnings.append(Problem(source, "no column(s) " + ", ".join(derived) + ": feet from the "
-                                "pixel columns at the site's scale, speed from the box centres"))
+                                "pixel columns at the site's scale, speed from the box centres"
+                                + (", course from the tail and head points"
+                                   if "course" in derived else "")))
     unused_missing = [c for c in CITYSIM_COLUMNS
                       if c not in mapping and c not in USED_COLUMNS and c not in LATLON_COLUMNS
                       and not (no_feet and (c.endswith("ft") or c == "heading"))]
@@ -112,6 +119,8 @@ def read_columns(mapping: dict[str, str]) -> dict[str, str]:
     """The part of a header mapping the reader parses: used columns, the centre Lat/Lon and,
     for a file without feet columns, the pixel columns they are derived from."""
     sources = {px for ft, px in FT_FROM_PIXEL.items() if ft not in mapping}
+    if "course" not in mapping:
+        sources |= set(COURSE_FROM)
     return {k: v for k, v in mapping.items()
             if k in USED_COLUMNS or k in FIT_LATLON_COLUMNS or k in sources}
 

@@ -16,7 +16,13 @@ import polars as pl
 
 from citysim_twin.errors import DataValidationError, Problem
 from citysim_twin.geo import course_to_heading
-from citysim_twin.io.citysim.columns import FROM_POSITIONS, FT_FROM_PIXEL, SITE_SCALE, USED_COLUMNS
+from citysim_twin.io.citysim.columns import (
+    COURSE_FROM,
+    FROM_POSITIONS,
+    FT_FROM_PIXEL,
+    SITE_SCALE,
+    USED_COLUMNS,
+)
 from citysim_twin.io.citysim.fits import fit_pixel_scale, fit_wgs84, latlon_sample
 from citysim_twin.io.citysim.ranges import physical_ranges
 from citysim_twin.io.citysim.report import FileReport
@@ -100,11 +106,16 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
 def derive_missing(frame: pl.DataFrame, scenario: Scenario) -> tuple[pl.DataFrame, list[str]]:
     """A file without feet or speed columns (the Hong Kong freeway files): feet = pixel × the
     scenario's k [ft/px], speed a placeholder 0 (computed from the centres once the rows are
-    sorted). Returns the frame and the names of the columns derived."""
+    sorted), ``course`` [deg] from the tail → head direction when it is missing too. Returns the
+    frame and the names of the columns derived."""
     k = scenario.georef.ft_per_px
     exprs = [(pl.col(px) * k).alias(ft) for ft, px in FT_FROM_PIXEL.items()
              if ft not in frame.columns]
     exprs += [pl.lit(0.0, pl.Float64).alias(c) for c in FROM_POSITIONS if c not in frame.columns]
+    if "course" not in frame.columns and all(c in frame.columns for c in COURSE_FROM):
+        hx, hy, tx, ty = (frame.get_column(c).to_numpy() for c in COURSE_FROM)
+        course = np.degrees(np.arctan2(hy - ty, hx - tx)) % 360.0  # image: +X towards +Y
+        exprs.append(pl.lit(pl.Series("course", course, pl.Float64)).alias("course"))
     if not exprs:
         return frame, []
     return frame.with_columns(exprs), [e.meta.output_name() for e in exprs]
