@@ -40,10 +40,6 @@ def older(tmp_path_factory):
                              frames="continuous", lane_ids="release36")
 
 
-def _by_track(df):
-    return {int(k): g for k, g in df.groupby("track_id")}
-
-
 def _check_against_truth(df, folder, tol_m=0.01):
     """Every segment's vehicles are its own (no merge by carId across files), at the true
     positions and times."""
