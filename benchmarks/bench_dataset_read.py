@@ -38,17 +38,24 @@ headerless text files (parsed by pandas' whitespace parser: no multithreaded Arr
 
 
 def tile(truth, rows: int):
-    """``truth`` repeated (new ids, clocks shifted by its duration) until it has ``rows`` rows."""
+    """``truth`` repeated (new ids, clocks shifted by its duration) until it has ``rows`` rows;
+    vehicle ids stay below the pedestrian id base 1_000_000 of INTERACTION and SinD (they ran
+    over it before: the readers' tables then needed a sort a real recording does not)."""
     import numpy as np
     import pandas as pd
 
     n = int(np.ceil(rows / len(truth)))
     span = int(truth["frame"].max()) + 1
     veh = truth["id"] < 1_000_000
+    # ids packed per copy, so vehicles stay below the pedestrians' 1_000_000 base
+    v_stride = int(truth.loc[veh, "id"].max()) + 1 if veh.any() else 1
+    p_stride = int(truth.loc[~veh, "id"].max()) - 1_000_000 + 1 if (~veh).any() else 1
+    if n * v_stride >= 1_000_000:
+        raise SystemExit(f"--rows {rows}: too many copies for the vehicle id space")
     parts = []
     for k in range(n):
         part = truth.copy()
-        part["id"] = np.where(veh, part["id"] + k * 10_000, part["id"] + k * 1_000)
+        part["id"] = np.where(veh, part["id"] + k * v_stride, part["id"] + k * p_stride)
         part["frame"] = part["frame"] + k * span
         parts.append(part)
     out = pd.concat(parts, ignore_index=True).iloc[:rows]
