@@ -268,3 +268,12 @@ def test_trajectory_files_the_patterns_miss_are_named(tmp_path, caplog):
     assert sorted(m.split(":")[0].rsplit("/", 1)[-1] for m in missed) == [
         "IntersectionA-05.CSV", "IntersectionA-4.csv"]
     assert not any(d.name in " ".join(missed) for d in folder.decoys)
+
+
+def test_info_of_one_file_reports_its_own_signal_log(release, capsys):
+    """``info FOLDER/Trajectories/IntersectionA-02.csv``: the signal log of that segment, not
+    the site's bundled (SYNTHETIC) log."""
+    code, out = _run(capsys, "info", str(release.trajectory_files[1]), "--json")
+    assert code == 0
+    signals = json.loads(out.out)["recording"]["signals"]
+    assert [s["source"].split("/")[-1] for s in signals] == [release.signal_files[1].name]

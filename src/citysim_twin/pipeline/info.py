@@ -125,6 +125,12 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
     if data.is_dir():
         recording = find_recording(data, scenario)
         signal_files = list(recording.signal_files)
+    elif data.parent.is_dir():  # one file of a recording folder: its own segment's log
+        try:
+            own = find_recording(data.parent, scenario).signal_for(data)
+        except UserInputError:
+            own = None
+        signal_files = [own] if own is not None else []
     if not signal_files and scenario.build.signal_log:  # the site's log, outside the folder
         site_log = scenario.resolve(scenario.build.signal_log)
         if site_log.is_file() and site_log.suffix == ".csv":
