@@ -11,6 +11,8 @@ column, in bounded memory, with no traceback and nothing written.
 
 from __future__ import annotations
 
+import gzip
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -108,6 +110,7 @@ def test_highd_bad_lane_markings_name_the_recording_meta(cli, tmp_path, marks):
 
 
 @pytest.mark.parametrize("damage, needle", [
+    ("gzip", "compressed"),
     ("empty", "empty file"),
     ("semicolons", "separated by semicolons"),
     ("tabs", "separated by tabs"),
@@ -121,6 +124,13 @@ def test_tracks_file_of_the_right_name_but_not_the_format_says_why(cli, tmp_path
     rec = write_highd(tmp_path / "rec")
     tracks = rec / "01_tracks.csv"
     text = tracks.read_text()
+    if damage == "gzip":  # truncated too: nothing may try to read it
+        packed = gzip.compress(text.encode())
+        tracks.with_name("01_tracks.csv.gz").write_bytes(packed[:len(packed) // 2])
+        tracks.unlink()
+        run = cli(*[rec if a == "REC" else a for a in command])
+        assert_refused(run, tmp_path, "01_tracks.csv.gz", needle)
+        return
     tracks.write_text({"empty": "", "semicolons": text.replace(",", ";"),
                        "tabs": text.replace(",", "\t"),
                        "ngsim columns": "Vehicle_ID,Frame_ID,Local_X,Local_Y\n1,1,2.0,3.0\n",
@@ -292,3 +302,35 @@ def test_lanes_infer_on_enough_traffic_writes_its_lanes(cli, tmp_path):
               "--out", "out")
     assert run.code == 0, run.output[-3000:]
     assert "2 lane(s)" in run.stdout
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            if p.is_file() else "<dir>" for p in sorted(folder.rglob("*"))}
+
+
+CTRL_C_BEFORE_SWAP = ("import citysim_twin.fileio as f\n"
+                      "def stop(self):\n    raise KeyboardInterrupt\n"
+                      "f.OutputSet.commit = stop\n")
+
+
+@pytest.mark.parametrize("command", [["convert", "REC", "--to", "citysim", "--out", "out"],
+                                     ["convert", "REC", "--to", "fcd", "--out", "out"],
+                                     ["lanes", "infer", "REC", "--out", "out"]])
+@pytest.mark.parametrize("fault", ["disk full", "ctrl-c"])
+def test_wave2_output_sets_survive_a_failed_run(cli, tmp_path, command, fault):
+    """A previous run's outputs stay as they were when the next run hits a full disk or Ctrl-C
+    while writing its own (staged and swapped in at once); no staging folder is left."""
+    rec = write_highd(tmp_path / "rec", vehicles=8, frames=120)
+    args = [rec if a == "REC" else a for a in command]
+    first = cli(*args)
+    assert first.code == 0, first.output[-3000:]
+    before = snapshot(tmp_path / "out")
+    if fault == "disk full":
+        run = cli(*args, file_size_limit=4000)
+        run.assert_user_error("out/highd_01", "File too large", "unchanged")
+    else:  # Ctrl-C once every new file is staged, just before the swap (a fast command
+        # outruns a signal sent from outside)
+        run = cli(*args, prelude=CTRL_C_BEFORE_SWAP)
+        assert run.code == 130 and "Traceback" not in run.output, run.output[-3000:]
+    assert snapshot(tmp_path / "out") == before

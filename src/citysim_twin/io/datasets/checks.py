@@ -213,6 +213,10 @@ def undetected_reason(path: str | Path) -> str | None:
         return None
     for f in files:
         for pattern, what, needed in _NAMED:
+            packed = re.sub(r"\.(gz|zip|bz2|xz)$", "", f.name)
+            if packed != f.name and pattern.match(packed) and f.is_file():
+                return (f"{display_path(f)}: compressed; the {what} reader reads the published "
+                        f"{packed} (decompress it first)")
             if not pattern.match(f.name) or not f.is_file():
                 continue
             try:
