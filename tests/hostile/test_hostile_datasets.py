@@ -334,3 +334,16 @@ def test_wave2_output_sets_survive_a_failed_run(cli, tmp_path, command, fault):
         run = cli(*args, prelude=CTRL_C_BEFORE_SWAP)
         assert run.code == 130 and "Traceback" not in run.output, run.output[-3000:]
     assert snapshot(tmp_path / "out") == before
+
+
+@pytest.mark.parametrize("content, needle", [
+    (b"", "empty file"),
+    (bytes(range(256)) * 20, "missing column(s) Vehicle_ID"),
+], ids=["empty", "binary"])
+def test_format_named_on_an_empty_or_binary_file(cli, tmp_path, content, needle):
+    path = tmp_path / "data.csv"
+    path.write_bytes(content)
+    run = cli("info", path, "--format", "ngsim")
+    assert_refused(run, tmp_path, "data.csv", needle)
+    assert not any(ord(ch) < 32 and ch not in "\n\t" for ch in run.output)  # no raw bytes
+    assert len(run.output) < 5000

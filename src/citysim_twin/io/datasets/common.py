@@ -238,11 +238,14 @@ def read_columns(path: Path, columns: dict[str, str], *, optional: dict[str, str
         header = [rename.get(h, h) for h in header]
     else:
         rename = {}
+    if not any(header):
+        raise DataValidationError([Problem(source, f"empty file: no header line of a "
+                                           f"{what or 'dataset'} file")])
     missing = [c for c in columns if c not in header]
     if missing:
+        found = "".join(ch if ch.isprintable() else "?" for ch in ", ".join(header[:30]))[:300]
         raise DataValidationError([Problem(source, f"missing column(s) {', '.join(missing)} of "
-                                           f"a {what or 'dataset'} file (found: "
-                                           f"{', '.join(header[:30])})")])
+                                           f"a {what or 'dataset'} file (found: {found})")])
     dupes = sorted({c for c in header if header.count(c) > 1})
     if dupes:
         raise DataValidationError([Problem(source, f"duplicate column(s) {', '.join(dupes)}")])
