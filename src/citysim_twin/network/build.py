@@ -285,7 +285,8 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
                signal_format: str | None = None,
                tracks: TrackNetwork | None = None,
                driving_side: str | None = None,
-               lane_evidence: LaneEvidence | None = None) -> BuiltNetwork:
+               lane_evidence: LaneEvidence | None = None,
+               signal_source: SignalSource | None = None) -> BuiltNetwork:
     """Build ``scenario``'s network into ``out_dir`` (the folder that receives the files).
 
     ``tracks``: without an OSM extract, the network is laid from the lane polygons and the
@@ -299,12 +300,14 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
     ``driving_side`` ("left"/"right") overrides the side found from the location (OSM builds).
     ``lane_evidence``: a recording whose vehicles show the lanes of wide polygons (default the
     site's bundled sample; see :func:`~citysim_twin.network.refine.site_lane_evidence`).
+    ``signal_source``: ``signal_log`` already read (e.g. a recording's segment log on its
+    segment's clock, with notes for the report).
     """
     t0 = time.perf_counter()
     override = georef
     scenario = with_georeference(scenario, georef)
     inputs = site_inputs(scenario, osm, signal_log)
-    signals = read_signal_source(scenario, inputs, signal_format)  # bad input fails before work
+    signals = signal_source or read_signal_source(scenario, inputs, signal_format)  # fail early
     out_dir = Path(out_dir)
     site = scenario.name
     report: dict = {"site": site, "reconstruction": bool(inputs.settings.get("reconstruction"))
