@@ -25,7 +25,7 @@ from citysim_twin import pipeline
 from citysim_twin.lane_inference.outputs import write_npy
 from citysim_twin.network import build_site
 from citysim_twin.network.netxml import read_net
-from citysim_twin.network.polygon_net import carriageway_groups
+from citysim_twin.network.polygon_net import carriageway_groups, make_chain
 from citysim_twin.network.strips import lane_strip
 from citysim_twin.network.track_net import (
     Movement,
@@ -259,6 +259,9 @@ def test_staggered_stop_lines_and_exit_lanes_connect_every_movement_lane_to_lane
                        tracks=network)
     moves = built.report["movement_connections"]
     assert moves["observed"] == moves["made"] == moves["lane_pairs_made"] == 16
+    # every polygon on its own SUMO lane (the pocket left of the through lane included)
+    assert built.report["lanes_matched_fraction"] == 1.0
+    assert built.report["lane_offset_mean_m_before"] < 0.3
     net = read_net(built.net_file)
     assert sorted(len(net.edge_lanes(e)) for e in net.edge_nodes) == [1] + [2] * 8  # the pocket
     root = etree.parse(str(built.net_file)).getroot()
@@ -317,6 +320,25 @@ def test_a_major_road_drawn_through_the_junction_is_an_approach_and_a_departure(
     assert moves["observed"] == moves["made"] == moves["lane_pairs_made"] == 8
     net = read_net(built.net_file)
     assert sorted(len(net.edge_lanes(e)) for e in net.edge_nodes) == [2] * 6
+
+
+def test_a_chain_is_laid_from_the_leftmost_lane_at_the_junction():
+    """One long lane (the only through lane by length) and two shorter ones left of it that
+    reach the junction (inferred lanes: the long one ran on with the traffic into the box):
+    the chain's reference line is the left border of the leftmost of them, so SUMO lays the
+    three lanes on the three polygons; the shorter ones start as lanes where they begin."""
+    u = np.array([math.cos(0.4), math.sin(0.4)])
+    left = np.array([-u[1], u[0]])
+    def lane(k, a, b):
+        c = np.array([a * u + (k + 0.5) * LANE_W * left, b * u + (k + 0.5) * LANE_W * left])
+        return lane_strip(k, _band(np.linspace(c[0], c[1], 12))).oriented(u)
+    strips = [lane(0, 0.0, 70.0), lane(1, 30.0, 60.0), lane(2, 32.0, 61.0)]
+    chain = make_chain("in", strips, u, ramps_at_frame=False, keep_start=5.0, keep_end=15.0)
+    across = [float((s.midpoint - chain.ref) @ chain.left) for s in strips]
+    assert across[2] == pytest.approx(-LANE_W / 2, abs=0.2)
+    assert across == sorted(across) and across[0] < 0  # lane 0 the farthest right of ref
+    assert chain.end_lanes == (0, 1, 2) and chain.start_lanes == (0,)
+    assert [n for _, n, _ in chain.events] == [1, 1] and chain.through == 1
 
 
 def test_lane_directions_are_the_mean_heading():
@@ -382,18 +404,20 @@ def _band(centre: np.ndarray, width: float = LANE_W) -> np.ndarray:
     return np.vstack([centre + n * width / 2, (centre - n * width / 2)[::-1]])
 
 
-def _stub_case(mirror: float = 1.0, gap: float = 0.5, turn_deg: float = 35.0):
+def _stub_case(mirror: float = 1.0, gap: float = 0.5, turn_deg: float = 35.0,
+               shift: float = 0.0):
     """A two-lane departure along +x from x = 20 (lanes at y = -1.75 and the outer one at
     -5.25; y mirrored for left-hand traffic), the opposite approach beside it, and a 10 m stub
     that curves into the departure's outer lane ending ``gap`` [m] before it, ``turn_deg`` off
-    its axis (a right turn's curved start of the departure, cut off by inference)."""
+    its axis (a right turn's curved start of the departure, cut off by inference); ``gap`` < 0:
+    the stub runs on over the lane, ``shift`` [m] outwards of its centre-line."""
     k = mirror
     lanes = {0: np.c_[np.linspace(20, 80, 31), np.full(31, -1.75 * k)],
              1: np.c_[np.linspace(20, 80, 31), np.full(31, -5.25 * k)],
              2: np.c_[np.linspace(80, 20, 31), np.full(31, 1.75 * k)],
              3: np.c_[np.linspace(80, 20, 31), np.full(31, 5.25 * k)]}
     a = math.radians(turn_deg)
-    end = np.array([20.0 - gap, -5.25 * k])
+    end = np.array([20.0 - gap, (-5.25 - shift) * k])
     lanes[4] = end - np.outer(np.linspace(10, 0, 6), [math.cos(a), k * math.sin(a)])
     strips = [lane_strip(i, _band(c)) for i, c in lanes.items()]
     directions = {i: (c[-1] - c[0]) / np.linalg.norm(c[-1] - c[0]) for i, c in lanes.items()}
@@ -406,6 +430,14 @@ def test_a_curved_departure_stub_is_a_piece_of_the_lane_it_runs_into(mirror):
     groups = _stub_case(mirror)
     assert len(groups) == 3  # the stub is a carriageway of its own by its axis
     assert junction_stubs(groups) == {4: 1}
+
+
+def test_a_turning_trace_drawn_over_the_start_of_a_lane_is_a_piece_of_it():
+    """The stub runs 5 m on over the departure's outer lane, 1.6 m off its centre-line (a trace
+    of turning vehicles drawn as a lane of its own): a piece of that lane."""
+    groups = _stub_case(gap=-5.0, shift=1.6, turn_deg=15.0)
+    assert len(groups) == 3 and junction_stubs(groups) == {4: 1}
+    assert junction_stubs(_stub_case(gap=-5.0, shift=4.5, turn_deg=15.0)) == {}  # beside it
 
 
 def test_no_stub_across_a_junction_box_or_from_a_crossing_street():

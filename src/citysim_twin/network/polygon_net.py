@@ -191,15 +191,13 @@ def make_chain(label: str, strips: list[LaneStrip], u: np.ndarray, *,
     through = [s for s in strips if s.length > THROUGH_FRACTION * longest]
     partial = [s for s in strips if s.length <= THROUGH_FRACTION * longest]
     origin = np.mean([s.midpoint for s in through], axis=0)
-    inner = max(float((s.midpoint - origin) @ left) + s.width / 2 for s in through)
-    ref = origin + inner * left
-    s0 = min(float(((s.outline - ref) @ u).min()) for s in through)
-    s1 = max(float(((s.outline - ref) @ u).max()) for s in through)
+    s0 = min(float(((s.outline - origin) @ u).min()) for s in through)
+    s1 = max(float(((s.outline - origin) @ u).max()) for s in through)
     width = float(np.median([s.width for s in through]))
     events: list[tuple[float, int, str | None]] = []
     first, last = list(through), list(through)
     for p in partial:
-        st = (p.outline - ref) @ u
+        st = (p.outline - origin) @ u
         a, b = float(st.min()), float(st.max())
         at_start, at_end = a - s0 <= EDGE_AT_FRAME_M, s1 - b <= EDGE_AT_FRAME_M
         if at_start and ramps_at_frame:  # comes from upstream of the frame: on-ramp
@@ -215,6 +213,11 @@ def make_chain(label: str, strips: list[LaneStrip], u: np.ndarray, *,
         else:
             events.append((b, -1, None))
     events.sort(key=lambda e: e[0])
+    # the reference line: the left border of the leftmost lane there at either end (a shorter
+    # lane kept at the junction may lie left of the through lanes); it runs along u through
+    # the origin's offset, so the stations above are its own
+    inner = max(float((s.midpoint - origin) @ left) + s.width / 2 for s in first + last)
+    ref = origin + inner * left
 
     def order(members: list[LaneStrip]) -> tuple[int, ...]:
         return tuple(s.index for s in sorted(members, key=lambda s: float((s.midpoint - ref) @ left)))

@@ -472,21 +472,35 @@ def intersection_net(strips: list[LaneStrip], directions: dict[int, np.ndarray],
     return plan
 
 
-STUB_MAX_M = 15.0
+STUB_MAX_M = 25.0
 """A carriageway of lanes no longer than this [m] may be a stub of another's lane ..."""
 STUB_JOIN_M = 4.0
-"""... when each runs into (or on from) a lane of another carriageway: its end this close to
-that lane's start (or its start to that lane's end) [m] ..."""
+"""... when each runs into (or on from) a longer lane of another carriageway: its end this close
+to that lane's start (or its start to that lane's end) [m], or its end (start) on that lane
+(within one lane width of its centre-line: the stub overlaps it) ..."""
 STUB_ANGLE_DEG = 60.0
 """... within this angle of it [°] (the curved start of a departure, the curved end of an
-approach, cut from the lane by inference where the curve starts)."""
+approach, cut from the lane by inference where the curve starts, or a trace of turning
+vehicles drawn as a lane of its own over the lane they enter)."""
+
+
+def _joins(stub: LaneStrip, lane: LaneStrip) -> float | None:
+    """How far [m] oriented ``stub`` is from running into (or on from) oriented ``lane``
+    (:data:`STUB_JOIN_M`); None when it does not."""
+    ends = (float(np.linalg.norm(lane.centre[0] - stub.centre[-1])),
+            float(np.linalg.norm(stub.centre[0] - lane.centre[-1])))
+    if min(ends) <= STUB_JOIN_M:
+        return min(ends)
+    on = float(nearest_on_polyline(np.vstack([stub.centre[-1], stub.centre[0]]),
+                                   lane.centre).distance.min())
+    return on if on <= lane.width else None
 
 
 def junction_stubs(groups: list[tuple[list[LaneStrip], np.ndarray]]) -> dict[int, int]:
     """{stub strip: the lane it is a piece of}: the members of a carriageway whose lanes are all
-    at most :data:`STUB_MAX_M` long, when every member runs into (or on from) a lane of a
-    longer carriageway (:data:`STUB_JOIN_M`, :data:`STUB_ANGLE_DEG`): the nearest such lane.
-    A stub laid as a carriageway of its own would be a junction leg that leads nowhere."""
+    at most :data:`STUB_MAX_M` long, when every member runs into (or on from) a longer lane of
+    another carriageway (:func:`_joins`, :data:`STUB_ANGLE_DEG`): the nearest such lane. A stub
+    laid as a carriageway of its own would be a junction leg that leads nowhere."""
     cos = math.cos(math.radians(STUB_ANGLE_DEG))
     out: dict[int, int] = {}
     for g, (members, _) in enumerate(groups):
@@ -494,16 +508,15 @@ def junction_stubs(groups: list[tuple[list[LaneStrip], np.ndarray]]) -> dict[int
             continue
         found: dict[int, int] = {}
         for s in members:
-            best, best_d = None, STUB_JOIN_M
+            best, best_d = None, math.inf
             for h, (others, _) in enumerate(groups):
-                if h == g or max(o.length for o in others) <= STUB_MAX_M:
+                if h == g:
                     continue
                 for o in others:
-                    if float(s.axis @ o.axis) < cos:
+                    if o.length <= s.length or float(s.axis @ o.axis) < cos:
                         continue
-                    d = min(float(np.linalg.norm(o.centre[0] - s.centre[-1])),
-                            float(np.linalg.norm(s.centre[0] - o.centre[-1])))
-                    if d <= best_d:
+                    d = _joins(s, o)
+                    if d is not None and d < best_d:
                         best, best_d = o.index, d
             if best is not None:
                 found[s.index] = best
