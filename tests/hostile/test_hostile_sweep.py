@@ -61,3 +61,36 @@ def test_hostile_sweep_spec_is_refused_before_any_run(cli, tmp_path, case):
     assert len(run.output) < 20_000  # the message does not echo a 5 MB value
     assert run.peak_mb is not None and run.peak_mb < PEAK_MB, run.peak_mb
     assert leftovers(tmp_path / "out") == []
+
+
+SPEC = ("[sweep]\nduration_s = 8\nseeds = [{seed}]\n[[factors.demand.levels]]\n"
+        "name = 'observed'\n[[factors.demand.levels]]\nname = 'less'\nscale = 0.5\n")
+REPORT_SET = ("sweep_report.json", "sweep_report.html", "sweep_plots")
+FAIL_HTML = ("import citysim_twin.sweep.report as r, errno\n"
+             "def full(*a, **k):\n"
+             "    raise OSError(errno.ENOSPC, 'No space left on device')\n"
+             "r.atomic_write_text = full\n")  # the html, after the plots were written
+
+
+def test_sweep_report_set_survives_a_full_disk_while_it_is_written(cli, tmp_path,
+                                                                   bundled_sample):
+    """The second sweep's report fails half-way (plots written, html not): the first sweep's
+    report, html and plots stay as they were, with no staging folder left; exit 2."""
+    spec = tmp_path / "spec.toml"
+    args = ["sweep", SITE, "--spec", spec, "--data", bundled_sample, "--out", "out",
+            "--workers", "1"]
+    spec.write_text(SPEC.format(seed=1))
+    first = cli(*args)
+    assert first.code == 0, first.output[-3000:]
+    site = tmp_path / "out" / SITE
+    def report_set() -> dict[str, bytes]:  # the table is streamed apart (resumable)
+        return {str(p.relative_to(site)): p.read_bytes() for p in sorted(site.rglob("*"))
+                if p.is_file() and p.parts[len(site.parts)] in REPORT_SET}
+
+    before = report_set()
+    assert "sweep_report.json" in before and any(k.startswith("sweep_plots/") for k in before)
+    spec.write_text(SPEC.format(seed=2))
+    run = cli(*args, prelude=FAIL_HTML)
+    run.assert_user_error(f"out/{SITE}", "No space left", "unchanged")
+    assert report_set() == before
+    assert not [p for p in site.iterdir() if p.name.startswith(".staging-")]

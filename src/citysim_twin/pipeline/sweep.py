@@ -20,7 +20,7 @@ import pandas as pd
 
 from citysim_twin.calibration.executors import CONNECT_TIMEOUT_S, check_executor_options
 from citysim_twin.errors import UserInputError
-from citysim_twin.fileio import write_json
+from citysim_twin.fileio import OutputSet, write_json
 from citysim_twin.pipeline.common import JobResult, load_site, site_folder
 from citysim_twin.pipeline.georef import network_for, read_recording
 from citysim_twin.replay.plan import resample_tracks, step_length_s
@@ -108,12 +108,16 @@ def sweep(job: SweepJob, on_progress: OnProgress | None = None) -> SweepResult:
         "levels": facts,
         "execution": execution_facts(outcome),
     })
-    plots = write_plots(report, out_dir / PLOTS_DIR)
-    html_path = write_report_html(out_dir / REPORT_HTML, report, PLOTS_DIR, plots)
-    report["files"] = {"table": TABLE, "html": REPORT_HTML,
-                       "plots": [f"{PLOTS_DIR}/{p}" for p in plots]}
-    json_path = write_json(out_dir / REPORT_JSON, report)
-    outputs = {"table": out_dir / TABLE, "html": html_path, "report": json_path}
+    # the report set (plots, html, json last) is staged and swapped in at once: a failure
+    # while writing it leaves the previous report as it was (the table is streamed apart)
+    with OutputSet(out_dir, "sweep", last=[REPORT_JSON], stale=[PLOTS_DIR]) as staged:
+        plots = write_plots(report, staged.path / PLOTS_DIR)
+        write_report_html(staged.path / REPORT_HTML, report, PLOTS_DIR, plots)
+        report["files"] = {"table": TABLE, "html": REPORT_HTML,
+                           "plots": [f"{PLOTS_DIR}/{p}" for p in plots]}
+        write_json(staged.path / REPORT_JSON, report)
+    outputs = {"table": out_dir / TABLE, "html": out_dir / REPORT_HTML,
+               "report": out_dir / REPORT_JSON}
     return SweepResult(report, outputs, table=outcome.table, sweep=outcome, spec=spec)
 
 
