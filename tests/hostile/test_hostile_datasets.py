@@ -347,3 +347,21 @@ def test_format_named_on_an_empty_or_binary_file(cli, tmp_path, content, needle)
     assert_refused(run, tmp_path, "data.csv", needle)
     assert not any(ord(ch) < 32 and ch not in "\n\t" for ch in run.output)  # no raw bytes
     assert len(run.output) < 5000
+
+
+def test_highd_tracks_meta_listing_a_track_twice_is_refused(cli, tmp_path):
+    rec = write_highd(tmp_path / "rec")
+    meta = rec / "01_tracksMeta.csv"
+    lines = meta.read_text().splitlines()
+    meta.write_text("\n".join([*lines, lines[1].replace(",Car,", ",Truck,")]) + "\n")
+    run = cli("info", rec)
+    assert_refused(run, tmp_path, "01_tracksMeta.csv", "row 7", "column 'id'", "track 1")
+
+
+def test_highd_tracks_meta_with_a_header_only_reads_with_a_warning(cli, tmp_path):
+    rec = write_highd(tmp_path / "rec")
+    meta = rec / "01_tracksMeta.csv"
+    meta.write_text(meta.read_text().splitlines()[0] + "\n")
+    run = cli("info", rec)
+    assert run.code == 0 and "Traceback" not in run.output, run.output[-3000:]
+    assert "not in the tracks meta" in run.output and "car 6" in run.stdout

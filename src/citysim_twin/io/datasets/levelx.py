@@ -185,16 +185,28 @@ def read_levelx(path: Path, *, recording: str | None = None, variant: str | None
     return out
 
 
+def _check_unique_ids(meta_file: Path, ids: np.ndarray, column: str) -> None:
+    """A tracks meta lists each track once (a second row of an id is refused, naming it)."""
+    ids = np.asarray(ids)
+    dup = np.flatnonzero(pd.Index(ids).duplicated())
+    if len(dup):
+        raise DataValidationError([
+            Problem(display_path(meta_file), f"track {int(ids[i])} is listed a second time",
+                    row=int(i) + 1, column=column) for i in dup[:5]])
+
+
 def _class_by_track(meta_file: Path, id_column: str, track_id: np.ndarray) -> pd.Categorical:
     """Each row's canonical class from the tracks meta (``car`` for a track it lacks)."""
     meta = read_columns(meta_file, {id_column: "int64", "class": "string"},
                         what="levelX tracksMeta")
+    _check_unique_ids(meta_file, meta[id_column], id_column)
     cls = canonical_class(meta["class"])
     if "car" not in cls.categories:
         cls = cls.add_categories(["car"])
     car = list(cls.categories).index("car")
     idx = pd.Index(meta[id_column]).get_indexer(track_id)
-    codes = np.asarray(cls.codes)[np.maximum(idx, 0)]
+    codes = (np.asarray(cls.codes)[np.maximum(idx, 0)] if len(cls.codes)
+             else np.full(len(track_id), car))
     if (idx < 0).any():
         missing = np.unique(track_id[idx < 0])
         log.warning("%s: %d track(s) not in the tracks meta (class 'car' assumed), e.g. %s",
@@ -211,6 +223,7 @@ def _read_highd(tracks_file: Path, meta_file: Path, rec: dict, fps: float) -> Da
     meta = read_columns(meta_file, {"id": "int64"}, optional={"class": "string",
                                                              "drivingDirection": "int64"},
                         what="highD tracksMeta")
+    _check_unique_ids(meta_file, meta["id"], "id")
     vclass = (_class_by_track(meta_file, "id", tid) if "class" in meta
               else pd.Categorical.from_codes(np.zeros(len(tid), np.int64), ["car"]))
     L, W = cols["width"], cols["height"]  # highD: width = extent along x, height = along y
