@@ -182,6 +182,7 @@ def write_interaction(folder: Path) -> Path:
     (write_ind, "07_tracks.csv", 50, "heading", "nan"),
     (write_interaction, "vehicle_tracks_000.csv", 12, "y", "-inf"),
     (write_interaction, "vehicle_tracks_000.csv", 5, "timestamp_ms", str(10**12)),
+    (write_interaction, "vehicle_tracks_000.csv", 6, "timestamp_ms", "637"),  # off the clock
     (write_interaction, "pedestrian_tracks_000.csv", 7, "x", "1e300"),
 ])
 def test_other_formats_absurd_cell_names_file_row_column(cli, tmp_path, maker, file, row,

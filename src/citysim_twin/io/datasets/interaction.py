@@ -139,8 +139,10 @@ def read_interaction(path: Path, *, recording: str | None = None) -> DatasetReco
     frame = np.rint(ts / FRAME_MS).astype(np.int64)
     if len(ts) and np.any(np.abs(frame * FRAME_MS - ts) > 1.0):
         bad = int(np.flatnonzero(np.abs(frame * FRAME_MS - ts) > 1.0)[0])
-        raise DataValidationError([Problem(display_path(vfile), f"timestamp_ms {int(ts[bad])} is "
-                                           "not on the 100 ms (10 Hz) clock",
+        n_v = len(v["track_id"])  # vehicle rows first, in file order (pedestrians re-sorted)
+        raise DataValidationError([Problem(display_path(vfile if bad < n_v else files[-1]),
+                                           f"timestamp_ms {int(ts[bad])} is not on the 100 ms "
+                                           "(10 Hz) clock", row=bad + 1 if bad < n_v else None,
                                            column="timestamp_ms")])
     tracks = assemble(frame=frame, car_id=cols["car_id"], x=cols["x"], y=cols["y"],
                       heading=cols["heading"], speed=cols["speed"], length=cols["length"],
