@@ -38,7 +38,8 @@ from citysim_twin.network.osm_input import (
     scan_osm,
 )
 from citysim_twin.network.polygon_net import plain_from_polygons
-from citysim_twin.network.refine import LaneEvidence, refine_network
+from citysim_twin.network.reconstruction import replace_reconstruction
+from citysim_twin.network.refine import LaneEvidence, polygon_map_shift, refine_network
 from citysim_twin.network.signal_plan import find_cycles, log_figures, representative_plan
 from citysim_twin.network.tls import (
     FIXED_PROGRAM_ID,
@@ -63,6 +64,9 @@ BUILD_FORMAT = 2
 """Bumped when the build's outputs change meaning (invalidates cached builds)."""
 MODEL_STEP_S = 0.1
 """Step of the second signal check (model runs, replay every 3 frames) [s]."""
+MAP_SHIFT_WARN_M = 3.0
+"""A user's OSM extract whose lanes lie further than this from the lane polygons (in the
+build's georeference) gets a warning [m]: the map or the georeference is off."""
 
 
 @dataclass(frozen=True)
@@ -295,7 +299,12 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
 
     ``georef`` overrides the scenario's georeference (lane polygons px → metres, site → local)
     with the one fitted to a recording: ``build_report.json`` then says ``"source": "fitted"``
-    under ``georeference`` (else ``"scenario estimate"``), and the build key includes it.
+    under ``georeference`` (else ``"scenario estimate"``), and the build key includes it. The
+    site's reconstruction (drawn from the polygons with the scenario's estimate, so tied to the
+    pixels) is then re-placed into that frame (:func:`~citysim_twin.network.reconstruction.\
+replace_reconstruction`); a user's ``osm`` extract is tied to the Earth and never moved, only
+    its distance from the polygons measured (``georeference.map``, a warning beyond
+    :data:`MAP_SHIFT_WARN_M`).
     ``signal_format`` names the signal file's format (else it is recognised from the file).
     ``driving_side`` ("left"/"right") overrides the side found from the location (OSM builds).
     ``lane_evidence``: a recording whose vehicles show the lanes of wide polygons (default the
@@ -305,13 +314,16 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
     """
     t0 = time.perf_counter()
     override = georef
+    estimate = scenario.georef  # the frame the site's reconstruction was drawn in
     scenario = with_georeference(scenario, georef)
     inputs = site_inputs(scenario, osm, signal_log)
     signals = signal_source or read_signal_source(scenario, inputs, signal_format)  # fail early
     out_dir = Path(out_dir)
     site = scenario.name
-    report: dict = {"site": site, "reconstruction": bool(inputs.settings.get("reconstruction"))
-                    and osm is None}
+    reconstruction = bool(inputs.settings.get("reconstruction")) and osm is None
+    report: dict = {"site": site, "reconstruction": reconstruction}
+    source = "fitted" if override is not None else "scenario estimate"
+    placement: dict = {"kind": "none"}
     with staged_outputs(out_dir) as work:
         stage = work / "build"
         stage.mkdir()
@@ -321,6 +333,15 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         fidelity = None
         if inputs.osm is not None:
             plain, scan = read_osm_extract(inputs.osm, stage)
+            placement = {"kind": "reconstruction" if reconstruction else "osm extract",
+                         "file": display_path(inputs.osm), "replaced": False}
+            if reconstruction and override is not None:
+                placement |= replace_reconstruction(plain, estimate, scenario.georef) | {
+                    "drawn_in": "scenario estimate", "placed_in": source}
+                log.info("%s: the reconstruction is re-placed from the scenario's estimate into "
+                         "the %s georeference (nodes moved up to %.2f m)", site, source,
+                         placement["shift_max_m"])
+                scan = scan_osm(plain)
             check_covers_site(scan.extent, scenario, display_path(inputs.osm))
             fidelity = OsmFidelity.prepare(plain, scan, stage, driving_side,
                                            what=display_path(inputs.osm))
@@ -339,6 +360,8 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         else:
             imported, options = plain_from_polygons(scenario, stage, extra)
         georef = georef.with_net_offset(read_net(imported).net_offset)
+        if placement["kind"] == "osm extract":
+            placement |= _extract_shift(scenario, inputs, imported, georef, source)
         net_path = work / f"{site}.net.xml"
         final = _refine(imported, stage, site, scenario, inputs, georef, report, lane_evidence)
         shutil.copyfile(final, net_path)
@@ -354,8 +377,7 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         if fidelity is not None:
             report.update(fidelity.report(net_path, stage / JOIN_OUTPUT, options))
         report.setdefault("signal_mismatch_steps", None)
-        report["georeference"] = georef.describe() | {
-            "source": "fitted" if override is not None else "scenario estimate"}
+        report["georeference"] = georef.describe() | {"source": source, "map": placement}
         report["seconds"] = round(time.perf_counter() - t0, 3)
         write_json(work / "build_report.json", report)
         write_json(work / "provenance.json", _provenance(scenario, inputs, options, override) | {
@@ -370,6 +392,23 @@ def build_site(scenario: Scenario, out_dir: str | Path, *, osm: str | Path | Non
         georef=georef,
         fixed_time_file=final_dir / fixed_file.name if fixed_file else None,
     )
+
+
+def _extract_shift(scenario: Scenario, inputs: BuildInputs, imported: Path,
+                   georef: Georeference, source: str) -> dict:
+    """How far a user's OSM extract (``imported``, never moved) lies from the lane polygons in
+    the build's georeference (:func:`~citysim_twin.network.refine.map_shift`); a warning beyond
+    :data:`MAP_SHIFT_WARN_M`."""
+    shift = polygon_map_shift(scenario, inputs.settings, imported, georef)
+    if shift is None:
+        return {}
+    if shift["distance_m"] > MAP_SHIFT_WARN_M:
+        log.warning(
+            "%s: in the %s georeference the lane polygons lie %.1f m (east %+.1f, north %+.1f "
+            "m) off the OSM extract's lanes: either the map or the georeference is off (the "
+            "extract is not moved; the refinement lays the lanes on the polygons)",
+            display_path(inputs.osm or imported), source, shift["distance_m"], *shift["shift_m"])
+    return {"polygon_shift": shift}
 
 
 def _provenance(scenario: Scenario, inputs: BuildInputs, options: list[str],
@@ -451,20 +490,20 @@ def ensure_network(scenario: Scenario | str, out_dir: str | Path | None = None, 
     else:
         folder = cache_dir() / "networks" / f"{scenario.name}@{georef_key(georef)[:12]}"
     key = build_key(scenario, site_inputs(scenario), georef)
-    scenario = with_georeference(scenario, georef)
+    framed = with_georeference(scenario, georef)
     if out_dir is not None and _from_tracks(folder):
         log.info("using the network built from tracks in %s", folder)
-        return load_built(folder, scenario)
+        return load_built(folder, framed)
     if _is_current(folder, key):
         log.debug("reusing the network build in %s", folder)
-        return load_built(folder, scenario)
+        return load_built(folder, framed)
     log.info("building the %s network into %s", scenario.name, folder)
-    try:
+    try:  # the scenario's own georeference: the frame its reconstruction was drawn in
         return build_site(scenario, folder, georef=georef)
     except OSError:
         # another process may have put the same build in place while this one was building
         if _is_current(folder, key):
-            return load_built(folder, scenario)
+            return load_built(folder, framed)
         raise
 
 

@@ -9,6 +9,10 @@ frame come from a small spec file (``networks/<site>/reconstruction.toml``). Eve
 a reconstruction. Output is deterministic (sequential ids, fixed number formats).
 
 Used by ``tools/make_reconstruction_osm.py``; the build reads the committed ``.osm`` files.
+Since a reconstruction's geometry comes from the lane polygons (pixels), it is tied to the
+recording's pixel frame, not to the Earth: a build in another georeference (one fitted to a
+recording's Lat/Lon) re-places it with :func:`replace_reconstruction`, so that its roads lie
+where the polygons are in that frame. A real OSM extract is never moved.
 """
 
 from __future__ import annotations
@@ -20,8 +24,9 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
+from lxml import etree
 
-from citysim_twin.errors import UserInputError
+from citysim_twin.errors import UserInputError, display_path
 from citysim_twin.fileio import atomic_write_text
 from citysim_twin.geo import Georeference
 from citysim_twin.io.lanes import site_lane_polygons
@@ -104,6 +109,47 @@ class OsmDocument:
             out.append("  </way>")
         out.append("</osm>")
         return "\n".join(out) + "\n"
+
+
+REPLACED_DECIMALS = 10
+"""Decimals of the lat/lon [deg] of re-placed nodes (1e-10 deg is about 0.01 mm)."""
+
+
+def replace_reconstruction(path: Path, drawn: Georeference, target: Georeference) -> dict:
+    """Re-place the reconstruction ``path`` (plain OSM XML, rewritten in place) from the frame
+    it was drawn in (``drawn``, the scenario's estimate) to ``target`` (a fitted georeference):
+    every node goes where its pixel — the one ``drawn`` gives its lat/lon — is in ``target``, so
+    the roads keep their place relative to the lane polygons (pixel-exact, as px → local is a
+    similarity in both); ``<bounds>`` follows. Returns facts: nodes moved, their shift [m]
+    (max, mean; in ``target``'s local frame)."""
+    parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False,
+                             huge_tree=False)
+    try:
+        tree = etree.parse(str(path), parser)
+    except etree.XMLSyntaxError as exc:
+        raise UserInputError(f"{display_path(path)}: not a readable OSM XML file ({exc})") from None
+    nodes = tree.getroot().findall("node")
+    if not nodes:
+        raise UserInputError(f"{display_path(path)}: the reconstruction has no nodes")
+    lon = np.array([float(n.get("lon")) for n in nodes])
+    lat = np.array([float(n.get("lat")) for n in nodes])
+    X, Y = drawn.site_to_px(*drawn.wgs84_to_site(lon, lat))
+    new_lon, new_lat = target.site_to_wgs84(*target.px_to_site(X, Y))
+    fmt = f"{{:.{REPLACED_DECIMALS}f}}"
+    for n, a, b in zip(nodes, new_lat, new_lon, strict=True):
+        n.set("lat", fmt.format(float(a)))
+        n.set("lon", fmt.format(float(b)))
+    bounds = tree.getroot().find("bounds")
+    if bounds is not None:
+        for key, value in (("minlat", new_lat.min()), ("minlon", new_lon.min()),
+                           ("maxlat", new_lat.max()), ("maxlon", new_lon.max())):
+            bounds.set(key, fmt.format(float(value)))
+    tree.write(str(path), xml_declaration=True, encoding="UTF-8")
+    e0, n0 = target.wgs84_to_local(lon, lat)
+    e1, n1 = target.wgs84_to_local(new_lon, new_lat)
+    shift = np.hypot(e1 - e0, n1 - n0)
+    return {"replaced": True, "nodes": len(nodes), "shift_max_m": round(float(shift.max()), 4),
+            "shift_mean_m": round(float(shift.mean()), 4)}
 
 
 def _line_intersection(p: np.ndarray, d: np.ndarray, q: np.ndarray, e: np.ndarray) -> np.ndarray:

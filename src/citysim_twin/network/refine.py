@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from shapely import contains_xy
-from shapely.geometry import MultiPoint, Polygon
+from shapely import contains_xy, union_all
+from shapely.geometry import LineString, MultiPoint, Polygon, box
 
 from citysim_twin.errors import CitySimTwinError, display_path
 from citysim_twin.geo import Georeference
@@ -569,6 +569,67 @@ def refine_strips(scenario, settings) -> list[LaneStrip]:
         indices = list(range(len(polygons)))
     roles = {int(k): str(v) for k, v in settings.get("lane_roles", {}).items()}
     return strips_from_pixels(polygons, scenario.georef, indices, roles)
+
+
+MAP_SHIFT_CELL_M = 0.5
+"""Cell of the rasters :func:`map_shift` correlates [m]."""
+MAP_SHIFT_SEARCH_M = 20.0
+"""Largest map displacement :func:`map_shift` looks for, per axis [m]."""
+
+
+def map_shift(strips: list[LaneStrip], net: NetSummary, georef: Georeference) -> dict:
+    """How far a map's lanes lie from the lane polygons (``georef``'s frame): the translation
+    [m] (net axes = local east/north) that moved onto the polygons makes the map's lane areas
+    (lane shapes, buffered by half their width) cover them most, found by cross-correlating
+    0.5 m rasters within ±:data:`MAP_SHIFT_SEARCH_M` (whole carriageways decide, so a shift by a
+    lane width is not mistaken for a match). Facts: ``shift_m`` [dx, dy], ``distance_m``, the
+    fraction of the polygons' area the map covers as it is and once moved."""
+    outlines = [np.column_stack(georef.site_to_sumo(s.outline[:, 0], s.outline[:, 1]))
+                for s in strips]
+    polys = union_all([Polygon(o).buffer(0) for o in outlines])
+    x0, y0, x1, y1 = polys.bounds
+    pad = MAP_SHIFT_SEARCH_M + MAP_SHIFT_CELL_M
+    window = box(x0 - pad, y0 - pad, x1 + pad, y1 + pad)
+    lanes = union_all([LineString(ln.shape).buffer(ln.width / 2, cap_style="flat")
+                       for ln in net.lanes if len(ln.shape) >= 2
+                       and LineString(ln.shape).intersects(window)]).intersection(window)
+    xs = np.arange(x0 - pad, x1 + pad, MAP_SHIFT_CELL_M) + MAP_SHIFT_CELL_M / 2
+    ys = np.arange(y0 - pad, y1 + pad, MAP_SHIFT_CELL_M) + MAP_SHIFT_CELL_M / 2
+    X, Y = np.meshgrid(xs, ys)
+    a = contains_xy(polys, X, Y).astype(float)
+    b = contains_xy(lanes, X, Y).astype(float)
+    shape = (2 * a.shape[0], 2 * a.shape[1])  # zero padding: no wrap-around
+    corr = np.fft.irfft2(np.fft.rfft2(a, shape) * np.conj(np.fft.rfft2(b, shape)), shape)
+    k = int(round(MAP_SHIFT_SEARCH_M / MAP_SHIFT_CELL_M))
+    rows = np.r_[0:k + 1, shape[0] - k:shape[0]]
+    cols = np.r_[0:k + 1, shape[1] - k:shape[1]]
+    sub = corr[np.ix_(rows, cols)]
+    i, j = (int(v) for v in np.unravel_index(int(np.argmax(sub)), sub.shape))
+    dy = _peak(sub[:, j], i) + (rows[i] if rows[i] <= k else rows[i] - shape[0])
+    dx = _peak(sub[i, :], j) + (cols[j] if cols[j] <= k else cols[j] - shape[1])
+    area = max(float(a.sum()), 1.0)
+    dx, dy = dx * MAP_SHIFT_CELL_M, dy * MAP_SHIFT_CELL_M
+    return {"shift_m": [round(float(dx), 2), round(float(dy), 2)],
+            "distance_m": round(float(math.hypot(dx, dy)), 2),
+            "covered_as_is": round(float(corr[0, 0]) / area, 3),
+            "covered_moved": round(float(sub[i, j]) / area, 3),
+            "cell_m": MAP_SHIFT_CELL_M, "search_m": MAP_SHIFT_SEARCH_M}
+
+
+def _peak(values: np.ndarray, i: int) -> float:
+    """Sub-cell offset of the maximum ``values[i]`` (a parabola through it and its neighbours,
+    wrapping around the ends as the correlation does)."""
+    lo, mid, hi = values[i - 1], values[i], values[(i + 1) % len(values)]
+    den = lo - 2.0 * mid + hi
+    return 0.0 if den >= 0 else float(np.clip(0.5 * (lo - hi) / den, -0.5, 0.5))
+
+
+def polygon_map_shift(scenario, settings, net_path: Path, georef: Georeference) -> dict | None:
+    """:func:`map_shift` of the net ``net_path`` against the polygons the build refines (None
+    when the site has no lane polygons or refinement is off)."""
+    if scenario.lanes_path is None or settings.get("refine", True) is False:
+        return None
+    return map_shift(refine_strips(scenario, settings), read_net(net_path), georef)
 
 
 def _by_role(matches: list[LaneMatch]) -> dict:
