@@ -68,6 +68,9 @@ def run(args) -> int:
         if key in report:
             value = report[key]
             echo(f"  {key:<33}{value:.3f}" if isinstance(value, float) else f"  {key:<33}{value}")
+    notes = report.get("signal_input", {}).get("notes", {})
+    if "programme_from" in notes:  # build --data: which log programmes the lights
+        echo(f"  {'traffic lights':<33}{notes['programme_from']}: {notes['how']}")
     if "movement_connections" in report:
         moves = report["movement_connections"]
         echo(f"  {'lanes_source':<33}{report.get('lanes_source')}")

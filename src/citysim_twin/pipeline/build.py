@@ -22,7 +22,7 @@ from citysim_twin.network.track_net import TrackNetwork
 from citysim_twin.pipeline.common import JobResult, Progress, check_name, load_site, no_progress, site_folder
 from citysim_twin.pipeline.georef import RecordingRead, network_georef, read_recording
 from citysim_twin.pipeline.lanes import site_with_lanes
-from citysim_twin.replay.signals import segment_signal_logs
+from citysim_twin.pipeline.signals import build_signal_input
 
 SIGNAL_FORMAT_NAMES = (*SIGNAL_FORMATS, "sind")
 """Values of ``--signal-format`` (``sind``: the SinD layout of state-change logs)."""
@@ -81,14 +81,18 @@ def build(job: BuildJob, progress: Progress = no_progress) -> BuildResult:
     scenario = load_site(job.site)
     folder = site_folder(out, scenario.name)
     georef, evidence = None, None
+    signal_log, signals = job.signal_log, None
     if job.data is not None:
         recording = read_recording(scenario, job.data)
         georef, _difference = network_georef(scenario, recording)
         evidence = recording_lane_evidence(recording)
+        if signal_log is None:  # --signal-log wins; else the recording's own logs
+            signal_log, signals = build_signal_input(scenario, recording, signal_format)
     with progress(f"building {scenario.name}", None):
-        built = build_site(scenario, folder, osm=job.osm, signal_log=job.signal_log,
+        built = build_site(scenario, folder, osm=job.osm, signal_log=signal_log,
                            georef=georef, signal_format=signal_format,
-                           driving_side=job.driving_side, lane_evidence=evidence)
+                           driving_side=job.driving_side, lane_evidence=evidence,
+                           signal_source=signals)
     return BuildResult(built.report, _outputs(folder, scenario.name), folder=folder,
                        network=built)
 
@@ -109,15 +113,16 @@ def build_from_tracks(job: BuildJob, progress: Progress = no_progress) -> BuildR
     lanes_scenario = with_georeference(lanes_scenario, georef)
     tracks = TrackNetwork(recording.tracks, lanes_source=source)
     build_scenario = tracks.scenario_for(lanes_scenario, keep_osm=job.osm is not None)
-    signal_log = job.signal_log
-    if signal_log is None and "signal_log" not in build_scenario.section("build"):
-        logs = [p for p in segment_signal_logs(recording.path, scenario) if p is not None]
-        signal_log = logs[0] if logs else None  # the recording's own, when the site has none
+    signal_log, signals = job.signal_log, None
+    if signal_log is None:  # --signal-log wins; else the recording's own logs
+        signal_log, signals = build_signal_input(build_scenario, recording,
+                                                 normalise_format(job.signal_format))
     with progress(f"building {scenario.name} from tracks", None):
         built = build_site(build_scenario, folder, osm=job.osm, signal_log=signal_log,
                            georef=georef, signal_format=normalise_format(job.signal_format),
                            tracks=tracks, driving_side=job.driving_side,
-                           lane_evidence=recording_lane_evidence(recording))
+                           lane_evidence=recording_lane_evidence(recording),
+                           signal_source=signals)
     return BuildResult(built.report, _outputs(folder, scenario.name), folder=folder,
                        network=built)
 

@@ -16,7 +16,13 @@ from citysim_twin import tracks as tr
 from citysim_twin.errors import DataValidationError, UserInputError
 from citysim_twin.io.citysim import find_recording, header_problems, read_tracks
 from citysim_twin.io.lanes import site_lane_polygons
-from citysim_twin.io.signals import SignalLog, read_signal_log
+from citysim_twin.io.signals import read_signal_log
+from citysim_twin.io.signals.segments import (
+    SegmentLog,
+    read_segment_log,
+    read_segment_logs,
+    segment_frames,
+)
 from citysim_twin.pipeline.common import JobResult, load_site
 from citysim_twin.pipeline.datasets import is_dataset_reference
 from citysim_twin.pipeline.georef import georef_source
@@ -122,6 +128,7 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
         return out
     signal_files: list[Path] = []
     recording = None
+    own = None
     if data.is_dir():
         recording = find_recording(data, scenario)
         signal_files = list(recording.signal_files)
@@ -153,12 +160,15 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
         "signals": [],
     }
     problems = []
-    logs: dict[Path, SignalLog] = {}
+    logs = segment_logs_of(data, scenario, df, own)  # on their segments' clocks
     for path in signal_files:
         try:
-            sig = read_signal_log(path, scenario.signal_format, fps=scenario.fps)
-            logs[path] = sig
-            rec["signals"].append(sig.describe())
+            if path not in logs:  # no segment's: as written
+                logs[path] = SegmentLog(-1, path, read_signal_log(path, scenario.signal_format,
+                                                                  fps=scenario.fps))
+            described = logs[path].describe()
+            rec["signals"].append(described if described["segment"] >= 0 else
+                                  logs[path].log.describe())
         except DataValidationError as exc:
             problems.extend(exc.problems)
     if problems:
@@ -170,10 +180,21 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
         for seg, traj in enumerate(recording.trajectory_files):
             sig_path = (recording.signal_for(traj) if recording.signal_files
                         else signal_files[0] if len(signal_files) == 1 else None)
-            log_ = logs.get(sig_path) if sig_path is not None else None
+            log_ = logs[sig_path].log if sig_path in logs else None
             if sig_path is not None and log_ is not None and len(log_):
                 spans[seg] = [(sig_path.name, float(log_.start_frame.min()),
                                float(log_.end_frame.max()))]
     rec["stats"] = recording_stats(df, report.georef, scenario.fps, spans)
     out["recording"] = rec
     return out
+
+
+def segment_logs_of(data: Path, scenario: Scenario, tracks, own: Path | None
+                    ) -> dict[Path, SegmentLog]:
+    """The recording's segment logs by file, each on its segment's clock: every segment's of a
+    folder, or ``own`` (the log of the one trajectory file ``data``, segment 0 of ``tracks``)."""
+    if data.is_dir():
+        return {s.path: s for s in read_segment_logs(data, scenario, tracks) if s is not None}
+    if own is None:
+        return {}
+    return {own: read_segment_log(own, scenario, 0, segment_frames(tracks).get(0))}

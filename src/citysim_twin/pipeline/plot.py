@@ -17,7 +17,7 @@ import numpy as np
 
 from citysim_twin.errors import display_path
 from citysim_twin.io.lanes import site_lane_polygons
-from citysim_twin.io.signals import read_signal_log
+from citysim_twin.io.signals.segments import read_segment_logs
 from citysim_twin.network.netxml import read_net
 from citysim_twin.pipeline.common import JobResult, load_site, site_folder
 from citysim_twin.pipeline.georef import (
@@ -37,7 +37,6 @@ from citysim_twin.plots import (
 )
 from citysim_twin.plots.draw import check_what
 from citysim_twin.plots.measures import segment_offsets
-from citysim_twin.replay.signals import segment_signal_logs
 from citysim_twin.safety.lanes import lane_roles
 from citysim_twin.scenario import Scenario
 
@@ -120,13 +119,9 @@ def signal_segments(scenario: Scenario, recording: RecordingRead) -> list[Signal
     if scenario.signal_format is None:
         return []
     offsets = segment_offsets(recording.tracks)
-    out = []
-    for segment, path in enumerate(segment_signal_logs(recording.path, scenario)):
-        if path is None or segment not in offsets:
-            continue
-        slog = read_signal_log(path, scenario.signal_format, fps=scenario.fps)
-        out.append(SignalSegment(slog, offsets[segment]))
-    return out
+    return [SignalSegment(s.log, offsets[s.segment])
+            for s in read_segment_logs(recording.path, scenario, recording.tracks)
+            if s is not None and s.segment in offsets]
 
 
 def simulated_tracks(scenario: Scenario, job: PlotJob) -> RecordingRead | None:

@@ -23,6 +23,7 @@ from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import OutputSet
 from citysim_twin.geo import Georeference
 from citysim_twin.io.lanes import lane_id_at, site_lane_polygons
+from citysim_twin.io.signals.segments import read_segment_logs
 from citysim_twin.network import BuiltNetwork
 from citysim_twin.pipeline.common import (
     JobResult,
@@ -39,7 +40,7 @@ from citysim_twin.replay.mapmatch import MatchOptions
 from citysim_twin.replay.plan import resample_tracks, step_length_s
 from citysim_twin.replay.run import ReplayOptions, ReplayOutcome, replay_tracks, write_outputs
 from citysim_twin.replay.select import select_vehicles
-from citysim_twin.replay.signals import segment_signal_logs, write_tls_for_log
+from citysim_twin.replay.signals import write_tls_for_log
 from citysim_twin.safety.comparison import compare
 from citysim_twin.scenario import Scenario
 
@@ -132,9 +133,8 @@ def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
     with OutputSet(out_dir, "replay", last=["replay_report.json"], stale=stale) as outputs:
         work = outputs.path / ".work"  # signal programmes and SUMO's FCD while it runs
         work.mkdir()
-        bounds = tracks.groupby("segment")["frame"].agg(["min", "max"])
-        frames = {int(k): (float(a), float(b)) for k, (a, b) in bounds.iterrows()}
-        signals, segment_tls = signal_programmes(recording.path, scenario, built, work, frames)
+        signals, segment_tls = signal_programmes(recording.path, scenario, built, work,
+                                                 recording.tracks)
         options = ReplayOptions(
             mode=job.mode,
             simulate_ids=simulate,
@@ -169,21 +169,20 @@ def replay(job: ReplayJob, progress: Progress = no_progress) -> ReplayResult:
 
 
 def signal_programmes(source: Path, scenario: Scenario, built: BuiltNetwork,
-                      folder: Path, frames: dict[int, tuple[float, float]] | None = None
-                      ) -> tuple[dict, dict[int, Sequence[Path]]]:
+                      folder: Path, tracks: pd.DataFrame) -> tuple[dict, dict[int, Sequence[Path]]]:
     """Per-segment tlLogic from the recording's own signal logs (else the network's programme),
-    each on its segment's clock (``frames``: a segment's first and last frame):
-    (report entry, {segment: [additional file]})."""
-    logs = segment_signal_logs(source, scenario) if built.tls_file else []
+    each on its segment's clock (:func:`~citysim_twin.io.signals.segments.read_segment_logs`
+    on the recording's ``tracks``): (report entry, {segment: [additional file]})."""
+    logs = read_segment_logs(source, scenario, tracks) if built.tls_file else []
     segment_tls: dict[int, Sequence[Path]] = {}
     facts = []
-    for seg, log_path in enumerate(logs):
-        if log_path is None:
+    for seg_log in logs:
+        if seg_log is None:
             continue
-        out = folder / f".segment{seg}.tls.add.xml"
-        facts.append(write_tls_for_log(built.net_file, built.georef, scenario, log_path, out,
-                                       (frames or {}).get(seg)) | {"segment": seg})
-        segment_tls[seg] = [out]
+        out = folder / f".segment{seg_log.segment}.tls.add.xml"
+        facts.append(write_tls_for_log(built.net_file, built.georef, scenario, seg_log, out)
+                     | {"segment": seg_log.segment})
+        segment_tls[seg_log.segment] = [out]
     if segment_tls:
         return {"source": "recording signal logs", "programmes": facts}, segment_tls
     if built.tls_file:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,10 +27,10 @@ from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import OutputSet
 from citysim_twin.io.citysim import find_recording
 from citysim_twin.io.lanes import lane_polygons_cached
-from citysim_twin.io.signals import SignalLog, read_signal_log, write_signal_log
+from citysim_twin.io.signals import SignalLog, SignalSource, read_signals, write_signal_log
+from citysim_twin.io.signals.segments import read_segment_logs
 from citysim_twin.pipeline.common import JobResult, load_site, site_folder
 from citysim_twin.pipeline.georef import RecordingRead, read_recording, recording_entry
-from citysim_twin.replay.signals import segment_signal_logs
 from citysim_twin.safety.lanes import lane_roles
 from citysim_twin.scenario import Scenario, SignalFormat
 from citysim_twin.signal_inference import (
@@ -120,9 +120,46 @@ def segment_names(recording: RecordingRead, scenario: Scenario) -> list[str]:
 
 def true_logs(recording: RecordingRead, scenario: Scenario) -> list[SignalLog | None]:
     """The recording's own signal log per segment, when it has one (the synthetic samples)."""
-    paths = segment_signal_logs(recording.path, scenario)
-    return [None if p is None else read_signal_log(p, scenario.signal_format, fps=scenario.fps)
-            for p in paths]
+    return [None if s is None else s.log
+            for s in read_segment_logs(recording.path, scenario, recording.tracks)]
+
+
+def build_signal_input(scenario: Scenario, recording: RecordingRead,
+                       signal_format: str | None = None
+                       ) -> tuple[Path | None, SignalSource | None]:
+    """The traffic-light programme of ``build SITE --data`` (no ``--signal-log``): the
+    recording's own segment logs (:func:`~citysim_twin.io.signals.segments.read_segment_logs`,
+    each on its segment's clock) when it has any; the network's programme is the longest of
+    them (the most cycles for the fixed-time and actuated plans; ties: the first segment),
+    the others named. Without one, the site's bundled log (read as ``signal_format``), said
+    so. Returns (file, source
+    with notes for ``build_report.json`` ``signal_input``); (None, None) when neither."""
+    logs = [s for s in read_segment_logs(recording.path, scenario, recording.tracks)
+            if s is not None]
+    if logs:
+        chosen = max(logs, key=lambda s: (round(s.log.span_frames[1] - s.log.span_frames[0]),
+                                          -s.segment))  # whole frames: rounded durations tie
+        how = (f"segment {chosen.segment}'s log {chosen.path.name}, the longest of the "
+               f"recording's {len(logs)} segment log(s); replays use each segment's own")
+        log.info("build %s: traffic lights from the recording's signal log: %s", scenario.name,
+                 how)
+        notes = {"programme_from": "recording signal log", "how": how,
+                 "segment": chosen.segment, "clock_shift_frames": chosen.clock_shift_frames,
+                 "recording_logs": [s.path.name for s in logs]}
+        return chosen.path, SignalSource(chosen.log, "citysim", notes)
+    if not scenario.signalized or not scenario.build.signal_log:
+        return None, None
+    bundled = scenario.resolve(scenario.build.signal_log)
+    label = " (SYNTHETIC)" if "synthetic" in bundled.name.lower() else ""
+    log.warning("build %s: %s has no signal log of its own; the traffic lights follow the "
+                "site's bundled log %s%s", scenario.name, recording.label, bundled.name, label)
+    if bundled.suffix.lower() == ".xml":  # a tlLogic is read against the net's links
+        return bundled, None
+    source = read_signals(bundled, scenario.signal_format, fps=scenario.fps,
+                          format_name=signal_format)
+    notes = {"programme_from": f"site's bundled log{label}",
+             "how": f"{recording.label} has no signal log of its own", "recording_logs": []}
+    return bundled, replace(source, notes=source.notes | notes)
 
 
 def infer_signals(job: SignalsInferJob) -> SignalsInferResult:

@@ -25,12 +25,11 @@ from citysim_twin import __version__
 from citysim_twin.errors import UserInputError
 from citysim_twin.fileio import atomic_write_bytes, sha256_bytes, sha256_file
 from citysim_twin.geo import Georeference
-from citysim_twin.io.signals import read_signal_log
+from citysim_twin.io.signals.segments import read_segment_logs
 from citysim_twin.network.netxml import read_net
 from citysim_twin.network.tls import site_link_mapping
 from citysim_twin.replay.mapmatch import MatchOptions
 from citysim_twin.replay.run import ReplayOptions, replay_tracks
-from citysim_twin.replay.signals import segment_signal_logs
 from citysim_twin.safety.analysis import ConflictParams, analyse_conflicts, events_parquet_bytes
 from citysim_twin.sweep import demand as dm
 from citysim_twin.sweep.signals import write_program
@@ -82,8 +81,9 @@ def _level_files(spec: SweepSpec, ctx: RunContext, recording: Path, tls_file: Pa
                  out_dir: Path, defaults_dir: Path) -> dict[tuple[str, str], dict]:
     """Write each level's files; {(factor, level): {key: value}} for the tasks."""
     scenario = ctx.scenario
-    logs = segment_signal_logs(recording, scenario) if tls_file else []
-    segments = sorted(pd.read_parquet(ctx.tracks_file, columns=["segment"])["segment"].unique())
+    observed = pd.read_parquet(ctx.tracks_file, columns=["segment", "frame"])
+    logs = read_segment_logs(recording, scenario, observed) if tls_file else []
+    segments = sorted(observed["segment"].unique())
     files: dict[tuple[str, str], dict] = {}
     net = read_net(ctx.net_file)
     for lv in spec.factors["signal"].levels:
@@ -91,19 +91,19 @@ def _level_files(spec: SweepSpec, ctx: RunContext, recording: Path, tls_file: Pa
         per_seg: dict[int, tuple[Path, ...]] = {}
         facts = []
         for seg in segments:
-            log_path = logs[int(seg)] if int(seg) < len(logs) else None
-            if log_path is None:
+            seg_log = logs[int(seg)] if int(seg) < len(logs) else None
+            if seg_log is None:
                 if changed or tls_file is None and lv.settings.get("program") != "recorded":
                     raise UserInputError(f"{spec.path}: key '{lv.key}': segment {seg} of the "
                                          "recording has no signal log to derive this program from")
                 if tls_file is not None:
                     per_seg[int(seg)] = (tls_file,)
                 continue
-            slog = read_signal_log(log_path, scenario.signal_format, fps=scenario.fps)
+            slog = seg_log.log  # on the segment's clock
             mapping = site_link_mapping(net, slog.movements, scenario, ctx.georef)
             out = out_dir / f"signal.{lv.name}.seg{int(seg)}.add.xml"
             facts.append(write_program(lv, slog, net, mapping, out,
-                                       f"sweep level {lv.name} of {Path(log_path).name}")
+                                       f"sweep level {lv.name} of {seg_log.path.name}")
                          | {"segment": int(seg)})
             per_seg[int(seg)] = (out,)
         files[("signal", lv.name)] = {"segment_additional": per_seg, "facts": facts}
