@@ -132,3 +132,10 @@ def test_bad_signal_log_of_wave2_exits_2_naming_the_cell(cli, tmp_path, name):
     refused(run, name, *needles)
     assert len(run.output) < 20_000  # a 5000-digit cell is not echoed whole
     assert leftovers(tmp_path / "out") == []
+
+
+def test_site_init_on_a_header_only_file_says_so(cli, tmp_path, sample_lines):
+    rec = recording(tmp_path, sample_lines[:1])
+    run = cli("site", "init", rec, "--name", "mysite", "--out", "out")
+    refused(run, "MySite-01.csv", "no data rows")
+    assert leftovers(tmp_path / "out") == []

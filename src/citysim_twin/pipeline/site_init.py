@@ -330,6 +330,8 @@ def scan_files(files: list[Path]) -> dict:
             lat.append(take.get_column("carCenterLat").to_numpy())
             lon.append(take.get_column("carCenterLon").to_numpy())
     x, y = np.concatenate(xs), np.concatenate(ys)
+    if rows == 0:
+        raise UserInputError(f"{display_path(files[0])}: no data rows (a header only)")
     ok = np.isfinite(x) & np.isfinite(y)
     if not ok.any():
         raise UserInputError(f"{display_path(files[0])}: no finite carCenterX/carCenterY value")
