@@ -139,3 +139,35 @@ def test_site_init_on_a_header_only_file_says_so(cli, tmp_path, sample_lines):
     run = cli("site", "init", rec, "--name", "mysite", "--out", "out")
     refused(run, "MySite-01.csv", "no data rows")
     assert leftovers(tmp_path / "out") == []
+
+
+@pytest.mark.parametrize("name, content", [
+    ("garbage.csv", bytes(range(256)) * 20),
+    ("zero.csv", b""),
+    ("x.npy", b"\x93NUMPY\x01\x00v\x00{'descr': '<f8', 'fortran_order': False, 'shape': (3,), }"
+              + b" " * 58 + b"\n" + b"\0" * 24),
+    ("map.osm", b"<osm version='0.6'></osm>\n"),
+    ("bad.parquet", b"PAR1 not really"),
+    ("IntersectionA-02.csv.gz", b"\x1f\x8b\x08\x00" + b"\0" * 40),
+])
+def test_info_on_any_file_is_exit_2_naming_it(cli, tmp_path, name, content):
+    path = tmp_path / name
+    path.write_bytes(content)
+    run = cli("info", path, "--site", SITE)
+    refused(run, name)
+    assert not any(ord(ch) < 32 and ch not in "\n\t" for ch in run.output)
+
+
+def test_no_source_file_unpickles_with_np_load():
+    """Lane files come from third parties: only :func:`citysim_twin.io.lanes.safe_load_npy`
+    (numpy-only unpickler) may read an object array; ``np.load(..., allow_pickle=True)`` would
+    run whatever a file's pickle says."""
+    import re
+
+    import citysim_twin
+
+    root = Path(citysim_twin.__file__).parent
+    hits = [f"{p.relative_to(root)}:{n}" for p in sorted(root.rglob("*.py"))
+            for n, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+            if re.search(r"np\.load\(|numpy\.load\(|pickle\.loads?\(", line)]
+    assert hits == [], hits
