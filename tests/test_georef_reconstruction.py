@@ -17,10 +17,12 @@ import numpy as np
 import pytest
 from test_real_folder_layout import _run
 
+from citysim_twin.geo import GeorefFit
 from citysim_twin.io.citysim import read_tracks
 from citysim_twin.network.netxml import NetLane
 from citysim_twin.network.reconstruction import replace_reconstruction
 from citysim_twin.network.refine import map_shift, refine_strips
+from citysim_twin.pipeline.georef import georef_from_entry
 from citysim_twin.scenario import load_scenario
 from citysim_twin.testing.real_layout import write_real_folder
 
@@ -170,3 +172,44 @@ def test_a_users_osm_extract_is_never_moved(tmp_path, capsys, caplog):
         e, n = float(j.get("x")) - offset[0], float(j.get("y")) - offset[1]
         want = scenario.georef.wgs84_to_local(*nodes[j.get("id")])
         assert math.hypot(e - float(want[0]), n - float(want[1])) < 0.05, j.get("id")
+
+
+def test_a_reports_georeference_entry_gives_the_georeference_back():
+    scenario = load_scenario("intersection_a")
+    fit = GeorefFit(12, 0.003, 0.01)
+    georef = replace(_moved(scenario.georef), fit=fit, net_offset=(399.0, 433.12))
+    back = georef_from_entry(json.loads(json.dumps(georef.describe())))
+    assert back.fit == fit and back.approximate is False and back.net_offset == georef.net_offset
+    X, Y = np.array([0.0, 3840.0, 1950.0]), np.array([0.0, 2160.0, 1150.0])
+    assert np.allclose(back.site_to_sumo(*back.px_to_site(X, Y)),
+                       georef.site_to_sumo(*georef.px_to_site(X, Y)), atol=1e-9, rtol=0)
+
+
+def test_export_uses_the_georeference_the_network_was_built_in(tmp_path, capsys):
+    """``export`` after ``build --data`` (fitted frame): the export is of that build, in its
+    georeference — ``--network`` of the build folder does not rebuild it in the estimate."""
+    fitted = write_real_folder(tmp_path / "latlon", segments=1, seconds=4, seed=3)
+    out = tmp_path / "out"
+    code, _ = _run(capsys, "build", "intersection_a", "--data", str(fitted.root), "--out", str(out))
+    assert code == 0
+    site = out / "intersection_a"
+    build = json.loads((site / "build_report.json").read_text())["georeference"]
+    for network in ([], ["--network", str(site)]):
+        code, _ = _run(capsys, "export", "intersection_a", *network, "--format", "xodr",
+                       "--out", str(tmp_path / "export"))
+        assert code == 0
+        entry = json.loads((tmp_path / "export/intersection_a/export_report.json").read_text())[
+            "georeference"]
+        if not network:  # another --out: no build of the user's there, the site's own network
+            assert entry["source"] == "scenario estimate"
+            continue
+        assert entry["source"] == "fitted" and entry["network_frame"] == "fitted"
+        assert entry["translation_m"] == pytest.approx(build["translation_m"], abs=1e-9)
+        assert entry["net_offset"] == pytest.approx(build["net_offset"], abs=1e-9)
+    code, _ = _run(capsys, "export", "intersection_a", "--format", "xodr", "--out", str(out))
+    assert code == 0
+    entry = json.loads((site / "export_report.json").read_text())["georeference"]
+    assert entry["source"] == "fitted"
+    assert entry["translation_m"] == pytest.approx(build["translation_m"], abs=1e-9)
+    after = json.loads((site / "build_report.json").read_text())["georeference"]
+    assert after == build  # the user's build is still the one in the fitted frame

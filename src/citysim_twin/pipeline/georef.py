@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -21,7 +22,7 @@ import pandas as pd
 
 from citysim_twin.errors import UserInputError, display_path
 from citysim_twin.export.frame import proj_origin
-from citysim_twin.geo import Georeference
+from citysim_twin.geo import Georeference, GeorefFit
 from citysim_twin.io.citysim import ReadReport, read_tracks
 from citysim_twin.network import BuiltNetwork, ensure_network
 from citysim_twin.network.netxml import read_location
@@ -258,6 +259,45 @@ def framed_on_file(scenario: Scenario, recording: RecordingRead | None,
     return FramedNetwork(built_from_file(net_file, georef), entry)
 
 
+def georef_from_entry(entry: dict) -> Georeference:
+    """The :class:`Georeference` a report's ``georeference`` entry (``describe()``) states."""
+    fits = {key: GeorefFit(int(f["points"]), float(f["rms_m"]), float(f["max_m"]))
+            for key, f in ((k, entry.get(k)) for k in ("wgs84_fit", "pixel_scale_fit"))
+            if isinstance(f, dict)}
+    return Georeference(
+        origin_lat=float(entry["origin_lat"]), origin_lon=float(entry["origin_lon"]),
+        ft_per_px=float(entry["ft_per_px"]),
+        rotation_rad=math.radians(90.0 - float(entry["image_x_bearing_deg"])),
+        translation_m=(float(entry["translation_m"][0]), float(entry["translation_m"][1])),
+        scale=float(entry["scale"]),
+        net_offset=(float(entry["net_offset"][0]), float(entry["net_offset"][1])),
+        approximate=bool(entry["approximate"]), fit=fits.get("wgs84_fit"),
+        scale_fit=fits.get("pixel_scale_fit"))
+
+
+def fitted_build(scenario: Scenario, folder: str | Path) -> FramedNetwork | None:
+    """``scenario``'s own build in ``folder`` (``citysim-twin build SITE --data ...``) when it
+    was made in a recording's fitted georeference: in that georeference (its report's), so that
+    a job without a recording (export, cosim) uses the frame the net was built in; else None."""
+    net_file = build_net_file(folder, scenario.name)
+    if net_file is None or net_file.name != f"{scenario.name}.net.xml":
+        return None
+    try:
+        entry = json.loads((Path(folder) / "build_report.json").read_text(encoding="utf-8"))[
+            "georeference"]
+        if entry.get("source") != FITTED:
+            return None
+        georef = georef_from_entry(entry)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    georef = georef.with_net_offset(read_location(net_file).net_offset)
+    log.info("using the build in %s, in the fitted georeference it was built in",
+             display_path(net_file.parent))
+    return FramedNetwork(built_from_file(net_file, georef), georef.describe() | {
+        "source": FITTED, "network_frame": "fitted", "network": str(net_file),
+        "note": "the build's own georeference (build_report.json)"})
+
+
 def job_network(scenario: Scenario, recording: RecordingRead | None = None, *,
                 network: str | Path | None = None, out: str | Path | None = None
                 ) -> FramedNetwork:
@@ -266,8 +306,10 @@ def job_network(scenario: Scenario, recording: RecordingRead | None = None, *,
     ``network``: a ``.net.xml`` (any built net), a folder holding a build (``citysim-twin build``
     output; a build of this very site with lane polygons is rebuilt there when stale or in
     another frame, as before), or a folder to build the site's network in. Without it: the user's own build in
-    ``<out>/<site>/`` (:func:`user_build`), else the cache build (:func:`network_for`). On a
-    given or user-built net the frame is the net's own projection and offset.
+    ``<out>/<site>/`` (:func:`user_build`; for a job without a recording also a build of the
+    site in a fitted georeference, :func:`fitted_build`), else the cache build
+    (:func:`network_for`). On a given or user-built net the frame is the net's own projection
+    and offset; on a build in a fitted georeference, that georeference.
     """
     if network is not None:
         path = Path(network)
@@ -279,9 +321,14 @@ def job_network(scenario: Scenario, recording: RecordingRead | None = None, *,
         own = built is not None and built.name == f"{scenario.name}.net.xml"
         if built is not None and not (own and scenario.lanes_path is not None):
             return framed_on_file(scenario, recording, built)
+        fitted = fitted_build(scenario, path) if recording is None else None
+        if fitted is not None:  # not rebuilt in the scenario's estimate over the user's build
+            return fitted
         return network_for(scenario, recording, path)  # build (or reuse) the site's net there
     mine = user_build(scenario, out)
     if mine is not None:
         log.info("using the build in %s", display_path(mine.parent))
         return framed_on_file(scenario, recording, mine)
-    return network_for(scenario, recording)
+    fitted = (fitted_build(scenario, Path(out) / scenario.name)
+              if recording is None and out is not None else None)
+    return fitted if fitted is not None else network_for(scenario, recording)
