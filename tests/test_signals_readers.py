@@ -152,11 +152,7 @@ def test_atspm_bad_codes_parameters_and_order(tmp_path):
     with pytest.raises(DataValidationError) as err:
         read_signals(path)
     assert _problems(err) >= {(2, "EventCode"), (3, "EventParam"), (5, "Timestamp")}
-    order = tmp_path / "order.csv"
-    order.write_text("Timestamp,EventCode,EventParam\n10.0,1,2\n9.0,8,2\n")
-    with pytest.raises(DataValidationError, match="earlier than the previous") as err:
-        read_signals(order)
-    assert _problems(err) == {(2, "Timestamp")}
+    assert (4, "Timestamp") not in _problems(err)  # out of order is sorted, not refused
 
 
 def test_atspm_phase_without_events_and_conflict(tmp_path):
@@ -246,3 +242,100 @@ def test_scenario_mapping_is_checked_against_the_movements():
     # custom movement names keep the (unused) NEMA defaults valid
     raw["signals"] = {"movements": list("abcdefgh"), "columns": list("abcdefgh")}
     assert parse_scenario(scenarios_dir() / "intersection_a.toml", raw).signal_format
+
+
+def _shuffled(path: Path, out: Path, seed: int, duplicate: int | None = None) -> Path:
+    """``path``'s data rows in a seeded random order (SYNTHETIC disorder), optionally with data
+    row ``duplicate`` written twice; the header stays first."""
+    header, *rows = path.read_text().splitlines()
+    if duplicate is not None:
+        rows.append(rows[duplicate])
+    order = np.random.default_rng(seed).permutation(len(rows))
+    out.write_text("\n".join([header, *(rows[i] for i in order)]) + "\n")
+    return out
+
+
+@pytest.mark.parametrize("seed", [1, 7])
+def test_citysim_rows_out_of_order_are_sorted_and_said(truth, tmp_path, caplog, seed):
+    path = _shuffled(DATA / "actuated-citysim-signal.csv", tmp_path / "shuffled-signal.csv", seed,
+                     duplicate=3)
+    with caplog.at_level("WARNING"):
+        log = read_signal_log(path)
+    assert _same(log, truth)
+    assert "out of time order, sorted by time" in caplog.text
+    assert "1 repeated signal event(s)" in caplog.text
+
+
+def test_citysim_rows_at_one_start_with_other_states_name_both_rows(tmp_path):
+    path = tmp_path / "tie-signal.csv"
+    path.write_text(HEADER + "300,10,r,r,r,g,r,r,r,g\n0,10,r,g,r,r,r,g,r,r\n"
+                    "300,10,r,r,r,y,r,r,r,g\n")
+    with pytest.raises(DataValidationError, match="'g' in row 1 and 'y' in row 3") as err:
+        read_signal_log(path)
+    assert _problems(err) == {(3, "WBT")}
+    longer = tmp_path / "tie-duration-signal.csv"
+    longer.write_text(HEADER + "0,10,r,g,r,r,r,g,r,r\n0,12,r,g,r,r,r,g,r,r\n")
+    with pytest.raises(DataValidationError, match="rows? 1 and .* row 2") as err:
+        read_signal_log(longer)
+    assert _problems(err) == {(2, "eventDuration")}
+
+
+@pytest.mark.parametrize(("name", "fmt"), [
+    ("atspm_actuated.csv", ATSPM_FORMAT),
+    ("sind_traffic_lights.csv", SignalFormat(lights=TRUTH["sind_lights"])),
+    ("state_changes_generic.csv", SignalFormat(lights=TRUTH["generic_lights"])),
+])
+@pytest.mark.parametrize("seed", [2, 5])
+def test_event_logs_out_of_order_give_the_true_timeline(truth, tmp_path, caplog, name, fmt,
+                                                        seed):
+    """ATSPM records (ties at one tenth of a second: the shuffle reorders them too) and
+    state-change rows in any order."""
+    path = _shuffled(DATA / name, tmp_path / name, seed)
+    with caplog.at_level("WARNING"):
+        source = read_signals(path, fmt)
+    assert _same(source.log, truth)
+    assert "out of time order, sorted by time" in caplog.text
+
+
+def test_atspm_parquet_out_of_order(truth, tmp_path):
+    import pandas as pd
+    table = pd.read_parquet(DATA / "atspm_actuated.parquet")
+    table.sample(frac=1.0, random_state=3).to_parquet(tmp_path / "events.parquet")
+    assert _same(read_signals(tmp_path / "events.parquet", ATSPM_FORMAT).log, truth)
+
+
+def test_atspm_one_phase_two_states_at_one_instant_names_both_rows(tmp_path):
+    rows = ["Timestamp,EventCode,EventParam"] + [f"0.0,10,{p}" for p in (1, 3, 4, 5, 7, 8)] + \
+        ["0.0,1,6", "0.0,1,2", "5.0,8,2", "5.0,1,2", "9.0,8,6", "20.0,10,2"]
+    path = tmp_path / "events.csv"
+    path.write_text("\n".join(rows) + "\n")
+    with pytest.raises(DataValidationError, match="'y' in row 9 and 'g' in row 10") as err:
+        read_signals(path)
+    assert _problems(err) == {(10, "EventParam (phase 2)")}
+    ends = tmp_path / "ends.csv"  # an end of red clearance at a begin green: only an end mark
+    ends.write_text("\n".join(rows[:9] + ["5.0,8,2", "8.0,10,2", "9.0,1,2", "9.0,11,2",
+                                           "12.0,8,6", "20.0,10,2"]) + "\n")
+    log = read_signals(ends).log
+    sbt = log.movements.index("SBT")
+    assert log.states[log.event_index(9.5 * log.fps), sbt] == "g"
+
+
+def test_state_changes_one_light_two_states_at_one_time_names_both_rows(tmp_path):
+    path = tmp_path / "lights.csv"
+    path.write_text("time,SBL,SBT,WBL,WBT,NBL,NBT,EBL,EBT\n5,r,r,r,g,r,r,r,g\n"
+                    "0,r,g,r,r,r,g,r,r\n5,r,r,r,g,r,r,r,y\n9,r,r,r,r,r,r,r,r\n")
+    with pytest.raises(DataValidationError, match="'g' in row 1 and 'y' in row 3") as err:
+        read_signals(path)
+    assert _problems(err) == {(3, "EBT")}
+
+
+def test_utdf_records_in_any_order_give_the_same_plan(tmp_path):
+    """UTDF records are keyed by RECORDNAME (no time order); shuffled they read the same."""
+    lines = (DATA / "utdf_intersection_a.csv").read_text().splitlines()
+    start = lines.index("RECORDNAME,INTID,D1,D2,D3,D4,D5,D6,D7,D8") + 1
+    end = next((i for i in range(start, len(lines)) if not lines[i].strip()), len(lines))
+    body = lines[start:end]
+    lines[start:end] = [body[i] for i in np.random.default_rng(4).permutation(len(body))]
+    path = tmp_path / "utdf.csv"
+    path.write_text("\n".join(lines) + "\n")
+    assert _same(read_signals(path).log, read_signals(DATA / "utdf_intersection_a.csv").log)

@@ -23,7 +23,11 @@ that is not a phase number (1–16) is a problem naming row and column. Phases a
 movements with the scenario's ``[signals.nema]`` (NEMA dual-ring defaults; an overlap wins over
 a phase for the same movement). Time zero is the log's first record; before a phase's first
 event its state is the one that event ends (red before a begin-green, green before a
-begin-yellow, …).
+begin-yellow, …). Records are sorted stably by time (ATSPM's own queries order events by
+timestamp: a stored or exported log need not be; the count of records moved is said in a
+warning); an 'end red clearance' (11) at the instant of another state event of its phase is an
+end mark and left out; two different states of one phase or overlap at one instant are an
+error naming both rows.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ import numpy as np
 import pandas as pd
 
 from citysim_twin.errors import DataValidationError, Problem, UserInputError, display_path
+from citysim_twin.io.signals.log import same_time_problems, time_order
 from citysim_twin.io.signals.timeline import Interval, Timeline, intervals_from_changes
 from citysim_twin.scenario import SignalFormat
 
@@ -113,11 +118,6 @@ def _seconds(text: pd.Series, file_rows: np.ndarray, source: str, column: str,
                  for i in bad[:25]]
     if len(values) and not len(bad):
         values = values - values.min()
-        back = np.flatnonzero(np.diff(values) < 0)
-        problems += [Problem(source, f"timestamp {text.iloc[i + 1]!r} is earlier than the previous "
-                             "record's (the log must be in time order)", int(file_rows[i + 1]),
-                             column)
-                     for i in back[:25]]
     return values
 
 
@@ -183,6 +183,10 @@ def read_atspm(path: str | Path, signal_format: SignalFormat | None = None) -> t
                  for i in bad_param[:25]]
     if problems:
         raise DataValidationError(problems)
+    order = time_order(times, source, "events")
+    times, codes, params, file_rows = times[order], codes[order], params[order], file_rows[order]
+    state_event = state_event[order]
+    live = _live_state_events(times, codes, params, file_rows, cols["param"], source)
     end_s = float(times.max()) if len(times) else 0.0
     driver = {m: ("phase", int(k)) for k, m in nema.phases.items()}
     driver |= {m: ("overlap", int(k)) for k, m in nema.overlaps.items()}
@@ -196,7 +200,7 @@ def read_atspm(path: str | Path, signal_format: SignalFormat | None = None) -> t
     for m in fmt.movements:
         kind, number = driver[m]
         table_of = PHASE_STATE if kind == "phase" else OVERLAP_STATE
-        pick = np.flatnonzero(np.isin(codes, list(table_of)) & (params == number))
+        pick = np.flatnonzero(np.isin(codes, list(table_of)) & (params == number) & live)
         columns[m] = f"{cols['param']} ({kind} {number})"
         if not len(pick):
             intervals[m] = []
@@ -221,3 +225,29 @@ def read_atspm(path: str | Path, signal_format: SignalFormat | None = None) -> t
         codes[~state_event].tolist()).items())}
     notes["coordination_pattern_changes"] = int(np.sum(codes == 131))
     return Timeline(tuple(fmt.movements), intervals, source, columns), notes
+
+
+
+def _live_state_events(times: np.ndarray, codes: np.ndarray, params: np.ndarray,
+                       file_rows: np.ndarray, column: str, source: str) -> np.ndarray:
+    """Which events (sorted by time) set a state: a phase's (or overlap's) 'end red clearance'
+    (11) at the same instant as another of its state events only marks the end of the red and
+    is left out. Two different states for one phase or overlap at one instant are an error
+    naming both rows."""
+    kind = np.where(np.isin(codes, list(PHASE_STATE)), 0,
+                    np.where(np.isin(codes, list(OVERLAP_STATE)), 1, -1))
+    idx = np.flatnonzero(kind >= 0)
+    events = pd.DataFrame({"t": times[idx], "k": kind[idx], "p": params[idx],
+                           "sets": codes[idx] != 11})
+    others = events.groupby(["t", "k", "p"])["sets"].transform("sum").to_numpy()
+    idx = idx[events["sets"].to_numpy() | (others == 0)]
+    live = np.zeros(len(codes), bool)
+    live[idx] = True
+    names = np.array([f"{column} ({'phase' if kind[i] == 0 else 'overlap'} {params[i]})"
+                      for i in idx], dtype=object)
+    values = np.array([(PHASE_STATE if kind[i] == 0 else OVERLAP_STATE)[int(codes[i])]
+                       for i in idx], dtype=object)
+    problems = same_time_problems(source, times[idx], names, values, file_rows[idx])
+    if problems:
+        raise DataValidationError(problems)
+    return live

@@ -6,7 +6,10 @@ trajectories' ``frameNum``], ``eventDuration`` [s], then eight movement columns
 :class:`~citysim_twin.scenario.SignalFormat` may rename the columns, map other state codes
 (e.g. digits) to r/y/g, or put all eight states in one 8-character string column.
 
-Validation collects every problem (missing/unknown columns, no event after the header, bad
+Rows out of ``startFrame`` order are sorted stably (a warning gives the count of rows moved):
+the format does not promise an order. Two rows starting at the same frame must agree (one is
+dropped, said so); different states or durations at the same start are an error naming both
+rows. Validation collects every problem (missing/unknown columns, no event after the header, bad
 numbers, unknown states, non-positive or absurd durations, broken continuity: each event must
 start where the previous one ended, within one frame; greens of crossing movements at the same
 time) and raises one :class:`~citysim_twin.errors.DataValidationError`.
@@ -35,6 +38,8 @@ from citysim_twin.io.signals.log import (
     continuity_problems,
     csv_rows,
     duration_problem,
+    same_time_problems,
+    time_order,
     validate_signal_log,
 )
 from citysim_twin.io.signals.timeline import Timeline
@@ -180,7 +185,12 @@ def read_signal_log(
                 states[r, j] = state
 
     if not problems:
-        problems += continuity_problems(source, starts, durations, fps)
+        heads = list(fmt.columns) if fmt.layout == "columns" else [
+            f"{fmt.string_column}[{j + 1}] ({m})" for j, m in enumerate(fmt.movements)]
+        starts, durations, states, confidence, rows_of = _in_time_order(
+            source, starts, durations, states, confidence, heads, problems)
+    if not problems:
+        problems += continuity_problems(source, starts, durations, fps, rows_of)
     if problems:
         raise DataValidationError(problems)
     log = SignalLog(starts, durations, tuple(fmt.movements), states, fps, source, confidence)
@@ -193,6 +203,31 @@ def read_signal_log(
     logger.debug("%s: %d signal events", source, len(starts))
     return log
 
+
+
+def _in_time_order(source: str, starts: np.ndarray, durations: np.ndarray, states: np.ndarray,
+                   confidence: np.ndarray | None, where: list[str], problems: list[Problem]
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """The events sorted stably by ``startFrame`` (said with the count of rows moved) and their
+    file rows; rows starting at the same frame must agree (else a problem naming both rows,
+    appended to ``problems``), repeated ones are dropped, said so. ``where``: the state column
+    of each movement."""
+    rows = np.arange(1, len(starts) + 1)
+    order = time_order(starts, source, "signal events")
+    starts, durations, states, rows = starts[order], durations[order], states[order], rows[order]
+    confidence = confidence[order] if confidence is not None else None
+    heads = [DURATION_COLUMN, *where]
+    values = np.column_stack([durations.astype(str), states])
+    problems += same_time_problems(source, np.repeat(starts, len(heads)),
+                                   np.tile(heads, len(starts)), values.ravel(),
+                                   np.repeat(rows, len(heads)), when="frame {:g}")
+    keep = np.r_[True, starts[1:] != starts[:-1]]
+    if not problems and not keep.all():
+        logger.warning("%s: %d repeated signal event(s) (the same start, states and duration "
+                       "as another row) dropped", source, int((~keep).sum()))
+        starts, durations, states, rows = starts[keep], durations[keep], states[keep], rows[keep]
+        confidence = confidence[keep] if confidence is not None else None
+    return starts, durations, states, confidence, rows
 
 
 def format_signal_csv(log: SignalLog) -> str:

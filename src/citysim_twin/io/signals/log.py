@@ -11,14 +11,18 @@ from __future__ import annotations
 
 import csv
 import io
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from citysim_twin.errors import DataValidationError, Problem, UserInputError
 from citysim_twin.scenario import DEFAULT_SIGNAL_COLUMNS
 from citysim_twin.units import CITYSIM_FPS
+
+logger = logging.getLogger(__name__)
 
 START_COLUMN = "startFrame"
 DURATION_COLUMN = "eventDuration"
@@ -117,20 +121,55 @@ class SignalLog:
 
 
 def continuity_problems(source: str, starts: np.ndarray, durations: np.ndarray,
-                        fps: float) -> list[Problem]:
-    """One problem per event that does not start where the previous one ended."""
+                        fps: float, rows: np.ndarray | None = None) -> list[Problem]:
+    """One problem per event that does not start where the previous one ended (``rows``: each
+    event's 1-based file row, default its position + 1)."""
     problems = []
+    rows = np.arange(1, len(starts) + 1) if rows is None else rows
     expected_next = starts[:-1] + durations[:-1] * fps
     gap = starts[1:] - expected_next
     for i in np.flatnonzero(np.abs(gap) > CONTINUITY_TOLERANCE_FRAMES):
-        row = int(i) + 2
         problems.append(Problem(
             source,
-            f"event starts at frame {int(starts[i + 1])} but the previous event (row {row - 1}) "
-            f"ends at frame {expected_next[i]:.2f} ({gap[i]:+.2f} frames; tolerance "
-            f"{CONTINUITY_TOLERANCE_FRAMES:g})",
-            row, START_COLUMN,
+            f"event starts at frame {int(starts[i + 1])} but the previous event (row "
+            f"{int(rows[i])}) ends at frame {expected_next[i]:.2f} ({gap[i]:+.2f} frames; "
+            f"tolerance {CONTINUITY_TOLERANCE_FRAMES:g})",
+            int(rows[i + 1]), START_COLUMN,
         ))
+    return problems
+
+
+def time_order(times: np.ndarray, source: str, what: str = "rows") -> np.ndarray:
+    """The stable order of rows by ``times`` (rows at the same time keep their file order).
+    Controller and state-change logs often come unsorted: sorting is said in a warning with
+    the count of rows moved, not refused."""
+    order = np.argsort(np.asarray(times), kind="stable")
+    moved = int(np.count_nonzero(order != np.arange(len(order))))
+    if moved:
+        logger.warning("%s: %d of %d %s out of time order, sorted by time (rows at the same "
+                       "time keep their file order)", source, moved, len(order), what)
+    return order
+
+
+def same_time_problems(source: str, times: np.ndarray, heads: np.ndarray, values: np.ndarray,
+                       rows: np.ndarray, when: str = "{:g} s", max_problems: int = 25
+                       ) -> list[Problem]:
+    """One problem per signal head given two different states at the same instant: event
+    ``i`` says head (column name) ``heads[i]`` shows ``values[i]`` from ``times[i]`` (shown
+    with ``when``), read from file row ``rows[i]``; both rows are named. Repeated equal values
+    are fine."""
+    table = pd.DataFrame({"t": times, "h": heads, "v": values, "r": rows})
+    ties = table[table.duplicated(["t", "h"], keep=False)]
+    problems: list[Problem] = []
+    for (t, head), group in ties.groupby(["t", "h"], sort=True):
+        first = group.iloc[0]
+        other = group[group["v"] != first["v"]]
+        if len(other) and len(problems) < max_problems:
+            second = other.iloc[0]
+            problems.append(Problem(
+                source, f"{head} is given two states at the same time ({when.format(t)}): {first['v']!r} "
+                f"in row {int(first['r'])} and {second['v']!r} in row {int(second['r'])}",
+                int(second["r"]), str(head)))
     return problems
 
 

@@ -12,7 +12,10 @@ Lights map to movements with the scenario's ``[signals] lights`` (light column -
 default: the movement columns ``columns``); state codes with ``[signals] states`` plus the
 words ``red``/``yellow``/``amber``/``green`` (and, for SinD, its digits). Columns not mapped are
 ignored (listed in the notes). A light's state holds from its row's time to the next row's; the
-last row marks the end of the log. Time zero is the first row.
+last row marks the end of the log. Time zero is the earliest row. Rows out of time order are
+sorted stably (a warning gives the count of rows moved: neither SinD's description nor a
+generic export promises an order); a light given two different states at the same time is an
+error naming both rows.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from citysim_twin.errors import DataValidationError, Problem, display_path
-from citysim_twin.io.signals.log import csv_rows
+from citysim_twin.io.signals.log import csv_rows, same_time_problems, time_order
 from citysim_twin.io.signals.timeline import Interval, Timeline, intervals_from_changes
 from citysim_twin.scenario import SignalFormat
 
@@ -67,10 +70,7 @@ def _times(values: list[str], sind: bool, source: str, column: str,
                  for i in bad[:25]]
     if len(bad):
         return seconds
-    back = np.flatnonzero(np.diff(seconds) < 0)
-    problems += [Problem(source, f"time {values[i + 1]!r} is earlier than the previous row's",
-                         int(i) + 2, column) for i in back[:25]]
-    return seconds - seconds[0]
+    return seconds - seconds.min()
 
 
 def read_state_changes(path: str | Path,
@@ -99,17 +99,26 @@ def read_state_changes(path: str | Path,
         return cells[i].strip() if i < len(cells) else ""
 
     times = _times([cell(r, time_col) for r in rows], sind, source, time_col, problems)
+    file_rows = np.arange(1, len(rows) + 1)
+    if not problems:  # sorted stably by time (said so); the file's rows are kept for problems
+        order = time_order(times, source, "rows")
+        times, file_rows, rows = times[order], file_rows[order], [rows[i] for i in order]
     per_light: dict[str, list[str]] = {}
     for col in light_of:
         states = []
-        for r, cells in enumerate(rows):
+        for r, cells in zip(file_rows, rows, strict=True):
             code = cell(cells, col)
             state = codes.get(code.lower())
             if state is None:
                 problems.append(Problem(source, f"unknown signal state {code!r} (known: "
-                                        f"{', '.join(sorted(codes))})", r + 1, col))
+                                        f"{', '.join(sorted(codes))})", int(r), col))
             states.append(state or "r")
         per_light[col] = states
+    if not problems:
+        problems += same_time_problems(
+            source, np.tile(times, len(per_light)), np.repeat(list(per_light), len(rows)),
+            np.concatenate([np.array(v, dtype=object) for v in per_light.values()]),
+            np.tile(file_rows, len(per_light)))
     if problems:
         raise DataValidationError(problems[:200])
     end_s = float(times[-1])
@@ -117,10 +126,9 @@ def read_state_changes(path: str | Path,
     columns: dict[str, str] = {}
     for col, m in light_of.items():
         if m in intervals:  # two lights for one movement: they must agree (checked as rows)
-            _agree(intervals[m], per_light[col], times, source, col)
+            _agree(intervals[m], per_light[col], times, file_rows, source, col)
             continue
-        intervals[m] = intervals_from_changes(times, per_light[col], list(range(1, len(rows) + 1)),
-                                              end_s)
+        intervals[m] = intervals_from_changes(times, per_light[col], file_rows.tolist(), end_s)
         columns[m] = col
     ignored = [h for h in header if h not in light_of and h != time_col
                and h != SIND_FRAME_COLUMN]
@@ -128,12 +136,12 @@ def read_state_changes(path: str | Path,
     return Timeline(tuple(fmt.movements), intervals, source, columns), notes
 
 
-def _agree(intervals: list[Interval], states: list[str], times: np.ndarray, source: str,
-           column: str) -> None:
+def _agree(intervals: list[Interval], states: list[str], times: np.ndarray,
+           file_rows: np.ndarray, source: str, column: str) -> None:
     starts = np.array([iv.start_s for iv in intervals])
     for r, (t, s) in enumerate(zip(times, states, strict=True)):
         k = max(0, int(np.searchsorted(starts, t, side="right")) - 1)
         if k < len(intervals) and intervals[k].state != s and r + 1 < len(states):
             raise DataValidationError([Problem(
                 source, f"light shows {s!r} but another light of the same movement shows "
-                f"{intervals[k].state!r}", r + 1, column)])
+                f"{intervals[k].state!r}", int(file_rows[r]), column)])
