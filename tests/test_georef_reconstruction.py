@@ -110,9 +110,12 @@ def test_map_shift_finds_a_displaced_map(d):
 def _build_and_replay(capsys, folder, out):
     """``build --data`` then ``replay --mode exact`` of ``folder``: (build, replay) reports."""
     site = out / "intersection_a"
-    code, _ = _run(capsys, "build", "intersection_a", "--data", str(folder.root), "--out", str(out))
+    code, printed = _run(capsys, "build", "intersection_a", "--data", str(folder.root), "--out",
+                         str(out))
     assert code == 0
     build = json.loads((site / "build_report.json").read_text())
+    replaced = build["georeference"]["map"]["replaced"]
+    assert ("reconstruction re-placed, nodes moved up to" in printed.out) == replaced
     code, _ = _run(capsys, "replay", "intersection_a", "--data", str(folder.root), "--mode",
                    "exact", "--out", str(out))
     assert code in (0, 1)  # 1: a fidelity target missed (the kinematic paths are not SUMO's)
@@ -150,9 +153,11 @@ def test_a_users_osm_extract_is_never_moved(tmp_path, capsys, caplog):
     fitted = write_real_folder(tmp_path / "latlon", segments=1, seconds=6, seed=3)
     out = tmp_path / "out"
     with caplog.at_level("WARNING"):
-        code, _ = _run(capsys, "build", "intersection_a", "--data", str(fitted.root), "--osm",
-                       str(extract), "--out", str(out))
+        code, printed = _run(capsys, "build", "intersection_a", "--data", str(fitted.root),
+                             "--osm", str(extract), "--out", str(out))
     assert code == 0
+    assert "fitted (WGS84 fit residual max 0.00" in printed.out
+    assert "OSM extract not moved, lane polygons 3." in printed.out
     report = json.loads((out / "intersection_a/build_report.json").read_text())
     geo = report["georeference"]
     assert geo["source"] == "fitted" and report["reconstruction"] is False

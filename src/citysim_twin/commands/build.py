@@ -10,7 +10,7 @@ from citysim_twin import pipeline
 from citysim_twin.commands import options as opt
 from citysim_twin.commands.options import echo_json
 from citysim_twin.console import echo, progress_task
-from citysim_twin.pipeline.build import SIGNAL_FORMAT_NAMES
+from citysim_twin.pipeline.build import SIGNAL_FORMAT_NAMES, georef_summary
 
 SUMMARY_KEYS = ("edges", "junctions", "tls", "lanes_matched_fraction", "lane_offset_mean_m_before",
                 "lane_offset_mean_m", "lane_offset_p95_m", "width_error_mean_m",
@@ -68,6 +68,9 @@ def run(args) -> int:
         if key in report:
             value = report[key]
             echo(f"  {key:<33}{value:.3f}" if isinstance(value, float) else f"  {key:<33}{value}")
+    georef = georef_summary(report)
+    if georef is not None:
+        echo(f"  {'georeference':<33}{georef}")
     notes = report.get("signal_input", {}).get("notes", {})
     if "programme_from" in notes:  # build --data: which log programmes the lights
         echo(f"  {'traffic lights':<33}{notes['programme_from']}: {notes['how']}")

@@ -134,6 +134,27 @@ def recording_lane_evidence(recording: RecordingRead) -> LaneEvidence:
                         bool(recording.read.synthetic))
 
 
+def georef_summary(report: dict) -> str | None:
+    """One line on the georeference a site build used and where its map sits: the source, the
+    WGS84 fit's largest residual [m], the reconstruction re-placed (nodes moved up to [m]) or a
+    user's extract (never moved) and its distance from the lane polygons [m]."""
+    geo = report.get("georeference")
+    if not isinstance(geo, dict):
+        return None
+    parts = [str(geo.get("source"))]
+    if isinstance(geo.get("wgs84_fit"), dict):
+        parts[0] += f" (WGS84 fit residual max {geo['wgs84_fit']['max_m']:.3f} m)"
+    placement = geo.get("map") or {}
+    if placement.get("kind") == "reconstruction":
+        parts.append(f"reconstruction re-placed, nodes moved up to {placement['shift_max_m']:.2f} m"
+                     if placement.get("replaced") else "reconstruction where it was drawn")
+    elif placement.get("kind") == "osm extract":
+        shift = placement.get("polygon_shift")
+        parts.append("OSM extract not moved" + (
+            f", lane polygons {shift['distance_m']:.1f} m off its lanes" if shift else ""))
+    return "; ".join(parts)
+
+
 def _outputs(folder: Path, name: str) -> dict[str, Path]:
     """The files a build wrote, by name (those present)."""
     names = [f"{name}.net.xml", f"{name}.tls.add.xml", f"{name}.fixed_time.add.xml",
