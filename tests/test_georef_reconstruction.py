@@ -22,6 +22,7 @@ from citysim_twin.io.citysim import read_tracks
 from citysim_twin.network.netxml import NetLane
 from citysim_twin.network.reconstruction import replace_reconstruction
 from citysim_twin.network.refine import map_shift, refine_strips
+from citysim_twin.pipeline.build import georef_summary
 from citysim_twin.pipeline.georef import georef_from_entry
 from citysim_twin.scenario import load_scenario
 from citysim_twin.testing.real_layout import write_real_folder
@@ -105,6 +106,17 @@ def test_map_shift_finds_a_displaced_map(d):
     assert shift["covered_moved"] > 0.8
     if d != (0.0, 0.0):
         assert shift["covered_as_is"] < shift["covered_moved"] - 0.05
+
+
+def test_map_shift_of_a_map_out_of_reach_finds_none():
+    scenario = load_scenario("intersection_a")
+    strips = refine_strips(scenario, scenario.section("build"))
+    georef = scenario.georef.with_net_offset((400.0, 430.0))
+    shift = map_shift(strips, _lanes_off(strips, georef, (60.0, -45.0)), georef)
+    assert shift["distance_m"] is None and shift["shift_m"] is None
+    assert shift["covered_as_is"] <= shift["covered_moved"] < 0.3
+    empty = map_shift(strips, SimpleNamespace(lanes=[]), georef)
+    assert empty["distance_m"] is None and empty["covered_moved"] == 0.0
 
 
 def _build_and_replay(capsys, folder, out):
@@ -218,3 +230,16 @@ def test_export_uses_the_georeference_the_network_was_built_in(tmp_path, capsys)
     assert entry["translation_m"] == pytest.approx(build["translation_m"], abs=1e-9)
     after = json.loads((site / "build_report.json").read_text())["georeference"]
     assert after == build  # the user's build is still the one in the fitted frame
+
+
+def test_build_summary_line_names_the_georeference_and_the_map():
+    geo = {"source": "fitted", "wgs84_fit": {"points": 9, "rms_m": 0.001, "max_m": 0.0042}}
+    shift = {"distance_m": None, "search_m": 20.0}
+    assert georef_summary({"georeference": geo | {"map": {
+        "kind": "osm extract", "replaced": False, "polygon_shift": shift}}}) == (
+        "fitted (WGS84 fit residual max 0.004 m); OSM extract not moved, its lanes miss the "
+        "lane polygons (within 20 m)")
+    assert georef_summary({"georeference": {"source": "scenario estimate", "map": {
+        "kind": "reconstruction", "replaced": False}}}) == (
+        "scenario estimate; reconstruction where it was drawn")
+    assert georef_summary({"site": "x"}) is None

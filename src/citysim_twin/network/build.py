@@ -402,7 +402,13 @@ def _extract_shift(scenario: Scenario, inputs: BuildInputs, imported: Path,
     shift = polygon_map_shift(scenario, inputs.settings, imported, georef)
     if shift is None:
         return {}
-    if shift["distance_m"] > MAP_SHIFT_WARN_M:
+    if shift["distance_m"] is None:
+        log.warning(
+            "%s: in the %s georeference the OSM extract's lanes cover %.0f%% of the lane "
+            "polygons at best (shifted up to %.0f m): the map does not show the recorded site "
+            "there, or the georeference is off", display_path(inputs.osm or imported), source,
+            100 * shift["covered_moved"], shift["search_m"])
+    elif shift["distance_m"] > MAP_SHIFT_WARN_M:
         log.warning(
             "%s: in the %s georeference the lane polygons lie %.1f m (east %+.1f, north %+.1f "
             "m) off the OSM extract's lanes: either the map or the georeference is off (the "

@@ -575,6 +575,9 @@ MAP_SHIFT_CELL_M = 0.5
 """Cell of the rasters :func:`map_shift` correlates [m]."""
 MAP_SHIFT_SEARCH_M = 20.0
 """Largest map displacement :func:`map_shift` looks for, per axis [m]."""
+MAP_SHIFT_MIN_COVER = 0.3
+"""Below this share of the polygons' area covered at the best shift, :func:`map_shift` finds
+no displacement (the map's lanes are not the polygons' within reach) [-]."""
 
 
 def map_shift(strips: list[LaneStrip], net: NetSummary, georef: Georeference) -> dict:
@@ -582,8 +585,9 @@ def map_shift(strips: list[LaneStrip], net: NetSummary, georef: Georeference) ->
     [m] (net axes = local east/north) that moved onto the polygons makes the map's lane areas
     (lane shapes, buffered by half their width) cover them most, found by cross-correlating
     0.5 m rasters within ±:data:`MAP_SHIFT_SEARCH_M` (whole carriageways decide, so a shift by a
-    lane width is not mistaken for a match). Facts: ``shift_m`` [dx, dy], ``distance_m``, the
-    fraction of the polygons' area the map covers as it is and once moved."""
+    lane width is not mistaken for a match). Facts: ``shift_m`` [dx, dy], ``distance_m`` (both
+    None when even the best shift covers less than :data:`MAP_SHIFT_MIN_COVER`), the fraction
+    of the polygons' area the map covers as it is and once moved."""
     outlines = [np.column_stack(georef.site_to_sumo(s.outline[:, 0], s.outline[:, 1]))
                 for s in strips]
     polys = union_all([Polygon(o).buffer(0) for o in outlines])
@@ -609,11 +613,14 @@ def map_shift(strips: list[LaneStrip], net: NetSummary, georef: Georeference) ->
     dx = _peak(sub[i, :], j) + (cols[j] if cols[j] <= k else cols[j] - shape[1])
     area = max(float(a.sum()), 1.0)
     dx, dy = dx * MAP_SHIFT_CELL_M, dy * MAP_SHIFT_CELL_M
-    return {"shift_m": [round(float(dx), 2), round(float(dy), 2)],
-            "distance_m": round(float(math.hypot(dx, dy)), 2),
-            "covered_as_is": round(float(corr[0, 0]) / area, 3),
-            "covered_moved": round(float(sub[i, j]) / area, 3),
-            "cell_m": MAP_SHIFT_CELL_M, "search_m": MAP_SHIFT_SEARCH_M}
+    facts: dict = {"shift_m": [round(float(dx), 2), round(float(dy), 2)],
+                   "distance_m": round(float(math.hypot(dx, dy)), 2),
+                   "covered_as_is": round(max(float(corr[0, 0]), 0.0) / area, 3),
+                   "covered_moved": round(max(float(sub[i, j]), 0.0) / area, 3),
+                   "cell_m": MAP_SHIFT_CELL_M, "search_m": MAP_SHIFT_SEARCH_M}
+    if facts["covered_moved"] < MAP_SHIFT_MIN_COVER:  # no shift within reach lays it on them
+        facts |= {"shift_m": None, "distance_m": None}
+    return facts
 
 
 def _peak(values: np.ndarray, i: int) -> float:

@@ -150,8 +150,12 @@ def georef_summary(report: dict) -> str | None:
                      if placement.get("replaced") else "reconstruction where it was drawn")
     elif placement.get("kind") == "osm extract":
         shift = placement.get("polygon_shift")
-        parts.append("OSM extract not moved" + (
-            f", lane polygons {shift['distance_m']:.1f} m off its lanes" if shift else ""))
+        text = "OSM extract not moved"
+        if isinstance(shift, dict):
+            text += (f", its lanes miss the lane polygons (within {shift['search_m']:.0f} m)"
+                     if shift["distance_m"] is None else
+                     f", lane polygons {shift['distance_m']:.1f} m off its lanes")
+        parts.append(text)
     return "; ".join(parts)
 
 
