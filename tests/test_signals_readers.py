@@ -339,3 +339,11 @@ def test_utdf_records_in_any_order_give_the_same_plan(tmp_path):
     path = tmp_path / "utdf.csv"
     path.write_text("\n".join(lines) + "\n")
     assert _same(read_signals(path).log, read_signals(DATA / "utdf_intersection_a.csv").log)
+
+
+def test_citysim_conflict_in_an_unsorted_file_names_its_file_row(tmp_path):
+    path = tmp_path / "conflict-signal.csv"
+    path.write_text(HEADER + "900,30,r,g,r,g,r,g,r,r\n0,30,r,g,r,r,r,g,r,r\n")
+    with pytest.raises(DataValidationError, match="conflicting greens") as err:
+        read_signal_log(path)
+    assert (1, "WBT") in _problems(err) and not any(r == 2 for r, _ in _problems(err))

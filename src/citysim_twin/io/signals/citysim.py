@@ -20,6 +20,7 @@ from __future__ import annotations
 import csv
 import io
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -194,7 +195,8 @@ def read_signal_log(
     if problems:
         raise DataValidationError(problems)
     log = SignalLog(starts, durations, tuple(fmt.movements), states, fps, source, confidence)
-    conflicts = Timeline.from_log(log).conflict_problems()
+    conflicts = [replace(p, row=int(rows_of[p.row - 1])) if p.row else p  # the file's rows
+                 for p in Timeline.from_log(log).conflict_problems()]
     if conflicts and not is_inferred_log(path, log):
         raise DataValidationError(conflicts)
     if conflicts:  # an inferred log may overlap at its uncertain edges
