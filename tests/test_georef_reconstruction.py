@@ -53,7 +53,7 @@ def test_replaced_reconstruction_keeps_every_node_on_its_pixel(tmp_path, site):
     copy = tmp_path / "input.osm"
     shutil.copyfile(source, copy)
     drawn, target = scenario.georef, _moved(scenario.georef)
-    facts = replace_reconstruction(copy, drawn, target)
+    facts = replace_reconstruction(copy, drawn, target, scenario.frame_size_px)
     before, after = _nodes(source), _nodes(copy)
     assert list(before) == list(after) and facts["nodes"] == len(before)
     lon0, lat0 = np.array(list(before.values())).T
@@ -65,6 +65,7 @@ def test_replaced_reconstruction_keeps_every_node_on_its_pixel(tmp_path, site):
     e1, n1 = target.wgs84_to_local(lon1, lat1)
     shift = np.hypot(e1 - e0, n1 - n0)
     assert facts["shift_max_m"] == pytest.approx(shift.max(), abs=1e-3) and shift.min() > 1.0
+    assert 3.0 < facts["shift_in_frame_max_m"] < facts["shift_max_m"]
     ways0 = [ET.tostring(w) for w in ET.parse(source).getroot().iter("way")]
     ways1 = [ET.tostring(w) for w in ET.parse(copy).getroot().iter("way")]
     assert ways0 == ways1  # tags and topology untouched
@@ -78,8 +79,9 @@ def test_replacement_into_the_drawing_frame_moves_nothing(tmp_path):
     copy = tmp_path / "input.osm"
     shutil.copyfile(scenario.resolve(scenario.section("build")["osm"]), copy)
     before = _nodes(copy)
-    facts = replace_reconstruction(copy, scenario.georef, scenario.georef)
-    assert facts["shift_max_m"] < 1e-3
+    facts = replace_reconstruction(copy, scenario.georef, scenario.georef,
+                                   scenario.frame_size_px)
+    assert facts["shift_max_m"] < 1e-3 and facts["shift_in_frame_max_m"] < 1e-9
     after = _nodes(copy)
     assert all(np.allclose(before[k], after[k], atol=1e-8, rtol=0) for k in before)
 
@@ -127,7 +129,7 @@ def _build_and_replay(capsys, folder, out):
     assert code == 0
     build = json.loads((site / "build_report.json").read_text())
     replaced = build["georeference"]["map"]["replaced"]
-    assert ("reconstruction re-placed, nodes moved up to" in printed.out) == replaced
+    assert ("reconstruction re-placed, moved up to" in printed.out) == replaced
     code, _ = _run(capsys, "replay", "intersection_a", "--data", str(folder.root), "--mode",
                    "exact", "--out", str(out))
     assert code in (0, 1)  # 1: a fidelity target missed (the kinematic paths are not SUMO's)
@@ -147,7 +149,9 @@ def test_fitted_latlon_gives_the_network_of_the_copy_without(tmp_path, capsys):
     geo1, geo0 = b1["georeference"], b0["georeference"]
     assert geo1["source"] == "fitted" and geo1["wgs84_fit"]["max_m"] < 0.01
     assert geo1["map"]["kind"] == "reconstruction" and geo1["map"]["replaced"] is True
-    assert 3.0 < geo1["map"]["shift_max_m"] < 30.0
+    assert 3.0 < geo1["map"]["shift_in_frame_max_m"] < geo1["map"]["shift_max_m"] < 30.0
+    assert geo1["map"]["shift_in_frame_max_m"] == pytest.approx(
+        r1["georeference"]["scenario_difference_m"], abs=0.01)  # as the replay measures it
     assert geo0["source"] == "scenario estimate" and geo0["map"]["replaced"] is False
     assert r1["georeference"]["network_frame"] == "fitted"
     assert r1["matching"]["vehicles"] == r0["matching"]["vehicles"]

@@ -336,10 +336,12 @@ replace_reconstruction`); a user's ``osm`` extract is tied to the Earth and neve
             placement = {"kind": "reconstruction" if reconstruction else "osm extract",
                          "file": display_path(inputs.osm), "replaced": False}
             if reconstruction and override is not None:
-                placement |= replace_reconstruction(plain, estimate, scenario.georef) | {
+                placement |= replace_reconstruction(plain, estimate, scenario.georef,
+                                                    scenario.frame_size_px) | {
                     "drawn_in": "scenario estimate", "placed_in": source}
                 log.info("%s: the reconstruction is re-placed from the scenario's estimate into "
-                         "the %s georeference (nodes moved up to %.2f m)", site, source,
+                         "the %s georeference (moved up to %.2f m in the drone frame, %.2f m "
+                         "at the far ends)", site, source, placement["shift_in_frame_max_m"],
                          placement["shift_max_m"])
                 scan = scan_osm(plain)
             check_covers_site(scan.extent, scenario, display_path(inputs.osm))

@@ -115,13 +115,15 @@ REPLACED_DECIMALS = 10
 """Decimals of the lat/lon [deg] of re-placed nodes (1e-10 deg is about 0.01 mm)."""
 
 
-def replace_reconstruction(path: Path, drawn: Georeference, target: Georeference) -> dict:
+def replace_reconstruction(path: Path, drawn: Georeference, target: Georeference,
+                           frame_size_px: tuple[int, int]) -> dict:
     """Re-place the reconstruction ``path`` (plain OSM XML, rewritten in place) from the frame
     it was drawn in (``drawn``, the scenario's estimate) to ``target`` (a fitted georeference):
     every node goes where its pixel — the one ``drawn`` gives its lat/lon — is in ``target``, so
     the roads keep their place relative to the lane polygons (pixel-exact, as px → local is a
     similarity in both); ``<bounds>`` follows. Returns facts: nodes moved, their shift [m]
-    (max, mean; in ``target``'s local frame)."""
+    (max, mean; in ``target``'s local frame) and the shift of the drone frame (``frame_size_px``)
+    itself, corners and centre (max [m]): the far ends of the approaches move more."""
     parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False,
                              huge_tree=False)
     try:
@@ -148,8 +150,13 @@ def replace_reconstruction(path: Path, drawn: Georeference, target: Georeference
     e0, n0 = target.wgs84_to_local(lon, lat)
     e1, n1 = target.wgs84_to_local(new_lon, new_lat)
     shift = np.hypot(e1 - e0, n1 - n0)
+    w, h = frame_size_px
+    fx, fy = np.array([0.0, w, w, 0.0, w / 2]), np.array([0.0, 0.0, h, h, h / 2])
+    fe0, fn0 = drawn.site_to_local(*drawn.px_to_site(fx, fy))
+    fe1, fn1 = target.site_to_local(*target.px_to_site(fx, fy))
     return {"replaced": True, "nodes": len(nodes), "shift_max_m": round(float(shift.max()), 4),
-            "shift_mean_m": round(float(shift.mean()), 4)}
+            "shift_mean_m": round(float(shift.mean()), 4),
+            "shift_in_frame_max_m": round(float(np.hypot(fe1 - fe0, fn1 - fn0).max()), 4)}
 
 
 def _line_intersection(p: np.ndarray, d: np.ndarray, q: np.ndarray, e: np.ndarray) -> np.ndarray:

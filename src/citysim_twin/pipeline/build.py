@@ -146,8 +146,12 @@ def georef_summary(report: dict) -> str | None:
         parts[0] += f" (WGS84 fit residual max {geo['wgs84_fit']['max_m']:.3f} m)"
     placement = geo.get("map") or {}
     if placement.get("kind") == "reconstruction":
-        parts.append(f"reconstruction re-placed, nodes moved up to {placement['shift_max_m']:.2f} m"
-                     if placement.get("replaced") else "reconstruction where it was drawn")
+        if placement.get("replaced"):
+            frame, far = placement["shift_in_frame_max_m"], placement["shift_max_m"]
+            parts.append(f"reconstruction re-placed, moved up to {frame:.2f} m in the drone "
+                         f"frame ({far:.2f} m at the far ends)")
+        else:
+            parts.append("reconstruction where it was drawn")
     elif placement.get("kind") == "osm extract":
         shift = placement.get("polygon_shift")
         text = "OSM extract not moved"
