@@ -29,9 +29,9 @@ def _run(capsys, *args):
     return code, out
 
 
-def _build(capsys, tmp_path, folder, *extra):
-    """``build intersection_a --data FOLDER``: (exit code, output, build report)."""
-    code, out = _run(capsys, "build", "intersection_a", "--data", str(folder.root), *extra,
+def _build(capsys, tmp_path, data, *extra):
+    """``build intersection_a --data DATA``: (output, build report)."""
+    code, out = _run(capsys, "build", "intersection_a", "--data", str(data), *extra,
                      "--out", str(tmp_path / "out"))
     assert code == 0
     report = json.loads((tmp_path / "out/intersection_a/build_report.json").read_text())
@@ -58,7 +58,7 @@ def running_on(tmp_path):
 
 def test_build_with_data_programmes_the_lights_from_the_recordings_own_log(tmp_path, capsys):
     folder = write_real_folder(tmp_path / "rec", segments=2, seconds=10.0, seed=22)
-    out, report = _build(capsys, tmp_path, folder)
+    out, report = _build(capsys, tmp_path, folder.root)
     notes = report["signal_input"]["notes"]
     assert notes["programme_from"] == "recording signal log"
     assert notes["recording_logs"] == [p.name for p in folder.signal_files]
@@ -71,10 +71,20 @@ def test_build_with_data_programmes_the_lights_from_the_recordings_own_log(tmp_p
     assert chosen.name in tls
 
 
+def test_build_with_one_trajectory_file_takes_its_own_segments_log(tmp_path, capsys):
+    """``--data FOLDER/Trajectories/IntersectionA-02.csv``: that segment's log, not the site's
+    bundled one (the loader finds it as for a folder, by name or ``-NN``)."""
+    folder = write_real_folder(tmp_path / "rec", segments=2, seed=26)
+    _, report = _build(capsys, tmp_path, folder.trajectory_files[1])
+    notes = report["signal_input"]["notes"]
+    assert notes["recording_logs"] == [folder.signal_files[1].name]
+    assert report["signal_input"]["file"].endswith(folder.signal_files[1].name)
+
+
 def test_build_with_data_without_logs_says_the_bundled_log_is_used(tmp_path, capsys, caplog):
     folder = write_real_folder(tmp_path / "rec", segments=1, seed=23, signals=False)
     with caplog.at_level("WARNING"):
-        _, report = _build(capsys, tmp_path, folder)
+        _, report = _build(capsys, tmp_path, folder.root)
     notes = report["signal_input"]["notes"]
     assert notes["programme_from"] == "site's bundled log (SYNTHETIC)"
     assert notes["recording_logs"] == []
@@ -85,13 +95,13 @@ def test_signal_log_option_wins_over_the_recordings_logs(tmp_path, capsys):
     folder = write_real_folder(tmp_path / "rec", segments=2, seed=24)
     other = write_real_folder(tmp_path / "other", segments=1, seconds=12.0, seed=25)
     mine = other.signal_files[0].rename(tmp_path / "mine-signal.csv")
-    _, report = _build(capsys, tmp_path, folder, "--signal-log", str(mine))
+    _, report = _build(capsys, tmp_path, folder.root, "--signal-log", str(mine))
     assert report["signal_input"]["file"].endswith("mine-signal.csv")
     assert "programme_from" not in report["signal_input"]["notes"]
 
 
 def test_build_puts_the_chosen_log_on_its_segments_clock(running_on, tmp_path, capsys):
-    _, report = _build(capsys, tmp_path, running_on)
+    _, report = _build(capsys, tmp_path, running_on.root)
     notes = report["signal_input"]["notes"]
     seg = notes["segment"]
     assert notes["clock_shift_frames"] == running_on.first_frames[seg]

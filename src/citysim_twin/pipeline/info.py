@@ -17,12 +17,7 @@ from citysim_twin.errors import DataValidationError, UserInputError
 from citysim_twin.io.citysim import find_recording, header_problems, read_tracks
 from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.io.signals import read_signal_log
-from citysim_twin.io.signals.segments import (
-    SegmentLog,
-    read_segment_log,
-    read_segment_logs,
-    segment_frames,
-)
+from citysim_twin.io.signals.segments import SegmentLog, read_segment_logs
 from citysim_twin.pipeline.common import JobResult, load_site
 from citysim_twin.pipeline.datasets import is_dataset_reference
 from citysim_twin.pipeline.georef import georef_source
@@ -128,7 +123,6 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
         return out
     signal_files: list[Path] = []
     recording = None
-    own = None
     if data.is_dir():
         recording = find_recording(data, scenario)
         signal_files = list(recording.signal_files)
@@ -160,7 +154,8 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
         "signals": [],
     }
     problems = []
-    logs = segment_logs_of(data, scenario, df, own)  # on their segments' clocks
+    logs = {s.path: s for s in read_segment_logs(data, scenario, df)  # on their segments' clocks
+            if s is not None}
     for path in signal_files:
         try:
             if path not in logs:  # no segment's: as written
@@ -189,12 +184,3 @@ def collect(scenario: Scenario, data: Path | None, *, strict: bool = False) -> d
     return out
 
 
-def segment_logs_of(data: Path, scenario: Scenario, tracks, own: Path | None
-                    ) -> dict[Path, SegmentLog]:
-    """The recording's segment logs by file, each on its segment's clock: every segment's of a
-    folder, or ``own`` (the log of the one trajectory file ``data``, segment 0 of ``tracks``)."""
-    if data.is_dir():
-        return {s.path: s for s in read_segment_logs(data, scenario, tracks) if s is not None}
-    if own is None:
-        return {}
-    return {own: read_segment_log(own, scenario, 0, segment_frames(tracks).get(0))}

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from citysim_twin.errors import DataValidationError, Problem
+from citysim_twin.errors import DataValidationError, Problem, UserInputError
 from citysim_twin.io.citysim import find_recording
 from citysim_twin.io.signals.citysim import read_signal_log
 from citysim_twin.io.signals.log import SignalLog
@@ -53,9 +53,17 @@ def segment_frames(tracks: pd.DataFrame) -> dict[int, FrameSpan]:
 
 
 def segment_signal_logs(source: str | Path, scenario) -> list[Path | None]:
-    """Signal file of every segment of a CitySim recording (``None`` where there is none)."""
+    """Signal file of every segment of a CitySim recording (``None`` where there is none);
+    ``source`` one trajectory file of a recording folder: its own segment's."""
     source = Path(source)
-    if not source.is_dir() or scenario.signal_format is None:
+    if scenario.signal_format is None:
+        return []
+    if source.is_file():
+        try:
+            return [find_recording(source.parent, scenario).signal_for(source)]
+        except UserInputError:  # not in a recording folder
+            return []
+    if not source.is_dir():
         return []
     recording = find_recording(source, scenario)
     logs = [recording.signal_for(f) for f in recording.trajectory_files]
