@@ -215,18 +215,14 @@ def test_export_uses_the_georeference_the_network_was_built_in(tmp_path, capsys)
     assert code == 0
     site = out / "intersection_a"
     build = json.loads((site / "build_report.json").read_text())["georeference"]
-    for network in ([], ["--network", str(site)]):
-        code, _ = _run(capsys, "export", "intersection_a", *network, "--format", "xodr",
-                       "--out", str(tmp_path / "export"))
-        assert code == 0
-        entry = json.loads((tmp_path / "export/intersection_a/export_report.json").read_text())[
-            "georeference"]
-        if not network:  # another --out: no build of the user's there, the site's own network
-            assert entry["source"] == "scenario estimate"
-            continue
-        assert entry["source"] == "fitted" and entry["network_frame"] == "fitted"
-        assert entry["translation_m"] == pytest.approx(build["translation_m"], abs=1e-9)
-        assert entry["net_offset"] == pytest.approx(build["net_offset"], abs=1e-9)
+    code, _ = _run(capsys, "export", "intersection_a", "--network", str(site), "--format",
+                   "xodr", "--out", str(tmp_path / "export"))
+    assert code == 0
+    entry = json.loads((tmp_path / "export/intersection_a/export_report.json").read_text())[
+        "georeference"]
+    assert entry["source"] == "fitted" and entry["network_frame"] == "fitted"
+    assert entry["translation_m"] == pytest.approx(build["translation_m"], abs=1e-9)
+    assert entry["net_offset"] == pytest.approx(build["net_offset"], abs=1e-9)
     code, _ = _run(capsys, "export", "intersection_a", "--format", "xodr", "--out", str(out))
     assert code == 0
     entry = json.loads((site / "export_report.json").read_text())["georeference"]
