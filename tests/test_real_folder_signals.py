@@ -5,11 +5,13 @@ and every consumer reads a segment's log on that segment's clock, the same way."
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
 from citysim_twin import cli
-from citysim_twin.io.signals.segments import read_segment_logs
+from citysim_twin.io.signals import SignalLog
+from citysim_twin.io.signals.segments import SegmentLog, merged_segment_log, read_segment_logs
 from citysim_twin.pipeline.georef import read_recording
 from citysim_twin.pipeline.plot import signal_segments
 from citysim_twin.pipeline.signals import true_logs
@@ -100,12 +102,34 @@ def test_signal_log_option_wins_over_the_recordings_logs(tmp_path, capsys):
     assert "programme_from" not in report["signal_input"]["notes"]
 
 
-def test_build_puts_the_chosen_log_on_its_segments_clock(running_on, tmp_path, capsys):
-    _, report = _build(capsys, tmp_path, running_on.root)
+def test_build_merges_logs_that_follow_each_other_on_the_segments_clocks(running_on, tmp_path,
+                                                                        capsys):
+    """Each log counts from 0, the frames run on: on their segments' clocks the three logs
+    follow each other, so the network's programme is the whole recording's (24 s), merged."""
+    out, report = _build(capsys, tmp_path, running_on.root)
     notes = report["signal_input"]["notes"]
-    seg = notes["segment"]
-    assert notes["clock_shift_frames"] == running_on.first_frames[seg]
-    assert report["signal_program"]["log"]["first_frame"] == running_on.first_frames[seg]
+    assert notes["programme_from"] == "recording signal logs, merged"
+    assert notes["clock_shift_frames"] == {"0": 0, "1": 240, "2": 480}
+    assert notes["recording_logs"] == [p.name for p in running_on.signal_files]
+    log = report["signal_program"]["log"]
+    assert log["first_frame"] == 0 and log["duration_s"] == pytest.approx(24.0, abs=0.05)
+    assert "merged" in out.out
+
+
+def test_merged_log_joins_an_event_cut_at_a_boundary(tmp_path):
+    """Two SYNTHETIC segment logs of one controller cut in the middle of a green: one event
+    across the boundary; a log starting 2 frames late (another clock) is not merged."""
+    green, red = list("rgrrrgrr"), list("rrrgrrrg")
+    a = SignalLog([0, 150], [5.0, 3.0], states=[green, red])  # frames 0-240
+    b = SignalLog([240, 300], [2.0, 6.0], states=[red, green])  # red runs on to 300
+    merged = merged_segment_log([SegmentLog(1, Path("b.csv"), b), SegmentLog(0, Path("a.csv"), a)])
+    assert merged is not None
+    assert merged.start_frame.tolist() == [0, 150, 300]
+    assert merged.duration_s.tolist() == pytest.approx([5.0, 5.0, 6.0])
+    assert merged.state_strings() == ["".join(green), "".join(red), "".join(green)]
+    late = SignalLog([242], [2.0], states=[red])
+    assert merged_segment_log([SegmentLog(0, Path("a.csv"), a),
+                               SegmentLog(1, Path("c.csv"), late)]) is None
 
 
 def test_every_consumer_reads_a_segments_log_on_its_clock(running_on, caplog):

@@ -24,11 +24,18 @@ from pathlib import Path
 import numpy as np
 
 from citysim_twin.errors import UserInputError
-from citysim_twin.fileio import OutputSet
+from citysim_twin.fileio import OutputSet, atomic_write_text, sha256_bytes
 from citysim_twin.io.citysim import find_recording
 from citysim_twin.io.lanes import lane_polygons_cached
-from citysim_twin.io.signals import SignalLog, SignalSource, read_signals, write_signal_log
-from citysim_twin.io.signals.segments import read_segment_logs
+from citysim_twin.io.signals import (
+    SignalLog,
+    SignalSource,
+    format_signal_csv,
+    read_signals,
+    write_signal_log,
+)
+from citysim_twin.io.signals.segments import merged_segment_log, read_segment_logs
+from citysim_twin.paths import cache_dir
 from citysim_twin.pipeline.common import JobResult, load_site, site_folder
 from citysim_twin.pipeline.georef import RecordingRead, read_recording, recording_entry
 from citysim_twin.safety.lanes import lane_roles
@@ -124,18 +131,46 @@ def true_logs(recording: RecordingRead, scenario: Scenario) -> list[SignalLog | 
             for s in read_segment_logs(recording.path, scenario, recording.tracks)]
 
 
+def merged_log_file(merged: SignalLog, first_name: str) -> Path:
+    """Where a merged recording log is written for the build to read and hash (the cache;
+    named after its first segment's log and its content)."""
+    text = format_signal_csv(merged)
+    stem = first_name.removesuffix(".csv")
+    path = cache_dir() / "recording_signals" / (
+        f"{stem}-merged-{sha256_bytes(text.encode())[:12]}.csv")
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, text)
+    return path
+
+
 def build_signal_input(scenario: Scenario, recording: RecordingRead,
                        signal_format: str | None = None
                        ) -> tuple[Path | None, SignalSource | None]:
     """The traffic-light programme of ``build SITE --data`` (no ``--signal-log``): the
     recording's own segment logs (:func:`~citysim_twin.io.signals.segments.read_segment_logs`,
-    each on its segment's clock) when it has any; the network's programme is the longest of
-    them (the most cycles for the fixed-time and actuated plans; ties: the first segment),
-    the others named. Without one, the site's bundled log (read as ``signal_format``), said
+    each on its segment's clock) when it has any: merged into one when they follow each other
+    on one clock (:func:`~citysim_twin.io.signals.segments.merged_segment_log`), else the
+    longest of them (the most cycles for the fixed-time and actuated plans; ties: the first
+    segment), the others named. Without one, the site's bundled log (read as ``signal_format``), said
     so. Returns (file, source
     with notes for ``build_report.json`` ``signal_input``); (None, None) when neither."""
     logs = [s for s in read_segment_logs(recording.path, scenario, recording.tracks)
             if s is not None]
+    merged = merged_segment_log(logs)
+    if merged is not None:
+        path = merged_log_file(merged, logs[0].path.name)
+        how = (f"the recording's {len(logs)} segment logs merged on one clock "
+               f"({merged.source}, frames {merged.span_frames[0]:.0f}-"
+               f"{merged.span_frames[1]:.0f}) as {path.name}; replays use each segment's own")
+        log.info("build %s: traffic lights from the recording's signal logs: %s",
+                 scenario.name, how)
+        notes: dict = {
+            "programme_from": "recording signal logs, merged", "how": how, "segment": None,
+            "merged_file": str(path),
+            "clock_shift_frames": {str(s.segment): s.clock_shift_frames for s in logs},
+            "recording_logs": [s.path.name for s in logs]}
+        return path, SignalSource(merged, "citysim", notes)
     if logs:
         chosen = max(logs, key=lambda s: (round(s.log.span_frames[1] - s.log.span_frames[0]),
                                           -s.segment))  # whole frames: rounded durations tie

@@ -13,12 +13,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from citysim_twin.errors import DataValidationError, Problem, UserInputError
 from citysim_twin.io.citysim import find_recording
 from citysim_twin.io.signals.citysim import read_signal_log
-from citysim_twin.io.signals.log import SignalLog
+from citysim_twin.io.signals.log import CONTINUITY_TOLERANCE_FRAMES, SignalLog
 
 logger = logging.getLogger(__name__)
 
@@ -129,3 +130,29 @@ def read_segment_logs(source: str | Path, scenario, tracks: pd.DataFrame | Mappi
     if problems:
         raise DataValidationError(problems)
     return out
+
+
+def merged_segment_log(logs: list[SegmentLog]) -> SignalLog | None:
+    """The segments' logs (in segment order, each on its segment's clock) as one log when they
+    follow each other on one clock: each starting where the previous ended, within
+    :data:`~citysim_twin.io.signals.log.CONTINUITY_TOLERANCE_FRAMES`; an event cut at a
+    boundary (the same states on both sides) is joined. ``None`` when they do not (files
+    whose frames each restart at 0)."""
+    logs = sorted(logs, key=lambda s: s.segment)
+    if len(logs) < 2 or any(not len(s.log) for s in logs):
+        return None
+    first = logs[0].log
+    if any(s.log.movements != first.movements or s.log.fps != first.fps for s in logs):
+        return None
+    gaps = [b.log.span_frames[0] - a.log.span_frames[1] for a, b in zip(logs, logs[1:],
+                                                                          strict=False)]
+    if any(abs(g) > CONTINUITY_TOLERANCE_FRAMES for g in gaps):
+        return None
+    starts = np.concatenate([s.log.start_frame for s in logs])
+    ends = np.concatenate([s.log.end_frame for s in logs])
+    states = np.concatenate([s.log.states for s in logs])
+    keep = np.r_[True, np.any(states[1:] != states[:-1], axis=1)]
+    last = np.r_[np.flatnonzero(keep)[1:] - 1, len(starts) - 1]  # each run's last event
+    return SignalLog(starts[keep], (ends[last] - starts[keep]) / first.fps, first.movements,
+                     states[keep], first.fps,
+                     f"{logs[0].path.name} ... {logs[-1].path.name} (merged)")
