@@ -16,11 +16,13 @@ into the cache on first use):
 ``--lanes inferred`` builds the from-tracks network on lanes inferred from the recording
 alone (a copy of the scenario without its lane file,
 :func:`citysim_twin.testing.inferred_site.without_lane_file`; the OSM network stays the site's
-own), as for a site of which only trajectories are known.
+own), as for a site of which only trajectories are known. ``--noise SIGMA`` measures on a
+SYNTHETIC copy of the recording with that position noise [m] and 1 % of rows dropped
+(:func:`citysim_twin.testing.inferred_site.noisy_recording`), every network replaying that copy.
 
 Prints JSON; exits 1 when a target is missed.
 Usage: ``python benchmarks/bench_from_tracks.py [--repeats 5] [--site SITE ...] [--data DIR]
-[--lanes file|inferred]``.
+[--lanes file|inferred] [--noise SIGMA]``.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from harness import Bench
 from citysim_twin import pipeline
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.scenario import load_scenario
-from citysim_twin.testing.inferred_site import without_lane_file
+from citysim_twin.testing.inferred_site import noisy_recording, without_lane_file
 
 BUILD_TARGET_S = 30.0
 MAE_RATIO_TARGET = 1.2
@@ -103,6 +105,8 @@ def main() -> int:
     parser.add_argument("--lanes", choices=("file", "inferred"), default="file",
                         help="from-tracks network on the site's lane file or on lanes "
                              "inferred from the recording alone")
+    parser.add_argument("--noise", type=float, default=0.0,
+                        help="position noise [m] added to the recording (1 %% rows dropped)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     sites = args.site or ["intersection_a", "expressway_a"]
@@ -112,9 +116,12 @@ def main() -> int:
     results, ok = {}, True
     with tempfile.TemporaryDirectory() as tmp:
         for site in sites:
-            data = args.data or resolve_recording(load_scenario(site))
+            data = Path(args.data or resolve_recording(load_scenario(site)))
+            if args.noise > 0:
+                data = noisy_recording(site, data, Path(tmp) / f"{site}_noisy", args.noise)
             results[site], met = measure(site, Path(data), Path(tmp) / site, args.repeats, bench,
                                          inferred=args.lanes == "inferred")
+            results[site] |= {"noise_m": args.noise, "rows_dropped": 0.01 if args.noise else 0}
             ok &= met
     code = bench.print(results, extra={"targets_met": ok})
     return code or (0 if ok else 1)

@@ -11,12 +11,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from citysim_twin import pipeline
+from citysim_twin.pipeline.georef import read_recording
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.scenario import load_scenario
-from citysim_twin.testing.inferred_site import without_lane_file
+from citysim_twin.testing.inferred_site import noisy_recording, without_lane_file
 
 
 @pytest.mark.slow
@@ -80,3 +82,16 @@ def test_intersection_a_on_inferred_lanes_meets_the_targets(tmp_path):
                                              network=tmp_path / "osm" / "intersection_a",
                                              out=tmp_path / "model_osm", mode="model")).report
     assert model["travel_time_mae_s"] <= 1.2 * osm["travel_time_mae_s"]
+
+
+def test_a_noisy_recording_copy_has_the_noise_and_the_rows_it_says(tmp_path):
+    scenario = load_scenario("intersection_a")
+    source = scenario.sample_dir  # bundled 60-s SYNTHETIC sample
+    copy = noisy_recording("intersection_a", source, tmp_path / "noisy", 0.3, drop=0.05)
+    assert "SYNTHETIC" in (copy / "SYNTHETIC.md").read_text(encoding="utf-8")
+    before = read_recording(scenario, source).tracks
+    after = read_recording(scenario, copy).tracks
+    assert 0.93 < len(after) / len(before) < 0.97
+    both = before.merge(after, on=["car_id", "frame"], suffixes=("", "_n"))
+    jitter = np.r_[both["x_n"] - both["x"], both["y_n"] - both["y"]]
+    assert abs(float(np.std(jitter)) - 0.3) < 0.03 and abs(float(np.mean(jitter))) < 0.01
