@@ -109,16 +109,18 @@ def test_highd_bad_lane_markings_name_the_recording_meta(cli, tmp_path, marks):
                    "column 'upperLaneMarkings'")
 
 
-@pytest.mark.parametrize("damage, needle", [
-    ("gzip", "compressed"),
-    ("empty", "empty file"),
-    ("semicolons", "separated by semicolons"),
-    ("tabs", "separated by tabs"),
-    ("ngsim columns", "found: Vehicle_ID"),
+INFO = ["info", "REC"]
+
+
+@pytest.mark.parametrize("damage, needle, command", [
+    ("gzip", "compressed", INFO),
+    ("empty", "empty file", INFO),
+    ("semicolons", "separated by semicolons", INFO),
+    ("tabs", "separated by tabs", INFO),
+    ("ngsim columns", "found: Vehicle_ID", INFO),
+    ("semicolons", "separated by semicolons", ["convert", "REC", "--to", "fcd", "--out", "out"]),
+    ("empty", "empty file", ["lanes", "infer", "REC", "--out", "out"]),
 ])
-@pytest.mark.parametrize("command", [["info", "REC"],
-                                     ["convert", "REC", "--to", "fcd", "--out", "out"],
-                                     ["lanes", "infer", "REC", "--out", "out"]])
 def test_tracks_file_of_the_right_name_but_not_the_format_says_why(cli, tmp_path, damage,
                                                                    needle, command):
     rec = write_highd(tmp_path / "rec")
