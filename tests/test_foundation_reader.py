@@ -254,13 +254,20 @@ def test_nan_rows_are_dropped_with_a_warning(tmp_path, scenario, frame):
         _read(path, scenario, strict=True)
 
 
-def test_duplicate_car_frame_is_an_error(tmp_path, scenario, frame):
+def test_exact_duplicate_row_is_dropped_and_strict_refuses(tmp_path, scenario, frame):
     dup = pd.concat([frame, frame.iloc[[4]]], ignore_index=True)  # data row len+1
     path = write_csv(tmp_path / "dup_rows.csv", dup)
+    df, report = _read(path, scenario)
+    ok, _ = _read(write_csv(tmp_path / "IntersectionA-01.csv", frame), scenario)
+    pd.testing.assert_frame_equal(df, ok)
+    assert report.files[0].duplicates_exact == 1 and report.files[0].duplicates_conflicting == 0
+    hit = _problem_at(report.problems, len(dup), "frameNum")
+    assert hit and "the same as row 5" in hit[0].message
+    assert any("1 exact duplicate" in p.message and p.row is None for p in report.problems)
     with pytest.raises(DataValidationError) as err:
-        _read(path, scenario)
-    assert [(p.row, p.column) for p in err.value.problems] == [(len(dup), "frameNum")]
-    assert "duplicate (carId, frameNum)" in str(err.value)
+        _read(path, scenario, strict=True)
+    assert (len(dup), "frameNum") in [(p.row, p.column) for p in err.value.problems]
+    assert "exact duplicate" in str(err.value)
 
 
 def test_frames_going_backwards_warn_and_are_sorted(tmp_path, scenario, frame):
@@ -306,11 +313,18 @@ def test_lane_id_disagreement_warns(tmp_path, scenario, frame):
 def test_every_problem_of_every_file_is_collected(tmp_path, scenario, frame):
     root = tmp_path / "rec"
     a = frame.drop(columns=["carCenterXft"])
-    b = pd.concat([frame, frame.iloc[[0]]], ignore_index=True)
+    b = frame.astype({"carId": float})
+    b.loc[5, "carId"] = 2.5  # not an integer: an error (a duplicate row is only a warning)
     write_csv(root / "Trajectories" / "IntersectionA-01.csv", a)
     write_csv(root / "Trajectories" / "IntersectionA-02.csv", b)
     with pytest.raises(DataValidationError) as err:
         _read(root, scenario)
+    files = {p.file.rsplit("/", 1)[-1] for p in err.value.problems}
+    assert files == {"IntersectionA-01.csv", "IntersectionA-02.csv"}
+    dup = pd.concat([frame, frame.iloc[[0]]], ignore_index=True)
+    write_csv(root / "Trajectories" / "IntersectionA-01.csv", dup)
+    with pytest.raises(DataValidationError) as err:
+        _read(root, scenario, strict=True)  # strict: the duplicate's warning is an error too
     files = {p.file.rsplit("/", 1)[-1] for p in err.value.problems}
     assert files == {"IntersectionA-01.csv", "IntersectionA-02.csv"}
 
@@ -361,14 +375,18 @@ def test_missing_cells_and_text_cells_are_found_deep_in_a_multi_block_file(tmp_p
 
 
 def test_duplicates_name_the_later_file_row_wherever_they_are(tmp_path, scenario, frame):
-    """Duplicate (carId, frameNum) rows are reported at the later file row, also when the
-    duplicate comes first in frame order."""
+    """A duplicate (carId, frameNum) row is reported (and dropped) at the later file row, also
+    when the duplicate comes first in frame order."""
     later = frame.iloc[[10]].copy()
     dup = pd.concat([frame.iloc[:3], later, frame.iloc[3:]], ignore_index=True)  # row 4 = row 11
     path = write_csv(tmp_path / "dup_early.csv", dup)
+    _, report = _read(path, scenario)
+    dups = [p for p in report.problems if p.row and "the same as row" in p.message]
+    assert [(p.row, p.column) for p in dups] == [(12, "frameNum")]
+    assert "the same as row 4" in dups[0].message
     with pytest.raises(DataValidationError) as err:
-        _read(path, scenario)
-    assert [(p.row, p.column) for p in err.value.problems] == [(12, "frameNum")]
+        _read(path, scenario, strict=True)
+    assert (12, "frameNum") in [(p.row, p.column) for p in err.value.problems]
 
 
 def test_georef_source_says_fitted_or_scenario_estimate(tmp_path, scenario, frame):

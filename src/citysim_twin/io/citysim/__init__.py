@@ -7,6 +7,9 @@ Reads one ``.csv`` / ``.csv.gz`` / ``.parquet`` file or a CitySim folder
 * :mod:`.columns` — the columns used and the header check (aliases, duplicates, missing);
 * :mod:`.parse` — polars lazy scan of the used columns; pyarrow names bad rows and cells;
 * :mod:`.validate` — the bad-input policy on values and on the order of rows;
+* :mod:`.duplicates` — repeated (carId, frameNum) rows: exact ones and conflicting ones dropped
+  by a documented rule;
+* :mod:`.gaps` — which gaps in a vehicle's frames a straight line bridges, where a track is cut;
 * :mod:`.ranges` — the physical range of every float column (one table);
 * :mod:`.convert` — units and frames (feet → site metres with y flipped, mph → m/s, ``course``
   → heading), per-track length/width medians, the laneId polygon check;
@@ -18,12 +21,13 @@ Default policy for bad input (every problem is collected per file with file, row
 
 * **error** (raises :class:`~citysim_twin.errors.DataValidationError`): missing required columns,
   duplicate column names, non-numeric or non-integral values, rows with the wrong number of
-  fields, out-of-range ids, duplicate (carId, frameNum) rows, no usable row at all;
+  fields, out-of-range ids, no usable row at all;
 * **warning** (rows kept or dropped as said, listed in ``report.problems``): rows with missing
   values (dropped), rows with a value outside its physical range (:mod:`.ranges`; dropped),
-  unknown or unused-but-missing columns (ignored), frames going backwards within a vehicle in
-  file order (sorted), gaps in a vehicle's frames, laneId disagreeing with the official polygon
-  test, unusable Lat/Lon;
+  unknown or unused-but-missing columns (ignored), duplicate (carId, frameNum) rows (exact
+  copies dropped, conflicting ones resolved by :mod:`.duplicates`), frames going backwards
+  within a vehicle in file order (sorted), gaps in a vehicle's frames (bridged or the track cut,
+  :mod:`.gaps`), laneId disagreeing with the official polygon test, unusable Lat/Lon;
 * ``strict=True`` turns every warning into an error.
 
 A compressed file is decompressed within the bounds of :mod:`citysim_twin.io.compressed`

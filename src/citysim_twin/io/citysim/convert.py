@@ -4,7 +4,9 @@ Rows are put in (carId, frameNum) order by one stable sort (an int64 key compute
 sorted and gathered column by column by numpy); then numpy converts (:mod:`citysim_twin.units`,
 :mod:`citysim_twin.geo`): feet → site metres with y flipped and mph → m/s
 (:data:`~.columns.SITE_SCALE`), ``course`` [deg] → heading [rad], length and width [m] =
-per-track medians of the box's side lengths. The file's laneId is kept and compared with the
+per-vehicle medians of the box's side lengths. Duplicate (carId, frameNum) rows are dropped by the
+rule of :mod:`.duplicates`; a vehicle is cut into several tracks at a gap a straight line would
+not bridge faithfully (:mod:`.gaps`). The file's laneId is kept and compared with the
 official polygon test (:func:`citysim_twin.io.lanes.lane_id_at`).
 """
 
@@ -23,7 +25,9 @@ from citysim_twin.io.citysim.columns import (
     SITE_SCALE,
     USED_COLUMNS,
 )
+from citysim_twin.io.citysim.duplicates import drop_duplicates
 from citysim_twin.io.citysim.fits import fit_pixel_scale, fit_wgs84, latlon_sample
+from citysim_twin.io.citysim.gaps import PIECE_STRIDE, cut_at_gaps
 from citysim_twin.io.citysim.ranges import physical_ranges
 from citysim_twin.io.citysim.report import FileReport
 from citysim_twin.io.citysim.validate import check_order, check_values
@@ -58,7 +62,7 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
         fit_pixel_scale(kept, report, warnings, source)
     fit_sample = latlon_sample(frame, keep, warnings, source)
 
-    cols, rows = _sorted_columns(kept, kept_rows)
+    cols, rows = drop_duplicates(*_sorted_columns(kept, kept_rows), source, warnings, report)
     car_s, frame_s = cols["carId"], cols["frameNum"]
     same = check_order(car_s, frame_s, rows, source, warnings, report)
     starts = np.r_[0, np.flatnonzero(~same) + 1]
@@ -74,15 +78,18 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
                                               frame_s / float(scenario.fps), same)
     frame_i, car_i = frame_s.astype(np.int32), car_s.astype(np.int64)  # ranges checked
     lane_file = cols["laneId"].astype(np.int32)
+    heading = course_to_heading(cols["course"], inplace=True)
+    piece = cut_at_gaps(frame_s, same, site["carCenterXft"], site["carCenterYft"], heading,
+                        site["speed"], float(scenario.fps), rows, source, warnings, report)
     df = pd.DataFrame({
         "t": frame_s / float(scenario.fps),
         "frame": frame_i,
         "segment": np.zeros(len(frame_i), np.int16),
-        "track_id": car_i,
+        "track_id": car_i + piece * PIECE_STRIDE if report.gaps_split else car_i,
         "car_id": car_i,
         "x": site["carCenterXft"],
         "y": site["carCenterYft"],
-        "heading": course_to_heading(cols["course"], inplace=True),
+        "heading": heading,
         "speed": site["speed"],
         "length": length.astype(np.float32),
         "width": width.astype(np.float32),

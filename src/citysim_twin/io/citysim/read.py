@@ -33,6 +33,10 @@ from citysim_twin.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
+READER_RULES = 2
+"""Part of the cache key: bumped when this reader's output for the same file changes (2:
+duplicates dropped by :mod:`.duplicates`, tracks cut at gaps by :mod:`.gaps`)."""
+
 
 def _lane_polygons(scenario: Scenario) -> tuple[list[np.ndarray] | None, str | None]:
     """The scenario's lane polygons, checked against its frame and ``[lanes] count``, and the
@@ -68,9 +72,10 @@ def _read_canonical_parquet(path: Path, source: str, scenario: Scenario
 
 
 def _with_segment(df: pd.DataFrame, segment: int) -> pd.DataFrame:
+    """``df`` (read as segment 0) as segment ``segment``: its block of track ids added."""
     if segment:
         df["segment"] = np.int16(segment)
-        df["track_id"] = tr.make_track_id(segment, df["car_id"].to_numpy())
+        df["track_id"] = df["track_id"].to_numpy() + tr.make_track_id(segment, 0)
     return df
 
 
@@ -85,7 +90,8 @@ def read_file(path: str | Path, scenario: Scenario, *, segment: int = 0, use_cac
     key = None
     if use_cache:
         key = cache.cache_key(
-            kind="citysim-file", file=cache.file_fingerprint(path), site=scenario.name,
+            kind="citysim-file", rules=READER_RULES, file=cache.file_fingerprint(path),
+            site=scenario.name,
             fps=scenario.fps,
             lanes=lanes_fp, georef=scenario.georef.describe(),
         )

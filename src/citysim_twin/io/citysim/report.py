@@ -53,6 +53,9 @@ class FileReport:
     lane_agreement: float | None = None  # fraction of rows whose laneId = polygon test
     lanes_seen: list[int] = field(default_factory=list)
     gaps: int = 0
+    gaps_split: int = 0  # gaps where the track was cut in two (:mod:`.gaps`)
+    duplicates_exact: int = 0  # exact duplicate rows dropped (:mod:`.duplicates`)
+    duplicates_conflicting: int = 0  # conflicting duplicate rows dropped
     warnings: list[Problem] = field(default_factory=list)
     cached: bool = False
     fit_sample: np.ndarray | None = field(default=None, repr=False)  # (n, 4) x, y, lon, lat

@@ -3,10 +3,11 @@
 Values (:func:`check_values`): non-integral ids and out-of-range frameNum/carId are errors;
 rows with a missing (non-finite) used value, and rows with a value outside its physical range
 (:mod:`.ranges`, when the table is given), are dropped with a warning. Order
-(:func:`check_order`, on rows sorted by vehicle and frame): a duplicate (carId, frameNum) is an
-error; frames going backwards within a vehicle in file order (the rows are sorted) and gaps in a
-vehicle's frames are warnings. The checks run as polars expressions, one pass over the columns;
-numpy only locates the rows once a check has failed.
+(:func:`check_order`, on rows sorted by vehicle and frame, duplicates dropped by
+:mod:`.duplicates`): frames going backwards within a vehicle in file order (the rows are sorted)
+and gaps in a vehicle's frames are warnings (:mod:`.gaps` decides which gaps cut the track).
+The checks run as polars expressions, one pass over the columns; numpy only locates the rows
+once a check has failed.
 """
 
 from __future__ import annotations
@@ -119,18 +120,15 @@ def _range_problems(frame: pl.DataFrame, source: str, check: PhysicalRange) -> l
 
 def check_order(car: np.ndarray, frame: np.ndarray, rows: np.ndarray, source: str,
                 warnings: list[Problem], report: FileReport) -> np.ndarray:
-    """Duplicates, backwards frames and gaps of rows sorted by (carId, frameNum).
+    """Backwards frames and gaps of rows sorted by (carId, frameNum), without duplicate keys
+    (:mod:`.duplicates` has dropped them).
 
-    ``car``, ``frame``: the sorted ids (float64); ``rows``: their 0-based file rows. Raises on
-    duplicates; appends warnings; sets ``report.gaps``. Returns ``same``: whether each row
-    (from the second) belongs to the same vehicle as the previous one.
+    ``car``, ``frame``: the sorted ids (float64); ``rows``: their 0-based file rows. Appends
+    warnings; sets ``report.gaps``. Returns ``same``: whether each row (from the second)
+    belongs to the same vehicle as the previous one.
     """
     same = car[1:] == car[:-1]
     dframe = np.diff(frame)
-    if np.any(same & (dframe == 0)):
-        raise DataValidationError(row_problems(
-            source, _duplicate_rows(car, frame, rows) + 1, "frameNum",
-            "duplicate (carId, frameNum): this vehicle already has a row at this frame"))
     if np.any(same & (rows[1:] < rows[:-1])):  # rare: file order is not frame order
         warnings.extend(row_problems(
             source, _backwards_rows(car, frame, rows) + 1, "frameNum",
@@ -141,7 +139,7 @@ def check_order(car: np.ndarray, frame: np.ndarray, rows: np.ndarray, source: st
         missing = int((dframe[gap_at - 1] - 1).sum())
         warnings.append(Problem(
             source, f"{len(gap_at)} gap(s) in vehicles' frames ({missing} missing frames in "
-            f"{len(np.unique(car[gap_at]))} vehicles); rows kept", None, "frameNum"))
+            f"{len(np.unique(car[gap_at]))} vehicles); rows kept, nothing filled in", None, "frameNum"))
         first = gap_at[np.argsort(rows[gap_at], kind="stable")[:GAP_EXAMPLES]]
         warnings.extend(
             Problem(source, f"carId {int(car[i])} jumps from frame {int(frame[i - 1])} to "
@@ -149,14 +147,6 @@ def check_order(car: np.ndarray, frame: np.ndarray, rows: np.ndarray, source: st
             for i in first
         )
     return same
-
-
-def _duplicate_rows(car: np.ndarray, frame: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Sorted 0-based file rows that repeat the (carId, frameNum) of an earlier file row."""
-    order = np.lexsort((rows, frame, car))
-    car_o, frame_o = car[order], frame[order]
-    dup = np.flatnonzero((car_o[1:] == car_o[:-1]) & (frame_o[1:] == frame_o[:-1])) + 1
-    return np.sort(rows[order][dup])
 
 
 def _backwards_rows(car: np.ndarray, frame: np.ndarray, rows: np.ndarray) -> np.ndarray:
