@@ -177,11 +177,15 @@ def test_gaps_cut_a_turn_bridge_a_straight_drive_and_a_standing_car(tmp_path):
     assert sorted(pieces[1]) == [1, 1 + PIECE_STRIDE]
     assert list(pieces[2]) == [2] and list(pieces[3]) == [3]
     assert (df["track_id"] % PIECE_STRIDE == df["car_id"]).all()
+    pd.testing.assert_frame_equal(df, tr.conform(df))  # sorted by (segment, track_id, frame)
     cut = [p for p in report.problems if "track cut" in p.message]
     assert len(cut) == 1 and cut[0].column == "frameNum" and cut[0].row is not None
     assert float(cut[0].message.split("would be ")[1].split(" m")[0]) > BRIDGE_TOLERANCE_M
     with pytest.raises(DataValidationError, match="not bridged"):
         _read(write_csv(tmp_path / "gaps.csv", frame), site, strict=True)
+    df.to_parquet(tmp_path / "canonical.parquet")  # e.g. tracks given back to conflicts --tracks
+    again, _ = _read(tmp_path / "canonical.parquet", site)
+    pd.testing.assert_series_equal(again["track_id"], df["track_id"])
 
 
 def test_replay_and_conflicts_never_draw_the_chord_of_a_cut_turn(tmp_path):

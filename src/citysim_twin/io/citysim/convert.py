@@ -107,6 +107,8 @@ def convert(frame: pl.DataFrame, source: str, scenario: Scenario, polygons: list
     report.rows_kept = len(df)
     report.vehicles = len(starts)
     report.first_frame, report.last_frame = int(frame_i.min()), int(frame_i.max())
+    if report.gaps_split:  # the further pieces' ids sort after every vehicle's first piece
+        df = df.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
     return df, report
 
 

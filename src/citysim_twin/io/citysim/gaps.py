@@ -23,13 +23,13 @@ duration Δt [s]:
 
 The gap is **bridged** (one track; the later steps interpolate across it) when the first is at
 most :data:`BRIDGE_TOLERANCE_M` and |c − d| at most :data:`GAP_ALONG_TOLERANCE_M` +
-:data:`GAP_ALONG_TOLERANCE_REL` × d. Otherwise the
-track is **cut**: the rows after the gap become a new track of the same ``car_id`` with
-``track_id = car_id + k·``:data:`PIECE_STRIDE` (k = 1, 2, … pieces of the vehicle; the segment's
-``segment·10⁷`` is added as for every track), so nothing is drawn where the vehicle was not
-seen. A standing vehicle's gap is always bridged (c ≈ 0). Every gap is a warning
-(:func:`~.validate.check_order`); the cuts get one more summary and examples, and are counted in
-``FileReport.gaps_split``.
+:data:`GAP_ALONG_TOLERANCE_REL` × d. Otherwise the track is **cut**: the rows after the gap
+become a new track of the same ``car_id`` with ``track_id = car_id + k·``:data:`PIECE_STRIDE`
+(k = 1, 2, … pieces of the vehicle; the segment's ``segment·10⁷`` is added as for every track;
+the table is then sorted by ``track_id`` as every canonical table is), so nothing is drawn where
+the vehicle was not seen. A standing vehicle's gap is always bridged (c ≈ 0). Every gap is a
+warning (:func:`~.validate.check_order`); the cuts get one more summary and examples, and are
+counted in ``FileReport.gaps_split``.
 """
 
 from __future__ import annotations

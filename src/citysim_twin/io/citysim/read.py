@@ -24,6 +24,7 @@ from citysim_twin.io.citysim.columns import is_canonical_parquet
 from citysim_twin.io.citysim.convert import convert
 from citysim_twin.io.citysim.discovery import find_recording, is_synthetic
 from citysim_twin.io.citysim.fits import combined_georef
+from citysim_twin.io.citysim.gaps import PIECE_STRIDE
 from citysim_twin.io.citysim.parse import read_raw
 from citysim_twin.io.citysim.ranges import canonical_ranges
 from citysim_twin.io.citysim.report import FileReport, ReadReport
@@ -61,7 +62,8 @@ def _read_canonical_parquet(path: Path, source: str, scenario: Scenario
     except (ValueError, OSError, pa.ArrowException) as exc:
         raise UserInputError(f"{source}: not a canonical track table: {exc}") from None
     df["segment"] = np.int16(0)
-    df["track_id"] = df["car_id"]
+    piece = df["track_id"].to_numpy() // PIECE_STRIDE  # a vehicle cut at a gap stays cut
+    df["track_id"] = df["car_id"].to_numpy() + piece * PIECE_STRIDE
     rep = FileReport(path=source, segment=0, rows=len(df), rows_kept=len(df),
                      vehicles=int(df["car_id"].nunique()),
                      first_frame=int(df["frame"].min()) if len(df) else None,
