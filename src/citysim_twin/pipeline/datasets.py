@@ -56,7 +56,7 @@ PX_PER_M = 10.0
 """Scale [px/m] of the pseudo pixel frame (0.1 m lane polygon resolution)."""
 MARGIN_M = 15.0
 """Margin [m] of the pseudo frame around the tracks and lanes."""
-SITE_VERSION = 3
+SITE_VERSION = 4
 """Bumped when what :func:`dataset_site` writes changes (part of the folder key)."""
 DATASET_JSON = "dataset.json"
 _REF = re.compile(rf"^({'|'.join(FORMATS)}):(.+)$", re.IGNORECASE)

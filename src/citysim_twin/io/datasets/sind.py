@@ -8,7 +8,9 @@ frame), ``vx``, ``vy`` [m/s], ``yaw_rad`` (the body's orientation, used as the b
 ``heading_rad`` (direction of motion), ``length``, ``width`` [m], accelerations. Pedestrians:
 the same without yaw/heading/size (heading from the velocity, a 0.5 m box), ids may carry a
 ``P`` prefix and become ``1_000_000 + n``. The clock is ``timestamp_ms`` (tracks at 10 Hz; the
-frame rate is taken from the timestamps). The traffic-light file is a state-change log
+frame rate is taken from the timestamps; frames are ``frame_id`` shifted, when needed, so that
+t = frame / fps = ``timestamp_ms`` / 1000 [s] from the recording's zero, not from its first row:
+the clock of the traffic-light file's ``timestamp(ms)``). The traffic-light file is a state-change log
 (:mod:`citysim_twin.io.signals.state_changes`, "SinD layout").
 """
 
@@ -121,10 +123,14 @@ def read_sind(path: Path, *, recording: str | None = None) -> DatasetRecording:
         raise DataValidationError([Problem(display_path(vfile), "timestamp_ms does not grow "
                                            "with frame_id", column="timestamp_ms")])
     fps = 1000.0 / step_ms
-    frame = fid
+    # frames on the timestamp_ms clock (frame / fps = timestamp_ms / 1000, to within a frame):
+    # the traffic-light file's timestamp(ms) is on that clock, so lights and tracks stay in step
+    shift = int(np.rint(np.median(ts - fid * step_ms) / step_ms)) if len(ts) else 0
+    shift = max(shift, -int(fid.min())) if len(fid) else 0  # no negative frame
+    frame = fid + shift
     tracks = assemble(frame=frame, car_id=cols["car_id"], x=cols["x"], y=cols["y"],
                       heading=cols["heading"], speed=cols["speed"], length=cols["length"],
-                      width=cols["width"], vclass=cols["vclass"], fps=fps,
+                      width=cols["width"], vclass=cols["vclass"], fps=fps, frame0=0,
                       source=display_path(vfile))
     rec = DatasetRecording("sind", f"sind_{re.sub(r'[^A-Za-z0-9_-]', '_', folder.name)}",
                            tracks, fps, files, len(ts), kind="intersection")
@@ -132,7 +138,7 @@ def read_sind(path: Path, *, recording: str | None = None) -> DatasetRecording:
                               if "trafficlight" in p.name.lower().replace("_", ""))
     rec.map_file = _map_of(folder, rec.problems)
     rec.map_projection = interaction_projection()
-    rec.meta = {"timestamp_step_ms": step_ms}
+    rec.meta = {"timestamp_step_ms": step_ms, "frame_id_shift": shift}
     return rec
 
 

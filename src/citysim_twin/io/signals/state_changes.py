@@ -12,9 +12,13 @@ Lights map to movements with the scenario's ``[signals] lights`` (light column -
 default: the movement columns ``columns``); state codes with ``[signals] states`` plus the
 words ``red``/``yellow``/``amber``/``green`` (and, for SinD, its digits). Columns not mapped are
 ignored (listed in the notes). A light's state holds from its row's time to the next row's; the
-last row marks the end of the log. Time zero is the earliest row. Rows out of time order are
-sorted stably (a warning gives the count of rows moved: neither SinD's description nor a
-generic export promises an order); a light given two different states at the same time is an
+last row marks the end of the log. SinD's ``timestamp(ms)`` is on the clock of the tracks'
+``timestamp_ms`` (Format.md: both are "the time corresponding to" a frame; a real light file
+starts 27.9 s in), so its times are kept as they are [s]: a light row at 27.9 s lands on the
+data frame of 27.9 s, not on frame 0 (``RawFrameID`` is not used: it is offset from the data
+frames in the published files). A generic log's time zero is its earliest row. Rows out of
+time order are sorted stably (a warning gives the count of rows moved: neither SinD's
+description nor a generic export promises an order); a light given two different states at the same time is an
 error naming both rows.
 """
 
@@ -68,7 +72,7 @@ def _times(values: list[str], sind: bool, source: str, column: str,
     bad = np.flatnonzero(~np.isfinite(seconds))
     problems += [Problem(source, f"{values[i]!r} is not a time", int(i) + 1, column)
                  for i in bad[:25]]
-    if len(bad):
+    if len(bad) or sind:  # SinD: the tracks' clock (module docstring)
         return seconds
     return seconds - seconds.min()
 

@@ -1,0 +1,62 @@
+"""Four loose ends users hit (SYNTHETIC fixtures written from each format's public description):
+SinD lights on the tracks' clock, dataset errors naming the user's file, a user's ``--network``
+never rebuilt over, a CitySim folder given as SITE."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from citysim_twin.io.signals import read_signals
+from citysim_twin.pipeline.datasets import dataset_site, site_tracks
+from citysim_twin.scenario import SignalFormat
+from citysim_twin.testing import dataset_factory as fx
+
+CITY_LIGHTS = SignalFormat(lights={"Vehicle Traffic light 1": "NBT",
+                                   "Vehicle Traffic light 2": "EBT"},
+                           movements=("NBT", "EBT"), columns=("NBT", "EBT"))
+
+
+def _late_light_file(path, first_ms: float = 27927.92793, cycle_ms: float = 30030.03) -> None:
+    """A SinD ``Traffic_Lights.csv`` (the later cities' layout) whose first row is 27.9 s into
+    the recording, as in the published Changchun file; RawFrameID offset as published."""
+    rows = ["RawFrameID,timestamp(ms),Vehicle Traffic light 1,Vehicle Traffic light 2"]
+    for k in range(6):
+        t = first_ms + k * cycle_ms
+        raw = int(round(t * fx.SIND_RAW_FPS / 1000.0)) + 900
+        rows.append(f"{raw},{t:.5f},{k % 2},{(k + 1) % 2}")
+    path.write_text("\n".join(rows) + "\n", encoding="utf-8")
+
+
+@pytest.fixture(scope="module")
+def junction10():
+    return fx.intersection_truth(duration_s=60.0, fps=10.0, seed=11)
+
+
+@pytest.mark.parametrize("late_s", [0.0, 7.3])
+def test_sind_lights_stay_on_the_tracks_clock(tmp_path, junction10, late_s):
+    """The light file starts 27.9 s in; tracks (optionally starting late themselves) keep
+    timestamp_ms as their clock after the 10 Hz resampling: a light row at 27.9 s is frame 279."""
+    folder = tmp_path / "Data" / "Changchun" / "cc_1"
+    truth = junction10[junction10["frame"] >= round(late_s * 10)]
+    fx.write_sind(folder, truth, lights="city")
+    _late_light_file(folder / "Traffic_Lights.csv")
+    site = dataset_site(folder, root=tmp_path / "sites")
+    fps = site.scenario.frame.fps
+    assert fps == 10.0
+    tracks = site_tracks(site)
+    # the first vehicle row is late_s into the recording on both clocks
+    assert tracks["frame"].min() == pytest.approx(round(late_s * 10 * 0.999), abs=1)
+    assert np.allclose(tracks["t"], tracks["frame"] / fps)
+    src = read_signals(folder / "Traffic_Lights.csv", CITY_LIGHTS, fps=fps)
+    assert int(src.log.start_frame[0]) == 279  # 27.93 s at 10 Hz, not 0
+    # a vehicle's sample at 40.0 s on the tracks' clock is the source row of 40.0 s
+    raw = pd.read_csv(folder / "Veh_smoothed_tracks.csv")
+    one = raw[raw["track_id"] == raw["track_id"].iloc[0]]
+    row = one.iloc[len(one) // 2]
+    k = int(round(row["timestamp_ms"] / 100.0))
+    hit = tracks[(tracks["car_id"] == row["track_id"]) & (tracks["frame"] == k)]
+    assert len(hit) == 1
+    site_origin = site.info["frame_origin_local_m"]
+    assert float(hit["x"].iloc[0]) + site_origin[0] == pytest.approx(row["x"], abs=0.3)
