@@ -8,8 +8,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from citysim_twin.cli import main
+from citysim_twin.errors import display_path
 from citysim_twin.io.signals import read_signals
 from citysim_twin.pipeline.datasets import dataset_site, site_tracks
+from citysim_twin.pipeline.georef import read_recording
 from citysim_twin.scenario import SignalFormat
 from citysim_twin.testing import dataset_factory as fx
 
@@ -60,3 +63,46 @@ def test_sind_lights_stay_on_the_tracks_clock(tmp_path, junction10, late_s):
     assert len(hit) == 1
     site_origin = site.info["frame_origin_local_m"]
     assert float(hit["x"].iloc[0]) + site_origin[0] == pytest.approx(row["x"], abs=0.3)
+
+
+# ---- 2. dataset recordings: messages name the user's input, not the cache ------------------------
+@pytest.fixture
+def highd_folder(tmp_path):
+    folder = tmp_path / "my_highd"
+    fx.write_highd(folder, fx.freeway_truth(duration_s=12.0, fps=25.0, seed=21))
+    return folder
+
+
+def _converted(folder):
+    return next((dataset_site(folder).folder / "Trajectories").glob("*.parquet"))
+
+
+@pytest.mark.parametrize("command", ["info", "replay", "conflicts"])
+def test_a_broken_converted_copy_is_named_by_the_users_folder(highd_folder, tmp_path, capsys,
+                                                             command):
+    """A converted copy with a bad column (a cache edited by hand or by an older version):
+    every command names the user's folder, then the converted file, never the cache folder."""
+    parquet = _converted(highd_folder)
+    pd.read_parquet(parquet).drop(columns=["speed"]).to_parquet(parquet, index=False)
+    args = [command, str(highd_folder)] + ([] if command == "info" else
+                                           ["--out", str(tmp_path / "out")])
+    assert main(args) == 2
+    err = next(x for x in capsys.readouterr().err.splitlines() if x.startswith("error:"))
+    assert err.startswith(f"error: {display_path(highd_folder)} (converted to "
+                          f"Trajectories/{parquet.name}): ")
+    assert "speed" in err and str(parquet.parent.parent) not in err
+    assert not (tmp_path / "out" / "highd_01").exists()
+
+
+def test_a_converted_copy_removed_from_the_cache_is_converted_again(highd_folder, tmp_path):
+    _converted(highd_folder).unlink()
+    assert main(["conflicts", str(highd_folder), "--out", str(tmp_path / "out")]) == 0
+
+
+def test_the_recording_label_is_the_users_input(highd_folder, capsys):
+    site = dataset_site(highd_folder)
+    rec = read_recording(site.scenario)
+    assert rec.label == display_path(highd_folder)
+    assert main(["info", str(highd_folder)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("recording"))
+    assert line.startswith(f"recording   {display_path(highd_folder)} (converted: ")

@@ -64,7 +64,8 @@ def format_info(info: dict) -> list[str]:
     if s.get("requires_data"):
         lines.append("data        the user's (the package ships no recording of this site)")
     lines += [
-        f"recording   {rec['path']}{'  [SYNTHETIC]' if rec['synthetic'] else ''}",
+        f"recording   {rec['path']}{'  [SYNTHETIC]' if rec['synthetic'] else ''}"
+        if not rec.get("source") else f"recording   {rec['source']} (converted: {rec['path']})",
         f"files       {len(rec['files'])}: " + ", ".join(Path(f["path"]).name for f in rec["files"]),
         (f"tracks      {rec['rows']} rows, {rec['vehicles']} vehicles, {rec['frames']} frames, "
          f"{rec['duration_s']:.1f} s"),

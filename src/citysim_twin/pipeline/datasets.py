@@ -30,13 +30,13 @@ import logging
 import math
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from citysim_twin.errors import UserInputError, display_path
+from citysim_twin.errors import DataValidationError, UserInputError, display_path
 from citysim_twin.fileio import atomic_dir, to_jsonable
 from citysim_twin.geo import Georeference, wrap_angle
 from citysim_twin.io.cache import file_fingerprint
@@ -155,7 +155,7 @@ def dataset_site(ref: str | Path, fmt: str | None = None, *, root: str | Path | 
     key = _inputs_key(rec.files, fmt, extra)
     folder = base / f"{site_name}-{key}"
     toml = folder / f"{site_name}.toml"
-    if toml.is_file() and (folder / DATASET_JSON).is_file():
+    if toml.is_file() and _complete(folder):
         scenario = load_scenario(toml)
         info = json.loads((folder / DATASET_JSON).read_text(encoding="utf-8"))
     else:
@@ -198,11 +198,19 @@ def _indexed(base: Path, quick: str) -> DatasetSite | None:
         scenario = load_scenario(folder / f"{info['site']}.toml")
     except (OSError, ValueError, KeyError, UserInputError):
         return None
+    if not _complete(folder):
+        return None
     if ref.get("network_key") is not None:
         marker = cache_dir() / "networks" / scenario.name / "dataset_key.txt"
         if not marker.is_file() or marker.read_text(encoding="utf-8").strip() != ref["network_key"]:
             return None
     return DatasetSite(scenario, folder, folder, info)
+
+
+def _complete(folder: Path) -> bool:
+    """Whether a written site still holds its ``dataset.json`` and converted tracks (a cache
+    cleaned by hand is converted again, not read as an empty recording)."""
+    return (folder / DATASET_JSON).is_file() and any((folder / "Trajectories").glob("*.parquet"))
 
 
 def _index(base: Path, quick: str, folder: Path, network_key: str | None) -> None:
@@ -455,6 +463,44 @@ def is_dataset_site(scenario: Scenario) -> bool:
     """True when ``scenario`` was written by :func:`dataset_site` (its folder has
     ``dataset.json``)."""
     return (scenario.path.parent / DATASET_JSON).is_file()
+
+
+def dataset_source(scenario: Scenario) -> Path | None:
+    """The file or folder the user gave for a dataset site (``dataset.json``'s ``source``), or
+    None for any other site: what messages about its converted recording name."""
+    if not is_dataset_site(scenario):
+        return None
+    try:
+        info = json.loads((scenario.path.parent / DATASET_JSON).read_text(encoding="utf-8"))
+        return Path(info["source"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def in_user_terms(exc: UserInputError, scenario: Scenario) -> UserInputError:
+    """``exc`` about a dataset site's converted files (in the cache) restated on the user's
+    input (:func:`dataset_source`): the converted file is named after it, in brackets, with the
+    row of the converted table; ``exc`` itself for any other site."""
+    source = dataset_source(scenario)
+    if source is None:
+        return exc
+    folder = scenario.path.parent
+    user = display_path(source)
+    names = sorted({display_path(folder), str(folder), str(folder.resolve())}, key=len,
+                   reverse=True)
+
+    where = re.compile("(" + "|".join(re.escape(n) for n in names) + r")([/\\][^\s:,;()']*)?")
+
+    def restate(text: str) -> str:
+        def one(m: re.Match) -> str:
+            rest = (m.group(2) or "").lstrip("/\\")
+            return f"{user} (converted{' to ' + rest if rest else ''})"
+        return where.sub(one, text)
+
+    if isinstance(exc, DataValidationError):
+        return DataValidationError([replace(p, file=restate(p.file)) for p in exc.problems])
+    text = restate(str(exc))
+    return type(exc)(text) if text != str(exc) else exc
 
 
 def site_tracks(site: DatasetSite) -> pd.DataFrame:

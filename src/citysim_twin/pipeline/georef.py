@@ -27,6 +27,7 @@ from citysim_twin.io.citysim import ReadReport, read_tracks
 from citysim_twin.network import BuiltNetwork, ensure_network
 from citysim_twin.network.netxml import read_location
 from citysim_twin.pipeline.common import is_net_scenario
+from citysim_twin.pipeline.datasets import dataset_source, in_user_terms
 from citysim_twin.pipeline.lane_check import check_lane_polygons
 from citysim_twin.pipeline.recordings import resolve_recording
 from citysim_twin.scenario import Scenario
@@ -69,11 +70,13 @@ def frame_difference_m(a: Georeference, b: Georeference, frame_size_px: tuple[in
 
 @dataclass
 class RecordingRead:
-    """A resolved and read recording: where it is, its canonical tracks and the read report."""
+    """A resolved and read recording: where it is, its canonical tracks and the read report;
+    ``source``: the user's file or folder it was converted from (a dataset site), else None."""
 
     path: Path
     tracks: pd.DataFrame
     read: ReadReport
+    source: Path | None = None
 
     @property
     def georef(self) -> Georeference:
@@ -86,17 +89,23 @@ class RecordingRead:
 
     @property
     def label(self) -> str:
-        """The recording's path as shown to users."""
-        return display_path(self.path)
+        """The recording's path as shown to users: the file or folder they gave (a dataset
+        site's input, not its converted copy in the cache)."""
+        return display_path(self.source if self.source is not None else self.path)
 
 
 def read_recording(scenario: Scenario, data: str | Path | None = None, *,
                    strict: bool = False) -> RecordingRead:
     """Resolve (``data`` or the site's default recording) and read a recording."""
-    path = resolve_recording(scenario, data)
-    tracks, report = read_tracks(path, scenario, strict=strict)
-    check_lane_polygons(scenario, tracks, report, strict=strict)
-    return RecordingRead(path, tracks, report)
+    try:
+        path = resolve_recording(scenario, data)
+        tracks, report = read_tracks(path, scenario, strict=strict)
+        check_lane_polygons(scenario, tracks, report, strict=strict)
+    except UserInputError as exc:  # a dataset site's converted copy: named by the user's input
+        raise in_user_terms(exc, scenario) from None
+    own = scenario.recording_dir is not None and path.resolve() == scenario.recording_dir.resolve()
+    source = dataset_source(scenario) if own else None
+    return RecordingRead(path, tracks, report, source)
 
 
 def read_track_file(scenario: Scenario, path: str | Path) -> RecordingRead:

@@ -19,7 +19,7 @@ from citysim_twin.io.lanes import site_lane_polygons
 from citysim_twin.io.signals import read_signal_log
 from citysim_twin.io.signals.segments import SegmentLog, read_segment_logs
 from citysim_twin.pipeline.common import JobResult, load_site
-from citysim_twin.pipeline.datasets import is_dataset_reference
+from citysim_twin.pipeline.datasets import dataset_source, in_user_terms, is_dataset_reference
 from citysim_twin.pipeline.georef import georef_source
 from citysim_twin.pipeline.lane_check import check_lane_polygons
 from citysim_twin.pipeline.recording_stats import recording_stats
@@ -58,7 +58,15 @@ def info(job: InfoJob) -> JobResult:
         if data is not None and not data.exists():
             raise UserInputError(f"{data}: recording folder or file not found "
                                  f"({'--data' if job.data else '[data] recording of ' + str(scenario.path)})")
-    return JobResult(collect(scenario, data, strict=job.strict))
+    try:
+        report = collect(scenario, data, strict=job.strict)
+    except UserInputError as exc:  # a dataset site's converted copy: named by the user's input
+        raise in_user_terms(exc, scenario) from None
+    if report.get("recording") and data is not None and scenario.recording_dir is not None \
+            and data.resolve() == scenario.recording_dir.resolve():
+        source = dataset_source(scenario)
+        report["recording"]["source"] = None if source is None else str(source)
+    return JobResult(report)
 
 
 @dataclass

@@ -19,7 +19,12 @@ from citysim_twin.errors import CitySimTwinError, UserInputError, display_path
 from citysim_twin.fileio import sha256_file
 from citysim_twin.network import ensure_network
 from citysim_twin.paths import cache_dir
-from citysim_twin.pipeline.datasets import dataset_site, is_dataset_reference, is_dataset_site
+from citysim_twin.pipeline.datasets import (
+    dataset_site,
+    dataset_source,
+    is_dataset_reference,
+    is_dataset_site,
+)
 from citysim_twin.scenario import Scenario
 from citysim_twin.synth.config import load_synth_config
 from citysim_twin.synth.synthesize import FORMAT_VERSION, synthesize
@@ -100,8 +105,10 @@ def resolve_recording(scenario: Scenario, data_dir: str | Path | None = None) ->
         return ds.recording
     if data_dir is None and scenario.recording_dir is not None:
         if is_dataset_site(scenario):
-            log.info("%s: the %s recording converted to this site (%s)", scenario.name,
-                     scenario.paper_name, scenario.recording_dir)
+            source = dataset_source(scenario)
+            log.info("%s: %s, the %s recording converted to this site (%s)", scenario.name,
+                     display_path(source) if source is not None else "?", scenario.paper_name,
+                     display_path(scenario.recording_dir))
         if not scenario.recording_dir.exists():
             raise UserInputError(f"{display_path(scenario.recording_dir)}: the site's recording "
                                  f"([data] recording in {display_path(scenario.path)}) is missing")
