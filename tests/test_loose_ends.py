@@ -4,6 +4,10 @@ never rebuilt over, a CitySim folder given as SITE."""
 
 from __future__ import annotations
 
+import logging
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -16,6 +20,7 @@ from citysim_twin.pipeline.georef import read_recording
 from citysim_twin.scenario import SignalFormat
 from citysim_twin.testing import dataset_factory as fx
 
+SAMPLES = Path(__file__).resolve().parents[1] / "scenarios" / "samples"
 CITY_LIGHTS = SignalFormat(lights={"Vehicle Traffic light 1": "NBT",
                                    "Vehicle Traffic light 2": "EBT"},
                            movements=("NBT", "EBT"), columns=("NBT", "EBT"))
@@ -106,3 +111,36 @@ def test_the_recording_label_is_the_users_input(highd_folder, capsys):
     assert main(["info", str(highd_folder)]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("recording"))
     assert line.startswith(f"recording   {display_path(highd_folder)} (converted: ")
+
+
+# ---- 3. --network FOLDER the user built: used as it is, never rebuilt over -----------------------
+def test_a_users_build_is_used_as_it_is_and_a_stale_one_is_said(tmp_path, caplog):
+    """`build intersection_a --data F --out out` programmes the recording's own signal log (not
+    the bundled SYNTHETIC one); `--network out/intersection_a` with F reuses that build (it was
+    rebuilt with the bundled log); after F's log changes it is still not rebuilt, and a warning
+    names the log."""
+    from citysim_twin.pipeline.common import load_site
+    from citysim_twin.pipeline.georef import job_network
+
+    data = tmp_path / "rec"
+    shutil.copytree(SAMPLES / "intersection_a", data)  # SYNTHETIC sample, its own signal log
+    out = tmp_path / "out"
+    assert main(["build", "intersection_a", "--data", str(data), "--out", str(out)]) == 0
+    folder = out / "intersection_a"
+    files = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+    scenario = load_site("intersection_a")
+    caplog.set_level(logging.WARNING)
+    framed = job_network(scenario, read_recording(scenario, data), network=folder)
+    assert framed.built.net_file == folder / "intersection_a.net.xml"
+    assert framed.entry["stale"] == [] and not [r for r in caplog.records
+                                              if "used as it is" in r.getMessage()]
+    log_file = next((data / "Signals").glob("*.csv"))
+    lines = log_file.read_text().splitlines()
+    start, duration, *states = lines[2].split(",")
+    lines[2] = ",".join([start, str(float(duration) + 0.5), *states])
+    log_file.write_text("\n".join(lines) + "\n")
+    framed = job_network(scenario, read_recording(scenario, data), network=folder)
+    assert framed.entry["stale"] and "signal log" in framed.entry["stale"][0]
+    warned = [r.getMessage() for r in caplog.records if "used as it is" in r.getMessage()]
+    assert len(warned) == 1 and log_file.name in warned[0]
+    assert {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()} == files

@@ -22,9 +22,12 @@ import pandas as pd
 
 from citysim_twin.errors import UserInputError, display_path
 from citysim_twin.export.frame import proj_origin
+from citysim_twin.fileio import sha256_file
 from citysim_twin.geo import Georeference, GeorefFit
 from citysim_twin.io.citysim import ReadReport, read_tracks
+from citysim_twin.io.signals.segments import read_segment_logs
 from citysim_twin.network import BuiltNetwork, ensure_network
+from citysim_twin.network.build import code_hash, load_built, site_inputs
 from citysim_twin.network.netxml import read_location
 from citysim_twin.pipeline.common import is_net_scenario
 from citysim_twin.pipeline.datasets import dataset_source, in_user_terms
@@ -307,14 +310,108 @@ def fitted_build(scenario: Scenario, folder: str | Path) -> FramedNetwork | None
         "note": "the build's own georeference (build_report.json)"})
 
 
+def stale_reasons(scenario: Scenario, recording: RecordingRead | None,
+                  folder: Path) -> list[str]:
+    """Why the build of ``scenario`` in ``folder`` (``citysim-twin build``) is not what a build
+    for ``recording`` would be now: an input file changed or another one used (lanes, OSM,
+    scenario), a signal log that is not the recording's own (else the site's), another frame
+    than the recording's fitted georeference (beyond :data:`FRAME_TOLERANCE_M`), other build
+    code. Empty: up to date."""
+    try:
+        prov = json.loads((folder / "provenance.json").read_text(encoding="utf-8"))
+        made = dict(prov.get("inputs", {}))
+    except (OSError, ValueError, AttributeError):
+        return ["it has no readable provenance.json"]
+    reasons = []
+    now = site_inputs(scenario).files(scenario.path)
+    for key, path in sorted(now.items()):
+        if key == "signal_log":
+            continue
+        was = made.get(key) or {}
+        if not was:
+            reasons.append(f"it was built without the site's {key} {display_path(path)}")
+        elif Path(str(was.get("path"))).resolve() != path.resolve():
+            reasons.append(f"its {key} is {was.get('path')}, the site's is {display_path(path)}")
+        elif was.get("sha256") != sha256_file(path):
+            reasons.append(f"the {key} {display_path(path)} changed since the build")
+    reasons += _signal_log_reasons(scenario, recording, made.get("signal_log"),
+                                   now.get("signal_log"))
+    if recording is not None:
+        override, _ = network_georef(scenario, recording)
+        entry = _report_georef(folder)
+        have = georef_from_entry(entry) if entry and entry.get("source") == FITTED else None
+        want = override or scenario.georef
+        diff = frame_difference_m(want, have or scenario.georef, scenario.frame_size_px)
+        if diff > FRAME_TOLERANCE_M:
+            reasons.append(f"it was built in another frame than the recording's "
+                           f"{recording.georef_source} georeference (up to {diff:.2f} m apart)")
+    if prov.get("versions", {}).get("build_code_sha256") != code_hash():
+        reasons.append("it was built by another version of the build code")
+    return reasons
+
+
+def _signal_log_reasons(scenario: Scenario, recording: RecordingRead | None,
+                        was: dict | None, site_log: Path | None) -> list[str]:
+    """The reason (at most one) the build's signal log is not the one a build would use: the
+    recording's own segment logs when it has any, else the site's log."""
+    was = was or {}
+    used = Path(str(was["path"])) if was.get("path") else None
+    if used is not None and used.is_file() and sha256_file(used) != was.get("sha256"):
+        return [f"its signal log {display_path(used)} changed since the build"]
+    own = [s.path for s in read_segment_logs(recording.path, scenario, recording.tracks)
+           if s is not None] if recording is not None else []
+    if own:
+        ok = used is not None and (used.resolve() in {p.resolve() for p in own} or any(
+            used.name.startswith(f"{p.stem}-merged-") for p in own))
+        if not ok:
+            return [f"its signal log is {display_path(used) if used else 'none'}, not the "
+                    f"recording's own ({', '.join(p.name for p in own)})"]
+        return []
+    if site_log is not None and (used is None or sha256_file(site_log) != was.get("sha256")):
+        return [f"its signal log is {display_path(used) if used else 'none'}, the site's is "
+                f"{display_path(site_log)}"]
+    return []
+
+
+def _report_georef(folder: Path) -> dict | None:
+    try:
+        entry = json.loads((folder / "build_report.json").read_text(encoding="utf-8"))[
+            "georeference"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return entry if isinstance(entry, dict) else None
+
+
+def existing_build(scenario: Scenario, recording: RecordingRead | None,
+                   folder: Path) -> FramedNetwork:
+    """The build of ``scenario`` the user made in ``folder`` (``--network FOLDER``), used as it
+    is — never rebuilt there — in the frame it was built in (its fitted georeference, else the
+    scenario's); when it is stale (:func:`stale_reasons`) a warning says why and how to
+    refresh it, and the entry lists the reasons under ``stale``."""
+    reasons = stale_reasons(scenario, recording, folder)
+    if reasons:
+        log.warning("%s: the build of %s is used as it is (not rebuilt over), though %s; to "
+                    "refresh it, run `citysim-twin build %s --data ... --out ...` again",
+                    display_path(folder), scenario.name, "; ".join(reasons), scenario.name)
+    framed = fitted_build(scenario, folder)
+    if framed is None:
+        built = load_built(folder, scenario)
+        base = recording.georef if recording is not None else scenario.georef
+        framed = FramedNetwork(built, base.with_net_offset(built.georef.net_offset).describe()
+                               | {"source": recording.georef_source if recording is not None
+                                  else SCENARIO_ESTIMATE, "network_frame": "scenario",
+                                  "network": str(built.net_file)})
+    return FramedNetwork(framed.built, framed.entry | {"user_build": True, "stale": reasons})
+
+
 def job_network(scenario: Scenario, recording: RecordingRead | None = None, *,
                 network: str | Path | None = None, out: str | Path | None = None
                 ) -> FramedNetwork:
     """The network a job on ``scenario`` (and ``recording``) runs on, in a frame that fits it.
 
     ``network``: a ``.net.xml`` (any built net), a folder holding a build (``citysim-twin build``
-    output; a build of this very site with lane polygons is rebuilt there when stale or in
-    another frame, as before), or a folder to build the site's network in. Without it: the user's own build in
+    output, used as it is: a build of this very site is never rebuilt there, a stale one is
+    said, :func:`existing_build`), or a folder to build the site's network in. Without it: the user's own build in
     ``<out>/<site>/`` (:func:`user_build`; for a job without a recording also a build of the
     site in a fitted georeference, :func:`fitted_build`), else the cache build
     (:func:`network_for`). On a given or user-built net the frame is the net's own projection
@@ -330,10 +427,9 @@ def job_network(scenario: Scenario, recording: RecordingRead | None = None, *,
         own = built is not None and built.name == f"{scenario.name}.net.xml"
         if built is not None and not (own and scenario.lanes_path is not None):
             return framed_on_file(scenario, recording, built)
-        fitted = fitted_build(scenario, path) if recording is None else None
-        if fitted is not None:  # not rebuilt in the scenario's estimate over the user's build
-            return fitted
-        return network_for(scenario, recording, path)  # build (or reuse) the site's net there
+        if built is not None:  # the user's build of this site: used as it is, never rebuilt
+            return existing_build(scenario, recording, path)
+        return network_for(scenario, recording, path)  # build the site's net there
     mine = user_build(scenario, out)
     if mine is not None:
         log.info("using the build in %s", display_path(mine.parent))
