@@ -4,6 +4,7 @@ never rebuilt over, a CitySim folder given as SITE."""
 
 from __future__ import annotations
 
+import json
 import logging
 import shutil
 from pathlib import Path
@@ -144,3 +145,43 @@ def test_a_users_build_is_used_as_it_is_and_a_stale_one_is_said(tmp_path, caplog
     warned = [r.getMessage() for r in caplog.records if "used as it is" in r.getMessage()]
     assert len(warned) == 1 and log_file.name in warned[0]
     assert {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()} == files
+
+
+# ---- 4. a CitySim folder given as SITE ----------------------------------------------------------
+@pytest.fixture
+def citysim_folder(tmp_path):
+    """A CitySim recording laid out as the release names it (``IntersectionA/Trajectories``):
+    the SYNTHETIC intersection_a sample."""
+    root = tmp_path / "CitySim" / "IntersectionA"
+    for sub in ("Trajectories", "Signals"):
+        shutil.copytree(SAMPLES / "intersection_a" / sub, root / sub)
+    return root
+
+
+def test_a_citysim_folder_as_site_is_its_sites_recording(citysim_folder, tmp_path):
+    out = tmp_path / "out"
+    assert main(["conflicts", str(citysim_folder / "Trajectories"), "--out", str(out)]) == 0
+    rep = json.loads((out / "intersection_a" / "conflicts_report.json").read_text())
+    assert rep["site"] == "intersection_a" and rep["events"] > 0
+    assert rep["source"] == display_path(citysim_folder / "Trajectories")
+
+
+@pytest.mark.parametrize("command", ["replay", "conflicts", "calibrate"])
+def test_a_folder_of_no_known_site_says_what_to_do(citysim_folder, tmp_path, capsys, command):
+    folder = citysim_folder.rename(tmp_path / "my_junction")
+    out = tmp_path / "out"
+    assert main([command, str(folder), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    shown = display_path(folder)
+    assert "unknown site" not in err
+    assert f"citysim-twin site init {shown} --name NAME" in err
+    assert f"citysim-twin {command} SITE --data {shown}" in err
+    # the sample's Lat/Lon are intersection_a's: named with the command to run
+    assert f"`citysim-twin {command} intersection_a --data {shown}`" in err
+    assert not out.exists()
+
+
+def test_a_recording_as_site_and_data_is_refused(citysim_folder, tmp_path, capsys):
+    assert main(["replay", str(citysim_folder), "--data", str(citysim_folder),
+                 "--out", str(tmp_path / "out")]) == 2
+    assert "give the site (name or .toml) as SITE" in capsys.readouterr().err

@@ -48,8 +48,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    site, data = opt.site_and_data(args.site, args.data, "calibrate")  # a CitySim folder as SITE
     job = pipeline.CalibrateJob(
-        site=args.site, out=Path(args.out), data=args.data, model=args.model,
+        site=site, out=Path(args.out), data=data, model=args.model,
         scheduler=args.scheduler, workers=args.workers, min_duration=args.min_duration,
         max_pairs=args.max_pairs, seed=args.seed, backend=args.backend,
         speed_weight=args.speed_weight, val_fraction=args.val_fraction, network=args.network,

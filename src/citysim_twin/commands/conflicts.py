@@ -46,8 +46,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    site, data = opt.site_and_data(args.site, args.data, "conflicts")  # a CitySim folder as SITE
     job = pipeline.ConflictsJob(
-        site=args.site, out=Path(args.out), data=args.data, tracks=args.tracks,
+        site=site, out=Path(args.out), data=data, tracks=args.tracks,
         compare=tuple(args.compare) if args.compare else None, ttc=tuple(args.ttc),
         pet=tuple(args.pet), step=args.step, bootstrap=args.bootstrap, seed=args.seed,
     )

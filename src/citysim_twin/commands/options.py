@@ -14,6 +14,7 @@ from typing import Any
 from citysim_twin.console import echo
 from citysim_twin.fileio import to_jsonable
 from citysim_twin.pipeline.datasets import FORMATS, RECORDING_HELP, split_reference
+from citysim_twin.pipeline.site_path import site_and_data as site_and_data
 
 Options = argparse._ActionsContainer
 """A parser, argument group or mutually exclusive group (anything with ``add_argument``)."""

@@ -55,8 +55,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    site, data = opt.site_and_data(args.site, args.data, "replay")  # a CitySim folder as SITE
     job = pipeline.ReplayJob(
-        site=args.site, out=Path(args.out), data=args.data, network=args.network, mode=args.mode,
+        site=site, out=Path(args.out), data=data, network=args.network, mode=args.mode,
         simulate_ids=args.simulate_ids, vtypes=Path(args.vtypes) if args.vtypes else None,
         step_frames=args.step_frames, duration=args.duration,
         max_match_distance=args.max_match_distance, fcd=args.fcd, gui=args.gui,
