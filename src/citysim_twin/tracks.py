@@ -8,7 +8,7 @@ Columns (SI units, site frame — see :mod:`citysim_twin.geo`):
 t           float64   time [s] since the start of the segment (frame / fps)
 frame       int32     frame index of the segment's clock
 segment     int16     index of the source file/segment (0 for a single file or a simulation)
-track_id    int64     vehicle id, unique within the table (``segment * 10**7 + car_id``)
+track_id    int64     track id, unique within the table (``piece·10¹² + segment·10⁷ + car_id``)
 car_id      int64     vehicle id as in the source (unique within a segment)
 x, y        float64   box centre [m], right-handed site frame
 heading     float64   [rad], 0 = +x, counter-clockwise, in (−π, π]
@@ -18,6 +18,12 @@ width       float32   [m], per-track median of |P1−P4|
 lane_id     int32     lane polygon index (CitySim laneId), −1 outside every polygon
 c1x … c4y   float64   optional box corners [m]: 1 front-right, 2 rear-right, 3 rear-left, 4 front-left
 ==========  ========  =====================================================================
+
+A vehicle the reader cut at a gap a straight line would not bridge
+(:mod:`citysim_twin.io.citysim.gaps`) is several *pieces*: tracks of the same ``segment`` and
+``car_id`` whose ``track_id`` adds ``piece·``:data:`PIECE_STRIDE` (piece 0 is the vehicle's
+first). Anything pairing vehicles (conflicts, leaders) or matching them (ground truth) uses
+:func:`vehicle_of`, never the track id alone.
 
 Rows are sorted by (segment, track_id, frame). ``df.attrs`` carries provenance: ``site``,
 ``source``, ``synthetic`` (bool), ``fps``, ``frame`` (= "site").
@@ -46,12 +52,37 @@ BASE_COLUMNS: dict[str, str] = {
 }
 CORNER_COLUMNS: list[str] = [f"c{i}{a}" for i in range(1, 5) for a in "xy"]
 TRACK_ID_STRIDE = 10**7
-"""``track_id = segment * TRACK_ID_STRIDE + car_id``"""
+"""``track_id = piece * PIECE_STRIDE + segment * TRACK_ID_STRIDE + car_id``"""
+PIECE_STRIDE = 10**12
+"""``track_id`` step of each further piece of a vehicle cut at a gap (above every segment's id
+block: segments < 10⁵)."""
 
 
-def make_track_id(segment: np.ndarray | int, car_id: np.ndarray | int) -> np.ndarray:
-    """Table-unique vehicle id from the segment index and the source vehicle id."""
-    return np.asarray(segment, dtype=np.int64) * TRACK_ID_STRIDE + np.asarray(car_id, np.int64)
+def make_track_id(segment: np.ndarray | int, car_id: np.ndarray | int,
+                  piece: np.ndarray | int = 0) -> np.ndarray:
+    """Table-unique track id from the segment index, the source vehicle id and the piece."""
+    return (np.asarray(piece, dtype=np.int64) * PIECE_STRIDE
+            + np.asarray(segment, dtype=np.int64) * TRACK_ID_STRIDE + np.asarray(car_id, np.int64))
+
+
+def vehicle_of(track_id: np.ndarray | int) -> np.ndarray:
+    """The vehicle of track ids (``segment·10⁷ + car_id``, the same for all its pieces)."""
+    return np.asarray(track_id, dtype=np.int64) % PIECE_STRIDE
+
+
+def segment_of(track_id: np.ndarray | int) -> np.ndarray:
+    """The segment index of track ids (pieces included)."""
+    return vehicle_of(track_id) // TRACK_ID_STRIDE
+
+
+def piece_of(track_id: np.ndarray | int) -> np.ndarray:
+    """The piece index of track ids (0: a vehicle's first or only track)."""
+    return np.asarray(track_id, dtype=np.int64) // PIECE_STRIDE
+
+
+def same_vehicle(a: np.ndarray | int, b: np.ndarray | int) -> np.ndarray:
+    """Whether track ids ``a`` and ``b`` are pieces of one vehicle (itself included)."""
+    return vehicle_of(a) == vehicle_of(b)
 
 
 def _copy_on_write() -> bool:

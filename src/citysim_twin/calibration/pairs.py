@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from citysim_twin.errors import UserInputError
-from citysim_twin.tracks import class_from_length
+from citysim_twin.tracks import class_from_length, same_vehicle, vehicle_of
 
 log = logging.getLogger(__name__)
 
@@ -149,7 +149,8 @@ def _lane_directions(lane: np.ndarray, heading: np.ndarray) -> dict[int, tuple[f
 def find_links(seg: pd.DataFrame) -> pd.DataFrame:
     """Per frame and lane, each vehicle's immediate leader (rows of one segment, lane ≥ 0).
 
-    Returns columns ``frame, lane_id, follower, leader`` (track ids).
+    Returns columns ``frame, lane_id, follower, leader`` (track ids; never two pieces of one
+    vehicle, :func:`~citysim_twin.tracks.same_vehicle`).
     """
     lane = seg["lane_id"].to_numpy()
     dirs = _lane_directions(lane, seg["heading"].to_numpy())
@@ -159,7 +160,7 @@ def find_links(seg: pd.DataFrame) -> pd.DataFrame:
     frame = seg["frame"].to_numpy()
     order = np.lexsort((proj, lane, frame))
     f, ln, tid = frame[order], lane[order], seg["track_id"].to_numpy()[order]
-    same = (f[1:] == f[:-1]) & (ln[1:] == ln[:-1])
+    same = (f[1:] == f[:-1]) & (ln[1:] == ln[:-1]) & ~same_vehicle(tid[1:], tid[:-1])
     return pd.DataFrame(
         {"frame": f[:-1][same], "lane_id": ln[:-1][same], "follower": tid[:-1][same],
          "leader": tid[1:][same]}
@@ -240,7 +241,8 @@ def extract_pairs(
 ) -> tuple[list[Pair], PairReport]:
     """All valid leader–follower episodes in canonical ``tracks`` and the extraction report.
 
-    ``vehicle_class`` maps ``track_id`` → class name (e.g. from a synthetic ground truth); without
+    ``vehicle_class`` maps ``track_id`` → class name (e.g. from a synthetic ground truth; or the
+    vehicle, :func:`~citysim_twin.tracks.vehicle_of`, for all its pieces); without
     it a ``vehicle_class`` column is used when present, else :func:`class_from_length`.
     """
     options.validate()
@@ -251,7 +253,10 @@ def extract_pairs(
     report.vehicles = int(tracks["track_id"].nunique())
     lengths = tracks.groupby("track_id")["length"].median()
     if vehicle_class is not None:
-        classes = {int(k): str(v) for k, v in vehicle_class.items()}
+        given = {int(k): str(v) for k, v in vehicle_class.items()}
+        ids = np.unique(tracks["track_id"].to_numpy())
+        classes = {int(t): given.get(int(t), given.get(int(v))) for t, v in
+                   zip(ids, vehicle_of(ids), strict=True) if int(t) in given or int(v) in given}
         report.class_source = "given (ground truth)"
     elif "vehicle_class" in tracks.columns:
         classes = tracks.groupby("track_id")["vehicle_class"].first().astype(str).to_dict()

@@ -1,7 +1,8 @@
 """Ground truth of SYNTHETIC recordings (``ground_truth.json`` written by ``synthesize``).
 
-Maps each simulated vehicle to the canonical ``track_id`` it got when read (via ``appears_in``:
-trajectory file + ``carId``, and the reader's file → segment order), giving the true vehicle
+Maps each simulated vehicle to the canonical vehicle it became when read (via ``appears_in``:
+trajectory file + ``carId``, and the reader's file → segment order; matched by (segment,
+``carId``), so every piece of a vehicle the reader cut at a gap gets it), giving the true vehicle
 class and IDM parameters, and the class distributions the parameters were drawn from.
 Real CitySim recordings have no such file: :func:`load_truth` returns ``None``.
 """
@@ -13,7 +14,7 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-from citysim_twin.tracks import make_track_id
+from citysim_twin.tracks import make_track_id, vehicle_of
 
 log = logging.getLogger(__name__)
 
@@ -22,9 +23,25 @@ COMPARED = ("tau", "minGap", "accel", "decel")
 synthesizer, not one number per vehicle, so it is not compared)."""
 
 
+class ByVehicle(dict):
+    """A dict keyed by vehicle (``segment·10⁷ + carId``) read with any track id of the vehicle:
+    every piece of a vehicle cut at a gap (:func:`~citysim_twin.tracks.vehicle_of`) gets its
+    truth."""
+
+    def __getitem__(self, track_id):
+        return super().__getitem__(int(vehicle_of(track_id)))
+
+    def __contains__(self, track_id) -> bool:
+        return super().__contains__(int(vehicle_of(track_id)))
+
+    def get(self, track_id, default=None):
+        return super().get(int(vehicle_of(track_id)), default)
+
+
 @dataclass(frozen=True)
 class Truth:
-    """True class and IDM attributes per track id, and the generating class distributions."""
+    """True class and IDM attributes per vehicle (:class:`ByVehicle`: read with any of its
+    track ids), and the generating class distributions."""
 
     vehicle_class: dict[int, str]
     idm: dict[int, dict[str, float]]
@@ -49,8 +66,8 @@ def load_truth(recording: Path, segment_files: dict[int, str]) -> Truth | None:
         return None
     data = json.loads(path.read_text(encoding="utf-8"))
     seg_of_stem = {_stem(f): seg for seg, f in segment_files.items()}
-    classes: dict[int, str] = {}
-    idm: dict[int, dict[str, float]] = {}
+    classes: dict[int, str] = ByVehicle()
+    idm: dict[int, dict[str, float]] = ByVehicle()
     for rec in data.get("vehicles", {}).values():
         for app in rec.get("appears_in", []):
             seg = seg_of_stem.get(_stem(app["file"]))

@@ -23,6 +23,7 @@ import pandas as pd
 
 from citysim_twin.safety.lanes import LaneRoles, lane_changes, manoeuvre
 from citysim_twin.safety.measures import heading_difference_deg
+from citysim_twin.tracks import same_vehicle
 
 INTERSECTION_TYPES = ("rear_end", "merging", "crossing")
 FREEWAY_TYPES = ("cut_in", "merge", "diverge", "following")
@@ -189,7 +190,7 @@ def _follower(rows: pd.DataFrame, ego: int, lane: int) -> int | None:
     if me.empty:
         return None
     x, y, h = me[["x", "y", "heading"]].to_numpy()[0]
-    cand = rows[(rows["lane_id"] == lane) & (rows["track_id"] != ego)]
+    cand = rows[(rows["lane_id"] == lane) & ~same_vehicle(rows["track_id"].to_numpy(), ego)]
     lon = (cand["x"].to_numpy() - x) * np.cos(h) + (cand["y"].to_numpy() - y) * np.sin(h)
     behind = lon < 0
     if not behind.any():

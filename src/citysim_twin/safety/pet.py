@@ -41,6 +41,7 @@ import pandas as pd
 from citysim_twin.safety.measures import Boxes, boxes_overlap
 from citysim_twin.safety.pruning import box_half_extents, expand_ranges, swept_aabb
 from citysim_twin.safety.ttc_scan import frame_stride, infer_fps, sampled_rows
+from citysim_twin.tracks import same_vehicle
 
 log = logging.getLogger(__name__)
 
@@ -308,7 +309,8 @@ def _cell_pairs(occ: dict, horizon: float):
 def pair_pet(tracks: pd.DataFrame, params: PetParams = PetParams()) -> pd.DataFrame:
     """Box and centre PET of every vehicle pair of one segment with box PET ≤ horizon.
 
-    One row per pair (``track_a`` < ``track_b``), columns :data:`PET_COLUMNS`; ``pet_overlap``
+    One row per pair (``track_a`` < ``track_b``; never two pieces of one vehicle,
+    :func:`~citysim_twin.tracks.same_vehicle`), columns :data:`PET_COLUMNS`; ``pet_overlap``
     marks pairs whose footprints overlapped at the same time (``pet_box`` = 0). Times [s] are the
     vehicles' times at the conflict point; ``x_pet``/``y_pet`` the midpoint of their centres.
     """
@@ -367,6 +369,8 @@ class _Jobs:
     def of(cls, p: Pieces, cell_m: float, horizon: float) -> _Jobs | None:
         occ, occ_piece = _cell_occupancy(p, cell_m)
         e, f, gap = _cell_pairs(occ, horizon)
+        other = ~same_vehicle(occ["track"][e], occ["track"][f])  # never a vehicle's own pieces
+        e, f, gap = e[other], f[other], gap[other]
         if len(e) == 0:
             return None
         ta, tb = occ["track"][e], occ["track"][f]

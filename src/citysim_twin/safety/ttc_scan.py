@@ -21,6 +21,7 @@ import pandas as pd
 
 from citysim_twin.safety.measures import Boxes, box_ttc, centre_ttc, drac
 from citysim_twin.safety.pruning import box_half_extents, overlapping_pairs, swept_aabb
+from citysim_twin.tracks import same_vehicle
 
 log = logging.getLogger(__name__)
 
@@ -135,9 +136,11 @@ def _scan_chunk(rows: pd.DataFrame, horizon: float):
     ex, ey = box_half_extents(boxes.cos, boxes.sin, boxes.half_length, boxes.half_width)
     bounds = swept_aabb(boxes.x, boxes.y, ex, ey, boxes.vx * horizon, boxes.vy * horizon)
     i, j = overlapping_pairs(frame, *bounds)
+    track = rows["track_id"].to_numpy()
+    other = ~same_vehicle(track[i], track[j])  # never two pieces of one vehicle
+    i, j = i[other], j[other]
     if len(i) == 0:
         return None, 0, all_pairs
-    track = rows["track_id"].to_numpy()
     swap = track[i] > track[j]  # order every pair as (smaller id, larger id)
     i, j = np.where(swap, j, i), np.where(swap, i, j)
     a, b = boxes.take(i), boxes.take(j)

@@ -39,6 +39,7 @@ import numpy as np
 from citysim_twin.errors import Problem
 from citysim_twin.geo import wrap_angle
 from citysim_twin.io.citysim.report import FileReport
+from citysim_twin.tracks import PIECE_STRIDE as PIECE_STRIDE  # defined with the table
 
 BRIDGE_TOLERANCE_M = 0.5
 """Largest estimated distance [m] of a straight bridge from the path for the gap to be bridged."""
@@ -49,8 +50,6 @@ POSITION_NOISE_M = 0.2
 """Position noise σ [m] of the centres (the maintainers state 10–20 cm)."""
 MAX_LATERAL_ACCEL = 6.0
 """Lateral acceleration [m/s²] above every turn in traffic: caps a gap's estimated bridge error."""
-PIECE_STRIDE = 10**12
-"""``track_id`` step of each further piece of a cut vehicle (above every segment's id block)."""
 CUT_EXAMPLES = 5
 """Cut gaps listed with their row after the summary line."""
 _MAX_HALF_ANGLE = 1.5  # rad: tan(α/2) is capped below its pole at α = π

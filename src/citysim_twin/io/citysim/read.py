@@ -24,7 +24,6 @@ from citysim_twin.io.citysim.columns import is_canonical_parquet
 from citysim_twin.io.citysim.convert import convert
 from citysim_twin.io.citysim.discovery import find_recording, is_synthetic
 from citysim_twin.io.citysim.fits import combined_georef
-from citysim_twin.io.citysim.gaps import PIECE_STRIDE
 from citysim_twin.io.citysim.parse import read_raw
 from citysim_twin.io.citysim.ranges import canonical_ranges
 from citysim_twin.io.citysim.report import FileReport, ReadReport
@@ -34,9 +33,10 @@ from citysim_twin.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
-READER_RULES = 2
+READER_RULES = 3
 """Part of the cache key: bumped when this reader's output for the same file changes (2:
-duplicates dropped by :mod:`.duplicates`, tracks cut at gaps by :mod:`.gaps`)."""
+duplicates dropped by :mod:`.duplicates`, tracks cut at gaps by :mod:`.gaps`; 3: a canonical
+Parquet's own segments kept)."""
 
 
 def _lane_polygons(scenario: Scenario) -> tuple[list[np.ndarray] | None, str | None]:
@@ -61,9 +61,10 @@ def _read_canonical_parquet(path: Path, source: str, scenario: Scenario
         df = tr.conform(df)
     except (ValueError, OSError, pa.ArrowException) as exc:
         raise UserInputError(f"{source}: not a canonical track table: {exc}") from None
-    df["segment"] = np.int16(0)
-    piece = df["track_id"].to_numpy() // PIECE_STRIDE  # a vehicle cut at a gap stays cut
-    df["track_id"] = df["car_id"].to_numpy() + piece * PIECE_STRIDE
+    # the table's own segments are kept (a replay of a folder holds several: read as segment 0
+    # their vehicles of one car_id would merge); a vehicle cut at a gap stays cut
+    df["track_id"] = tr.make_track_id(df["segment"].to_numpy(), df["car_id"].to_numpy(),
+                                      tr.piece_of(df["track_id"].to_numpy()))
     rep = FileReport(path=source, segment=0, rows=len(df), rows_kept=len(df),
                      vehicles=int(df["car_id"].nunique()),
                      first_frame=int(df["frame"].min()) if len(df) else None,
@@ -74,10 +75,12 @@ def _read_canonical_parquet(path: Path, source: str, scenario: Scenario
 
 
 def _with_segment(df: pd.DataFrame, segment: int) -> pd.DataFrame:
-    """``df`` (read as segment 0) as segment ``segment``: its block of track ids added."""
-    if segment:
+    """``df`` (read as segment 0) as segment ``segment``: its block of track ids added (a
+    table of several segments of its own keeps them)."""
+    if segment and df["segment"].nunique() <= 1:
         df["segment"] = np.int16(segment)
-        df["track_id"] = df["track_id"].to_numpy() + tr.make_track_id(segment, 0)
+        df["track_id"] = tr.make_track_id(segment, df["car_id"].to_numpy(),
+                                          tr.piece_of(df["track_id"].to_numpy()))
     return df
 
 
