@@ -14,8 +14,10 @@ from citysim_twin import tracks as tr
 from citysim_twin.calibration.pairs import PairOptions, extract_pairs
 from citysim_twin.calibration.truth import load_truth
 from citysim_twin.io.citysim import read_tracks
+from citysim_twin.safety.analysis import analyse_conflicts
 from citysim_twin.safety.pet import PetParams, pair_pet
 from citysim_twin.scenario import load_scenario
+from citysim_twin.testing.citysim_factory import citysim_frame, write_csv
 
 FPS = 10.0
 
@@ -116,3 +118,35 @@ def test_a_canonical_parquet_keeps_its_segments_and_pieces(tmp_path):
                       tr.vehicle_of(got.index) % tr.TRACK_ID_STRIDE, strict=True)) == \
         [(0, 0, 1), (1, 0, 1), (1, 0, 2), (1, 1, 1)]
     assert (got.to_numpy() == tr.segment_of(got.index)).all()
+
+
+def test_the_reader_cuts_a_turn_and_conflicts_do_not_pair_its_pieces(tmp_path):
+    """Through the CitySim reader: car 5 drives east into intersection_a's junction, is unseen
+    for 2 s while turning, and reappears heading north across its own earlier path (the reader
+    cuts it: a straight chord would not follow the turn); car 7 crosses the same point later."""
+    scenario = load_scenario("intersection_a")
+    fps = scenario.fps
+    w, h = scenario.frame_size_px
+    cx, cy = (float(v) for v in scenario.georef.px_to_site(w / 2, h / 2))
+
+    def leg(car, t0, x0, y0, heading, speed, seconds):
+        n = int(round(seconds * fps)) + 1
+        t = t0 + np.arange(n) / fps
+        return pd.DataFrame({"t": t, "frame": np.rint(t * fps).astype(int), "car_id": car,
+                             "x": x0 + speed * np.cos(heading) * (t - t0),
+                             "y": y0 + speed * np.sin(heading) * (t - t0), "heading": heading,
+                             "speed": speed, "length": 4.6, "width": 1.9})
+
+    # the turn: heading east, then north 2 s later (unseen in between)
+    tracks = tr.conform(pd.concat([leg(5, 0.0, cx - 30, cy, 0.0, 10.0, 3.0),
+                                   leg(5, 5.0, cx + 2, cy - 10, np.pi / 2, 8.0, 3.0),
+                                   leg(7, 5.5, cx - 40, cy + 0.3, 0.0, 10.0, 5.0)],
+                                  ignore_index=True))
+    write_csv(tmp_path / "Trajectories" / "IntersectionA-01.csv", citysim_frame(tracks))
+    read, _ = read_tracks(tmp_path, scenario, use_cache=False)
+    pieces = read[read["car_id"] == 5]["track_id"].unique()
+    assert len(pieces) == 2 and tr.same_vehicle(*pieces)  # the reader cut it
+    events = analyse_conflicts(read, scenario).events
+    pairs = list(zip(events["track_a"], events["track_b"], strict=True))
+    assert pairs and not any(tr.same_vehicle(a, b) for a, b in pairs if b >= 0)
+    assert any(7 in (a, b) and int(pieces.max()) in (a, b) for a, b in pairs)
