@@ -49,6 +49,11 @@ CLASS_ALIASES: dict[str, str] = {
 """Dataset class spellings (lower case) → canonical class."""
 
 
+def listed(names: list[str], most: int) -> str:
+    """``names`` joined by commas, the first ``most`` only, then "…" (for messages)."""
+    return ", ".join(names[:most]) + (", …" if len(names) > most else "")
+
+
 def canonical_class(names) -> pd.Categorical:
     """Canonical class of each dataset class name (unknown names are kept, lower case), as a
     categorical (only the distinct names are looked at)."""

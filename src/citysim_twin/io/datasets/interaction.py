@@ -30,6 +30,7 @@ from citysim_twin.io.datasets.common import (
     header_of,
     heading_from_motion,
     ids_from_labels,
+    listed,
     read_columns,
     take,
 )
@@ -81,9 +82,9 @@ def _pick(path: Path, recording: str | None) -> tuple[str, Path, list[str]]:
         if len(scenarios) == 1:
             return _pick(scenarios[0], recording)
         if scenarios:
-            names = ", ".join(p.name for p in scenarios[:8])
+            names = listed([p.name for p in scenarios], 8)
             raise UserInputError(f"{display_path(path)} holds {len(scenarios)} INTERACTION "
-                                 f"scenarios ({names}{', …' if len(scenarios) > 8 else ''}); "
+                                 f"scenarios ({names}); "
                                  "give one scenario folder (recorded_trackfiles/<SCENARIO>)")
         raise UserInputError(f"{display_path(path)}: no vehicle_tracks_NNN.csv here")
     if recording is not None:
@@ -156,7 +157,7 @@ def read_interaction(path: Path, *, recording: str | None = None) -> DatasetReco
     rec.meta = {"scenario": scenario_name, "recording": rid}
     if others:
         rec.problems.append(f"{display_path(vfile.parent)}: {len(others) + 1} recordings ({rid}, "
-                            f"{', '.join(others[:5])}{', …' if len(others) > 5 else ''}); read "
+                            f"{listed(others, 5)}); read "
                             f"{rid} (--recording NNN, or give vehicle_tracks_NNN.csv, for another)")
     return rec
 

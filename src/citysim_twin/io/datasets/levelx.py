@@ -38,6 +38,7 @@ from citysim_twin.io.datasets.common import (
     canonical_class,
     default_size,
     header_of,
+    listed,
     per_row,
     read_columns,
 )
@@ -172,7 +173,7 @@ def read_levelx(path: Path, *, recording: str | None = None, variant: str | None
         log.warning("%s holds %d levelX recordings; read %s (--recording NN for another)",
                     display_path(folder), len(others) + 1, rid)
         out.problems.append(f"{display_path(folder)}: {len(others) + 1} recordings ({rid}, "
-                            f"{', '.join(others[:5])}{', …' if len(others) > 5 else ''}); read "
+                            f"{listed(others, 5)}); read "
                             f"{rid} (--recording NN, or give NN_tracks.csv, for another)")
     limit = _meta_value(rec, "speedLimit")
     out.meta = {"recording": rid, "locationId": _meta_value(rec, "locationId"),

@@ -32,6 +32,7 @@ from citysim_twin.io.datasets.common import (
     default_size,
     heading_from_motion,
     ids_from_labels,
+    listed,
     read_columns,
     take,
 )
@@ -71,9 +72,8 @@ def _recording_folder(path: Path, recording: str | None) -> Path:
     if len(below) == 1:
         return below[0]
     if below:
-        names = ", ".join(p.name for p in below[:8])
         raise UserInputError(f"{display_path(folder)} holds {len(below)} SinD recordings "
-                             f"({names}{', …' if len(below) > 8 else ''}); give one of them "
+                             f"({listed([p.name for p in below], 8)}); give one of them "
                              "(its folder, or --recording NAME)")
     raise UserInputError(f"{display_path(folder)}: no {VEH_FILE} (a SinD recording folder)")
 
