@@ -34,6 +34,7 @@ from citysim_twin.network.track_net import (
     lane_directions,
     lane_pairs,
     observed_movements,
+    splitting_stubs,
 )
 from citysim_twin.scenario import load_scenario
 
@@ -448,6 +449,48 @@ def test_no_stub_across_a_junction_box_or_from_a_crossing_street():
     b = lane_strip(1, _band(np.c_[np.linspace(33, 60, 16), np.zeros(16)]))
     groups = carriageway_groups([a, b], {0: np.array([1.0, 0.0]), 1: np.array([1.0, 0.0])})
     assert len(groups) == 2 and junction_stubs(groups) == {}
+
+
+def _split_case(stub_deg: float = -11.0, tilts=(1.5, 0.0, -1.5), length: float = 15.0):
+    """SYNTHETIC: a three-lane departure along +x from x = 20 (lanes at y = -1.75, -5.25, -8.75,
+    their axes ``tilts`` [°] off as inferred under position noise), the opposite approach beside
+    it, and lane 0 (the lowest index: it seeds the grouping), ``length`` [m] from (20, -2)
+    ``stub_deg`` off the x axis: the curved trace of turning vehicles drawn over the lanes they
+    enter. Returns (strips, directions)."""
+    lanes = {}
+    for k, (y, tilt) in enumerate(zip((-1.75, -5.25, -8.75), tilts, strict=True), start=1):
+        a, x = math.radians(tilt), np.linspace(0, 60, 31)
+        lanes[k] = np.c_[20 + x * math.cos(a), y + x * math.sin(a)]
+    lanes[4] = np.c_[np.linspace(80, 20, 31), np.full(31, 1.75)]
+    lanes[5] = np.c_[np.linspace(80, 20, 31), np.full(31, 5.25)]
+    a = math.radians(stub_deg)
+    lanes[0] = np.array([20.0, -2.0]) + np.outer(np.linspace(0, length, 8),
+                                                 [math.cos(a), math.sin(a)])
+    strips = [lane_strip(i, _band(c)) for i, c in lanes.items()]
+    directions = {i: (c[-1] - c[0]) / np.linalg.norm(c[-1] - c[0]) for i, c in lanes.items()}
+    return strips, directions
+
+
+def test_a_turning_trace_splitting_a_carriageway_is_a_piece_of_the_lane_it_runs_into():
+    """Its axis takes two of the departure's lanes into its carriageway and not the third (a
+    leg of one lane that leads nowhere: vehicles into it were not routed); left out, the three
+    are one carriageway, and it is a piece of the lane it runs into (lane 2)."""
+    strips, directions = _split_case()
+    groups = carriageway_groups(strips, directions)
+    assert sorted(sorted(s.index for s in ms) for ms, _ in groups) == [[0, 2, 3], [1], [4, 5]]
+    assert junction_stubs(groups) == {}  # not a carriageway of short lanes only
+    assert splitting_stubs(strips, directions, groups) == {0: 2}
+    rest = [s for s in strips if s.index != 0]
+    assert sorted(sorted(s.index for s in ms) for ms, _ in carriageway_groups(rest, directions)) \
+        == [[1, 2, 3], [4, 5]]
+
+
+@pytest.mark.parametrize("case", [{"stub_deg": 0.0}, {"stub_deg": -3.0},  # a short lane
+                                  {"tilts": (0.0, 0.0, 0.0)},  # one carriageway with it
+                                  {"length": 40.0}])  # a lane, not a stub
+def test_no_splitting_stub_when_the_carriageway_is_whole_or_the_lane_long(case):
+    strips, directions = _split_case(**case)
+    assert splitting_stubs(strips, directions, carriageway_groups(strips, directions)) == {}
 
 
 # ---- made-up weaving section ---------------------------------------------------------------

@@ -496,32 +496,62 @@ def _joins(stub: LaneStrip, lane: LaneStrip) -> float | None:
     return on if on <= lane.width else None
 
 
+def _nearest_join(stub: LaneStrip, lanes: list[LaneStrip]) -> int | None:
+    """The lane of ``lanes`` (oriented) longer than oriented ``stub`` and within
+    :data:`STUB_ANGLE_DEG` of it that it runs into (or on from) most closely (:func:`_joins`);
+    None when there is none."""
+    cos = math.cos(math.radians(STUB_ANGLE_DEG))
+    best, best_d = None, math.inf
+    for o in lanes:
+        if o.length <= stub.length or float(stub.axis @ o.axis) < cos:
+            continue
+        d = _joins(stub, o)
+        if d is not None and d < best_d:
+            best, best_d = o.index, d
+    return best
+
+
 def junction_stubs(groups: list[tuple[list[LaneStrip], np.ndarray]]) -> dict[int, int]:
     """{stub strip: the lane it is a piece of}: the members of a carriageway whose lanes are all
     at most :data:`STUB_MAX_M` long, when every member runs into (or on from) a longer lane of
-    another carriageway (:func:`_joins`, :data:`STUB_ANGLE_DEG`): the nearest such lane. A stub
-    laid as a carriageway of its own would be a junction leg that leads nowhere."""
-    cos = math.cos(math.radians(STUB_ANGLE_DEG))
+    another carriageway (:func:`_nearest_join`): the nearest such lane. A stub laid as a
+    carriageway of its own would be a junction leg that leads nowhere."""
     out: dict[int, int] = {}
     for g, (members, _) in enumerate(groups):
         if max(s.length for s in members) > STUB_MAX_M:
             continue
-        found: dict[int, int] = {}
-        for s in members:
-            best, best_d = None, math.inf
-            for h, (others, _) in enumerate(groups):
-                if h == g:
-                    continue
-                for o in others:
-                    if o.length <= s.length or float(s.axis @ o.axis) < cos:
-                        continue
-                    d = _joins(s, o)
-                    if d is not None and d < best_d:
-                        best, best_d = o.index, d
-            if best is not None:
-                found[s.index] = best
+        others = [o for h, (ms, _) in enumerate(groups) if h != g for o in ms]
+        found = {s.index: lane for s in members
+                 if (lane := _nearest_join(s, others)) is not None}
         if len(found) == len(members):
             out |= found
+    return out
+
+
+def splitting_stubs(strips: list[LaneStrip], directions: dict[int, np.ndarray],
+                    groups: list[tuple[list[LaneStrip], np.ndarray]]) -> dict[int, int]:
+    """{stub strip: the lane it is a piece of} for a lane of at most :data:`STUB_MAX_M` grouped
+    with longer lanes that, left out, let those lanes join another carriageway: the curved trace
+    of turning vehicles (e.g. an inferred lane under position noise) then split one carriageway
+    in two, as its axis took in some of the lanes it lies over and not the others. The stub is
+    a piece of the nearest lane of the carriageway so joined that it runs into
+    (:func:`_nearest_join`)."""
+    out: dict[int, int] = {}
+    for members, _ in groups:
+        longer = {s.index for s in members if s.length > STUB_MAX_M}
+        if not longer:
+            continue
+        for s in members:
+            if s.length > STUB_MAX_M:
+                continue
+            rest = [t for t in strips if t.index != s.index and t.index not in out]
+            mine = next(ms for ms, _ in carriageway_groups(rest, directions)
+                        if longer & {t.index for t in ms})
+            if not {t.index for t in mine} - {t.index for t in members}:
+                continue  # the carriageway is one without it too: a lane of its own
+            lane = _nearest_join(s, mine)
+            if lane is not None:
+                out[s.index] = lane
     return out
 
 
@@ -718,7 +748,8 @@ class TrackNetwork:
         strips, alias = stitch_strips(strips_from_pixels(polygons, scenario.georef, indices),
                                       directions)
         groups = carriageway_groups(strips, directions)
-        stubs = junction_stubs(groups) if scenario.kind != "freeway" else {}
+        stubs = junction_stubs(groups) | splitting_stubs(strips, directions, groups) \
+            if scenario.kind != "freeway" else {}
         if stubs:  # a stub is a piece of the lane it runs into (or on from)
             strips = [s for s in strips if s.index not in stubs]
             alias = {p: stubs.get(lane, lane) for p, lane in alias.items()}
