@@ -95,3 +95,22 @@ def test_a_noisy_recording_copy_has_the_noise_and_the_rows_it_says(tmp_path):
     both = before.merge(after, on=["car_id", "frame"], suffixes=("", "_n"))
     jitter = np.r_[both["x_n"] - both["x"], both["y_n"] - both["y"]]
     assert abs(float(np.std(jitter)) - 0.3) < 0.03 and abs(float(np.mean(jitter))) < 0.01
+
+
+@pytest.mark.slow
+def test_intersection_a_on_lanes_inferred_under_position_noise_routes_every_vehicle(tmp_path):
+    """±0.3 m noise, 1 % of rows dropped (SYNTHETIC copy of the 10-min sample): a turning trace
+    inferred over a departure's lanes must not split that departure into two legs (it did: 90
+    of 811 vehicles not routed)."""
+    scenario = load_scenario("intersection_a")
+    data = noisy_recording("intersection_a", resolve_recording(scenario), tmp_path / "noisy", 0.3)
+    site = str(without_lane_file("intersection_a", tmp_path))
+    out = tmp_path / "out"
+    r = pipeline.build(pipeline.BuildJob(site=site, out=out, data=data, from_tracks=True)).report
+    assert len(r["from_tracks"]["legs"]) == 8
+    moves = r["movement_connections"]
+    assert moves["made"] == moves["observed"] >= 30
+    exact = pipeline.replay(pipeline.ReplayJob(site=site, data=data, out=out,
+                                               mode="exact")).report
+    assert exact["vehicles_unmatched"] <= 2 and exact["vehicles_lost"] == 0
+    assert exact["lane_agreement"] >= 0.995
