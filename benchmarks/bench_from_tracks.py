@@ -18,11 +18,12 @@ alone (a copy of the scenario without its lane file,
 :func:`citysim_twin.testing.inferred_site.without_lane_file`; the OSM network stays the site's
 own), as for a site of which only trajectories are known. ``--noise SIGMA`` measures on a
 SYNTHETIC copy of the recording with that position noise [m] and 1 % of rows dropped
-(:func:`citysim_twin.testing.inferred_site.noisy_recording`), every network replaying that copy.
+(:func:`citysim_twin.testing.inferred_site.noisy_recording`, noise drawn with ``--seed``,
+default 17), every network replaying that copy.
 
 Prints JSON; exits 1 when a target is missed.
 Usage: ``python benchmarks/bench_from_tracks.py [--repeats 5] [--site SITE ...] [--data DIR]
-[--lanes file|inferred] [--noise SIGMA]``.
+[--lanes file|inferred] [--noise SIGMA] [--seed N]``.
 """
 
 from __future__ import annotations
@@ -107,6 +108,7 @@ def main() -> int:
                              "inferred from the recording alone")
     parser.add_argument("--noise", type=float, default=0.0,
                         help="position noise [m] added to the recording (1 %% rows dropped)")
+    parser.add_argument("--seed", type=int, default=17, help="seed of the noise (--noise)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     sites = args.site or ["intersection_a", "expressway_a"]
@@ -118,10 +120,12 @@ def main() -> int:
         for site in sites:
             data = Path(args.data or resolve_recording(load_scenario(site)))
             if args.noise > 0:
-                data = noisy_recording(site, data, Path(tmp) / f"{site}_noisy", args.noise)
+                data = noisy_recording(site, data, Path(tmp) / f"{site}_noisy", args.noise,
+                                       seed=args.seed)
             results[site], met = measure(site, Path(data), Path(tmp) / site, args.repeats, bench,
                                          inferred=args.lanes == "inferred")
-            results[site] |= {"noise_m": args.noise, "rows_dropped": 0.01 if args.noise else 0}
+            results[site] |= {"noise_m": args.noise, "rows_dropped": 0.01 if args.noise else 0,
+                              "noise_seed": args.seed if args.noise else None}
             ok &= met
     code = bench.print(results, extra={"targets_met": ok})
     return code or (0 if ok else 1)
