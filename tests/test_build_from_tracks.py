@@ -277,6 +277,17 @@ def test_staggered_stop_lines_and_exit_lanes_connect_every_movement_lane_to_lane
     assert len(through) == 4 and all(p == {("0", "0"), ("1", "1")} for p in through)
 
 
+def _assert_tee_of_two_lane_legs(built) -> None:
+    """A T junction's build: six legs (in and out per arm) of two lanes each, its eight observed
+    movements all connected lane to lane."""
+    r = built.report
+    assert len(r["from_tracks"]["legs"]) == 6
+    moves = r["movement_connections"]
+    assert moves["observed"] == moves["made"] == moves["lane_pairs_made"] == 8
+    net = read_net(built.net_file)
+    assert sorted(len(net.edge_lanes(e)) for e in net.edge_nodes) == [2] * 6
+
+
 @pytest.mark.parametrize("lefthand", [False, True])
 def test_three_leg_junction_with_staggered_lanes_connects_every_movement(tmp_path, lefthand):
     """A T junction (legs 0, 1, 3), stop lines and exit lanes staggered by up to 12 m; also
@@ -292,13 +303,8 @@ def test_three_leg_junction_with_staggered_lanes_connects_every_movement(tmp_pat
     network = TrackNetwork(_tracks(paths, seed=6), lanes_source="lane file")
     built = build_site(network.scenario_for(load_scenario(path)), tmp_path / "out",
                        tracks=network, driving_side="left" if lefthand else None)
-    r = built.report
-    assert len(r["from_tracks"]["legs"]) == 6
-    moves = r["movement_connections"]
     # leg 0: left and right; legs 1 and 3: through on both lanes and the turn into leg 0
-    assert moves["observed"] == moves["made"] == moves["lane_pairs_made"] == 8
-    net = read_net(built.net_file)
-    assert sorted(len(net.edge_lanes(e)) for e in net.edge_nodes) == [2] * 6
+    _assert_tee_of_two_lane_legs(built)
 
 
 def test_a_major_road_drawn_through_the_junction_is_an_approach_and_a_departure(tmp_path):
@@ -314,13 +320,8 @@ def test_a_major_road_drawn_through_the_junction_is_an_approach_and_a_departure(
     network = TrackNetwork(_tracks(_crossroads_paths(lanes)[0], seed=8), lanes_source="lane file")
     built = build_site(network.scenario_for(load_scenario(path)), tmp_path / "out",
                        tracks=network)
-    r = built.report
-    assert len(r["from_tracks"]["legs"]) == 6
-    moves = r["movement_connections"]
     # legs 0 and 2: through on both lanes and a turn into leg 1; leg 1: a turn each way
-    assert moves["observed"] == moves["made"] == moves["lane_pairs_made"] == 8
-    net = read_net(built.net_file)
-    assert sorted(len(net.edge_lanes(e)) for e in net.edge_nodes) == [2] * 6
+    _assert_tee_of_two_lane_legs(built)
 
 
 def test_a_chain_is_laid_from_the_leftmost_lane_at_the_junction():
