@@ -162,19 +162,25 @@ def _widen(xy: np.ndarray, start: int, stop: int, first: int, last: int) -> tupl
     return min(lo, start), max(hi, stop)
 
 
+def _vehicle_rows(tracks: pd.DataFrame, lane_ids: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows ordered by vehicle and frame: their polygon (``lane_ids`` reordered), site
+    positions [m] and the bounds of each vehicle's block (``bounds[i]:bounds[i + 1]``)."""
+    order = np.lexsort((tracks["frame"].to_numpy(), tracks["track_id"].to_numpy(),
+                        tracks["segment"].to_numpy()))
+    veh = (tracks["segment"].to_numpy().astype(np.int64)[order] << 32) + \
+        tracks["track_id"].to_numpy().astype(np.int64)[order]
+    xy = np.c_[tracks["x"].to_numpy()[order], tracks["y"].to_numpy()[order]]
+    return lane_ids[order], xy, np.flatnonzero(np.r_[True, veh[1:] != veh[:-1], True])
+
+
 def observed_movements(tracks: pd.DataFrame, lane_ids: np.ndarray, group_of: dict[int, int]
                        ) -> list[Movement]:
     """Movements between carriageways (``group_of``: polygon → carriageway number) from each
     vehicle's stable polygon runs (at least :data:`MIN_RUN_ROWS` rows); a lane change within a
     carriageway is not a movement. Sorted by (entry, exit)."""
-    order = np.lexsort((tracks["frame"].to_numpy(), tracks["track_id"].to_numpy(),
-                        tracks["segment"].to_numpy()))
-    veh = (tracks["segment"].to_numpy().astype(np.int64)[order] << 32) + \
-        tracks["track_id"].to_numpy().astype(np.int64)[order]
-    lane = lane_ids[order]
-    xy = np.c_[tracks["x"].to_numpy()[order], tracks["y"].to_numpy()[order]]
+    lane, xy, bounds = _vehicle_rows(tracks, lane_ids)
     paths: dict[tuple[int, int], list[np.ndarray]] = {}
-    bounds = np.flatnonzero(np.r_[True, veh[1:] != veh[:-1], True])
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         la = lane[a:b]
         change = np.flatnonzero(np.r_[True, la[1:] != la[:-1], True])
@@ -228,13 +234,7 @@ def outside_paths(tracks: pd.DataFrame, lane_ids: np.ndarray, polygons: list[int
     """For each polygon in ``polygons``: the median path vehicles take outside every polygon
     beyond its free end (the end where they enter from, or leave to, no polygon over the
     longer stretch), ordered away from the polygon (site [m], :data:`OUTSIDE_STEP_M` apart)."""
-    order = np.lexsort((tracks["frame"].to_numpy(), tracks["track_id"].to_numpy(),
-                        tracks["segment"].to_numpy()))
-    veh = (tracks["segment"].to_numpy().astype(np.int64)[order] << 32) + \
-        tracks["track_id"].to_numpy().astype(np.int64)[order]
-    lane = lane_ids[order]
-    xy = np.c_[tracks["x"].to_numpy()[order], tracks["y"].to_numpy()[order]]
-    bounds = np.flatnonzero(np.r_[True, veh[1:] != veh[:-1], True])
+    lane, xy, bounds = _vehicle_rows(tracks, lane_ids)
     wanted = set(polygons)
     before: dict[int, list[np.ndarray]] = {p: [] for p in polygons}
     after: dict[int, list[np.ndarray]] = {p: [] for p in polygons}
