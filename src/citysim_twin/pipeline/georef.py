@@ -411,10 +411,10 @@ def job_network(scenario: Scenario, recording: RecordingRead | None = None, *,
 
     ``network``: a ``.net.xml`` (any built net), a folder holding a build (``citysim-twin build``
     output, used as it is: a build of this very site is never rebuilt there, a stale one is
-    said, :func:`existing_build`), or a folder to build the site's network in. Without it: the user's own build in
-    ``<out>/<site>/`` (:func:`user_build`; for a job without a recording also a build of the
-    site in a fitted georeference, :func:`fitted_build`), else the cache build
-    (:func:`network_for`). On a given or user-built net the frame is the net's own projection
+    said, :func:`existing_build`), or a folder to build the site's network in. Without it: the
+    user's own build in ``<out>/<site>/`` (:func:`user_build`; for a job without a recording
+    also a build of the site in a fitted georeference, :func:`fitted_build`), else the cache
+    build (:func:`network_for`). On a given or user-built net the frame is the net's own projection
     and offset; on a build in a fitted georeference, that georeference.
     """
     if network is not None:
