@@ -274,23 +274,22 @@ def corridors(lanelets: list[Lanelet], *, tol_m: float = 0.5, straight_deg: floa
     continued = set(straight_next.values())
     used: set[int] = set()
     out = []
-    for start in range(n):
-        if start in used or start in continued:
-            continue
+
+    def walk(start: int) -> None:
+        """The chain from ``start`` along straight continuations not yet used, kept in ``out``."""
         chain = [start]
         while chain[-1] in straight_next and straight_next[chain[-1]] not in used \
                 and straight_next[chain[-1]] not in chain:
             chain.append(straight_next[chain[-1]])
         used.update(chain)
         out.append(chain)
+
+    for start in range(n):
+        if start not in used and start not in continued:
+            walk(start)
     for i in range(n):  # loops (a roundabout's ring): every lanelet in some chain
         if i not in used:
-            chain = [i]
-            while chain[-1] in straight_next and straight_next[chain[-1]] not in used \
-                    and straight_next[chain[-1]] not in chain:
-                chain.append(straight_next[chain[-1]])
-            used.update(chain)
-            out.append(chain)
+            walk(i)
     out.sort(key=lambda c: (len(c) > 1, c[0]))  # joined lanes last: they win where they overlap
     result = []
     for chain in out:
